@@ -1,0 +1,271 @@
+"""The ``gazed`` command line: thin over the library, distinct exit codes, errors in one line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+from collections.abc import Sequence
+from importlib import resources
+from pathlib import Path
+from typing import Any, TextIO
+
+import structlog
+
+from gazed.config import Config, ConfigError, load_config
+from gazed.logs import configure_logging
+from gazed.metrics import success
+from gazed.participant import Profile
+from gazed.replay import ReplayResult, replay_trace
+from gazed.simulate import Camera, simulate_session
+from gazed.timebase import to_s, to_us
+from gazed.trace import TraceError, format_angle_rows, read_trace
+
+EXIT_OK = 0
+EXIT_FAILED = 1
+EXIT_BAD_INPUT = 2
+
+log = structlog.get_logger("gazed")
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with usage errors on one line and exit code 2."""
+
+    def error(self, message: str) -> Any:
+        self.exit(EXIT_BAD_INPUT, f"gazed {self.prog.split()[-1]}: {message}\n")
+
+
+def example_trace() -> Path:
+    """The example trace shipped with the package (made by ``gazed simulate``)."""
+    return Path(str(resources.files("gazed") / "examples" / "first_day_at_work.csv"))
+
+
+def _config_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", type=Path, help="a TOML configuration (default: built in)")
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override a key with a TOML literal, e.g. --set detector.tau_e=0.3 (repeatable)",
+    )
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text} must be >= 1")
+    return value
+
+
+def _non_negative(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not value >= 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"{text} must be a finite number >= 0")
+    return value
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="gazed", description=__doc__)
+    from gazed import __version__
+
+    parser.add_argument("--version", action="version", version=f"gazed {__version__}")
+    parser.add_argument("--log-level", default="info", choices=["debug", "info", "warning"])
+    commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    replay = commands.add_parser(
+        "replay",
+        help="run the detection core over a trace",
+        description="Run the detection core over a t,yaw,pitch or t,aoi trace (algorithm.md 10).",
+    )
+    replay.add_argument(
+        "trace", nargs="?", type=Path, help="CSV trace (default: the shipped example trace)"
+    )
+    _config_options(replay)
+    replay.add_argument("--pages", type=_positive_int, default=7, help="pages (default 7)")
+    replay.add_argument(
+        "--transition-s",
+        type=_non_negative,
+        help="seconds between an advance and the next page (default: scenario.transition_s)",
+    )
+    replay.add_argument("--json", action="store_true", help="one JSON object per line")
+    replay.add_argument("--samples", action="store_true", help="also one line per input row")
+
+    simulate = commands.add_parser(
+        "simulate",
+        help="write a synthetic participant's trace",
+        description="Simulate a participant in closed loop with the core and write the "
+        "t,yaw,pitch trace of raw model angles.",
+    )
+    simulate.add_argument("--out", required=True, help="output CSV file, or - for stdout")
+    _config_options(simulate)
+    simulate.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    simulate.add_argument("--pages", type=_positive_int, default=7, help="pages (default 7)")
+    defaults_p, defaults_c = Profile(), Camera()
+    knobs: list[tuple[str, float, str]] = [
+        ("--reading-s", defaults_p.reading_s, "mean reading time per page, s"),
+        ("--reading-sd-s", defaults_p.reading_sd_s, "spread of the reading time, s"),
+        ("--reaction-s", defaults_p.reaction_s, "page shown to eyes on the tablet, s"),
+        ("--lookback-s", defaults_p.lookback_s, "length of a look back at the face, s"),
+        ("--reread-s", defaults_p.reread_s, "reading on after a look back, s"),
+        ("--noise-deg", defaults_p.noise_deg, "model error per frame and angle (sd), deg"),
+        ("--glance-rate-hz", defaults_p.glance_rate_hz, "glances elsewhere while reading, 1/s"),
+        ("--rate-hz", defaults_c.rate_hz, "camera frame rate, Hz"),
+        ("--jitter-ms", defaults_c.jitter_ms, "capture time jitter (sd), ms"),
+        ("--drop", defaults_c.drop, "probability that a frame is lost"),
+        ("--face-loss", defaults_c.face_loss, "probability per frame that face loss starts"),
+        ("--face-loss-s", defaults_c.face_loss_s, "length of a face loss, s"),
+    ]
+    for flag, default, text in knobs:
+        simulate.add_argument(
+            flag, type=_non_negative, default=default, help=f"{text} ({default:g})"
+        )
+    for flag, text in (("--bias-yaw-deg", "yaw"), ("--bias-pitch-deg", "pitch")):
+        simulate.add_argument(flag, type=float, default=0.0, help=f"constant {text} error, deg")
+    simulate.add_argument(
+        "--never-looks-back", action="store_true", help="a reader who never looks at the face"
+    )
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit code."""
+    args = _build_parser().parse_args(argv)
+    configure_logging(args.log_level)
+    try:
+        config = load_config(args.config, args.overrides)
+        if args.command == "replay":
+            return _replay(args, config, sys.stdout)
+        return _simulate(args, config)
+    except (ConfigError, TraceError) as why:
+        print(f"gazed {args.command}: {why}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except ValueError as why:  # a valid file that does not fit the configuration
+        print(f"gazed {args.command}: {why}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+
+def _replay(args: argparse.Namespace, config: Config, out: TextIO) -> int:
+    path: Path = args.trace or example_trace()
+    if args.trace is None:
+        print(f"gazed replay: replaying the example trace {path}", file=sys.stderr)
+    trace = read_trace(path)
+    transition = config.scenario.transition_s if args.transition_s is None else args.transition_s
+    result = replay_trace(trace, config, pages=args.pages, transitions_us=to_us(transition))
+    if args.json:
+        for entry in result.timeline:
+            if args.samples or entry["event"] != "sample":
+                out.write(json.dumps(entry) + "\n")
+    else:
+        _print_timeline(result, config, path, transition, samples=args.samples, out=out)
+    return EXIT_OK
+
+
+def _print_timeline(
+    result: ReplayResult,
+    config: Config,
+    path: Path,
+    transition_s: float,
+    *,
+    samples: bool,
+    out: TextIO,
+) -> None:
+    d = config.detector
+    frames = sum(1 for e in result.timeline if e["event"] == "sample")
+    print(f"replay of {path}: {frames} frames, {result.pages} pages", file=out)
+    print(
+        f"N={config.smoothing.window}  W_e={d.w_e:g} s  W_d={d.w_d:g} s  tau_e={d.tau_e:g}  "
+        f"tau_d={d.tau_d:g}  timeout {config.scenario.timeout_s:g} s  "
+        f"transition {transition_s:g} s",
+        file=out,
+    )
+    print(f"\n{'t (s)':>9}  page  event", file=out)
+    shown: dict[int, float] = {}
+    for e in result.timeline:
+        kind, page = e["event"], e["page"]
+        if kind == "page":
+            shown[page] = e["t"]
+            text = "shown"
+        elif kind == "state":
+            text = f"{e['from']} -> {e['to']}"
+        elif kind == "advance":
+            text = f"advanced by {e['reason']} after {e['t'] - shown[page]:.3f} s"
+        elif samples:
+            point = "" if e["x"] is None else f"  ({e['x']:+.3f}, {e['y']:+.3f}) m"
+            text = f"  {e['aoi']}{point}"
+        else:
+            continue
+        print(f"{e['t']:9.3f}  {'-' if page is None else page:>4}  {text}", file=out)
+    summary = success(result.outcomes, result.pages)
+    rate = "n/a" if summary.rate is None else f"{100 * summary.rate:.1f} %"
+    print(f"\nturns: {summary.turns}, by gaze: {summary.successful} ({rate})", end="", file=out)
+    last = summary.last_page
+    if last is None:
+        print(f"; page {result.pages} was not shown", file=out)
+    elif last.advanced_us is None:
+        print(f"; page {result.pages} unfinished", file=out)
+    else:
+        took = to_s(last.advanced_us - last.shown_us)
+        reason = last.reason.value if last.reason else "?"
+        print(f"; page {result.pages} ended by {reason} after {took:.3f} s", file=out)
+
+
+def _simulate(args: argparse.Namespace, config: Config) -> int:
+    try:
+        profile = Profile(
+            reading_s=args.reading_s,
+            reading_sd_s=args.reading_sd_s,
+            reaction_s=args.reaction_s,
+            lookback_s=args.lookback_s,
+            reread_s=args.reread_s,
+            noise_deg=args.noise_deg,
+            bias_yaw_deg=args.bias_yaw_deg,
+            bias_pitch_deg=args.bias_pitch_deg,
+            glance_rate_hz=args.glance_rate_hz,
+            never_looks_back=args.never_looks_back,
+        )
+        camera = Camera(
+            rate_hz=args.rate_hz,
+            jitter_ms=args.jitter_ms,
+            drop=args.drop,
+            face_loss=args.face_loss,
+            face_loss_s=args.face_loss_s,
+        )
+    except ValueError as why:
+        raise ConfigError(str(why)) from None
+    rows = simulate_session(
+        config, profile=profile, camera=camera, seed=args.seed, pages=args.pages
+    )
+    text = "".join(format_angle_rows(rows))
+    if args.out == "-":
+        sys.stdout.write(text)
+    else:
+        _write_atomically(Path(args.out), text)
+        log.info("trace written", path=args.out, frames=len(rows), seconds=to_s(rows[-1].t_us))
+    return EXIT_OK
+
+
+def _write_atomically(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` so that a crash never leaves half a file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as handle:
+            handle.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,363 @@
+"""Typed, frozen configuration loaded once from TOML, validated before anything starts.
+
+Every key has a default; the detector's reproduce the paper's Table I. ``--set
+section.key=value`` overrides take a TOML literal (a bare word is read as a string).
+Errors are one line that names the source, the key, the bad value and what is allowed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import json
+import math
+import tomllib
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from gazed.aoi import AoiMap, Rect
+from gazed.detector import DetectorParams
+from gazed.geometry import IDENTITY, Matrix3, PlanePose, Vec3, rotation_problem
+from gazed.timebase import to_us
+
+
+class ConfigError(ValueError):
+    """A configuration that cannot be used; ``str()`` is the one-line message for the user."""
+
+
+class _Invalid(ValueError):
+    """Raised by a checker with the description of what is allowed."""
+
+
+Check = Callable[[Any], Any]
+
+
+def _number(value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise _Invalid("must be a finite number")
+    return float(value)
+
+
+def _float(lo: float | None = None, hi: float | None = None, *, lo_open: bool = False) -> Check:
+    lo_text = "" if lo is None else f"{'>' if lo_open else '>='} {lo:g}"
+    if lo is not None and hi is not None:
+        allowed = f"must be a number in {'(' if lo_open else '['}{lo:g}, {hi:g}]"
+    elif lo is not None:
+        allowed = f"must be a number {lo_text}"
+    else:
+        allowed = "must be a finite number"
+
+    def check(value: Any) -> float:
+        try:
+            number = _number(value)
+        except _Invalid:
+            raise _Invalid(allowed) from None
+        if lo is not None and (number <= lo if lo_open else number < lo):
+            raise _Invalid(allowed)
+        if hi is not None and number > hi:
+            raise _Invalid(allowed)
+        return number
+
+    return check
+
+
+def _int(lo: int) -> Check:
+    def check(value: Any) -> int:
+        if isinstance(value, bool) or not isinstance(value, int) or value < lo:
+            raise _Invalid(f"must be an integer >= {lo}")
+        return value
+
+    return check
+
+
+def _sign(value: Any) -> int:
+    if isinstance(value, bool) or value not in (1, -1) or not isinstance(value, int):
+        raise _Invalid("must be +1 or -1")
+    return int(value)
+
+
+def _bool(value: Any) -> bool:
+    if not isinstance(value, bool):
+        raise _Invalid("must be true or false")
+    return value
+
+
+def _choice(*options: str) -> Check:
+    def check(value: Any) -> str:
+        if value not in options:
+            raise _Invalid("must be one of " + " | ".join(json.dumps(o) for o in options))
+        return str(value)
+
+    return check
+
+
+def _numbers(value: Any, count: int, what: str) -> tuple[float, ...]:
+    if not isinstance(value, list) or len(value) != count:
+        raise _Invalid(f"must be {what}")
+    try:
+        return tuple(_number(v) for v in value)
+    except _Invalid:
+        raise _Invalid(f"must be {what}") from None
+
+
+def _vec3(value: Any) -> Vec3:
+    x, y, z = _numbers(value, 3, "[x, y, z]: three finite numbers, metres")
+    return (x, y, z)
+
+
+def _rect(value: Any) -> Rect:
+    what = "[x_min, y_min, x_max, y_max] in metres with x_min < x_max and y_min < y_max"
+    x0, y0, x1, y1 = _numbers(value, 4, what)
+    if not (x0 < x1 and y0 < y1):
+        raise _Invalid(f"must be {what}")
+    return Rect(x0, y0, x1, y1)
+
+
+def _rotation(value: Any) -> Matrix3:
+    what = "a 3x3 rotation written row by row, e.g. [[1, 0, 0], [0, 1, 0], [0, 0, 1]]"
+    if not isinstance(value, list) or len(value) != 3:
+        raise _Invalid(f"must be {what}")
+    rows = tuple(_numbers(row, 3, what) for row in value)
+    problem = rotation_problem(rows)
+    if problem is not None:
+        raise _Invalid(f"{problem}, tolerance 1e-6")
+    r0, r1, r2 = rows
+    return ((r0[0], r0[1], r0[2]), (r1[0], r1[1], r1[2]), (r2[0], r2[1], r2[2]))
+
+
+def _key(default: Any, check: Check, doc: str) -> Any:
+    return field(default=default, metadata={"check": check, "doc": doc})
+
+
+@dataclass(frozen=True, slots=True)
+class SmoothingConfig:
+    """``[smoothing]``: the moving average in front of the detector."""
+
+    window: int = _key(3, _int(1), "N, the number of gaze samples averaged (paper: 3)")
+    max_gap_s: float = _key(
+        0.5, _float(0.0, lo_open=True), "a longer gap between gaze samples clears the buffer"
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class GazeConfig:
+    """``[gaze]``: how the model's raw angles are read."""
+
+    yaw_sign: int = _key(1, _sign, "+1 or -1, applied to the model's raw yaw")
+    pitch_sign: int = _key(1, _sign, "+1 or -1, applied to the model's raw pitch")
+
+
+@dataclass(frozen=True, slots=True)
+class GeometryConfig:
+    """``[geometry]``: where the participant's eyes and the robot plane are, camera frame C."""
+
+    eye: Literal["fixed", "face"] = _key(
+        "fixed", _choice("fixed", "face"), "fixed eye position, or estimated from the face"
+    )
+    eye_position_m: Vec3 = _key(
+        (0.0, -0.15, 1.0), _vec3, "the eyes in C when eye = fixed: about 1 m away, 0.15 m up"
+    )
+    plane_rotation: Matrix3 = _key(
+        IDENTITY, _rotation, "R_s row by row: its columns are the plane's x, y axes and normal"
+    )
+    plane_origin_m: Vec3 = _key((0.0, 0.0, 0.0), _vec3, "T_s, the plane's origin in C")
+
+    def pose(self) -> PlanePose:
+        """The robot plane's pose."""
+        return PlanePose(self.plane_rotation, self.plane_origin_m)
+
+
+@dataclass(frozen=True, slots=True)
+class AoiConfig:
+    """``[aoi]``: the rectangles on the robot plane, metres (x right in the image, y down)."""
+
+    tablet: Rect = _key(Rect(-0.15, 0.15, 0.15, 0.40), _rect, "Pepper's tablet, with a margin")
+    face: Rect = _key(Rect(-0.15, -0.15, 0.15, 0.12), _rect, "Pepper's face around the camera")
+
+    def mapping(self) -> AoiMap:
+        """The AOI mapping M(p)."""
+        return AoiMap(self.tablet, self.face)
+
+
+@dataclass(frozen=True, slots=True)
+class DetectorConfig:
+    """``[detector]``: the state detector (paper's Table I)."""
+
+    w_e: float = _key(1.0, _float(0.0, lo_open=True), "engagement window W_e, seconds")
+    w_d: float = _key(1.0, _float(0.0, lo_open=True), "disengagement window W_d, seconds")
+    tau_e: float = _key(0.40, _float(0.0, 1.0), "tablet share over W_e to exceed")
+    tau_d: float = _key(0.50, _float(0.0, 1.0), "face share over W_d to exceed")
+    min_samples: int = _key(2, _int(1), "the fewest samples a window needs for a decision")
+    count_missing: bool = _key(False, _bool, "frames without gaze count in the denominator")
+
+    def params(self) -> DetectorParams:
+        """The detector's parameters in integer microseconds."""
+        return DetectorParams(
+            to_us(self.w_e),
+            to_us(self.w_d),
+            self.tau_e,
+            self.tau_d,
+            self.min_samples,
+            self.count_missing,
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class ScenarioConfig:
+    """``[scenario]``: the page sequence and its watchdog."""
+
+    timeout_s: float = _key(10.0, _float(0.0, lo_open=True), "a page advances after this")
+    transition_s: float = _key(
+        0.0, _float(0.0), "replay of a trace: time between an advance and the next page"
+    )
+    watchdog_grace_s: float = _key(
+        0.5, _float(0.0), "live: how long frames captured before a deadline may still finish"
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class MetricsConfig:
+    """``[metrics]``: the acceptance window of the timing-aware accuracy."""
+
+    early_s: float = _key(1.0, _float(0.0), "a detection this much before the truth is on time")
+    late_s: float = _key(2.0, _float(0.0), "a detection this much after the truth is on time")
+
+
+@dataclass(frozen=True, slots=True)
+class Config:
+    """The whole configuration."""
+
+    smoothing: SmoothingConfig = field(default_factory=SmoothingConfig)
+    gaze: GazeConfig = field(default_factory=GazeConfig)
+    geometry: GeometryConfig = field(default_factory=GeometryConfig)
+    aoi: AoiConfig = field(default_factory=AoiConfig)
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
+    scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
+    metrics: MetricsConfig = field(default_factory=MetricsConfig)
+
+    def as_dict(self) -> dict[str, dict[str, Any]]:
+        """Plain values, section by section, as a TOML file would hold them."""
+        return {
+            f.name: {k: _plain(v) for k, v in dataclasses.asdict(getattr(self, f.name)).items()}
+            for f in dataclasses.fields(self)
+        }
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, dict):  # a Rect, after asdict
+        return [value["x_min"], value["y_min"], value["x_max"], value["y_max"]]
+    if isinstance(value, tuple):
+        return [_plain(v) for v in value]
+    return value
+
+
+_SECTIONS: dict[str, type[Any]] = {
+    f.name: f.default_factory  # type: ignore[misc]
+    for f in dataclasses.fields(Config)
+}
+
+
+def _section_keys(section: str) -> dict[str, dataclasses.Field[Any]]:
+    return {f.name: f for f in dataclasses.fields(_SECTIONS[section])}
+
+
+def _suggest(word: str, options: Sequence[str], prefix: str = "") -> str:
+    close = difflib.get_close_matches(word, options, n=1, cutoff=0.6)
+    return f" (did you mean {prefix}{close[0]}?)" if close else ""
+
+
+def _show(value: Any) -> str:
+    try:
+        return json.dumps(value)
+    except (TypeError, ValueError):
+        return repr(value)
+
+
+def _check_value(source: str, section: str, key: str, value: Any) -> Any:
+    keys = _section_keys(section)
+    if key not in keys:
+        allowed = ", ".join(keys)
+        raise ConfigError(
+            f"{source}: {section}.{key}: unknown key{_suggest(key, list(keys), section + '.')}; "
+            f"[{section}] allows {allowed}"
+        )
+    try:
+        return keys[key].metadata["check"](value)
+    except _Invalid as why:
+        raise ConfigError(f"{source}: {section}.{key} = {_show(value)}: {why}") from None
+
+
+def _check_section(source: str, section: str) -> None:
+    if section not in _SECTIONS:
+        raise ConfigError(
+            f"{source}: [{section}]: unknown section{_suggest(section, list(_SECTIONS))}; "
+            f"allowed: {', '.join(_SECTIONS)}"
+        )
+
+
+def parse_override(text: str) -> tuple[str, str, Any]:
+    """Split ``section.key=value`` into its parts, the value read as a TOML literal."""
+    name, sep, raw = text.partition("=")
+    section, dot, key = name.strip().partition(".")
+    if not sep or not dot or not section or not key:
+        raise ConfigError(f"--set {text}: expected section.key=value, e.g. detector.tau_e=0.4")
+    raw = raw.strip()
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        # A bare word such as `face` is meant as a string; anything else is a typo.
+        if not raw or not raw.replace("_", "").replace("-", "").isalnum():
+            raise ConfigError(f"--set {text}: {raw!r} is not a TOML value") from None
+        value = raw
+    return section, key.strip(), value
+
+
+def load_config(path: Path | None = None, overrides: Sequence[str] = ()) -> Config:
+    """Load ``path`` (or the defaults), apply ``--set`` overrides, validate, freeze."""
+    values: dict[str, dict[str, Any]] = {}
+    if path is not None:
+        source = str(path)
+        try:
+            data = tomllib.loads(path.read_text(encoding="utf-8"))
+        except OSError as why:
+            raise ConfigError(f"{source}: cannot read the config: {why.strerror}") from None
+        except UnicodeDecodeError:
+            raise ConfigError(f"{source}: not a UTF-8 text file") from None
+        except tomllib.TOMLDecodeError as why:
+            raise ConfigError(f"{source}: not valid TOML: {why}") from None
+        for section, table in data.items():
+            _check_section(source, section)
+            if not isinstance(table, dict):
+                raise ConfigError(f"{source}: {section} must be a [{section}] table")
+            for key, value in table.items():
+                values.setdefault(section, {})[key] = _check_value(source, section, key, value)
+    for text in overrides:
+        section, key, value = parse_override(text)
+        _check_section(f"--set {text}", section)
+        values.setdefault(section, {})[key] = _check_value("--set", section, key, value)
+    config = Config(**{name: cls(**values.get(name, {})) for name, cls in _SECTIONS.items()})
+    _check_whole(config, str(path) if path is not None else "the configuration")
+    return config
+
+
+def _check_whole(config: Config, source: str) -> None:
+    geometry = config.geometry
+    pose = geometry.pose()
+    normal = tuple(pose.rotation[i][2] for i in range(3))
+    eye, origin = geometry.eye_position_m, pose.origin_m
+    distance = sum(normal[i] * (eye[i] - origin[i]) for i in range(3))
+    if abs(distance) < 1e-6:
+        raise ConfigError(
+            f"{source}: geometry.eye_position_m = {_show(list(eye))}: lies on the robot plane; "
+            "the eyes must be in front of it"
+        )
+
+
+def describe_keys() -> Mapping[str, Mapping[str, str]]:
+    """Each section's keys with their one-line meaning, for documentation and help."""
+    return {
+        section: {name: f.metadata["doc"] for name, f in _section_keys(section).items()}
+        for section in _SECTIONS
+    }

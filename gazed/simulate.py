@@ -1,0 +1,111 @@
+"""Synthetic sessions: a simulated participant in closed loop with the core (``gazed simulate``).
+
+The camera samples the participant at a frame rate with jitter, dropped frames and bursts
+of face loss; every frame goes through the same core as a replay, and the pages the core
+shows are the ones the participant reads. The result is a ``t,yaw,pitch`` trace of raw
+model angles which, replayed with the same configuration, shows the same pages.
+"""
+
+from __future__ import annotations
+
+import random
+from dataclasses import dataclass
+
+from gazed.config import Config
+from gazed.detector import StateDetector
+from gazed.mapper import GazeMapper
+from gazed.participant import Participant, Profile, Scene
+from gazed.scenario import Mode, OfflineScenario, PageAdvanced, PageSequence, PageShown
+from gazed.timebase import to_us
+from gazed.trace import AngleRow
+
+
+@dataclass(frozen=True, slots=True)
+class Camera:
+    """How frames are taken."""
+
+    rate_hz: float = 10.0
+    """Nominal frame rate."""
+    jitter_ms: float = 0.0
+    """Standard deviation of the capture time around the nominal one, milliseconds."""
+    drop: float = 0.0
+    """Probability that a frame is lost on the way (no row at all)."""
+    face_loss: float = 0.0
+    """Probability, per frame, that a burst without a detected face starts."""
+    face_loss_s: float = 0.5
+    """Length of one burst without a face, seconds."""
+
+    def __post_init__(self) -> None:
+        if self.rate_hz <= 0:
+            raise ValueError("camera rate_hz must be > 0")
+        if self.jitter_ms < 0 or self.face_loss_s < 0:
+            raise ValueError("camera jitter_ms and face_loss_s must be >= 0")
+        if not (0.0 <= self.drop < 1.0 and 0.0 <= self.face_loss <= 1.0):
+            raise ValueError("camera drop must be in [0, 1) and face_loss in [0, 1]")
+
+
+def simulate_session(
+    config: Config,
+    *,
+    profile: Profile | None = None,
+    camera: Camera | None = None,
+    seed: int = 0,
+    pages: int = 7,
+    tail_s: float = 1.0,
+) -> list[AngleRow]:
+    """One participant's session, run in closed loop; ends ``tail_s`` after the last page."""
+    profile = profile or Profile()
+    camera = camera or Camera()
+    participant = Participant(profile, Scene.from_config(config), seed)
+    mapper = GazeMapper.from_config(config)
+    if mapper.needs_eye:
+        raise ValueError('simulate uses geometry.eye = "fixed" (geometry.eye_position_m)')
+    timeout_us = to_us(config.scenario.timeout_s)
+    transition_us = to_us(config.scenario.transition_s)
+    scenario = OfflineScenario(
+        PageSequence(pages, StateDetector(config.detector.params()), timeout_us, Mode.GAZE),
+        [transition_us] * (pages - 1),
+        0,
+    )
+    rng = random.Random(f"gazed-camera/{seed}")
+    period_us = to_us(1.0 / camera.rate_hz)
+    # A safe upper bound: every page times out.
+    limit_us = pages * (timeout_us + transition_us) + to_us(tail_s) + period_us
+    end_us: int | None = None
+    face_lost_until_us = -1
+    rows: list[AngleRow] = []
+    previous_us = 0
+    frame = 0
+    while True:
+        nominal_us = frame * period_us
+        frame += 1
+        if nominal_us > limit_us or (end_us is not None and nominal_us > end_us):
+            return rows
+        t_us = max(previous_us, nominal_us + round(rng.gauss(0.0, camera.jitter_ms * 1e3)))
+        lost = rng.random() < camera.drop
+        if face_lost_until_us < t_us and rng.random() < camera.face_loss:
+            face_lost_until_us = t_us + to_us(camera.face_loss_s)
+        if lost:
+            continue
+        previous_us = t_us
+        for event in scenario.catch_up(t_us):
+            _tell(participant, event)
+        if t_us <= face_lost_until_us:
+            row = AngleRow(t_us, None, None)
+        else:
+            yaw, pitch = participant.gaze(t_us)
+            row = AngleRow(t_us, round(yaw, 4), round(pitch, 4))
+        rows.append(row)
+        # The core sees the trace exactly as a replay will read it back.
+        sample = mapper(t_us, row.yaw_deg, row.pitch_deg)
+        for event in scenario.sample(t_us, sample.aoi):
+            _tell(participant, event)
+        if scenario.sequence.finished and end_us is None:
+            end_us = t_us + to_us(tail_s)
+
+
+def _tell(participant: Participant, event: object) -> None:
+    if isinstance(event, PageShown):
+        participant.page_shown(event.page, event.t_us)
+    elif isinstance(event, PageAdvanced):
+        participant.page_ended()
