@@ -14,7 +14,7 @@ from typing import Any, TextIO
 
 import structlog
 
-from gazed.config import Config, ConfigError, load_config
+from gazed.config import Config, ConfigError, load_config, to_toml
 from gazed.logs import configure_logging
 from gazed.metrics import success
 from gazed.participant import Profile
@@ -34,7 +34,7 @@ class _Parser(argparse.ArgumentParser):
     """argparse with usage errors on one line and exit code 2."""
 
     def error(self, message: str) -> Any:
-        self.exit(EXIT_BAD_INPUT, f"gazed {self.prog.split()[-1]}: {message}\n")
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: {message}\n")
 
 
 def example_trace() -> Path:
@@ -100,6 +100,14 @@ def _build_parser() -> argparse.ArgumentParser:
     replay.add_argument("--json", action="store_true", help="one JSON object per line")
     replay.add_argument("--samples", action="store_true", help="also one line per input row")
 
+    show = commands.add_parser(
+        "config",
+        help="print the effective configuration",
+        description="Validate a configuration and print it with every default filled in, "
+        "as TOML with the meaning of each key.",
+    )
+    _config_options(show)
+
     simulate = commands.add_parser(
         "simulate",
         help="write a synthetic participant's trace",
@@ -145,11 +153,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         config = load_config(args.config, args.overrides)
         if args.command == "replay":
             return _replay(args, config, sys.stdout)
+        if args.command == "config":
+            sys.stdout.write(to_toml(config))
+            return EXIT_OK
         return _simulate(args, config)
     except (ConfigError, TraceError) as why:
-        print(f"gazed {args.command}: {why}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except ValueError as why:  # a valid file that does not fit the configuration
         print(f"gazed {args.command}: {why}", file=sys.stderr)
         return EXIT_BAD_INPUT
 

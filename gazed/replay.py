@@ -11,7 +11,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from gazed.config import Config
+from gazed.config import Config, ConfigError
 from gazed.detector import StateDetector
 from gazed.mapper import GazeMapper
 from gazed.metrics import PageOutcome, page_outcomes
@@ -78,8 +78,8 @@ def replay_trace(
     gaps = [transitions_us] * (pages - 1) if isinstance(transitions_us, int) else transitions_us
     mapper = GazeMapper.from_config(config)
     if trace.kind == "angles" and mapper.needs_eye and not trace.has_eye:
-        raise ValueError(
-            'geometry.eye = "face" needs eye_x,eye_y,eye_z columns in the trace; '
+        raise ConfigError(
+            'geometry.eye = "face": needs eye_x,eye_y,eye_z columns in the trace; '
             'use geometry.eye = "fixed" with geometry.eye_position_m'
         )
     scenario = OfflineScenario(

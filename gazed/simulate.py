@@ -11,7 +11,7 @@ from __future__ import annotations
 import random
 from dataclasses import dataclass
 
-from gazed.config import Config
+from gazed.config import Config, ConfigError
 from gazed.detector import StateDetector
 from gazed.mapper import GazeMapper
 from gazed.participant import Participant, Profile, Scene
@@ -59,7 +59,10 @@ def simulate_session(
     participant = Participant(profile, Scene.from_config(config), seed)
     mapper = GazeMapper.from_config(config)
     if mapper.needs_eye:
-        raise ValueError('simulate uses geometry.eye = "fixed" (geometry.eye_position_m)')
+        raise ConfigError(
+            'geometry.eye = "face": simulate places the eyes at geometry.eye_position_m; '
+            'use geometry.eye = "fixed"'
+        )
     timeout_us = to_us(config.scenario.timeout_s)
     transition_us = to_us(config.scenario.transition_s)
     scenario = OfflineScenario(

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import shutil
 import subprocess
 import sys
@@ -15,11 +14,10 @@ from tests.conftest import REPO, run_cli
 
 
 def test_the_console_script_replays_the_example_by_default() -> None:
-    exe = shutil.which("gazed") or str(Path(sys.executable).with_name("gazed"))
-    env = {**os.environ, "XDG_CACHE_HOME": os.environ.get("XDG_CACHE_HOME", "/tmp")}
-    done = subprocess.run(
-        [exe, "replay"], capture_output=True, text=True, timeout=120, check=False, env=env
-    )
+    beside = Path(sys.executable).with_name("gazed")
+    exe = str(beside) if beside.exists() else shutil.which("gazed")
+    assert exe, "the gazed console script is not installed"
+    done = subprocess.run([exe, "replay"], capture_output=True, text=True, timeout=120, check=False)
     assert done.returncode == 0, done.stderr
     assert "replaying the example trace" in done.stderr
     assert "turns: 6, by gaze: 5 (83.3 %)" in done.stdout

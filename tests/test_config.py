@@ -164,6 +164,18 @@ def test_cli_exits_2_with_one_line_on_a_bad_config(tmp_path: Path) -> None:
     assert f"{path}: detector.tau_d = 2: must be a number in [0, 1]" in result.err
 
 
+def test_gazed_config_prints_toml_that_loads_back_equal(tmp_path: Path) -> None:
+    args: list[str | Path] = ["--config", REPO / "configs" / "webcam.toml"]
+    args += ["--set", "detector.count_missing=true"]
+    result = run_cli("config", *args)
+    assert result.code == 0
+    assert "# engagement window W_e, seconds\nw_e = 1.0\n" in result.out
+    path = tmp_path / "effective.toml"
+    path.write_text(result.out)
+    expected = load_config(REPO / "configs" / "webcam.toml", ["detector.count_missing=true"])
+    assert load_config(path) == expected
+
+
 def test_as_dict_round_trips_through_overrides() -> None:
     original = load_config(overrides=["detector.tau_e=0.3", "aoi.face=[-0.1,-0.2,0.1,0.1]"])
     overrides = [

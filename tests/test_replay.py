@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from gazed.config import load_config
+from gazed.config import ConfigError, load_config
 from gazed.replay import replay_trace
 from gazed.trace import parse_trace
 from tests.conftest import aoi_trace, replay_lines
@@ -99,7 +99,7 @@ def test_the_deciding_sample_belongs_to_its_page_even_with_no_transition() -> No
 
 def test_face_eye_mode_needs_eye_columns() -> None:
     config = load_config(overrides=["geometry.eye=face"])
-    with pytest.raises(ValueError, match="eye_x,eye_y,eye_z"):
+    with pytest.raises(ConfigError, match="eye_x,eye_y,eye_z"):
         replay_trace(parse_trace(["t,yaw,pitch", "0,1,2"], "x"), config)
     lines = ["t,yaw,pitch,eye_x,eye_y,eye_z", "0,0,0,0.0,0.2,1.0", "0.1,,,,,"]
     result = replay_trace(parse_trace(lines, "x"), config)
