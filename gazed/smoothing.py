@@ -37,8 +37,3 @@ class GazeSmoother:
         n = len(buffer)
         # Summed afresh each time (N is small) so no rounding error accumulates over a session.
         return sum(s[0] for s in buffer) / n, sum(s[1] for s in buffer) / n
-
-    def clear(self) -> None:
-        """Forget every sample, as after a long gap."""
-        self._buffer.clear()
-        self._last_t_us = None

@@ -158,7 +158,8 @@ def _angle_row(
 def read_trace(path: Path) -> Trace:
     """Read and validate a trace file."""
     try:
-        with path.open(encoding="utf-8", newline="") as handle:
+        # utf-8-sig: spreadsheets save CSV with a byte-order mark.
+        with path.open(encoding="utf-8-sig", newline="") as handle:
             return parse_trace(handle, str(path))
     except OSError as why:
         raise TraceError(f"{path}: cannot read the trace: {why.strerror}") from None

@@ -94,6 +94,12 @@ def test_unreadable_files(tmp_path: Path) -> None:
         read_trace(binary)
 
 
+def test_a_byte_order_mark_and_crlf_line_ends_are_read(tmp_path: Path) -> None:
+    path = tmp_path / "excel.csv"
+    path.write_bytes(b"\xef\xbb\xbft,aoi\r\n0,tablet\r\n0.1,face\r\n")
+    assert [r.t_us for r in read_trace(path).rows] == [0, 100_000]
+
+
 def test_eye_columns() -> None:
     trace = parse_trace(["t,yaw,pitch,eye_x,eye_y,eye_z", "0,1,2,0,-0.1,0.9", "0.1,,,,,"], "x")
     assert trace.has_eye
