@@ -10,7 +10,7 @@ import tempfile
 from collections.abc import Sequence
 from importlib import resources
 from pathlib import Path
-from typing import Any, TextIO
+from typing import NoReturn, TextIO
 
 import structlog
 
@@ -24,8 +24,8 @@ from gazed.timebase import to_s, to_us
 from gazed.trace import TraceError, format_angle_rows, read_trace
 
 EXIT_OK = 0
-EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2
+MAX_PAGES = 1000
 
 log = structlog.get_logger("gazed")
 
@@ -33,7 +33,7 @@ log = structlog.get_logger("gazed")
 class _Parser(argparse.ArgumentParser):
     """argparse with usage errors on one line and exit code 2."""
 
-    def error(self, message: str) -> Any:
+    def error(self, message: str) -> NoReturn:
         self.exit(EXIT_BAD_INPUT, f"{self.prog}: {message}\n")
 
 
@@ -54,13 +54,13 @@ def _config_options(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _positive_int(text: str) -> int:
+def _pages(text: str) -> int:
     try:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{text} must be >= 1")
+    if not 1 <= value <= MAX_PAGES:
+        raise argparse.ArgumentTypeError(f"{text} must be from 1 to {MAX_PAGES}")
     return value
 
 
@@ -91,7 +91,7 @@ def _build_parser() -> argparse.ArgumentParser:
         "trace", nargs="?", type=Path, help="CSV trace (default: the shipped example trace)"
     )
     _config_options(replay)
-    replay.add_argument("--pages", type=_positive_int, default=7, help="pages (default 7)")
+    replay.add_argument("--pages", type=_pages, default=7, help="pages (default 7)")
     replay.add_argument(
         "--transition-s",
         type=_non_negative,
@@ -117,7 +117,7 @@ def _build_parser() -> argparse.ArgumentParser:
     simulate.add_argument("--out", required=True, help="output CSV file, or - for stdout")
     _config_options(simulate)
     simulate.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    simulate.add_argument("--pages", type=_positive_int, default=7, help="pages (default 7)")
+    simulate.add_argument("--pages", type=_pages, default=7, help="pages (default 7)")
     defaults_p, defaults_c = Profile(), Camera()
     knobs: list[tuple[str, float, str]] = [
         ("--reading-s", defaults_p.reading_s, "mean reading time per page, s"),
@@ -250,15 +250,19 @@ def _simulate(args: argparse.Namespace, config: Config) -> int:
         )
     except ValueError as why:
         raise ConfigError(str(why)) from None
-    rows = simulate_session(
+    session = simulate_session(
         config, profile=profile, camera=camera, seed=args.seed, pages=args.pages
     )
+    rows = session.rows
     text = "".join(format_angle_rows(rows))
     if args.out == "-":
         sys.stdout.write(text)
-    else:
+        return EXIT_OK
+    try:
         _write_atomically(Path(args.out), text)
-        log.info("trace written", path=args.out, frames=len(rows), seconds=to_s(rows[-1].t_us))
+    except OSError as why:
+        raise ConfigError(f"--out {args.out}: cannot write the trace: {why.strerror}") from None
+    log.info("trace written", path=args.out, frames=len(rows), seconds=to_s(rows[-1].t_us))
     return EXIT_OK
 
 

@@ -40,27 +40,33 @@ def _number(value: Any) -> float:
     return float(value)
 
 
-def _float(lo: float | None = None, hi: float | None = None, *, lo_open: bool = False) -> Check:
-    lo_text = "" if lo is None else f"{'>' if lo_open else '>='} {lo:g}"
-    if lo is not None and hi is not None:
-        allowed = f"must be a number in {'(' if lo_open else '['}{lo:g}, {hi:g}]"
-    elif lo is not None:
-        allowed = f"must be a number {lo_text}"
-    else:
-        allowed = "must be a finite number"
+def _float(lo: float, hi: float | None = None) -> Check:
+    allowed = (
+        f"must be a number >= {lo:g}" if hi is None else f"must be a number in [{lo:g}, {hi:g}]"
+    )
 
     def check(value: Any) -> float:
         try:
             number = _number(value)
         except _Invalid:
             raise _Invalid(allowed) from None
-        if lo is not None and (number <= lo if lo_open else number < lo):
-            raise _Invalid(allowed)
-        if hi is not None and number > hi:
+        if number < lo or (hi is not None and number > hi):
             raise _Invalid(allowed)
         return number
 
     return check
+
+
+def _duration(value: Any) -> float:
+    """Seconds that are at least one microsecond: the core compares integer microseconds."""
+    allowed = "must be a duration in seconds >= 1e-06 (one microsecond)"
+    try:
+        seconds = _number(value)
+    except _Invalid:
+        raise _Invalid(allowed) from None
+    if to_us(seconds) < 1:
+        raise _Invalid(allowed)
+    return seconds
 
 
 def _int(lo: int) -> Check:
@@ -109,10 +115,10 @@ def _vec3(value: Any) -> Vec3:
 
 def _rect(value: Any) -> Rect:
     what = "[x_min, y_min, x_max, y_max] in metres with x_min < x_max and y_min < y_max"
-    x0, y0, x1, y1 = _numbers(value, 4, what)
-    if not (x0 < x1 and y0 < y1):
-        raise _Invalid(f"must be {what}")
-    return Rect(x0, y0, x1, y1)
+    try:
+        return Rect(*_numbers(value, 4, what))
+    except ValueError:
+        raise _Invalid(f"must be {what}") from None
 
 
 def _rotation(value: Any) -> Matrix3:
@@ -137,7 +143,7 @@ class SmoothingConfig:
 
     window: int = _key(3, _int(1), "N, the number of gaze samples averaged (paper: 3)")
     max_gap_s: float = _key(
-        0.5, _float(0.0, lo_open=True), "a longer gap between gaze samples clears the buffer"
+        0.5, _duration, "a longer gap between gaze samples clears the buffer, seconds"
     )
 
 
@@ -185,8 +191,8 @@ class AoiConfig:
 class DetectorConfig:
     """``[detector]``: the state detector (paper's Table I)."""
 
-    w_e: float = _key(1.0, _float(0.0, lo_open=True), "engagement window W_e, seconds")
-    w_d: float = _key(1.0, _float(0.0, lo_open=True), "disengagement window W_d, seconds")
+    w_e: float = _key(1.0, _duration, "engagement window W_e, seconds")
+    w_d: float = _key(1.0, _duration, "disengagement window W_d, seconds")
     tau_e: float = _key(0.40, _float(0.0, 1.0), "tablet share over W_e to exceed")
     tau_d: float = _key(0.50, _float(0.0, 1.0), "face share over W_d to exceed")
     min_samples: int = _key(2, _int(1), "the fewest samples a window needs for a decision")
@@ -208,21 +214,15 @@ class DetectorConfig:
 class ScenarioConfig:
     """``[scenario]``: the page sequence and its watchdog."""
 
-    timeout_s: float = _key(10.0, _float(0.0, lo_open=True), "a page advances after this")
+    timeout_s: float = _key(10.0, _duration, "a page without a gaze completion advances after this")
     transition_s: float = _key(
         0.0, _float(0.0), "replay of a trace: time between an advance and the next page"
     )
     watchdog_grace_s: float = _key(
-        0.5, _float(0.0), "live: how long frames captured before a deadline may still finish"
+        0.5,
+        _float(0.0),
+        "live runs: how long frames captured before a deadline may still complete the page",
     )
-
-
-@dataclass(frozen=True, slots=True)
-class MetricsConfig:
-    """``[metrics]``: the acceptance window of the timing-aware accuracy."""
-
-    early_s: float = _key(1.0, _float(0.0), "a detection this much before the truth is on time")
-    late_s: float = _key(2.0, _float(0.0), "a detection this much after the truth is on time")
 
 
 @dataclass(frozen=True, slots=True)
@@ -235,7 +235,6 @@ class Config:
     aoi: AoiConfig = field(default_factory=AoiConfig)
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
-    metrics: MetricsConfig = field(default_factory=MetricsConfig)
 
     def as_dict(self) -> dict[str, dict[str, Any]]:
         """Plain values, section by section, as a TOML file would hold them."""
@@ -263,9 +262,13 @@ def _section_keys(section: str) -> dict[str, dataclasses.Field[Any]]:
     return {f.name: f for f in dataclasses.fields(_SECTIONS[section])}
 
 
-def _suggest(word: str, options: Sequence[str], prefix: str = "") -> str:
+def _suggest(word: str, options: Sequence[str]) -> str:
     close = difflib.get_close_matches(word, options, n=1, cutoff=0.6)
-    return f" (did you mean {prefix}{close[0]}?)" if close else ""
+    return f" (did you mean {close[0]}?)" if close else ""
+
+
+def _all_keys() -> list[str]:
+    return [f"{section}.{key}" for section in _SECTIONS for key in _section_keys(section)]
 
 
 def _show(value: Any) -> str:
@@ -276,25 +279,27 @@ def _show(value: Any) -> str:
 
 
 def _check_value(source: str, section: str, key: str, value: Any) -> Any:
-    keys = _section_keys(section)
-    if key not in keys:
-        allowed = ", ".join(keys)
-        raise ConfigError(
-            f"{source}: {section}.{key}: unknown key{_suggest(key, list(keys), section + '.')}; "
-            f"[{section}] allows {allowed}"
-        )
-    try:
-        return keys[key].metadata["check"](value)
-    except _Invalid as why:
-        raise ConfigError(f"{source}: {section}.{key} = {_show(value)}: {why}") from None
-
-
-def _check_section(source: str, section: str) -> None:
     if section not in _SECTIONS:
         raise ConfigError(
             f"{source}: [{section}]: unknown section{_suggest(section, list(_SECTIONS))}; "
             f"allowed: {', '.join(_SECTIONS)}"
         )
+    keys = _section_keys(section)
+    if key not in keys:
+        # A key put in the wrong section is found there too.
+        elsewhere = [f"{s}.{key}" for s in _SECTIONS if key in _section_keys(s)]
+        hint = (
+            f" (did you mean {elsewhere[0]}?)"
+            if elsewhere
+            else _suggest(f"{section}.{key}", [f"{section}.{k}" for k in keys])
+        )
+        raise ConfigError(
+            f"{source}: {section}.{key}: unknown key{hint}; [{section}] allows {', '.join(keys)}"
+        )
+    try:
+        return keys[key].metadata["check"](value)
+    except _Invalid as why:
+        raise ConfigError(f"{source}: {section}.{key} = {_show(value)}: {why}") from None
 
 
 def parse_override(text: str) -> tuple[str, str, Any]:
@@ -317,6 +322,7 @@ def parse_override(text: str) -> tuple[str, str, Any]:
 def load_config(path: Path | None = None, overrides: Sequence[str] = ()) -> Config:
     """Load ``path`` (or the defaults), apply ``--set`` overrides, validate, freeze."""
     values: dict[str, dict[str, Any]] = {}
+    sources: dict[str, str] = {}  # "section.key" -> where its value came from
     if path is not None:
         source = str(path)
         try:
@@ -328,30 +334,42 @@ def load_config(path: Path | None = None, overrides: Sequence[str] = ()) -> Conf
         except tomllib.TOMLDecodeError as why:
             raise ConfigError(f"{source}: not valid TOML: {why}") from None
         for section, table in data.items():
-            _check_section(source, section)
             if not isinstance(table, dict):
-                raise ConfigError(f"{source}: {section} must be a [{section}] table")
+                if section in _SECTIONS:
+                    raise ConfigError(
+                        f"{source}: {section} = {_show(table)}: [{section}] must be a table"
+                    )
+                owner = [k for k in _all_keys() if k.endswith(f".{section}")]
+                hint = f" (did you mean {owner[0]}?)" if owner else ""
+                raise ConfigError(
+                    f"{source}: {section} = {_show(table)}: keys belong in a [section]{hint}"
+                )
             for key, value in table.items():
                 values.setdefault(section, {})[key] = _check_value(source, section, key, value)
+                sources[f"{section}.{key}"] = source
     for text in overrides:
         section, key, value = parse_override(text)
-        _check_section(f"--set {text}", section)
         values.setdefault(section, {})[key] = _check_value("--set", section, key, value)
+        sources[f"{section}.{key}"] = "--set"
     config = Config(**{name: cls(**values.get(name, {})) for name, cls in _SECTIONS.items()})
-    _check_whole(config, str(path) if path is not None else "the configuration")
+    _check_whole(config, sources)
     return config
 
 
-def _check_whole(config: Config, source: str) -> None:
+def _check_whole(config: Config, sources: Mapping[str, str]) -> None:
     geometry = config.geometry
     pose = geometry.pose()
     normal = tuple(pose.rotation[i][2] for i in range(3))
     eye, origin = geometry.eye_position_m, pose.origin_m
     distance = sum(normal[i] * (eye[i] - origin[i]) for i in range(3))
     if abs(distance) < 1e-6:
+        names = ("eye_position_m", "plane_origin_m", "plane_rotation")
+        source = next(
+            (sources[f"geometry.{n}"] for n in names if f"geometry.{n}" in sources), "defaults"
+        )
         raise ConfigError(
-            f"{source}: geometry.eye_position_m = {_show(list(eye))}: lies on the robot plane; "
-            "the eyes must be in front of it"
+            f"{source}: geometry.eye_position_m = {_show(list(eye))}: lies on the robot plane "
+            "(geometry.plane_origin_m, plane_rotation); the eyes must be in front of it"
         )
 
 

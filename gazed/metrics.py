@@ -96,16 +96,18 @@ def timing_accuracy(
     outcomes: Iterable[PageOutcome],
     truth_us: Mapping[int, int],
     *,
+    pages: int,
     early_us: int,
     late_us: int,
 ) -> TimingAccuracy:
-    """Score each turn that has a ground truth (page -> completion time): on time when the
-    detector's completion lies in the acceptance window, inclusive."""
+    """Score each turn (an advanced page before the last) that has a ground truth (page ->
+    completion time): on time when the detector's completion lies in the acceptance window
+    ``[truth - early, truth + late]``, inclusive."""
     evaluated = on_time = 0
     latencies: list[int] = []
     for outcome in outcomes:
         truth = truth_us.get(outcome.page)
-        if truth is None:
+        if truth is None or outcome.page == pages or outcome.advanced_us is None:
             continue
         evaluated += 1
         if outcome.completion_us is None:

@@ -9,6 +9,7 @@ robot's face; if the page does not change it reads on and looks back again. Betw
 
 from __future__ import annotations
 
+import bisect
 import math
 import random
 from dataclasses import dataclass
@@ -16,9 +17,13 @@ from dataclasses import dataclass
 from gazed.aoi import Rect
 from gazed.config import Config
 from gazed.geometry import PlanePose, Vec3, gaze_angles
+from gazed.timebase import to_us
 
 TEXT_LINES = 6
 GLANCE_S = 0.4
+MAX_DURATION_S = 600.0
+MAX_GLANCE_RATE_HZ = 2.0
+MAX_ANGLE_DEG = 90.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -47,12 +52,17 @@ class Profile:
     """A reader who never signals with a look at the face (the paper's 'rare gaze shift')."""
 
     def __post_init__(self) -> None:
-        for name in ("reading_s", "reaction_s", "lookback_s", "reread_s"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"participant {name} must be > 0")
-        for name in ("reading_sd_s", "noise_deg", "glance_rate_hz"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"participant {name} must be >= 0")
+        for name in ("reading_s", "reaction_s", "lookback_s", "reread_s", "reading_sd_s"):
+            low = 0.0 if name == "reading_sd_s" else 0.001
+            if not low <= getattr(self, name) <= MAX_DURATION_S:
+                raise ValueError(f"participant {name} must be in [{low:g}, {MAX_DURATION_S:g}] s")
+        if not 0 <= self.glance_rate_hz <= MAX_GLANCE_RATE_HZ:
+            raise ValueError(f"participant glance_rate_hz must be in [0, {MAX_GLANCE_RATE_HZ:g}]")
+        for name in ("noise_deg", "bias_yaw_deg", "bias_pitch_deg"):
+            value = getattr(self, name)
+            low = 0.0 if name == "noise_deg" else -MAX_ANGLE_DEG
+            if not low <= value <= MAX_ANGLE_DEG:  # also rejects nan
+                raise ValueError(f"participant {name} must be in [{low:g}, {MAX_ANGLE_DEG:g}]")
 
 
 @dataclass(frozen=True, slots=True)
@@ -101,16 +111,17 @@ class Participant:
         p = self.profile
         rng = random.Random(f"gazed-participant/{self.seed}/page/{page}")
         reading_s = max(1.0, rng.gauss(p.reading_s, p.reading_sd_s))
-        horizon_s = reading_s + 30.0
+        # Glances are planned over the longest a page can stay on screen in practice.
+        horizon_s = reading_s + 60.0
         glances: list[int] = []
         t = 0.0
         while p.glance_rate_hz > 0:
             t += rng.expovariate(p.glance_rate_hz)
             if t > horizon_s:
                 break
-            glances.append(round((p.reaction_s + t) * 1e6))
+            glances.append(to_us(p.reaction_s + t))
         side = 1.0 if rng.random() < 0.5 else -1.0
-        self._plan = _PagePlan(t_us, round(reading_s * 1e6), tuple(glances), (0.6 * side, 0.1))
+        self._plan = _PagePlan(t_us, to_us(reading_s), tuple(glances), (0.6 * side, 0.1))
 
     def page_ended(self) -> None:
         """The page advanced: look at the robot while it speaks."""
@@ -123,10 +134,11 @@ class Participant:
         if plan is None:
             return face
         since_us = t_us - plan.shown_us
-        reaction_us = round(p.reaction_s * 1e6)
+        reaction_us = to_us(p.reaction_s)
         if since_us < reaction_us:
             return face
-        if any(g <= t_us - plan.shown_us < g + round(GLANCE_S * 1e6) for g in plan.glances_us):
+        latest = bisect.bisect_right(plan.glances_us, since_us) - 1
+        if latest >= 0 and since_us < plan.glances_us[latest] + to_us(GLANCE_S):
             return plan.elsewhere
         reading_us = since_us - reaction_us
         if reading_us < plan.reading_us:
@@ -135,7 +147,7 @@ class Participant:
             return _reading_point(scene.tablet, (reading_us / plan.reading_us) % 1.0)
         # Done: look back, then read on and look back again while the page stays.
         after_us = reading_us - plan.reading_us
-        lookback_us, reread_us = round(p.lookback_s * 1e6), round(p.reread_s * 1e6)
+        lookback_us, reread_us = to_us(p.lookback_s), to_us(p.reread_s)
         phase_us = after_us % (lookback_us + reread_us)
         if phase_us < lookback_us:
             return face

@@ -12,10 +12,9 @@ from dataclasses import dataclass
 from typing import Any
 
 from gazed.config import Config, ConfigError
-from gazed.detector import StateDetector
 from gazed.mapper import GazeMapper
 from gazed.metrics import PageOutcome, page_outcomes
-from gazed.scenario import Event, Mode, OfflineScenario, PageSequence, PageShown, StateChanged
+from gazed.scenario import Event, OfflineScenario, PageShown, StateChanged
 from gazed.timebase import to_s, to_us
 from gazed.trace import AoiRow, Trace
 
@@ -57,10 +56,6 @@ def event_json(event: Event) -> dict[str, Any]:
     }
 
 
-def _point(value: float | None) -> float | None:
-    return None if value is None else round(value, 6)
-
-
 def replay_trace(
     trace: Trace,
     config: Config,
@@ -82,16 +77,7 @@ def replay_trace(
             'geometry.eye = "face": needs eye_x,eye_y,eye_z columns in the trace; '
             'use geometry.eye = "fixed" with geometry.eye_position_m'
         )
-    scenario = OfflineScenario(
-        PageSequence(
-            pages,
-            StateDetector(config.detector.params()),
-            to_us(config.scenario.timeout_s),
-            Mode.GAZE,
-        ),
-        gaps,
-        trace.rows[0].t_us,
-    )
+    scenario = OfflineScenario.from_config(config, pages, gaps, trace.rows[0].t_us)
     sequence = scenario.sequence
     # (t_us, rank, order) sorts the timeline; order keeps input order within a rank.
     timeline: list[tuple[int, int, int, dict[str, Any]]] = []
@@ -110,7 +96,7 @@ def replay_trace(
             aoi, x, y = row.aoi, None, None
         else:
             sample = mapper(t_us, row.yaw_deg, row.pitch_deg, row.eye_m)
-            aoi, x, y = sample.aoi, _point(sample.x_m), _point(sample.y_m)
+            aoi, x, y = sample.aoi, sample.x_m, sample.y_m
         page = sequence.page if sequence.counts(t_us, aoi) else None
         timeline.append(
             (

@@ -11,7 +11,9 @@ from dataclasses import dataclass
 from enum import StrEnum
 
 from gazed.aoi import Aoi
+from gazed.config import Config
 from gazed.detector import State, StateDetector
+from gazed.timebase import to_us
 from gazed.watchdog import PageWatchdog
 
 
@@ -171,6 +173,19 @@ class OfflineScenario:
         self.sequence = sequence
         self._gaps_us = list(gaps_us)
         self._next_show_us = first_show_us
+
+    @classmethod
+    def from_config(
+        cls, config: Config, pages: int, gaps_us: Sequence[int], first_show_us: int
+    ) -> OfflineScenario:
+        """A ``gaze``-mode scenario with the configuration's detector and timeout."""
+        sequence = PageSequence(
+            pages,
+            StateDetector(config.detector.params()),
+            to_us(config.scenario.timeout_s),
+            Mode.GAZE,
+        )
+        return cls(sequence, gaps_us, first_show_us)
 
     def catch_up(self, t_us: int) -> list[Event]:
         """Every watchdog advance and page show due at or before ``t_us``, in order."""

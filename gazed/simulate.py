@@ -3,7 +3,8 @@
 The camera samples the participant at a frame rate with jitter, dropped frames and bursts
 of face loss; every frame goes through the same core as a replay, and the pages the core
 shows are the ones the participant reads. The result is a ``t,yaw,pitch`` trace of raw
-model angles which, replayed with the same configuration, shows the same pages.
+model angles which, replayed with the same configuration, shows the same pages at the
+same times (page 1 appears with the first frame, as in a replay).
 """
 
 from __future__ import annotations
@@ -12,12 +13,13 @@ import random
 from dataclasses import dataclass
 
 from gazed.config import Config, ConfigError
-from gazed.detector import StateDetector
 from gazed.mapper import GazeMapper
 from gazed.participant import Participant, Profile, Scene
-from gazed.scenario import Mode, OfflineScenario, PageAdvanced, PageSequence, PageShown
+from gazed.scenario import Event, OfflineScenario, PageAdvanced, PageShown
 from gazed.timebase import to_us
 from gazed.trace import AngleRow
+
+MAX_RATE_HZ = 1000.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -25,7 +27,7 @@ class Camera:
     """How frames are taken."""
 
     rate_hz: float = 10.0
-    """Nominal frame rate."""
+    """Nominal frame rate, at most 1000 Hz."""
     jitter_ms: float = 0.0
     """Standard deviation of the capture time around the nominal one, milliseconds."""
     drop: float = 0.0
@@ -36,12 +38,20 @@ class Camera:
     """Length of one burst without a face, seconds."""
 
     def __post_init__(self) -> None:
-        if self.rate_hz <= 0:
-            raise ValueError("camera rate_hz must be > 0")
-        if self.jitter_ms < 0 or self.face_loss_s < 0:
-            raise ValueError("camera jitter_ms and face_loss_s must be >= 0")
+        if not 0 < self.rate_hz <= MAX_RATE_HZ:
+            raise ValueError(f"camera rate_hz must be in (0, {MAX_RATE_HZ:g}]")
+        if not (0 <= self.jitter_ms <= 1000 and 0 <= self.face_loss_s <= 60):
+            raise ValueError("camera jitter_ms must be in [0, 1000] and face_loss_s in [0, 60]")
         if not (0.0 <= self.drop < 1.0 and 0.0 <= self.face_loss <= 1.0):
             raise ValueError("camera drop must be in [0, 1) and face_loss in [0, 1]")
+
+
+@dataclass(frozen=True, slots=True)
+class SimulatedSession:
+    """A simulated session: the trace, and what the core decided while it was made."""
+
+    rows: list[AngleRow]
+    events: list[Event]
 
 
 def simulate_session(
@@ -52,7 +62,7 @@ def simulate_session(
     seed: int = 0,
     pages: int = 7,
     tail_s: float = 1.0,
-) -> list[AngleRow]:
+) -> SimulatedSession:
     """One participant's session, run in closed loop; ends ``tail_s`` after the last page."""
     profile = profile or Profile()
     camera = camera or Camera()
@@ -65,25 +75,29 @@ def simulate_session(
         )
     timeout_us = to_us(config.scenario.timeout_s)
     transition_us = to_us(config.scenario.transition_s)
-    scenario = OfflineScenario(
-        PageSequence(pages, StateDetector(config.detector.params()), timeout_us, Mode.GAZE),
-        [transition_us] * (pages - 1),
-        0,
-    )
     rng = random.Random(f"gazed-camera/{seed}")
     period_us = to_us(1.0 / camera.rate_hz)
     # A safe upper bound: every page times out.
-    limit_us = pages * (timeout_us + transition_us) + to_us(tail_s) + period_us
+    limit_us = pages * (timeout_us + transition_us) + to_us(tail_s) + 2 * period_us
     end_us: int | None = None
     face_lost_until_us = -1
     rows: list[AngleRow] = []
+    events: list[Event] = []
+    scenario: OfflineScenario | None = None
+
+    def tell(batch: list[Event]) -> None:
+        for event in batch:
+            events.append(event)
+            if isinstance(event, PageShown):
+                participant.page_shown(event.page, event.t_us)
+            elif isinstance(event, PageAdvanced):
+                participant.page_ended()
+
     previous_us = 0
-    frame = 0
-    while True:
+    for frame in range(limit_us // period_us + 1):
         nominal_us = frame * period_us
-        frame += 1
-        if nominal_us > limit_us or (end_us is not None and nominal_us > end_us):
-            return rows
+        if end_us is not None and nominal_us > end_us:
+            break
         t_us = max(previous_us, nominal_us + round(rng.gauss(0.0, camera.jitter_ms * 1e3)))
         lost = rng.random() < camera.drop
         if face_lost_until_us < t_us and rng.random() < camera.face_loss:
@@ -91,24 +105,21 @@ def simulate_session(
         if lost:
             continue
         previous_us = t_us
-        for event in scenario.catch_up(t_us):
-            _tell(participant, event)
+        if scenario is None:  # page 1 appears with the first frame, as in a replay
+            scenario = OfflineScenario.from_config(
+                config, pages, [transition_us] * (pages - 1), t_us
+            )
+        tell(scenario.catch_up(t_us))
         if t_us <= face_lost_until_us:
             row = AngleRow(t_us, None, None)
         else:
             yaw, pitch = participant.gaze(t_us)
             row = AngleRow(t_us, round(yaw, 4), round(pitch, 4))
         rows.append(row)
-        # The core sees the trace exactly as a replay will read it back.
-        sample = mapper(t_us, row.yaw_deg, row.pitch_deg)
-        for event in scenario.sample(t_us, sample.aoi):
-            _tell(participant, event)
-        if scenario.sequence.finished and end_us is None:
+        # The core sees the frame exactly as a replay will read it back from the trace.
+        tell(scenario.sample(t_us, mapper(t_us, row.yaw_deg, row.pitch_deg).aoi))
+        if end_us is None and scenario.sequence.finished:
             end_us = t_us + to_us(tail_s)
-
-
-def _tell(participant: Participant, event: object) -> None:
-    if isinstance(event, PageShown):
-        participant.page_shown(event.page, event.t_us)
-    elif isinstance(event, PageAdvanced):
-        participant.page_ended()
+    if scenario is not None:
+        tell(scenario.catch_up(rows[-1].t_us))
+    return SimulatedSession(rows, events)

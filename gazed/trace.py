@@ -17,7 +17,7 @@ from typing import Literal
 
 from gazed.aoi import Aoi
 from gazed.geometry import Vec3
-from gazed.timebase import to_us
+from gazed.timebase import to_s, to_us
 
 MAX_ANGLE_DEG = 180.0
 EYE_COLUMNS = ("eye_x", "eye_y", "eye_z")
@@ -57,6 +57,8 @@ class Trace:
 
 def _number(text: str, column: str) -> float:
     try:
+        if "_" in text:  # Python's float() reads 1_0 as 10; a CSV number has no underscores
+            raise ValueError(text)
         value = float(text)
     except ValueError:
         raise ValueError(f"{column} = {text!r} is not a number") from None
@@ -84,6 +86,9 @@ def parse_trace(lines: Iterable[str], source: str) -> Trace:
     except csv.Error as why:
         raise TraceError(f"{source}:1: not CSV: {why}") from None
     index = {name: i for i, name in enumerate(header)}
+    repeated = sorted({name for name in header if header.count(name) > 1 and name})
+    if repeated:
+        raise TraceError(f"{source}:1: column {repeated[0]!r} appears more than once")
     if "t" not in index:
         raise TraceError(f"{source}:1: no 't' column; a trace needs t,yaw,pitch or t,aoi")
     angles = "yaw" in index or "pitch" in index
@@ -98,11 +103,16 @@ def parse_trace(lines: Iterable[str], source: str) -> Trace:
 
     def cell(row: list[str], column: str) -> str:
         i = index[column]
-        return row[i].strip() if i < len(row) else ""
+        if i >= len(row):
+            raise ValueError(
+                f"no {column} column: the row has {len(row)} fields, the header {len(header)}"
+            )
+        return row[i].strip()
 
     angle_rows: list[AngleRow] = []
     aoi_rows: list[AoiRow] = []
     previous_t: float | None = None
+    previous_text = ""
     line = 1
     try:
         for row in reader:
@@ -114,8 +124,8 @@ def parse_trace(lines: Iterable[str], source: str) -> Trace:
                 raise ValueError("t is empty")
             t = _number(t_text, "t")
             if previous_t is not None and t < previous_t:
-                raise ValueError(f"t goes backwards: {t_text} after {previous_t:g}")
-            previous_t = t
+                raise ValueError(f"t goes backwards: {t_text} after {previous_text}")
+            previous_t, previous_text = t, t_text
             if angles:
                 angle_rows.append(_angle_row(to_us(t), row, cell, eye=bool(eye_given)))
             else:
@@ -172,6 +182,6 @@ def format_angle_rows(rows: Iterable[AngleRow]) -> Iterable[str]:
     yield "t,yaw,pitch\n"
     for row in rows:
         if row.yaw_deg is None or row.pitch_deg is None:
-            yield f"{row.t_us / 1e6:.6f},,\n"
+            yield f"{to_s(row.t_us):.6f},,\n"
         else:
-            yield f"{row.t_us / 1e6:.6f},{row.yaw_deg:.4f},{row.pitch_deg:.4f}\n"
+            yield f"{to_s(row.t_us):.6f},{row.yaw_deg:.4f},{row.pitch_deg:.4f}\n"

@@ -15,12 +15,10 @@ import statistics
 import time
 
 from gazed.config import load_config
-from gazed.detector import StateDetector
 from gazed.mapper import GazeMapper
 from gazed.replay import replay_trace
-from gazed.scenario import Mode, OfflineScenario, PageSequence
+from gazed.scenario import OfflineScenario
 from gazed.simulate import Camera, simulate_session
-from gazed.timebase import to_us
 from gazed.trace import AngleRow, Trace
 
 TARGET = 50_000
@@ -29,16 +27,7 @@ TARGET = 50_000
 def core_only(rows: list[AngleRow], pages: int) -> None:
     config = load_config()
     mapper = GazeMapper.from_config(config)
-    scenario = OfflineScenario(
-        PageSequence(
-            pages,
-            StateDetector(config.detector.params()),
-            to_us(config.scenario.timeout_s),
-            Mode.GAZE,
-        ),
-        [0] * (pages - 1),
-        rows[0].t_us,
-    )
+    scenario = OfflineScenario.from_config(config, pages, [0] * (pages - 1), rows[0].t_us)
     for row in rows:
         scenario.catch_up(row.t_us)
         scenario.sample(row.t_us, mapper(row.t_us, row.yaw_deg, row.pitch_deg).aoi)
@@ -52,7 +41,7 @@ def main() -> None:
     args = parser.parse_args()
     config = load_config()
     camera = Camera(jitter_ms=5, drop=0.03, face_loss=0.01)
-    rows = simulate_session(config, camera=camera, seed=1, pages=args.pages)
+    rows = simulate_session(config, camera=camera, seed=1, pages=args.pages).rows
     trace = Trace("angles", rows)
 
     def rate(run: object) -> float:

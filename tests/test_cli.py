@@ -62,14 +62,18 @@ def test_overrides_change_the_outcome() -> None:
 @pytest.mark.parametrize(
     ("args", "expected"),
     [
-        (["replay", "--pages", "0"], "0 must be >= 1"),
+        (["replay", "--pages", "0"], "0 must be from 1 to 1000"),
+        (["replay", "--pages", "100000000"], "must be from 1 to 1000"),
+        (["simulate", "--out", "-", "--bias-yaw-deg", "nan"], "bias_yaw_deg must be in"),
+        (["simulate", "--out", "-", "--rate-hz", "3e6"], "rate_hz must be in"),
+        (["simulate", "--out", "/"], "--out /: cannot write the trace"),
         (["replay", "--transition-s", "-1"], "-1 must be a finite number >= 0"),
         (["replay", "--transition-s", "nan"], "must be a finite number >= 0"),
         (["replay", "--bogus"], "unrecognized arguments"),
         (["replay", "--set", "detector.tau_e"], "expected section.key=value"),
         (["nothing"], "invalid choice"),
         (["simulate", "--out", "-", "--drop", "1"], "camera drop must be in [0, 1)"),
-        (["simulate", "--out", "-", "--reading-s", "0"], "participant reading_s must be > 0"),
+        (["simulate", "--out", "-", "--reading-s", "0"], "participant reading_s must be in"),
     ],
 )
 def test_usage_errors_exit_2_in_one_line(args: list[str], expected: str) -> None:

@@ -61,8 +61,12 @@ def _write(tmp_path: Path, text: str) -> Path:
             "detector.tau_ee: unknown key (did you mean detector.tau_e?)",
         ),
         ("[detectr]\nw_e = 1\n", "[detectr]: unknown section (did you mean detector?)"),
-        ("[detector]\nw_e = 0\n", "detector.w_e = 0: must be a number > 0"),
-        ("[detector]\nw_d = -1\n", "detector.w_d = -1: must be a number > 0"),
+        ("[detector]\nw_e = 0\n", "detector.w_e = 0: must be a duration in seconds >= 1e-06"),
+        ("[detector]\nw_d = -1\n", "detector.w_d = -1: must be a duration in seconds"),
+        ("[detector]\nw_e = 4e-7\n", "detector.w_e = 4e-07: must be a duration in seconds"),
+        ("[smoothing]\nmax_gap_s = 1e-7\n", "smoothing.max_gap_s = 1e-07: must be a duration"),
+        ("tau_e = 0.3\n", "tau_e = 0.3: keys belong in a [section] (did you mean detector.tau_e?)"),
+        ("[detector]\ntimeout_s = 5\n", "unknown key (did you mean scenario.timeout_s?)"),
         ("[detector]\nmin_samples = 0\n", "detector.min_samples = 0: must be an integer >= 1"),
         ("[detector]\ncount_missing = 1\n", "detector.count_missing = 1: must be true or false"),
         ("[smoothing]\nwindow = 2.5\n", "smoothing.window = 2.5: must be an integer >= 1"),
@@ -80,12 +84,12 @@ def _write(tmp_path: Path, text: str) -> Path:
         ),
         ("[aoi]\ntablet = [0.1, 0, 0.0, 1]\n", "aoi.tablet = [0.1, 0, 0.0, 1]: must be [x_min"),
         ('[aoi]\nface = [0, 0, 1, "x"]\n', "aoi.face"),
-        ("[scenario]\ntimeout_s = 0\n", "scenario.timeout_s = 0: must be a number > 0"),
+        ("[scenario]\ntimeout_s = 0\n", "scenario.timeout_s = 0: must be a duration"),
         (
             "[scenario]\ntransition_s = -0.5\n",
             "scenario.transition_s = -0.5: must be a number >= 0",
         ),
-        ("detector = 3\n", "detector must be a [detector] table"),
+        ("detector = 3\n", "detector = 3: [detector] must be a table"),
         ("[detector\n", "not valid TOML"),
         ("[geometry]\neye_position_m = [0, 0, 0]\n", "lies on the robot plane"),
     ],
@@ -100,6 +104,12 @@ def test_bad_files_get_one_line_naming_file_key_value(
     assert "\n" not in message
     assert str(path) in message
     assert expected in message
+
+
+def test_a_geometry_problem_names_where_the_value_came_from(tmp_path: Path) -> None:
+    path = _write(tmp_path, "[detector]\ntau_e = 0.3\n")
+    with pytest.raises(ConfigError, match=r"^--set: geometry.eye_position_m = \[0.0, 0.0, 0.0\]"):
+        load_config(path, ["geometry.eye_position_m=[0,0,0]"])
 
 
 def test_unknown_key_lists_what_is_allowed(tmp_path: Path) -> None:

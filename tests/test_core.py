@@ -444,10 +444,21 @@ def test_an_unfinished_page_is_not_a_turn() -> None:
 
 def test_timing_accuracy_uses_an_inclusive_window() -> None:
     truth = {1: 4 * S, 2: 10 * S, 3: 22 * S}
-    acc = timing_accuracy(_outcomes(), truth, early_us=S, late_us=2 * S)
+    acc = timing_accuracy(_outcomes(), truth, pages=4, early_us=S, late_us=2 * S)
     # Page 1: completion 5 s vs truth 4 s (+1: on time); page 2: none; page 3: -2 s (early).
     assert (acc.evaluated, acc.on_time) == (3, 1)
     assert acc.accuracy == pytest.approx(1 / 3)
     assert acc.mean_latency_s == pytest.approx(-0.5)
-    edge = timing_accuracy(_outcomes(), {1: 6 * S}, early_us=S, late_us=0)
+    edge = timing_accuracy(_outcomes(), {1: 6 * S}, pages=4, early_us=S, late_us=0)
     assert edge.on_time == 1  # exactly early_s before the truth
+    late = timing_accuracy(_outcomes(), {1: 3 * S}, pages=4, early_us=0, late_us=2 * S)
+    assert late.on_time == 1  # exactly late_s after the truth
+
+
+def test_timing_accuracy_scores_turns_only() -> None:
+    truth = {1: 5 * S, 3: 20 * S}
+    # With 3 pages, page 3 is the last page: its ending is not a turn.
+    acc = timing_accuracy(_outcomes(), truth, pages=3, early_us=S, late_us=S)
+    assert (acc.evaluated, acc.on_time) == (1, 1)
+    unfinished = page_outcomes([PageShown(0, 1)])
+    assert timing_accuracy(unfinished, {1: S}, pages=3, early_us=S, late_us=S).evaluated == 0

@@ -139,7 +139,7 @@ def test_simulated_sessions_agree_with_the_reference() -> None:
         "window": 3, "max_gap_s": 0.5,
     }  # fmt: skip
     for seed in range(4):
-        rows: list[AngleRow] = simulate_session(config, camera=camera, seed=seed)
+        rows: list[AngleRow] = simulate_session(config, camera=camera, seed=seed).rows
         ours = _ours(Trace("angles", rows), p, GEOMETRY)
         theirs = reference_replay(
             [(r.t_us / 1e6, r.yaw_deg, r.pitch_deg) for r in rows],

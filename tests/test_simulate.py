@@ -74,40 +74,62 @@ def test_default_noise_lands_40_to_55_percent_of_samples_in_the_fixated_aoi() ->
 def test_readers_who_look_back_advance_by_gaze_and_others_time_out() -> None:
     config = load_config()
     for seed in range(3):
-        good = replay_trace(Trace("angles", simulate_session(config, seed=seed)), config)
+        good = replay_trace(Trace("angles", simulate_session(config, seed=seed).rows), config)
         assert success(good.outcomes, 7).successful >= 5
-        rows = simulate_session(config, seed=seed, profile=Profile(never_looks_back=True))
+        rows = simulate_session(config, seed=seed, profile=Profile(never_looks_back=True)).rows
         never = replay_trace(Trace("angles", rows), config)
         assert {o.reason.value for o in never.outcomes if o.reason} == {"timeout"}
 
 
-def test_replaying_a_simulated_trace_shows_the_pages_the_participant_saw() -> None:
-    """The participant reads from each page's show time: in a replay with the same
-    configuration every page starts, and every look back at the face comes after it."""
+@pytest.mark.parametrize("seed", range(12))
+def test_a_replay_of_a_simulated_trace_makes_the_same_decisions(seed: int) -> None:
+    """Closed loop and replay agree exactly, with jitter, drops (the first frame included)
+    and a transition between pages."""
     config = load_config(overrides=["scenario.transition_s=0.8"])
-    rows = simulate_session(config, seed=2, camera=Camera(jitter_ms=10, drop=0.05))
-    result = replay_trace(Trace("angles", rows), config)
+    camera = Camera(jitter_ms=8, drop=0.1, face_loss=0.02)
+    session = simulate_session(config, seed=seed, camera=camera)
+    result = replay_trace(Trace("angles", session.rows), config)
+    assert result.events == session.events
     assert [o.page for o in result.outcomes] == list(range(1, 8))
     assert all(o.advanced_us is not None for o in result.outcomes)
-    for before, after in zip(result.outcomes, result.outcomes[1:], strict=False):
+    for before, after in itertools.pairwise(result.outcomes):
         assert after.shown_us == before.advanced_us + 800_000  # type: ignore[operator]
-    assert rows[-1].t_us > result.outcomes[-1].advanced_us  # type: ignore[operator]
 
 
 def test_camera_knobs() -> None:
     config = load_config()
-    rows = simulate_session(config, seed=1, pages=2, camera=Camera(rate_hz=20.0))
+    rows = simulate_session(config, seed=1, pages=2, camera=Camera(rate_hz=20.0)).rows
     gaps = {b.t_us - a.t_us for a, b in itertools.pairwise(rows)}
     assert gaps == {50_000}
-    rows = simulate_session(config, seed=1, camera=Camera(jitter_ms=30.0))
+    rows = simulate_session(config, seed=1, camera=Camera(jitter_ms=30.0)).rows
     assert all(b.t_us >= a.t_us for a, b in itertools.pairwise(rows))
     assert len({r.t_us % 100_000 for r in rows}) > 10
-    dropped = simulate_session(config, seed=1, pages=7, camera=Camera(drop=0.5))
+    dropped = simulate_session(config, seed=1, pages=7, camera=Camera(drop=0.5)).rows
     holes = [b.t_us - a.t_us for a, b in itertools.pairwise(dropped)]
     assert max(holes) >= 300_000
-    lost = simulate_session(config, seed=1, camera=Camera(face_loss=0.05, face_loss_s=0.5))
+    lost = simulate_session(config, seed=1, camera=Camera(face_loss=0.05, face_loss_s=0.5)).rows
     share = sum(r.yaw_deg is None for r in lost) / len(lost)
     assert 0.05 < share < 0.5
+
+
+@pytest.mark.parametrize(
+    ("knobs", "expected"),
+    [
+        ({"reading_s": 1e300}, "reading_s must be in"),
+        ({"lookback_s": 1e-9}, "lookback_s must be in"),
+        ({"glance_rate_hz": 1e7}, "glance_rate_hz must be in"),
+        ({"bias_yaw_deg": float("nan")}, "bias_yaw_deg must be in"),
+        ({"noise_deg": float("inf")}, "noise_deg must be in"),
+    ],
+)
+def test_profile_knobs_are_bounded(knobs: dict[str, float], expected: str) -> None:
+    with pytest.raises(ValueError, match=expected):
+        Profile(**knobs)  # type: ignore[arg-type]
+
+
+def test_camera_rate_is_bounded() -> None:
+    with pytest.raises(ValueError, match="rate_hz must be in"):
+        Camera(rate_hz=3e6)
 
 
 def test_bias_moves_the_gaze() -> None:
