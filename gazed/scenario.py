@@ -146,7 +146,8 @@ class PageSequence:
         return self._advance(watchdog.deadline_us, Reason.TIMEOUT)
 
     def press(self, t_us: int) -> PageAdvanced:
-        """Advance the current page by the tablet button (``button`` mode)."""
+        """Advance the current page by the tablet button (``button`` mode, the paper's
+        control condition; the live daemon calls it when the page's button is pressed)."""
         if self.mode is not Mode.BUTTON or self.watchdog is None:
             raise RuntimeError("the button advances a shown page in button mode only")
         return self._advance(t_us, Reason.BUTTON)

@@ -36,7 +36,8 @@ class PageWatchdog:
         return deadline is not None and t_us >= deadline
 
     def grace_over(self, t_us: int, grace_us: int) -> bool:
-        """Live: whether the grace for frames captured before the deadline is spent at
-        ``t_us`` (frame clock); after it, the timeout is taken at the deadline."""
+        """Live runs (``scenario.watchdog_grace_s``): whether the grace for frames captured
+        before the deadline is spent at ``t_us`` (frame clock); after it, the timeout is
+        taken at the deadline. A replay has every frame at hand and needs no grace."""
         deadline = self.deadline_us
         return deadline is not None and t_us >= deadline + grace_us

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 import sys
@@ -35,6 +36,26 @@ def test_python_dash_m_works() -> None:
     )
     assert done.returncode == 0, done.stderr
     assert done.stdout.startswith('{"event": "page", "t": 0.0, "page": 1}')
+
+
+def test_two_processes_replay_identically(tmp_path: Path) -> None:
+    """Same trace, same output, whatever the interpreter's hash seed."""
+    trace = tmp_path / "p.csv"
+    assert run_cli("simulate", "--seed", "4", "--drop", "0.1", "--out", trace).code == 0
+    outputs = []
+    for hash_seed in ("1", "2"):
+        done = subprocess.run(
+            [sys.executable, "-m", "gazed.cli", "replay", str(trace), "--json", "--samples"],
+            capture_output=True,
+            text=True,
+            timeout=120,
+            check=True,
+            cwd=REPO,
+            env={**os.environ, "PYTHONHASHSEED": hash_seed},
+        )
+        outputs.append(done.stdout)
+    assert outputs[0] == outputs[1]
+    assert outputs[0].count("\n") > 400
 
 
 def test_json_without_samples_has_only_page_state_and_advance() -> None:
