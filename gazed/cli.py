@@ -75,7 +75,11 @@ def _non_negative(text: str) -> float:
 
 
 def _build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="gazed", description=__doc__)
+    parser = _Parser(
+        prog="gazed",
+        description="Notice, from a robot's RGB camera alone, when a person has finished "
+        "reading a page: the detection core, replays and simulated participants.",
+    )
     from gazed import __version__
 
     parser.add_argument("--version", action="version", version=f"gazed {__version__}")
@@ -160,6 +164,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ConfigError, TraceError) as why:
         print(f"gazed {args.command}: {why}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except BrokenPipeError:
+        # The reader went away (`gazed replay --json | head`): nothing of ours failed.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_OK
 
 
 def _replay(args: argparse.Namespace, config: Config, out: TextIO) -> int:

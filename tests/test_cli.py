@@ -58,6 +58,22 @@ def test_two_processes_replay_identically(tmp_path: Path) -> None:
     assert outputs[0].count("\n") > 400
 
 
+def test_a_reader_that_stops_early_is_not_an_error(tmp_path: Path) -> None:
+    trace = tmp_path / "long.csv"
+    assert run_cli("simulate", "--pages", "80", "--out", trace).code == 0  # ~600 KB of JSON
+    command = [sys.executable, "-m", "gazed.cli", "replay", str(trace), "--json", "--samples"]
+    with subprocess.Popen(
+        command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=REPO
+    ) as process:
+        assert process.stdout is not None
+        assert process.stderr is not None
+        assert process.stdout.readline().startswith(b'{"event": "sample"')
+        process.stdout.close()
+        err = process.stderr.read()
+        assert process.wait(timeout=120) == 0
+    assert b"Traceback" not in err
+
+
 def test_json_without_samples_has_only_page_state_and_advance() -> None:
     result = run_cli("replay", "--json")
     events = {e["event"] for e in result.json_lines()}
