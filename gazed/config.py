@@ -99,6 +99,46 @@ def _choice(*options: str) -> Check:
     return check
 
 
+def _text(value: Any) -> str:
+    if not isinstance(value, str):
+        raise _Invalid("must be a string")
+    return value
+
+
+def _sha256(value: Any) -> str:
+    allowed = 'must be "" (not checked) or 64 hexadecimal digits'
+    if not isinstance(value, str):
+        raise _Invalid(allowed)
+    digest = value.strip().lower()
+    if digest and (len(digest) != 64 or any(c not in "0123456789abcdef" for c in digest)):
+        raise _Invalid(allowed)
+    return digest
+
+
+def _providers(value: Any) -> tuple[str, ...]:
+    allowed = (
+        "must be a non-empty list of ONNX Runtime provider names, e.g. "
+        '["TensorrtExecutionProvider", "CUDAExecutionProvider", "CPUExecutionProvider"]'
+    )
+    if not isinstance(value, list) or not value:
+        raise _Invalid(allowed)
+    if not all(isinstance(v, str) and v.endswith("ExecutionProvider") for v in value):
+        raise _Invalid(allowed)
+    if len(set(value)) != len(value):
+        raise _Invalid(allowed + ", each once")
+    return tuple(value)
+
+
+def _pixel_rect(value: Any) -> tuple[float, ...]:
+    what = "[] (the whole frame) or [x_min, y_min, x_max, y_max] in pixels, 0 <= min < max"
+    if value == []:
+        return ()
+    x0, y0, x1, y1 = _numbers(value, 4, what)
+    if not (0 <= x0 < x1 and 0 <= y0 < y1):
+        raise _Invalid(f"must be {what}")
+    return (x0, y0, x1, y1)
+
+
 def _numbers(value: Any, count: int, what: str) -> tuple[float, ...]:
     if not isinstance(value, list) or len(value) != count:
         raise _Invalid(f"must be {what}")
@@ -153,6 +193,57 @@ class GazeConfig:
 
     yaw_sign: int = _key(1, _sign, "+1 or -1, applied to the model's raw yaw")
     pitch_sign: int = _key(1, _sign, "+1 or -1, applied to the model's raw pitch")
+    max_spread_deg: float = _key(
+        0.0, _float(0.0), "a frame whose bin spread exceeds this has no gaze, degrees; 0: off"
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class ModelConfig:
+    """``[model]``: the gaze model (an ONNX file with the canonical L2CS signature)."""
+
+    path: str = _key(
+        "models/l2cs_gaze360.onnx", _text, "the ONNX model; relative to the config's folder"
+    )
+    sha256: str = _key("", _sha256, "the model file's sha256, checked at load; empty: not checked")
+    providers: tuple[str, ...] = _key(
+        ("CPUExecutionProvider",),
+        _providers,
+        "ONNX Runtime providers in order of preference; the first available one runs",
+    )
+    intra_op_threads: int = _key(0, _int(0), "threads for one inference; 0: ONNX Runtime's choice")
+    graph_optimization: str = _key(
+        "all", _choice("all", "extended", "basic", "disabled"), "ONNX Runtime graph optimisations"
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class FaceConfig:
+    """``[face]``: finding the participant's face in the frame."""
+
+    detector: str = _key(
+        "yunet", _choice("yunet", "none"), "YuNet, or none: the frame (or roi) is the face"
+    )
+    model_path: str = _key(
+        "models/face_detection_yunet_2023mar.onnx",
+        _text,
+        "the YuNet ONNX file for cv2.FaceDetectorYN; relative to the config's folder",
+    )
+    score_threshold: float = _key(0.6, _float(0.0, 1.0), "YuNet's minimum face score")
+    nms_threshold: float = _key(0.3, _float(0.0, 1.0), "YuNet's non-maximum suppression IoU")
+    roi: tuple[float, ...] = _key(
+        (), _pixel_rect, "where the participant sits, pixels; faces outside are ignored"
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class CameraConfig:
+    """``[camera]``: the intrinsics of the camera, for eye positions from the face."""
+
+    fx: float = _key(556.85, _float(1.0), "focal length x, pixels (Pepper top camera, VGA)")
+    fy: float = _key(555.90, _float(1.0), "focal length y, pixels")
+    cx: float = _key(309.37, _float(0.0), "principal point x, pixels")
+    cy: float = _key(230.59, _float(0.0), "principal point y, pixels")
 
 
 @dataclass(frozen=True, slots=True)
@@ -229,6 +320,9 @@ class ScenarioConfig:
 class Config:
     """The whole configuration."""
 
+    model: ModelConfig = field(default_factory=ModelConfig)
+    face: FaceConfig = field(default_factory=FaceConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
     smoothing: SmoothingConfig = field(default_factory=SmoothingConfig)
     gaze: GazeConfig = field(default_factory=GazeConfig)
     geometry: GeometryConfig = field(default_factory=GeometryConfig)
@@ -312,8 +406,9 @@ def parse_override(text: str) -> tuple[str, str, Any]:
     try:
         value = tomllib.loads(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError:
-        # A bare word such as `face` is meant as a string; anything else is a typo.
-        if not raw or not raw.replace("_", "").replace("-", "").isalnum():
+        # A bare word or path such as `face` or `models/m.onnx` is meant as a string;
+        # anything else is a typo.
+        if not raw or not all(c.isalnum() or c in "_-./" for c in raw):
             raise ConfigError(f"--set {text}: {raw!r} is not a TOML value") from None
         value = raw
     return section, key.strip(), value
@@ -351,9 +446,19 @@ def load_config(path: Path | None = None, overrides: Sequence[str] = ()) -> Conf
         section, key, value = parse_override(text)
         values.setdefault(section, {})[key] = _check_value("--set", section, key, value)
         sources[f"{section}.{key}"] = "--set"
+    # Paths become absolute: a file's own relative to its folder (wherever the service
+    # starts), defaults and --set relative to the working directory.
+    for section, key in _PATH_KEYS:
+        given = values.get(section, {}).get(key, _section_keys(section)[key].default)
+        from_file = path is not None and sources.get(f"{section}.{key}") == str(path)
+        base = path.parent if from_file and path is not None else Path.cwd()
+        values.setdefault(section, {})[key] = str((base / given).absolute())
     config = Config(**{name: cls(**values.get(name, {})) for name, cls in _SECTIONS.items()})
     _check_whole(config, sources)
     return config
+
+
+_PATH_KEYS = (("model", "path"), ("face", "model_path"))
 
 
 def _check_whole(config: Config, sources: Mapping[str, str]) -> None:

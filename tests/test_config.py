@@ -25,7 +25,22 @@ def test_defaults_are_the_papers_table_one() -> None:
     assert c.geometry.eye_position_m == (0.0, -0.15, 1.0)
     assert c.geometry.plane_origin_m == (0.0, 0.0, 0.0)
     assert (c.gaze.yaw_sign, c.gaze.pitch_sign) == (1, 1)
-    assert load_config() == c
+    loaded = load_config()
+    assert loaded.detector == c.detector
+    assert loaded.smoothing == c.smoothing
+    assert loaded.geometry == c.geometry
+
+
+def test_paths_are_absolute_and_a_files_own_are_relative_to_it(tmp_path: Path) -> None:
+    assert load_config().model.path == str(Path.cwd() / "models" / "l2cs_gaze360.onnx")
+    path = _write(
+        tmp_path, '[model]\npath = "weights/m.onnx"\n[face]\nmodel_path = "/abs/y.onnx"\n'
+    )
+    config = load_config(path, ["detector.tau_e=0.3"])
+    assert config.model.path == str(tmp_path / "weights" / "m.onnx")
+    assert config.face.model_path == "/abs/y.onnx"
+    overridden = load_config(path, ["model.path=other.onnx"])
+    assert overridden.model.path == str(Path.cwd() / "other.onnx")
 
 
 def test_config_is_frozen() -> None:

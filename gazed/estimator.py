@@ -1,0 +1,65 @@
+"""The estimator protocol: one frame in, the participant's raw model angles out.
+
+Implementations live in their own modules and are imported by name, lazily, so that
+onnxruntime (or a GPU build of it) loads only when chosen.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from gazed.geometry import Vec3
+
+if TYPE_CHECKING:
+    from gazed.config import Config
+    from gazed.faces import Face
+
+Image = npt.NDArray[np.uint8]
+
+
+@dataclass(frozen=True, slots=True)
+class GazeEstimate:
+    """What the estimator saw in one frame; angles None means the frame has no gaze."""
+
+    yaw_deg: float | None
+    """Raw model yaw (L2CS convention, before ``gaze.yaw_sign``), degrees."""
+    pitch_deg: float | None
+    """Raw model pitch, degrees."""
+    yaw_spread_deg: float | None = None
+    """Standard deviation of the yaw bin distribution, degrees: the confidence signal."""
+    pitch_spread_deg: float | None = None
+    """Standard deviation of the pitch bin distribution, degrees."""
+    face: Face | None = None
+    """The participant's face, None when none was found."""
+    eye_m: Vec3 | None = None
+    """The eyes in the camera frame, with ``geometry.eye = "face"``."""
+    timings_ms: Mapping[str, float] = field(default_factory=dict)
+    """Time per stage (face, preprocess, model, postprocess), milliseconds."""
+
+
+class Estimator(Protocol):
+    """Estimates the participant's gaze in a frame; blocking, run it in a worker thread."""
+
+    provider: str
+    """What runs the model (an ONNX Runtime provider name, or a description)."""
+
+    def estimate(self, image_bgr: Image) -> GazeEstimate:
+        """The primary face's gaze in one BGR frame."""
+        ...
+
+
+ESTIMATORS = {"l2cs": "gazed.l2cs_estimator:L2csEstimator"}
+
+
+def estimator_from_config(config: Config, name: str = "l2cs") -> Estimator:
+    """Import the named estimator and build it from the configuration."""
+    module_name, _, attribute = ESTIMATORS[name].partition(":")
+    factory = getattr(importlib.import_module(module_name), attribute)
+    estimator: Estimator = factory.from_config(config)
+    return estimator

@@ -1,0 +1,65 @@
+"""L2CS preprocessing of face crops (algorithm.md, 2.2): the model's canonical input tensor.
+
+Crop the box (clipped to the image, coordinates truncated to integers as the reference
+pipeline does), BGR -> RGB, resize to 224x224 and then to 448x448 (bilinear), scale to
+[0, 1], normalise with the ImageNet mean and std, NCHW float32.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+FIRST_SIZE = 224
+INPUT_SIZE = 448
+MEAN_RGB = np.array([0.485, 0.456, 0.406], dtype=np.float32)
+STD_RGB = np.array([0.229, 0.224, 0.225], dtype=np.float32)
+
+Image = npt.NDArray[np.uint8]
+Tensor = npt.NDArray[np.float32]
+Box = tuple[float, float, float, float]
+_INV_STD = (1.0 / STD_RGB).reshape(1, 3, 1, 1)
+
+
+def crop(image_bgr: Image, box: Box) -> Image | None:
+    """The box's pixels, as the reference pipeline cuts them; None when nothing is left."""
+    height, width = image_bgr.shape[:2]
+    x0, y0 = max(int(box[0]), 0), max(int(box[1]), 0)
+    x1, y1 = min(int(box[2]), width), min(int(box[3]), height)
+    if x1 <= x0 or y1 <= y0:
+        return None
+    return image_bgr[y0:y1, x0:x1]
+
+
+def to_tensor(crops_bgr: Sequence[Image]) -> Tensor:
+    """The model input for BGR face crops, [len(crops), 3, 448, 448].
+
+    ``cv2.dnn.blobFromImages`` does the second resize, the channel swap, the mean and the
+    scale in one pass (about 5x faster than numpy); only the division by std is left.
+    """
+    small = [
+        cv2.resize(c, (FIRST_SIZE, FIRST_SIZE), interpolation=cv2.INTER_LINEAR) for c in crops_bgr
+    ]
+    blob = cv2.dnn.blobFromImages(
+        small,
+        scalefactor=1.0 / 255.0,
+        size=(INPUT_SIZE, INPUT_SIZE),
+        # With swapRB the mean is given in the swapped (RGB) order.
+        mean=tuple(float(m) * 255.0 for m in MEAN_RGB),
+        swapRB=True,
+        crop=False,
+    )
+    return np.ascontiguousarray(np.multiply(blob, _INV_STD), dtype=np.float32)
+
+
+def to_tensor_reference(crop_bgr: Image) -> Tensor:
+    """The same tensor computed plainly in float, step by step as algorithm.md 2.2 says."""
+    rgb = cv2.cvtColor(crop_bgr, cv2.COLOR_BGR2RGB)
+    small = cv2.resize(rgb, (FIRST_SIZE, FIRST_SIZE), interpolation=cv2.INTER_LINEAR)
+    large = cv2.resize(small, (INPUT_SIZE, INPUT_SIZE), interpolation=cv2.INTER_LINEAR)
+    x = large.astype(np.float32) / 255.0
+    x = (x - MEAN_RGB) / STD_RGB
+    return np.ascontiguousarray(x.transpose(2, 0, 1)[None], dtype=np.float32)
