@@ -14,7 +14,9 @@ from typing import NoReturn, TextIO
 
 import structlog
 
+from gazed.checksum import sha256_of
 from gazed.config import Config, ConfigError, load_config, to_toml
+from gazed.export import ExportError
 from gazed.logs import configure_logging
 from gazed.metrics import success
 from gazed.participant import Profile
@@ -104,6 +106,21 @@ def _build_parser() -> argparse.ArgumentParser:
     replay.add_argument("--json", action="store_true", help="one JSON object per line")
     replay.add_argument("--samples", action="store_true", help="also one line per input row")
 
+    export = commands.add_parser(
+        "export-l2cs",
+        help="convert the official L2CS-Net checkpoint to the canonical ONNX model",
+        description="Rebuild L2CS-Net (ResNet-50, 90 bins), load CHECKPOINT strictly, export "
+        "ONNX opset 17 with outputs yaw and pitch, and check the file against torch. "
+        "Needs torch: pip install torch==2.13.0 && pip install 'gazed[export]'.",
+    )
+    export.add_argument("checkpoint", type=Path, help="L2CSNet_gaze360.pkl")
+    export.add_argument("out", type=Path, help="the ONNX file to write")
+    export.add_argument(
+        "--decoded",
+        action="store_true",
+        help="decode in the graph: outputs yaw_deg, pitch_deg, yaw_spread_deg, pitch_spread_deg",
+    )
+
     show = commands.add_parser(
         "config",
         help="print the effective configuration",
@@ -154,6 +171,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _build_parser().parse_args(argv)
     configure_logging(args.log_level)
     try:
+        if args.command == "export-l2cs":
+            return _export(args)
         config = load_config(args.config, args.overrides)
         if args.command == "replay":
             return _replay(args, config, sys.stdout)
@@ -161,13 +180,27 @@ def main(argv: Sequence[str] | None = None) -> int:
             sys.stdout.write(to_toml(config))
             return EXIT_OK
         return _simulate(args, config)
-    except (ConfigError, TraceError) as why:
+    except (ConfigError, TraceError, ExportError) as why:
         print(f"gazed {args.command}: {why}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except BrokenPipeError:
         # The reader went away (`gazed replay --json | head`): nothing of ours failed.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return EXIT_OK
+
+
+def _export(args: argparse.Namespace) -> int:
+    from gazed.export import export_l2cs
+
+    check = export_l2cs(args.checkpoint, args.out, decoded=args.decoded)
+    log.info(
+        "exported",
+        out=str(args.out),
+        sha256=sha256_of(args.out),
+        max_logit_diff=check.max_logit_diff,
+        max_angle_diff_deg=check.max_angle_diff_deg,
+    )
+    return EXIT_OK
 
 
 def _replay(args: argparse.Namespace, config: Config, out: TextIO) -> int:

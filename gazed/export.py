@@ -18,9 +18,7 @@ torch is an optional dependency (the ``export`` extra), imported only by this mo
 
 from __future__ import annotations
 
-import pickle
 import warnings
-import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -151,9 +149,11 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except FileNotFoundError:
         raise ExportError(f"{path}: no such checkpoint file") from None
-    except (pickle.UnpicklingError, zipfile.BadZipFile, EOFError, RuntimeError) as why:
-        first = str(why).strip().splitlines()[0] if str(why).strip() else type(why).__name__
-        raise ExportError(f"{path}: not a torch checkpoint ({first})") from None
+    except Exception as why:  # torch.load fails on a foreign file with many exception types
+        raise ExportError(
+            f"{path}: not a torch checkpoint that loads safely ({type(why).__name__}); "
+            "expected the official L2CSNet_gaze360.pkl state dict"
+        ) from None
     if not isinstance(state, Mapping) or not all(
         isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in state.items()
     ):

@@ -9,7 +9,6 @@ that a GPU build (onnxruntime-gpu) installed in its place is the one used.
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -18,6 +17,7 @@ import numpy as np
 import numpy.typing as npt
 import structlog
 
+from gazed.checksum import sha256_of
 from gazed.decoding import BINS, decode
 from gazed.preprocess import INPUT_SIZE
 
@@ -62,15 +62,6 @@ class Angles:
     pitch_deg: FloatArray
     yaw_spread_deg: FloatArray
     pitch_spread_deg: FloatArray
-
-
-def sha256_of(path: Path) -> str:
-    """The sha256 of a file, hexadecimal."""
-    digest = hashlib.sha256()
-    with path.open("rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def choose_providers(requested: tuple[str, ...], available: list[str]) -> list[str]:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import os
 from collections.abc import Iterator, Sequence
 from contextlib import redirect_stderr, redirect_stdout
 from dataclasses import dataclass
@@ -19,6 +20,16 @@ from gazed.replay import replay_trace
 from gazed.trace import parse_trace
 
 REPO = Path(__file__).resolve().parents[1]
+SHARED = Path(os.environ.get("GAZED_SHARED", REPO.parent / "shared"))
+ASSETS = Path(os.environ.get("GAZED_TEST_ASSETS", SHARED / "assets"))
+
+
+def asset(name: str) -> Path:
+    """A file of the shared test assets; the test is skipped when it is absent."""
+    path = ASSETS / name
+    if not path.is_file():
+        pytest.skip(f"test asset {name} not found in {ASSETS} (set GAZED_TEST_ASSETS)")
+    return path
 
 
 @dataclass

@@ -2,14 +2,9 @@
 
 from __future__ import annotations
 
-import os
-from pathlib import Path
-
 import pytest
 
-from tests.conftest import REPO
-
-SHARED = Path(os.environ.get("GAZED_SHARED", REPO.parent / "shared"))
+from tests.conftest import REPO, SHARED
 
 
 def test_readme_starts_with_exactly_two_commands() -> None:

@@ -1,0 +1,101 @@
+"""Small ONNX models with the canonical L2CS signature, built with the onnx helper.
+
+Each head is ``mean over the pixels of each channel -> [N, 3] @ W + b -> [N, 90]``, so the
+expected logits are easy to compute in numpy for any input.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+import onnx
+from onnx import TensorProto, helper, numpy_helper
+
+Array = npt.NDArray[np.float32]
+
+
+def heads(seed: int = 0, scale: float = 3.0) -> dict[str, tuple[Array, Array]]:
+    """Weights and biases of the two heads."""
+    rng = np.random.default_rng(seed)
+    return {
+        name: (
+            (rng.standard_normal((3, 90)) * scale).astype(np.float32),
+            (rng.standard_normal(90) * scale).astype(np.float32),
+        )
+        for name in ("yaw", "pitch")
+    }
+
+
+def logits(x: Array, weights: dict[str, tuple[Array, Array]]) -> dict[str, Array]:
+    """What the model computes, in numpy."""
+    pooled = x.mean(axis=(2, 3), dtype=np.float64).astype(np.float32)
+    return {name: pooled @ w + b for name, (w, b) in weights.items()}
+
+
+def write_model(
+    path: Path,
+    weights: dict[str, tuple[Array, Array]] | None = None,
+    *,
+    batch: int | str = "batch",
+    size: int = 448,
+    output_names: tuple[str, str] = ("yaw", "pitch"),
+    bins: int = 90,
+    input_type: int = TensorProto.FLOAT,
+) -> Path:
+    """A canonical model (or a deliberately wrong one, through the keyword arguments)."""
+    weights = weights or heads()
+    image = helper.make_tensor_value_info("image", input_type, [batch, 3, size, size])
+    source = "image"
+    nodes = []
+    if input_type != TensorProto.FLOAT:
+        nodes.append(helper.make_node("Cast", ["image"], ["image_f"], to=TensorProto.FLOAT))
+        source = "image_f"
+    nodes.append(helper.make_node("ReduceMean", [source], ["pooled4"], keepdims=1, axes=[2, 3]))
+    nodes.append(helper.make_node("Flatten", ["pooled4"], ["pooled"], axis=1))
+    initializers = []
+    outputs = []
+    for (name, (w90, b90)), out in zip(weights.items(), output_names, strict=True):
+        # A model with another number of bins, for the signature checks.
+        w = np.pad(w90, ((0, 0), (0, max(bins - 90, 0))))[:, :bins]
+        b = np.pad(b90, (0, max(bins - 90, 0)))[:bins]
+        initializers += [
+            numpy_helper.from_array(w, f"{name}_w"),
+            numpy_helper.from_array(b, f"{name}_b"),
+        ]
+        nodes.append(helper.make_node("Gemm", ["pooled", f"{name}_w", f"{name}_b"], [out]))
+        outputs.append(helper.make_tensor_value_info(out, TensorProto.FLOAT, [batch, bins]))
+    graph = helper.make_graph(nodes, "tiny_l2cs", [image], outputs, initializers)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    onnx.checker.check_model(model)
+    path.write_bytes(model.SerializeToString())
+    return path
+
+
+def write_decoded_model(path: Path) -> Path:
+    """A decoded-variant model: yaw_deg = 10 * mean of channel 0, spreads constant."""
+    image = helper.make_tensor_value_info("image", TensorProto.FLOAT, ["batch", 3, 448, 448])
+    names = ("yaw_deg", "pitch_deg", "yaw_spread_deg", "pitch_spread_deg")
+    nodes = [
+        helper.make_node("ReduceMean", ["image"], ["pooled4"], keepdims=1, axes=[2, 3]),
+        helper.make_node("Flatten", ["pooled4"], ["pooled"], axis=1),
+    ]
+    initializers = [numpy_helper.from_array(np.array([-1], dtype=np.int64), "flat")]
+    for i, name in enumerate(names):
+        column = np.zeros((3, 1), dtype=np.float32)
+        column[i % 3, 0] = 10.0 if i < 2 else 0.0
+        bias = np.array([0.0 if i < 2 else 5.0 + i], dtype=np.float32)
+        initializers += [
+            numpy_helper.from_array(column, f"w{i}"),
+            numpy_helper.from_array(bias, f"b{i}"),
+        ]
+        nodes.append(helper.make_node("Gemm", ["pooled", f"w{i}", f"b{i}"], [f"g{i}"]))
+        nodes.append(helper.make_node("Reshape", [f"g{i}", "flat"], [name]))
+    outputs = [helper.make_tensor_value_info(n, TensorProto.FLOAT, ["batch"]) for n in names]
+    graph = helper.make_graph(nodes, "tiny_decoded", [image], outputs, initializers)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    path.write_bytes(model.SerializeToString())
+    return path
