@@ -14,9 +14,12 @@ from typing import NoReturn, TextIO
 
 import structlog
 
+from gazed.bench import BenchError
 from gazed.checksum import sha256_of
 from gazed.config import Config, ConfigError, load_config, to_toml
 from gazed.export import ExportError
+from gazed.faces import FaceError
+from gazed.gaze_model import ModelError
 from gazed.logs import configure_logging
 from gazed.metrics import success
 from gazed.participant import Profile
@@ -121,6 +124,26 @@ def _build_parser() -> argparse.ArgumentParser:
         help="decode in the graph: outputs yaw_deg, pitch_deg, yaw_spread_deg, pitch_spread_deg",
     )
 
+    bench = commands.add_parser(
+        "bench",
+        help="per-stage latency and throughput, optionally beside the reference pipeline",
+        description="Run the real per-frame path (decode, face, preprocess, model, "
+        "postprocess, core) and print per-stage medians and p95s, frames per second and peak "
+        "RSS; --reference runs the torch-eager official pipeline in alternation on the same "
+        "frames, boxes and weights. Without real weights a random-weight export is used.",
+    )
+    _config_options(bench)
+    bench.add_argument("--model", type=Path, help="ONNX model (default: model.path if present)")
+    bench.add_argument(
+        "--checkpoint", type=Path, help="L2CS .pkl: the weights for --reference (and the export)"
+    )
+    bench.add_argument("--video", type=Path, help="a video file (default: synthetic frames)")
+    bench.add_argument("--frames", type=_pages, default=60, help="frames measured (60)")
+    bench.add_argument("--warmup", type=int, default=5, help="frames run before measuring (5)")
+    bench.add_argument("--face", choices=["yunet", "none"], help="default: face.detector")
+    bench.add_argument("--reference", action="store_true", help="also run the torch reference")
+    bench.add_argument("--json", action="store_true", help="one JSON object")
+
     show = commands.add_parser(
         "config",
         help="print the effective configuration",
@@ -179,8 +202,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "config":
             sys.stdout.write(to_toml(config))
             return EXIT_OK
+        if args.command == "bench":
+            return _bench(args, config)
         return _simulate(args, config)
-    except (ConfigError, TraceError, ExportError) as why:
+    except (ConfigError, TraceError, ExportError, ModelError, FaceError, BenchError) as why:
         print(f"gazed {args.command}: {why}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except BrokenPipeError:
@@ -200,6 +225,23 @@ def _export(args: argparse.Namespace) -> int:
         max_logit_diff=check.max_logit_diff,
         max_angle_diff_deg=check.max_angle_diff_deg,
     )
+    return EXIT_OK
+
+
+def _bench(args: argparse.Namespace, config: Config) -> int:
+    from gazed.bench import format_report, run_bench
+
+    report = run_bench(
+        config,
+        model=args.model,
+        checkpoint=args.checkpoint,
+        video=args.video,
+        frames=args.frames,
+        warmup=args.warmup,
+        face=args.face or config.face.detector,
+        reference=args.reference,
+    )
+    print(json.dumps(report) if args.json else format_report(report))
     return EXIT_OK
 
 

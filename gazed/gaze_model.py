@@ -126,20 +126,28 @@ class GazeModel:
         self.decoded, self._input, self._fixed_batch = _check_signature(self._session, path)
         log.info("gaze model loaded", path=str(path), provider=self.provider, decoded=self.decoded)
 
+    def run(self, batch: npt.NDArray[np.float32]) -> list[npt.NDArray[np.float32]]:
+        """The model's raw outputs for a [N, 3, 448, 448] batch (logits, or decoded angles)."""
+        names = list(DECODED_OUTPUTS if self.decoded else LOGIT_OUTPUTS)
+        if self._fixed_batch is not None and batch.shape[0] != self._fixed_batch:
+            parts = [
+                self._session.run(names, {self._input: batch[i : i + 1]}) for i in range(len(batch))
+            ]
+            return [np.concatenate([p[k] for p in parts]) for k in range(len(names))]
+        outputs: list[npt.NDArray[np.float32]] = self._session.run(names, {self._input: batch})
+        return outputs
+
+    def postprocess(self, outputs: list[npt.NDArray[np.float32]]) -> Angles:
+        """Angles and spreads from :meth:`run`'s outputs (decoding the logits if needed)."""
+        if self.decoded:
+            return Angles(*(np.asarray(o, dtype=np.float64).reshape(-1) for o in outputs))
+        yaw, yaw_spread = decode(outputs[0])
+        pitch, pitch_spread = decode(outputs[1])
+        return Angles(yaw, pitch, yaw_spread, pitch_spread)
+
     def angles(self, batch: npt.NDArray[np.float32]) -> Angles:
         """Yaw, pitch and their spreads for a [N, 3, 448, 448] batch."""
-        if self._fixed_batch is not None and batch.shape[0] != self._fixed_batch:
-            parts = [self.angles(batch[i : i + 1]) for i in range(batch.shape[0])]
-            return Angles(
-                *(np.concatenate([getattr(p, f) for p in parts]) for f in Angles.__slots__)
-            )
-        if self.decoded:
-            outputs = self._session.run(list(DECODED_OUTPUTS), {self._input: batch})
-            return Angles(*(np.asarray(o, dtype=np.float64).reshape(-1) for o in outputs))
-        yaw_logits, pitch_logits = self._session.run(list(LOGIT_OUTPUTS), {self._input: batch})
-        yaw, yaw_spread = decode(yaw_logits)
-        pitch, pitch_spread = decode(pitch_logits)
-        return Angles(yaw, pitch, yaw_spread, pitch_spread)
+        return self.postprocess(self.run(batch))
 
 
 def _check_signature(session: Any, path: Path) -> tuple[bool, str, int | None]:

@@ -68,9 +68,9 @@ class L2csEstimator:
             return GazeEstimate(None, None, face=face, timings_ms={"face": (t1 - t0) * 1e3})
         tensor = to_tensor([pixels])
         t2 = time.perf_counter()
-        angles = self.model.angles(tensor)
+        outputs = self.model.run(tensor)
         t3 = time.perf_counter()
-        estimate = self._estimate(angles, 0, face)
+        estimate = self._estimate(self.model.postprocess(outputs), 0, face)
         t4 = time.perf_counter()
         timings = {
             "face": (t1 - t0) * 1e3,

@@ -1,0 +1,358 @@
+"""``gazed bench``: the real per-frame path, stage by stage, beside the reference pipeline.
+
+Stages: decode (reading the video), face, preprocess, model, postprocess (decoding), core
+(smoothing, projection, AOI, detector). With ``--reference`` a torch-eager pipeline that
+follows the official L2CS preprocessing (RGB crop, cv2 resize to 224, PIL bilinear resize
+to 448, ToTensor, Normalize) runs in alternation on the same frames, the same face boxes
+and the same weights. Medians and p95s exclude the warm-up frames.
+"""
+
+from __future__ import annotations
+
+import resource
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from gazed.config import Config
+from gazed.decoding import decode
+from gazed.detector import StateDetector
+from gazed.faces import Face, PrimaryFace, WholeFrame, YunetDetector
+from gazed.gaze_model import GazeModel
+from gazed.mapper import GazeMapper
+from gazed.preprocess import FIRST_SIZE, INPUT_SIZE, MEAN_RGB, STD_RGB, crop, to_tensor
+
+Image = npt.NDArray[np.uint8]
+STAGES = ("decode", "face", "preprocess", "model", "postprocess", "core")
+
+
+class BenchError(ValueError):
+    """A benchmark that cannot run as asked."""
+
+
+@dataclass
+class _Timings:
+    samples: dict[str, list[float]] = field(default_factory=dict)
+
+    def add(self, stage: str, ms: float) -> None:
+        self.samples.setdefault(stage, []).append(ms)
+
+    def summary(self) -> dict[str, dict[str, float]]:
+        return {
+            stage: {
+                "median_ms": round(float(np.median(v)), 3),
+                "p95_ms": round(float(np.percentile(v, 95)), 3),
+            }
+            for stage, v in self.samples.items()
+        }
+
+
+def _frames(video: Path | None, count: int) -> Iterator[tuple[Image, float]]:
+    """Frames and the time each took to decode (ms); synthetic ones without a video."""
+    if video is None:
+        rng = np.random.default_rng(0)
+        base = np.linspace(0, 255, 640, dtype=np.float32)[None, :, None]
+        for _ in range(count):
+            t0 = time.perf_counter()
+            noise = rng.normal(0, 8, (480, 640, 3)).astype(np.float32)
+            frame = np.clip(base + noise, 0, 255).astype(np.uint8)
+            yield frame.astype(np.uint8), (time.perf_counter() - t0) * 1e3
+        return
+    import cv2
+
+    capture = cv2.VideoCapture(str(video))
+    if not capture.isOpened():
+        raise BenchError(f"--video {video}: cannot be opened as a video")
+    produced = 0
+    try:
+        while produced < count:
+            t0 = time.perf_counter()
+            ok, frame = capture.read()
+            if not ok:  # loop the clip until enough frames were measured
+                capture.set(cv2.CAP_PROP_POS_FRAMES, 0)
+                ok, frame = capture.read()
+                if not ok:
+                    raise BenchError(f"--video {video}: has no frames")
+            yield np.asarray(frame, dtype=np.uint8), (time.perf_counter() - t0) * 1e3
+            produced += 1
+    finally:
+        capture.release()
+
+
+class _Reference:
+    """The official pipeline's way: torch eager with PIL-based preprocessing."""
+
+    def __init__(self, checkpoint: Path) -> None:
+        import torch
+
+        from gazed.export import build_l2cs, load_checkpoint
+
+        self.torch = torch
+        self.model = build_l2cs()
+        self.model.load_state_dict(load_checkpoint(checkpoint), strict=True)
+        self.model.eval()
+        self.mean = torch.tensor(MEAN_RGB).view(3, 1, 1)
+        self.std = torch.tensor(STD_RGB).view(3, 1, 1)
+
+    def tensor(self, pixels: Image) -> Any:
+        import cv2
+        from PIL import Image as PILImage
+
+        torch = self.torch
+        rgb = cv2.resize(cv2.cvtColor(pixels, cv2.COLOR_BGR2RGB), (FIRST_SIZE, FIRST_SIZE))
+        # torchvision's Resize(448) on a square image: PIL bilinear to 448x448.
+        large = PILImage.fromarray(rgb).resize(
+            (INPUT_SIZE, INPUT_SIZE), PILImage.Resampling.BILINEAR
+        )
+        x = torch.from_numpy(np.asarray(large, dtype=np.float32) / 255.0).permute(2, 0, 1)
+        return ((x - self.mean) / self.std).unsqueeze(0)
+
+    def angles(self, x: Any) -> tuple[float, float]:
+        """Decoded (yaw, pitch) of the torch model for one input tensor."""
+        with self.torch.no_grad():
+            yaw, pitch = self.model(x)
+        return float(decode(yaw.numpy())[0][0]), float(decode(pitch.numpy())[0][0])
+
+
+def _random_checkpoint(folder: Path) -> Path:
+    import torch
+
+    from gazed.export import build_l2cs
+
+    torch.manual_seed(0)
+    state = build_l2cs().state_dict()
+    for head in ("fc_yaw_gaze", "fc_pitch_gaze"):  # peaked bins, like trained weights
+        state[f"{head}.weight"] = state[f"{head}.weight"] * 300.0
+    path = folder / "random_l2cs.pkl"
+    torch.save(state, path)
+    return path
+
+
+def run_bench(
+    config: Config,
+    *,
+    model: Path | None = None,
+    checkpoint: Path | None = None,
+    video: Path | None = None,
+    frames: int = 60,
+    warmup: int = 5,
+    face: str = "yunet",
+    reference: bool = False,
+) -> dict[str, Any]:
+    """Measure the per-frame path (and the reference); returns the report as a dict."""
+    notes: list[str] = []
+    with tempfile.TemporaryDirectory(prefix="gazed-bench-") as scratch:
+        folder = Path(scratch)
+        if model is None and checkpoint is None and Path(config.model.path).is_file():
+            model = Path(config.model.path)
+        if reference and model is not None and checkpoint is None:
+            raise BenchError(
+                "--reference needs the torch weights of --model: give --checkpoint PKL too"
+            )
+        if model is None:
+            try:
+                from gazed.export import export_l2cs
+
+                if checkpoint is None:
+                    checkpoint = _random_checkpoint(folder)
+                    notes.append("random weights: no real L2CS weights were given")
+                model = folder / "l2cs.onnx"
+                export_l2cs(checkpoint, model)
+            except ImportError:
+                raise BenchError(
+                    f"no model at {config.model.path}; give --model, or install torch "
+                    "(pip install torch==2.13.0 && pip install 'gazed[export]') for a "
+                    "random-weight export"
+                ) from None
+        m = config.model
+        gaze = GazeModel(
+            model,
+            providers=m.providers,
+            intra_op_threads=m.intra_op_threads,
+            graph_optimization=m.graph_optimization,
+        )
+        ref = _Reference(checkpoint) if reference and checkpoint is not None else None
+        if face == "yunet":
+            detector: YunetDetector | WholeFrame = YunetDetector(
+                Path(config.face.model_path),
+                score_threshold=config.face.score_threshold,
+                nms_threshold=config.face.nms_threshold,
+                roi=config.face.roi,
+            )
+        else:
+            detector = WholeFrame(config.face.roi)
+        report = _measure(
+            config,
+            gaze=gaze,
+            detector=detector,
+            ref=ref,
+            frames=_frames(video, frames + warmup),
+            warmup=warmup,
+        )
+    report.update(
+        {
+            "frames": frames,
+            "video": str(video) if video else "synthetic 640x480",
+            "face": face,
+            "model": str(model),
+            "provider": gaze.provider,
+            "notes": notes,
+        }
+    )
+    return report
+
+
+def _measure(
+    config: Config,
+    *,
+    gaze: GazeModel,
+    detector: YunetDetector | WholeFrame,
+    ref: _Reference | None,
+    frames: Iterator[tuple[Image, float]],
+    warmup: int,
+) -> dict[str, Any]:
+    ours, theirs = _Timings(), _Timings()
+    primary = PrimaryFace()
+    mapper = GazeMapper.from_config(config)
+    state = StateDetector(config.detector.params())
+    state.reset(0)
+    totals: list[float] = []
+    ref_totals: list[float] = []
+    angle_diff = model_diff = 0.0
+    no_face = 0
+    for index, (frame, decode_ms) in enumerate(frames):
+        measured = index >= warmup
+        t0 = time.perf_counter()
+        chosen: Face | None = primary(detector.detect(frame), frame.shape[1], frame.shape[0])
+        face_ms = (time.perf_counter() - t0) * 1e3
+        pixels = None if chosen is None else crop(frame, chosen.box)
+        if pixels is None:
+            no_face += measured
+            continue
+        # Alternate which pipeline runs first, so neither always finds the caches warm.
+        reference_first = ref is not None and index % 2 == 1
+        ref_result = _reference_frame(ref, pixels) if ref is not None and reference_first else None
+        t2 = time.perf_counter()
+        tensor = to_tensor([pixels])
+        t3 = time.perf_counter()
+        outputs = gaze.run(tensor)
+        t4 = time.perf_counter()
+        angles = gaze.postprocess(outputs)
+        yaw, pitch = float(angles.yaw_deg[0]), float(angles.pitch_deg[0])
+        t5 = time.perf_counter()
+        state(index * 100_000, mapper(index * 100_000, yaw, pitch).aoi)
+        t6 = time.perf_counter()
+        if ref is not None and not reference_first:
+            ref_result = _reference_frame(ref, pixels)
+        if not measured:
+            continue
+        stage_ms = {
+            "decode": decode_ms,
+            "face": face_ms,
+            "preprocess": (t3 - t2) * 1e3,
+            "model": (t4 - t3) * 1e3,
+            "postprocess": (t5 - t4) * 1e3,
+            "core": (t6 - t5) * 1e3,
+        }
+        for stage, ms in stage_ms.items():
+            ours.add(stage, ms)
+        totals.append(sum(stage_ms.values()))
+        if ref is not None and ref_result is not None:
+            (ref_yaw, ref_pitch), ref_ms = ref_result
+            for stage, ms in ref_ms.items():
+                theirs.add(stage, ms)
+            shared_ms = decode_ms + face_ms + stage_ms["core"]  # the same boxes, the same core
+            ref_totals.append(shared_ms + sum(ref_ms.values()))
+            angle_diff = max(angle_diff, abs(ref_yaw - yaw), abs(ref_pitch - pitch))
+            # The same input tensor in both models isolates the models from preprocessing.
+            same = ref.angles(ref.torch.from_numpy(tensor))
+            model_diff = max(model_diff, abs(same[0] - yaw), abs(same[1] - pitch))
+    if not totals:
+        raise BenchError("no frame had a face to measure; try --face none")
+    report: dict[str, Any] = {
+        "fps": round(1e3 / float(np.mean(totals)), 2),
+        "total": {
+            "median_ms": round(float(np.median(totals)), 3),
+            "p95_ms": round(float(np.percentile(totals, 95)), 3),
+        },
+        "stages": ours.summary(),
+        "frames_without_face": no_face,
+        "peak_rss_mb": round(_peak_rss_mb(), 1),
+    }
+    if ref is not None:
+        reference_fps = 1e3 / float(np.mean(ref_totals))
+        report.update(
+            {
+                "reference_fps": round(reference_fps, 2),
+                "reference_stages": theirs.summary(),
+                "ratio_vs_reference": round(report["fps"] / reference_fps, 2),
+                "max_angle_diff_deg": round(angle_diff, 4),
+                "max_model_diff_deg": round(model_diff, 6),
+            }
+        )
+    return report
+
+
+def _reference_frame(
+    ref: _Reference, pixels: Image
+) -> tuple[tuple[float, float], dict[str, float]]:
+    t0 = time.perf_counter()
+    x = ref.tensor(pixels)
+    t1 = time.perf_counter()
+    with ref.torch.no_grad():
+        yaw_logits, pitch_logits = ref.model(x)
+    t2 = time.perf_counter()
+    angles = float(decode(yaw_logits.numpy())[0][0]), float(decode(pitch_logits.numpy())[0][0])
+    t3 = time.perf_counter()
+    timings = {
+        "preprocess": (t1 - t0) * 1e3,
+        "model": (t2 - t1) * 1e3,
+        "postprocess": (t3 - t2) * 1e3,
+    }
+    return angles, timings
+
+
+def _peak_rss_mb() -> float:
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return peak / (1024 * 1024) if sys.platform == "darwin" else peak / 1024
+
+
+def format_report(report: dict[str, Any]) -> str:
+    """The report as a table for a terminal."""
+    lines = [
+        f"gazed bench: {report['frames']} frames of {report['video']}, face {report['face']}, "
+        f"provider {report['provider']}",
+        f"model {report['model']}",
+        *(f"note: {n}" for n in report["notes"]),
+        "",
+    ]
+    reference = report.get("reference_stages", {})
+    header = f"{'stage':<12}{'median ms':>11}{'p95 ms':>10}"
+    if reference:
+        header += f"{'ref median':>12}{'ref p95':>10}"
+    lines.append(header)
+    for stage in (*STAGES, "total"):
+        row = report["total"] if stage == "total" else report["stages"].get(stage)
+        if row is None:
+            continue
+        line = f"{stage:<12}{row['median_ms']:>11.2f}{row['p95_ms']:>10.2f}"
+        if stage in reference:
+            line += f"{reference[stage]['median_ms']:>12.2f}{reference[stage]['p95_ms']:>10.2f}"
+        lines.append(line)
+    lines.append("")
+    lines.append(f"fps {report['fps']:.2f}, peak RSS {report['peak_rss_mb']:.0f} MB")
+    if reference:
+        lines.append(
+            f"reference fps {report['reference_fps']:.2f}: gazed is "
+            f"{report['ratio_vs_reference']:.2f}x; largest angle difference end to end "
+            f"{report['max_angle_diff_deg']:.3f} deg, same tensor "
+            f"{report['max_model_diff_deg']:.6f} deg"
+        )
+    return "\n".join(lines)
