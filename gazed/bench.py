@@ -24,7 +24,7 @@ import numpy.typing as npt
 from gazed.config import Config
 from gazed.decoding import decode
 from gazed.detector import StateDetector
-from gazed.faces import Face, PrimaryFace, WholeFrame, YunetDetector
+from gazed.faces import Face, FaceDetector, PrimaryFace, WholeFrame, YunetDetector
 from gazed.gaze_model import GazeModel
 from gazed.mapper import GazeMapper
 from gazed.preprocess import FIRST_SIZE, INPUT_SIZE, MEAN_RGB, STD_RGB, crop, to_tensor
@@ -180,11 +180,12 @@ def run_bench(
         )
         ref = _Reference(checkpoint) if reference and checkpoint is not None else None
         if face == "yunet":
-            detector: YunetDetector | WholeFrame = YunetDetector(
+            detector: FaceDetector = YunetDetector(
                 Path(config.face.model_path),
                 score_threshold=config.face.score_threshold,
                 nms_threshold=config.face.nms_threshold,
                 roi=config.face.roi,
+                scale=config.face.detect_scale,
             )
         else:
             detector = WholeFrame(config.face.roi)
@@ -213,7 +214,7 @@ def _measure(
     config: Config,
     *,
     gaze: GazeModel,
-    detector: YunetDetector | WholeFrame,
+    detector: FaceDetector,
     ref: _Reference | None,
     frames: Iterator[tuple[Image, float]],
     warmup: int,

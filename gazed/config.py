@@ -129,6 +129,17 @@ def _providers(value: Any) -> tuple[str, ...]:
     return tuple(value)
 
 
+def _scale(value: Any) -> float:
+    allowed = "must be a number in (0, 1]"
+    try:
+        number = _number(value)
+    except _Invalid:
+        raise _Invalid(allowed) from None
+    if not 0 < number <= 1:
+        raise _Invalid(allowed)
+    return number
+
+
 def _pixel_rect(value: Any) -> tuple[float, ...]:
     what = "[] (the whole frame) or [x_min, y_min, x_max, y_max] in pixels, 0 <= min < max"
     if value == []:
@@ -233,6 +244,12 @@ class FaceConfig:
     nms_threshold: float = _key(0.3, _float(0.0, 1.0), "YuNet's non-maximum suppression IoU")
     roi: tuple[float, ...] = _key(
         (), _pixel_rect, "where the participant sits, pixels; faces outside are ignored"
+    )
+    detect_scale: float = _key(
+        0.5,
+        _scale,
+        "YuNet runs on the frame scaled by this (0.5: 4x fewer pixels; a face 1 m away is "
+        "still 50 px wide at VGA); 1.0 for the most precise landmarks",
     )
 
 

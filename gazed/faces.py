@@ -130,6 +130,7 @@ class YunetDetector:
         score_threshold: float = 0.6,
         nms_threshold: float = 0.3,
         roi: tuple[float, ...] = (),
+        scale: float = 1.0,
     ) -> None:
         if not model_path.is_file():
             raise FaceError(
@@ -149,6 +150,7 @@ class YunetDetector:
                 f"({str(why).strip().splitlines()[-1]})"
             ) from None
         self._roi = roi
+        self._scale = scale
         self._size: tuple[int, int] | None = None
 
     def detect(self, image_bgr: Image) -> list[Face]:
@@ -157,6 +159,15 @@ class YunetDetector:
         if self._roi:
             ox, oy = int(self._roi[0]), int(self._roi[1])
             image_bgr = image_bgr[oy : int(self._roi[3]), ox : int(self._roi[2])]
+        scale = self._scale
+        if scale != 1.0:
+            size = (
+                max(1, round(image_bgr.shape[1] * scale)),
+                max(1, round(image_bgr.shape[0] * scale)),
+            )
+            image_bgr = np.asarray(
+                cv2.resize(image_bgr, size, interpolation=cv2.INTER_AREA), dtype=np.uint8
+            )
         height, width = image_bgr.shape[:2]
         if width == 0 or height == 0:
             return []
@@ -167,10 +178,12 @@ class YunetDetector:
         if rows is None:
             return []
         faces = []
+        back = 1.0 / scale
         for row in rows:
-            x, y, w, h = (float(v) for v in row[:4])
+            x, y, w, h = (float(v) * back for v in row[:4])
             points = tuple(
-                (float(row[4 + 2 * i]) + ox, float(row[5 + 2 * i]) + oy) for i in range(5)
+                (float(row[4 + 2 * i]) * back + ox, float(row[5 + 2 * i]) * back + oy)
+                for i in range(5)
             )
             faces.append(Face((x + ox, y + oy, x + w + ox, y + h + oy), float(row[14]), points))
         return faces
@@ -185,4 +198,5 @@ def detector_from_config(face: FaceConfig) -> FaceDetector:
         score_threshold=face.score_threshold,
         nms_threshold=face.nms_threshold,
         roi=face.roi,
+        scale=face.detect_scale,
     )

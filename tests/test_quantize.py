@@ -1,0 +1,40 @@
+"""The int8 script, on a model the test builds and the shared face video."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gazed.gaze_model import GazeModel
+from gazed.preprocess import to_tensor
+from tests.conftest import REPO, asset
+from tests.models import write_model
+
+sys.path.insert(0, str(REPO / "scripts"))
+import quantize_int8
+
+
+def test_quantize_makes_a_qdq_int8_model_and_reports_its_deviation(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    onnx = pytest.importorskip("onnx")
+    video, faces = asset("faces_classroom_640x480.mp4"), asset("face_detection_yunet.onnx")
+    model, out = write_model(tmp_path / "fp32.onnx"), tmp_path / "int8.onnx"
+    args = ["--model", str(model), "--video", str(video), "--face-model", str(faces)]
+    args += ["--out", str(out), "--calibration", "8", "--held-out", "4", "--json"]
+    code = quantize_int8.main(args)
+    assert code == 0
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert report["calibration_crops"] == 8
+    assert report["held_out_crops"] == 4
+    assert 0 <= report["median_diff_deg"] <= report["max_diff_deg"] < 5.0
+    ops = {node.op_type for node in onnx.load(str(out)).graph.node}
+    assert {"QuantizeLinear", "DequantizeLinear"} <= ops
+    int8_weights = [t for t in onnx.load(str(out)).graph.initializer if t.data_type == 3]
+    assert int8_weights  # S8 weights (TensorProto.INT8)
+    blank = to_tensor([np.zeros((9, 9, 3), np.uint8)])
+    assert GazeModel(out).angles(blank).yaw_deg.shape == (1,)
