@@ -22,6 +22,8 @@ from gazed.faces import FaceError
 from gazed.gaze_model import ModelError
 from gazed.logs import configure_logging
 from gazed.metrics import success
+from gazed.models import FetchError
+from gazed.models import fetch as fetch_models
 from gazed.participant import Profile
 from gazed.replay import ReplayResult, replay_trace
 from gazed.simulate import Camera, simulate_session
@@ -144,6 +146,17 @@ def _build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--reference", action="store_true", help="also run the torch reference")
     bench.add_argument("--json", action="store_true", help="one JSON object")
 
+    models = commands.add_parser(
+        "models",
+        help="download and verify the model files",
+        description="fetch: download what can be downloaded (YuNet) and verify its sha256; "
+        "say how to get the rest (the L2CS-Net weights). See models/README.md.",
+    )
+    models_commands = models.add_subparsers(dest="models_command", required=True)
+    fetch = models_commands.add_parser("fetch", help="download and verify")
+    fetch.add_argument("--dir", type=Path, default=Path("models"), help="target folder (models)")
+    fetch.add_argument("names", nargs="*", help="which models (default: all)")
+
     show = commands.add_parser(
         "config",
         help="print the effective configuration",
@@ -196,6 +209,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == "export-l2cs":
             return _export(args)
+        if args.command == "models":
+            for line in fetch_models(args.dir, args.names):
+                print(line)
+            return EXIT_OK
         config = load_config(args.config, args.overrides)
         if args.command == "replay":
             return _replay(args, config, sys.stdout)
@@ -205,7 +222,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "bench":
             return _bench(args, config)
         return _simulate(args, config)
-    except (ConfigError, TraceError, ExportError, ModelError, FaceError, BenchError) as why:
+    except (
+        ConfigError,
+        TraceError,
+        ExportError,
+        ModelError,
+        FaceError,
+        BenchError,
+        FetchError,
+    ) as why:
         print(f"gazed {args.command}: {why}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except BrokenPipeError:
