@@ -9,6 +9,8 @@ and the same weights. Medians and p95s exclude the warm-up frames.
 
 from __future__ import annotations
 
+import dataclasses
+import importlib
 import resource
 import sys
 import tempfile
@@ -24,8 +26,7 @@ import numpy.typing as npt
 from gazed.config import Config
 from gazed.decoding import decode
 from gazed.detector import StateDetector
-from gazed.faces import Face, FaceDetector, PrimaryFace, WholeFrame, YunetDetector
-from gazed.gaze_model import GazeModel
+from gazed.l2cs_estimator import L2csEstimator
 from gazed.mapper import GazeMapper
 from gazed.preprocess import FIRST_SIZE, INPUT_SIZE, MEAN_RGB, STD_RGB, crop, to_tensor
 
@@ -55,15 +56,19 @@ class _Timings:
 
 
 def _frames(video: Path | None, count: int) -> Iterator[tuple[Image, float]]:
-    """Frames and the time each took to decode (ms); synthetic ones without a video."""
+    """Frames and the time each took to decode (ms); synthetic ones without a video,
+    made before the timing starts."""
     if video is None:
         rng = np.random.default_rng(0)
         base = np.linspace(0, 255, 640, dtype=np.float32)[None, :, None]
-        for _ in range(count):
+        made = [
+            np.clip(base + rng.normal(0, 8, (480, 640, 3)), 0, 255).astype(np.uint8)
+            for _ in range(min(count, 16))
+        ]
+        for index in range(count):
             t0 = time.perf_counter()
-            noise = rng.normal(0, 8, (480, 640, 3)).astype(np.float32)
-            frame = np.clip(base + noise, 0, 255).astype(np.uint8)
-            yield frame.astype(np.uint8), (time.perf_counter() - t0) * 1e3
+            synthetic = made[index % len(made)]
+            yield synthetic, (time.perf_counter() - t0) * 1e3
         return
     import cv2
 
@@ -74,13 +79,13 @@ def _frames(video: Path | None, count: int) -> Iterator[tuple[Image, float]]:
     try:
         while produced < count:
             t0 = time.perf_counter()
-            ok, frame = capture.read()
+            ok, decoded = capture.read()
             if not ok:  # loop the clip until enough frames were measured
                 capture.set(cv2.CAP_PROP_POS_FRAMES, 0)
-                ok, frame = capture.read()
+                ok, decoded = capture.read()
                 if not ok:
                     raise BenchError(f"--video {video}: has no frames")
-            yield np.asarray(frame, dtype=np.uint8), (time.perf_counter() - t0) * 1e3
+            yield np.asarray(decoded, dtype=np.uint8), (time.perf_counter() - t0) * 1e3
             produced += 1
     finally:
         capture.release()
@@ -120,6 +125,26 @@ class _Reference:
             yaw, pitch = self.model(x)
         return float(decode(yaw.numpy())[0][0]), float(decode(pitch.numpy())[0][0])
 
+    def timed(self, pixels: Image) -> tuple[tuple[float, float], dict[str, float]]:
+        """The reference's angles for a face crop, with its stage timings."""
+        t0 = time.perf_counter()
+        x = self.tensor(pixels)
+        t1 = time.perf_counter()
+        with self.torch.no_grad():
+            yaw_logits, pitch_logits = self.model(x)
+        t2 = time.perf_counter()
+        yaw, pitch = (
+            float(decode(yaw_logits.numpy())[0][0]),
+            float(decode(pitch_logits.numpy())[0][0]),
+        )
+        t3 = time.perf_counter()
+        timings = {
+            "preprocess": (t1 - t0) * 1e3,
+            "model": (t2 - t1) * 1e3,
+            "postprocess": (t3 - t2) * 1e3,
+        }
+        return (yaw, pitch), timings
+
 
 def _random_checkpoint(folder: Path) -> Path:
     import torch
@@ -135,6 +160,15 @@ def _random_checkpoint(folder: Path) -> Path:
     return path
 
 
+def _need(module: str, why: str) -> None:
+    try:
+        importlib.import_module(module)
+    except ImportError:
+        raise BenchError(
+            f"{why} needs {module}: pip install torch==2.13.0 && pip install 'gazed[export]'"
+        ) from None
+
+
 def run_bench(
     config: Config,
     *,
@@ -148,54 +182,48 @@ def run_bench(
 ) -> dict[str, Any]:
     """Measure the per-frame path (and the reference); returns the report as a dict."""
     notes: list[str] = []
+    if model is None and checkpoint is None and Path(config.model.path).is_file():
+        model = Path(config.model.path)
+    if reference and model is not None and checkpoint is None:
+        raise BenchError("--reference needs the torch weights of --model: give --checkpoint PKL")
+    if reference:
+        _need("torch", "--reference")
+        _need("PIL", "--reference")
+    if model is None:
+        _need("torch", f"there is no model at {config.model.path}; a random-weight export")
     with tempfile.TemporaryDirectory(prefix="gazed-bench-") as scratch:
         folder = Path(scratch)
-        if model is None and checkpoint is None and Path(config.model.path).is_file():
-            model = Path(config.model.path)
-        if reference and model is not None and checkpoint is None:
-            raise BenchError(
-                "--reference needs the torch weights of --model: give --checkpoint PKL too"
-            )
+        sha256 = config.model.sha256
         if model is None:
-            try:
-                from gazed.export import export_l2cs
+            from gazed.export import export_l2cs
 
-                if checkpoint is None:
-                    checkpoint = _random_checkpoint(folder)
-                    notes.append("random weights: no real L2CS weights were given")
-                model = folder / "l2cs.onnx"
-                export_l2cs(checkpoint, model)
-            except ImportError:
-                raise BenchError(
-                    f"no model at {config.model.path}; give --model, or install torch "
-                    "(pip install torch==2.13.0 && pip install 'gazed[export]') for a "
-                    "random-weight export"
-                ) from None
-        m = config.model
-        gaze = GazeModel(
-            model,
-            providers=m.providers,
-            intra_op_threads=m.intra_op_threads,
-            graph_optimization=m.graph_optimization,
-        )
-        ref = _Reference(checkpoint) if reference and checkpoint is not None else None
-        if face == "yunet":
-            detector: FaceDetector = YunetDetector(
-                Path(config.face.model_path),
-                score_threshold=config.face.score_threshold,
-                nms_threshold=config.face.nms_threshold,
-                roi=config.face.roi,
-                scale=config.face.detect_scale,
-            )
-        else:
-            detector = WholeFrame(config.face.roi)
-        report = _measure(
+            if checkpoint is None:
+                checkpoint = _random_checkpoint(folder)
+                notes.append("random weights: no real L2CS weights were given")
+            model = folder / "l2cs.onnx"
+            export_l2cs(checkpoint, model)
+            sha256 = ""  # made here, so nothing to check it against
+            notes.append(f"model exported from {checkpoint.name} for this run (not kept)")
+        if reference or "torch" in sys.modules:
+            notes.append("peak RSS includes torch, loaded for the export or the reference")
+        measured = dataclasses.replace(
             config,
-            gaze=gaze,
-            detector=detector,
+            model=dataclasses.replace(config.model, path=str(model), sha256=sha256),
+            face=dataclasses.replace(config.face, detector=face),
+        )
+        estimator = L2csEstimator.from_config(measured)
+        ref = _Reference(checkpoint) if reference and checkpoint is not None else None
+        report = _measure(
+            measured,
+            estimator=estimator,
             ref=ref,
             frames=_frames(video, frames + warmup),
             warmup=warmup,
+        )
+    if ref is not None and report["max_model_diff_deg"] > 0.01 and not estimator.model.decoded:
+        notes.append(
+            "the two models differ by more than 0.01 deg on the same tensor: an int8 model, "
+            "or --checkpoint does not hold the weights of --model"
         )
     report.update(
         {
@@ -203,7 +231,7 @@ def run_bench(
             "video": str(video) if video else "synthetic 640x480",
             "face": face,
             "model": str(model),
-            "provider": gaze.provider,
+            "provider": estimator.provider,
             "notes": notes,
         }
     )
@@ -213,14 +241,12 @@ def run_bench(
 def _measure(
     config: Config,
     *,
-    gaze: GazeModel,
-    detector: FaceDetector,
+    estimator: L2csEstimator,
     ref: _Reference | None,
     frames: Iterator[tuple[Image, float]],
     warmup: int,
 ) -> dict[str, Any]:
     ours, theirs = _Timings(), _Timings()
-    primary = PrimaryFace()
     mapper = GazeMapper.from_config(config)
     state = StateDetector(config.detector.params())
     state.reset(0)
@@ -231,37 +257,25 @@ def _measure(
     for index, (frame, decode_ms) in enumerate(frames):
         measured = index >= warmup
         t0 = time.perf_counter()
-        chosen: Face | None = primary(detector.detect(frame), frame.shape[1], frame.shape[0])
+        face = estimator.primary_face(frame)
         face_ms = (time.perf_counter() - t0) * 1e3
-        pixels = None if chosen is None else crop(frame, chosen.box)
-        if pixels is None:
+        pixels = None if face is None else crop(frame, face.box)
+        if face is None or pixels is None:
             no_face += measured
             continue
-        # Alternate which pipeline runs first, so neither always finds the caches warm.
-        reference_first = ref is not None and index % 2 == 1
-        ref_result = _reference_frame(ref, pixels) if ref is not None and reference_first else None
-        t2 = time.perf_counter()
-        tensor = to_tensor([pixels])
-        t3 = time.perf_counter()
-        outputs = gaze.run(tensor)
-        t4 = time.perf_counter()
-        angles = gaze.postprocess(outputs)
-        yaw, pitch = float(angles.yaw_deg[0]), float(angles.pitch_deg[0])
-        t5 = time.perf_counter()
-        state(index * 100_000, mapper(index * 100_000, yaw, pitch).aoi)
-        t6 = time.perf_counter()
-        if ref is not None and not reference_first:
-            ref_result = _reference_frame(ref, pixels)
+        # The same box for both pipelines; which runs first alternates from frame to frame,
+        # so neither always finds the caches warm.
+        ref_result = ref.timed(pixels) if ref is not None and index % 2 == 1 else None
+        estimate = estimator.gaze_of(frame, face)
+        t1 = time.perf_counter()
+        t_us = index * 100_000
+        state(t_us, mapper(t_us, estimate.yaw_deg, estimate.pitch_deg, estimate.eye_m).aoi)
+        core_ms = (time.perf_counter() - t1) * 1e3
+        if ref is not None and ref_result is None:
+            ref_result = ref.timed(pixels)
         if not measured:
             continue
-        stage_ms = {
-            "decode": decode_ms,
-            "face": face_ms,
-            "preprocess": (t3 - t2) * 1e3,
-            "model": (t4 - t3) * 1e3,
-            "postprocess": (t5 - t4) * 1e3,
-            "core": (t6 - t5) * 1e3,
-        }
+        stage_ms = {"decode": decode_ms, "face": face_ms, **estimate.timings_ms, "core": core_ms}
         for stage, ms in stage_ms.items():
             ours.add(stage, ms)
         totals.append(sum(stage_ms.values()))
@@ -269,10 +283,14 @@ def _measure(
             (ref_yaw, ref_pitch), ref_ms = ref_result
             for stage, ms in ref_ms.items():
                 theirs.add(stage, ms)
-            shared_ms = decode_ms + face_ms + stage_ms["core"]  # the same boxes, the same core
-            ref_totals.append(shared_ms + sum(ref_ms.values()))
+            # The same frame, the same face box and the same core for both.
+            ref_totals.append(decode_ms + face_ms + core_ms + sum(ref_ms.values()))
+            # Outside the timings: our angles without the spread gate, and the reference
+            # model on our tensor, which isolates the models from the preprocessing.
+            tensor = to_tensor([pixels])
+            ours_angles = estimator.model.angles(tensor)
+            yaw, pitch = float(ours_angles.yaw_deg[0]), float(ours_angles.pitch_deg[0])
             angle_diff = max(angle_diff, abs(ref_yaw - yaw), abs(ref_pitch - pitch))
-            # The same input tensor in both models isolates the models from preprocessing.
             same = ref.angles(ref.torch.from_numpy(tensor))
             model_diff = max(model_diff, abs(same[0] - yaw), abs(same[1] - pitch))
     if not totals:
@@ -299,25 +317,6 @@ def _measure(
             }
         )
     return report
-
-
-def _reference_frame(
-    ref: _Reference, pixels: Image
-) -> tuple[tuple[float, float], dict[str, float]]:
-    t0 = time.perf_counter()
-    x = ref.tensor(pixels)
-    t1 = time.perf_counter()
-    with ref.torch.no_grad():
-        yaw_logits, pitch_logits = ref.model(x)
-    t2 = time.perf_counter()
-    angles = float(decode(yaw_logits.numpy())[0][0]), float(decode(pitch_logits.numpy())[0][0])
-    t3 = time.perf_counter()
-    timings = {
-        "preprocess": (t1 - t0) * 1e3,
-        "model": (t2 - t1) * 1e3,
-        "postprocess": (t3 - t2) * 1e3,
-    }
-    return angles, timings
 
 
 def _peak_rss_mb() -> float:

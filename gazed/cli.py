@@ -7,7 +7,7 @@ import json
 import os
 import sys
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from importlib import resources
 from pathlib import Path
 from typing import NoReturn, TextIO
@@ -61,14 +61,20 @@ def _config_options(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _pages(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if not 1 <= value <= MAX_PAGES:
-        raise argparse.ArgumentTypeError(f"{text} must be from 1 to {MAX_PAGES}")
-    return value
+def _count(low: int, high: int) -> Callable[[str], int]:
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"{text} must be from {low} to {high}")
+        return value
+
+    return parse
+
+
+_pages = _count(1, MAX_PAGES)
 
 
 def _non_negative(text: str) -> float:
@@ -140,8 +146,10 @@ def _build_parser() -> argparse.ArgumentParser:
         "--checkpoint", type=Path, help="L2CS .pkl: the weights for --reference (and the export)"
     )
     bench.add_argument("--video", type=Path, help="a video file (default: synthetic frames)")
-    bench.add_argument("--frames", type=_pages, default=60, help="frames measured (60)")
-    bench.add_argument("--warmup", type=int, default=5, help="frames run before measuring (5)")
+    bench.add_argument("--frames", type=_count(1, 100_000), default=60, help="frames measured (60)")
+    bench.add_argument(
+        "--warmup", type=_count(0, 1000), default=5, help="frames run before measuring (5)"
+    )
     bench.add_argument("--face", choices=["yunet", "none"], help="default: face.detector")
     bench.add_argument("--reference", action="store_true", help="also run the torch reference")
     bench.add_argument("--json", action="store_true", help="one JSON object")

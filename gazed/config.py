@@ -99,9 +99,9 @@ def _choice(*options: str) -> Check:
     return check
 
 
-def _text(value: Any) -> str:
-    if not isinstance(value, str):
-        raise _Invalid("must be a string")
+def _path(value: Any) -> str:
+    if not isinstance(value, str) or not value.strip():
+        raise _Invalid("must be a non-empty file path")
     return value
 
 
@@ -214,7 +214,9 @@ class ModelConfig:
     """``[model]``: the gaze model (an ONNX file with the canonical L2CS signature)."""
 
     path: str = _key(
-        "models/l2cs_gaze360.onnx", _text, "the ONNX model; relative to the config's folder"
+        "models/l2cs_gaze360.onnx",
+        _path,
+        "the ONNX model; in a file relative to the file's folder, else to the working directory",
     )
     sha256: str = _key("", _sha256, "the model file's sha256, checked at load; empty: not checked")
     providers: tuple[str, ...] = _key(
@@ -237,8 +239,8 @@ class FaceConfig:
     )
     model_path: str = _key(
         "models/face_detection_yunet_2023mar.onnx",
-        _text,
-        "the YuNet ONNX file for cv2.FaceDetectorYN; relative to the config's folder",
+        _path,
+        "the YuNet ONNX file for cv2.FaceDetectorYN; relative as model.path",
     )
     score_threshold: float = _key(0.6, _float(0.0, 1.0), "YuNet's minimum face score")
     nms_threshold: float = _key(0.3, _float(0.0, 1.0), "YuNet's non-maximum suppression IoU")
@@ -480,6 +482,12 @@ _PATH_KEYS = (("model", "path"), ("face", "model_path"))
 
 def _check_whole(config: Config, sources: Mapping[str, str]) -> None:
     geometry = config.geometry
+    if geometry.eye == "face" and config.face.detector == "none":
+        source = sources.get("geometry.eye", sources.get("face.detector", "defaults"))
+        raise ConfigError(
+            f'{source}: geometry.eye = "face": needs face landmarks, which face.detector = '
+            '"none" does not give; use face.detector = "yunet" or geometry.eye = "fixed"'
+        )
     pose = geometry.pose()
     normal = tuple(pose.rotation[i][2] for i in range(3))
     eye, origin = geometry.eye_position_m, pose.origin_m

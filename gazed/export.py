@@ -27,8 +27,9 @@ from typing import Any
 import numpy as np
 
 from gazed.decoding import BIN_ANGLES_DEG, BINS, decode
+from gazed.gaze_model import DECODED_OUTPUTS, LOGIT_OUTPUTS
+from gazed.preprocess import INPUT_SIZE
 
-INPUT_SIZE = 448
 OPSET = 17
 LOGIT_TOLERANCE = 1e-4
 ANGLE_TOLERANCE_DEG = 0.01
@@ -176,6 +177,8 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
                 f"{path}: {name} has shape {list(state[name].shape)}, "
                 f"L2CS-Net ResNet-50 with 90 bins needs {list(tensor.shape)}"
             )
+        if state[name].is_floating_point() and not bool(torch.isfinite(state[name]).all()):
+            raise ExportError(f"{path}: {name} holds nan or inf values")
     return dict(state)
 
 
@@ -183,8 +186,10 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
 class ExportCheck:
     """How the exported file compared with torch on random inputs."""
 
-    max_logit_diff: float
+    max_logit_diff: float | None
+    """Largest logit difference; None for a decoded export, which has no logits."""
     max_angle_diff_deg: float
+    """Largest difference of the decoded angles and spreads, degrees."""
 
 
 def export_l2cs(
@@ -197,13 +202,14 @@ def export_l2cs(
     model.eval()
     module = _decoded(model) if decoded else model
     module.eval()  # export restores each module's mode: the wrapper must not be training
-    output_names = (
-        ["yaw_deg", "pitch_deg", "yaw_spread_deg", "pitch_spread_deg"]
-        if decoded
-        else ["yaw", "pitch"]
-    )
+    output_names = list(DECODED_OUTPUTS if decoded else LOGIT_OUTPUTS)
     dummy = torch.zeros(1, 3, INPUT_SIZE, INPUT_SIZE)
-    out.parent.mkdir(parents=True, exist_ok=True)
+    if out.is_dir():
+        raise ExportError(f"{out}: is a folder; give the ONNX file to write, e.g. {out}/l2cs.onnx")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as why:
+        raise ExportError(f"{out}: cannot create its folder: {why.strerror}") from None
     tmp = out.with_name(f".{out.name}.partial")
     try:
         with torch.no_grad(), warnings.catch_warnings():
@@ -224,6 +230,8 @@ def export_l2cs(
             )
         result = _check(model, tmp, decoded=decoded, batch=check_batch, seed=seed)
         tmp.replace(out)
+    except OSError as why:
+        raise ExportError(f"{out}: cannot write the model: {why.strerror}") from None
     finally:
         tmp.unlink(missing_ok=True)
     return result
@@ -239,20 +247,22 @@ def _check(model: Any, path: Path, *, decoded: bool, batch: int, seed: int) -> E
         yaw_t, pitch_t = (t.numpy() for t in model(torch.from_numpy(x)))
     session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     outputs = session.run(None, {"image": x})
-    want_yaw, _ = decode(yaw_t)
-    want_pitch, _ = decode(pitch_t)
+    want = [*decode(yaw_t), *decode(pitch_t)]  # yaw, yaw spread, pitch, pitch spread
     if decoded:
-        logit_diff = 0.0
-        got_yaw, got_pitch = outputs[0], outputs[1]
+        logit_diff = None  # the decoded graph has no logits to compare
+        yaw, pitch, yaw_spread, pitch_spread = outputs
+        got = [yaw, yaw_spread, pitch, pitch_spread]
     else:
         logit_diff = float(
             max(np.abs(outputs[0] - yaw_t).max(), np.abs(outputs[1] - pitch_t).max())
         )
-        got_yaw, got_pitch = decode(outputs[0])[0], decode(outputs[1])[0]
-    angle_diff = float(max(np.abs(got_yaw - want_yaw).max(), np.abs(got_pitch - want_pitch).max()))
-    if logit_diff > LOGIT_TOLERANCE or angle_diff > ANGLE_TOLERANCE_DEG:
+        got = [*decode(outputs[0]), *decode(outputs[1])]
+    angle_diff = float(max(np.abs(g - w).max() for g, w in zip(got, want, strict=True)))
+    # Written so that nan fails: nan compares false with everything.
+    logits_ok = logit_diff is None or logit_diff <= LOGIT_TOLERANCE
+    if not (logits_ok and angle_diff <= ANGLE_TOLERANCE_DEG):
         raise ExportError(
-            f"{path}: the export disagrees with torch: logits by {logit_diff:.2e} "
+            f"{path}: the export disagrees with torch: logits by {logit_diff} "
             f"(allowed {LOGIT_TOLERANCE:g}), angles by {angle_diff:.4f} deg "
             f"(allowed {ANGLE_TOLERANCE_DEG:g})"
         )

@@ -159,31 +159,33 @@ class YunetDetector:
         if self._roi:
             ox, oy = int(self._roi[0]), int(self._roi[1])
             image_bgr = image_bgr[oy : int(self._roi[3]), ox : int(self._roi[2])]
-        scale = self._scale
-        if scale != 1.0:
-            size = (
-                max(1, round(image_bgr.shape[1] * scale)),
-                max(1, round(image_bgr.shape[0] * scale)),
-            )
+        full_h, full_w = image_bgr.shape[:2]
+        if full_w == 0 or full_h == 0:  # a region outside the frame
+            return []
+        if self._scale != 1.0:
+            size = (max(1, round(full_w * self._scale)), max(1, round(full_h * self._scale)))
             image_bgr = np.asarray(
                 cv2.resize(image_bgr, size, interpolation=cv2.INTER_AREA), dtype=np.uint8
             )
         height, width = image_bgr.shape[:2]
-        if width == 0 or height == 0:
-            return []
         if self._size != (width, height):
             self._detector.setInputSize((width, height))
             self._size = (width, height)
         _, rows = self._detector.detect(image_bgr)
         if rows is None:
             return []
+        # Back to full-frame pixels, per axis (rounding the size changes the ratio a little).
+        sx, sy = full_w / width, full_h / height
         faces = []
-        back = 1.0 / scale
         for row in rows:
-            x, y, w, h = (float(v) * back for v in row[:4])
+            x, y, w, h = (
+                float(row[0]) * sx,
+                float(row[1]) * sy,
+                float(row[2]) * sx,
+                float(row[3]) * sy,
+            )
             points = tuple(
-                (float(row[4 + 2 * i]) * back + ox, float(row[5 + 2 * i]) * back + oy)
-                for i in range(5)
+                (float(row[4 + 2 * i]) * sx + ox, float(row[5 + 2 * i]) * sy + oy) for i in range(5)
             )
             faces.append(Face((x + ox, y + oy, x + w + ox, y + h + oy), float(row[14]), points))
         return faces

@@ -123,18 +123,22 @@ class GazeModel:
             ) from None
         self.path = path
         self.provider: str = self._session.get_providers()[0]
-        self.decoded, self._input, self._fixed_batch = _check_signature(self._session, path)
+        if self.provider != chosen[0]:
+            # onnxruntime falls back silently when a listed provider fails to start.
+            log.warning("provider fell back", wanted=chosen[0], using=self.provider)
+        self.decoded, self.input_name, self._fixed_batch = _check_signature(self._session, path)
         log.info("gaze model loaded", path=str(path), provider=self.provider, decoded=self.decoded)
 
     def run(self, batch: npt.NDArray[np.float32]) -> list[npt.NDArray[np.float32]]:
         """The model's raw outputs for a [N, 3, 448, 448] batch (logits, or decoded angles)."""
         names = list(DECODED_OUTPUTS if self.decoded else LOGIT_OUTPUTS)
-        if self._fixed_batch is not None and batch.shape[0] != self._fixed_batch:
+        if self._fixed_batch == 1 and batch.shape[0] != 1:
             parts = [
-                self._session.run(names, {self._input: batch[i : i + 1]}) for i in range(len(batch))
+                self._session.run(names, {self.input_name: batch[i : i + 1]})
+                for i in range(len(batch))
             ]
             return [np.concatenate([p[k] for p in parts]) for k in range(len(names))]
-        outputs: list[npt.NDArray[np.float32]] = self._session.run(names, {self._input: batch})
+        outputs: list[npt.NDArray[np.float32]] = self._session.run(names, {self.input_name: batch})
         return outputs
 
     def postprocess(self, outputs: list[npt.NDArray[np.float32]]) -> Angles:
@@ -159,6 +163,10 @@ def _check_signature(session: Any, path: Path) -> tuple[bool, str, int | None]:
     if image.type != "tensor(float)" or len(shape) != 4 or shape[1:] != [3, INPUT_SIZE, INPUT_SIZE]:
         raise ModelError(f"{path}: input {image.name!r} is {image.type} {shape}; {EXPECTED}")
     fixed_batch = shape[0] if isinstance(shape[0], int) else None
+    if fixed_batch not in (None, 1):
+        raise ModelError(
+            f"{path}: input {image.name!r} has a fixed batch of {fixed_batch}; {EXPECTED}"
+        )
     outputs = {o.name: o for o in session.get_outputs()}
     if set(LOGIT_OUTPUTS) <= set(outputs):
         for name in LOGIT_OUTPUTS:

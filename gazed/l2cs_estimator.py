@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -60,42 +61,45 @@ class L2csEstimator:
     def estimate(self, image_bgr: Image) -> GazeEstimate:
         """The participant's gaze in one frame."""
         t0 = time.perf_counter()
+        face = self.primary_face(image_bgr)
+        face_ms = (time.perf_counter() - t0) * 1e3
+        if face is None:
+            return GazeEstimate(None, None, timings_ms={"face": face_ms})
+        estimate = self.gaze_of(image_bgr, face)
+        return dataclasses.replace(estimate, timings_ms={"face": face_ms, **estimate.timings_ms})
+
+    def primary_face(self, image_bgr: Image) -> Face | None:
+        """The participant's face in this frame (the face stage alone)."""
         height, width = image_bgr.shape[:2]
-        face = self._primary(self.faces.detect(image_bgr), width, height)
-        t1 = time.perf_counter()
-        pixels = None if face is None else crop(image_bgr, face.box)
-        if face is None or pixels is None:
-            return GazeEstimate(None, None, face=face, timings_ms={"face": (t1 - t0) * 1e3})
+        return self._primary(self.faces.detect(image_bgr), width, height)
+
+    def gaze_of(self, image_bgr: Image, face: Face) -> GazeEstimate:
+        """The gaze of one face of the frame, with the preprocess, model and postprocess
+        timings."""
+        t0 = time.perf_counter()
+        pixels = crop(image_bgr, face.box)
+        if pixels is None:
+            return GazeEstimate(None, None, face=face)
         tensor = to_tensor([pixels])
-        t2 = time.perf_counter()
+        t1 = time.perf_counter()
         outputs = self.model.run(tensor)
-        t3 = time.perf_counter()
+        t2 = time.perf_counter()
         estimate = self._estimate(self.model.postprocess(outputs), 0, face)
-        t4 = time.perf_counter()
+        t3 = time.perf_counter()
         timings = {
-            "face": (t1 - t0) * 1e3,
-            "preprocess": (t2 - t1) * 1e3,
-            "model": (t3 - t2) * 1e3,
-            "postprocess": (t4 - t3) * 1e3,
+            "preprocess": (t1 - t0) * 1e3,
+            "model": (t2 - t1) * 1e3,
+            "postprocess": (t3 - t2) * 1e3,
         }
-        return GazeEstimate(
-            estimate.yaw_deg,
-            estimate.pitch_deg,
-            estimate.yaw_spread_deg,
-            estimate.pitch_spread_deg,
-            face,
-            estimate.eye_m,
-            timings,
-        )
+        return dataclasses.replace(estimate, timings_ms=timings)
 
     def estimate_faces(self, image_bgr: Image, faces: Sequence[Face]) -> list[GazeEstimate]:
         """The gaze of each given face of one frame, in one model call."""
-        crops = [crop(image_bgr, f.box) for f in faces]
-        usable = [i for i, c in enumerate(crops) if c is not None]
         results = [GazeEstimate(None, None, face=f) for f in faces]
+        usable = [(i, c) for i, f in enumerate(faces) if (c := crop(image_bgr, f.box)) is not None]
         if usable:
-            angles = self.model.angles(to_tensor([crops[i] for i in usable]))  # type: ignore[misc]
-            for row, i in enumerate(usable):
+            angles = self.model.angles(to_tensor([c for _, c in usable]))
+            for row, (i, _) in enumerate(usable):
                 results[i] = self._estimate(angles, row, faces[i])
         return results
 
@@ -107,4 +111,7 @@ class L2csEstimator:
         if self._max_spread > 0 and max(yaw_spread, pitch_spread) > self._max_spread:
             # Glasses and glare spread the bins: such a frame has no gaze (algorithm.md 2.3).
             return GazeEstimate(None, None, yaw_spread, pitch_spread, face, eye)
+        if self._camera is not None and eye is None:
+            # geometry.eye = "face" and no usable eyes: the gaze cannot be placed.
+            return GazeEstimate(None, None, yaw_spread, pitch_spread, face, None)
         return GazeEstimate(yaw, pitch, yaw_spread, pitch_spread, face, eye)

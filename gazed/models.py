@@ -91,7 +91,10 @@ def fetch(
         raise FetchError(
             f"unknown model {sorted(unknown)[0]!r}; known: {', '.join(m.name for m in MODELS)}"
         )
-    folder.mkdir(parents=True, exist_ok=True)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as why:
+        raise FetchError(f"--dir {folder}: cannot be used as the models folder: {why}") from None
     lines = []
     for model in wanted:
         target = folder / model.filename
@@ -109,7 +112,10 @@ def fetch(
 
 
 def _download(url: str, target: Path, sha256: str | None, opener: Opener) -> None:
-    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.")
+    try:
+        fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.")
+    except OSError as why:
+        raise FetchError(f"{target.parent}: cannot write there: {why.strerror}") from None
     try:
         with os.fdopen(fd, "wb") as out:
             try:

@@ -24,8 +24,8 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from gazed.faces import YunetDetector
-from gazed.gaze_model import GazeModel
+from gazed.faces import FaceError, YunetDetector
+from gazed.gaze_model import GazeModel, ModelError
 from gazed.preprocess import crop, to_tensor
 
 Tensor = npt.NDArray[np.float32]
@@ -36,7 +36,7 @@ def face_tensors(video: Path, face_model: Path, *, every: int = 1) -> Iterator[t
     detector = YunetDetector(face_model)
     capture = cv2.VideoCapture(str(video))
     if not capture.isOpened():
-        raise SystemExit(f"{video}: cannot be opened as a video")
+        raise FaceError(f"{video}: cannot be opened as a video")
     index = 0
     try:
         while True:
@@ -64,7 +64,7 @@ class _Reader:
         return next(self._items, None)
 
 
-def quantize(model: Path, out: Path, calibration: list[Tensor]) -> None:
+def quantize(model: Path, out: Path, calibration: list[Tensor], input_name: str) -> None:
     """Static QDQ quantisation of ``model`` into ``out``."""
     from onnxruntime.quantization import (
         CalibrationMethod,
@@ -80,7 +80,7 @@ def quantize(model: Path, out: Path, calibration: list[Tensor]) -> None:
         quantize_static(
             str(prepared),
             str(out),
-            _Reader("image", calibration),
+            _Reader(input_name, calibration),
             quant_format=QuantFormat.QDQ,
             activation_type=QuantType.QUInt8,
             weight_type=QuantType.QInt8,
@@ -132,16 +132,28 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--held-out", type=int, default=32, help="crops for the comparison (32)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
-    # Even frames calibrate, odd frames measure: the two sets never share a crop.
-    crops = list(face_tensors(args.video, args.face_model))
-    calibration = [t for i, t in crops if i % 2 == 0][: args.calibration]
-    held_out = [t for i, t in crops if i % 2 == 1][: args.held_out]
-    if not calibration or not held_out:
-        print(f"{args.video}: no faces found to calibrate on", file=sys.stderr)
+    try:
+        fp32 = GazeModel(args.model)  # the signature is checked before any work
+        # Even frames calibrate, odd frames measure: the two sets never share a crop.
+        calibration: list[Tensor] = []
+        held_out: list[Tensor] = []
+        for index, tensor in face_tensors(args.video, args.face_model):
+            chosen, limit = (
+                (calibration, args.calibration) if index % 2 == 0 else (held_out, args.held_out)
+            )
+            if len(chosen) < limit:
+                chosen.append(tensor)
+            if len(calibration) >= args.calibration and len(held_out) >= args.held_out:
+                break
+        if not calibration or not held_out:
+            print(f"{args.video}: no faces found to calibrate on", file=sys.stderr)
+            return 2
+        quantize(args.model, args.out, calibration, fp32.input_name)
+        report = {"calibration_crops": len(calibration), "out": str(args.out)}
+        report.update(compare(fp32, GazeModel(args.out), held_out))
+    except (ModelError, FaceError) as why:
+        print(f"quantize_int8: {why}", file=sys.stderr)
         return 2
-    quantize(args.model, args.out, calibration)
-    report = {"calibration_crops": len(calibration), "out": str(args.out)}
-    report.update(compare(GazeModel(args.model), GazeModel(args.out), held_out))
     if args.json:
         print(json.dumps(report))
     else:

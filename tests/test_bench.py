@@ -46,6 +46,16 @@ def test_bench_on_the_real_clip_with_yunet(tmp_path: Path) -> None:
     assert report["stages"]["face"]["median_ms"] > 0
 
 
+@pytest.mark.parametrize(
+    ("args", "expected"),
+    [(["--warmup", "-3"], "-3 must be from 0 to 1000"), (["--frames", "0"], "0 must be from 1")],
+)
+def test_bad_counts(tmp_path: Path, args: list[str], expected: str) -> None:
+    result = run_cli("bench", "--model", write_model(tmp_path / "m.onnx"), *args)
+    assert result.code == 2
+    assert expected in result.err
+
+
 def test_the_reference_needs_the_weights_of_the_model(tmp_path: Path) -> None:
     with pytest.raises(BenchError, match="give --checkpoint"):
         run_bench(load_config(), model=write_model(tmp_path / "m.onnx"), reference=True)
@@ -60,7 +70,8 @@ def test_the_reference_on_a_random_weight_export() -> None:
     pytest.importorskip("torch", reason="the reference pipeline needs torch")
     pytest.importorskip("PIL", reason="the reference pipeline needs pillow")
     report = run_bench(load_config(), face="none", frames=2, warmup=0, reference=True, model=None)
-    assert report["notes"] == ["random weights: no real L2CS weights were given"]
+    assert "random weights: no real L2CS weights were given" in report["notes"]
+    assert "peak RSS includes torch, loaded for the export or the reference" in report["notes"]
     assert report["max_model_diff_deg"] <= 0.01  # the same tensor in both models
     assert report["max_angle_diff_deg"] < 5.0  # PIL vs cv2 resize: about one grey level
     assert report["ratio_vs_reference"] > 0

@@ -44,6 +44,7 @@ def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def exported(checkpoint: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("onnx") / "l2cs.onnx"
     check = export_l2cs(checkpoint, out)
+    assert check.max_logit_diff is not None
     assert check.max_logit_diff <= 1e-4
     assert check.max_angle_diff_deg <= 0.01
     return out
@@ -137,6 +138,16 @@ def test_checkpoint_errors(tmp_path: Path) -> None:
         load_checkpoint(junk)
     with pytest.raises(ExportError, match="no such checkpoint file"):
         load_checkpoint(tmp_path / "absent.pkl")
+
+
+def test_non_finite_weights_and_a_folder_as_output_are_refused(tmp_path: Path) -> None:
+    state = build_l2cs().state_dict()
+    state["fc_yaw_gaze.weight"] = torch.full_like(state["fc_yaw_gaze.weight"], float("nan"))
+    with pytest.raises(ExportError, match=r"fc_yaw_gaze\.weight holds nan or inf"):
+        load_checkpoint(_save(tmp_path, state))
+    good = _save(tmp_path, build_l2cs().state_dict())
+    with pytest.raises(ExportError, match="is a folder"):
+        export_l2cs(good, tmp_path)
 
 
 def test_a_dataparallel_checkpoint_loads(tmp_path: Path) -> None:

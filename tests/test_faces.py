@@ -55,6 +55,15 @@ def test_the_same_person_is_kept_while_their_box_overlaps_by_iou_03() -> None:
     assert choose([intruder, drifted], 640, 480) == intruder
 
 
+def test_an_iou_of_exactly_03_keeps_the_participant() -> None:
+    choose = PrimaryFace()
+    participant = face(0, 0, 10, 10)
+    choose([participant], 640, 480)
+    kept = face(0, 0, 10, 3)  # IoU 30 / 100 = 0.3
+    assert iou(participant.box, kept.box) == pytest.approx(0.3)
+    assert choose([face(100, 100, 300, 300), kept], 640, 480) == kept
+
+
 def test_a_frame_without_faces_forgets_the_participant() -> None:
     choose = PrimaryFace()
     participant, larger = face(100, 100, 200, 200), face(300, 100, 500, 300)
@@ -115,6 +124,29 @@ def test_yunet_finds_a_face_in_every_frame_and_the_primary_face_is_stable() -> N
     assert switches <= 5  # four people leave the picture in this clip
 
 
+def test_half_scale_detection_maps_back_to_full_frame_pixels() -> None:
+    model = asset("face_detection_yunet.onnx")
+    frame = _frames("faces_classroom_1280x720.mp4")[0]
+    full = YunetDetector(model, scale=1.0).detect(frame)
+    half = YunetDetector(model, scale=0.5).detect(frame)
+    assert len(half) >= 5
+    for small in half:
+        best = max(full, key=lambda f: iou(f.box, small.box))
+        assert iou(best.box, small.box) > 0.7
+        width = best.box[2] - best.box[0]
+        # Landmarks lose precision on small faces at half scale (up to a quarter of a
+        # 40-pixel face here): geometry.eye = "face" is better served by detect_scale 1.0.
+        for (x, y), (bx, by) in zip(small.landmarks, best.landmarks, strict=True):
+            assert abs(x - bx) < 0.3 * width
+            assert abs(y - by) < 0.3 * width
+
+
+def test_a_region_outside_the_frame_finds_nothing() -> None:
+    model = asset("face_detection_yunet.onnx")
+    frame = np.zeros((480, 640, 3), np.uint8)
+    assert YunetDetector(model, roi=(700, 500, 800, 600), scale=0.5).detect(frame) == []
+
+
 def test_yunet_several_faces_and_the_roi_keeps_one_side() -> None:
     model = asset("face_detection_yunet.onnx")
     frame = _frames("faces_classroom_1280x720.mp4")[0]
@@ -126,3 +158,5 @@ def test_yunet_several_faces_and_the_roi_keeps_one_side() -> None:
     # Boxes are in full-frame pixels, whatever the region.
     right = YunetDetector(model, roi=(640, 0, 1280, 720)).detect(frame)
     assert all(f.box[0] >= 600 for f in right)
+    for f in right:  # landmarks carry the region's offset too
+        assert all(f.box[0] - 5 <= x <= f.box[2] + 5 for x, _ in f.landmarks)

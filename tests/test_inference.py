@@ -9,7 +9,7 @@ import pytest
 import structlog
 from onnx import TensorProto
 
-from gazed.config import CameraConfig, load_config
+from gazed.config import CameraConfig, ConfigError, load_config
 from gazed.decoding import BIN_ANGLES_DEG, decode
 from gazed.estimator import estimator_from_config
 from gazed.eye_position import eye_position
@@ -222,20 +222,45 @@ def test_eye_position_from_landmarks() -> None:
     assert z == pytest.approx(600 * 0.063 / 60)  # 0.63 m
     assert x == pytest.approx(0.0)
     assert y == pytest.approx(-40 * z / 600)
+    tall = CameraConfig(fx=600.0, fy=450.0, cx=300.0, cy=240.0)
+    x, y, z = eye_position(face, tall)  # type: ignore[misc]
+    assert (x, y) == pytest.approx((20 * z / 600, -40 * z / 450))
     assert eye_position(Face((0, 0, 1, 1), 1.0), camera) is None
     same = Face((0, 0, 1, 1), 1.0, ((300.0, 200.0), (300.5, 200.0)))
     assert eye_position(same, camera) is None
 
 
-def test_the_estimator_gives_the_eye_position_in_face_mode(tmp_path: Path) -> None:
-    config = load_config(
-        overrides=[
-            f"model.path={write_model(tmp_path / 'm.onnx')}",
-            "face.detector=none",
-            "geometry.eye=face",
-        ]
-    )
-    estimator = estimator_from_config(config)
-    assert isinstance(estimator, L2csEstimator)
-    face = Face((0, 0, 640, 480), 1.0, ((290.0, 200.0), (350.0, 200.0)))
-    assert estimator.estimate_faces(_frame(), [face])[0].eye_m is not None
+def test_face_mode_gives_the_eye_position_and_no_gaze_without_eyes(tmp_path: Path) -> None:
+    camera = CameraConfig(fx=600.0, fy=500.0, cx=320.0, cy=240.0)
+    model = GazeModel(write_model(tmp_path / "m.onnx"))
+    estimator = L2csEstimator(model, WholeFrame(), camera=camera)
+    with_eyes = Face((0, 0, 640, 480), 1.0, ((290.0, 200.0), (350.0, 200.0)))
+    without = Face((0, 0, 640, 480), 1.0)
+    seen, blind = estimator.estimate_faces(_frame(), [with_eyes, without])
+    assert seen.eye_m == pytest.approx((0.0, -40 * 0.63 / 500, 0.63))
+    assert seen.yaw_deg is not None
+    assert blind.yaw_deg is None  # the gaze cannot be placed without the eyes
+    assert blind.yaw_spread_deg is not None
+
+
+def test_face_mode_needs_a_face_detector() -> None:
+    with pytest.raises(ConfigError, match=r'needs face landmarks, which face\.detector = "none"'):
+        load_config(overrides=["geometry.eye=face", "face.detector=none"])
+
+
+def test_the_spread_gate_looks_at_either_head(tmp_path: Path) -> None:
+    sharp = np.full(90, -50.0, np.float32)
+    sharp[45] = 50.0
+    weights = {
+        "yaw": (np.zeros((3, 90), np.float32), sharp),
+        "pitch": (np.zeros((3, 90), np.float32), np.zeros(90, np.float32)),  # flat
+    }
+    model = GazeModel(write_model(tmp_path / "m.onnx", weights))
+    got = L2csEstimator(model, WholeFrame(), max_spread_deg=50.0).estimate(_frame())
+    assert got.yaw_spread_deg == pytest.approx(0.0, abs=1e-3)
+    assert got.yaw_deg is None  # the pitch head alone is unsure
+
+
+def test_a_fixed_batch_other_than_one_is_refused(tmp_path: Path) -> None:
+    with pytest.raises(ModelError, match="has a fixed batch of 4"):
+        GazeModel(write_model(tmp_path / "m.onnx", batch=4))

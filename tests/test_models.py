@@ -79,6 +79,14 @@ def test_the_l2cs_weights_come_with_instructions(tmp_path: Path) -> None:
         fetch(tmp_path, ["resnet"])
 
 
+def test_a_file_as_the_folder_is_one_error(tmp_path: Path) -> None:
+    blocker = tmp_path / "models"
+    blocker.write_text("a file")
+    result = run_cli("models", "fetch", "--dir", blocker)
+    assert result.code == 2
+    assert "cannot be used as the models folder" in result.err
+
+
 def test_the_command(tmp_path: Path) -> None:
     result = run_cli("models", "fetch", "--dir", tmp_path, "l2cs")
     assert result.code == 0
