@@ -40,19 +40,24 @@ def _number(value: Any) -> float:
     return float(value)
 
 
+def _number_where(value: Any, ok: Callable[[float], bool], allowed: str) -> float:
+    """A finite number for which ``ok`` holds, or the description of what is allowed."""
+    try:
+        number = _number(value)
+    except _Invalid:
+        raise _Invalid(allowed) from None
+    if not ok(number):
+        raise _Invalid(allowed)
+    return number
+
+
 def _float(lo: float, hi: float | None = None) -> Check:
     allowed = (
         f"must be a number >= {lo:g}" if hi is None else f"must be a number in [{lo:g}, {hi:g}]"
     )
 
     def check(value: Any) -> float:
-        try:
-            number = _number(value)
-        except _Invalid:
-            raise _Invalid(allowed) from None
-        if number < lo or (hi is not None and number > hi):
-            raise _Invalid(allowed)
-        return number
+        return _number_where(value, lambda v: v >= lo and (hi is None or v <= hi), allowed)
 
     return check
 
@@ -60,13 +65,7 @@ def _float(lo: float, hi: float | None = None) -> Check:
 def _duration(value: Any) -> float:
     """Seconds that are at least one microsecond: the core compares integer microseconds."""
     allowed = "must be a duration in seconds >= 1e-06 (one microsecond)"
-    try:
-        seconds = _number(value)
-    except _Invalid:
-        raise _Invalid(allowed) from None
-    if to_us(seconds) < 1:
-        raise _Invalid(allowed)
-    return seconds
+    return _number_where(value, lambda s: to_us(s) >= 1, allowed)
 
 
 def _int(lo: int) -> Check:
@@ -130,14 +129,7 @@ def _providers(value: Any) -> tuple[str, ...]:
 
 
 def _scale(value: Any) -> float:
-    allowed = "must be a number in (0, 1]"
-    try:
-        number = _number(value)
-    except _Invalid:
-        raise _Invalid(allowed) from None
-    if not 0 < number <= 1:
-        raise _Invalid(allowed)
-    return number
+    return _number_where(value, lambda v: 0 < v <= 1, "must be a number in (0, 1]")
 
 
 def _pixel_rect(value: Any) -> tuple[float, ...]:
