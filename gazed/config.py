@@ -62,6 +62,13 @@ def _float(lo: float, hi: float | None = None) -> Check:
     return check
 
 
+def _float_above(lo: float) -> Check:
+    def check(value: Any) -> float:
+        return _number_where(value, lambda v: v > lo, f"must be a number > {lo:g}")
+
+    return check
+
+
 def _duration(value: Any) -> float:
     """Seconds that are at least one microsecond: the core compares integer microseconds."""
     allowed = "must be a duration in seconds >= 1e-06 (one microsecond)"
@@ -96,6 +103,12 @@ def _choice(*options: str) -> Check:
         return str(value)
 
     return check
+
+
+def _text(value: Any) -> str:
+    if not isinstance(value, str):
+        raise _Invalid("must be a string")
+    return value
 
 
 def _path(value: Any) -> str:
@@ -199,6 +212,30 @@ class GazeConfig:
     max_spread_deg: float = _key(
         0.0, _float(0.0), "a frame whose bin spread exceeds this has no gaze, degrees; 0: off"
     )
+
+
+@dataclass(frozen=True, slots=True)
+class RobotConfig:
+    """``[robot]``: where frames come from and where pages and speech go."""
+
+    adapter: str = _key(
+        "file", _choice("file", "webcam", "pepper"), "the robot adapter, imported by name"
+    )
+    url: str = _key(
+        "tcp://127.0.0.1:9559", _text, "pepper: the NAOqi address (tcps://IP:9503 for 2.9)"
+    )
+    video: str = _key("", _text, "file: a video file or a folder of images; relative as model.path")
+    pace: str = _key(
+        "source",
+        _choice("source", "fixed", "fast"),
+        "file: the video's own rate, robot.rate_hz, or as fast as possible",
+    )
+    rate_hz: float = _key(
+        10.0, _float_above(0.0), "file: the fixed rate, and the rate of an image folder"
+    )
+    loop: bool = _key(False, _bool, "file: start again at the end instead of ending")
+    resize: bool = _key(False, _bool, "file: resize every frame to 640x480")
+    camera: str = _key("0", _text, "webcam: a device index or a video device path")
 
 
 @dataclass(frozen=True, slots=True)
@@ -331,6 +368,7 @@ class ScenarioConfig:
 class Config:
     """The whole configuration."""
 
+    robot: RobotConfig = field(default_factory=RobotConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
     face: FaceConfig = field(default_factory=FaceConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
@@ -461,6 +499,8 @@ def load_config(path: Path | None = None, overrides: Sequence[str] = ()) -> Conf
     # starts), defaults and --set relative to the working directory.
     for section, key in _PATH_KEYS:
         given = values.get(section, {}).get(key, _section_keys(section)[key].default)
+        if not given:  # an optional path left empty
+            continue
         from_file = path is not None and sources.get(f"{section}.{key}") == str(path)
         base = path.parent if from_file and path is not None else Path.cwd()
         values.setdefault(section, {})[key] = str((base / given).absolute())
@@ -469,7 +509,7 @@ def load_config(path: Path | None = None, overrides: Sequence[str] = ()) -> Conf
     return config
 
 
-_PATH_KEYS = (("model", "path"), ("face", "model_path"))
+_PATH_KEYS = (("model", "path"), ("face", "model_path"), ("robot", "video"))
 
 
 def _check_whole(config: Config, sources: Mapping[str, str]) -> None:

@@ -1,0 +1,127 @@
+"""The adapter protocol, the frame and input types, and the frame gate every adapter uses.
+
+An adapter is connected once, streams frames (newest first: a consumer that falls behind
+misses frames, it never makes them queue), shows pages, speaks, reports input events and
+its health, and is closed (safe to call twice). Nothing in an adapter blocks the event
+loop: blocking work runs in worker threads.
+"""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+from dataclasses import dataclass
+from typing import Literal, Protocol
+
+import numpy as np
+import numpy.typing as npt
+import structlog
+
+log = structlog.get_logger("gazed.robot")
+
+Image = npt.NDArray[np.uint8]
+
+
+class AdapterError(ValueError):
+    """An adapter that cannot be set up or reached; ``str()`` says what to fix."""
+
+
+@dataclass(frozen=True, slots=True)
+class Frame:
+    """One camera frame."""
+
+    image: Image
+    """BGR, uint8, height x width x 3."""
+    t_capture_s: float
+    """Capture time in seconds on the source's own clock."""
+    seq: int
+    """Sequence number, counting every frame handed on."""
+
+
+@dataclass(frozen=True, slots=True)
+class InputEvent:
+    """A touch on the tablet, or a press of a page's button."""
+
+    kind: Literal["touch", "button"]
+    t_s: float
+    """When it happened, host clock (``time.monotonic``)."""
+    x: float | None = None
+    y: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class Health:
+    """How the robot connection is doing."""
+
+    connected: bool
+    frames_received: int
+    """Frames handed on."""
+    frames_rejected: int
+    """Frames dropped: a bad size or a repeated capture time."""
+
+
+class RobotAdapter(Protocol):
+    """A robot (or a stand-in) as the daemon sees it."""
+
+    async def connect(self) -> None:
+        """Open the connection; raises :class:`AdapterError` when it cannot."""
+        ...
+
+    async def close(self) -> None:
+        """Release everything; safe to call twice."""
+        ...
+
+    def frames(self) -> AsyncIterator[Frame]:
+        """The camera's frames; the iteration ends at the end of the source or on close."""
+        ...
+
+    async def show_page(self, url: str) -> None:
+        """Show a page (a URL the tablet can load)."""
+        ...
+
+    async def say(self, text: str) -> None:
+        """Say a sentence; returns when it has been spoken."""
+        ...
+
+    def inputs(self) -> AsyncIterator[InputEvent]:
+        """Touch and button events, until close."""
+        ...
+
+    def health(self) -> Health:
+        """Connection state and frame counters."""
+        ...
+
+
+class FrameGate:
+    """Accepts a source's frames or rejects them (a wrong size or layout, a capture time
+    equal to the previous one: a repeat), counting both and logging rejections once per
+    burst."""
+
+    def __init__(self, source: str, size: tuple[int, int] | None = None) -> None:
+        self._source = source
+        self._size = size  # (width, height) expected, or None for any
+        self._last_t: float | None = None
+        self._burst: str | None = None
+        self.received = 0
+        self.rejected = 0
+
+    def check(self, image: npt.NDArray[np.generic], t_capture_s: float) -> str | None:
+        """None when the frame is good, else why it was rejected."""
+        why = None
+        if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
+            why = f"not a BGR uint8 image: {image.dtype} {list(image.shape)}"
+        elif self._size is not None and (image.shape[1], image.shape[0]) != self._size:
+            why = (
+                f"size {image.shape[1]}x{image.shape[0]}, expected {self._size[0]}x{self._size[1]}"
+            )
+        elif self._last_t is not None and t_capture_s == self._last_t:
+            why = "repeated capture time"
+        if why is None:
+            self._last_t = t_capture_s
+            self.received += 1
+            self._burst = None
+            return None
+        self.rejected += 1
+        if self._burst != why:  # once per burst of the same problem
+            log.warning("frame rejected", source=self._source, reason=why, rejected=self.rejected)
+            self._burst = why
+        return why

@@ -1,0 +1,157 @@
+"""A webcam (or any ``cv2.VideoCapture`` source) as the robot's camera.
+
+A grabbing thread reads the camera continuously and keeps only the newest frame, so the
+frame handed on is always the latest one and nothing queues behind a slow consumer. The
+capture time is the host's monotonic clock at the grab. Pages are shown by the daemon's
+page server in a browser under the camera (the adapter only records the URL); ``say`` uses
+espeak-ng when it is installed and otherwise logs the sentence.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import shutil
+import threading
+import time
+from collections.abc import AsyncIterator
+from pathlib import Path
+
+import cv2
+import numpy as np
+import structlog
+
+from gazed.config import Config
+from robot_adapters.base import AdapterError, Frame, FrameGate, Health, Image, InputEvent
+
+log = structlog.get_logger("gazed.robot.webcam")
+
+JOIN_TIMEOUT_S = 2.0
+
+
+def _open(camera: str) -> cv2.VideoCapture:
+    """A device index (``"0"``) or a path."""
+    return cv2.VideoCapture(int(camera)) if camera.isdigit() else cv2.VideoCapture(camera)
+
+
+class WebcamAdapter:
+    """Frames from ``cv2.VideoCapture(index or path)``, newest first."""
+
+    def __init__(self, camera: str) -> None:
+        self._camera = camera
+        self._capture: cv2.VideoCapture | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._latest: tuple[Image, float] | None = None
+        self._ended = False
+        self._new: asyncio.Event | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._closed = asyncio.Event()
+        self._gate = FrameGate(f"webcam:{camera}")
+        self.shown: list[str] = []
+        """Every URL asked to be shown, in order (the page server shows them)."""
+
+    @classmethod
+    def from_config(cls, config: Config) -> WebcamAdapter:
+        """The adapter ``[robot]`` describes."""
+        return cls(config.robot.camera)
+
+    async def connect(self) -> None:
+        """Open the camera and start grabbing."""
+        capture = await asyncio.to_thread(_open, self._camera)
+        if not capture.isOpened():
+            raise AdapterError(
+                f"robot.camera = {self._camera!r}: cannot be opened (a device index such as "
+                '"0", or a video device path such as "/dev/video0")'
+            )
+        # A file stands in for a camera at the file's rate; a device paces itself.
+        is_file = Path(self._camera).is_file()
+        period = 1.0 / (capture.get(cv2.CAP_PROP_FPS) or 10.0) if is_file else 0.0
+        self._capture = capture
+        self._loop = asyncio.get_running_loop()
+        self._new = asyncio.Event()
+        self._thread = threading.Thread(
+            target=self._grab, args=(capture, period), name="gazed-webcam-grab", daemon=True
+        )
+        self._thread.start()
+        log.info("webcam opened", camera=self._camera)
+
+    def _grab(self, capture: cv2.VideoCapture, period: float) -> None:
+        next_at = time.monotonic()
+        while not self._stop.is_set():
+            ok, frame = capture.read()
+            t = time.monotonic()
+            if not ok:
+                self._ended = True
+                self._signal()
+                return
+            with self._lock:
+                self._latest = (np.asarray(frame, dtype=np.uint8), t)
+            self._signal()
+            if period:
+                next_at += period
+                self._stop.wait(max(0.0, next_at - time.monotonic()))
+
+    def _signal(self) -> None:
+        loop, new = self._loop, self._new
+        if loop is not None and new is not None:
+            with contextlib.suppress(RuntimeError):  # the loop closed under us
+                loop.call_soon_threadsafe(new.set)
+
+    async def close(self) -> None:
+        """Stop grabbing and release the camera; safe twice."""
+        self._closed.set()
+        self._stop.set()
+        self._signal()
+        thread, self._thread = self._thread, None
+        if thread is not None:
+            await asyncio.to_thread(thread.join, JOIN_TIMEOUT_S)
+        capture, self._capture = self._capture, None
+        if capture is not None:
+            await asyncio.to_thread(capture.release)
+
+    async def frames(self) -> AsyncIterator[Frame]:
+        """The newest frame each time one arrives; ends when the source ends or on close."""
+        new = self._new
+        if new is None:
+            raise AdapterError("connect() the webcam before reading frames")
+        while not self._closed.is_set():
+            await new.wait()
+            new.clear()
+            with self._lock:
+                latest, self._latest = self._latest, None
+            if latest is None:
+                if self._ended or self._closed.is_set():
+                    return
+                continue
+            image, t = latest
+            if self._gate.check(image, t) is None:
+                yield Frame(image, t, self._gate.received - 1)
+
+    async def show_page(self, url: str) -> None:
+        """Record the page; the daemon's page server shows it on /tablet."""
+        self.shown.append(url)
+        log.info("page", url=url)
+
+    async def say(self, text: str) -> None:
+        """Speak with espeak-ng when installed, otherwise log; returns when done."""
+        espeak = shutil.which("espeak-ng")
+        if espeak is None:
+            log.info("say", text=text, tts="none installed (espeak-ng)")
+            return
+        process = await asyncio.create_subprocess_exec(
+            espeak, "--", text, stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.DEVNULL
+        )
+        await process.wait()
+
+    async def inputs(self) -> AsyncIterator[InputEvent]:
+        """No input events of its own (the page's button posts to the daemon): until close."""
+        await self._closed.wait()
+        return
+        yield  # an async generator that yields nothing
+
+    def health(self) -> Health:
+        """Connected while grabbing; the frame counters."""
+        connected = self._thread is not None and not self._ended
+        return Health(connected, self._gate.received, self._gate.rejected)

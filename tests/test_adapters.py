@@ -1,0 +1,190 @@
+"""One contract for every adapter that runs here, and each adapter's own rules."""
+
+from __future__ import annotations
+
+import asyncio
+import itertools
+from collections.abc import AsyncIterator, Callable
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import structlog
+
+from gazed.config import load_config
+from robot_adapters import adapter_from_config
+from robot_adapters.base import AdapterError, Frame, FrameGate, RobotAdapter
+from robot_adapters.file import FileAdapter
+from robot_adapters.webcam import WebcamAdapter
+from tests.conftest import ASSETS
+
+FRAMES = 30
+
+
+def _video(folder: Path, frames: int = FRAMES, size: tuple[int, int] = (64, 48)) -> Path:
+    """The shared classroom clip when present, else a generated MJPG clip at 25 fps."""
+    shared = ASSETS / "faces_classroom_640x480.mp4"
+    if shared.is_file() and frames == FRAMES:
+        return shared
+    path = folder / "generated.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*"MJPG"), 25.0, size)
+    for i in range(frames):
+        image = np.full((size[1], size[0], 3), (i * 8) % 256, np.uint8)
+        image[:, : size[0] // 2, 2] = 255  # a red left half: the colour order shows
+        writer.write(image)
+    writer.release()
+    return path
+
+
+def _folder(folder: Path, frames: int = 5) -> Path:
+    images = folder / "images"
+    images.mkdir()
+    for i in range(frames):
+        cv2.imwrite(str(images / f"{i:03d}.png"), np.full((48, 64, 3), i * 40, np.uint8))
+    return images
+
+
+async def _take(stream: AsyncIterator[Frame], count: int, timeout: float = 20.0) -> list[Frame]:
+    frames: list[Frame] = []
+
+    async def collect() -> None:
+        async for frame in stream:
+            frames.append(frame)
+            if len(frames) >= count:
+                return
+
+    await asyncio.wait_for(collect(), timeout)
+    return frames
+
+
+ADAPTERS: dict[str, Callable[[Path], RobotAdapter]] = {
+    "file-video": lambda tmp: FileAdapter(_video(tmp), pace="fast"),
+    "file-folder": lambda tmp: FileAdapter(_folder(tmp), pace="fixed", rate_hz=100.0),
+    "webcam-path": lambda tmp: WebcamAdapter(str(_video(tmp))),
+}
+
+
+@pytest.mark.parametrize("name", sorted(ADAPTERS))
+async def test_the_adapter_contract(name: str, tmp_path: Path) -> None:
+    adapter = ADAPTERS[name](tmp_path)
+    await adapter.connect()
+    try:
+        frames = await _take(adapter.frames(), 3)
+        for frame in frames:
+            assert frame.image.dtype == np.uint8
+            assert frame.image.ndim == 3
+            assert frame.image.shape[2] == 3
+        assert all(b.t_capture_s > a.t_capture_s for a, b in itertools.pairwise(frames))
+        assert all(b.seq > a.seq for a, b in itertools.pairwise(frames))
+        health = adapter.health()
+        assert health.connected
+        assert health.frames_received >= 3
+        assert health.frames_rejected == 0
+        await adapter.show_page("http://127.0.0.1:8080/pages/1.html")
+        await adapter.say("Here are their names and photos.")
+    finally:
+        await adapter.close()
+        await adapter.close()  # safe twice
+    assert not adapter.health().connected
+    inputs = [event async for event in adapter.inputs()]
+    assert inputs == []
+
+
+async def test_file_times_are_the_frame_index_over_the_rate(tmp_path: Path) -> None:
+    adapter = FileAdapter(_video(tmp_path, frames=10), pace="fixed", rate_hz=200.0)
+    await adapter.connect()
+    frames = [f async for f in adapter.frames()]  # the end of the file ends the stream
+    await adapter.close()
+    assert [f.t_capture_s for f in frames] == [i / 200.0 for i in range(10)]
+    assert [f.seq for f in frames] == list(range(10))
+    assert frames[0].image[0, 0, 2] > 200  # red stays in the last (R) channel of BGR
+
+
+async def test_file_paces_at_its_own_rate(tmp_path: Path) -> None:
+    adapter = FileAdapter(_video(tmp_path, frames=6), pace="source")
+    await adapter.connect()
+    start = asyncio.get_running_loop().time()
+    frames = [f async for f in adapter.frames()]
+    elapsed = asyncio.get_running_loop().time() - start
+    await adapter.close()
+    assert frames[-1].t_capture_s == pytest.approx(5 / 25.0)
+    assert elapsed >= 5 / 25.0 * 0.9  # paced, not as fast as possible
+
+
+async def test_file_loops_and_resizes(tmp_path: Path) -> None:
+    adapter = FileAdapter(_video(tmp_path, frames=4), pace="fast", loop=True, resize=True)
+    await adapter.connect()
+    frames = await _take(adapter.frames(), 10)
+    await adapter.close()
+    assert frames[-1].t_capture_s == pytest.approx(9 / 25.0)  # times go on across the loop
+    assert all(f.image.shape == (480, 640, 3) for f in frames)
+
+
+async def test_file_errors(tmp_path: Path) -> None:
+    with pytest.raises(AdapterError, match="no such file or folder"):
+        await FileAdapter(tmp_path / "absent.mp4").connect()
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(AdapterError, match="a folder with no images"):
+        await FileAdapter(tmp_path / "empty").connect()
+    junk = tmp_path / "junk.mp4"
+    junk.write_bytes(b"not a video")
+    with pytest.raises(AdapterError, match="cannot be opened as a video"):
+        await FileAdapter(junk).connect()
+    with pytest.raises(AdapterError, match=r"robot\.video is empty"):
+        adapter_from_config(load_config())
+
+
+async def test_close_ends_a_paced_stream(tmp_path: Path) -> None:
+    adapter = FileAdapter(_video(tmp_path, frames=50), pace="fixed", rate_hz=2.0)
+    await adapter.connect()
+    stream = adapter.frames()
+    first = await _take(stream, 1)
+    closing = asyncio.create_task(adapter.close())
+    rest = [f async for f in stream]
+    await closing
+    assert len(first) == 1
+    assert len(rest) <= 1
+
+
+async def test_the_webcam_hands_on_the_newest_frame(tmp_path: Path) -> None:
+    adapter = WebcamAdapter(str(_video(tmp_path, frames=40)))
+    await adapter.connect()
+    seen = []
+    async for frame in adapter.frames():
+        seen.append(frame)
+        await asyncio.sleep(0.2)  # a slow consumer: 5 frames arrive meanwhile
+        if len(seen) == 4:
+            break
+    await adapter.close()
+    gaps = [b.t_capture_s - a.t_capture_s for a, b in itertools.pairwise(seen)]
+    assert min(gaps) > 0.1  # stale frames were skipped, not queued
+
+
+async def test_an_unopenable_webcam(tmp_path: Path) -> None:
+    with pytest.raises(AdapterError, match="cannot be opened"):
+        await WebcamAdapter(str(tmp_path / "nothing")).connect()
+
+
+def test_the_frame_gate_rejects_bad_sizes_and_repeats() -> None:
+    gate = FrameGate("test", size=(640, 480))
+    good = np.zeros((480, 640, 3), np.uint8)
+    with structlog.testing.capture_logs() as logs:
+        assert gate.check(good, 0.0) is None
+        assert (
+            gate.check(np.zeros((240, 320, 3), np.uint8), 0.1) == "size 320x240, expected 640x480"
+        )
+        assert gate.check(np.zeros((240, 320, 3), np.uint8), 0.2) is not None
+        assert gate.check(good, 0.0) == "repeated capture time"
+        assert gate.check(np.zeros((480, 640), np.uint8), 0.3) is not None
+        assert gate.check(good, 0.4) is None
+    assert (gate.received, gate.rejected) == (2, 4)
+    reasons = [entry["reason"] for entry in logs]
+    assert reasons.count("size 320x240, expected 640x480") == 1  # once per burst
+
+
+def test_adapters_are_chosen_by_name(tmp_path: Path) -> None:
+    config = load_config(overrides=["robot.adapter=webcam", "robot.camera=/dev/video9"])
+    assert isinstance(adapter_from_config(config), WebcamAdapter)
+    with pytest.raises(AdapterError, match="not available yet"):
+        adapter_from_config(load_config(overrides=["robot.adapter=pepper"]))
