@@ -98,6 +98,9 @@ class FileAdapter:
         self._rate = rate_hz
         self._connected = False
         self._closed = asyncio.Event()
+        # Reading and releasing never overlap: a read runs in a worker thread, and OpenCV
+        # must not release a capture that another thread is reading.
+        self._io = asyncio.Lock()
         self.shown: list[str] = []
         """Every URL asked to be shown, in order."""
 
@@ -129,9 +132,10 @@ class FileAdapter:
     async def close(self) -> None:
         """Stop the stream and release the file; safe twice."""
         self._closed.set()
-        if self._connected:
-            self._connected = False
-            await asyncio.to_thread(self._source.close)
+        async with self._io:
+            if self._connected:
+                self._connected = False
+                await asyncio.to_thread(self._source.close)
 
     async def frames(self) -> AsyncIterator[Frame]:
         """The file's frames, paced, with capture times index / rate."""
@@ -140,14 +144,9 @@ class FileAdapter:
         start = time.monotonic()
         index = 0
         while not self._closed.is_set():
-            image = await asyncio.to_thread(self._source.read)
+            image = await self._read()
             if image is None:
-                if not self._loop:
-                    return
-                self._source.rewind()
-                image = await asyncio.to_thread(self._source.read)
-                if image is None:
-                    return
+                return
             if self._resize and (image.shape[1], image.shape[0]) != VGA:
                 image = np.asarray(
                     cv2.resize(image, VGA, interpolation=cv2.INTER_AREA), dtype=np.uint8
@@ -164,6 +163,17 @@ class FileAdapter:
                         pass
             if self._gate.check(image, t_capture) is None:
                 yield Frame(image, t_capture, self._gate.received - 1)
+
+    async def _read(self) -> Image | None:
+        """The next frame (from the start again when looping); None at the end or closed."""
+        async with self._io:
+            if not self._connected:
+                return None
+            image = await asyncio.to_thread(self._source.read)
+            if image is None and self._loop:
+                await asyncio.to_thread(self._source.rewind)
+                image = await asyncio.to_thread(self._source.read)
+            return image
 
     async def show_page(self, url: str) -> None:
         """Note the page (there is no tablet)."""

@@ -54,7 +54,7 @@ async def _take(stream: AsyncIterator[Frame], count: int, timeout: float = 20.0)
             if len(frames) >= count:
                 return
 
-    await asyncio.wait_for(collect(), timeout)
+    await asyncio.wait_for(collect(), timeout)  # a stream that hangs fails the test
     return frames
 
 
@@ -141,8 +141,8 @@ async def test_close_ends_a_paced_stream(tmp_path: Path) -> None:
     stream = adapter.frames()
     first = await _take(stream, 1)
     closing = asyncio.create_task(adapter.close())
-    rest = [f async for f in stream]
-    await closing
+    rest = await _take(stream, 50, timeout=10.0)  # ends early: the stream stops on close
+    await asyncio.wait_for(closing, 10.0)
     assert len(first) == 1
     assert len(rest) <= 1
 
