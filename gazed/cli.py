@@ -77,6 +77,13 @@ def _count(low: int, high: int) -> Callable[[str], int]:
 _pages = _count(1, MAX_PAGES)
 
 
+def _positive(text: str) -> float:
+    value = _non_negative(text)
+    if value == 0:
+        raise argparse.ArgumentTypeError(f"{text} must be > 0")
+    return value
+
+
 def _non_negative(text: str) -> float:
     try:
         value = float(text)
@@ -165,6 +172,22 @@ def _build_parser() -> argparse.ArgumentParser:
     fetch.add_argument("--dir", type=Path, default=Path("models"), help="target folder (models)")
     fetch.add_argument("names", nargs="*", help="which models (default: all)")
 
+    mock = commands.add_parser(
+        "mock-robot",
+        help="a NAOqi-speaking fake Pepper (a real qi server)",
+        description="Serve ALVideoDevice (frames from --video), ALTabletService, "
+        "ALTextToSpeech and ALMemory over NAOqi until SIGINT or SIGTERM; log every call as "
+        "a JSON line. Needs qi: pip install 'gazed[pepper]'.",
+    )
+    mock.add_argument("--listen", default="tcp://127.0.0.1:9559", help="the NAOqi address")
+    mock.add_argument("--video", type=Path, required=True, help="a video file or image folder")
+    mock.add_argument("--fps", type=_positive, default=10.0, help="camera rate (10)")
+    mock.add_argument("--log", type=Path, help="append every call as a JSON line here")
+    mock.add_argument("--seconds-per-word", type=_non_negative, default=0.3, help="speech (0.3)")
+    mock.add_argument("--close-after", type=_positive, help="fault: close after S seconds")
+    mock.add_argument("--stall-after", type=_non_negative, help="fault: stall frames after S s")
+    mock.add_argument("--wrong-size", action="store_true", help="fault: half-size images")
+
     show = commands.add_parser(
         "config",
         help="print the effective configuration",
@@ -217,6 +240,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == "export-l2cs":
             return _export(args)
+        if args.command == "mock-robot":
+            return _mock_robot(args)
         if args.command == "models":
             for line in fetch_models(args.dir, args.names):
                 print(line)
@@ -258,6 +283,45 @@ def _export(args: argparse.Namespace) -> int:
         max_logit_diff=check.max_logit_diff,
         max_angle_diff_deg=check.max_angle_diff_deg,
     )
+    return EXIT_OK
+
+
+def _mock_robot(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    try:
+        from robot_adapters.mock_robot import CallLog, Faults, MockRobot, load_frames
+    except ImportError:
+        raise ConfigError("gazed mock-robot needs qi: pip install 'gazed[pepper]'") from None
+    try:
+        frames = load_frames(args.video)
+    except ValueError as why:
+        raise ConfigError(f"--video {why}") from None
+    stop = threading.Event()
+    for number in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(number, lambda *_: stop.set())
+    log_file = args.log.open("a", encoding="utf-8") if args.log else None
+    faults = Faults(args.close_after, args.stall_after, args.wrong_size)
+    robot = MockRobot(
+        frames,
+        fps=args.fps,
+        log=CallLog(log_file),
+        faults=faults,
+        seconds_per_word=args.seconds_per_word,
+    )
+    try:
+        try:
+            url = robot.start(args.listen)
+        except RuntimeError as why:
+            raise ConfigError(f"--listen {args.listen}: cannot listen ({why})") from None
+        log.info("mock robot listening", url=url, frames=len(frames), fps=args.fps)
+        stop.wait()
+    finally:
+        # Close every qi session before the interpreter exits, or qi may abort it.
+        robot.close()
+        if log_file is not None:
+            log_file.close()
     return EXIT_OK
 
 

@@ -236,6 +236,20 @@ class RobotConfig:
     loop: bool = _key(False, _bool, "file: start again at the end instead of ending")
     resize: bool = _key(False, _bool, "file: resize every frame to 640x480")
     camera: str = _key("0", _text, "webcam: a device index or a video device path")
+    user: str = _key("", _text, "pepper, NAOqi 2.9 (tcps://): the user name")
+    password: str = _key("", _text, "pepper, NAOqi 2.9 (tcps://): the password")
+    connect_timeout_s: float = _key(5.0, _float_above(0.0), "pepper: give up connecting after this")
+    color_space: str = _key(
+        "bgr", _choice("bgr", "rgb"), "pepper: the camera's colour space (kBGR 13 or kRGB 11)"
+    )
+    fps: int = _key(10, _int(1), "pepper: the frame rate asked of the top camera (VGA)")
+    keep_still: bool = _key(
+        True, _bool, "pepper: stop autonomous life, hold the head, restore on close"
+    )
+    head_yaw_rad: float = _key(0.0, _float(-2.0, 2.0), "pepper: the head's yaw while held")
+    head_pitch_rad: float = _key(
+        -0.1, _float(-0.7, 0.6), "pepper: the head's pitch while held (negative: up)"
+    )
 
 
 @dataclass(frozen=True, slots=True)

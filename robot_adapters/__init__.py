@@ -16,6 +16,7 @@ if TYPE_CHECKING:
 ADAPTERS = {
     "file": "robot_adapters.file:FileAdapter",
     "webcam": "robot_adapters.webcam:WebcamAdapter",
+    "pepper": "robot_adapters.pepper:PepperAdapter",
 }
 
 

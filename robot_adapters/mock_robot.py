@@ -1,0 +1,297 @@
+"""A NAOqi-speaking fake Pepper (``gazed mock-robot``): a real ``qi`` server.
+
+It hosts ``ALVideoDevice`` (frames from a video file or an image folder at a chosen rate,
+with the real ``getImageRemote`` layout and colour spaces, stamped on its own clock),
+``ALTabletService`` (records URLs and JavaScript, fires ``onTouchDown``),
+``ALTextToSpeech`` (records text, takes a configurable time per word) and ``ALMemory``
+(``getData``, ``insertData``, ``raiseEvent``). Every call it receives is logged as one JSON
+line. Faults for tests: close the connection after N seconds, stall the frames (the same
+image and timestamp again and again), or serve the wrong image size.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, TextIO
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+Image = npt.NDArray[np.uint8]
+
+RESOLUTIONS = {0: (160, 120), 1: (320, 240), 2: (640, 480), 3: (1280, 960)}
+COLOR_SPACES = {11: "RGB", 13: "BGR"}
+MAX_SUBSCRIPTIONS = 6
+
+
+@dataclass(frozen=True, slots=True)
+class Faults:
+    """Misbehaviour on demand."""
+
+    close_after_s: float | None = None
+    """Close the server this long after it starts listening."""
+    stall_after_s: float | None = None
+    """From then on, serve the same frame with the same timestamp."""
+    wrong_size: bool = False
+    """Serve images at half the subscribed resolution (with the header saying so)."""
+
+
+class CallLog:
+    """Every call as one JSON line, to a file and kept in memory for tests."""
+
+    def __init__(self, out: TextIO | None = None) -> None:
+        self._out = out
+        self._lock = threading.Lock()
+        self.calls: list[dict[str, Any]] = []
+
+    def __call__(self, service: str, method: str, *args: Any) -> None:
+        entry = {"t": time.time(), "service": service, "method": method, "args": list(args)}
+        with self._lock:
+            self.calls.append(entry)
+            if self._out is not None:
+                self._out.write(json.dumps(entry) + "\n")
+                self._out.flush()
+
+    def named(self, method: str) -> list[dict[str, Any]]:
+        """The calls of one method, in order."""
+        with self._lock:
+            return [c for c in self.calls if c["method"] == method]
+
+
+def load_frames(source: Path, limit: int = 600) -> list[Image]:
+    """The frames of a video file or an image folder (BGR), at most ``limit``."""
+    if source.is_dir():
+        files = sorted(p for p in source.iterdir() if p.suffix.lower() in {".jpg", ".png"})
+        frames = [cv2.imread(str(p), cv2.IMREAD_COLOR) for p in files[:limit]]
+    else:
+        capture = cv2.VideoCapture(str(source))
+        frames = []
+        while len(frames) < limit:
+            ok, frame = capture.read()
+            if not ok:
+                break
+            frames.append(frame)
+        capture.release()
+    usable = [np.asarray(f, dtype=np.uint8) for f in frames if f is not None]
+    if not usable:
+        raise ValueError(f"{source}: no frames (a video file or a folder of .jpg/.png)")
+    return usable
+
+
+class _VideoDevice:
+    def __init__(self, frames: list[Image], fps: float, log: CallLog, faults: Faults) -> None:
+        import qi
+
+        self._qi = qi
+        self._frames = frames
+        self._fps = fps
+        self._log = log
+        self._faults = faults
+        self._start = time.monotonic()
+        self._epoch = time.time()
+        self._subs: dict[str, tuple[int, int, int]] = {}  # handle -> (camera, resolution, space)
+        self._counter = 0
+        self._lock = threading.Lock()
+
+    def subscribeCamera(self, name: str, camera: int, resolution: int, space: int, fps: int) -> str:
+        self._log("ALVideoDevice", "subscribeCamera", name, camera, resolution, space, fps)
+        with self._lock:
+            if sum(h.rsplit("_", 1)[0] == name for h in self._subs) >= MAX_SUBSCRIPTIONS:
+                raise RuntimeError(f"{name}: too many subscriptions, unsubscribe first")
+            handle = f"{name}_{self._counter}"
+            self._counter += 1
+            self._subs[handle] = (camera, resolution, space)
+        return handle
+
+    def unsubscribe(self, handle: str) -> bool:
+        self._log("ALVideoDevice", "unsubscribe", handle)
+        with self._lock:
+            return self._subs.pop(handle, None) is not None
+
+    def getSubscribers(self) -> list[str]:
+        self._log("ALVideoDevice", "getSubscribers")
+        with self._lock:
+            return list(self._subs)
+
+    def setParameter(self, camera: int, parameter: int, value: int) -> bool:
+        self._log("ALVideoDevice", "setParameter", camera, parameter, value)
+        return True
+
+    def getImageRemote(self, handle: str) -> tuple[Any, ...]:
+        self._log("ALVideoDevice", "getImageRemote", handle)
+        with self._lock:
+            if handle not in self._subs:
+                raise RuntimeError("Camera Handle is empty")
+            camera, resolution, space = self._subs[handle]
+        elapsed = time.monotonic() - self._start
+        if self._faults.stall_after_s is not None:
+            elapsed = min(elapsed, self._faults.stall_after_s)
+        index = int(elapsed * self._fps)
+        image = self._frames[index % len(self._frames)]
+        width, height = RESOLUTIONS.get(resolution, (640, 480))
+        if self._faults.wrong_size:
+            width, height = width // 2, height // 2
+        if (image.shape[1], image.shape[0]) != (width, height):
+            image = np.asarray(cv2.resize(image, (width, height)), dtype=np.uint8)
+        if COLOR_SPACES.get(space) == "RGB":
+            image = np.asarray(cv2.cvtColor(image, cv2.COLOR_BGR2RGB), dtype=np.uint8)
+        stamp = self._epoch + index / self._fps  # the camera's clock: one stamp per frame
+        seconds = int(stamp)
+        micros = round((stamp - seconds) * 1e6)
+        return (
+            width, height, 3, space, seconds, micros, bytearray(image.tobytes()),
+            camera, -0.49, -0.38, 0.49, 0.38,
+        )  # fmt: skip
+
+
+def _bind_video(device: _VideoDevice) -> Any:
+    """qi needs declared signatures: an untyped bytes return travels as its repr."""
+    import qi
+
+    class ALVideoDevice:
+        @qi.bind(qi.String, [qi.String, qi.Int32, qi.Int32, qi.Int32, qi.Int32])
+        def subscribeCamera(self, name: str, camera: int, res: int, space: int, fps: int) -> str:
+            return device.subscribeCamera(name, camera, res, space, fps)
+
+        @qi.bind(qi.Bool, [qi.String])
+        def unsubscribe(self, handle: str) -> bool:
+            return device.unsubscribe(handle)
+
+        @qi.bind(qi.List(qi.String), [])
+        def getSubscribers(self) -> list[str]:
+            return device.getSubscribers()
+
+        @qi.bind(qi.Bool, [qi.Int32, qi.Int32, qi.Int32])
+        def setParameter(self, camera: int, parameter: int, value: int) -> bool:
+            return device.setParameter(camera, parameter, value)
+
+        @qi.bind("(iiiiiiriffff)", [qi.String])
+        def getImageRemote(self, handle: str) -> tuple[Any, ...]:
+            return device.getImageRemote(handle)
+
+    return ALVideoDevice()
+
+
+def _services(log: CallLog, seconds_per_word: float) -> dict[str, Any]:
+    import qi
+
+    class ALTabletService:
+        def __init__(self) -> None:
+            self.onTouchDown = qi.Signal("(ff)")
+            self.onJSEvent = qi.Signal("(s)")
+
+        @qi.bind(qi.Bool, [qi.String])
+        def showWebview(self, url: str) -> bool:
+            log("ALTabletService", "showWebview", url)
+            return True
+
+        @qi.bind(qi.Bool, [qi.String])
+        def loadUrl(self, url: str) -> bool:
+            log("ALTabletService", "loadUrl", url)
+            return True
+
+        @qi.bind(qi.Bool, [])
+        def hideWebview(self) -> bool:
+            log("ALTabletService", "hideWebview")
+            return True
+
+        @qi.bind(qi.Void, [qi.String])
+        def executeJS(self, script: str) -> None:
+            log("ALTabletService", "executeJS", script)
+
+    class ALTextToSpeech:
+        @qi.bind(qi.Void, [qi.String])
+        def say(self, text: str) -> None:
+            log("ALTextToSpeech", "say", text)
+            time.sleep(seconds_per_word * len(text.split()))
+
+        @qi.bind(qi.Void, [qi.String])
+        def setLanguage(self, language: str) -> None:
+            log("ALTextToSpeech", "setLanguage", language)
+
+    class ALMemory:
+        def __init__(self) -> None:
+            self._data: dict[str, Any] = {}
+
+        @qi.bind(qi.Dynamic, [qi.String])
+        def getData(self, key: str) -> Any:
+            log("ALMemory", "getData", key)
+            return self._data.get(key)
+
+        @qi.bind(qi.Void, [qi.String, qi.Dynamic])
+        def insertData(self, key: str, value: Any) -> None:
+            log("ALMemory", "insertData", key, value)
+            self._data[key] = value
+
+        @qi.bind(qi.Void, [qi.String, qi.Dynamic])
+        def raiseEvent(self, key: str, value: Any) -> None:
+            log("ALMemory", "raiseEvent", key, value)
+            self._data[key] = value
+
+    return {
+        "ALTabletService": ALTabletService(),
+        "ALTextToSpeech": ALTextToSpeech(),
+        "ALMemory": ALMemory(),
+    }
+
+
+class MockRobot:
+    """The fake Pepper; :meth:`start` listens, :meth:`close` stops (safe twice)."""
+
+    def __init__(
+        self,
+        frames: list[Image],
+        *,
+        fps: float = 10.0,
+        log: CallLog | None = None,
+        faults: Faults | None = None,
+        seconds_per_word: float = 0.0,
+    ) -> None:
+        self.log = log or CallLog()
+        self._frames = frames
+        self._fps = fps
+        self._faults = faults or Faults()
+        self._seconds_per_word = seconds_per_word
+        self._session: Any = None
+        self._timer: threading.Timer | None = None
+        self.services: dict[str, Any] = {}
+        self.url = ""
+
+    def start(self, listen: str = "tcp://127.0.0.1:0") -> str:
+        """Listen on ``listen`` and register the services; returns the address to connect to."""
+        import qi
+
+        session = qi.Session()
+        session.listenStandalone(listen)
+        device = _VideoDevice(self._frames, self._fps, self.log, self._faults)
+        self.services = {
+            "ALVideoDevice": _bind_video(device),
+            **_services(self.log, self._seconds_per_word),
+        }
+        for name, service in self.services.items():
+            session.registerService(name, service)
+        self._session = session
+        self.url = session.endpoints()[0]
+        if self._faults.close_after_s is not None:
+            self._timer = threading.Timer(self._faults.close_after_s, self.close)
+            self._timer.daemon = True
+            self._timer.start()
+        return str(self.url)
+
+    def touch(self, x: float, y: float) -> None:
+        """Fire the tablet's ``onTouchDown(x, y)`` signal."""
+        self.services["ALTabletService"].onTouchDown(x, y)
+
+    def close(self) -> None:
+        """Stop serving; safe twice."""
+        timer, self._timer = self._timer, None
+        if timer is not None and timer is not threading.current_thread():
+            timer.cancel()
+        session, self._session = self._session, None
+        if session is not None:
+            session.close()

@@ -1,0 +1,351 @@
+"""Pepper over NAOqi (``qi``): the top camera, the tablet, the voice (``robot.adapter = "pepper"``).
+
+Every ``qi`` call runs in a worker thread. A polling thread asks ``getImageRemote`` at the
+camera's rate, decodes the documented layout, converts RGB to BGR when asked for RGB, stamps
+each frame with the robot's own timestamp and keeps only the newest one; a frame whose
+timestamp repeats the previous one is a repeat and is dropped. When the robot goes away the
+thread reports it, retries with backoff, and frames resume by themselves when it is back.
+Touches come from the tablet service's ``onTouchDown`` signal (``ALMemory.subscriber``
+fails on NAOqi 2.5 with qi 3.x). On connect (``robot.keep_still``) autonomous life and basic
+awareness are stopped and the head is held, so the camera stays where the AOIs were
+measured; close restores the robot's previous state.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import contextlib
+import threading
+import time
+from collections.abc import AsyncIterator
+from typing import Any
+
+import numpy as np
+import structlog
+
+from gazed.config import Config
+from robot_adapters.base import AdapterError, Frame, FrameGate, Health, Image, InputEvent
+
+log = structlog.get_logger("gazed.robot.pepper")
+
+TOP_CAMERA = 0
+VGA = 2
+SPACES = {"bgr": 13, "rgb": 11}
+SUBSCRIBER = "gazed"
+BACKOFF_S = (0.2, 0.5, 1.0, 2.0)
+JOIN_TIMEOUT_S = 3.0
+INPUT_BUFFER = 64
+
+
+def decode_image(reply: Any) -> tuple[Image, float]:
+    """A ``getImageRemote`` reply as a BGR image and its timestamp in seconds."""
+    if reply is None or len(reply) < 7:
+        raise ValueError(f"getImageRemote returned {type(reply).__name__}, not the image layout")
+    width, height, layers, got_space = int(reply[0]), int(reply[1]), int(reply[2]), int(reply[3])
+    data = reply[6]
+    if isinstance(data, memoryview):
+        data = data.tobytes()
+    if not isinstance(data, bytes | bytearray):
+        raise ValueError(f"image data is {type(data).__name__}, not a raw buffer")
+    if layers != 3 or len(data) != width * height * layers:
+        raise ValueError(f"image of {len(data)} bytes does not match {width}x{height}x{layers}")
+    if got_space not in SPACES.values():
+        raise ValueError(f"colour space {got_space}; gazed asks for kBGR (13) or kRGB (11)")
+    image = np.frombuffer(bytes(data), dtype=np.uint8).reshape(height, width, 3)
+    if got_space == SPACES["rgb"]:
+        image = image[:, :, ::-1]
+    return np.ascontiguousarray(image), int(reply[4]) + int(reply[5]) / 1e6
+
+
+class PepperAdapter:
+    """The robot over a ``qi`` session."""
+
+    def __init__(
+        self,
+        url: str,
+        *,
+        fps: int = 10,
+        color_space: str = "bgr",
+        connect_timeout_s: float = 5.0,
+        keep_still: bool = True,
+        head: tuple[float, float] = (0.0, -0.1),
+        user: str = "",
+        password: str = "",
+    ) -> None:
+        self._url = url
+        self._fps = fps
+        self._space = SPACES[color_space]
+        self._timeout = connect_timeout_s
+        self._keep_still = keep_still
+        self._head = head
+        self._credentials = (user, password)
+        self._session: Any = None
+        self._handle: str | None = None
+        self._restore: list[tuple[str, str, tuple[Any, ...]]] = []
+        self._gate = FrameGate(f"pepper:{url}", size=(640, 480))
+        self._lock = threading.Lock()
+        self._latest: tuple[Image, float] | None = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._connected = False
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._new: asyncio.Event | None = None
+        self._closed = asyncio.Event()
+        self._touches: collections.deque[InputEvent] = collections.deque(maxlen=INPUT_BUFFER)
+        self._touched: asyncio.Event | None = None
+
+    @classmethod
+    def from_config(cls, config: Config) -> PepperAdapter:
+        """The adapter ``[robot]`` describes."""
+        r = config.robot
+        return cls(
+            r.url,
+            fps=r.fps,
+            color_space=r.color_space,
+            connect_timeout_s=r.connect_timeout_s,
+            keep_still=r.keep_still,
+            head=(r.head_yaw_rad, r.head_pitch_rad),
+            user=r.user,
+            password=r.password,
+        )
+
+    # --- blocking qi work, always in worker threads -------------------------------
+
+    def _open(self) -> Any:
+        import qi
+
+        session = qi.Session()
+        if self._url.startswith("tcps://") and self._credentials[0]:
+            user, password = self._credentials
+            session.setClientAuthenticatorFactory(_Authenticators(user, password))
+        future = session.connect(self._url, _async=True)
+        try:
+            future.value(int(self._timeout * 1000))
+        except Exception as why:  # qi raises RuntimeError for timeouts and refusals alike
+            with contextlib.suppress(Exception):
+                session.close()
+            raise AdapterError(
+                f"robot.url = {self._url!r}: no NAOqi answered within {self._timeout:g} s ({why})"
+            ) from None
+        return session
+
+    def _subscribe(self, session: Any) -> str:
+        video = session.service("ALVideoDevice")
+        # A crashed run leaves subscriptions behind, and a name takes only about six.
+        with contextlib.suppress(Exception):
+            for stale in video.getSubscribers():
+                if str(stale).startswith(SUBSCRIBER):
+                    video.unsubscribe(stale)
+        return str(video.subscribeCamera(SUBSCRIBER, TOP_CAMERA, VGA, self._space, self._fps))
+
+    def _hold_still(self, session: Any) -> None:
+        """Stop what moves the head; remember how to undo it. Missing services are skipped."""
+        steps: list[tuple[str, str, tuple[Any, ...], tuple[str, tuple[Any, ...]] | None]] = [
+            ("ALAutonomousLife", "setState", ("disabled",), ("getState", ())),
+            ("ALBasicAwareness", "pauseAwareness", (), ("resumeAwareness", ())),
+            ("ALMotion", "setStiffnesses", ("Head", 1.0), None),
+            ("ALMotion", "setAngles", (["HeadYaw", "HeadPitch"], list(self._head), 0.1), None),
+            ("ALTabletService", "setOnTouchWakeUpScreen", (True,), None),
+        ]
+        for service_name, method, args, undo in steps:
+            try:
+                service = session.service(service_name)
+                if undo is not None and undo[0] == "getState":
+                    previous = service.getState()
+                    self._restore.append((service_name, "setState", (previous,)))
+                elif undo is not None:
+                    self._restore.append((service_name, undo[0], undo[1]))
+                getattr(service, method)(*args)
+            except Exception as why:
+                log.warning(
+                    "cannot keep the robot still", service=service_name, call=method, why=str(why)
+                )
+
+    def _undo(self, session: Any) -> None:
+        for service_name, method, args in reversed(self._restore):
+            with contextlib.suppress(Exception):
+                getattr(session.service(service_name), method)(*args)
+        self._restore.clear()
+
+    def _start(self) -> None:
+        session = self._open()
+        try:
+            handle = self._subscribe(session)
+            if self._keep_still and not self._restore:
+                self._hold_still(session)
+            tablet = _optional(session, "ALTabletService")
+            if tablet is not None:
+                tablet.onTouchDown.connect(self._on_touch)
+        except Exception:
+            with contextlib.suppress(Exception):
+                session.close()
+            raise
+        with self._lock:
+            self._session, self._handle = session, handle
+        self._connected = True
+
+    def _poll(self) -> None:
+        period = 1.0 / self._fps
+        failures = 0
+        while not self._stop.is_set():
+            started = time.monotonic()
+            try:
+                with self._lock:
+                    session, handle = self._session, self._handle
+                if session is None or handle is None:
+                    self._start()
+                    failures = 0
+                    log.info("robot reconnected", url=self._url)
+                    continue
+                reply = session.service("ALVideoDevice").getImageRemote(handle)
+                image, stamp = decode_image(reply)
+                if self._gate.check(image, stamp) is None:
+                    with self._lock:
+                        self._latest = (image, stamp)
+                    self._signal()
+            except ValueError as why:  # a robot reply that is not an image
+                log.warning("bad image from the robot", why=str(why))
+            except Exception as why:  # the robot went away (WiFi): report, back off, retry
+                if self._connected:
+                    log.warning("robot lost", url=self._url, why=str(why).splitlines()[0])
+                self._drop_session()
+                delay = BACKOFF_S[min(failures, len(BACKOFF_S) - 1)]
+                failures += 1
+                self._stop.wait(delay)
+                continue
+            self._stop.wait(max(0.0, period - (time.monotonic() - started)))
+
+    def _drop_session(self) -> None:
+        self._connected = False
+        with self._lock:
+            session, self._session, self._handle = self._session, None, None
+        if session is not None:
+            with contextlib.suppress(Exception):
+                session.close()
+
+    def _on_touch(self, x: float, y: float) -> None:
+        loop, touched = self._loop, self._touched
+        if loop is None or touched is None:
+            return
+        event = InputEvent("touch", time.monotonic(), float(x), float(y))
+        with contextlib.suppress(RuntimeError):
+            loop.call_soon_threadsafe(self._push_touch, event)
+
+    def _push_touch(self, event: InputEvent) -> None:
+        self._touches.append(event)
+        if self._touched is not None:
+            self._touched.set()
+
+    def _signal(self) -> None:
+        loop, new = self._loop, self._new
+        if loop is not None and new is not None:
+            with contextlib.suppress(RuntimeError):
+                loop.call_soon_threadsafe(new.set)
+
+    def _call(self, service: str, method: str, *args: Any) -> Any:
+        with self._lock:
+            session = self._session
+        if session is None:
+            raise AdapterError(f"the robot is not connected: {service}.{method} was not sent")
+        return getattr(session.service(service), method)(*args)
+
+    def _shutdown(self) -> None:
+        with self._lock:
+            session, handle = self._session, self._handle
+            self._session = self._handle = None
+        if session is None:
+            return
+        with contextlib.suppress(Exception):
+            if handle is not None:
+                session.service("ALVideoDevice").unsubscribe(handle)
+        self._undo(session)
+        with contextlib.suppress(Exception):
+            session.close()
+
+    # --- the adapter protocol ------------------------------------------------------
+
+    async def connect(self) -> None:
+        """Connect, subscribe to the top camera, start polling."""
+        self._loop = asyncio.get_running_loop()
+        self._new = asyncio.Event()
+        self._touched = asyncio.Event()
+        await asyncio.to_thread(self._start)
+        self._thread = threading.Thread(target=self._poll, name="gazed-pepper-poll", daemon=True)
+        self._thread.start()
+        log.info("robot connected", url=self._url)
+
+    async def close(self) -> None:
+        """Stop polling, unsubscribe, restore the robot, close the session; safe twice."""
+        self._closed.set()
+        self._stop.set()
+        self._signal()
+        if self._touched is not None:
+            self._touched.set()
+        thread, self._thread = self._thread, None
+        if thread is not None:
+            await asyncio.to_thread(thread.join, JOIN_TIMEOUT_S)
+        await asyncio.to_thread(self._shutdown)
+        self._connected = False
+
+    async def frames(self) -> AsyncIterator[Frame]:
+        """The newest frame each time one arrives, until close (also while the robot is away)."""
+        new = self._new
+        if new is None:
+            raise AdapterError("connect() the robot before reading frames")
+        while not self._closed.is_set():
+            await new.wait()
+            new.clear()
+            with self._lock:
+                latest, self._latest = self._latest, None
+            if latest is not None:
+                yield Frame(latest[0], latest[1], self._gate.received - 1)
+
+    async def show_page(self, url: str) -> None:
+        """``ALTabletService.showWebview(url)``."""
+        await asyncio.to_thread(self._call, "ALTabletService", "showWebview", url)
+
+    async def say(self, text: str) -> None:
+        """``ALTextToSpeech.say(text)``: returns when spoken."""
+        await asyncio.to_thread(self._call, "ALTextToSpeech", "say", text)
+
+    async def inputs(self) -> AsyncIterator[InputEvent]:
+        """Touches on the tablet, until close."""
+        touched = self._touched
+        if touched is None:
+            return
+        while not self._closed.is_set():
+            await touched.wait()
+            touched.clear()
+            while self._touches:
+                yield self._touches.popleft()
+
+    def health(self) -> Health:
+        """Whether the robot answers now; the frame counters."""
+        return Health(self._connected, self._gate.received, self._gate.rejected)
+
+
+def _optional(session: Any, name: str) -> Any:
+    try:
+        return session.service(name)
+    except Exception:
+        return None
+
+
+class _Authenticators:
+    """qi's client authenticator factory for NAOqi 2.9 (user and password)."""
+
+    def __init__(self, user: str, password: str) -> None:
+        self._user, self._password = user, password
+
+    def newAuthenticator(self) -> Any:
+        user, password = self._user, self._password
+
+        class Authenticator:
+            def initialAuthData(self) -> dict[str, str]:
+                return {"user": user, "token": password}
+
+            def _authData(self) -> dict[str, str]:
+                return {}
+
+        return Authenticator()
