@@ -186,5 +186,7 @@ def test_the_frame_gate_rejects_bad_sizes_and_repeats() -> None:
 def test_adapters_are_chosen_by_name(tmp_path: Path) -> None:
     config = load_config(overrides=["robot.adapter=webcam", "robot.camera=/dev/video9"])
     assert isinstance(adapter_from_config(config), WebcamAdapter)
-    with pytest.raises(AdapterError, match="not available yet"):
-        adapter_from_config(load_config(overrides=["robot.adapter=pepper"]))
+    from robot_adapters.pepper import PepperAdapter  # qi itself loads only on connect
+
+    pepper = adapter_from_config(load_config(overrides=["robot.adapter=pepper"]))
+    assert isinstance(pepper, PepperAdapter)
