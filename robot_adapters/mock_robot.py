@@ -3,10 +3,11 @@
 It hosts ``ALVideoDevice`` (frames from a video file or an image folder at a chosen rate,
 with the real ``getImageRemote`` layout and colour spaces, stamped on its own clock),
 ``ALTabletService`` (records URLs and JavaScript, fires ``onTouchDown``),
-``ALTextToSpeech`` (records text, takes a configurable time per word) and ``ALMemory``
-(``getData``, ``insertData``, ``raiseEvent``). Every call it receives is logged as one JSON
-line. Faults for tests: close the connection after N seconds, stall the frames (the same
-image and timestamp again and again), or serve the wrong image size.
+``ALTextToSpeech`` (records text, takes a configurable time per word), ``ALMemory``
+(``getData``, ``insertData``, ``raiseEvent``), and the calls that keep a robot still
+(``ALAutonomousLife``, ``ALBasicAwareness``, ``ALMotion``). Every call it receives is
+logged as one JSON line. Faults for tests: close the connection after N seconds, stall the
+frames (the same image and timestamp again and again), or serve the wrong image size.
 """
 
 from __future__ import annotations
@@ -233,10 +234,45 @@ def _services(log: CallLog, seconds_per_word: float) -> dict[str, Any]:
             log("ALMemory", "raiseEvent", key, value)
             self._data[key] = value
 
+    class ALAutonomousLife:
+        def __init__(self) -> None:
+            self._state = "solitary"
+
+        @qi.bind(qi.String, [])
+        def getState(self) -> str:
+            log("ALAutonomousLife", "getState")
+            return self._state
+
+        @qi.bind(qi.Void, [qi.String])
+        def setState(self, state: str) -> None:
+            log("ALAutonomousLife", "setState", state)
+            self._state = state
+
+    class ALBasicAwareness:
+        @qi.bind(qi.Void, [])
+        def pauseAwareness(self) -> None:
+            log("ALBasicAwareness", "pauseAwareness")
+
+        @qi.bind(qi.Void, [])
+        def resumeAwareness(self) -> None:
+            log("ALBasicAwareness", "resumeAwareness")
+
+    class ALMotion:
+        @qi.bind(qi.Void, [qi.String, qi.Float])
+        def setStiffnesses(self, names: str, stiffness: float) -> None:
+            log("ALMotion", "setStiffnesses", names, stiffness)
+
+        @qi.bind(qi.Void, [qi.List(qi.String), qi.List(qi.Float), qi.Float])
+        def setAngles(self, names: list[str], angles: list[float], speed: float) -> None:
+            log("ALMotion", "setAngles", list(names), list(angles), speed)
+
     return {
         "ALTabletService": ALTabletService(),
         "ALTextToSpeech": ALTextToSpeech(),
         "ALMemory": ALMemory(),
+        "ALAutonomousLife": ALAutonomousLife(),
+        "ALBasicAwareness": ALBasicAwareness(),
+        "ALMotion": ALMotion(),
     }
 
 

@@ -146,7 +146,6 @@ class PepperAdapter:
             ("ALBasicAwareness", "pauseAwareness", (), ("resumeAwareness", ())),
             ("ALMotion", "setStiffnesses", ("Head", 1.0), None),
             ("ALMotion", "setAngles", (["HeadYaw", "HeadPitch"], list(self._head), 0.1), None),
-            ("ALTabletService", "setOnTouchWakeUpScreen", (True,), None),
         ]
         for service_name, method, args, undo in steps:
             try:

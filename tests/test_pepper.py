@@ -213,3 +213,45 @@ def test_the_mock_robot_command_serves_logs_and_stops_cleanly(tmp_path: Path) ->
     assert process.returncode == 0, err.decode()[-2000:]
     lines = [json.loads(line) for line in calls.read_text().splitlines()]
     assert {"showWebview", "subscribeCamera", "unsubscribe"} <= {c["method"] for c in lines}
+
+
+async def test_the_robot_is_kept_still_and_restored(robot: MockRobot) -> None:
+    adapter = PepperAdapter(robot.url, head=(0.0, -0.2))
+    await adapter.connect()
+    await adapter.close()
+    states = [c["args"] for c in robot.log.named("setState")]
+    assert states == [["disabled"], ["solitary"]]  # stopped, then its previous state
+    assert robot.log.named("pauseAwareness")
+    assert robot.log.named("resumeAwareness")
+    (angles,) = robot.log.named("setAngles")
+    assert angles["args"][0] == ["HeadYaw", "HeadPitch"]
+    assert angles["args"][1] == pytest.approx([0.0, -0.2])
+
+
+async def test_stalled_frames_are_repeats_and_are_dropped() -> None:
+    mock = MockRobot(_frames(), fps=20.0, faults=Faults(stall_after_s=0.0))
+    mock.start()
+    adapter = PepperAdapter(mock.url, fps=20)
+    try:
+        await adapter.connect()
+        await asyncio.sleep(0.6)
+        health = adapter.health()
+        assert health.frames_received == 1  # the one frame, then only repeats
+        assert health.frames_rejected >= 3
+    finally:
+        await adapter.close()
+        mock.close()
+
+
+async def test_a_robot_that_closes_is_reported_lost() -> None:
+    mock = MockRobot(_frames(), fps=20.0, faults=Faults(close_after_s=0.3))
+    mock.start()
+    adapter = PepperAdapter(mock.url, fps=20, connect_timeout_s=0.5)
+    try:
+        await adapter.connect()
+        assert adapter.health().connected
+        await asyncio.sleep(1.0)
+        assert not adapter.health().connected
+    finally:
+        await adapter.close()
+        mock.close()
