@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import itertools
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Callable, Iterator
 from pathlib import Path
 
 import cv2
@@ -58,16 +59,35 @@ async def _take(stream: AsyncIterator[Frame], count: int, timeout: float = 20.0)
     return frames
 
 
-ADAPTERS: dict[str, Callable[[Path], RobotAdapter]] = {
-    "file-video": lambda tmp: FileAdapter(_video(tmp), pace="fast"),
-    "file-folder": lambda tmp: FileAdapter(_folder(tmp), pace="fixed", rate_hz=100.0),
-    "webcam-path": lambda tmp: WebcamAdapter(str(_video(tmp))),
+def _pepper(tmp: Path, stack: contextlib.ExitStack) -> RobotAdapter:
+    """Pepper over real qi, against the mock robot serving the same video."""
+    pytest.importorskip("qi", reason="the Pepper adapter needs qi (the pepper extra)")
+    from robot_adapters.mock_robot import MockRobot, load_frames
+    from robot_adapters.pepper import PepperAdapter
+
+    robot = MockRobot(load_frames(_video(tmp), limit=40), fps=20.0)
+    url = robot.start()
+    stack.callback(robot.close)
+    return PepperAdapter(url, fps=20)
+
+
+ADAPTERS: dict[str, Callable[[Path, contextlib.ExitStack], RobotAdapter]] = {
+    "file-video": lambda tmp, _: FileAdapter(_video(tmp), pace="fast"),
+    "file-folder": lambda tmp, _: FileAdapter(_folder(tmp), pace="fixed", rate_hz=100.0),
+    "webcam-path": lambda tmp, _: WebcamAdapter(str(_video(tmp))),
+    "pepper-mock": _pepper,
 }
 
 
+@pytest.fixture
+def stack() -> Iterator[contextlib.ExitStack]:
+    with contextlib.ExitStack() as cleanup:
+        yield cleanup
+
+
 @pytest.mark.parametrize("name", sorted(ADAPTERS))
-async def test_the_adapter_contract(name: str, tmp_path: Path) -> None:
-    adapter = ADAPTERS[name](tmp_path)
+async def test_the_adapter_contract(name: str, tmp_path: Path, stack: contextlib.ExitStack) -> None:
+    adapter = ADAPTERS[name](tmp_path, stack)
     await adapter.connect()
     try:
         frames = await _take(adapter.frames(), 3)
