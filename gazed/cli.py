@@ -322,7 +322,12 @@ def _mock_robot(args: argparse.Namespace) -> int:
         robot.close()
         if log_file is not None:
             log_file.close()
-    return EXIT_OK
+    # qi's native threads can still abort the interpreter's own teardown ("terminate
+    # called without an active exception", naoqi.md): everything is closed and flushed,
+    # so leave without it.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(EXIT_OK)
 
 
 def _bench(args: argparse.Namespace, config: Config) -> int:

@@ -12,6 +12,7 @@ frames (the same image and timestamp again and again), or serve the wrong image 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import threading
 import time
@@ -296,6 +297,7 @@ class MockRobot:
         self._session: Any = None
         self._timer: threading.Timer | None = None
         self.services: dict[str, Any] = {}
+        self._ids: dict[str, int] = {}
         self.url = ""
 
     def start(self, listen: str = "tcp://127.0.0.1:0") -> str:
@@ -330,4 +332,10 @@ class MockRobot:
             timer.cancel()
         session, self._session = self._session, None
         if session is not None:
+            # Unregister and drop the service objects (their qi.Signals included) before the
+            # session closes: qi objects alive at interpreter exit can abort the process.
+            for name in list(self.services):
+                with contextlib.suppress(Exception):
+                    session.unregisterService(self._ids[name])
+            self.services.clear()
             session.close()

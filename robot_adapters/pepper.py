@@ -33,7 +33,8 @@ TOP_CAMERA = 0
 VGA = 2
 SPACES = {"bgr": 13, "rgb": 11}
 SUBSCRIBER = "gazed"
-BACKOFF_S = (0.2, 0.5, 1.0, 2.0)
+BACKOFF_S = (0.1, 0.2, 0.5, 1.0)  # capped at 1 s: frames resume within about 1 s of return
+CALL_TIMEOUT_S = 5.0
 JOIN_TIMEOUT_S = 3.0
 INPUT_BUFFER = 64
 
@@ -85,7 +86,7 @@ class PepperAdapter:
         self._restore: list[tuple[str, str, tuple[Any, ...]]] = []
         self._gate = FrameGate(f"pepper:{url}", size=(640, 480))
         self._lock = threading.Lock()
-        self._latest: tuple[Image, float] | None = None
+        self._latest: tuple[Image, float, int] | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._connected = False
@@ -169,6 +170,10 @@ class PepperAdapter:
 
     def _start(self) -> None:
         session = self._open()
+        if self._stop.is_set():  # closed while connecting: nobody would close this session
+            with contextlib.suppress(Exception):
+                session.close()
+            return
         try:
             handle = self._subscribe(session)
             if self._keep_still and not self._restore:
@@ -182,7 +187,7 @@ class PepperAdapter:
             raise
         with self._lock:
             self._session, self._handle = session, handle
-        self._connected = True
+            self._connected = True
 
     def _poll(self) -> None:
         period = 1.0 / self._fps
@@ -201,24 +206,32 @@ class PepperAdapter:
                 image, stamp = decode_image(reply)
                 if self._gate.check(image, stamp) is None:
                     with self._lock:
-                        self._latest = (image, stamp)
+                        self._latest = (image, stamp, self._gate.received - 1)
                     self._signal()
+            except AdapterError as why:  # reconnecting failed: back off below
+                self._lost(str(why), failures)
+                failures += 1
+                continue
             except ValueError as why:  # a robot reply that is not an image
                 log.warning("bad image from the robot", why=str(why))
             except Exception as why:  # the robot went away (WiFi): report, back off, retry
                 if self._connected:
                     log.warning("robot lost", url=self._url, why=str(why).splitlines()[0])
-                self._drop_session()
-                delay = BACKOFF_S[min(failures, len(BACKOFF_S) - 1)]
+                self._lost(str(why), failures)
                 failures += 1
-                self._stop.wait(delay)
                 continue
             self._stop.wait(max(0.0, period - (time.monotonic() - started)))
 
+    def _lost(self, why: str, failures: int) -> None:
+        if failures == 0:
+            log.info("reconnecting", url=self._url, why=why.splitlines()[0] if why else "")
+        self._drop_session()
+        self._stop.wait(BACKOFF_S[min(failures, len(BACKOFF_S) - 1)])
+
     def _drop_session(self) -> None:
-        self._connected = False
         with self._lock:
             session, self._session, self._handle = self._session, None, None
+            self._connected = False
         if session is not None:
             with contextlib.suppress(Exception):
                 session.close()
@@ -242,12 +255,20 @@ class PepperAdapter:
             with contextlib.suppress(RuntimeError):
                 loop.call_soon_threadsafe(new.set)
 
-    def _call(self, service: str, method: str, *args: Any) -> Any:
+    def _call(
+        self, service: str, method: str, *args: Any, timeout_s: float = CALL_TIMEOUT_S
+    ) -> Any:
+        """One robot call with a bounded wait; any failure is one AdapterError line."""
         with self._lock:
             session = self._session
         if session is None:
             raise AdapterError(f"the robot is not connected: {service}.{method} was not sent")
-        return getattr(session.service(service), method)(*args)
+        try:
+            future = getattr(session.service(service), method)(*args, _async=True)
+            return future.value(int(timeout_s * 1000))
+        except Exception as why:
+            first = str(why).strip().splitlines()[0] if str(why).strip() else type(why).__name__
+            raise AdapterError(f"{service}.{method} failed: {first}") from None
 
     def _shutdown(self) -> None:
         with self._lock:
@@ -257,7 +278,7 @@ class PepperAdapter:
             return
         with contextlib.suppress(Exception):
             if handle is not None:
-                session.service("ALVideoDevice").unsubscribe(handle)
+                session.service("ALVideoDevice").unsubscribe(handle, _async=True).value(2000)
         self._undo(session)
         with contextlib.suppress(Exception):
             session.close()
@@ -285,7 +306,8 @@ class PepperAdapter:
         if thread is not None:
             await asyncio.to_thread(thread.join, JOIN_TIMEOUT_S)
         await asyncio.to_thread(self._shutdown)
-        self._connected = False
+        with self._lock:
+            self._connected = False
 
     async def frames(self) -> AsyncIterator[Frame]:
         """The newest frame each time one arrives, until close (also while the robot is away)."""
@@ -298,7 +320,7 @@ class PepperAdapter:
             with self._lock:
                 latest, self._latest = self._latest, None
             if latest is not None:
-                yield Frame(latest[0], latest[1], self._gate.received - 1)
+                yield Frame(*latest)
 
     async def show_page(self, url: str) -> None:
         """``ALTabletService.showWebview(url)``."""
@@ -306,7 +328,9 @@ class PepperAdapter:
 
     async def say(self, text: str) -> None:
         """``ALTextToSpeech.say(text)``: returns when spoken."""
-        await asyncio.to_thread(self._call, "ALTextToSpeech", "say", text)
+        # Speech takes time: about a second a word is plenty before giving up.
+        timeout = CALL_TIMEOUT_S + len(text.split())
+        await asyncio.to_thread(self._call, "ALTextToSpeech", "say", text, timeout_s=timeout)
 
     async def inputs(self) -> AsyncIterator[InputEvent]:
         """Touches on the tablet, until close."""
@@ -321,7 +345,9 @@ class PepperAdapter:
 
     def health(self) -> Health:
         """Whether the robot answers now; the frame counters."""
-        return Health(self._connected, self._gate.received, self._gate.rejected)
+        with self._lock:
+            connected = self._connected
+        return Health(connected, self._gate.received, self._gate.rejected)
 
 
 def _optional(session: Any, name: str) -> Any:

@@ -79,19 +79,21 @@ class WebcamAdapter:
 
     def _grab(self, capture: cv2.VideoCapture, period: float) -> None:
         next_at = time.monotonic()
-        while not self._stop.is_set():
-            ok, frame = capture.read()
-            t = time.monotonic()
-            if not ok:
-                self._ended = True
+        try:
+            while not self._stop.is_set():
+                ok, frame = capture.read()
+                t = time.monotonic()
+                if not ok:
+                    return
+                with self._lock:
+                    self._latest = (np.asarray(frame, dtype=np.uint8), t)
                 self._signal()
-                return
-            with self._lock:
-                self._latest = (np.asarray(frame, dtype=np.uint8), t)
+                if period:
+                    next_at += period
+                    self._stop.wait(max(0.0, next_at - time.monotonic()))
+        finally:  # the end of the source, an error or close: frames() must not wait on
+            self._ended = True
             self._signal()
-            if period:
-                next_at += period
-                self._stop.wait(max(0.0, next_at - time.monotonic()))
 
     def _signal(self) -> None:
         loop, new = self._loop, self._new
@@ -108,7 +110,10 @@ class WebcamAdapter:
         if thread is not None:
             await asyncio.to_thread(thread.join, JOIN_TIMEOUT_S)
         capture, self._capture = self._capture, None
-        if capture is not None:
+        if thread is not None and thread.is_alive():
+            # A read is stuck in the driver: releasing under it could crash the process.
+            log.warning("webcam read stuck; the device is left open", camera=self._camera)
+        elif capture is not None:
             await asyncio.to_thread(capture.release)
 
     async def frames(self) -> AsyncIterator[Frame]:
@@ -117,13 +122,15 @@ class WebcamAdapter:
         if new is None:
             raise AdapterError("connect() the webcam before reading frames")
         while not self._closed.is_set():
+            with self._lock:
+                finished = self._ended and self._latest is None
+            if finished:  # checked before waiting: a wake-up may have come already
+                return
             await new.wait()
             new.clear()
             with self._lock:
                 latest, self._latest = self._latest, None
             if latest is None:
-                if self._ended or self._closed.is_set():
-                    return
                 continue
             image, t = latest
             if self._gate.check(image, t) is None:

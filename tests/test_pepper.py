@@ -6,7 +6,7 @@ import asyncio
 import json
 import socket
 import time
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import AsyncIterator, Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +35,14 @@ def robot() -> Iterator[MockRobot]:
     mock.start()
     yield mock
     mock.close()
+
+
+async def _until(condition: Callable[[], bool], timeout: float = 10.0) -> None:
+    """Wait until ``condition`` holds (polling), failing after ``timeout``."""
+    deadline = time.monotonic() + timeout
+    while not condition():
+        assert time.monotonic() < deadline, "the condition never held"
+        await asyncio.sleep(0.05)
 
 
 async def _take(stream: AsyncIterator[Frame], count: int, timeout: float = 10.0) -> list[Frame]:
@@ -124,8 +132,7 @@ async def test_wrong_size_images_are_dropped_and_counted() -> None:
     adapter = PepperAdapter(mock.url, fps=20)
     try:
         await adapter.connect()
-        await asyncio.sleep(0.5)
-        assert adapter.health().frames_rejected >= 3
+        await _until(lambda: adapter.health().frames_rejected >= 3)
         assert adapter.health().frames_received == 0
     finally:
         await adapter.close()
@@ -141,8 +148,7 @@ async def test_frames_resume_after_the_robot_restarts() -> None:
     try:
         await _take(stream, 2)
         first.close()  # the robot goes away
-        await asyncio.sleep(0.5)
-        assert not adapter.health().connected
+        await _until(lambda: not adapter.health().connected)
         second = MockRobot(_frames(), fps=20.0)
         second.start(url)  # back, at the same address
         back = time.monotonic()
@@ -234,10 +240,8 @@ async def test_stalled_frames_are_repeats_and_are_dropped() -> None:
     adapter = PepperAdapter(mock.url, fps=20)
     try:
         await adapter.connect()
-        await asyncio.sleep(0.6)
-        health = adapter.health()
-        assert health.frames_received == 1  # the one frame, then only repeats
-        assert health.frames_rejected >= 3
+        await _until(lambda: adapter.health().frames_rejected >= 3)
+        assert adapter.health().frames_received == 1  # the one frame, then only repeats
     finally:
         await adapter.close()
         mock.close()
@@ -250,8 +254,7 @@ async def test_a_robot_that_closes_is_reported_lost() -> None:
     try:
         await adapter.connect()
         assert adapter.health().connected
-        await asyncio.sleep(1.0)
-        assert not adapter.health().connected
+        await _until(lambda: not adapter.health().connected)
     finally:
         await adapter.close()
         mock.close()
