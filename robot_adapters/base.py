@@ -120,8 +120,13 @@ class FrameGate:
             self.received += 1
             self._burst = None
             return None
+        self.reject(why)
+        return why
+
+    def reject(self, why: str) -> None:
+        """Count a frame that could not even be decoded (or failed a check), logging once
+        per burst of the same problem."""
         self.rejected += 1
-        if self._burst != why:  # once per burst of the same problem
+        if self._burst != why:
             log.warning("frame rejected", source=self._source, reason=why, rejected=self.rejected)
             self._burst = why
-        return why

@@ -206,6 +206,10 @@ def _services(log: CallLog, seconds_per_word: float) -> dict[str, Any]:
         def executeJS(self, script: str) -> None:
             log("ALTabletService", "executeJS", script)
 
+        @qi.bind(qi.Void, [qi.Bool])
+        def turnScreenOn(self, on: bool) -> None:
+            log("ALTabletService", "turnScreenOn", on)
+
     class ALTextToSpeech:
         @qi.bind(qi.Void, [qi.String])
         def say(self, text: str) -> None:
@@ -250,18 +254,37 @@ def _services(log: CallLog, seconds_per_word: float) -> dict[str, Any]:
             self._state = state
 
     class ALBasicAwareness:
+        def __init__(self) -> None:
+            self._paused = False
+
+        @qi.bind(qi.Bool, [])
+        def isAwarenessPaused(self) -> bool:
+            log("ALBasicAwareness", "isAwarenessPaused")
+            return self._paused
+
         @qi.bind(qi.Void, [])
         def pauseAwareness(self) -> None:
             log("ALBasicAwareness", "pauseAwareness")
+            self._paused = True
 
         @qi.bind(qi.Void, [])
         def resumeAwareness(self) -> None:
             log("ALBasicAwareness", "resumeAwareness")
+            self._paused = False
 
     class ALMotion:
+        def __init__(self) -> None:
+            self._stiffness = 0.0
+
+        @qi.bind(qi.List(qi.Float), [qi.String])
+        def getStiffnesses(self, names: str) -> list[float]:
+            log("ALMotion", "getStiffnesses", names)
+            return [self._stiffness, self._stiffness]
+
         @qi.bind(qi.Void, [qi.String, qi.Float])
         def setStiffnesses(self, names: str, stiffness: float) -> None:
             log("ALMotion", "setStiffnesses", names, stiffness)
+            self._stiffness = stiffness
 
         @qi.bind(qi.Void, [qi.List(qi.String), qi.List(qi.Float), qi.Float])
         def setAngles(self, names: list[str], angles: list[float], speed: float) -> None:

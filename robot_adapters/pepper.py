@@ -84,6 +84,7 @@ class PepperAdapter:
         self._session: Any = None
         self._handle: str | None = None
         self._restore: list[tuple[str, str, tuple[Any, ...]]] = []
+        self._held = False
         self._gate = FrameGate(f"pepper:{url}", size=(640, 480))
         self._lock = threading.Lock()
         self._latest: tuple[Image, float, int] | None = None
@@ -140,32 +141,53 @@ class PepperAdapter:
                     video.unsubscribe(stale)
         return str(video.subscribeCamera(SUBSCRIBER, TOP_CAMERA, VGA, self._space, self._fps))
 
-    def _hold_still(self, session: Any) -> None:
-        """Stop what moves the head; remember how to undo it. Missing services are skipped."""
-        steps: list[tuple[str, str, tuple[Any, ...], tuple[str, tuple[Any, ...]] | None]] = [
-            ("ALAutonomousLife", "setState", ("disabled",), ("getState", ())),
-            ("ALBasicAwareness", "pauseAwareness", (), ("resumeAwareness", ())),
-            ("ALMotion", "setStiffnesses", ("Head", 1.0), None),
-            ("ALMotion", "setAngles", (["HeadYaw", "HeadPitch"], list(self._head), 0.1), None),
+    def _hold_still(self, session: Any, *, first: bool) -> None:
+        """Stop what moves the head and keep the tablet awake. The first time, remember how
+        to undo it; after a reconnect (the robot may have rebooted) only apply it again.
+        Services or calls the robot lacks are skipped with a warning."""
+        if first:
+            self._remember(session)
+        calls: list[tuple[str, str, tuple[Any, ...]]] = [
+            ("ALAutonomousLife", "setState", ("disabled",)),
+            ("ALBasicAwareness", "pauseAwareness", ()),
+            ("ALMotion", "setStiffnesses", ("Head", 1.0)),
+            ("ALMotion", "setAngles", (["HeadYaw", "HeadPitch"], list(self._head), 0.1)),
+            ("ALTabletService", "turnScreenOn", (True,)),
         ]
-        for service_name, method, args, undo in steps:
+        for service_name, method, args in calls:
             try:
-                service = session.service(service_name)
-                if undo is not None and undo[0] == "getState":
-                    previous = service.getState()
-                    self._restore.append((service_name, "setState", (previous,)))
-                elif undo is not None:
-                    self._restore.append((service_name, undo[0], undo[1]))
-                getattr(service, method)(*args)
+                getattr(session.service(service_name), method)(*args)
             except Exception as why:
                 log.warning(
-                    "cannot keep the robot still", service=service_name, call=method, why=str(why)
+                    "cannot keep the robot still",
+                    call=f"{service_name}.{method}",
+                    why=str(why).splitlines()[0] if str(why) else type(why).__name__,
                 )
+
+    def _remember(self, session: Any) -> None:
+        """The undo of each step, recorded only for what can be read back."""
+        readers: list[tuple[str, Any]] = [
+            ("ALAutonomousLife", lambda s: ("setState", (s.getState(),))),
+            (
+                "ALBasicAwareness",
+                lambda s: None if s.isAwarenessPaused() else ("resumeAwareness", ()),
+            ),
+            ("ALMotion", lambda s: ("setStiffnesses", ("Head", max(s.getStiffnesses("Head"))))),
+        ]
+        for service_name, read in readers:
+            with contextlib.suppress(Exception):
+                undo = read(session.service(service_name))
+                if undo is not None:
+                    self._restore.append((service_name, undo[0], undo[1]))
 
     def _undo(self, session: Any) -> None:
         for service_name, method, args in reversed(self._restore):
-            with contextlib.suppress(Exception):
+            try:
                 getattr(session.service(service_name), method)(*args)
+            except Exception as why:
+                log.warning(
+                    "cannot restore the robot", call=f"{service_name}.{method}", why=str(why)
+                )
         self._restore.clear()
 
     def _start(self) -> None:
@@ -176,8 +198,9 @@ class PepperAdapter:
             return
         try:
             handle = self._subscribe(session)
-            if self._keep_still and not self._restore:
-                self._hold_still(session)
+            if self._keep_still:
+                self._hold_still(session, first=not self._held)
+                self._held = True
             tablet = _optional(session, "ALTabletService")
             if tablet is not None:
                 tablet.onTouchDown.connect(self._on_touch)
@@ -213,7 +236,7 @@ class PepperAdapter:
                 failures += 1
                 continue
             except ValueError as why:  # a robot reply that is not an image
-                log.warning("bad image from the robot", why=str(why))
+                self._gate.reject(str(why))
             except Exception as why:  # the robot went away (WiFi): report, back off, retry
                 if self._connected:
                     log.warning("robot lost", url=self._url, why=str(why).splitlines()[0])
@@ -275,6 +298,8 @@ class PepperAdapter:
             session, handle = self._session, self._handle
             self._session = self._handle = None
         if session is None:
+            if self._restore:
+                log.warning("the robot is away: its autonomous state was not restored")
             return
         with contextlib.suppress(Exception):
             if handle is not None:

@@ -156,6 +156,8 @@ async def test_frames_resume_after_the_robot_restarts() -> None:
             await _take(stream, 2, timeout=10.0)
             assert time.monotonic() - back < 2.0
             assert adapter.health().connected
+            # A rebooted robot moves again: the head is held anew after the reconnect.
+            assert ["disabled"] in [c["args"] for c in second.log.named("setState")]
         finally:
             await adapter.close()
             second.close()
@@ -232,6 +234,9 @@ async def test_the_robot_is_kept_still_and_restored(robot: MockRobot) -> None:
     (angles,) = robot.log.named("setAngles")
     assert angles["args"][0] == ["HeadYaw", "HeadPitch"]
     assert angles["args"][1] == pytest.approx([0.0, -0.2])
+    stiffness = [c["args"] for c in robot.log.named("setStiffnesses")]
+    assert stiffness == [["Head", 1.0], ["Head", 0.0]]  # held, then as it was
+    assert robot.log.named("turnScreenOn")[0]["args"] == [True]  # the tablet kept awake
 
 
 async def test_stalled_frames_are_repeats_and_are_dropped() -> None:
