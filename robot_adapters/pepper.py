@@ -225,7 +225,9 @@ class PepperAdapter:
                     failures = 0
                     log.info("robot reconnected", url=self._url)
                     continue
-                reply = session.service("ALVideoDevice").getImageRemote(handle)
+                # Bounded: on a half-dead link the call would otherwise hang, and close with it.
+                video = session.service("ALVideoDevice")
+                reply = video.getImageRemote(handle, _async=True).value(int(CALL_TIMEOUT_S * 1000))
                 image, stamp = decode_image(reply)
                 if self._gate.check(image, stamp) is None:
                     with self._lock:
@@ -394,8 +396,5 @@ class _Authenticators:
         class Authenticator:
             def initialAuthData(self) -> dict[str, str]:
                 return {"user": user, "token": password}
-
-            def _authData(self) -> dict[str, str]:
-                return {}
 
         return Authenticator()

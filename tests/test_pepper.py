@@ -252,6 +252,23 @@ async def test_stalled_frames_are_repeats_and_are_dropped() -> None:
         mock.close()
 
 
+async def test_pages_and_speech_while_the_robot_is_away_are_one_line_errors() -> None:
+    mock = MockRobot(_frames(), fps=20.0)
+    mock.start()
+    adapter = PepperAdapter(mock.url, fps=20, connect_timeout_s=0.3)
+    try:
+        await adapter.connect()
+        mock.close()
+        await _until(lambda: not adapter.health().connected)
+        with pytest.raises(AdapterError, match="not connected") as caught:
+            await adapter.show_page("http://127.0.0.1/pages/1.html")
+        assert "\n" not in str(caught.value)
+        with pytest.raises(AdapterError):
+            await adapter.say("Hello")
+    finally:
+        await asyncio.wait_for(adapter.close(), 10.0)  # bounded, also while reconnecting
+
+
 async def test_a_robot_that_closes_is_reported_lost() -> None:
     mock = MockRobot(_frames(), fps=20.0, faults=Faults(close_after_s=0.3))
     mock.start()
