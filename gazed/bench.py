@@ -119,24 +119,24 @@ class _Reference:
         x = torch.from_numpy(np.asarray(large, dtype=np.float32) / 255.0).permute(2, 0, 1)
         return ((x - self.mean) / self.std).unsqueeze(0)
 
-    def angles(self, x: Any) -> tuple[float, float]:
-        """Decoded (yaw, pitch) of the torch model for one input tensor."""
+    def logits(self, x: Any) -> tuple[Any, Any]:
+        """The torch model's two heads for one input tensor."""
         with self.torch.no_grad():
             yaw, pitch = self.model(x)
-        return float(decode(yaw.numpy())[0][0]), float(decode(pitch.numpy())[0][0])
+            return yaw, pitch
+
+    def angles(self, x: Any) -> tuple[float, float]:
+        """Decoded (yaw, pitch) of the torch model for one input tensor."""
+        return _decoded(self.logits(x))
 
     def timed(self, pixels: Image) -> tuple[tuple[float, float], dict[str, float]]:
         """The reference's angles for a face crop, with its stage timings."""
         t0 = time.perf_counter()
         x = self.tensor(pixels)
         t1 = time.perf_counter()
-        with self.torch.no_grad():
-            yaw_logits, pitch_logits = self.model(x)
+        heads = self.logits(x)
         t2 = time.perf_counter()
-        yaw, pitch = (
-            float(decode(yaw_logits.numpy())[0][0]),
-            float(decode(pitch_logits.numpy())[0][0]),
-        )
+        yaw, pitch = _decoded(heads)
         t3 = time.perf_counter()
         timings = {
             "preprocess": (t1 - t0) * 1e3,
@@ -144,6 +144,11 @@ class _Reference:
             "postprocess": (t3 - t2) * 1e3,
         }
         return (yaw, pitch), timings
+
+
+def _decoded(heads: tuple[Any, Any]) -> tuple[float, float]:
+    yaw, pitch = heads
+    return float(decode(yaw.numpy())[0][0]), float(decode(pitch.numpy())[0][0])
 
 
 def _random_checkpoint(folder: Path) -> Path:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import itertools
-from collections.abc import AsyncIterator, Callable, Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import cv2
@@ -15,10 +15,11 @@ import structlog
 
 from gazed.config import load_config
 from robot_adapters import adapter_from_config
-from robot_adapters.base import AdapterError, Frame, FrameGate, RobotAdapter
+from robot_adapters.base import AdapterError, FrameGate, RobotAdapter
 from robot_adapters.file import FileAdapter
 from robot_adapters.webcam import WebcamAdapter
 from tests.conftest import ASSETS
+from tests.streams import take
 
 FRAMES = 30
 
@@ -44,19 +45,6 @@ def _folder(folder: Path, frames: int = 5) -> Path:
     for i in range(frames):
         cv2.imwrite(str(images / f"{i:03d}.png"), np.full((48, 64, 3), i * 40, np.uint8))
     return images
-
-
-async def _take(stream: AsyncIterator[Frame], count: int, timeout: float = 20.0) -> list[Frame]:
-    frames: list[Frame] = []
-
-    async def collect() -> None:
-        async for frame in stream:
-            frames.append(frame)
-            if len(frames) >= count:
-                return
-
-    await asyncio.wait_for(collect(), timeout)  # a stream that hangs fails the test
-    return frames
 
 
 def _pepper(tmp: Path, stack: contextlib.ExitStack) -> RobotAdapter:
@@ -90,7 +78,7 @@ async def test_the_adapter_contract(name: str, tmp_path: Path, stack: contextlib
     adapter = ADAPTERS[name](tmp_path, stack)
     await adapter.connect()
     try:
-        frames = await _take(adapter.frames(), 3)
+        frames = await take(adapter.frames(), 3)
         for frame in frames:
             assert frame.image.dtype == np.uint8
             assert frame.image.ndim == 3
@@ -135,7 +123,7 @@ async def test_file_paces_at_its_own_rate(tmp_path: Path) -> None:
 async def test_file_loops_and_resizes(tmp_path: Path) -> None:
     adapter = FileAdapter(_video(tmp_path, frames=4), pace="fast", loop=True, resize=True)
     await adapter.connect()
-    frames = await _take(adapter.frames(), 10)
+    frames = await take(adapter.frames(), 10)
     await adapter.close()
     assert frames[-1].t_capture_s == pytest.approx(9 / 25.0)  # times go on across the loop
     assert all(f.image.shape == (480, 640, 3) for f in frames)
@@ -159,9 +147,9 @@ async def test_close_ends_a_paced_stream(tmp_path: Path) -> None:
     adapter = FileAdapter(_video(tmp_path, frames=50), pace="fixed", rate_hz=2.0)
     await adapter.connect()
     stream = adapter.frames()
-    first = await _take(stream, 1)
+    first = await take(stream, 1)
     closing = asyncio.create_task(adapter.close())
-    rest = await _take(stream, 50, timeout=10.0)  # ends early: the stream stops on close
+    rest = await take(stream, 50, timeout=10.0)  # ends early: the stream stops on close
     await asyncio.wait_for(closing, 10.0)
     assert len(first) == 1
     assert len(rest) <= 1

@@ -6,7 +6,7 @@ import asyncio
 import json
 import socket
 import time
-from collections.abc import AsyncIterator, Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -14,9 +14,10 @@ import pytest
 
 pytest.importorskip("qi", reason="the Pepper adapter needs qi (the pepper extra)")
 
-from robot_adapters.base import AdapterError, Frame
+from robot_adapters.base import AdapterError
 from robot_adapters.mock_robot import Faults, MockRobot
 from robot_adapters.pepper import PepperAdapter, decode_image
+from tests.streams import free_port, take, until
 
 
 def _frames(count: int = 8) -> list[np.ndarray]:
@@ -37,27 +38,6 @@ def robot() -> Iterator[MockRobot]:
     mock.close()
 
 
-async def _until(condition: Callable[[], bool], timeout: float = 10.0) -> None:
-    """Wait until ``condition`` holds (polling), failing after ``timeout``."""
-    deadline = time.monotonic() + timeout
-    while not condition():
-        assert time.monotonic() < deadline, "the condition never held"
-        await asyncio.sleep(0.05)
-
-
-async def _take(stream: AsyncIterator[Frame], count: int, timeout: float = 10.0) -> list[Frame]:
-    frames: list[Frame] = []
-
-    async def collect() -> None:
-        async for frame in stream:
-            frames.append(frame)
-            if len(frames) >= count:
-                return
-
-    await asyncio.wait_for(collect(), timeout)
-    return frames
-
-
 @pytest.mark.parametrize("space", ["bgr", "rgb"])
 async def test_frames_arrive_with_size_colour_and_robot_timestamps(
     robot: MockRobot, space: str
@@ -65,7 +45,7 @@ async def test_frames_arrive_with_size_colour_and_robot_timestamps(
     adapter = PepperAdapter(robot.url, fps=20, color_space=space)
     await adapter.connect()
     try:
-        frames = await _take(adapter.frames(), 4)
+        frames = await take(adapter.frames(), 4)
     finally:
         await adapter.close()
     for frame in frames:
@@ -115,9 +95,7 @@ async def test_touches_come_from_the_tablet_signal(robot: MockRobot) -> None:
 
 
 async def test_an_unreachable_robot_is_a_clear_error_after_the_timeout() -> None:
-    with socket.socket() as probe:  # a port nobody listens on
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
+    port = free_port()
     adapter = PepperAdapter(f"tcp://127.0.0.1:{port}", connect_timeout_s=0.5)
     start = time.monotonic()
     with pytest.raises(AdapterError, match=r"no NAOqi answered within 0\.5 s"):
@@ -132,7 +110,7 @@ async def test_wrong_size_images_are_dropped_and_counted() -> None:
     adapter = PepperAdapter(mock.url, fps=20)
     try:
         await adapter.connect()
-        await _until(lambda: adapter.health().frames_rejected >= 3)
+        await until(lambda: adapter.health().frames_rejected >= 3)
         assert adapter.health().frames_received == 0
     finally:
         await adapter.close()
@@ -146,14 +124,14 @@ async def test_frames_resume_after_the_robot_restarts() -> None:
     await adapter.connect()
     stream = adapter.frames()
     try:
-        await _take(stream, 2)
+        await take(stream, 2)
         first.close()  # the robot goes away
-        await _until(lambda: not adapter.health().connected)
+        await until(lambda: not adapter.health().connected)
         second = MockRobot(_frames(), fps=20.0)
         second.start(url)  # back, at the same address
         back = time.monotonic()
         try:
-            await _take(stream, 2, timeout=10.0)
+            await take(stream, 2, timeout=10.0)
             assert time.monotonic() - back < 2.0
             assert adapter.health().connected
             # A rebooted robot moves again: the head is held anew after the reconnect.
@@ -191,9 +169,7 @@ def test_the_mock_robot_command_serves_logs_and_stops_cleanly(tmp_path: Path) ->
     folder.mkdir()
     for i, frame in enumerate(_frames(3)):
         cv2.imwrite(str(folder / f"{i}.png"), frame)
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
+    port = free_port()
     calls = tmp_path / "calls.jsonl"
     url = f"tcp://127.0.0.1:{port}"
     command = [sys.executable, "-m", "gazed.cli", "mock-robot", "--listen", url]
@@ -245,7 +221,7 @@ async def test_stalled_frames_are_repeats_and_are_dropped() -> None:
     adapter = PepperAdapter(mock.url, fps=20)
     try:
         await adapter.connect()
-        await _until(lambda: adapter.health().frames_rejected >= 3)
+        await until(lambda: adapter.health().frames_rejected >= 3)
         assert adapter.health().frames_received == 1  # the one frame, then only repeats
     finally:
         await adapter.close()
@@ -259,7 +235,7 @@ async def test_pages_and_speech_while_the_robot_is_away_are_one_line_errors() ->
     try:
         await adapter.connect()
         mock.close()
-        await _until(lambda: not adapter.health().connected)
+        await until(lambda: not adapter.health().connected)
         with pytest.raises(AdapterError, match="not connected") as caught:
             await adapter.show_page("http://127.0.0.1/pages/1.html")
         assert "\n" not in str(caught.value)
@@ -276,7 +252,7 @@ async def test_a_robot_that_closes_is_reported_lost() -> None:
     try:
         await adapter.connect()
         assert adapter.health().connected
-        await _until(lambda: not adapter.health().connected)
+        await until(lambda: not adapter.health().connected)
     finally:
         await adapter.close()
         mock.close()
