@@ -29,6 +29,7 @@ from gazed.replay import ReplayResult, replay_trace
 from gazed.simulate import Camera, simulate_session
 from gazed.timebase import to_s, to_us
 from gazed.trace import TraceError, format_angle_rows, read_trace
+from robot_adapters.base import AdapterError
 
 EXIT_OK = 0
 EXIT_BAD_INPUT = 2
@@ -103,7 +104,11 @@ def _build_parser() -> argparse.ArgumentParser:
     from gazed import __version__
 
     parser.add_argument("--version", action="version", version=f"gazed {__version__}")
-    parser.add_argument("--log-level", default="info", choices=["debug", "info", "warning"])
+    parser.add_argument(
+        "--log-level",
+        choices=["debug", "info", "warning", "error"],
+        help="log level (default info; gazed run: logging.level)",
+    )
     commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     replay = commands.add_parser(
@@ -188,6 +193,76 @@ def _build_parser() -> argparse.ArgumentParser:
     mock.add_argument("--stall-after", type=_non_negative, help="fault: stall frames after S s")
     mock.add_argument("--wrong-size", action="store_true", help="fault: half-size images")
 
+    run = commands.add_parser(
+        "run",
+        help="the daemon",
+        description="Serve: capture, inference, the core, the robot, events, tablet pages and "
+        "recordings. SIGTERM or SIGINT stops it cleanly within 5 s.",
+    )
+    _config_options(run)
+    run.add_argument(
+        "--once", action="store_true", help="run one session at start-up and exit when it ends"
+    )
+
+    check = commands.add_parser(
+        "check",
+        help="validate a config, the model files and that the robot answers",
+        description="Load the configuration, the scenario, the model and face detector, and "
+        "connect to the robot once; start no session. Exit 0 when all is well, 1 when the "
+        "robot does not answer, 2 for a bad configuration or model.",
+    )
+    _config_options(check)
+
+    demo = commands.add_parser(
+        "demo",
+        help="mock robot + daemon + simulated participant: no robot, no weights, no network",
+        description="Start a mock Pepper on loopback, the daemon against it, and a simulated "
+        "participant who reads the pages the robot shows, and print the timeline. With "
+        "--model the real vision path runs on the mock robot's video instead. Needs qi: "
+        "pip install 'gazed[pepper]'.",
+    )
+    _config_options(demo)
+    demo.add_argument("--model", type=Path, help="an L2CS ONNX model: run the vision path")
+    demo.add_argument("--video", type=Path, help="the mock robot's camera (default: synthetic)")
+    demo.add_argument("--seed", type=int, default=1, help="the participant's seed (1)")
+    demo.add_argument(
+        "--reading-s", type=_positive, default=4.0, help="mean reading time per page (4)"
+    )
+    demo.add_argument(
+        "--seconds-per-word", type=_non_negative, default=0.08, help="robot speech (0.08)"
+    )
+
+    events = commands.add_parser(
+        "events",
+        help="print a running daemon's live events",
+        description="Subscribe to the daemon's ZeroMQ events and print one line per event.",
+    )
+    events.add_argument(
+        "--endpoint", default="tcp://127.0.0.1:5570", help="the PUB socket (events.pub)"
+    )
+    events.add_argument(
+        "--topic",
+        action="append",
+        default=[],
+        choices=["session", "page", "state", "gaze", "health"],
+        help="only these topics (repeatable; default all)",
+    )
+    events.add_argument("--json", action="store_true", help="one JSON object per line")
+    events.add_argument("--count", type=_count(1, 10**9), help="exit after N events")
+
+    control = commands.add_parser(
+        "control",
+        help="ask a running daemon for its status, start or stop a session",
+        description="Send one request to the control socket and print the reply as JSON; "
+        "exit 1 when the daemon answers ok = false.",
+    )
+    control.add_argument("cmd", choices=["status", "start", "stop"])
+    control.add_argument(
+        "--endpoint", default="tcp://127.0.0.1:5571", help="the control socket (events.control)"
+    )
+    control.add_argument("--participant", default="", help="start: the participant id")
+    control.add_argument("--condition", choices=["gaze", "button"], help="start: the condition")
+
     show = commands.add_parser(
         "config",
         help="print the effective configuration",
@@ -236,7 +311,7 @@ def _build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit code."""
     args = _build_parser().parse_args(argv)
-    configure_logging(args.log_level)
+    configure_logging(args.log_level or "info")
     try:
         if args.command == "export-l2cs":
             return _export(args)
@@ -246,7 +321,17 @@ def main(argv: Sequence[str] | None = None) -> int:
             for line in fetch_models(args.dir, args.names):
                 print(line)
             return EXIT_OK
+        if args.command == "events":
+            return _events(args)
+        if args.command == "control":
+            return _control(args)
+        if args.command == "demo":
+            return _demo(args)
         config = load_config(args.config, args.overrides)
+        if args.command == "run":
+            return _run(args, config)
+        if args.command == "check":
+            return _check(config)
         if args.command == "replay":
             return _replay(args, config, sys.stdout)
         if args.command == "config":
@@ -255,6 +340,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "bench":
             return _bench(args, config)
         return _simulate(args, config)
+    except BrokenPipeError:  # before OSError, which it is
+        # The reader went away (`gazed replay --json | head`): nothing of ours failed.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_OK
     except (
         ConfigError,
         TraceError,
@@ -263,13 +352,171 @@ def main(argv: Sequence[str] | None = None) -> int:
         FaceError,
         BenchError,
         FetchError,
+        AdapterError,
+        OSError,
     ) as why:
         print(f"gazed {args.command}: {why}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except BrokenPipeError:
-        # The reader went away (`gazed replay --json | head`): nothing of ours failed.
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return EXIT_OK
+
+
+def entry() -> NoReturn:
+    """The ``gazed`` console script."""
+    code = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    if "qi" in sys.modules:
+        # Every qi session is closed by now, but qi's native threads can still abort the
+        # interpreter's own teardown ("terminate called without an active exception",
+        # naoqi.md): leave without it, with our exit code.
+        os._exit(code)
+    sys.exit(code)
+
+
+def _run(args: argparse.Namespace, config: Config) -> int:
+    from gazed.daemon import Daemon, serve
+
+    if args.log_level is None:
+        json_output = {"auto": None, "json": True, "console": False}[config.logging.format]
+        configure_logging(config.logging.level, json_output=json_output)
+    return serve(Daemon(config, once=args.once))
+
+
+def _check(config: Config) -> int:
+    import asyncio
+
+    from gazed.estimator import estimator_from_config
+    from gazed.scenario_folder import load_scenario
+    from robot_adapters import adapter_from_config
+
+    scenario = load_scenario(config.scenario.path)
+    print(f"ok    scenario: {scenario.title!r}, {len(scenario.pages)} pages in {scenario.root}")
+    if config.robot.adapter == "file" and not config.robot.video:
+        raise ConfigError('robot.adapter = "file" needs robot.video (a video file or folder)')
+    estimator = estimator_from_config(config)
+    print(f"ok    model: {config.model.path} on {estimator.provider}")
+    robot = adapter_from_config(config)
+
+    async def reach() -> str | None:
+        try:
+            await asyncio.wait_for(robot.connect(), config.robot.connect_timeout_s + 1.0)
+        except AdapterError as why:
+            return str(why)
+        except TimeoutError:
+            return f"no answer within {config.robot.connect_timeout_s:g} s"
+        finally:
+            await robot.close()
+        return None
+
+    problem = asyncio.run(reach())
+    if problem is not None:
+        print(f"FAIL  robot ({config.robot.adapter}): {problem}")
+        return 1
+    print(f"ok    robot: {config.robot.adapter} answers")
+    return EXIT_OK
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from gazed.daemon import Daemon, serve
+    from gazed.demo import Timeline, participant_for, synthetic_frames
+
+    try:
+        from robot_adapters.mock_robot import CallLog, MockRobot, load_frames
+    except ImportError:
+        raise ConfigError("gazed demo needs qi: pip install 'gazed[pepper]'") from None
+    import qi
+
+    qi.logging.setLevel(qi.logging.WARNING)  # the timeline, not qi's service registrations
+    if args.log_level is None:
+        configure_logging("warning")
+    base = load_config(args.config, args.overrides)
+    estimator = None
+    if args.model is None:
+        estimator = participant_for(base, seed=args.seed, reading_s=args.reading_s)
+    try:
+        frames = load_frames(args.video) if args.video else synthetic_frames()
+    except ValueError as why:
+        raise ConfigError(f"--video {why}") from None
+    robot = MockRobot(
+        frames,
+        fps=10.0,
+        log=CallLog(listener=None if estimator is None else estimator.robot_did),
+        seconds_per_word=args.seconds_per_word,
+    )
+    url = robot.start("tcp://127.0.0.1:0")
+    try:
+        demo_keys = ["robot.adapter=pepper", f"robot.url={json.dumps(url)}"]
+        if args.model is not None:
+            demo_keys.append(f"model.path={json.dumps(str(args.model))}")
+        else:
+            demo_keys.append("face.detector=none")  # the scripted estimator needs no face
+        config = load_config(args.config, [*args.overrides, *demo_keys])
+        print(f"mock robot at {url}; the participant reads each page, then looks at the robot")
+        daemon = Daemon(config, once=True, estimator=estimator, listeners=[Timeline(sys.stdout)])
+        code = serve(daemon)
+        for session in daemon.finished_sessions:
+            turns = session.advances[:-1]
+            by_gaze = sum(a.reason.value == "gaze" for a in turns)
+            where = "" if session.recorder is None else f"; recording: {session.recorder.folder}"
+            print(f"{by_gaze} of {len(turns)} turns by gaze{where}")
+        return code
+    finally:
+        robot.close()
+
+
+def _events(args: argparse.Namespace) -> int:
+    import zmq
+
+    from gazed.events import decode, format_event
+
+    context = zmq.Context()
+    socket = context.socket(zmq.SUB)
+    socket.setsockopt(zmq.LINGER, 0)
+    for topic in args.topic or [""]:
+        socket.setsockopt(zmq.SUBSCRIBE, topic.encode())
+    try:
+        socket.connect(args.endpoint)
+    except zmq.ZMQError as why:
+        raise ConfigError(f"--endpoint {args.endpoint!r}: {why}") from None
+    seen = 0
+    try:
+        while args.count is None or seen < args.count:
+            try:
+                topic, payload = decode(socket.recv_multipart())
+            except ValueError as why:
+                log.warning("not a gazed event", why=str(why))
+                continue
+            line = (
+                json.dumps({"topic": topic, **payload})
+                if args.json
+                else format_event(topic, payload)
+            )
+            print(line, flush=True)
+            seen += 1
+    except KeyboardInterrupt:
+        pass
+    finally:
+        socket.close()
+        context.term()
+    return EXIT_OK
+
+
+def _control(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from gazed.control import request
+
+    message: dict[str, object] = {"cmd": args.cmd}
+    if args.cmd == "start":
+        message["participant"] = args.participant
+        if args.condition:
+            message["condition"] = args.condition
+    try:
+        reply = asyncio.run(request(args.endpoint, message))
+    except TimeoutError as why:
+        print(f"gazed control: {why}", file=sys.stderr)
+        return 1
+    print(json.dumps(reply))
+    return EXIT_OK if reply.get("ok") else 1
 
 
 def _export(args: argparse.Namespace) -> int:
@@ -465,4 +712,4 @@ def _write_atomically(path: Path, text: str) -> None:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

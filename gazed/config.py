@@ -376,6 +376,98 @@ class ScenarioConfig:
         _float(0.0),
         "live runs: how long frames captured before a deadline may still complete the page",
     )
+    path: str = _key(
+        "",
+        _text,
+        "the scenario folder (scenario.toml and its pages); empty: the shipped "
+        "first-day-at-work; relative as model.path",
+    )
+    mode: str = _key(
+        "gaze",
+        _choice("gaze", "button"),
+        "gaze: advance on gaze completion or timeout; button: the tablet button (shadow detector)",
+    )
+    autostart: bool = _key(
+        False, _bool, "start a session when the daemon starts, not only from the control socket"
+    )
+    participant: str = _key("", _text, "the participant id of a session started at start-up")
+
+
+def _endpoint(value: Any) -> str:
+    allowed = "must be a ZeroMQ endpoint such as tcp://127.0.0.1:5570 or ipc:///run/gazed/events"
+    if not isinstance(value, str) or "://" not in value or value.startswith("://"):
+        raise _Invalid(allowed)
+    return value
+
+
+def _listen(value: Any) -> str:
+    allowed = "must be host:port, e.g. 127.0.0.1:8080 (port 0: any free port)"
+    if not isinstance(value, str):
+        raise _Invalid(allowed)
+    host, sep, port = value.rpartition(":")
+    if not sep or not host or not port.isdigit() or int(port) > 65535:
+        raise _Invalid(allowed)
+    return value
+
+
+def _base_url(value: Any) -> str:
+    allowed = 'must be "" (from pages.listen) or an http:// URL the tablet can reach'
+    if not isinstance(value, str) or (value and not value.startswith(("http://", "https://"))):
+        raise _Invalid(allowed)
+    return value.rstrip("/")
+
+
+@dataclass(frozen=True, slots=True)
+class EventsConfig:
+    """``[events]``: the ZeroMQ sockets for subscribers and for control."""
+
+    pub: str = _key("tcp://127.0.0.1:5570", _endpoint, "the PUB socket of the live events")
+    control: str = _key(
+        "tcp://127.0.0.1:5571", _endpoint, "the control socket (status, start, stop), loopback"
+    )
+    hwm: int = _key(
+        1000, _int(1), "messages kept for a slow subscriber; beyond them its messages are dropped"
+    )
+    health_s: float = _key(1.0, _duration, "how often the health event is published, seconds")
+
+
+@dataclass(frozen=True, slots=True)
+class PagesConfig:
+    """``[pages]``: the HTTP server of the tablet pages."""
+
+    listen: str = _key(
+        "127.0.0.1:8080",
+        _listen,
+        "host:port to bind; a real robot needs an address of this machine it can reach",
+    )
+    public_url: str = _key(
+        "",
+        _base_url,
+        "the base URL the tablet loads pages from; empty: http://pages.listen (needed when "
+        "binding 0.0.0.0)",
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class RecordingConfig:
+    """``[recording]``: where every session is written as it happens."""
+
+    dir: str = _key("recordings", _text, "one folder per session is made here; empty: no recording")
+    frames: bool = _key(
+        False, _bool, "also keep the camera frames as JPEG (biometric data: ask for consent)"
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class LoggingConfig:
+    """``[logging]``: the service's structured logs (stderr, for journald)."""
+
+    level: str = _key(
+        "info", _choice("debug", "info", "warning", "error"), "the least severe level written"
+    )
+    format: str = _key(
+        "auto", _choice("auto", "json", "console"), "auto: JSON lines unless stderr is a terminal"
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -392,6 +484,10 @@ class Config:
     aoi: AoiConfig = field(default_factory=AoiConfig)
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
+    events: EventsConfig = field(default_factory=EventsConfig)
+    pages: PagesConfig = field(default_factory=PagesConfig)
+    recording: RecordingConfig = field(default_factory=RecordingConfig)
+    logging: LoggingConfig = field(default_factory=LoggingConfig)
 
     def as_dict(self) -> dict[str, dict[str, Any]]:
         """Plain values, section by section, as a TOML file would hold them."""
@@ -469,9 +565,10 @@ def parse_override(text: str) -> tuple[str, str, Any]:
     try:
         value = tomllib.loads(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError:
-        # A bare word or path such as `face` or `models/m.onnx` is meant as a string;
+        # A bare word, path or address such as `face`, `models/m.onnx` or
+        # `tcp://127.0.0.1:5570` is meant as a string;
         # anything else is a typo.
-        if not raw or not all(c.isalnum() or c in "_-./" for c in raw):
+        if not raw or not all(c.isalnum() or c in "_-./:" for c in raw):
             raise ConfigError(f"--set {text}: {raw!r} is not a TOML value") from None
         value = raw
     return section, key.strip(), value
@@ -523,7 +620,13 @@ def load_config(path: Path | None = None, overrides: Sequence[str] = ()) -> Conf
     return config
 
 
-_PATH_KEYS = (("model", "path"), ("face", "model_path"), ("robot", "video"))
+_PATH_KEYS = (
+    ("model", "path"),
+    ("face", "model_path"),
+    ("robot", "video"),
+    ("scenario", "path"),
+    ("recording", "dir"),
+)
 
 
 def _check_whole(config: Config, sources: Mapping[str, str]) -> None:

@@ -49,8 +49,9 @@ class Estimator(Protocol):
     provider: str
     """What runs the model (an ONNX Runtime provider name, or a description)."""
 
-    def estimate(self, image_bgr: Image) -> GazeEstimate:
-        """The primary face's gaze in one BGR frame."""
+    def estimate(self, image_bgr: Image, t_capture_s: float) -> GazeEstimate:
+        """The primary face's gaze in one BGR frame captured at ``t_capture_s`` (the frame
+        clock; a scripted estimator answers from it, a vision model needs only the image)."""
         ...
 
 

@@ -58,8 +58,8 @@ class L2csEstimator:
             camera=camera,
         )
 
-    def estimate(self, image_bgr: Image) -> GazeEstimate:
-        """The participant's gaze in one frame."""
+    def estimate(self, image_bgr: Image, t_capture_s: float | None = None) -> GazeEstimate:
+        """The participant's gaze in one frame (the capture time is not needed)."""
         t0 = time.perf_counter()
         face = self.primary_face(image_bgr)
         face_ms = (time.perf_counter() - t0) * 1e3

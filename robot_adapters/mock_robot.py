@@ -16,6 +16,7 @@ import contextlib
 import json
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
@@ -46,18 +47,26 @@ class Faults:
 class CallLog:
     """Every call as one JSON line, to a file and kept in memory for tests."""
 
-    def __init__(self, out: TextIO | None = None) -> None:
+    def __init__(
+        self,
+        out: TextIO | None = None,
+        listener: Callable[[dict[str, Any]], None] | None = None,
+    ) -> None:
         self._out = out
+        self._listener = listener
         self._lock = threading.Lock()
         self.calls: list[dict[str, Any]] = []
 
     def __call__(self, service: str, method: str, *args: Any) -> None:
+        # "t" is on the camera's clock (frames are stamped with time.time() too).
         entry = {"t": time.time(), "service": service, "method": method, "args": list(args)}
         with self._lock:
             self.calls.append(entry)
             if self._out is not None:
                 self._out.write(json.dumps(entry) + "\n")
                 self._out.flush()
+        if self._listener is not None:  # e.g. a simulated participant who sees the tablet
+            self._listener(entry)
 
     def named(self, method: str) -> list[dict[str, Any]]:
         """The calls of one method, in order."""
@@ -90,7 +99,7 @@ class _VideoDevice:
         import qi
 
         self._qi = qi
-        self._frames = frames
+        self.frames = frames
         self._fps = fps
         self._log = log
         self._faults = faults
@@ -134,7 +143,8 @@ class _VideoDevice:
         if self._faults.stall_after_s is not None:
             elapsed = min(elapsed, self._faults.stall_after_s)
         index = int(elapsed * self._fps)
-        image = self._frames[index % len(self._frames)]
+        frames = self.frames
+        image = frames[index % len(frames)]
         width, height = RESOLUTIONS.get(resolution, (640, 480))
         if self._faults.wrong_size:
             width, height = width // 2, height // 2
@@ -318,6 +328,7 @@ class MockRobot:
         self._faults = faults or Faults()
         self._seconds_per_word = seconds_per_word
         self._session: Any = None
+        self._device: _VideoDevice | None = None
         self._timer: threading.Timer | None = None
         self.services: dict[str, Any] = {}
         self._ids: dict[str, int] = {}
@@ -330,6 +341,7 @@ class MockRobot:
         session = qi.Session()
         session.listenStandalone(listen)
         device = _VideoDevice(self._frames, self._fps, self.log, self._faults)
+        self._device = device
         self.services = {
             "ALVideoDevice": _bind_video(device),
             **_services(self.log, self._seconds_per_word),
@@ -343,6 +355,14 @@ class MockRobot:
             self._timer.daemon = True
             self._timer.start()
         return str(self.url)
+
+    def set_frames(self, frames: list[Image]) -> None:
+        """Serve these frames from now on (a test's participant changing what the camera sees)."""
+        if not frames:
+            raise ValueError("set_frames needs at least one frame")
+        self._frames = frames
+        if self._device is not None:
+            self._device.frames = frames
 
     def touch(self, x: float, y: float) -> None:
         """Fire the tablet's ``onTouchDown(x, y)`` signal."""

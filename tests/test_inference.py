@@ -162,7 +162,7 @@ def test_the_estimator_on_the_whole_frame(tmp_path: Path) -> None:
     )
     estimator = estimator_from_config(config)
     frame = _frame()
-    got = estimator.estimate(frame)
+    got = estimator.estimate(frame, 0.0)
     expected = logits(to_tensor_reference(frame), weights)
     assert got.yaw_deg == pytest.approx(float(decode(expected["yaw"])[0][0]), abs=1e-3)
     assert got.pitch_deg == pytest.approx(float(decode(expected["pitch"])[0][0]), abs=1e-3)
@@ -210,7 +210,7 @@ def test_a_fixed_roi_is_the_face(tmp_path: Path) -> None:
             "face.roi=[100, 50, 700, 300]",
         ]
     )
-    got = estimator_from_config(config).estimate(_frame())
+    got = estimator_from_config(config).estimate(_frame(), 0.0)
     assert got.face is not None
     assert got.face.box == (100.0, 50.0, 640.0, 300.0)
 

@@ -1,0 +1,515 @@
+"""``gazed run``: one asyncio process, every task owned by one TaskGroup.
+
+    capture (adapter.frames) -> latest-frame slot -> inference (worker thread) -> core
+        -> actions (robot), events (ZeroMQ PUB), recorder
+
+Start-up loads the scenario and the model and binds the sockets (events, control, pages),
+then tells systemd ``READY=1``; the robot is connected afterwards, retried while it is
+away, so a robot that is off does not stop the service from starting. While the loop and
+the stages answer, ``WATCHDOG=1`` goes out, also while the robot is away. A stop
+(``SIGTERM``, ``SIGINT``, ``{"cmd": "stop"}`` for the session) ends the session, flushes
+its recording, unsubscribes the camera and closes the sockets within :data:`SHUTDOWN_S`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import re
+import statistics
+import time
+from collections import deque
+from collections.abc import Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import structlog
+import zmq
+import zmq.asyncio
+
+import gazed
+from gazed.checksum import sha256_of
+from gazed.clock import FrameClock
+from gazed.config import Config, to_toml
+from gazed.control import ControlServer, RequestError
+from gazed.estimator import Estimator, GazeEstimate, estimator_from_config
+from gazed.events import EventPublisher, Listener
+from gazed.latest_slot import LatestSlot
+from gazed.mapper import GazeMapper
+from gazed.notify import Notifier
+from gazed.page_server import PageServer, TabletState
+from gazed.recorder import FORMAT_VERSION, Recorder
+from gazed.scenario import Mode
+from gazed.scenario_folder import ScenarioFolder, load_scenario
+from gazed.session import FrameResult, LiveSession
+from gazed.timebase import to_s, to_us
+from robot_adapters import adapter_from_config
+from robot_adapters.base import AdapterError, Frame, RobotAdapter
+
+log = structlog.get_logger("gazed.daemon")
+
+SHUTDOWN_S = 5.0
+CLOSE_ROBOT_S = 3.0
+CLOCK_HORIZON_S = 10.0
+STALL_S = 10.0
+"""An inference call running longer than this means the stage no longer answers."""
+TAKE_TIMEOUT_S = 1.0
+CONNECT_RETRY_S = (0.5, 1.0, 2.0, 5.0)
+MAX_PARTICIPANT = 64
+TIMING_WINDOW = 50
+
+
+def host_us() -> int:
+    """The host clock, integer microseconds (monotonic)."""
+    return time.monotonic_ns() // 1000
+
+
+@dataclass
+class Counters:
+    """What the health event reports."""
+
+    frames_skipped: int = 0
+    inference_ms: deque[float] = field(default_factory=lambda: deque(maxlen=TIMING_WINDOW))
+
+
+class Daemon:
+    """The service. ``estimator`` and ``robot`` default to what the configuration names;
+    ``listeners`` see every event as it is published (the demo's timeline)."""
+
+    def __init__(
+        self,
+        config: Config,
+        *,
+        once: bool = False,
+        estimator: Estimator | None = None,
+        robot: RobotAdapter | None = None,
+        environ: Mapping[str, str] | None = None,
+        listeners: Sequence[Listener] = (),
+    ) -> None:
+        self.config = config
+        self._listeners = list(listeners)
+        self.once = once
+        self._estimator = estimator
+        self._robot = robot
+        self._notifier = Notifier(environ)
+        self._clock = FrameClock(to_us(CLOCK_HORIZON_S))
+        self._slot: LatestSlot[tuple[Frame, int]] = LatestSlot()
+        self._stop = asyncio.Event()
+        self._session: LiveSession | None = None
+        self._session_task: asyncio.Task[None] | None = None
+        self._tasks: asyncio.TaskGroup | None = None
+        self._monitor = GazeMapper.from_config(config)
+        self._counters = Counters()
+        self._busy_since: float | None = None
+        self._beat = time.monotonic()
+        self._model_sha256 = ""
+        self.scenario: ScenarioFolder | None = None
+        self.publisher: EventPublisher | None = None
+        self.control: ControlServer | None = None
+        self.pages: PageServer | None = None
+        self.exit_code = 0
+        self.finished_sessions: list[LiveSession] = []
+        self.ready = asyncio.Event()
+        """Set once the model is loaded and the sockets are bound."""
+
+    # --- life -----------------------------------------------------------------------
+
+    def request_stop(self) -> None:
+        """Shut down (a signal, the end of a ``--once`` session)."""
+        self._stop.set()
+
+    async def run(self) -> int:
+        """Serve until stopped; returns the exit code (0: clean)."""
+        config = self.config
+        self.scenario = await asyncio.to_thread(load_scenario, config.scenario.path)
+        if self._estimator is None:
+            self._estimator = await asyncio.to_thread(estimator_from_config, config)
+            self._model_sha256 = config.model.sha256 or await asyncio.to_thread(
+                sha256_of, Path(config.model.path)
+            )
+        robot = self._robot if self._robot is not None else adapter_from_config(config)
+        self._robot = robot
+        context = zmq.Context()
+        async_context = zmq.asyncio.Context()
+        executor = ThreadPoolExecutor(1, thread_name_prefix="gazed-inference")
+        try:
+            self.publisher = EventPublisher(context, config.events.pub, config.events.hwm)
+            for listener in self._listeners:
+                self.publisher.listen(listener)
+            self.control = ControlServer(async_context, config.events.control, self._on_request)
+            self.pages = PageServer(self.scenario, state=self._tablet_state, press=self._press)
+            base = await self.pages.start(config.pages.listen, config.pages.public_url)
+            log.info(
+                "ready",
+                events=self.publisher.endpoint,
+                control=self.control.endpoint,
+                pages=base,
+                provider=self._estimator.provider,
+            )
+            self._notifier.send("READY=1", "STATUS=model loaded, sockets bound")
+            self.ready.set()
+            try:
+                async with asyncio.TaskGroup() as tasks:
+                    self._tasks = tasks
+                    stages = [
+                        tasks.create_task(self._capture(robot)),
+                        tasks.create_task(self._inference(executor)),
+                        tasks.create_task(self._health()),
+                        tasks.create_task(self.control.serve()),
+                    ]
+                    if self.once or config.scenario.autostart:
+                        self._start_session(config.scenario.participant, config.scenario.mode)
+                    await self._stop.wait()
+                    self._notifier.send("STOPPING=1")
+                    await self._end_session("shutdown")
+                    for task in stages:
+                        task.cancel()
+            finally:
+                self._tasks = None
+        finally:
+            await self._close(robot, context, async_context, executor)
+        return self.exit_code
+
+    async def _close(
+        self,
+        robot: RobotAdapter,
+        context: zmq.Context[Any],
+        async_context: zmq.asyncio.Context,
+        executor: ThreadPoolExecutor,
+    ) -> None:
+        """Release everything, each step bounded so the whole stays within SHUTDOWN_S."""
+        try:
+            await asyncio.wait_for(robot.close(), CLOSE_ROBOT_S)
+        except TimeoutError:
+            log.warning("the robot did not close in time", timeout_s=CLOSE_ROBOT_S)
+        if self.pages is not None:
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self.pages.close(), 1.0)
+        for closer in (self.control, self.publisher):
+            if closer is not None:
+                closer.close()
+        context.term()
+        async_context.term()
+        executor.shutdown(wait=False, cancel_futures=True)
+        self._notifier.close()
+        log.info("stopped")
+
+    # --- stages -----------------------------------------------------------------------
+
+    async def _capture(self, robot: RobotAdapter) -> None:
+        failures = 0
+        while True:
+            try:
+                await robot.connect()
+                break
+            except AdapterError as why:
+                if failures == 0:
+                    log.warning("robot not reachable, retrying", why=str(why))
+                await asyncio.sleep(CONNECT_RETRY_S[min(failures, len(CONNECT_RETRY_S) - 1)])
+                failures += 1
+        async for frame in robot.frames():
+            received = host_us()
+            self._clock.observe(received, to_us(frame.t_capture_s))
+            self._slot.put((frame, received))
+        log.warning("the camera stream ended; pages now advance by their watchdog")
+
+    async def _inference(self, executor: ThreadPoolExecutor) -> None:
+        loop = asyncio.get_running_loop()
+        estimator = self._estimator
+        assert estimator is not None
+        while True:
+            self._beat = time.monotonic()
+            item = await self._slot.take(TAKE_TIMEOUT_S)
+            self._counters.frames_skipped = self._slot.skipped
+            if item is None:
+                continue
+            frame, received = item
+            self._busy_since = time.monotonic()
+            try:
+                estimate: GazeEstimate = await loop.run_in_executor(
+                    executor, estimator.estimate, frame.image, frame.t_capture_s
+                )
+            except Exception:  # one bad frame must not end the service
+                log.exception("inference failed on a frame", seq=frame.seq)
+                continue
+            finally:
+                self._busy_since = None
+            took = estimate.timings_ms
+            self._counters.inference_ms.append(sum(took.values()))
+            result = FrameResult(to_us(frame.t_capture_s), frame.seq, estimate, received)
+            session = self._session
+            if session is not None and not session.finished:
+                session.on_frame(result)
+                if session.recorder is not None:
+                    session.recorder.frame_image(frame.seq, frame.image)
+            else:
+                self._monitor_frame(result)
+
+    def _monitor_frame(self, result: FrameResult) -> None:
+        """Between sessions the gaze is still published, to place a participant."""
+        estimate = result.estimate
+        sample = self._monitor(result.t_us, estimate.yaw_deg, estimate.pitch_deg, estimate.eye_m)
+        assert self.publisher is not None
+        latency_ms = (self._clock.to_frame_time(host_us()) - result.t_us) / 1e3
+        self.publisher.publish(
+            "gaze",
+            to_s(result.t_us),
+            yaw=sample.yaw_deg,
+            pitch=sample.pitch_deg,
+            x=sample.x_m,
+            y=sample.y_m,
+            aoi=sample.aoi.value,
+            latency_ms=latency_ms,
+        )
+
+    async def _health(self) -> None:
+        interval = self.config.events.health_s
+        if self._notifier.watchdog_s is not None:
+            interval = min(interval, self._notifier.watchdog_s / 2)
+        while True:
+            await asyncio.sleep(interval)
+            assert self.publisher is not None
+            self.publisher.publish("health", self._frame_now_s(), **self.health())
+            if self.stages_answer():
+                self._notifier.send("WATCHDOG=1")
+            else:
+                log.warning("a stage does not answer: no watchdog ping", **self.health())
+
+    def stages_answer(self) -> bool:
+        """Whether the inference stage is alive (waiting for frames counts, as while the
+        robot is away); the event loop is, since this runs on it."""
+        now = time.monotonic()
+        busy = self._busy_since
+        return now - self._beat < STALL_S + TAKE_TIMEOUT_S and (
+            busy is None or now - busy < STALL_S
+        )
+
+    def health(self) -> dict[str, Any]:
+        """The health event's fields."""
+        assert self._robot is not None
+        assert self._estimator is not None
+        robot = self._robot.health()
+        timings = self._counters.inference_ms
+        return {
+            "frames_in": robot.frames_received,
+            "frames_rejected": robot.frames_rejected,
+            "frames_skipped": self._slot.skipped,
+            "inference_ms": round(statistics.median(timings), 3) if timings else None,
+            "provider": self._estimator.provider,
+            "robot_connected": robot.connected,
+        }
+
+    def _frame_now_s(self) -> float | None:
+        offset = self._clock.offset_us
+        return None if offset is None else to_s(host_us() - offset)
+
+    # --- sessions ---------------------------------------------------------------------
+
+    def _start_session(self, participant: str, condition: str) -> LiveSession:
+        assert self._tasks is not None
+        assert self.scenario is not None
+        assert self.publisher is not None
+        assert self.pages is not None
+        assert self._robot is not None
+        config = self.config
+        stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S.%fZ")
+        name = re.sub(r"[^A-Za-z0-9_-]+", "_", participant) or "anonymous"
+        session_id = f"{stamp}-{name}-{condition}"
+        recorder = None
+        if config.recording.dir:
+            recorder = Recorder.create(
+                Path(config.recording.dir),
+                session_id,
+                config_toml=to_toml(config),
+                meta=self._meta(session_id, participant, condition),
+                frames=config.recording.frames,
+            )
+            params = config.as_dict()
+            recorder.record(
+                "start",
+                format=FORMAT_VERSION,
+                session=session_id,
+                participant=participant,
+                condition=condition,
+                detector=params["detector"],
+                smoothing=params["smoothing"],
+                scenario=params["scenario"],
+                gaze=params["gaze"],
+                geometry=params["geometry"],
+                aoi=params["aoi"],
+                timeouts_us=self.scenario.timeouts_us(config.scenario.timeout_s),
+                host_us=host_us(),
+            )
+        self.publisher.begin(session_id)
+        session = LiveSession(
+            session_id=session_id,
+            participant=participant,
+            mode=Mode(condition),
+            config=config,
+            scenario=self.scenario,
+            robot=self._robot,
+            clock=self._clock,
+            host_us=host_us,
+            publisher=self.publisher,
+            pages=self.pages,
+            recorder=recorder,
+        )
+        self._session = session
+        self._session_task = self._tasks.create_task(self._run_session(session, recorder))
+        log.info(
+            "session started",
+            session=session_id,
+            participant=participant,
+            condition=condition,
+            recording=None if recorder is None else str(recorder.folder),
+        )
+        return session
+
+    async def _run_session(self, session: LiveSession, recorder: Recorder | None) -> None:
+        flusher = asyncio.create_task(recorder.run()) if recorder is not None else None
+        try:
+            await session.run()
+        except asyncio.CancelledError:
+            session.stop("stopped")
+        finally:
+            if flusher is not None:
+                flusher.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await flusher
+            assert self.publisher is not None
+            self.publisher.publish(
+                "session",
+                self._frame_now_s(),
+                event="ended",
+                reason=session.end_reason or "stopped",
+            )
+            if recorder is not None:
+                recorder.record("end", reason=session.end_reason or "stopped", host_us=host_us())
+                await recorder.close()
+            self.finished_sessions.append(session)
+            if self._session is session:
+                self._session = None
+                self._session_task = None
+            log.info("session ended", session=session.session_id, reason=session.end_reason)
+            if self.once:
+                self.exit_code = 0 if session.finished else 1
+                self.request_stop()
+
+    async def _end_session(self, reason: str) -> str | None:
+        session, task = self._session, self._session_task
+        if session is None or task is None:
+            return None
+        session.stop(reason)
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+        return session.session_id
+
+    def _meta(self, session_id: str, participant: str, condition: str) -> dict[str, Any]:
+        config = self.config
+        assert self._estimator is not None
+        assert self.scenario is not None
+        return {
+            "session": session_id,
+            "participant": participant,
+            "condition": condition,
+            "gazed_version": gazed.__version__,
+            "started_utc": datetime.now(UTC).isoformat(),
+            "model": (
+                {"path": config.model.path, "sha256": self._model_sha256}
+                if self._model_sha256
+                else None
+            ),
+            "provider": self._estimator.provider,
+            "robot": {"adapter": config.robot.adapter, "url": config.robot.url},
+            "scenario": {
+                "title": self.scenario.title,
+                "root": str(self.scenario.root),
+                "pages": [
+                    {"page": p.number, "file": p.file, "url": p.url, "say": p.say}
+                    for p in self.scenario.pages
+                ],
+            },
+        }
+
+    # --- control, tablet ----------------------------------------------------------------
+
+    async def _on_request(self, request: dict[str, Any]) -> dict[str, Any]:
+        cmd = request["cmd"]
+        if cmd == "status":
+            return {"ok": True, **self.status()}
+        if cmd == "stop":
+            ended = await self._end_session("stopped")
+            if ended is None:
+                raise RequestError("no session is running")
+            return {"ok": True, "session": ended}
+        participant = request.get("participant", "")
+        condition = request.get("condition", self.config.scenario.mode)
+        if not isinstance(participant, str) or len(participant) > MAX_PARTICIPANT:
+            raise RequestError(
+                f"participant must be a string of at most {MAX_PARTICIPANT} characters"
+            )
+        if condition not in ("gaze", "button"):
+            raise RequestError(f"condition = {condition!r}: must be gaze or button")
+        if self._session is not None:
+            raise RequestError(f"session {self._session.session_id} is running; stop it first")
+        session = self._start_session(participant, condition)
+        return {"ok": True, "session": session.session_id}
+
+    def status(self) -> dict[str, Any]:
+        """What ``{"cmd": "status"}`` answers besides ``ok``."""
+        session = self._session
+        return {
+            "session": None if session is None else session.session_id,
+            "participant": None if session is None else session.participant,
+            "condition": None if session is None else session.mode.value,
+            "page": None if session is None else session.sequence.page,
+            "state": None if session is None else session.sequence.state.value,
+            **self.health(),
+        }
+
+    def _tablet_state(self) -> TabletState:
+        session = self._session
+        if session is None:
+            return TabletState("", 0, button=False)
+        return TabletState(session.session_id, session.sequence.page, session.mode is Mode.BUTTON)
+
+    def _press(self, page: int) -> bool:
+        session = self._session
+        return session is not None and session.press(page)
+
+
+def serve(daemon: Daemon) -> int:
+    """Run the daemon until it stops, with SIGTERM and SIGINT as a clean stop.
+
+    A second SIGINT forces the exit; so does a shutdown that overruns :data:`SHUTDOWN_S`
+    (a robot call that never returns must not keep systemd waiting).
+    """
+    import os
+    import signal
+    import threading
+
+    async def main() -> int:
+        loop = asyncio.get_running_loop()
+        signals: list[int] = []
+
+        def on_signal(number: int) -> None:
+            signals.append(number)
+            if len(signals) > 1 and number == signal.SIGINT:
+                log.warning("second SIGINT: forced exit")
+                os._exit(130)
+            if len(signals) == 1:
+                log.info("stopping", signal=signal.Signals(number).name)
+                force = threading.Timer(SHUTDOWN_S + 1.0, os._exit, (1,))
+                force.daemon = True
+                force.start()
+            daemon.request_stop()
+
+        for number in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(number, on_signal, number)
+        return await daemon.run()
+
+    return asyncio.run(main())

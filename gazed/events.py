@@ -1,0 +1,110 @@
+"""Live events on a ZeroMQ PUB socket: multipart ``[topic, msgpack map]`` (docs/events.md).
+
+Every payload carries ``v`` (the schema version), ``seq`` (one counter per session, across
+topics), ``t`` (seconds on the frame clock) and ``session``. Sending never waits: a
+subscriber that does not keep up loses messages beyond the high-water mark, the pipeline
+never slows down for it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import msgpack
+import structlog
+import zmq
+
+log = structlog.get_logger("gazed.events")
+
+SCHEMA_VERSION = 1
+TOPICS = ("session", "page", "state", "gaze", "health")
+
+Listener = Callable[[str, Mapping[str, Any]], None]
+
+
+class EventPublisher:
+    """Numbers, stamps and publishes events; also hands each one to in-process listeners."""
+
+    def __init__(self, context: zmq.Context[Any], endpoint: str, hwm: int = 1000) -> None:
+        socket = context.socket(zmq.PUB)
+        socket.setsockopt(zmq.SNDHWM, hwm)
+        socket.setsockopt(zmq.LINGER, 0)
+        try:
+            socket.bind(endpoint)
+        except zmq.ZMQError as why:
+            socket.close()
+            raise OSError(f"events.pub = {endpoint!r}: cannot bind ({why})") from None
+        self._socket = socket
+        self.endpoint = endpoint_of(socket, endpoint)
+        self.session = ""
+        self._seq = 0
+        self.dropped = 0
+        """Messages ZeroMQ refused to queue (kept for health)."""
+        self._listeners: list[Listener] = []
+
+    def listen(self, listener: Listener) -> None:
+        """Call ``listener(topic, payload)`` for every event, in order (the demo's timeline)."""
+        self._listeners.append(listener)
+
+    def begin(self, session: str) -> None:
+        """A new session: its own id and a sequence counter from 0."""
+        self.session = session
+        self._seq = 0
+
+    def publish(self, topic: str, t_s: float | None, **fields: Any) -> dict[str, Any]:
+        """Send one event now, never blocking; returns the payload as sent (``t_s`` None:
+        the frame clock is not known yet, no frame has arrived)."""
+        if topic not in TOPICS:
+            raise ValueError(f"unknown event topic {topic!r}; topics: {', '.join(TOPICS)}")
+        payload = {"v": SCHEMA_VERSION, "seq": self._seq, "t": t_s, "session": self.session}
+        payload.update(fields)
+        self._seq += 1
+        try:
+            self._socket.send_multipart(
+                [topic.encode(), msgpack.packb(payload, use_bin_type=True)], flags=zmq.NOBLOCK
+            )
+        except zmq.Again:
+            self.dropped += 1
+        for listener in self._listeners:
+            listener(topic, payload)
+        return payload
+
+    def close(self) -> None:
+        """Close the socket (unsent messages are dropped: LINGER 0)."""
+        self._socket.close()
+
+
+def endpoint_of(socket: zmq.Socket[Any], asked: str) -> str:
+    """The address a socket is bound to (``tcp://127.0.0.1:0`` resolves to its real port)."""
+    last = socket.getsockopt(zmq.LAST_ENDPOINT)
+    return last.decode() if isinstance(last, bytes) and last else asked
+
+
+def decode(frames: list[bytes]) -> tuple[str, dict[str, Any]]:
+    """A received ``[topic, payload]`` message; ValueError when it is not one."""
+    if len(frames) != 2:
+        raise ValueError(f"expected [topic, payload], got {len(frames)} frames")
+    try:
+        payload = msgpack.unpackb(frames[1], raw=False)
+    except (ValueError, msgpack.UnpackException) as why:
+        raise ValueError(f"payload is not msgpack: {why}") from None
+    if not isinstance(payload, dict):
+        raise ValueError("payload is not a map")
+    return frames[0].decode("utf-8", "replace"), payload
+
+
+def format_event(topic: str, payload: Mapping[str, Any]) -> str:
+    """One readable line for ``gazed events``."""
+    head = f"{payload.get('t', 0.0):14.3f}  {topic:<7} #{payload.get('seq', '?')}"
+    if topic == "page":
+        reason = f" ({payload['reason']})" if payload.get("reason") else ""
+        return f"{head}  page {payload.get('page')} {payload.get('event')}{reason}"
+    if topic == "state":
+        return f"{head}  page {payload.get('page')} {payload.get('from')} -> {payload.get('to')}"
+    if topic == "gaze":
+        yaw, pitch = payload.get("yaw"), payload.get("pitch")
+        angles = "no gaze" if yaw is None or pitch is None else f"yaw {yaw:6.1f} pitch {pitch:6.1f}"
+        return f"{head}  {angles}  {payload.get('aoi'):<9} {payload.get('latency_ms', 0):5.1f} ms"
+    rest = {k: v for k, v in payload.items() if k not in {"v", "seq", "t", "session"}}
+    return f"{head}  " + " ".join(f"{k}={v}" for k, v in rest.items())

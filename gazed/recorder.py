@@ -1,0 +1,112 @@
+"""Every session written as it happens: one folder, append-only, flushed twice a second.
+
+The folder holds ``config.toml`` (the configuration as run), ``meta.json`` (who, what,
+with which model) and ``session.jsonl``, one JSON record per line in the order things
+happened. Times are integer microseconds on the frame clock (``*_us``), as the core
+compares them, so a replay can reproduce the live decisions exactly. The first record
+(``start``) carries the format version and the parameters. Records are buffered in memory
+and written by a worker thread at least every :data:`FLUSH_S`; a ``kill -9`` loses at
+most that much, a clean shutdown nothing. With ``recording.frames`` the camera frames
+are kept as JPEG under ``frames/``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import threading
+from collections.abc import Mapping
+from pathlib import Path
+from typing import IO, Any
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+import structlog
+
+log = structlog.get_logger("gazed.recorder")
+
+FORMAT_VERSION = 1
+FLUSH_S = 0.5
+STREAM = "session.jsonl"
+
+
+class Recorder:
+    """One session's recording; :meth:`record` never blocks, :meth:`run` flushes."""
+
+    def __init__(self, folder: Path, *, frames: bool = False) -> None:
+        self.folder = folder
+        self._keep_frames = frames
+        self._lines: list[str] = []
+        self._images: list[tuple[str, npt.NDArray[np.uint8]]] = []
+        self._io = threading.Lock()  # one writer at a time: the flusher or the final flush
+        self._stream: IO[str] | None = None
+        self._failed = False
+        self.records = 0
+
+    @classmethod
+    def create(
+        cls,
+        root: Path,
+        session: str,
+        *,
+        config_toml: str,
+        meta: Mapping[str, Any],
+        frames: bool = False,
+    ) -> Recorder:
+        """Make the session's folder (it must not exist) and write the config and metadata."""
+        folder = root / session
+        folder.mkdir(parents=True, exist_ok=False)
+        (folder / "config.toml").write_text(config_toml, encoding="utf-8")
+        (folder / "meta.json").write_text(
+            json.dumps({"format": FORMAT_VERSION, **meta}, indent=2) + "\n", encoding="utf-8"
+        )
+        recorder = cls(folder, frames=frames)
+        recorder._stream = (folder / STREAM).open("a", encoding="utf-8")
+        if frames:
+            (folder / "frames").mkdir()
+        return recorder
+
+    def record(self, kind: str, **fields: Any) -> None:
+        """Append one record (written at the next flush)."""
+        self._lines.append(json.dumps({"type": kind, **fields}, allow_nan=False) + "\n")
+        self.records += 1
+
+    def frame_image(self, seq: int, image: npt.NDArray[np.uint8]) -> None:
+        """Keep a camera frame, when ``recording.frames`` asks for it."""
+        if self._keep_frames:
+            self._images.append((f"{seq:08d}.jpg", image))
+
+    async def run(self) -> None:
+        """Flush every :data:`FLUSH_S` until cancelled."""
+        while True:
+            await asyncio.sleep(FLUSH_S)
+            await asyncio.to_thread(self._flush, *self._take())
+
+    async def close(self) -> None:
+        """Write everything still buffered and close the stream."""
+        await asyncio.to_thread(self._flush, *self._take())
+        with self._io:
+            stream, self._stream = self._stream, None
+            if stream is not None:
+                stream.close()
+
+    def _take(self) -> tuple[list[str], list[tuple[str, npt.NDArray[np.uint8]]]]:
+        lines, self._lines = self._lines, []
+        images, self._images = self._images, []
+        return lines, images
+
+    def _flush(self, lines: list[str], images: list[tuple[str, npt.NDArray[np.uint8]]]) -> None:
+        with self._io:
+            try:
+                for name, image in images:
+                    ok, jpeg = cv2.imencode(".jpg", image)
+                    if ok:
+                        (self.folder / "frames" / name).write_bytes(jpeg.tobytes())
+                if self._stream is not None and lines:
+                    self._stream.write("".join(lines))
+                    self._stream.flush()
+            except OSError as why:
+                if not self._failed:
+                    log.error("recording write failed", folder=str(self.folder), why=str(why))
+                self._failed = True

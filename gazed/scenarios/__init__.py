@@ -1,0 +1,1 @@
+"""The scenarios that ship with gazed (their files live in configs/scenarios/)."""

@@ -1,0 +1,310 @@
+"""One live session: the scenario's pages through the robot, frames through the core.
+
+Everything here runs on the event loop, so a page advances exactly once whatever comes
+first: a gaze completion from a frame, the watchdog, or the tablet button. For each page
+the robot says the transition, shows the page, and the detector is reset at the moment the
+page is shown (on the frame clock); in ``gaze`` mode the page watchdog is armed
+(algorithm.md 7): when its deadline passes in capture time, frames captured before it may
+still complete the page for at most ``scenario.watchdog_grace_s``; otherwise the page
+advances by ``timeout`` at the deadline. If frames stop (robot lost), the watchdog keeps
+time on the host clock with the last known offset.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import time
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass
+from typing import Any
+
+import structlog
+
+from gazed.clock import FrameClock
+from gazed.config import Config
+from gazed.detector import State, StateDetector
+from gazed.estimator import GazeEstimate
+from gazed.events import EventPublisher
+from gazed.mapper import GazeMapper, LabelledSample
+from gazed.page_server import PageServer
+from gazed.recorder import Recorder
+from gazed.scenario import Event, Mode, PageAdvanced, PageSequence, StateChanged
+from gazed.scenario_folder import ScenarioFolder
+from gazed.timebase import to_s, to_us
+from robot_adapters.base import AdapterError, RobotAdapter
+
+log = structlog.get_logger("gazed.session")
+
+WAIT_STEP_S = 0.05
+"""The longest sleep of a timer between looks at the frame clock (its offset moves)."""
+RETRY_S = (0.2, 0.5, 1.0, 2.0)
+
+
+@dataclass(frozen=True, slots=True)
+class FrameResult:
+    """What the inference stage hands the session for one frame."""
+
+    t_us: int
+    """Capture time on the frame clock."""
+    seq: int
+    estimate: GazeEstimate
+    received_us: int
+    """Host time when the frame arrived (``time.monotonic`` microseconds)."""
+
+
+class LiveSession:
+    """Runs one scenario; feed frames with :meth:`on_frame`, presses with :meth:`press`."""
+
+    def __init__(
+        self,
+        *,
+        session_id: str,
+        participant: str,
+        mode: Mode,
+        config: Config,
+        scenario: ScenarioFolder,
+        robot: RobotAdapter,
+        clock: FrameClock,
+        host_us: Callable[[], int],
+        publisher: EventPublisher,
+        pages: PageServer,
+        recorder: Recorder | None,
+    ) -> None:
+        self.session_id = session_id
+        self.participant = participant
+        self.mode = mode
+        self._config = config
+        self._scenario = scenario
+        self._robot = robot
+        self._clock = clock
+        self._host_us = host_us
+        self._publisher = publisher
+        self._pages = pages
+        self.recorder = recorder
+        """Where the session is written, None when recording is off."""
+        self.mapper = GazeMapper.from_config(config)
+        self.sequence = PageSequence(
+            len(scenario.pages),
+            StateDetector(config.detector.params()),
+            scenario.timeouts_us(config.scenario.timeout_s),
+            mode,
+        )
+        self._grace_us = to_us(config.scenario.watchdog_grace_s)
+        self._advanced = asyncio.Event()
+        self._progress = asyncio.Event()
+        self.last_frame_us: int | None = None
+        """Capture time of the newest frame the core has processed."""
+        self.advances: list[PageAdvanced] = []
+        self.end_reason = ""
+
+    @property
+    def finished(self) -> bool:
+        """Whether the last page has advanced."""
+        return self.sequence.finished
+
+    def frame_now_us(self) -> int:
+        """Now, on the frame clock."""
+        return self._clock.to_frame_time(self._host_us())
+
+    # --- the page loop ----------------------------------------------------------------
+
+    async def run(self) -> None:
+        """Show every page in turn until the last one has advanced."""
+        self._publish(
+            "session",
+            None,
+            event="started",
+            participant=self.participant,
+            condition=self.mode.value,
+            pages=len(self._scenario.pages),
+        )
+        while self._clock.offset_us is None:  # the frame clock starts with the first frame
+            await asyncio.sleep(WAIT_STEP_S)
+        previous_us: int | None = None
+        for page in self._scenario.pages:
+            if page.say:
+                start_us = self.frame_now_us()
+                await self._robot_call("say", self._robot.say, page.say)
+                self._record(
+                    "say",
+                    page=page.number,
+                    text=page.say,
+                    start_us=start_us,
+                    end_us=self.frame_now_us(),
+                )
+            url = self._pages.page_url(page, button=self.mode is Mode.BUTTON)
+            await self._robot_call("show_page", self._robot.show_page, url)
+            shown = self.sequence.show(self.frame_now_us())
+            watchdog = self.sequence.watchdog
+            assert watchdog is not None
+            transition_us = None if previous_us is None else shown.t_us - previous_us
+            self._record(
+                "page",
+                event="shown",
+                page=shown.page,
+                t_us=shown.t_us,
+                url=url,
+                transition_us=transition_us,
+                deadline_us=watchdog.deadline_us,
+            )
+            self._publish("page", shown.t_us, page=shown.page, event="shown")
+            self._advanced.clear()
+            timer = None
+            if watchdog.deadline_us is not None:
+                timer = asyncio.create_task(self._watch(shown.page, watchdog.deadline_us))
+            try:
+                await self._advanced.wait()
+            finally:
+                if timer is not None:
+                    timer.cancel()
+                    with contextlib.suppress(asyncio.CancelledError):
+                        await timer
+            previous_us = self.advances[-1].t_us
+        self.end_reason = "finished"
+
+    async def _robot_call(
+        self, what: str, call: Callable[[str], Awaitable[None]], arg: str
+    ) -> None:
+        """A robot command, retried while the robot is away (the session waits for it)."""
+        failures = 0
+        while True:
+            try:
+                await call(arg)
+                return
+            except AdapterError as why:
+                if failures == 0:
+                    log.warning("robot command failed, retrying", command=what, why=str(why))
+                await asyncio.sleep(RETRY_S[min(failures, len(RETRY_S) - 1)])
+                failures += 1
+
+    async def _watch(self, page: int, deadline_us: int) -> None:
+        """The page watchdog with its grace for frames captured before the deadline."""
+        await self._sleep_until(deadline_us)
+        grace_end_us = deadline_us + self._grace_us
+        while self._on(page):
+            newest = self.last_frame_us
+            now = self.frame_now_us()
+            if (newest is not None and newest >= deadline_us) or now >= grace_end_us:
+                break
+            self._progress.clear()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(
+                    self._progress.wait(), min(WAIT_STEP_S, to_s(grace_end_us - now))
+                )
+        if self._on(page):
+            fired_us = self.frame_now_us()
+            event = self.sequence.timeout()
+            self._record("watchdog", page=page, deadline_us=deadline_us, fired_us=fired_us)
+            self._advance(event)
+
+    async def _sleep_until(self, t_us: int) -> None:
+        while (remaining := t_us - self.frame_now_us()) > 0:
+            await asyncio.sleep(min(WAIT_STEP_S, to_s(remaining)))
+
+    def _on(self, page: int) -> bool:
+        return self.sequence.active and self.sequence.page == page
+
+    # --- inputs ---------------------------------------------------------------------
+
+    def on_frame(self, frame: FrameResult) -> LabelledSample:
+        """One frame through the core: label it, feed the page, act on what it decides."""
+        started = time.perf_counter()
+        estimate = frame.estimate
+        t_us = frame.t_us
+        sample = self.mapper(t_us, estimate.yaw_deg, estimate.pitch_deg, estimate.eye_m)
+        page = self.sequence.page if self.sequence.counts(t_us, sample.aoi) else None
+        events = self.sequence.sample(t_us, sample.aoi)
+        timings_ms = {**estimate.timings_ms, "core": (time.perf_counter() - started) * 1e3}
+        latency_ms = (self._clock.to_frame_time(self._host_us()) - t_us) / 1e3
+        face = estimate.face
+        self._record(
+            "frame",
+            t_us=t_us,
+            seq=frame.seq,
+            received_us=frame.received_us,
+            yaw_raw=estimate.yaw_deg,
+            pitch_raw=estimate.pitch_deg,
+            yaw_spread=estimate.yaw_spread_deg,
+            pitch_spread=estimate.pitch_spread_deg,
+            face=None if face is None else [*face.box, face.score],
+            eye=None if estimate.eye_m is None else list(estimate.eye_m),
+            yaw=sample.yaw_deg,
+            pitch=sample.pitch_deg,
+            x=sample.x_m,
+            y=sample.y_m,
+            aoi=sample.aoi.value,
+            page=page,
+            timings_ms=timings_ms,
+            latency_ms=latency_ms,
+        )
+        self._publish(
+            "gaze",
+            t_us,
+            yaw=sample.yaw_deg,
+            pitch=sample.pitch_deg,
+            x=sample.x_m,
+            y=sample.y_m,
+            aoi=sample.aoi.value,
+            latency_ms=latency_ms,
+        )
+        self._handle(events)
+        self.last_frame_us = t_us
+        self._progress.set()
+        return sample
+
+    def press(self, page: int) -> bool:
+        """The tablet button on ``page``; True when it advanced the page."""
+        self._record("button", page=page, t_us=self.frame_now_us(), on_page=self.sequence.page)
+        if self.mode is not Mode.BUTTON or not self._on(page):
+            return False
+        self._advance(self.sequence.press(self.frame_now_us()))
+        return True
+
+    def stop(self, reason: str) -> None:
+        """Note why the session ended early."""
+        if not self.end_reason:
+            self.end_reason = reason
+
+    # --- outputs ----------------------------------------------------------------------
+
+    def _handle(self, events: list[Event]) -> None:
+        for event in events:
+            if isinstance(event, StateChanged):
+                fields = {
+                    "page": event.page,
+                    "from": event.from_state.value,
+                    "to": event.to_state.value,
+                }
+                self._record("state", t_us=event.t_us, **fields)
+                self._publish("state", event.t_us, **fields)
+                if event.to_state is State.DISENGAGED and self.mode is Mode.BUTTON:
+                    # Shadow mode: the gaze detector's would-be completion of this page.
+                    self._record("completion", page=event.page, t_us=event.t_us)
+            elif isinstance(event, PageAdvanced):
+                self._advance(event)
+
+    def _advance(self, event: PageAdvanced) -> None:
+        self.advances.append(event)
+        self._record(
+            "advance",
+            page=event.page,
+            t_us=event.t_us,
+            reason=event.reason.value,
+            acted_us=self.frame_now_us(),
+        )
+        self._publish(
+            "page", event.t_us, page=event.page, event="advanced", reason=event.reason.value
+        )
+        log.info("page advanced", page=event.page, reason=event.reason.value, t=to_s(event.t_us))
+        self._advanced.set()
+
+    def _record(self, kind: str, **fields: Any) -> None:
+        if self.recorder is not None:
+            self.recorder.record(kind, **fields)
+
+    def _publish(self, topic: str, t_us: int | None, **fields: Any) -> None:
+        if t_us is None:
+            offset = self._clock.offset_us
+            t_us = None if offset is None else self._host_us() - offset
+        self._publisher.publish(topic, None if t_us is None else to_s(t_us), **fields)
