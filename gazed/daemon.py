@@ -115,6 +115,11 @@ class Daemon:
         self.ready = asyncio.Event()
         """Set once the model is loaded and the sockets are bound."""
 
+    @property
+    def session(self) -> LiveSession | None:
+        """The session running now."""
+        return self._session
+
     # --- life -----------------------------------------------------------------------
 
     def request_stop(self) -> None:

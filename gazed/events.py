@@ -39,8 +39,6 @@ class EventPublisher:
         self.endpoint = endpoint_of(socket, endpoint)
         self.session = ""
         self._seq = 0
-        self.dropped = 0
-        """Messages ZeroMQ refused to queue (kept for health)."""
         self._listeners: list[Listener] = []
 
     def listen(self, listener: Listener) -> None:
@@ -60,12 +58,10 @@ class EventPublisher:
         payload = {"v": SCHEMA_VERSION, "seq": self._seq, "t": t_s, "session": self.session}
         payload.update(fields)
         self._seq += 1
-        try:
-            self._socket.send_multipart(
-                [topic.encode(), msgpack.packb(payload, use_bin_type=True)], flags=zmq.NOBLOCK
-            )
-        except zmq.Again:
-            self.dropped += 1
+        # A PUB socket drops what a subscriber's queue cannot hold; it never waits.
+        self._socket.send_multipart(
+            [topic.encode(), msgpack.packb(payload, use_bin_type=True)], flags=zmq.NOBLOCK
+        )
         for listener in self._listeners:
             listener(topic, payload)
         return payload

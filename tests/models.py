@@ -99,3 +99,29 @@ def write_decoded_model(path: Path) -> Path:
     model.ir_version = 8
     path.write_bytes(model.SerializeToString())
     return path
+
+
+# Grey levels of uniform frames and where the brightness model says they look.
+TABLET_GREY, ELSEWHERE_GREY, FACE_GREY = 230, 128, 20
+
+
+def write_brightness_model(path: Path) -> Path:
+    """A canonical model whose gaze follows the frame's brightness: a bright frame looks at
+    the tablet (pitch -24 deg), a mid-grey one elsewhere (+40 deg), a dark one at the robot's
+    face (-8 deg), yaw 0; for the default Pepper geometry and AOIs."""
+    w_pitch = np.zeros((3, 90), dtype=np.float32)
+    b_pitch = np.full(90, -100.0, dtype=np.float32)
+    tablet, face, elsewhere = 39, 43, 55  # bins: 4 * bin - 180 degrees
+    # The red channel's normalised mean is about +1.8, +0.07 and -1.8 for the three greys.
+    w_pitch[0, tablet], b_pitch[tablet] = 60.0, 0.0
+    w_pitch[0, face], b_pitch[face] = -60.0, 0.0
+    b_pitch[elsewhere] = 60.0
+    w_yaw = np.zeros((3, 90), dtype=np.float32)
+    b_yaw = np.full(90, -100.0, dtype=np.float32)
+    b_yaw[45] = 50.0
+    return write_model(path, {"yaw": (w_yaw, b_yaw), "pitch": (w_pitch, b_pitch)})
+
+
+def grey_frames(level: int, count: int = 2) -> list[npt.NDArray[np.uint8]]:
+    """Uniform 640x480 BGR frames of one grey level."""
+    return [np.full((480, 640, 3), level, dtype=np.uint8) for _ in range(count)]
