@@ -450,7 +450,12 @@ def _demo(args: argparse.Namespace) -> int:
         else:
             demo_keys.append("face.detector=none")  # the scripted estimator needs no face
         config = load_config(args.config, [*args.overrides, *demo_keys])
-        print(f"mock robot at {url}; the participant reads each page, then looks at the robot")
+        who = (
+            "the participant reads each page, then looks at the robot"
+            if estimator is not None
+            else f"the vision path runs {args.model} on the mock robot's camera"
+        )
+        print(f"mock robot at {url}; {who}")
         daemon = Daemon(config, once=True, estimator=estimator, listeners=[Timeline(sys.stdout)])
         code = serve(daemon)
         for session in daemon.finished_sessions:
