@@ -157,26 +157,38 @@ class Daemon:
             self._notifier.send("READY=1", "STATUS=model loaded, sockets bound")
             self.ready.set()
             try:
-                async with asyncio.TaskGroup() as tasks:
-                    self._tasks = tasks
-                    stages = [
-                        tasks.create_task(self._capture(robot)),
-                        tasks.create_task(self._inference(executor)),
-                        tasks.create_task(self._health()),
-                        tasks.create_task(self.control.serve()),
-                    ]
-                    if self.once or config.scenario.autostart:
-                        self._start_session(config.scenario.participant, config.scenario.mode)
-                    await self._stop.wait()
-                    self._notifier.send("STOPPING=1")
-                    await self._end_session("shutdown")
-                    for task in stages:
-                        task.cancel()
-            finally:
-                self._tasks = None
+                await self._serve(robot, executor)
+            except ExceptionGroup as group:
+                # A stage that fails ends the service; say why in one line, not a group.
+                for error in group.exceptions[1:]:
+                    log.error("stage failed", error=repr(error))
+                raise group.exceptions[0] from None
         finally:
             await self._close(robot, context, async_context, executor)
         return self.exit_code
+
+    async def _serve(self, robot: RobotAdapter, executor: ThreadPoolExecutor) -> None:
+        """The stages, under one TaskGroup, until a stop."""
+        config = self.config
+        assert self.control is not None
+        try:
+            async with asyncio.TaskGroup() as tasks:
+                self._tasks = tasks
+                stages = [
+                    tasks.create_task(self._capture(robot)),
+                    tasks.create_task(self._inference(executor)),
+                    tasks.create_task(self._health()),
+                    tasks.create_task(self.control.serve()),
+                ]
+                if self.once or config.scenario.autostart:
+                    self._start_session(config.scenario.participant, config.scenario.mode)
+                await self._stop.wait()
+                self._notifier.send("STOPPING=1")
+                await self._end_session("shutdown")
+                for task in stages:
+                    task.cancel()
+        finally:
+            self._tasks = None
 
     async def _close(
         self,
@@ -211,6 +223,8 @@ class Daemon:
                 await robot.connect()
                 break
             except AdapterError as why:
+                if self.config.robot.adapter != "pepper":
+                    raise  # a video file or a webcam does not come back by waiting
                 if failures == 0:
                     log.warning("robot not reachable, retrying", why=str(why))
                 await asyncio.sleep(CONNECT_RETRY_S[min(failures, len(CONNECT_RETRY_S) - 1)])
@@ -246,12 +260,15 @@ class Daemon:
             self._counters.inference_ms.append(sum(took.values()))
             result = FrameResult(to_us(frame.t_capture_s), frame.seq, estimate, received)
             session = self._session
-            if session is not None and not session.finished:
-                session.on_frame(result)
-                if session.recorder is not None:
-                    session.recorder.frame_image(frame.seq, frame.image)
-            else:
-                self._monitor_frame(result)
+            try:
+                if session is not None and not session.finished:
+                    session.on_frame(result)
+                    if session.recorder is not None:
+                        session.recorder.frame_image(frame.seq, frame.image)
+                else:
+                    self._monitor_frame(result)
+            except ValueError:  # e.g. a model that answers NaN: skip the frame, keep serving
+                log.exception("a frame could not be processed", seq=frame.seq)
 
     def _monitor_frame(self, result: FrameResult) -> None:
         """Between sessions the gaze is still published, to place a participant."""

@@ -135,7 +135,7 @@ class LiveSession:
                 )
             url = self._pages.page_url(page, button=self.mode is Mode.BUTTON)
             await self._robot_call("show_page", self._robot.show_page, url)
-            shown = self.sequence.show(self.frame_now_us())
+            shown = self.sequence.show(self._show_time_us())
             watchdog = self.sequence.watchdog
             assert watchdog is not None
             transition_us = None if previous_us is None else shown.t_us - previous_us
@@ -162,6 +162,14 @@ class LiveSession:
                         await timer
             previous_us = self.advances[-1].t_us
         self.end_reason = "finished"
+
+    def _show_time_us(self) -> int:
+        """Now on the frame clock, and after every frame already processed: the clock's
+        offset can grow (its minimum slides), and a frame the core has seen must not
+        count for a page shown after it, in a replay as live."""
+        now = self.frame_now_us()
+        newest = self.last_frame_us
+        return now if newest is None or now > newest else newest + 1
 
     async def _robot_call(
         self, what: str, call: Callable[[str], Awaitable[None]], arg: str

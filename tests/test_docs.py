@@ -13,7 +13,8 @@ def test_readme_starts_with_exactly_two_commands() -> None:
     assert lines[0] == "# gazed"
     first_block = text.split("```")[1].strip().splitlines()
     assert len(first_block) == 2
-    assert "gazed replay" in first_block[0]
+    assert "'.[pepper]'" in first_block[0]
+    assert "gazed demo" in first_block[0]
     assert "pytest" in first_block[1]
 
 
@@ -22,3 +23,11 @@ def test_the_projects_algorithm_is_the_design_notes_copy() -> None:
     if not shared.exists():
         pytest.skip(f"no design notes at {shared}")
     assert (REPO / "docs" / "algorithm.md").read_text() == shared.read_text()
+
+
+def test_the_image_installs_the_way_the_readme_does() -> None:
+    dockerfile = (REPO / "Dockerfile").read_text()
+    first = (REPO / "README.md").read_text().split("```")[1].strip().splitlines()[0]
+    assert "pip install '.[pepper]'" in dockerfile
+    assert "pip install '.[pepper]'" in first
+    assert 'CMD ["gazed", "demo"' in dockerfile

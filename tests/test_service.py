@@ -244,3 +244,15 @@ def test_run_with_a_busy_port_is_one_line(tmp_path: Path) -> None:
         )
     assert done.returncode == 2
     assert done.stderr.strip().splitlines()[-1].startswith("gazed run: pages.listen")
+
+
+def test_run_on_a_missing_video_is_one_line(tmp_path: Path) -> None:
+    config = live_config(tmp_path, "tcp://127.0.0.1:1", 1)
+    path = tmp_path / "gazed.toml"
+    path.write_text(to_toml(config))
+    missing = json.dumps(str(tmp_path / "missing.mp4"))
+    result = run_cli(
+        "run", "--config", path, "--set", "robot.adapter=file", "--set", f"robot.video={missing}"
+    )
+    assert result.code == 2
+    assert result.err.strip().splitlines()[-1].startswith("gazed run: robot.video")
