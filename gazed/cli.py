@@ -364,12 +364,11 @@ def entry() -> NoReturn:
     code = main()
     sys.stdout.flush()
     sys.stderr.flush()
-    if "qi" in sys.modules:
-        # Every qi session is closed by now, but qi's native threads can still abort the
-        # interpreter's own teardown ("terminate called without an active exception",
-        # naoqi.md): leave without it, with our exit code.
-        os._exit(code)
-    sys.exit(code)
+    # Everything of ours is closed and flushed by now. qi's native threads can still abort
+    # the interpreter's own teardown ("terminate called without an active exception",
+    # naoqi.md), and the daemon's worker threads may still be in a robot call that nobody
+    # waits for: leave without the teardown, with our exit code.
+    os._exit(code)
 
 
 def _run(args: argparse.Namespace, config: Config) -> int:

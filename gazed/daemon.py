@@ -35,7 +35,7 @@ from gazed.checksum import sha256_of
 from gazed.clock import FrameClock
 from gazed.config import Config, to_toml
 from gazed.control import ControlServer, RequestError
-from gazed.estimator import Estimator, GazeEstimate, estimator_from_config
+from gazed.estimator import Estimator, GazeEstimate, estimator_from_config, finite
 from gazed.events import EventPublisher, Listener
 from gazed.latest_slot import LatestSlot
 from gazed.mapper import GazeMapper
@@ -52,7 +52,7 @@ from robot_adapters.base import AdapterError, Frame, RobotAdapter
 log = structlog.get_logger("gazed.daemon")
 
 SHUTDOWN_S = 5.0
-CLOSE_ROBOT_S = 3.0
+CLOSE_ROBOT_S = 3.5
 CLOCK_HORIZON_S = 10.0
 STALL_S = 10.0
 """An inference call running longer than this means the stage no longer answers."""
@@ -100,6 +100,7 @@ class Daemon:
         self._stop = asyncio.Event()
         self._session: LiveSession | None = None
         self._session_task: asyncio.Task[None] | None = None
+        self._finishing: dict[str, asyncio.Task[None]] = {}
         self._tasks: asyncio.TaskGroup | None = None
         self._monitor = GazeMapper.from_config(config)
         self._counters = Counters()
@@ -110,7 +111,8 @@ class Daemon:
         self.publisher: EventPublisher | None = None
         self.control: ControlServer | None = None
         self.pages: PageServer | None = None
-        self.exit_code = 0
+        self.exit_code = 1 if once else 0
+        """``--once``: 0 only when the session's last page advanced."""
         self.finished_sessions: list[LiveSession] = []
         self.ready = asyncio.Event()
         """Set once the model is loaded and the sockets are bound."""
@@ -180,7 +182,7 @@ class Daemon:
                     tasks.create_task(self._health()),
                     tasks.create_task(self.control.serve()),
                 ]
-                if self.once or config.scenario.autostart:
+                if (self.once or config.scenario.autostart) and not self._stop.is_set():
                     self._start_session(config.scenario.participant, config.scenario.mode)
                 await self._stop.wait()
                 self._notifier.send("STOPPING=1")
@@ -256,19 +258,17 @@ class Daemon:
                 continue
             finally:
                 self._busy_since = None
+            estimate = finite(estimate)
             took = estimate.timings_ms
             self._counters.inference_ms.append(sum(took.values()))
             result = FrameResult(to_us(frame.t_capture_s), frame.seq, estimate, received)
             session = self._session
-            try:
-                if session is not None and not session.finished:
-                    session.on_frame(result)
-                    if session.recorder is not None:
-                        session.recorder.frame_image(frame.seq, frame.image)
-                else:
-                    self._monitor_frame(result)
-            except ValueError:  # e.g. a model that answers NaN: skip the frame, keep serving
-                log.exception("a frame could not be processed", seq=frame.seq)
+            if session is not None and not session.finished:
+                session.on_frame(result)
+                if session.recorder is not None:
+                    session.recorder.frame_image(frame.seq, frame.image)
+            else:
+                self._monitor_frame(result)
 
     def _monitor_frame(self, result: FrameResult) -> None:
         """Between sessions the gaze is still published, to place a participant."""
@@ -380,7 +380,7 @@ class Daemon:
             recorder=recorder,
         )
         self._session = session
-        self._session_task = self._tasks.create_task(self._run_session(session, recorder))
+        self._session_task = self._tasks.create_task(self._run_session(session))
         log.info(
             "session started",
             session=session_id,
@@ -390,44 +390,62 @@ class Daemon:
         )
         return session
 
-    async def _run_session(self, session: LiveSession, recorder: Recorder | None) -> None:
+    async def _run_session(self, session: LiveSession) -> None:
+        recorder = session.recorder
         flusher = asyncio.create_task(recorder.run()) if recorder is not None else None
         try:
             await session.run()
         except asyncio.CancelledError:
             session.stop("stopped")
         finally:
-            if flusher is not None:
-                flusher.cancel()
-                with contextlib.suppress(asyncio.CancelledError):
-                    await flusher
-            assert self.publisher is not None
-            self.publisher.publish(
-                "session",
-                self._frame_now_s(),
-                event="ended",
-                reason=session.end_reason or "stopped",
-            )
-            if recorder is not None:
-                recorder.record("end", reason=session.end_reason or "stopped", host_us=host_us())
-                await recorder.close()
-            self.finished_sessions.append(session)
-            if self._session is session:
-                self._session = None
-                self._session_task = None
-            log.info("session ended", session=session.session_id, reason=session.end_reason)
-            if self.once:
-                self.exit_code = 0 if session.finished else 1
-                self.request_stop()
+            # Shielded: a stop that arrives now must not cut the recording's last flush.
+            await asyncio.shield(self._finish(session, flusher))
+
+    def _finish(
+        self, session: LiveSession, flusher: asyncio.Task[None] | None
+    ) -> asyncio.Task[None]:
+        """The one closing of a session (whoever asks first starts it, all wait for it)."""
+        task = self._finishing.get(session.session_id)
+        if task is None:
+            task = asyncio.create_task(self._finish_session(session, flusher))
+            self._finishing[session.session_id] = task
+        return task
+
+    async def _finish_session(
+        self, session: LiveSession, flusher: asyncio.Task[None] | None
+    ) -> None:
+        """Close a session: its recording flushed, the end announced, the slot freed."""
+        self.finished_sessions.append(session)
+        if self._session is session:
+            self._session = None
+            self._session_task = None
+        if flusher is not None:
+            flusher.cancel()
+            await asyncio.gather(flusher, return_exceptions=True)
+        reason = session.end_reason or "stopped"
+        assert self.publisher is not None
+        self.publisher.publish("session", self._frame_now_s(), event="ended", reason=reason)
+        self.publisher.begin("")  # between sessions
+        recorder = session.recorder
+        if recorder is not None:
+            recorder.record("end", reason=reason, host_us=host_us())
+            await recorder.close()
+        log.info("session ended", session=session.session_id, reason=reason)
+        if self.once:
+            self.exit_code = 0 if session.finished else 1
+            self.request_stop()
 
     async def _end_session(self, reason: str) -> str | None:
         session, task = self._session, self._session_task
         if session is None or task is None:
             return None
-        session.stop(reason)
-        task.cancel()
+        if not task.done() and not session.finished:
+            session.stop(reason)
+            task.cancel()
         with contextlib.suppress(asyncio.CancelledError):
             await task
+        # Cancelled before it ever ran, its own cleanup did not start either.
+        await self._finish(session, None)
         return session.session_id
 
     def _meta(self, session_id: str, participant: str, condition: str) -> dict[str, Any]:
@@ -476,6 +494,8 @@ class Daemon:
             )
         if condition not in ("gaze", "button"):
             raise RequestError(f"condition = {condition!r}: must be gaze or button")
+        if self._stop.is_set():
+            raise RequestError("gazed is shutting down")
         if self._session is not None:
             raise RequestError(f"session {self._session.session_id} is running; stop it first")
         session = self._start_session(participant, condition)
@@ -508,7 +528,8 @@ def serve(daemon: Daemon) -> int:
     """Run the daemon until it stops, with SIGTERM and SIGINT as a clean stop.
 
     A second SIGINT forces the exit; so does a shutdown that overruns :data:`SHUTDOWN_S`
-    (a robot call that never returns must not keep systemd waiting).
+    (a robot call that never returns must not keep systemd waiting). The caller should
+    leave with ``os._exit`` afterwards: worker threads may still be in robot calls.
     """
     import os
     import signal
@@ -525,7 +546,7 @@ def serve(daemon: Daemon) -> int:
                 os._exit(130)
             if len(signals) == 1:
                 log.info("stopping", signal=signal.Signals(number).name)
-                force = threading.Timer(SHUTDOWN_S + 1.0, os._exit, (1,))
+                force = threading.Timer(SHUTDOWN_S, os._exit, (1,))
                 force.daemon = True
                 force.start()
             daemon.request_stop()
@@ -534,4 +555,11 @@ def serve(daemon: Daemon) -> int:
             loop.add_signal_handler(number, on_signal, number)
         return await daemon.run()
 
-    return asyncio.run(main())
+    loop = asyncio.new_event_loop()
+    try:
+        return loop.run_until_complete(main())
+    finally:
+        # Not asyncio.run: it would wait, without a bound, for robot calls still running in
+        # worker threads (a sentence being said, a call to a robot that went away).
+        loop.run_until_complete(loop.shutdown_asyncgens())
+        loop.close()

@@ -6,7 +6,9 @@ onnxruntime (or a GPU build of it) loads only when chosen.
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Protocol
@@ -64,3 +66,36 @@ def estimator_from_config(config: Config, name: str = "l2cs") -> Estimator:
     factory = getattr(importlib.import_module(module_name), attribute)
     estimator: Estimator = factory.from_config(config)
     return estimator
+
+
+def finite(estimate: GazeEstimate) -> GazeEstimate:
+    """The estimate without non-finite numbers (a broken model file, a NaN in an ONNX
+    graph): such angles mean no gaze, such spreads or eye positions are unknown."""
+
+    def ok(value: float | None) -> float | None:
+        return value if value is not None and math.isfinite(value) else None
+
+    yaw, pitch = ok(estimate.yaw_deg), ok(estimate.pitch_deg)
+    eye = estimate.eye_m
+    if eye is not None and not all(math.isfinite(v) for v in eye):
+        eye = None
+    if yaw is None or pitch is None:
+        yaw = pitch = None
+    clean = (yaw, pitch, ok(estimate.yaw_spread_deg), ok(estimate.pitch_spread_deg), eye)
+    original = (
+        estimate.yaw_deg,
+        estimate.pitch_deg,
+        estimate.yaw_spread_deg,
+        estimate.pitch_spread_deg,
+        estimate.eye_m,
+    )
+    if clean == original:
+        return estimate
+    return dataclasses.replace(
+        estimate,
+        yaw_deg=yaw,
+        pitch_deg=pitch,
+        yaw_spread_deg=clean[2],
+        pitch_spread_deg=clean[3],
+        eye_m=eye,
+    )

@@ -36,7 +36,8 @@ class TabletState:
 
     session: str
     page: int
-    """The page on screen, 0 when none (before the first, between pages, after the last)."""
+    """The page on screen, 0 before the first; during a transition the page that just
+    advanced stays, as it does on Pepper's tablet until the next ``showWebview``."""
     button: bool
     """Whether the page has the button (``button`` mode)."""
 
@@ -92,6 +93,8 @@ class PageServer:
                     listen=listen,
                 )
                 bound_host = "127.0.0.1"
+            if ":" in bound_host:  # IPv6
+                bound_host = f"[{bound_host}]"
             self.base_url = f"http://{bound_host}:{bound_port}"
         return self.base_url
 
@@ -127,14 +130,18 @@ class PageServer:
 
     async def _file(self, request: web.Request) -> web.StreamResponse:
         root = self.scenario.root
-        target = (root / request.match_info["path"]).resolve()
-        if not target.is_relative_to(root) or not target.is_file():
+        try:
+            target = (root / request.match_info["path"]).resolve()
+            inside = target.is_relative_to(root) and target.is_file()
+        except (OSError, ValueError):  # a NUL byte, a name too long
+            inside = False
+        if not inside:
             raise web.HTTPNotFound(text="not a file of this scenario\n")
         if target.suffix.lower() not in {".html", ".htm"}:
             return web.FileResponse(target, headers={"Cache-Control": "no-store"})
         text = target.read_text(encoding="utf-8", errors="replace")
         page = request.query.get("page", "")
-        if page.isdigit() and self._state().button:
+        if _is_number(page) and self._state().button:
             text = _with_button(text, int(page))
         return web.Response(
             text=text,
@@ -163,10 +170,14 @@ class PageServer:
     async def _button(self, request: web.Request) -> web.Response:
         form = await request.post()
         page = str(form.get("page", ""))
-        if not page.isdigit():
+        if not _is_number(page):
             return web.json_response({"ok": False, "error": "page=K expected"}, status=400)
         accepted = self._press(int(page))
         return web.json_response({"ok": accepted})
+
+
+def _is_number(text: str) -> bool:
+    return text.isascii() and text.isdigit() and len(text) < 10
 
 
 _BUTTON = """<div id="gazed-button" style="position:fixed;left:0;right:0;bottom:0;height:110px;\

@@ -15,7 +15,9 @@ from __future__ import annotations
 import asyncio
 import json
 import threading
+from collections import deque
 from collections.abc import Mapping
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import IO, Any
 
@@ -32,17 +34,26 @@ STREAM = "session.jsonl"
 
 
 class Recorder:
-    """One session's recording; :meth:`record` never blocks, :meth:`run` flushes."""
+    """One session's recording; :meth:`record` never blocks, :meth:`run` flushes.
+
+    Records are taken from the buffer inside the writing thread, under its lock, so a
+    flush that is cancelled or overtaken loses nothing and keeps the order.
+    """
 
     def __init__(self, folder: Path, *, frames: bool = False) -> None:
         self.folder = folder
         self._keep_frames = frames
-        self._lines: list[str] = []
-        self._images: list[tuple[str, npt.NDArray[np.uint8]]] = []
-        self._io = threading.Lock()  # one writer at a time: the flusher or the final flush
+        # deques: the loop appends, the writer thread pops, each atomic: nothing is lost
+        # whenever the two meet.
+        self._lines: deque[str] = deque()
+        self._images: deque[tuple[str, npt.NDArray[np.uint8]]] = deque()
+        self._io = threading.Lock()
+        # Its own thread: a busy default executor (robot calls) must not delay a flush.
+        self._writer = ThreadPoolExecutor(1, thread_name_prefix="gazed-recorder")
         self._stream: IO[str] | None = None
         self._failed = False
         self.records = 0
+        """Records so far; each carries its number ``n``, so a gap would show."""
 
     @classmethod
     def create(
@@ -69,7 +80,8 @@ class Recorder:
 
     def record(self, kind: str, **fields: Any) -> None:
         """Append one record (written at the next flush)."""
-        self._lines.append(json.dumps({"type": kind, **fields}, allow_nan=False) + "\n")
+        line = json.dumps({"type": kind, "n": self.records, **fields}, allow_nan=False)
+        self._lines.append(line + "\n")
         self.records += 1
 
     def frame_image(self, seq: int, image: npt.NDArray[np.uint8]) -> None:
@@ -79,25 +91,25 @@ class Recorder:
 
     async def run(self) -> None:
         """Flush every :data:`FLUSH_S` until cancelled."""
+        loop = asyncio.get_running_loop()
         while True:
             await asyncio.sleep(FLUSH_S)
-            await asyncio.to_thread(self._flush, *self._take())
+            await loop.run_in_executor(self._writer, self._flush)
 
     async def close(self) -> None:
         """Write everything still buffered and close the stream."""
-        await asyncio.to_thread(self._flush, *self._take())
+        loop = asyncio.get_running_loop()
+        await loop.run_in_executor(self._writer, self._flush)
         with self._io:
             stream, self._stream = self._stream, None
             if stream is not None:
                 stream.close()
+        self._writer.shutdown(wait=False)
 
-    def _take(self) -> tuple[list[str], list[tuple[str, npt.NDArray[np.uint8]]]]:
-        lines, self._lines = self._lines, []
-        images, self._images = self._images, []
-        return lines, images
-
-    def _flush(self, lines: list[str], images: list[tuple[str, npt.NDArray[np.uint8]]]) -> None:
+    def _flush(self) -> None:
         with self._io:
+            lines = [self._lines.popleft() for _ in range(len(self._lines))]
+            images = [self._images.popleft() for _ in range(len(self._images))]
             try:
                 for name, image in images:
                     ok, jpeg = cv2.imencode(".jpg", image)
@@ -106,7 +118,7 @@ class Recorder:
                 if self._stream is not None and lines:
                     self._stream.write("".join(lines))
                     self._stream.flush()
-            except OSError as why:
+            except (OSError, ValueError) as why:  # disk full, or closed under us
                 if not self._failed:
                     log.error("recording write failed", folder=str(self.folder), why=str(why))
                 self._failed = True

@@ -150,18 +150,27 @@ class LiveSession:
             )
             self._publish("page", shown.t_us, page=shown.page, event="shown")
             self._advanced.clear()
-            timer = None
-            if watchdog.deadline_us is not None:
-                timer = asyncio.create_task(self._watch(shown.page, watchdog.deadline_us))
-            try:
-                await self._advanced.wait()
-            finally:
-                if timer is not None:
-                    timer.cancel()
-                    with contextlib.suppress(asyncio.CancelledError):
-                        await timer
+            await self._until_advanced(shown.page, watchdog.deadline_us)
             previous_us = self.advances[-1].t_us
         self.end_reason = "finished"
+
+    async def _until_advanced(self, page: int, deadline_us: int | None) -> None:
+        """Wait for the page's advance, with its watchdog running beside (a watchdog that
+        failed is an error here, not a page that never ends)."""
+        advanced = asyncio.create_task(self._advanced.wait())
+        waits: set[asyncio.Task[Any]] = {advanced}
+        if deadline_us is not None:
+            waits.add(asyncio.create_task(self._watch(page, deadline_us)))
+        try:
+            while not advanced.done():
+                done, _ = await asyncio.wait(waits, return_when=asyncio.FIRST_COMPLETED)
+                for task in done - {advanced}:
+                    task.result()  # raises what the watchdog raised
+                    waits.discard(task)
+        finally:
+            for task in waits:
+                task.cancel()
+            await asyncio.gather(*waits, return_exceptions=True)
 
     def _show_time_us(self) -> int:
         """Now on the frame clock, and after every frame already processed: the clock's
@@ -203,7 +212,15 @@ class LiveSession:
         if self._on(page):
             fired_us = self.frame_now_us()
             event = self.sequence.timeout()
-            self._record("watchdog", page=page, deadline_us=deadline_us, fired_us=fired_us)
+            # The newest frame the core had seen: frames captured before the deadline that
+            # arrive after this did not count (``late`` in their records).
+            self._record(
+                "watchdog",
+                page=page,
+                deadline_us=deadline_us,
+                fired_us=fired_us,
+                newest_frame_us=self.last_frame_us,
+            )
             self._advance(event)
 
     async def _sleep_until(self, t_us: int) -> None:
@@ -225,6 +242,36 @@ class LiveSession:
         events = self.sequence.sample(t_us, sample.aoi)
         timings_ms = {**estimate.timings_ms, "core": (time.perf_counter() - started) * 1e3}
         latency_ms = (self._clock.to_frame_time(self._host_us()) - t_us) / 1e3
+        # Captured before the last advance yet processed after it (a stall longer than the
+        # watchdog's grace): it did not count, though its time says it could have.
+        late = page is None and bool(self.advances) and t_us < self.advances[-1].t_us
+        try:
+            self._frame_out(
+                frame,
+                sample=sample,
+                page=page,
+                late=late,
+                timings_ms=timings_ms,
+                latency_ms=latency_ms,
+            )
+        finally:  # whatever happens to the record, the page's decision is acted on
+            self._handle(events)
+            self.last_frame_us = t_us
+            self._progress.set()
+        return sample
+
+    def _frame_out(
+        self,
+        frame: FrameResult,
+        *,
+        sample: LabelledSample,
+        page: int | None,
+        late: bool,
+        timings_ms: dict[str, float],
+        latency_ms: float,
+    ) -> None:
+        estimate = frame.estimate
+        t_us = frame.t_us
         face = estimate.face
         self._record(
             "frame",
@@ -243,6 +290,7 @@ class LiveSession:
             y=sample.y_m,
             aoi=sample.aoi.value,
             page=page,
+            late=late,
             timings_ms=timings_ms,
             latency_ms=latency_ms,
         )
@@ -256,17 +304,16 @@ class LiveSession:
             aoi=sample.aoi.value,
             latency_ms=latency_ms,
         )
-        self._handle(events)
-        self.last_frame_us = t_us
-        self._progress.set()
-        return sample
 
     def press(self, page: int) -> bool:
         """The tablet button on ``page``; True when it advanced the page."""
-        self._record("button", page=page, t_us=self.frame_now_us(), on_page=self.sequence.page)
+        if self._clock.offset_us is None:  # no frame yet: no page can be on screen
+            return False
+        t_us = self.frame_now_us()
+        self._record("button", page=page, t_us=t_us, on_page=self.sequence.page)
         if self.mode is not Mode.BUTTON or not self._on(page):
             return False
-        self._advance(self.sequence.press(self.frame_now_us()))
+        self._advance(self.sequence.press(t_us))
         return True
 
     def stop(self, reason: str) -> None:

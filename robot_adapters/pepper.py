@@ -35,7 +35,8 @@ SPACES = {"bgr": 13, "rgb": 11}
 SUBSCRIBER = "gazed"
 BACKOFF_S = (0.1, 0.2, 0.5, 1.0)  # capped at 1 s: frames resume within about 1 s of return
 CALL_TIMEOUT_S = 5.0
-JOIN_TIMEOUT_S = 3.0
+JOIN_TIMEOUT_S = 1.0  # a poll stuck in a call is released when close ends the session
+RESTORE_TIMEOUT_S = 1.0
 INPUT_BUFFER = 64
 
 
@@ -155,8 +156,9 @@ class PepperAdapter:
             ("ALTabletService", "turnScreenOn", (True,)),
         ]
         for service_name, method, args in calls:
-            try:
-                getattr(session.service(service_name), method)(*args)
+            try:  # bounded: a dead link must not hold up the daemon's shutdown
+                call = getattr(session.service(service_name), method)
+                call(*args, _async=True).value(int(RESTORE_TIMEOUT_S * 1000))
             except Exception as why:
                 log.warning(
                     "cannot keep the robot still",
@@ -182,8 +184,9 @@ class PepperAdapter:
 
     def _undo(self, session: Any) -> None:
         for service_name, method, args in reversed(self._restore):
-            try:
-                getattr(session.service(service_name), method)(*args)
+            try:  # bounded: a dead link must not hold up the daemon's shutdown
+                call = getattr(session.service(service_name), method)
+                call(*args, _async=True).value(int(RESTORE_TIMEOUT_S * 1000))
             except Exception as why:
                 log.warning(
                     "cannot restore the robot", call=f"{service_name}.{method}", why=str(why)
@@ -204,10 +207,12 @@ class PepperAdapter:
             tablet = _optional(session, "ALTabletService")
             if tablet is not None:
                 tablet.onTouchDown.connect(self._on_touch)
-        except Exception:
+        except Exception as why:  # e.g. NAOqi still booting: "Cannot find service"
             with contextlib.suppress(Exception):
                 session.close()
-            raise
+            raise AdapterError(
+                f"robot.url = {self._url!r}: the robot is not ready ({_first_line(why)})"
+            ) from None
         with self._lock:
             self._session, self._handle = session, handle
             self._connected = True
@@ -292,8 +297,7 @@ class PepperAdapter:
             future = getattr(session.service(service), method)(*args, _async=True)
             return future.value(int(timeout_s * 1000))
         except Exception as why:
-            first = str(why).strip().splitlines()[0] if str(why).strip() else type(why).__name__
-            raise AdapterError(f"{service}.{method} failed: {first}") from None
+            raise AdapterError(f"{service}.{method} failed: {_first_line(why)}") from None
 
     def _shutdown(self) -> None:
         with self._lock:
@@ -375,6 +379,11 @@ class PepperAdapter:
         with self._lock:
             connected = self._connected
         return Health(connected, self._gate.received, self._gate.rejected)
+
+
+def _first_line(why: BaseException) -> str:
+    text = str(why).strip()
+    return text.splitlines()[0] if text else type(why).__name__
 
 
 def _optional(session: Any, name: str) -> Any:

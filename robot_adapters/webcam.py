@@ -147,10 +147,22 @@ class WebcamAdapter:
         if espeak is None:
             log.info("say", text=text, tts="none installed (espeak-ng)")
             return
-        process = await asyncio.create_subprocess_exec(
-            espeak, "--", text, stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.DEVNULL
-        )
-        await process.wait()
+        try:
+            process = await asyncio.create_subprocess_exec(
+                espeak,
+                "--",
+                text,
+                stdout=asyncio.subprocess.DEVNULL,
+                stderr=asyncio.subprocess.DEVNULL,
+            )
+        except OSError as why:
+            raise AdapterError(f"{espeak}: cannot start ({why.strerror})") from None
+        try:
+            await process.wait()
+        except asyncio.CancelledError:  # a stop mid-sentence: do not leave it talking
+            with contextlib.suppress(ProcessLookupError):
+                process.kill()
+            raise
 
     async def inputs(self) -> AsyncIterator[InputEvent]:
         """No input events of its own (the page's button posts to the daemon): until close."""

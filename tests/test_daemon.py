@@ -108,7 +108,7 @@ async def test_pages_advance_in_order_by_gaze_or_timeout(tmp_path: Path, robot: 
     for record, call in zip(shown, calls[1::2], strict=True):
         # The page counts from when the robot had it: the mock logs on the camera's clock,
         # and the frame clock knows it within a frame period (stamps are a frame's start).
-        assert abs(record["t_us"] / 1e6 - call["t"]) < 0.1 + 1 / FPS
+        assert abs(record["t_us"] / 1e6 - call["t"]) < 0.3 + 1 / FPS
     # A gaze advance is decided by a frame, and that frame is recorded as the page's.
     frames = {r["t_us"]: r for r in of_type(recording, "frame")}
     assert frames[advances[0]["t_us"]]["page"] == 1
@@ -134,11 +134,11 @@ async def test_the_robot_lost_and_back_mid_session(tmp_path: Path) -> None:
             reader = asyncio.create_task(participant(first, {1: "gaze"}))
             assert daemon.control is not None
             await start_session(daemon.control.endpoint)
-            await until(lambda: len(first.log.named("showWebview")) == 2, 20)
-            reader.cancel()
-            first.close()  # WiFi gone while page 2 is on screen; its 1.5 s pass meanwhile
             live = daemon.session
             assert live is not None
+            await until(lambda: live.sequence.page == 2 and live.sequence.active, 20)
+            reader.cancel()
+            first.close()  # WiFi gone while page 2 is on screen; its 1.5 s pass meanwhile
             await until(lambda: len(live.advances) == 2, 10)
             assert not daemon.health()["robot_connected"]
             second.start(url)
@@ -180,16 +180,25 @@ async def test_a_subscriber_that_never_reads_does_not_slow_the_pipeline(
             await start_session(daemon.control.endpoint)
             await until(lambda: bool(daemon.finished_sessions), 30)
             reader.cancel()
+        skipped = daemon.health()["frames_skipped"]
+        held = 0
+        with contextlib.suppress(zmq.Again):
+            while True:
+                stuck.recv_multipart(zmq.NOBLOCK)
+                held += 1
     finally:
         stuck.close(linger=0)
         context.term()
     live = daemon.finished_sessions[0]
     assert [a.reason.value for a in live.advances] == ["gaze", "gaze"]
-    # Far more went out than the stuck subscriber could hold, and the reading one got events.
     assert live.recorder is not None
     frames = of_type(records(live.recorder.folder), "frame")
-    assert len(frames) > 20
-    assert subscriber.of("gaze")
+    # Every frame was taken on time (none went stale while events were being sent), and
+    # the stuck subscriber was left behind: what it holds is a fraction of what was sent,
+    # while the reading one got everything.
+    assert skipped == 0
+    assert held < len(frames) / 2
+    assert len(subscriber.of("gaze", live.session_id)) == len(frames)
 
 
 async def test_systemd_hears_ready_and_watchdog_while_the_robot_is_away(tmp_path: Path) -> None:

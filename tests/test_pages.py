@@ -69,6 +69,8 @@ async def test_button_mode_pages_post_back(tmp_path: Path) -> None:
         assert status == 200
         assert body.index('id="gazed-button"') < body.index("</body>")
         assert 'r.send("page=2")' in body
+        button_script = body[body.index("<script>") :]
+        assert not re.search(r"=>|\blet\b|\bconst\b|\bfetch\(|`", button_script)
         status, reply = await asyncio.to_thread(_get, f"{base}/button", b"page=2")
         assert (status, reply) == (200, '{"ok": true}')
         assert pressed == [2]

@@ -78,10 +78,8 @@ async def test_sigterm_mid_page_stops_cleanly_and_loses_nothing(tmp_path: Path, 
     assert records[-1]["reason"] == "shutdown"
     frames = of_type(records, "frame")
     assert len(frames) >= FPS / 2
-    # Every frame the robot served before the stop and the daemon processed is there:
-    # the frames are consecutive in sequence number (none lost between flushes).
-    seqs = [f["seq"] for f in frames]
-    assert seqs == sorted(seqs)
+    # Nothing lost between flushes: the records are numbered, without a gap.
+    assert [r["n"] for r in records] == list(range(len(records)))
 
 
 async def test_kill_9_loses_at_most_the_last_second(tmp_path: Path, robot: Any) -> None:
@@ -102,6 +100,7 @@ async def test_kill_9_loses_at_most_the_last_second(tmp_path: Path, robot: Any) 
             records.append(json.loads(line))
         except json.JSONDecodeError:  # a torn last line is possible, nothing before it
             assert line is lines[-1]
+    assert [r["n"] for r in records] == list(range(len(records)))
     frames = of_type(records, "frame")
     assert frames
     # Frame times are the mock camera's clock, which is time.time(): the newest frame on
@@ -171,46 +170,36 @@ async def test_check_reports_the_robot_and_the_model(tmp_path: Path, robot: Any)
 async def test_events_and_control_commands(tmp_path: Path, robot: Any) -> None:
     daemon = Daemon(live_config(tmp_path, robot.url, 1))
     task = asyncio.create_task(daemon.run())
+    printer = None
     try:
         await until(daemon.ready.is_set, 20)
         assert daemon.publisher is not None
         assert daemon.control is not None
         reader = asyncio.create_task(participant(robot, {}))
-        printed = asyncio.create_task(
-            asyncio.to_thread(
-                run_cli,
-                "events",
-                "--endpoint",
-                daemon.publisher.endpoint,
-                "--topic",
-                "page",
-                "--json",
-                "--count",
-                "2",
-            )
+        command = [sys.executable, "-m", "gazed.cli", "events", "--topic", "page", "--json"]
+        command += ["--count", "2", "--endpoint", daemon.publisher.endpoint]
+        printer = subprocess.Popen(
+            command, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
         )
-        await asyncio.sleep(0.5)  # the subscriber joins
-        status = await asyncio.to_thread(
-            run_cli, "control", "status", "--endpoint", daemon.control.endpoint
-        )
+        await until(lambda: bool(daemon.health()["frames_in"]), 20)
+        await asyncio.sleep(1.0)  # the subscriber process starts and joins
+        control = daemon.control.endpoint
+        status = await asyncio.to_thread(run_cli, "control", "status", "--endpoint", control)
         assert status.code == 0
         assert json.loads(status.out)["session"] is None
         started = await asyncio.to_thread(
-            run_cli,
-            "control",
-            "start",
-            "--participant",
-            "p9",
-            "--endpoint",
-            daemon.control.endpoint,
+            run_cli, "control", "start", "--participant", "p9", "--endpoint", control
         )
         assert started.code == 0
-        result = await asyncio.wait_for(printed, 30)
+        out, err = await asyncio.to_thread(printer.communicate, timeout=30)
+        assert printer.returncode == 0, err
         reader.cancel()
     finally:
+        if printer is not None:
+            printer.kill()
         daemon.request_stop()
         await asyncio.wait_for(task, 10)
-    events = result.json_lines()
+    events = [json.loads(line) for line in out.splitlines()]
     assert [(e["topic"], e["page"], e["event"]) for e in events] == [
         ("page", 1, "shown"),
         ("page", 1, "advanced"),
