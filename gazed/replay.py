@@ -1,8 +1,13 @@
-"""Replay: the core run offline over a trace, exactly as algorithm.md sections 8 and 10 say.
+"""Replay: the core run offline over a trace or a recording (algorithm.md sections 8 and 10).
 
-Page 1 is shown at the first row's time; after page k advances at t_a, page k+1 is shown at
-t_a plus the transition before it. A page whose show time is after the last row is not
-shown; watchdog advances are emitted up to the last row's time, inclusive.
+A trace: page 1 is shown at the first row's time; after page k advances at t_a, page k+1 is
+shown at t_a plus the transition before it. A page whose show time is after the last row
+is not shown; watchdog advances are emitted up to the last row's time, inclusive.
+
+A recording: page 1 is shown when it was shown live, each later page its recorded
+transition after the replay's own advance of the page before, with the pages' recorded
+timeouts, and in ``button`` mode the recorded presses. With the recorded parameters this
+reproduces the live decisions exactly.
 """
 
 from __future__ import annotations
@@ -12,9 +17,20 @@ from dataclasses import dataclass
 from typing import Any
 
 from gazed.config import Config, ConfigError
+from gazed.detector import State, StateDetector
 from gazed.mapper import GazeMapper
 from gazed.metrics import PageOutcome, page_outcomes
-from gazed.scenario import Event, OfflineScenario, PageShown, StateChanged
+from gazed.recording import Recording
+from gazed.scenario import (
+    Event,
+    Mode,
+    OfflineScenario,
+    PageAdvanced,
+    PageSequence,
+    PageShown,
+    Reason,
+    StateChanged,
+)
 from gazed.timebase import to_s, to_us
 from gazed.trace import AoiRow, Trace
 
@@ -117,3 +133,94 @@ def replay_trace(
     emit(scenario.catch_up(trace.rows[-1].t_us))
     timeline.sort(key=lambda entry: entry[:3])
     return ReplayResult([entry[3] for entry in timeline], events, page_outcomes(events), pages)
+
+
+def replay_recording(
+    recording: Recording, config: Config, *, timeouts_us: Sequence[int] | None = None
+) -> ReplayResult:
+    """Run the core over a recording's frames with ``config`` (the recorded one, or with
+    overrides); ``timeouts_us`` replaces the recorded per-page timeouts."""
+    shown = recording.of("page")
+    if not shown:
+        raise ConfigError(f"{recording.folder}: no page was shown in this session")
+    pages = recording.pages
+    gaps = [int(r["transition_us"]) for r in shown[1:]]
+    # Pages never shown live have no recorded transition: the replay stops before them.
+    gaps += [_NEVER] * (pages - 1 - len(gaps))
+    mode = Mode(recording.condition)
+    sequence = PageSequence(
+        pages,
+        StateDetector(config.detector.params()),
+        list(timeouts_us) if timeouts_us is not None else recording.timeouts_us,
+        mode,
+    )
+    scenario = OfflineScenario(sequence, gaps, int(shown[0]["t_us"]))
+    presses = [int(r["t_us"]) for r in recording.of("advance") if r["reason"] == "button"]
+    mapper = GazeMapper.from_config(config)
+    timeline: list[tuple[int, int, int, dict[str, Any]]] = []
+    events: list[Event] = []
+
+    def emit(batch: list[Event]) -> None:
+        for event in batch:
+            events.append(event)
+            payload = event_json(event)
+            timeline.append((event.t_us, _RANK[payload["event"]], len(timeline), payload))
+
+    def press_until(t_us: int) -> None:
+        while presses and presses[0] <= t_us:
+            at = presses.pop(0)
+            emit(scenario.catch_up(at))
+            if sequence.active:
+                emit([scenario.press(at)])
+
+    frames = recording.frames()
+    for frame in frames:
+        t_us = frame.t_us
+        press_until(t_us)
+        emit(scenario.catch_up(t_us))
+        sample = mapper(t_us, frame.yaw_raw, frame.pitch_raw, frame.eye_m)
+        # A late frame reached the core after its page had advanced live: it never counts.
+        counts = not frame.late and sequence.counts(t_us, sample.aoi)
+        timeline.append(
+            (
+                t_us,
+                0,
+                len(timeline),
+                {
+                    "event": "sample",
+                    "t": to_s(t_us),
+                    "page": sequence.page if counts else None,
+                    "aoi": sample.aoi.value,
+                    "x": sample.x_m,
+                    "y": sample.y_m,
+                },
+            )
+        )
+        if counts:
+            emit(scenario.sample(t_us, sample.aoi))
+    # The live run went on past its last frame (a robot away, a timeout without frames).
+    end_us = max([f.t_us for f in frames] + [int(r["t_us"]) for r in recording.of("advance")])
+    press_until(end_us)
+    emit(scenario.catch_up(end_us))
+    timeline.sort(key=lambda entry: entry[:3])
+    return ReplayResult([entry[3] for entry in timeline], events, page_outcomes(events), pages)
+
+
+_NEVER = 10**15
+"""A transition no replay reaches (about 30 years)."""
+
+
+def live_events(recording: Recording) -> list[Event]:
+    """The page, state and advance events of the live run, as the core's events."""
+    events: list[Event] = []
+    for r in recording.records:
+        kind = r["type"]
+        if kind == "page":
+            events.append(PageShown(int(r["t_us"]), int(r["page"])))
+        elif kind == "state":
+            events.append(
+                StateChanged(int(r["t_us"]), int(r["page"]), State(r["from"]), State(r["to"]))
+            )
+        elif kind == "advance":
+            events.append(PageAdvanced(int(r["t_us"]), int(r["page"]), Reason(r["reason"])))
+    return events

@@ -210,6 +210,10 @@ class OfflineScenario:
             self._advanced(events[-1])
         return events
 
+    def press(self, t_us: int) -> PageAdvanced:
+        """The tablet button at ``t_us`` (``button`` mode, after :meth:`catch_up`)."""
+        return self._advanced(self.sequence.press(t_us))
+
     def _advanced(self, event: PageAdvanced) -> PageAdvanced:
         if event.page < self.sequence.pages:
             self._next_show_us = event.t_us + self._gaps_us[event.page - 1]

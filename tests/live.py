@@ -127,3 +127,13 @@ def records(folder: Path) -> list[dict[str, Any]]:
 
 def of_type(items: Iterable[dict[str, Any]], kind: str) -> list[dict[str, Any]]:
     return [r for r in items if r["type"] == kind]
+
+
+def replays_like_live(folder: Path) -> None:
+    """The recording, replayed with its own parameters, decides what the live run did."""
+    from gazed.recording import read_recording
+    from gazed.replay import live_events, replay_recording
+
+    recording = read_recording(folder)
+    replayed = replay_recording(recording, recording.config())
+    assert replayed.events == live_events(recording)

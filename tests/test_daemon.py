@@ -22,6 +22,7 @@ from tests.live import (
     of_type,
     participant,
     records,
+    replays_like_live,
     start_session,
 )
 from tests.models import FACE_GREY, grey_frames
@@ -94,7 +95,8 @@ async def test_pages_advance_in_order_by_gaze_or_timeout(tmp_path: Path, robot: 
     ]
     assert all(p["v"] == 1 for p in events)
     # The recording says the same, at the same times, and the timeout is at the deadline.
-    recording = records(live.recorder.folder if live.recorder else tmp_path)
+    assert live.recorder is not None
+    recording = records(live.recorder.folder)
     assert recording[0]["type"] == "start"
     assert recording[0]["format"] == 1
     assert recording[-1] == {**recording[-1], "type": "end", "reason": "finished"}
@@ -114,6 +116,7 @@ async def test_pages_advance_in_order_by_gaze_or_timeout(tmp_path: Path, robot: 
     assert frames[advances[0]["t_us"]]["page"] == 1
     assert frames[advances[0]["t_us"]]["aoi"] == "face"
     assert len(subscriber.of("gaze", session)) == len(frames)
+    replays_like_live(live.recorder.folder)
     states = of_type(recording, "state")
     assert [(s["page"], s["to"]) for s in states] == [
         (1, "engaged"),
@@ -153,11 +156,13 @@ async def test_the_robot_lost_and_back_mid_session(tmp_path: Path) -> None:
         (2, "timeout"),
         (3, "gaze"),
     ]
-    recording = records(live.recorder.folder if live.recorder else tmp_path)
+    assert live.recorder is not None
+    recording = records(live.recorder.folder)
     shown = of_type(recording, "page")
     # The watchdog kept time without frames: the timeout is at the deadline exactly.
     assert of_type(recording, "advance")[1]["t_us"] == shown[1]["deadline_us"]
     assert [c["args"][0].rsplit("page=", 1)[1] for c in second.log.named("showWebview")] == ["3"]
+    replays_like_live(live.recorder.folder)
 
 
 async def test_a_subscriber_that_never_reads_does_not_slow_the_pipeline(
@@ -328,3 +333,4 @@ async def test_button_mode_advances_by_the_tablet_button_only(tmp_path: Path, ro
     assert [p["page"] for p in presses] == [1, 2]
     assert all(c["t_us"] < p["t_us"] for c, p in zip(completions, presses, strict=True))
     assert of_type(recording, "watchdog") == []
+    replays_like_live(live.recorder.folder)

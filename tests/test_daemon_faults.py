@@ -20,7 +20,7 @@ from gazed.config import Config
 from gazed.control import request
 from gazed.daemon import Daemon
 from gazed.estimator import GazeEstimate
-from tests.live import live_config, of_type, records
+from tests.live import live_config, of_type, records, replays_like_live
 from tests.streams import until
 
 RATE_HZ = 20
@@ -111,6 +111,7 @@ async def test_a_frame_stuck_past_the_grace_does_not_count_and_says_so(tmp_path:
     # The late frame comes after the advance in the stream: the order things happened.
     order = [r["type"] for r in recording]
     assert order.index("advance") < recording.index(late[0])
+    replays_like_live(live.recorder.folder)
 
 
 async def test_a_stalled_inference_stage_stops_the_watchdog_pings(
