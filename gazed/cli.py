@@ -16,7 +16,7 @@ import structlog
 
 from gazed.bench import BenchError
 from gazed.checksum import sha256_of
-from gazed.config import Config, ConfigError, load_config, to_toml
+from gazed.config import Config, ConfigError, load_config, parse_override, to_toml
 from gazed.export import ExportError
 from gazed.faces import FaceError
 from gazed.gaze_model import ModelError
@@ -25,6 +25,7 @@ from gazed.metrics import success
 from gazed.models import FetchError
 from gazed.models import fetch as fetch_models
 from gazed.participant import Profile
+from gazed.recording import RecordingError
 from gazed.replay import ReplayResult, replay_trace
 from gazed.simulate import Camera, simulate_session
 from gazed.timebase import to_s, to_us
@@ -114,7 +115,9 @@ def _build_parser() -> argparse.ArgumentParser:
     replay = commands.add_parser(
         "replay",
         help="run the detection core over a trace",
-        description="Run the detection core over a t,yaw,pitch or t,aoi trace (algorithm.md 10).",
+        description="Run the detection core over a t,yaw,pitch or t,aoi trace (algorithm.md "
+        "10), or over a session recording with its own parameters (or --set overrides): "
+        "with its own it reproduces the live run's decisions exactly.",
     )
     replay.add_argument(
         "trace", nargs="?", type=Path, help="CSV trace (default: the shipped example trace)"
@@ -128,6 +131,17 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     replay.add_argument("--json", action="store_true", help="one JSON object per line")
     replay.add_argument("--samples", action="store_true", help="also one line per input row")
+    replay.add_argument(
+        "--annotations",
+        type=Path,
+        help="a recording's ground truth: CSV page,t (seconds, frame clock) of each finish",
+    )
+    replay.add_argument(
+        "--early-s", type=_non_negative, default=1.0, help="acceptance window before (1.0)"
+    )
+    replay.add_argument(
+        "--late-s", type=_non_negative, default=2.0, help="acceptance window after (2.0)"
+    )
 
     export = commands.add_parser(
         "export-l2cs",
@@ -347,6 +361,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (
         ConfigError,
         TraceError,
+        RecordingError,
         ExportError,
         ModelError,
         FaceError,
@@ -599,6 +614,10 @@ def _bench(args: argparse.Namespace, config: Config) -> int:
 
 
 def _replay(args: argparse.Namespace, config: Config, out: TextIO) -> int:
+    from gazed.recording import is_recording
+
+    if args.trace is not None and is_recording(args.trace):
+        return _replay_recording(args, out)
     path: Path = args.trace or example_trace()
     if args.trace is None:
         print(f"gazed replay: replaying the example trace {path}", file=sys.stderr)
@@ -614,14 +633,81 @@ def _replay(args: argparse.Namespace, config: Config, out: TextIO) -> int:
     return EXIT_OK
 
 
+def _replay_recording(args: argparse.Namespace, out: TextIO) -> int:
+    from gazed.annotations import read_annotations
+    from gazed.metrics import timing_accuracy
+    from gazed.recording import read_recording
+    from gazed.replay import live_events, replay_recording
+
+    if args.config is not None:
+        raise ConfigError("--config: a recording brings the configuration it ran with; use --set")
+    recording = read_recording(args.trace)
+    config = recording.config(args.overrides)
+    timeouts = None
+    if any(parse_override(o)[:2] == ("scenario", "timeout_s") for o in args.overrides):
+        timeouts = [to_us(config.scenario.timeout_s)] * recording.pages
+    result = replay_recording(recording, config, timeouts_us=timeouts)
+    if args.json:
+        for entry in result.timeline:
+            if args.samples or entry["event"] != "sample":
+                out.write(json.dumps(entry) + "\n")
+        return EXIT_OK
+    print(f"times in seconds from page 1 (t = {to_s(result.events[0].t_us):.6f} s)", file=out)
+    _print_timeline(
+        result,
+        config,
+        recording.folder,
+        None,
+        samples=args.samples,
+        out=out,
+        origin_s=to_s(result.events[0].t_us),
+    )
+    live = live_events(recording)
+    if not args.overrides:
+        same = (
+            "the same decisions as the live run"
+            if result.events == live
+            else ("DIFFERENT decisions from the live run (a bug: please report it)")
+        )
+        print(f"replayed with the recorded parameters: {same}", file=out)
+    if recording.condition == "button":
+        presses = {r["page"]: int(r["t_us"]) for r in recording.of("advance")}
+        print("\nbutton condition: the gaze detector's would-be completion per page", file=out)
+        for outcome in result.outcomes:
+            press = presses.get(outcome.page)
+            if outcome.completion_us is None or press is None:
+                text = "no completion" if press is not None else "not pressed"
+            else:
+                text = f"{to_s(outcome.completion_us - press):+.3f} s from the press"
+            print(f"  page {outcome.page}: {text}", file=out)
+    if args.annotations is not None:
+        truth = read_annotations(args.annotations)
+        score = timing_accuracy(
+            result.outcomes,
+            truth,
+            pages=result.pages,
+            early_us=to_us(args.early_s),
+            late_us=to_us(args.late_s),
+        )
+        accuracy = "n/a" if score.accuracy is None else f"{100 * score.accuracy:.1f} %"
+        latency = "n/a" if score.mean_latency_s is None else f"{score.mean_latency_s:+.3f} s"
+        print(
+            f"timing-aware accuracy [-{args.early_s:g} s, +{args.late_s:g} s]: {accuracy} of "
+            f"{score.evaluated} turns with ground truth; mean latency {latency}",
+            file=out,
+        )
+    return EXIT_OK
+
+
 def _print_timeline(
     result: ReplayResult,
     config: Config,
     path: Path,
-    transition_s: float,
+    transition_s: float | None,
     *,
     samples: bool,
     out: TextIO,
+    origin_s: float = 0.0,
 ) -> None:
     d = config.detector
     frames = sum(1 for e in result.timeline if e["event"] == "sample")
@@ -629,7 +715,7 @@ def _print_timeline(
     print(
         f"N={config.smoothing.window}  W_e={d.w_e:g} s  W_d={d.w_d:g} s  tau_e={d.tau_e:g}  "
         f"tau_d={d.tau_d:g}  timeout {config.scenario.timeout_s:g} s  "
-        f"transition {transition_s:g} s",
+        + ("recorded transitions" if transition_s is None else f"transition {transition_s:g} s"),
         file=out,
     )
     print(f"\n{'t (s)':>9}  page  event", file=out)
@@ -648,7 +734,7 @@ def _print_timeline(
             text = f"  {e['aoi']}{point}"
         else:
             continue
-        print(f"{e['t']:9.3f}  {'-' if page is None else page:>4}  {text}", file=out)
+        print(f"{e['t'] - origin_s:9.3f}  {'-' if page is None else page:>4}  {text}", file=out)
     summary = success(result.outcomes, result.pages)
     rate = "n/a" if summary.rate is None else f"{100 * summary.rate:.1f} %"
     print(f"\nturns: {summary.turns}, by gaze: {summary.successful} ({rate})", end="", file=out)

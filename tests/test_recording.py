@@ -1,0 +1,136 @@
+"""Recordings read back and replayed from the command line: torn records, versions,
+overrides, button sessions, annotations. The recordings come from a real live session."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("qi", reason="the mock robot needs qi (pip install 'gazed[pepper]')")
+
+from gazed.daemon import Daemon
+from gazed.recording import RecordingError, read_recording
+from robot_adapters.mock_robot import MockRobot
+from tests.conftest import run_cli
+from tests.live import FPS, live_config, participant, start_session
+from tests.models import FACE_GREY, grey_frames
+from tests.streams import until
+
+
+async def _record(tmp_path: Path, plan: dict[int, str], condition: str = "gaze") -> Path:
+    robot = MockRobot(grey_frames(FACE_GREY), fps=FPS)
+    robot.start("tcp://127.0.0.1:0")
+    daemon = Daemon(live_config(tmp_path, robot.url, 3))
+    task = asyncio.create_task(daemon.run())
+    try:
+        await until(daemon.ready.is_set, 20)
+        reader = asyncio.create_task(participant(robot, plan))
+        assert daemon.control is not None
+        await start_session(daemon.control.endpoint, participant="p3", condition=condition)
+        if condition == "button":
+            assert daemon.pages is not None
+            for page in (1, 2, 3):
+                await until(lambda k=page: len(robot.log.named("showWebview")) == k, 20)  # type: ignore[misc]
+                await asyncio.sleep(1.5)
+                assert daemon.session is not None
+                daemon.session.press(page)
+        await until(lambda: bool(daemon.finished_sessions), 30)
+        reader.cancel()
+    finally:
+        daemon.request_stop()
+        await asyncio.wait_for(task, 10)
+        robot.close()
+    recorder = daemon.finished_sessions[0].recorder
+    assert recorder is not None
+    return recorder.folder
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    folder = tmp_path_factory.mktemp("live")
+    return asyncio.run(_record(folder, {1: "gaze", 2: "timeout", 3: "gaze"}))
+
+
+def test_replay_of_a_recording_says_it_matches_the_live_run(recorded: Path) -> None:
+    result = run_cli("replay", recorded)
+    assert result.code == 0, result.err
+    assert "the same decisions as the live run" in result.out
+    assert "turns: 2, by gaze: 1 (50.0 %); page 3 ended by gaze" in result.out
+    lines = run_cli("replay", recorded, "--json").json_lines()
+    advances = [(e["page"], e["reason"]) for e in lines if e["event"] == "advance"]
+    assert advances == [(1, "gaze"), (2, "timeout"), (3, "gaze")]
+
+
+def test_overridden_parameters_change_the_decisions(recorded: Path) -> None:
+    # A face share can never exceed 1: pages time out, with their recorded timeouts; the
+    # last one, shown later than live, is unfinished when the recording ends.
+    result = run_cli("replay", recorded, "--json", "--set", "detector.tau_d=1.0")
+    assert result.code == 0, result.err
+    reasons = [e["reason"] for e in result.json_lines() if e["event"] == "advance"]
+    assert reasons == ["timeout"] * 2
+    shorter = run_cli("replay", recorded, "--json", "--set", "scenario.timeout_s=0.5")
+    pages = [e for e in shorter.json_lines() if e["event"] in {"page", "advance"}]
+    for shown, advanced in zip(pages[::2], pages[1::2], strict=True):
+        assert advanced["t"] - shown["t"] <= 0.5 + 1e-6
+
+
+def test_a_torn_last_record_is_skipped_with_a_warning(recorded: Path, tmp_path: Path) -> None:
+    copy = tmp_path / "torn"
+    shutil.copytree(recorded, copy)
+    with (copy / "session.jsonl").open("a") as stream:
+        stream.write('{"type": "frame", "t_us": 12')  # kill -9 mid-write
+    recording = read_recording(copy)
+    assert recording.torn
+    result = run_cli("replay", copy)
+    assert result.code == 0
+    assert "torn last record skipped" in result.out + result.err
+
+
+def test_a_bad_record_or_a_newer_format_is_one_line(recorded: Path, tmp_path: Path) -> None:
+    broken = tmp_path / "broken"
+    shutil.copytree(recorded, broken)
+    lines = (broken / "session.jsonl").read_text().splitlines()
+    lines[3] = "not json"
+    (broken / "session.jsonl").write_text("\n".join(lines) + "\n")
+    result = run_cli("replay", broken)
+    assert result.code == 2
+    assert result.err.strip().endswith("session.jsonl:4: not a JSON record")
+    newer = tmp_path / "newer"
+    shutil.copytree(recorded, newer)
+    meta = json.loads((newer / "meta.json").read_text())
+    (newer / "meta.json").write_text(json.dumps({**meta, "format": 99}))
+    with pytest.raises(RecordingError, match="newer than this gazed reads"):
+        read_recording(newer)
+    assert run_cli("replay", recorded, "--config", recorded / "config.toml").code == 2
+
+
+def test_annotations_score_the_replay(recorded: Path, tmp_path: Path) -> None:
+    recording = read_recording(recorded)
+    advances = {r["page"]: r["t_us"] / 1e6 for r in recording.of("advance")}
+    truth = tmp_path / "truth.csv"
+    # Page 1 finished 0.5 s before its gaze completion (on time); page 2 never completed.
+    truth.write_text(f"page,t\n1,{advances[1] - 0.5}\n2,{advances[2] - 3}\n")
+    result = run_cli("replay", recorded, "--annotations", truth)
+    assert result.code == 0, result.err
+    assert "timing-aware accuracy [-1 s, +2 s]: 50.0 % of 2 turns" in result.out
+    assert "mean latency +0.500 s" in result.out
+    truth.write_text("page,t\n1,x\n")
+    bad = run_cli("replay", recorded, "--annotations", truth)
+    assert bad.code == 2
+    assert "truth.csv:2" in bad.err
+
+
+def test_a_button_recording_reports_the_would_be_completions(tmp_path: Path) -> None:
+    folder = asyncio.run(_record(tmp_path, {}, condition="button"))
+    result = run_cli("replay", folder)
+    assert result.code == 0, result.err
+    assert "the same decisions as the live run" in result.out
+    assert "button condition" in result.out
+    for page in (1, 2, 3):
+        line = next(x for x in result.out.splitlines() if x.startswith(f"  page {page}:"))
+        assert "s from the press" in line
+        assert float(line.split()[2]) < 0  # the reader looked back before the press
