@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import tempfile
 from collections.abc import Callable, Sequence
 from importlib import resources
 from pathlib import Path
-from typing import NoReturn, TextIO
+from typing import Any, NoReturn, TextIO
 
 import structlog
 
@@ -30,6 +31,7 @@ from gazed.replay import ReplayResult, replay_trace
 from gazed.simulate import Camera, simulate_session
 from gazed.timebase import to_s, to_us
 from gazed.trace import TraceError, format_angle_rows, read_trace
+from gazed.tuning import PAPER_N, PAPER_W_S
 from robot_adapters.base import AdapterError
 
 EXIT_OK = 0
@@ -77,6 +79,19 @@ def _count(low: int, high: int) -> Callable[[str], int]:
 
 
 _pages = _count(1, MAX_PAGES)
+
+
+def _list(kind: Callable[[str], float]) -> Callable[[str], list[Any]]:
+    def parse(text: str) -> list[Any]:
+        try:
+            values = [kind(v) for v in text.split(",") if v.strip()]
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r}: expected values like 1,3,5") from None
+        if not values or any(not math.isfinite(v) or v <= 0 for v in values):
+            raise argparse.ArgumentTypeError(f"{text!r}: expected values > 0, e.g. 1,3,5")
+        return values
+
+    return parse
 
 
 def _positive(text: str) -> float:
@@ -277,6 +292,31 @@ def _build_parser() -> argparse.ArgumentParser:
     control.add_argument("--participant", default="", help="start: the participant id")
     control.add_argument("--condition", choices=["gaze", "button"], help="start: the condition")
 
+    tune = commands.add_parser(
+        "tune",
+        help="search N, W_e, W_d, tau_e, tau_d over recordings",
+        description="Score parameter points by the timing-aware accuracy (algorithm.md 9) "
+        "against each recording's ground truth (its annotations.csv, annotations given with "
+        "--annotations DIR/<session>.csv, or the presses of a button session), ties broken "
+        "by the lower mean absolute latency. The paper's grid by default; --trials K adds a "
+        "Bayesian search (optuna). Prints a ranked table, leave-one-participant-out, and "
+        "the best point as a TOML snippet.",
+    )
+    tune.add_argument(
+        "recordings", nargs="+", type=Path, help="recording folders, or folders of them"
+    )
+    tune.add_argument("--annotations", type=Path, help="a folder of <session>.csv ground truths")
+    tune.add_argument("--n", type=_list(int), default=list(PAPER_N), help="N values (1,3,5,10,15)")
+    tune.add_argument("--w-e", type=_list(float), default=list(PAPER_W_S), help="W_e values, s")
+    tune.add_argument("--w-d", type=_list(float), default=list(PAPER_W_S), help="W_d values, s")
+    tune.add_argument("--tau-e", type=_list(float), help="tau_e values (default: the recorded)")
+    tune.add_argument("--tau-d", type=_list(float), help="tau_d values (default: the recorded)")
+    tune.add_argument("--early-s", type=_non_negative, default=1.0, help="window before (1.0)")
+    tune.add_argument("--late-s", type=_non_negative, default=2.0, help="window after (2.0)")
+    tune.add_argument("--top", type=_count(1, 10_000), default=10, help="rows shown (10)")
+    tune.add_argument("--trials", type=_count(1, 100_000), help="Bayesian search trials (optuna)")
+    tune.add_argument("--json", action="store_true", help="one JSON object instead of tables")
+
     show = commands.add_parser(
         "config",
         help="print the effective configuration",
@@ -291,7 +331,14 @@ def _build_parser() -> argparse.ArgumentParser:
         description="Simulate a participant in closed loop with the core and write the "
         "t,yaw,pitch trace of raw model angles.",
     )
-    simulate.add_argument("--out", required=True, help="output CSV file, or - for stdout")
+    simulate.add_argument("--out", help="output CSV trace, or - for stdout")
+    simulate.add_argument(
+        "--recording",
+        type=Path,
+        help="also (or instead) write the session as a recording in this folder, with its "
+        "ground truth (annotations.csv), for replay and tune",
+    )
+    simulate.add_argument("--participant", default="", help="--recording: the participant id")
     _config_options(simulate)
     simulate.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     simulate.add_argument("--pages", type=_pages, default=7, help="pages (default 7)")
@@ -341,6 +388,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _control(args)
         if args.command == "demo":
             return _demo(args)
+        if args.command == "tune":
+            return _tune(args)
         config = load_config(args.config, args.overrides)
         if args.command == "run":
             return _run(args, config)
@@ -480,6 +529,132 @@ def _demo(args: argparse.Namespace) -> int:
         return code
     finally:
         robot.close()
+
+
+def _tune(args: argparse.Namespace) -> int:
+    from gazed.annotations import read_annotations
+    from gazed.recording import is_recording, read_recording
+    from gazed.tuning import grid, leave_one_participant_out, rank, session_of, tally_table
+
+    folders: list[Path] = []
+    for path in args.recordings:
+        if is_recording(path):
+            folders.append(path)
+        elif path.is_dir() and (found := sorted(p for p in path.iterdir() if is_recording(p))):
+            folders.extend(found)
+        else:
+            raise ConfigError(f"{path}: not a recording, nor a folder of recordings")
+    sessions = []
+    for folder in folders:
+        recording = read_recording(folder)
+        own = None if args.annotations is None else args.annotations / f"{recording.session}.csv"
+        session = session_of(recording, read_annotations(own) if own and own.is_file() else None)
+        if not session.truth_us:
+            log.warning("no ground truth: not scored", recording=str(folder))
+            continue
+        sessions.append(session)
+    if not sessions:
+        raise ConfigError(
+            "no recording has a ground truth (annotations.csv, --annotations, or button presses)"
+        )
+    detector = sessions[0].config.detector
+    points = grid(
+        args.n, args.w_e, args.w_d, args.tau_e or [detector.tau_e], args.tau_d or [detector.tau_d]
+    )
+    if any(not 0 <= tau <= 1 for tau in [*(args.tau_e or []), *(args.tau_d or [])]):
+        raise ConfigError("--tau-e, --tau-d: thresholds must be in [0, 1]")
+    window = {"early_us": to_us(args.early_s), "late_us": to_us(args.late_s)}
+    table = tally_table(points, sessions, progress=_progress(len(points)), **window)
+    if args.trials:
+        from gazed.tuning import bayesian
+
+        table.update(bayesian(sessions, args.trials, progress=_progress(args.trials), **window))
+    ranked = rank(table, range(len(sessions)))
+    folds = leave_one_participant_out(table, sessions)
+    best = ranked[0]
+    if args.json:
+        print(
+            json.dumps(
+                {
+                    "sessions": len(sessions),
+                    "points": len(table),
+                    "ranked": [_score_json(s) for s in ranked[: args.top]],
+                    "leave_one_participant_out": [
+                        {"participant": f.participant, **_score_json(f.held_out)} for f in folds
+                    ],
+                }
+            )
+        )
+        return EXIT_OK
+    print(
+        f"{len(sessions)} sessions, {len(table)} points; acceptance window "
+        f"[-{args.early_s:g} s, +{args.late_s:g} s]\n"
+    )
+    print(
+        f"{'rank':>4}  {'N':>3} {'W_e':>5} {'W_d':>5} {'tau_e':>6} {'tau_d':>6}  "
+        f"{'accuracy':>8}  {'on time':>9}  {'|latency|':>9}"
+    )
+    for i, s in enumerate(ranked[: args.top], start=1):
+        p = s.params
+        latency = "-" if s.mean_abs_latency_s is None else f"{s.mean_abs_latency_s:.3f} s"
+        print(
+            f"{i:>4}  {p.n:>3} {p.w_e_s:>5g} {p.w_d_s:>5g} {p.tau_e:>6.3g} {p.tau_d:>6.3g}  "
+            f"{100 * s.accuracy:>7.1f}%  {s.on_time:>4}/{s.evaluated:<4}  {latency:>9}"
+        )
+    if len(folds) > 1:
+        held = sum(f.held_out.on_time for f in folds) / max(
+            1, sum(f.held_out.evaluated for f in folds)
+        )
+        print(
+            f"\nleave-one-participant-out: {100 * held:.1f} % on the held-out participants "
+            f"(in-sample best: {100 * best.accuracy:.1f} %)"
+        )
+        for f in folds:
+            p = f.chosen
+            print(
+                f"  {f.participant}: chosen N={p.n} W_e={p.w_e_s:g} W_d={p.w_d_s:g} "
+                f"tau_e={p.tau_e:.3g} tau_d={p.tau_d:.3g}: {100 * f.held_out.accuracy:.1f} % "
+                f"({f.held_out.on_time}/{f.held_out.evaluated})"
+            )
+    p = best.params
+    print(
+        f"\n# gazed tune: best of {len(table)} points over {len(sessions)} sessions, "
+        f"accuracy {100 * best.accuracy:.1f} %\n[smoothing]\nwindow = {p.n}\n\n[detector]\n"
+        f"w_e = {p.w_e_s!r}\nw_d = {p.w_d_s!r}\ntau_e = {p.tau_e!r}\ntau_d = {p.tau_d!r}"
+    )
+    return EXIT_OK
+
+
+def _score_json(score: Any) -> dict[str, Any]:
+    p = score.params
+    return {
+        "n": p.n,
+        "w_e": p.w_e_s,
+        "w_d": p.w_d_s,
+        "tau_e": p.tau_e,
+        "tau_d": p.tau_d,
+        "accuracy": score.accuracy,
+        "on_time": score.on_time,
+        "evaluated": score.evaluated,
+        "mean_abs_latency_s": score.mean_abs_latency_s,
+    }
+
+
+def _progress(total: int) -> Callable[[int], None]:
+    """A progress bar on stderr; in a log (not a terminal), a line per quarter."""
+    width = 30
+    terminal = sys.stderr.isatty()
+
+    def show(done: int) -> None:
+        if terminal:
+            filled = width * done // total
+            end = "\n" if done == total else ""
+            bar = "#" * filled + "." * (width - filled)
+            print(f"\r  [{bar}] {done}/{total}", end=end, file=sys.stderr, flush=True)
+        elif done == total or (4 * done) // total != (4 * (done - 1)) // total:
+            print(f"  {done}/{total} points", file=sys.stderr, flush=True)
+
+    return show
 
 
 def _events(args: argparse.Namespace) -> int:
@@ -750,6 +925,8 @@ def _print_timeline(
 
 
 def _simulate(args: argparse.Namespace, config: Config) -> int:
+    if args.out is None and args.recording is None:
+        raise ConfigError("gazed simulate needs --out FILE, --recording DIR, or both")
     try:
         profile = Profile(
             reading_s=args.reading_s,
@@ -776,6 +953,23 @@ def _simulate(args: argparse.Namespace, config: Config) -> int:
         config, profile=profile, camera=camera, seed=args.seed, pages=args.pages
     )
     rows = session.rows
+    if args.recording is not None:
+        from gazed.simulate import write_recording
+
+        name = f"simulated-seed{args.seed}"
+        if (args.recording / name).exists():
+            raise ConfigError(f"--recording {args.recording}: {name} exists already")
+        folder = write_recording(
+            args.recording,
+            name,
+            config,
+            session,
+            participant=args.participant or name,
+            pages=args.pages,
+        )
+        log.info("recording written", path=str(folder), frames=len(rows))
+        if args.out is None:
+            return EXIT_OK
     text = "".join(format_angle_rows(rows))
     if args.out == "-":
         sys.stdout.write(text)

@@ -105,6 +105,8 @@ class Participant:
         self.scene = scene
         self.seed = seed
         self._plan: _PagePlan | None = None
+        self.finished_us: dict[int, int] = {}
+        """Page -> when the participant finished reading it: the ground truth."""
 
     def page_shown(self, page: int, t_us: int) -> None:
         """A new page appeared at ``t_us``: draw how this page will be read."""
@@ -122,6 +124,7 @@ class Participant:
             glances.append(to_us(p.reaction_s + t))
         side = 1.0 if rng.random() < 0.5 else -1.0
         self._plan = _PagePlan(t_us, to_us(reading_s), tuple(glances), (0.6 * side, 0.1))
+        self.finished_us[page] = t_us + to_us(p.reaction_s) + to_us(reading_s)
 
     def page_ended(self) -> None:
         """The page advanced: look at the robot while it speaks."""

@@ -98,8 +98,11 @@ class Recorder:
 
     async def close(self) -> None:
         """Write everything still buffered and close the stream."""
-        loop = asyncio.get_running_loop()
-        await loop.run_in_executor(self._writer, self._flush)
+        await asyncio.get_running_loop().run_in_executor(self._writer, self.finish)
+
+    def finish(self) -> None:
+        """Write everything and close, at once (offline writers: simulated sessions)."""
+        self._flush()
         with self._io:
             stream, self._stream = self._stream, None
             if stream is not None:

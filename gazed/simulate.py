@@ -11,13 +11,18 @@ from __future__ import annotations
 
 import random
 from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 from gazed.config import Config, ConfigError
 from gazed.mapper import GazeMapper
 from gazed.participant import Participant, Profile, Scene
-from gazed.scenario import Event, OfflineScenario, PageAdvanced, PageShown
-from gazed.timebase import to_us
+from gazed.scenario import Event, OfflineScenario, PageAdvanced, PageShown, StateChanged
+from gazed.timebase import to_s, to_us
 from gazed.trace import AngleRow
+
+if TYPE_CHECKING:
+    from gazed.recorder import Recorder
 
 MAX_RATE_HZ = 1000.0
 
@@ -52,6 +57,8 @@ class SimulatedSession:
 
     rows: list[AngleRow]
     events: list[Event]
+    truth_us: dict[int, int]
+    """Page -> when the participant finished reading it (the ground truth)."""
 
 
 def simulate_session(
@@ -122,4 +129,112 @@ def simulate_session(
             end_us = t_us + to_us(tail_s)
     if scenario is not None:
         tell(scenario.catch_up(rows[-1].t_us))
-    return SimulatedSession(rows, events)
+    return SimulatedSession(rows, events, dict(participant.finished_us))
+
+
+def write_recording(
+    root: Path,
+    name: str,
+    config: Config,
+    session: SimulatedSession,
+    *,
+    participant: str,
+    pages: int = 7,
+) -> Path:
+    """Write a simulated session as a recording (docs/recording.md), with its ground truth
+    as ``annotations.csv``: replay, tune and report take it like a live one."""
+    from gazed.config import to_toml
+    from gazed.recorder import FORMAT_VERSION, Recorder
+
+    recorder = Recorder.create(
+        root,
+        name,
+        config_toml=to_toml(config),
+        meta={
+            "session": name,
+            "participant": participant,
+            "condition": "gaze",
+            "model": None,
+            "provider": "simulated participant",
+            "robot": None,
+        },
+    )
+    params = config.as_dict()
+    timeout_us = to_us(config.scenario.timeout_s)
+    recorder.record(
+        "start",
+        format=FORMAT_VERSION,
+        session=name,
+        participant=participant,
+        condition="gaze",
+        detector=params["detector"],
+        smoothing=params["smoothing"],
+        scenario=params["scenario"],
+        timeouts_us=[timeout_us] * pages,
+    )
+    mapper = GazeMapper.from_config(config)
+    previous_us: int | None = None
+    events = iter(session.events)
+    pending = next(events, None)
+    for row in session.rows:
+        # Events happen at or before the frame that caused them; a show, before it.
+        while (
+            pending is not None
+            and pending.t_us <= row.t_us
+            and not (isinstance(pending, StateChanged | PageAdvanced) and pending.t_us == row.t_us)
+        ):
+            previous_us = _record_event(recorder, pending, previous_us, timeout_us)
+            pending = next(events, None)
+        sample = mapper(row.t_us, row.yaw_deg, row.pitch_deg)
+        recorder.record(
+            "frame",
+            t_us=row.t_us,
+            yaw_raw=row.yaw_deg,
+            pitch_raw=row.pitch_deg,
+            eye=None,
+            aoi=sample.aoi.value,
+            x=sample.x_m,
+            y=sample.y_m,
+            late=False,
+        )
+        while (
+            pending is not None
+            and pending.t_us == row.t_us
+            and isinstance(pending, StateChanged | PageAdvanced)
+        ):
+            previous_us = _record_event(recorder, pending, previous_us, timeout_us)
+            pending = next(events, None)
+    while pending is not None:
+        previous_us = _record_event(recorder, pending, previous_us, timeout_us)
+        pending = next(events, None)
+    recorder.record("end", reason="finished")
+    recorder.finish()
+    lines = ["page,t", *(f"{page},{to_s(t)}" for page, t in sorted(session.truth_us.items()))]
+    (recorder.folder / "annotations.csv").write_text("\n".join(lines) + "\n")
+    return recorder.folder
+
+
+def _record_event(
+    recorder: Recorder, event: Event, previous_us: int | None, timeout_us: int
+) -> int | None:
+    if isinstance(event, PageShown):
+        transition = None if previous_us is None else event.t_us - previous_us
+        recorder.record(
+            "page",
+            event="shown",
+            page=event.page,
+            t_us=event.t_us,
+            transition_us=transition,
+            deadline_us=event.t_us + timeout_us,
+        )
+    elif isinstance(event, StateChanged):
+        recorder.record(
+            "state",
+            page=event.page,
+            t_us=event.t_us,
+            **{"from": event.from_state.value, "to": event.to_state.value},
+        )
+    else:
+        recorder.record("advance", page=event.page, t_us=event.t_us, reason=event.reason.value)
+        return event.t_us
+    return previous_us

@@ -1,0 +1,136 @@
+"""The search's fast evaluator against the core, on every grid point of a test set; and the
+search itself on simulated recordings."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from gazed.config import load_config
+from gazed.metrics import page_outcomes
+from gazed.participant import Profile
+from gazed.recording import read_recording
+from gazed.replay import replay_recording
+from gazed.simulate import Camera, simulate_session, write_recording
+from gazed.timebase import to_us
+from gazed.tuning import Params, evaluate, grid, labels, score, search, session_of
+
+PROFILES = [
+    (Profile(reading_s=4.0), Camera(jitter_ms=8, drop=0.05, face_loss=0.02)),
+    (Profile(reading_s=6.0, noise_deg=12.0, glance_rate_hz=0.4), Camera(rate_hz=7.0)),
+    (Profile(reading_s=3.0, never_looks_back=True), Camera(jitter_ms=20, drop=0.1)),
+    (Profile(reading_s=5.0, bias_pitch_deg=6.0), Camera(rate_hz=12.0, face_loss=0.05)),
+]
+
+
+def _recordings(root: Path, *overrides: str, count: int = len(PROFILES)) -> list[Path]:
+    config = load_config(overrides=["scenario.transition_s=0.7", *overrides])
+    folders = []
+    for i in range(count):
+        profile, camera = PROFILES[i % len(PROFILES)]
+        simulated = simulate_session(config, profile=profile, camera=camera, seed=i)
+        folders.append(write_recording(root, f"s{i:03d}", config, simulated, participant=f"p{i}"))
+    return folders
+
+
+@pytest.fixture(scope="module")
+def test_set(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
+    return _recordings(tmp_path_factory.mktemp("sim"))
+
+
+def test_a_simulated_recording_replays_as_it_was_simulated(tmp_path: Path) -> None:
+    config = load_config(overrides=["scenario.transition_s=0.7"])
+    simulated = simulate_session(config, profile=PROFILES[0][0], camera=PROFILES[0][1], seed=3)
+    folder = write_recording(tmp_path, "one", config, simulated, participant="p")
+    recording = read_recording(folder)
+    assert replay_recording(recording, recording.config()).events == simulated.events
+
+
+def test_the_evaluator_is_the_core_on_every_grid_point(test_set: list[Path]) -> None:
+    points = grid((1, 3, 5), (0.5, 1.0, 2.0), (0.5, 1.5), (0.3, 0.5), (0.4, 0.6))
+    checked = 0
+    for folder in test_set:
+        recording = read_recording(folder)
+        session = session_of(recording)
+        by_n = {n: labels(session, n) for n in (1, 3, 5)}
+        for params in points:
+            config = recording.config(params.overrides())
+            core = page_outcomes(replay_recording(recording, config).events)
+            assert evaluate(session, by_n[params.n], params) == core, (folder.name, params)
+            checked += 1
+    assert checked == len(points) * len(test_set)
+
+
+def test_the_generating_parameters_beat_a_bad_point(tmp_path: Path) -> None:
+    sessions = [session_of(read_recording(f)) for f in _recordings(tmp_path, count=6)]
+    paper = Params(3, 1.0, 1.0, 0.4, 0.5)
+    bad = Params(15, 3.0, 3.0, 0.7, 0.7)  # W_d longer than a look back: never completes
+    early, late = to_us(1.0), to_us(2.0)
+    good_score = score(
+        paper, sessions, [labels(s, 3) for s in sessions], early_us=early, late_us=late
+    )
+    bad_score = score(
+        bad, sessions, [labels(s, 15) for s in sessions], early_us=early, late_us=late
+    )
+    assert good_score.evaluated == bad_score.evaluated > 20
+    assert good_score.accuracy > 0.5
+    assert bad_score.accuracy < good_score.accuracy
+    ranked = search([bad, paper], sessions, early_us=early, late_us=late)
+    assert ranked[0].params == paper
+
+
+def test_tune_prints_a_ranking_a_cross_validation_and_a_snippet(tmp_path: Path) -> None:
+    import tomllib
+
+    from tests.conftest import run_cli
+
+    _recordings(tmp_path / "recs", count=4)
+    result = run_cli("tune", tmp_path / "recs", "--n", "1,3", "--w-e", "1", "--w-d", "1,3")
+    assert result.code == 0, result.err
+    assert "4 sessions, 4 points" in result.out
+    assert "leave-one-participant-out:" in result.out
+    snippet = result.out[result.out.index("# gazed tune") :]
+    best = tomllib.loads(snippet)
+    assert best["smoothing"]["window"] == 3
+    assert best["detector"]["w_d"] == 1.0
+    as_json = run_cli("tune", tmp_path / "recs", "--n", "3", "--w-e", "1", "--w-d", "1", "--json")
+    (only,) = json_loads(as_json.out)["ranked"]
+    assert (only["n"], only["evaluated"]) == (3, 24)
+    assert run_cli("tune", tmp_path / "missing").code == 2
+    assert run_cli("tune", tmp_path / "recs", "--tau-e", "1.5").code == 2
+
+
+def test_the_bayesian_search_finds_at_least_the_grids_best(tmp_path: Path) -> None:
+    pytest.importorskip("optuna", reason="--trials needs optuna (pip install 'gazed[tune]')")
+    from tests.conftest import run_cli
+
+    _recordings(tmp_path / "recs", count=4)
+    result = run_cli(
+        "tune",
+        tmp_path / "recs",
+        "--n",
+        "3",
+        "--w-e",
+        "1",
+        "--w-d",
+        "1",
+        "--trials",
+        "30",
+        "--json",
+    )
+    assert result.code == 0, result.err
+    report = json_loads(result.out)
+    assert report["points"] == 31
+    assert report["ranked"][0]["accuracy"] >= max(
+        r["accuracy"] for r in report["ranked"] if (r["n"], r["w_e"], r["w_d"]) == (3, 1.0, 1.0)
+    )
+
+
+def json_loads(text: str) -> dict[str, Any]:
+    import json
+
+    data = json.loads(text)
+    assert isinstance(data, dict)
+    return data
