@@ -317,6 +317,24 @@ def _build_parser() -> argparse.ArgumentParser:
     tune.add_argument("--trials", type=_count(1, 100_000), help="Bayesian search trials (optuna)")
     tune.add_argument("--json", action="store_true", help="one JSON object instead of tables")
 
+    report = commands.add_parser(
+        "report",
+        help="the paper's figures, an HTML page and tidy CSV files for recordings",
+        description="Write PNG figures (success per participant, page durations, gaze "
+        "allocation, a gaze heatmap on the robot plane, one timeline per session), "
+        "index.html with the numbers, samples.csv and pages.csv. Needs matplotlib: pip "
+        "install 'gazed[report]'.",
+    )
+    report.add_argument("recordings", nargs="+", type=Path, help="recordings or folders of them")
+    report.add_argument("--out", type=Path, required=True, help="the folder to write")
+    report.add_argument("--annotations", type=Path, help="a folder of <session>.csv ground truths")
+    report.add_argument(
+        "--exclude-slow-button",
+        action="store_true",
+        help="the paper's rule: leave out button trials over --slow-s and their gaze pairs",
+    )
+    report.add_argument("--slow-s", type=_positive, default=10.0, help="the rule's limit (10)")
+
     show = commands.add_parser(
         "config",
         help="print the effective configuration",
@@ -390,6 +408,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _demo(args)
         if args.command == "tune":
             return _tune(args)
+        if args.command == "report":
+            return _report(args)
         config = load_config(args.config, args.overrides)
         if args.command == "run":
             return _run(args, config)
@@ -533,17 +553,10 @@ def _demo(args: argparse.Namespace) -> int:
 
 def _tune(args: argparse.Namespace) -> int:
     from gazed.annotations import read_annotations
-    from gazed.recording import is_recording, read_recording
+    from gazed.recording import read_recording
     from gazed.tuning import grid, leave_one_participant_out, rank, session_of, tally_table
 
-    folders: list[Path] = []
-    for path in args.recordings:
-        if is_recording(path):
-            folders.append(path)
-        elif path.is_dir() and (found := sorted(p for p in path.iterdir() if is_recording(p))):
-            folders.extend(found)
-        else:
-            raise ConfigError(f"{path}: not a recording, nor a folder of recordings")
+    folders = _recording_folders(args.recordings)
     sessions = []
     for folder in folders:
         recording = read_recording(folder)
@@ -622,6 +635,50 @@ def _tune(args: argparse.Namespace) -> int:
         f"accuracy {100 * best.accuracy:.1f} %\n[smoothing]\nwindow = {p.n}\n\n[detector]\n"
         f"w_e = {p.w_e_s!r}\nw_d = {p.w_d_s!r}\ntau_e = {p.tau_e!r}\ntau_d = {p.tau_d!r}"
     )
+    return EXIT_OK
+
+
+def _recording_folders(paths: Sequence[Path]) -> list[Path]:
+    """Recording folders, each given or found one level inside a given folder."""
+    from gazed.recording import is_recording
+
+    folders: list[Path] = []
+    for path in paths:
+        if is_recording(path):
+            folders.append(path)
+        elif path.is_dir() and (found := sorted(p for p in path.iterdir() if is_recording(p))):
+            folders.extend(found)
+        else:
+            raise ConfigError(f"{path}: not a recording, nor a folder of recordings")
+    return folders
+
+
+def _report(args: argparse.Namespace) -> int:
+    from gazed.annotations import read_annotations
+    from gazed.recording import read_recording
+    from gazed.report import build_report
+
+    recordings = [read_recording(f) for f in _recording_folders(args.recordings)]
+    truth = {}
+    if args.annotations is not None:
+        for r in recordings:
+            own = args.annotations / f"{r.session}.csv"
+            if own.is_file():
+                truth[r.session] = read_annotations(own)
+    report = build_report(
+        recordings,
+        args.out,
+        exclude_slow_button=args.exclude_slow_button,
+        slow_s=args.slow_s,
+        truth=truth,
+    )
+    for condition, rates in report.per_participant.items():
+        values = list(rates.values())
+        print(
+            f"{condition}: {len(values)} participants, success rate mean "
+            f"{100 * sum(values) / len(values):.1f} %"
+        )
+    print(f"{len(report.files)} files in {report.folder}; open {report.folder / 'index.html'}")
     return EXIT_OK
 
 

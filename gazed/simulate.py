@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from gazed.config import Config, ConfigError
-from gazed.mapper import GazeMapper
+from gazed.mapper import GazeMapper, LabelledSample
 from gazed.participant import Participant, Profile, Scene
 from gazed.scenario import Event, OfflineScenario, PageAdvanced, PageShown, StateChanged
 from gazed.timebase import to_s, to_us
@@ -59,6 +59,8 @@ class SimulatedSession:
     events: list[Event]
     truth_us: dict[int, int]
     """Page -> when the participant finished reading it (the ground truth)."""
+    samples: list[tuple[LabelledSample, int | None]]
+    """Each row as the core saw it, with the page it counted for."""
 
 
 def simulate_session(
@@ -90,6 +92,7 @@ def simulate_session(
     face_lost_until_us = -1
     rows: list[AngleRow] = []
     events: list[Event] = []
+    samples: list[tuple[LabelledSample, int | None]] = []
     scenario: OfflineScenario | None = None
 
     def tell(batch: list[Event]) -> None:
@@ -124,12 +127,15 @@ def simulate_session(
             row = AngleRow(t_us, round(yaw, 4), round(pitch, 4))
         rows.append(row)
         # The core sees the frame exactly as a replay will read it back from the trace.
-        tell(scenario.sample(t_us, mapper(t_us, row.yaw_deg, row.pitch_deg).aoi))
+        sample = mapper(t_us, row.yaw_deg, row.pitch_deg)
+        counted = scenario.sequence.page if scenario.sequence.counts(t_us, sample.aoi) else None
+        samples.append((sample, counted))
+        tell(scenario.sample(t_us, sample.aoi))
         if end_us is None and scenario.sequence.finished:
             end_us = t_us + to_us(tail_s)
     if scenario is not None:
         tell(scenario.catch_up(rows[-1].t_us))
-    return SimulatedSession(rows, events, dict(participant.finished_us))
+    return SimulatedSession(rows, events, dict(participant.finished_us), samples)
 
 
 def write_recording(
@@ -172,11 +178,10 @@ def write_recording(
         scenario=params["scenario"],
         timeouts_us=[timeout_us] * pages,
     )
-    mapper = GazeMapper.from_config(config)
     previous_us: int | None = None
     events = iter(session.events)
     pending = next(events, None)
-    for row in session.rows:
+    for row, (sample, page) in zip(session.rows, session.samples, strict=True):
         # Events happen at or before the frame that caused them; a show, before it.
         while (
             pending is not None
@@ -185,16 +190,18 @@ def write_recording(
         ):
             previous_us = _record_event(recorder, pending, previous_us, timeout_us)
             pending = next(events, None)
-        sample = mapper(row.t_us, row.yaw_deg, row.pitch_deg)
         recorder.record(
             "frame",
             t_us=row.t_us,
             yaw_raw=row.yaw_deg,
             pitch_raw=row.pitch_deg,
             eye=None,
-            aoi=sample.aoi.value,
+            yaw=sample.yaw_deg,
+            pitch=sample.pitch_deg,
             x=sample.x_m,
             y=sample.y_m,
+            aoi=sample.aoi.value,
+            page=page,
             late=False,
         )
         while (
