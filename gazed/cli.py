@@ -317,6 +317,25 @@ def _build_parser() -> argparse.ArgumentParser:
     tune.add_argument("--trials", type=_count(1, 100_000), help="Bayesian search trials (optuna)")
     tune.add_argument("--json", action="store_true", help="one JSON object instead of tables")
 
+    analyze = commands.add_parser(
+        "analyze",
+        help="run the vision path over a session's video or frames, write a recording",
+        description="Estimate gaze on every frame of a video (or of a recording's frames/), "
+        "run the core with the pages of a session's recording (shown times, transitions, "
+        "presses), and write a new recording for replay, tune and report.",
+    )
+    analyze.add_argument("source", type=Path, help="a video file, or a recording with frames/")
+    analyze.add_argument("--out", type=Path, required=True, help="the folder to write into")
+    analyze.add_argument(
+        "--pages-from", type=Path, help="the session's recording (default: SOURCE)"
+    )
+    analyze.add_argument(
+        "--start-s",
+        type=float,
+        help="a video: the frame clock time of its first frame (default: the session's first)",
+    )
+    _config_options(analyze)
+
     report = commands.add_parser(
         "report",
         help="the paper's figures, an HTML page and tidy CSV files for recordings",
@@ -410,6 +429,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _tune(args)
         if args.command == "report":
             return _report(args)
+        if args.command == "analyze":
+            return _analyze(args)
         config = load_config(args.config, args.overrides)
         if args.command == "run":
             return _run(args, config)
@@ -651,6 +672,38 @@ def _recording_folders(paths: Sequence[Path]) -> list[Path]:
         else:
             raise ConfigError(f"{path}: not a recording, nor a folder of recordings")
     return folders
+
+
+def _analyze(args: argparse.Namespace) -> int:
+    from gazed.analyze import analyze, recorded_frames, start_of, video_frames
+    from gazed.estimator import estimator_from_config
+    from gazed.recording import is_recording, read_recording
+
+    source_is_recording = is_recording(args.source)
+    pages_path = args.pages_from or (args.source if source_is_recording else None)
+    if pages_path is None:
+        raise ConfigError("--pages-from: a video needs the recording of its session (the pages)")
+    pages_from = read_recording(pages_path)
+    if args.config is not None:
+        config = load_config(args.config, args.overrides)
+    else:
+        config = pages_from.config(args.overrides)
+    estimator = estimator_from_config(config)
+    if source_is_recording:
+        frames = recorded_frames(read_recording(args.source))
+    elif args.source.is_file():
+        start = start_of(pages_from) if args.start_s is None else to_us(args.start_s)
+        frames = video_frames(args.source, start)
+    else:
+        raise ConfigError(f"{args.source}: neither a video file nor a recording")
+    name = f"{pages_from.session}-analysed"
+    if (args.out / name).exists():
+        raise ConfigError(f"--out {args.out}: {name} exists already")
+    folder = analyze(
+        frames, pages_from, config=config, estimator=estimator, out=args.out, name=name
+    )
+    print(f"recording written: {folder}")
+    return EXIT_OK
 
 
 def _report(args: argparse.Namespace) -> int:

@@ -10,9 +10,10 @@ same times (page 1 appears with the first frame, as in a replay).
 from __future__ import annotations
 
 import random
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from gazed.config import Config, ConfigError
 from gazed.mapper import GazeMapper, LabelledSample
@@ -146,9 +147,15 @@ def write_recording(
     *,
     participant: str,
     pages: int = 7,
+    condition: str = "gaze",
+    timeouts_us: Sequence[int] | None = None,
+    meta: Mapping[str, Any] | None = None,
+    frame_fields: Sequence[Mapping[str, Any]] | None = None,
 ) -> Path:
-    """Write a simulated session as a recording (docs/recording.md), with its ground truth
-    as ``annotations.csv``: replay, tune and report take it like a live one."""
+    """Write a session made offline (simulated, or analysed from a video) as a recording
+    (docs/recording.md), with its ground truth as ``annotations.csv``: replay, tune and
+    report take it like a live one. ``frame_fields`` adds fields to each frame's record
+    (spreads, face box, timings)."""
     from gazed.config import to_toml
     from gazed.recorder import FORMAT_VERSION, Recorder
 
@@ -159,43 +166,45 @@ def write_recording(
         meta={
             "session": name,
             "participant": participant,
-            "condition": "gaze",
+            "condition": condition,
             "model": None,
             "provider": "simulated participant",
             "robot": None,
+            **(meta or {}),
         },
     )
     params = config.as_dict()
-    timeout_us = to_us(config.scenario.timeout_s)
+    timeouts = list(timeouts_us or [to_us(config.scenario.timeout_s)] * pages)
     recorder.record(
         "start",
         format=FORMAT_VERSION,
         session=name,
         participant=participant,
-        condition="gaze",
+        condition=condition,
         detector=params["detector"],
         smoothing=params["smoothing"],
         scenario=params["scenario"],
-        timeouts_us=[timeout_us] * pages,
+        timeouts_us=timeouts,
     )
+    extras = list(frame_fields) if frame_fields is not None else [{}] * len(session.rows)
     previous_us: int | None = None
     events = iter(session.events)
     pending = next(events, None)
-    for row, (sample, page) in zip(session.rows, session.samples, strict=True):
+    for row, (sample, page), extra in zip(session.rows, session.samples, extras, strict=True):
         # Events happen at or before the frame that caused them; a show, before it.
         while (
             pending is not None
             and pending.t_us <= row.t_us
             and not (isinstance(pending, StateChanged | PageAdvanced) and pending.t_us == row.t_us)
         ):
-            previous_us = _record_event(recorder, pending, previous_us, timeout_us)
+            previous_us = _record_event(recorder, pending, previous_us, timeouts, condition)
             pending = next(events, None)
         recorder.record(
             "frame",
             t_us=row.t_us,
             yaw_raw=row.yaw_deg,
             pitch_raw=row.pitch_deg,
-            eye=None,
+            eye=None if row.eye_m is None else list(row.eye_m),
             yaw=sample.yaw_deg,
             pitch=sample.pitch_deg,
             x=sample.x_m,
@@ -203,36 +212,44 @@ def write_recording(
             aoi=sample.aoi.value,
             page=page,
             late=False,
+            **extra,
         )
         while (
             pending is not None
             and pending.t_us == row.t_us
             and isinstance(pending, StateChanged | PageAdvanced)
         ):
-            previous_us = _record_event(recorder, pending, previous_us, timeout_us)
+            previous_us = _record_event(recorder, pending, previous_us, timeouts, condition)
             pending = next(events, None)
     while pending is not None:
-        previous_us = _record_event(recorder, pending, previous_us, timeout_us)
+        previous_us = _record_event(recorder, pending, previous_us, timeouts, condition)
         pending = next(events, None)
     recorder.record("end", reason="finished")
     recorder.finish()
-    lines = ["page,t", *(f"{page},{to_s(t)}" for page, t in sorted(session.truth_us.items()))]
-    (recorder.folder / "annotations.csv").write_text("\n".join(lines) + "\n")
+    if session.truth_us:
+        truth = sorted(session.truth_us.items())
+        lines = ["page,t", *(f"{page},{to_s(t)}" for page, t in truth)]
+        (recorder.folder / "annotations.csv").write_text("\n".join(lines) + "\n")
     return recorder.folder
 
 
 def _record_event(
-    recorder: Recorder, event: Event, previous_us: int | None, timeout_us: int
+    recorder: Recorder,
+    event: Event,
+    previous_us: int | None,
+    timeouts_us: Sequence[int],
+    condition: str,
 ) -> int | None:
     if isinstance(event, PageShown):
         transition = None if previous_us is None else event.t_us - previous_us
+        timeout = None if condition == "button" else timeouts_us[event.page - 1]
         recorder.record(
             "page",
             event="shown",
             page=event.page,
             t_us=event.t_us,
             transition_us=transition,
-            deadline_us=event.t_us + timeout_us,
+            deadline_us=None if timeout is None else event.t_us + timeout,
         )
     elif isinstance(event, StateChanged):
         recorder.record(

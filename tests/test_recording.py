@@ -21,10 +21,12 @@ from tests.models import FACE_GREY, grey_frames
 from tests.streams import until
 
 
-async def _record(tmp_path: Path, plan: dict[int, str], condition: str = "gaze") -> Path:
+async def _record(
+    tmp_path: Path, plan: dict[int, str], condition: str = "gaze", *extra: str
+) -> Path:
     robot = MockRobot(grey_frames(FACE_GREY), fps=FPS)
     robot.start("tcp://127.0.0.1:0")
-    daemon = Daemon(live_config(tmp_path, robot.url, 3))
+    daemon = Daemon(live_config(tmp_path, robot.url, 3, *extra))
     task = asyncio.create_task(daemon.run())
     try:
         await until(daemon.ready.is_set, 20)
@@ -134,3 +136,42 @@ def test_a_button_recording_reports_the_would_be_completions(tmp_path: Path) -> 
         line = next(x for x in result.out.splitlines() if x.startswith(f"  page {page}:"))
         assert "s from the press" in line
         assert float(line.split()[2]) < 0  # the reader looked back before the press
+
+
+def test_analyze_reruns_the_vision_path_on_recorded_frames_and_on_a_video(
+    tmp_path: Path,
+) -> None:
+    import cv2
+
+    from gazed.replay import live_events
+    from tests.live import replays_like_live
+
+    live = asyncio.run(
+        _record(tmp_path, {1: "gaze", 2: "timeout", 3: "gaze"}, "gaze", "recording.frames=true")
+    )
+    images = sorted((live / "frames").glob("*.jpg"))
+    assert len(images) == len(read_recording(live).of("frame"))
+    result = run_cli("analyze", live, "--out", tmp_path / "analysed")
+    assert result.code == 0, result.err
+    (again,) = (tmp_path / "analysed").iterdir()
+    replays_like_live(again)
+    # The same model on the same frames (through JPEG): the same decisions as live.
+    advances = [
+        (e.page, e.reason) for e in live_events(read_recording(again)) if hasattr(e, "reason")
+    ]
+    assert advances == [
+        (e.page, e.reason) for e in live_events(read_recording(live)) if hasattr(e, "reason")
+    ]
+    # A video of the session (20 fps from the session's first frame).
+    video = tmp_path / "session.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter.fourcc(*"MJPG"), 20.0, (640, 480))
+    for path in images:
+        image = cv2.imread(str(path))
+        assert image is not None
+        writer.write(image)
+    writer.release()
+    from_video = run_cli("analyze", video, "--pages-from", live, "--out", tmp_path / "video")
+    assert from_video.code == 0, from_video.err
+    (made,) = (tmp_path / "video").iterdir()
+    replays_like_live(made)
+    assert run_cli("analyze", video, "--out", tmp_path / "x").code == 2  # no pages
