@@ -285,7 +285,7 @@ def _build_parser() -> argparse.ArgumentParser:
         description="Send one request to the control socket and print the reply as JSON; "
         "exit 1 when the daemon answers ok = false.",
     )
-    control.add_argument("cmd", choices=["status", "start", "stop"])
+    control.add_argument("cmd", choices=["status", "start", "stop", "mark"])
     control.add_argument(
         "--endpoint", default="tcp://127.0.0.1:5571", help="the control socket (events.control)"
     )
@@ -376,6 +376,12 @@ def _build_parser() -> argparse.ArgumentParser:
         "ground truth (annotations.csv), for replay and tune",
     )
     simulate.add_argument("--participant", default="", help="--recording: the participant id")
+    simulate.add_argument(
+        "--condition",
+        choices=["gaze", "button"],
+        default="gaze",
+        help="button: the participant presses the tablet button after reading (no timeout)",
+    )
     _config_options(simulate)
     simulate.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     simulate.add_argument("--pages", type=_pages, default=7, help="pages (default 7)")
@@ -965,8 +971,8 @@ def _replay_recording(args: argparse.Namespace, out: TextIO) -> int:
             else:
                 text = f"{to_s(outcome.completion_us - press):+.3f} s from the press"
             print(f"  page {outcome.page}: {text}", file=out)
-    if args.annotations is not None:
-        truth = read_annotations(args.annotations)
+    truth = recording.marks() if args.annotations is None else read_annotations(args.annotations)
+    if truth:
         score = timing_accuracy(
             result.outcomes,
             truth,
@@ -1060,13 +1066,18 @@ def _simulate(args: argparse.Namespace, config: Config) -> int:
     except ValueError as why:
         raise ConfigError(str(why)) from None
     session = simulate_session(
-        config, profile=profile, camera=camera, seed=args.seed, pages=args.pages
+        config,
+        profile=profile,
+        camera=camera,
+        seed=args.seed,
+        pages=args.pages,
+        condition=args.condition,
     )
     rows = session.rows
     if args.recording is not None:
         from gazed.simulate import write_recording
 
-        name = f"simulated-seed{args.seed}"
+        name = f"simulated-{args.condition}-seed{args.seed}"
         if (args.recording / name).exists():
             raise ConfigError(f"--recording {args.recording}: {name} exists already")
         folder = write_recording(
@@ -1076,6 +1087,7 @@ def _simulate(args: argparse.Namespace, config: Config) -> int:
             session,
             participant=args.participant or name,
             pages=args.pages,
+            condition=args.condition,
         )
         log.info("recording written", path=str(folder), frames=len(rows))
         if args.out is None:

@@ -1,10 +1,11 @@
 """The control socket (``events.control``): msgpack maps in, msgpack maps out.
 
 Requests are ``{"cmd": "status"}``, ``{"cmd": "start", "participant": ..., "condition":
-"gaze" | "button"}`` and ``{"cmd": "stop"}``; replies are ``{"ok": true, ...}`` or
-``{"ok": false, "error": "..."}``. A ROUTER socket serves REQ and DEALER clients alike,
-and every request, however malformed, gets exactly one reply: no client can leave the
-socket stuck.
+"gaze" | "button"}``, ``{"cmd": "stop"}`` and ``{"cmd": "mark"}`` (the experimenter's key
+press: the participant finished reading the page on screen now); replies are
+``{"ok": true, ...}`` or ``{"ok": false, "error": "..."}``. A ROUTER socket serves REQ and
+DEALER clients alike, and every request, however malformed, gets exactly one reply: no
+client can leave the socket stuck.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from gazed.events import endpoint_of
 log = structlog.get_logger("gazed.control")
 
 Handler = Callable[[dict[str, Any]], Awaitable[dict[str, Any]]]
-COMMANDS = ("status", "start", "stop")
+COMMANDS = ("status", "start", "stop", "mark")
 
 
 class RequestError(ValueError):

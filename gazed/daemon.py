@@ -481,6 +481,12 @@ class Daemon:
         cmd = request["cmd"]
         if cmd == "status":
             return {"ok": True, **self.status()}
+        if cmd == "mark":
+            session = self._session
+            marked = None if session is None else session.mark()
+            if session is None or marked is None:
+                raise RequestError("no page is on screen to mark")
+            return {"ok": True, "session": session.session_id, "page": marked}
         if cmd == "stop":
             ended = await self._end_session("stopped")
             if ended is None:

@@ -77,6 +77,13 @@ class Recording:
         """The records of one type, in order."""
         return [r for r in self.records if r["type"] == kind]
 
+    def marks(self) -> dict[int, int]:
+        """The experimenter's marks during the session: page -> first mark's time."""
+        found: dict[int, int] = {}
+        for r in self.of("mark"):
+            found.setdefault(int(r["page"]), int(r["t_us"]))
+        return found
+
     def frames(self) -> list[RecordedFrame]:
         """The processed frames, in capture (and processing) order."""
         frames = []

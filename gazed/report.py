@@ -374,7 +374,7 @@ def _allocation_figure(
         bottoms = [b + s for b, s in zip(bottoms, shares, strict=True)]
     axes.set_ylabel("share of page samples (%)")
     axes.set_title("Gaze allocation by condition")
-    axes.legend(loc="upper right")
+    axes.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0))
     return _save(figure, path)
 
 

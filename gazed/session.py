@@ -316,6 +316,15 @@ class LiveSession:
         self._advance(self.sequence.press(t_us))
         return True
 
+    def mark(self) -> int | None:
+        """The experimenter's mark: the participant finished reading the page on screen
+        now (ground truth for tune and report). Returns the page, None when none is on."""
+        if self._clock.offset_us is None or not self.sequence.active:
+            return None
+        page = self.sequence.page
+        self._record("mark", page=page, t_us=self.frame_now_us())
+        return page
+
     def stop(self, reason: str) -> None:
         """Note why the session ended early."""
         if not self.end_reason:

@@ -16,9 +16,18 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from gazed.config import Config, ConfigError
+from gazed.detector import StateDetector
 from gazed.mapper import GazeMapper, LabelledSample
 from gazed.participant import Participant, Profile, Scene
-from gazed.scenario import Event, OfflineScenario, PageAdvanced, PageShown, StateChanged
+from gazed.scenario import (
+    Event,
+    Mode,
+    OfflineScenario,
+    PageAdvanced,
+    PageSequence,
+    PageShown,
+    StateChanged,
+)
 from gazed.timebase import to_s, to_us
 from gazed.trace import AngleRow
 
@@ -72,8 +81,16 @@ def simulate_session(
     seed: int = 0,
     pages: int = 7,
     tail_s: float = 1.0,
+    condition: str = "gaze",
+    press_delay_s: float = 1.5,
 ) -> SimulatedSession:
-    """One participant's session, run in closed loop; ends ``tail_s`` after the last page."""
+    """One participant's session, run in closed loop; ends ``tail_s`` after the last page.
+
+    In the ``button`` condition (the paper's control) there is no timeout: the participant
+    finishes a page, looks back at the robot as readers do, and presses the tablet's button
+    ``press_delay_s`` after finishing; the detector runs in shadow."""
+    if condition not in ("gaze", "button"):
+        raise ConfigError(f"condition {condition!r}: must be gaze or button")
     profile = profile or Profile()
     camera = camera or Camera()
     participant = Participant(profile, Scene.from_config(config), seed)
@@ -87,8 +104,16 @@ def simulate_session(
     transition_us = to_us(config.scenario.transition_s)
     rng = random.Random(f"gazed-camera/{seed}")
     period_us = to_us(1.0 / camera.rate_hz)
-    # A safe upper bound: every page times out.
-    limit_us = pages * (timeout_us + transition_us) + to_us(tail_s) + 2 * period_us
+    press_us = to_us(press_delay_s)
+    button = condition == "button"
+    # A safe upper bound: every page times out (button: the longest reading is drawn below
+    # mean + 6 sd).
+    page_us = timeout_us
+    if button:
+        page_us = (
+            to_us(profile.reaction_s + profile.reading_s + 6 * profile.reading_sd_s) + press_us
+        )
+    limit_us = pages * (page_us + transition_us) + to_us(tail_s) + 2 * period_us
     end_us: int | None = None
     face_lost_until_us = -1
     rows: list[AngleRow] = []
@@ -104,6 +129,17 @@ def simulate_session(
             elif isinstance(event, PageAdvanced):
                 participant.page_ended()
 
+    def catch_up(scenario: OfflineScenario, t_us: int) -> None:
+        tell(scenario.catch_up(t_us))
+        sequence = scenario.sequence
+        # Button: every press due by now (a press at a frame's time comes before it).
+        while button and sequence.active:
+            press = participant.finished_us[sequence.page] + press_us
+            if press > t_us:
+                break
+            tell([scenario.press(press)])
+            tell(scenario.catch_up(t_us))
+
     previous_us = 0
     for frame in range(limit_us // period_us + 1):
         nominal_us = frame * period_us
@@ -117,10 +153,14 @@ def simulate_session(
             continue
         previous_us = t_us
         if scenario is None:  # page 1 appears with the first frame, as in a replay
-            scenario = OfflineScenario.from_config(
-                config, pages, [transition_us] * (pages - 1), t_us
+            sequence = PageSequence(
+                pages,
+                StateDetector(config.detector.params()),
+                timeout_us,
+                Mode.BUTTON if button else Mode.GAZE,
             )
-        tell(scenario.catch_up(t_us))
+            scenario = OfflineScenario(sequence, [transition_us] * (pages - 1), t_us)
+        catch_up(scenario, t_us)
         if t_us <= face_lost_until_us:
             row = AngleRow(t_us, None, None)
         else:
@@ -135,7 +175,7 @@ def simulate_session(
         if end_us is None and scenario.sequence.finished:
             end_us = t_us + to_us(tail_s)
     if scenario is not None:
-        tell(scenario.catch_up(rows[-1].t_us))
+        catch_up(scenario, rows[-1].t_us)
     return SimulatedSession(rows, events, dict(participant.finished_us), samples)
 
 

@@ -92,10 +92,11 @@ class Session:
 
 def session_of(recording: Recording, truth_us: dict[int, int] | None = None) -> Session:
     """A recording prepared for the search. Ground truth: ``truth_us``, else the
-    recording's own ``annotations.csv``, else (``button`` sessions) the presses."""
+    recording's own ``annotations.csv``, else the experimenter's marks during the session,
+    else (``button`` sessions) the presses."""
     if truth_us is None:
         own = recording.folder / "annotations.csv"
-        truth_us = read_annotations(own) if own.is_file() else None
+        truth_us = read_annotations(own) if own.is_file() else recording.marks() or None
     frames = recording.frames()
     shown = recording.of("page")
     advances = recording.of("advance")

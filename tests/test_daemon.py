@@ -261,6 +261,7 @@ async def test_the_control_socket_answers_everything(tmp_path: Path, robot: Any)
                 [msgpack.packb({"cmd": "status"}), b"extra"],
                 [msgpack.packb({"cmd": "start", "condition": "maybe"})],
                 [msgpack.packb({"cmd": "stop"})],  # nothing to stop
+                [msgpack.packb({"cmd": "mark"})],  # no page on screen
             ):
                 await socket.send_multipart([b"", *body])
                 reply = msgpack.unpackb((await asyncio.wait_for(socket.recv_multipart(), 5))[-1])
@@ -272,6 +273,11 @@ async def test_the_control_socket_answers_everything(tmp_path: Path, robot: Any)
             endpoint, {"cmd": "start", "participant": "p7", "condition": "button"}
         )
         assert started["ok"]
+        session = daemon.session
+        assert session is not None
+        await until(lambda: session.sequence.active, 20)
+        marked = await request(endpoint, {"cmd": "mark"})
+        assert marked == {"ok": True, "session": started["session"], "page": 1}
         again = await request(endpoint, {"cmd": "start"})
         assert not again["ok"]
         assert "running" in again["error"]
@@ -286,6 +292,10 @@ async def test_the_control_socket_answers_everything(tmp_path: Path, robot: Any)
     live = daemon.finished_sessions[0]
     assert live.recorder is not None
     assert records(live.recorder.folder)[-1]["reason"] == "stopped"
+    from gazed.recording import read_recording
+
+    recording = read_recording(live.recorder.folder)
+    assert list(recording.marks()) == [1]
 
 
 async def test_button_mode_advances_by_the_tablet_button_only(tmp_path: Path, robot: Any) -> None:

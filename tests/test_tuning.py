@@ -13,6 +13,7 @@ from gazed.metrics import page_outcomes
 from gazed.participant import Profile
 from gazed.recording import read_recording
 from gazed.replay import replay_recording
+from gazed.scenario import PageAdvanced
 from gazed.simulate import Camera, simulate_session, write_recording
 from gazed.timebase import to_us
 from gazed.tuning import Params, evaluate, grid, labels, score, search, session_of
@@ -134,3 +135,21 @@ def json_loads(text: str) -> dict[str, Any]:
     data = json.loads(text)
     assert isinstance(data, dict)
     return data
+
+
+def test_button_sessions_are_scored_by_their_presses_and_replay_exactly(tmp_path: Path) -> None:
+    config = load_config(overrides=["scenario.transition_s=0.7"])
+    simulated = simulate_session(config, seed=5, condition="button")
+    reasons = [e.reason.value for e in simulated.events if isinstance(e, PageAdvanced)]
+    assert reasons == ["button"] * 7
+    folder = write_recording(tmp_path, "b", config, simulated, participant="p", condition="button")
+    (folder / "annotations.csv").unlink()  # the presses are the ground truth then
+    recording = read_recording(folder)
+    assert replay_recording(recording, recording.config()).events == simulated.events
+    session = session_of(recording)
+    assert sorted(session.truth_us) == list(range(1, 8))
+    for params in grid((1, 3), (0.5, 1.0), (0.5, 1.5), (0.4,), (0.5,)):
+        core = page_outcomes(
+            replay_recording(recording, recording.config(params.overrides())).events
+        )
+        assert evaluate(session, labels(session, params.n), params) == core
