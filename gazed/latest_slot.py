@@ -31,8 +31,11 @@ class LatestSlot(Generic[T]):
     async def take(self, timeout_s: float | None = None) -> T | None:
         """The newest item, waiting for one; None when ``timeout_s`` passes first."""
         if self._item is None:
+            # asyncio.timeout, not wait_for: on 3.11 wait_for can swallow a cancellation
+            # that meets the event being set, and the stage would never stop.
             try:
-                await asyncio.wait_for(self._ready.wait(), timeout_s)
+                async with asyncio.timeout(timeout_s):
+                    await self._ready.wait()
             except TimeoutError:
                 return None
         item, self._item = self._item, None

@@ -205,10 +205,9 @@ class LiveSession:
             if (newest is not None and newest >= deadline_us) or now >= grace_end_us:
                 break
             self._progress.clear()
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(
-                    self._progress.wait(), min(WAIT_STEP_S, to_s(grace_end_us - now))
-                )
+            with contextlib.suppress(TimeoutError):  # asyncio.timeout: see latest_slot
+                async with asyncio.timeout(min(WAIT_STEP_S, to_s(grace_end_us - now))):
+                    await self._progress.wait()
         if self._on(page):
             fired_us = self.frame_now_us()
             event = self.sequence.timeout()

@@ -156,8 +156,11 @@ class FileAdapter:
             if self._pace != "fast":
                 delay = start + t_capture - time.monotonic()
                 if delay > 0:
+                    # asyncio.timeout, not wait_for: on 3.11 wait_for can swallow a
+                    # cancellation that meets the close.
                     try:
-                        await asyncio.wait_for(self._closed.wait(), delay)
+                        async with asyncio.timeout(delay):
+                            await self._closed.wait()
                         return
                     except TimeoutError:
                         pass
