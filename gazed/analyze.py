@@ -11,7 +11,6 @@ other: its frames carry the new model's angles, its decisions are the core's on 
 from __future__ import annotations
 
 import dataclasses
-import shutil
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -118,9 +117,10 @@ def analyze(
         meta={"provider": estimator.provider, "analysed_from": str(pages_from.folder)},
         frame_fields=extras,
     )
-    truth = pages_from.folder / "annotations.csv"
-    if truth.is_file():
-        shutil.copyfile(truth, folder / "annotations.csv")
+    truth = pages_from.ground_truth()
+    if truth and pages_from.condition != "button":  # a button session's truth is its presses
+        lines = ["page,t", *(f"{page},{t / 1e6}" for page, t in sorted(truth.items()))]
+        (folder / "annotations.csv").write_text("\n".join(lines) + "\n", encoding="utf-8")
     return folder
 
 

@@ -81,14 +81,18 @@ def _count(low: int, high: int) -> Callable[[str], int]:
 _pages = _count(1, MAX_PAGES)
 
 
-def _list(kind: Callable[[str], float]) -> Callable[[str], list[Any]]:
+def _list(kind: Callable[[str], float], *, zero: bool = False) -> Callable[[str], list[Any]]:
+    """Comma-separated values, each > 0 (or >= 0 with ``zero``)."""
+
     def parse(text: str) -> list[Any]:
         try:
             values = [kind(v) for v in text.split(",") if v.strip()]
         except ValueError:
             raise argparse.ArgumentTypeError(f"{text!r}: expected values like 1,3,5") from None
-        if not values or any(not math.isfinite(v) or v <= 0 for v in values):
-            raise argparse.ArgumentTypeError(f"{text!r}: expected values > 0, e.g. 1,3,5")
+        if not values or any(
+            not math.isfinite(v) or v < 0 or (v == 0 and not zero) for v in values
+        ):
+            raise argparse.ArgumentTypeError(f"{text!r}: expected values {'>=' if zero else '>'} 0")
         return values
 
     return parse
@@ -309,8 +313,9 @@ def _build_parser() -> argparse.ArgumentParser:
     tune.add_argument("--n", type=_list(int), default=list(PAPER_N), help="N values (1,3,5,10,15)")
     tune.add_argument("--w-e", type=_list(float), default=list(PAPER_W_S), help="W_e values, s")
     tune.add_argument("--w-d", type=_list(float), default=list(PAPER_W_S), help="W_d values, s")
-    tune.add_argument("--tau-e", type=_list(float), help="tau_e values (default: the recorded)")
-    tune.add_argument("--tau-d", type=_list(float), help="tau_d values (default: the recorded)")
+    thresholds = _list(float, zero=True)
+    tune.add_argument("--tau-e", type=thresholds, help="tau_e values (default: the recorded)")
+    tune.add_argument("--tau-d", type=thresholds, help="tau_d values (default: the recorded)")
     tune.add_argument("--early-s", type=_non_negative, default=1.0, help="window before (1.0)")
     tune.add_argument("--late-s", type=_non_negative, default=2.0, help="window after (2.0)")
     tune.add_argument("--top", type=_count(1, 10_000), default=10, help="rows shown (10)")
@@ -713,17 +718,14 @@ def _analyze(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
-    from gazed.annotations import read_annotations
     from gazed.recording import read_recording
     from gazed.report import build_report
 
     recordings = [read_recording(f) for f in _recording_folders(args.recordings)]
     truth = {}
-    if args.annotations is not None:
-        for r in recordings:
-            own = args.annotations / f"{r.session}.csv"
-            if own.is_file():
-                truth[r.session] = read_annotations(own)
+    for r in recordings:
+        own = None if args.annotations is None else args.annotations / f"{r.session}.csv"
+        truth[r.session] = r.ground_truth(own if own is not None and own.is_file() else None)
     report = build_report(
         recordings,
         args.out,
@@ -925,7 +927,6 @@ def _replay(args: argparse.Namespace, config: Config, out: TextIO) -> int:
 
 
 def _replay_recording(args: argparse.Namespace, out: TextIO) -> int:
-    from gazed.annotations import read_annotations
     from gazed.metrics import timing_accuracy
     from gazed.recording import read_recording
     from gazed.replay import live_events, replay_recording
@@ -955,10 +956,15 @@ def _replay_recording(args: argparse.Namespace, out: TextIO) -> int:
     )
     live = live_events(recording)
     if not args.overrides:
+        ended = bool(recording.of("end")) and not recording.torn
+        # Cut short (kill -9, a torn last record), the live decisions on record stop early:
+        # the replay must agree as far as they go.
+        agrees = result.events == live if ended else result.events[: len(live)] == live
         same = (
             "the same decisions as the live run"
-            if result.events == live
-            else ("DIFFERENT decisions from the live run (a bug: please report it)")
+            + ("" if ended else " (as far as the recording goes: it was cut short)")
+            if agrees
+            else "DIFFERENT decisions from the live run (a bug: please report it)"
         )
         print(f"replayed with the recorded parameters: {same}", file=out)
     if recording.condition == "button":
@@ -971,7 +977,7 @@ def _replay_recording(args: argparse.Namespace, out: TextIO) -> int:
             else:
                 text = f"{to_s(outcome.completion_us - press):+.3f} s from the press"
             print(f"  page {outcome.page}: {text}", file=out)
-    truth = recording.marks() if args.annotations is None else read_annotations(args.annotations)
+    truth = recording.ground_truth(args.annotations)
     if truth:
         score = timing_accuracy(
             result.outcomes,

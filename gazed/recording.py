@@ -58,7 +58,8 @@ class Recording:
 
     @property
     def participant(self) -> str:
-        return str(self.meta.get("participant", ""))
+        """The participant id; a session started without one is its own participant."""
+        return str(self.meta.get("participant") or self.session)
 
     @property
     def condition(self) -> str:
@@ -76,6 +77,33 @@ class Recording:
     def of(self, kind: str) -> list[dict[str, Any]]:
         """The records of one type, in order."""
         return [r for r in self.records if r["type"] == kind]
+
+    @property
+    def end_us(self) -> int:
+        """Where a replay stops: the last frame, advance or page shown (the live run went on
+        past its last frame when frames stopped)."""
+        times = [int(r["t_us"]) for r in self.records if r["type"] in {"frame", "advance", "page"}]
+        return max(times) if times else -1
+
+    def ground_truth(self, annotations: Path | None = None) -> dict[int, int]:
+        """Page -> completion time: ``annotations`` (a file) if given, else the recording's
+        own ``annotations.csv``, else the experimenter's marks, else (button) the presses."""
+        from gazed.annotations import read_annotations
+
+        own = self.folder / "annotations.csv"
+        if annotations is not None:
+            return read_annotations(annotations)
+        if own.is_file():
+            return read_annotations(own)
+        if marks := self.marks():
+            return marks
+        if self.condition == "button":
+            return {
+                int(r["page"]): int(r["t_us"])
+                for r in self.of("advance")
+                if r["reason"] == "button"
+            }
+        return {}
 
     def marks(self) -> dict[int, int]:
         """The experimenter's marks during the session: page -> first mark's time."""

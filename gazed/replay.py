@@ -199,7 +199,7 @@ def replay_recording(
         if counts:
             emit(scenario.sample(t_us, sample.aoi))
     # The live run went on past its last frame (a robot away, a timeout without frames).
-    end_us = max([f.t_us for f in frames] + [int(r["t_us"]) for r in recording.of("advance")])
+    end_us = recording.end_us
     press_until(end_us)
     emit(scenario.catch_up(end_us))
     timeline.sort(key=lambda entry: entry[:3])

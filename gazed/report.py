@@ -143,12 +143,7 @@ def _page_rows(
 ) -> list[PageRow]:
     rows = []
     for recording in recordings:
-        session_truth = truth.get(recording.session, {})
-        own = recording.folder / "annotations.csv"
-        if not session_truth and own.is_file():
-            from gazed.annotations import read_annotations
-
-            session_truth = read_annotations(own)
+        session_truth = truth.get(recording.session) or recording.ground_truth()
         found = outcomes[recording.session]
         origin = found[0].shown_us if found else 0
         for o in found:
@@ -392,12 +387,27 @@ def _heatmap_figure(
                 ys.append(float(f["y"]))
     aoi = recordings[0].config().aoi
     figure, axes = plt.subplots(figsize=(6, 6))
-    limits = (-0.6, 0.6)
-    if xs:
+    # The AOIs and the middle 98 % of the points, with a margin: far strays do not squash it.
+    xs_in = sorted(xs)[len(xs) // 100 : len(xs) - len(xs) // 100] or [0.0]
+    ys_in = sorted(ys)[len(ys) // 100 : len(ys) - len(ys) // 100] or [0.0]
+    x_lo = min(aoi.tablet.x_min, aoi.face.x_min, xs_in[0]) - 0.1
+    x_hi = max(aoi.tablet.x_max, aoi.face.x_max, xs_in[-1]) + 0.1
+    y_lo = min(aoi.tablet.y_min, aoi.face.y_min, ys_in[0]) - 0.1
+    y_hi = max(aoi.tablet.y_max, aoi.face.y_max, ys_in[-1]) + 0.1
+    inside = [
+        (x, y) for x, y in zip(xs, ys, strict=True) if x_lo <= x <= x_hi and y_lo <= y <= y_hi
+    ]
+    if inside:
         from matplotlib.colors import LogNorm
 
         _, _, _, image = axes.hist2d(
-            xs, ys, bins=48, range=[limits, (-0.5, 0.7)], cmap="viridis", norm=LogNorm(), cmin=1
+            [x for x, _ in inside],
+            [y for _, y in inside],
+            bins=48,
+            range=[(x_lo, x_hi), (y_lo, y_hi)],
+            cmap="viridis",
+            norm=LogNorm(),
+            cmin=1,
         )
         figure.colorbar(image, ax=axes, shrink=0.7, label="samples per cell")
     for name, rect in (("tablet", aoi.tablet), ("face", aoi.face)):
@@ -419,8 +429,8 @@ def _heatmap_figure(
             va="bottom",
             bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": "none", "pad": 1},
         )
-    axes.set_xlim(*limits)
-    axes.set_ylim(0.7, -0.5)  # y grows downwards on the robot plane
+    axes.set_xlim(x_lo, x_hi)
+    axes.set_ylim(y_hi, y_lo)  # y grows downwards on the robot plane
     axes.set_aspect("equal")
     axes.set_xlabel("x on the robot plane (m; camera's right)")
     axes.set_ylabel("y on the robot plane (m; down)")

@@ -24,7 +24,6 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from gazed.annotations import read_annotations
 from gazed.aoi import Aoi
 from gazed.config import Config, ConfigError
 from gazed.mapper import GazeMapper
@@ -91,13 +90,15 @@ class Session:
 
 
 def session_of(recording: Recording, truth_us: dict[int, int] | None = None) -> Session:
-    """A recording prepared for the search. Ground truth: ``truth_us``, else the
-    recording's own ``annotations.csv``, else the experimenter's marks during the session,
-    else (``button`` sessions) the presses."""
-    if truth_us is None:
-        own = recording.folder / "annotations.csv"
-        truth_us = read_annotations(own) if own.is_file() else recording.marks() or None
+    """A recording prepared for the search; ground truth ``truth_us``, else the recording's
+    own (:meth:`Recording.ground_truth`)."""
     frames = recording.frames()
+    for previous, frame in itertools.pairwise(frames):
+        if frame.t_us < previous.t_us:
+            raise ConfigError(
+                f"{recording.folder}: capture times go backwards at {frame.t_us} us (the "
+                "robot's clock stepped); gazed tune needs them in order"
+            )
     shown = recording.of("page")
     advances = recording.of("advance")
     presses = [int(r["t_us"]) for r in advances if r["reason"] == "button"]
@@ -105,15 +106,8 @@ def session_of(recording: Recording, truth_us: dict[int, int] | None = None) -> 
     pages = recording.pages
     gaps += [_NEVER] * (pages - 1 - len(gaps))
     if truth_us is None:
-        truth_us = (
-            {int(r["page"]): int(r["t_us"]) for r in advances if r["reason"] == "button"}
-            if recording.condition == "button"
-            else {}
-        )
+        truth_us = recording.ground_truth()
     t = np.array([f.t_us for f in frames], dtype=np.int64)
-    # The replay's end, as replay_recording has it: the last frame or the last advance.
-    ends = [f.t_us for f in frames[-1:]] + [int(r["t_us"]) for r in advances]
-    end = max(ends) if ends else -1
     return Session(
         name=recording.session,
         participant=recording.participant or recording.session,
@@ -126,7 +120,7 @@ def session_of(recording: Recording, truth_us: dict[int, int] | None = None) -> 
         gaps_us=gaps,
         timeouts_us=recording.timeouts_us,
         presses_us=presses,
-        end_us=end,
+        end_us=recording.end_us,
         truth_us=truth_us,
     )
 

@@ -174,4 +174,8 @@ def test_analyze_reruns_the_vision_path_on_recorded_frames_and_on_a_video(
     assert from_video.code == 0, from_video.err
     (made,) = (tmp_path / "video").iterdir()
     replays_like_live(made)
+    # Capture times: the session's first frame, then one per 1/20 s of video.
+    times = [r["t_us"] for r in read_recording(made).of("frame")]
+    first = read_recording(live).of("frame")[0]["t_us"]
+    assert times == [first + round(i * 1e6 / 20) for i in range(len(images))]
     assert run_cli("analyze", video, "--out", tmp_path / "x").code == 2  # no pages

@@ -17,6 +17,7 @@ from gazed.scenario import PageAdvanced
 from gazed.simulate import Camera, simulate_session, write_recording
 from gazed.timebase import to_us
 from gazed.tuning import Params, evaluate, grid, labels, score, search, session_of
+from tests.conftest import run_cli
 
 PROFILES = [
     (Profile(reading_s=4.0), Camera(jitter_ms=8, drop=0.05, face_loss=0.02)),
@@ -103,30 +104,29 @@ def test_tune_prints_a_ranking_a_cross_validation_and_a_snippet(tmp_path: Path) 
     assert run_cli("tune", tmp_path / "recs", "--tau-e", "1.5").code == 2
 
 
-def test_the_bayesian_search_finds_at_least_the_grids_best(tmp_path: Path) -> None:
+def test_the_bayesian_search_explores_and_finds_good_points(tmp_path: Path) -> None:
     pytest.importorskip("optuna", reason="--trials needs optuna (pip install 'gazed[tune]')")
-    from tests.conftest import run_cli
+    from gazed.tuning import bayesian, pooled
 
-    _recordings(tmp_path / "recs", count=4)
+    sessions = [session_of(read_recording(f)) for f in _recordings(tmp_path / "recs", count=4)]
+    early, late = to_us(1.0), to_us(2.0)
+    table = bayesian(sessions, 40, early_us=early, late_us=late, seed=1)
+    assert len(table) >= 35  # distinct points, not one point again and again
+    assert len({p.n for p in table}) >= 5
+    best = max(pooled(p, t).accuracy for p, t in table.items())
+    bad = score(
+        Params(15, 3.0, 3.0, 0.9, 0.9),
+        sessions,
+        [labels(s, 15) for s in sessions],
+        early_us=early,
+        late_us=late,
+    )
+    assert best > bad.accuracy + 0.3
     result = run_cli(
-        "tune",
-        tmp_path / "recs",
-        "--n",
-        "3",
-        "--w-e",
-        "1",
-        "--w-d",
-        "1",
-        "--trials",
-        "30",
-        "--json",
+        "tune", tmp_path / "recs", "--n", "3", "--w-e", "1", "--w-d", "1", "--trials", "5", "--json"
     )
     assert result.code == 0, result.err
-    report = json_loads(result.out)
-    assert report["points"] == 31
-    assert report["ranked"][0]["accuracy"] >= max(
-        r["accuracy"] for r in report["ranked"] if (r["n"], r["w_e"], r["w_d"]) == (3, 1.0, 1.0)
-    )
+    assert json_loads(result.out)["points"] == 6
 
 
 def json_loads(text: str) -> dict[str, Any]:
