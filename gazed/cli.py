@@ -610,12 +610,14 @@ def _tune(args: argparse.Namespace) -> int:
         raise ConfigError("--tau-e, --tau-d: thresholds must be in [0, 1]")
     window = {"early_us": to_us(args.early_s), "late_us": to_us(args.late_s)}
     table = tally_table(points, sessions, progress=_progress(len(points)), **window)
+    # Cross-validated on the grid alone: the Bayesian points were found with every
+    # participant in view, so choosing among them would flatter the held-out scores.
+    folds = leave_one_participant_out(dict(table), sessions)
     if args.trials:
         from gazed.tuning import bayesian
 
         table.update(bayesian(sessions, args.trials, progress=_progress(args.trials), **window))
     ranked = rank(table, range(len(sessions)))
-    folds = leave_one_participant_out(table, sessions)
     best = ranked[0]
     if args.json:
         print(

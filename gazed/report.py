@@ -520,14 +520,12 @@ def _write_html(path: Path, report: Report, excluding: bool, slow_s: float) -> P
             if p.condition == condition and not p.excluded and p.duration_s is not None
         ]
         values = list(rates.values())
+        mean_duration = f"{statistics.mean(durations):.2f} s" if durations else "n/a"
         parts.append(
             f"<tr><td>{e(condition)}</td><td>{len(rates)}</td>"
             f"<td>{sum(s.turns for s in chosen)}</td><td>{sum(s.successful for s in chosen)}</td>"
             f"<td>{100 * statistics.mean(values):.1f} %</td>"
-            f"<td>{100 * statistics.median(values):.1f} %</td>"
-            f"<td>{statistics.mean(durations):.2f} s</td></tr>"
-            if durations
-            else ""
+            f"<td>{100 * statistics.median(values):.1f} %</td><td>{mean_duration}</td></tr>"
         )
     parts.append("</table>")
     for title, name in (
