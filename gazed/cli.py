@@ -600,7 +600,8 @@ def _tune(args: argparse.Namespace) -> int:
         sessions.append(session)
     if not sessions:
         raise ConfigError(
-            "no recording has a ground truth (annotations.csv, --annotations, or button presses)"
+            "no recording has a ground truth (annotations.csv, --annotations, the "
+            "experimenter's marks, or button presses)"
         )
     detector = sessions[0].config.detector
     points = grid(
