@@ -104,7 +104,13 @@ def analyze(
             progress(count)
     if not rows:
         raise ConfigError("gazed analyze: no frames to analyse")
-    session = _decide(rows, pages_from, config)
+    session = _decide(
+        rows,
+        [e["yaw_spread"] for e in extras],
+        [e["pitch_spread"] for e in extras],
+        pages_from,
+        config,
+    )
     folder = write_recording(
         out,
         name,
@@ -124,13 +130,27 @@ def analyze(
     return folder
 
 
-def _decide(rows: list[AngleRow], pages_from: Recording, config: Config) -> SimulatedSession:
+def _decide(
+    rows: list[AngleRow],
+    yaw_spreads: list[float | None],
+    pitch_spreads: list[float | None],
+    pages_from: Recording,
+    config: Config,
+) -> SimulatedSession:
     """The core over the new angles, with the session's pages (as a replay does)."""
     frames = [
-        {"type": "frame", "t_us": r.t_us, "yaw_raw": r.yaw_deg, "pitch_raw": r.pitch_deg,
-         "eye": None if r.eye_m is None else list(r.eye_m), "late": False}
-        for r in rows
-    ]  # fmt: skip
+        {
+            "type": "frame",
+            "t_us": r.t_us,
+            "yaw_raw": r.yaw_deg,
+            "pitch_raw": r.pitch_deg,
+            "yaw_spread": ys,
+            "pitch_spread": ps,
+            "eye": None if r.eye_m is None else list(r.eye_m),
+            "late": False,
+        }
+        for r, ys, ps in zip(rows, yaw_spreads, pitch_spreads, strict=True)
+    ]
     kept = [
         r
         for r in pages_from.records
@@ -140,7 +160,10 @@ def _decide(rows: list[AngleRow], pages_from: Recording, config: Config) -> Simu
     staged = dataclasses.replace(pages_from, records=records)
     result = replay_recording(staged, config)
     mapper = GazeMapper.from_config(config)
-    labelled: list[LabelledSample] = [mapper(r.t_us, r.yaw_deg, r.pitch_deg, r.eye_m) for r in rows]
+    staged_frames = staged.frames()
+    labelled: list[LabelledSample] = [
+        mapper(f.t_us, f.yaw_raw, f.pitch_raw, f.eye_m, f.spread_deg) for f in staged_frames
+    ]
     counted = [e["page"] for e in result.timeline if e["event"] == "sample"]
     return SimulatedSession(rows, result.events, {}, list(zip(labelled, counted, strict=True)))
 

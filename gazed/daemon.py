@@ -273,7 +273,9 @@ class Daemon:
     def _monitor_frame(self, result: FrameResult) -> None:
         """Between sessions the gaze is still published, to place a participant."""
         estimate = result.estimate
-        sample = self._monitor(result.t_us, estimate.yaw_deg, estimate.pitch_deg, estimate.eye_m)
+        sample = self._monitor(
+            result.t_us, estimate.yaw_deg, estimate.pitch_deg, estimate.eye_m, estimate.spread_deg
+        )
         assert self.publisher is not None
         latency_ms = (self._clock.to_frame_time(host_us()) - result.t_us) / 1e3
         self.publisher.publish(

@@ -44,6 +44,12 @@ class GazeEstimate:
     timings_ms: Mapping[str, float] = field(default_factory=dict)
     """Time per stage (face, preprocess, model, postprocess), milliseconds."""
 
+    @property
+    def spread_deg(self) -> float | None:
+        """The larger of the two spreads, for ``gaze.max_spread_deg``; None when unknown."""
+        spreads = [s for s in (self.yaw_spread_deg, self.pitch_spread_deg) if s is not None]
+        return max(spreads) if spreads else None
+
 
 class Estimator(Protocol):
     """Estimates the participant's gaze in a frame; blocking, run it in a worker thread."""

@@ -29,14 +29,12 @@ class L2csEstimator:
         model: GazeModel,
         faces: FaceDetector,
         *,
-        max_spread_deg: float = 0.0,
         camera: CameraConfig | None = None,
     ) -> None:
         self.model = model
         self.faces = faces
         self.provider = model.provider
         self._primary = PrimaryFace()
-        self._max_spread = max_spread_deg
         self._camera = camera
 
     @classmethod
@@ -54,7 +52,6 @@ class L2csEstimator:
         return cls(
             model,
             detector_from_config(config.face),
-            max_spread_deg=config.gaze.max_spread_deg,
             camera=camera,
         )
 
@@ -108,9 +105,6 @@ class L2csEstimator:
         yaw_spread = float(angles.yaw_spread_deg[row])
         pitch_spread = float(angles.pitch_spread_deg[row])
         eye = None if self._camera is None else eye_position(face, self._camera)
-        if self._max_spread > 0 and max(yaw_spread, pitch_spread) > self._max_spread:
-            # Glasses and glare spread the bins: such a frame has no gaze (algorithm.md 2.3).
-            return GazeEstimate(None, None, yaw_spread, pitch_spread, face, eye)
         if self._camera is not None and eye is None:
             # geometry.eye = "face" and no usable eyes: the gaze cannot be placed.
             return GazeEstimate(None, None, yaw_spread, pitch_spread, face, None)

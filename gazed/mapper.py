@@ -33,7 +33,15 @@ class LabelledSample:
 class GazeMapper:
     """Turns raw model angles into labelled samples; smoothing state lives across pages."""
 
-    __slots__ = ("_aois", "_eye_m", "_pitch_sign", "_project", "_smooth", "_yaw_sign")
+    __slots__ = (
+        "_aois",
+        "_eye_m",
+        "_max_spread",
+        "_pitch_sign",
+        "_project",
+        "_smooth",
+        "_yaw_sign",
+    )
 
     def __init__(
         self,
@@ -44,6 +52,7 @@ class GazeMapper:
         eye_m: Vec3 | None,
         yaw_sign: int = 1,
         pitch_sign: int = 1,
+        max_spread_deg: float = 0.0,
     ) -> None:
         self._smooth = smoother
         self._project = projector
@@ -51,6 +60,7 @@ class GazeMapper:
         self._eye_m = eye_m
         self._yaw_sign = yaw_sign
         self._pitch_sign = pitch_sign
+        self._max_spread = max_spread_deg
 
     @classmethod
     def from_config(cls, config: Config) -> GazeMapper:
@@ -64,6 +74,7 @@ class GazeMapper:
             eye_m=geometry.eye_position_m if geometry.eye == "fixed" else None,
             yaw_sign=config.gaze.yaw_sign,
             pitch_sign=config.gaze.pitch_sign,
+            max_spread_deg=config.gaze.max_spread_deg,
         )
 
     @property
@@ -77,9 +88,14 @@ class GazeMapper:
         yaw_raw_deg: float | None,
         pitch_raw_deg: float | None,
         eye_m: Vec3 | None = None,
+        spread_deg: float | None = None,
     ) -> LabelledSample:
-        """Label one frame; ``None`` angles mean the frame has no gaze."""
-        if yaw_raw_deg is None or pitch_raw_deg is None:
+        """Label one frame; ``None`` angles mean the frame has no gaze. ``spread_deg`` (the
+        larger of the two heads' spreads) meets ``gaze.max_spread_deg``: a frame whose model
+        is unsure has no gaze either (algorithm.md 2.3). The gate is here, in the core, so
+        that recordings keep the raw angles and a replay can try another threshold."""
+        gated = self._max_spread > 0 and spread_deg is not None and spread_deg > self._max_spread
+        if yaw_raw_deg is None or pitch_raw_deg is None or gated:
             return LabelledSample(t_us, None, None, None, None, Aoi.NONE)
         eye = self._eye_m if self._eye_m is not None else eye_m
         if eye is None:

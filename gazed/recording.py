@@ -36,6 +36,8 @@ class RecordedFrame:
     eye_m: Vec3 | None
     late: bool
     """Captured before the last advance but processed after it: it did not count."""
+    spread_deg: float | None
+    """The larger of the heads' spreads (for ``gaze.max_spread_deg``), None if unknown."""
     record: dict[str, Any]
     """The whole record (spreads, face, plane point, label, timings...)."""
 
@@ -117,6 +119,7 @@ class Recording:
         frames = []
         for r in self.of("frame"):
             eye = r.get("eye")
+            spreads = [s for s in (r.get("yaw_spread"), r.get("pitch_spread")) if s is not None]
             frames.append(
                 RecordedFrame(
                     int(r["t_us"]),
@@ -124,6 +127,7 @@ class Recording:
                     r.get("pitch_raw"),
                     None if eye is None else (float(eye[0]), float(eye[1]), float(eye[2])),
                     bool(r.get("late", False)),
+                    max(spreads) if spreads else None,
                     r,
                 )
             )

@@ -178,7 +178,7 @@ def replay_recording(
         t_us = frame.t_us
         press_until(t_us)
         emit(scenario.catch_up(t_us))
-        sample = mapper(t_us, frame.yaw_raw, frame.pitch_raw, frame.eye_m)
+        sample = mapper(t_us, frame.yaw_raw, frame.pitch_raw, frame.eye_m, frame.spread_deg)
         # A late frame reached the core after its page had advanced live: it never counts.
         counts = not frame.late and sequence.counts(t_us, sample.aoi)
         timeline.append(

@@ -236,7 +236,9 @@ class LiveSession:
         started = time.perf_counter()
         estimate = frame.estimate
         t_us = frame.t_us
-        sample = self.mapper(t_us, estimate.yaw_deg, estimate.pitch_deg, estimate.eye_m)
+        sample = self.mapper(
+            t_us, estimate.yaw_deg, estimate.pitch_deg, estimate.eye_m, estimate.spread_deg
+        )
         page = self.sequence.page if self.sequence.counts(t_us, sample.aoi) else None
         events = self.sequence.sample(t_us, sample.aoi)
         timings_ms = {**estimate.timings_ms, "core": (time.perf_counter() - started) * 1e3}

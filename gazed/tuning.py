@@ -74,7 +74,8 @@ class Session:
     """Frame capture times, in processing order (non-decreasing)."""
     counts: Bools
     """Frames that may count for a page (not ``late``)."""
-    raw: list[tuple[float | None, float | None, tuple[float, float, float] | None]]
+    raw: list[tuple[float | None, float | None, tuple[float, float, float] | None, float | None]]
+    """Per frame: raw yaw, raw pitch, eye, spread."""
     first_show_us: int
     gaps_us: list[int]
     timeouts_us: list[int]
@@ -115,7 +116,7 @@ def session_of(recording: Recording, truth_us: dict[int, int] | None = None) -> 
         config=recording.config(),
         t_us=t,
         counts=np.array([not f.late for f in frames], dtype=np.bool_),
-        raw=[(f.yaw_raw, f.pitch_raw, f.eye_m) for f in frames],
+        raw=[(f.yaw_raw, f.pitch_raw, f.eye_m, f.spread_deg) for f in frames],
         first_show_us=int(shown[0]["t_us"]) if shown else _NEVER,
         gaps_us=gaps,
         timeouts_us=recording.timeouts_us,
@@ -132,10 +133,9 @@ def labels(session: Session, n: int) -> npt.NDArray[np.int8]:
     config = dataclasses.replace(base, smoothing=dataclasses.replace(base.smoothing, window=n))
     mapper = GazeMapper.from_config(config)
     codes = np.empty(len(session.raw), dtype=np.int8)
-    for i, (t, (yaw, pitch, eye)) in enumerate(
-        zip(session.t_us.tolist(), session.raw, strict=True)
-    ):
-        codes[i] = _CODES[mapper(t, yaw, pitch, eye).aoi]
+    times = session.t_us.tolist()
+    for i, (t, (yaw, pitch, eye, spread)) in enumerate(zip(times, session.raw, strict=True)):
+        codes[i] = _CODES[mapper(t, yaw, pitch, eye, spread).aoi]
     return codes
 
 

@@ -9,6 +9,7 @@ import pytest
 import structlog
 from onnx import TensorProto
 
+from gazed.aoi import Aoi
 from gazed.config import CameraConfig, ConfigError, load_config
 from gazed.decoding import BIN_ANGLES_DEG, decode
 from gazed.estimator import estimator_from_config
@@ -16,6 +17,7 @@ from gazed.eye_position import eye_position
 from gazed.faces import Face, WholeFrame
 from gazed.gaze_model import GazeModel, ModelError, choose_providers
 from gazed.l2cs_estimator import L2csEstimator
+from gazed.mapper import GazeMapper
 from gazed.preprocess import crop, to_tensor, to_tensor_reference
 from tests.models import heads, logits, write_decoded_model, write_model
 
@@ -172,14 +174,20 @@ def test_the_estimator_on_the_whole_frame(tmp_path: Path) -> None:
     assert estimator.provider == "CPUExecutionProvider"
 
 
+def _gate(max_spread_deg: float) -> GazeMapper:
+    return GazeMapper.from_config(load_config(overrides=[f"gaze.max_spread_deg={max_spread_deg}"]))
+
+
 def test_the_spread_gate_turns_a_flat_frame_into_no_gaze(tmp_path: Path) -> None:
     flat = {name: (np.zeros((3, 90), np.float32), np.zeros(90, np.float32)) for name in ("y", "p")}
     model = GazeModel(write_model(tmp_path / "m.onnx", flat))
-    gated = L2csEstimator(model, WholeFrame(), max_spread_deg=50.0).estimate(_frame())
-    assert gated.yaw_deg is None
-    assert gated.yaw_spread_deg == pytest.approx(float(BIN_ANGLES_DEG.std()))
-    kept = L2csEstimator(model, WholeFrame(), max_spread_deg=0.0).estimate(_frame())
-    assert kept.yaw_deg == pytest.approx(-2.0)
+    estimate = L2csEstimator(model, WholeFrame()).estimate(_frame())
+    # The estimator keeps the raw angles (recordings hold them); the core gates.
+    assert estimate.yaw_deg == pytest.approx(-2.0)
+    assert estimate.yaw_spread_deg == pytest.approx(float(BIN_ANGLES_DEG.std()))
+    args = (0, estimate.yaw_deg, estimate.pitch_deg, None, estimate.spread_deg)
+    assert _gate(50.0)(*args).aoi is Aoi.NONE
+    assert _gate(0.0)(*args).aoi is not Aoi.NONE
 
 
 def test_several_faces_in_one_call(tmp_path: Path) -> None:
@@ -256,9 +264,11 @@ def test_the_spread_gate_looks_at_either_head(tmp_path: Path) -> None:
         "pitch": (np.zeros((3, 90), np.float32), np.zeros(90, np.float32)),  # flat
     }
     model = GazeModel(write_model(tmp_path / "m.onnx", weights))
-    got = L2csEstimator(model, WholeFrame(), max_spread_deg=50.0).estimate(_frame())
+    got = L2csEstimator(model, WholeFrame()).estimate(_frame())
     assert got.yaw_spread_deg == pytest.approx(0.0, abs=1e-3)
-    assert got.yaw_deg is None  # the pitch head alone is unsure
+    assert got.spread_deg == got.pitch_spread_deg  # the pitch head alone is unsure
+    sample = _gate(50.0)(0, got.yaw_deg, got.pitch_deg, None, got.spread_deg)
+    assert sample.aoi is Aoi.NONE
 
 
 def test_a_fixed_batch_other_than_one_is_refused(tmp_path: Path) -> None:

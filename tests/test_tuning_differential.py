@@ -248,3 +248,45 @@ def test_capture_times_that_go_backwards_are_refused(tmp_path: Path) -> None:
     stepped = _made(tmp_path, "stepped", [_page(1, 0), *frames])
     with pytest.raises(ConfigError, match="go backwards"):
         session_of(stepped)
+
+
+def test_the_spread_gate_is_in_the_core_so_a_replay_can_move_it(tmp_path: Path) -> None:
+    unsure = [
+        (
+            "frame",
+            {
+                "t_us": i * S // 10,
+                "yaw_raw": 0.0,
+                "pitch_raw": TABLET[1],
+                "yaw_spread": 5.0,
+                "pitch_spread": 60.0 if i % 2 else 5.0,
+            },
+        )
+        for i in range(40)
+    ]
+    recording = _made(tmp_path, "unsure", [_page(1, 0), *unsure])
+    loose = replay_recording(recording, recording.config())
+    strict = replay_recording(recording, recording.config(["gaze.max_spread_deg=50"]))
+    labels_of = [[e["aoi"] for e in r.timeline if e["event"] == "sample"] for r in (loose, strict)]
+    assert set(labels_of[0]) == {"tablet"}
+    assert labels_of[1] == ["tablet", "none"] * 20
+    gated = load_config(overrides=["gaze.max_spread_deg=50"])
+    (tmp_path / "g").mkdir()
+    recorder = Recorder.create(
+        tmp_path / "g",
+        "s",
+        config_toml=to_toml(gated),
+        meta={"session": "s", "participant": "p", "condition": "gaze"},
+    )
+    recorder.record(
+        "start",
+        format=FORMAT_VERSION,
+        session="s",
+        participant="p",
+        condition="gaze",
+        timeouts_us=[10 * S],
+    )
+    for kind, fields in [_page(1, 0), *unsure]:
+        recorder.record(kind, **fields)
+    recorder.finish()
+    _agree(read_recording(recorder.folder), [POINT, Params(3, 1.0, 1.0, 0.4, 0.5)])
