@@ -43,3 +43,49 @@ class FrameClock:
         if offset is None:
             raise RuntimeError("no frame seen yet: the frame clock is unknown")
         return host_us - offset
+
+
+class ClockSteps:
+    """Finds steps in the frame source's clock (a robot's NTP correcting its time) and
+    takes them out, so the core's clock stays continuous.
+
+    A frame whose offset (host - capture) differs from the clock's by more than
+    ``threshold_us`` is held back. A late frame after a WiFi stall looks the same, but it
+    is alone: a step is confirmed once ``confirm`` frames in a row agree on it within
+    ``tolerance_us``. From then on every capture time is corrected by the step.
+    """
+
+    __slots__ = ("_confirm", "_pending", "_threshold_us", "_tolerance_us", "correction_us")
+
+    def __init__(
+        self, threshold_us: int = 2_000_000, confirm: int = 5, tolerance_us: int = 200_000
+    ) -> None:
+        self._threshold_us = threshold_us
+        self._confirm = confirm
+        self._tolerance_us = tolerance_us
+        self._pending: list[int] = []
+        self.correction_us = 0
+        """Added to every capture time (the sum of the steps so far)."""
+
+    def correct(self, clock: FrameClock, host_us: int, capture_us: int) -> int | None:
+        """The capture time on the continuous clock, or None while a step is unconfirmed
+        (the frame is held back); a confirmed step changes :attr:`correction_us`."""
+        t_us = capture_us + self.correction_us
+        expected = clock.offset_us
+        if expected is None:
+            return t_us
+        shift = (host_us - t_us) - expected
+        if abs(shift) <= self._threshold_us:
+            self._pending.clear()
+            return t_us
+        self._pending.append(shift)
+        if len(self._pending) < self._confirm:
+            return None
+        pending = sorted(self._pending)
+        middle = pending[len(pending) // 2]
+        if pending[-1] - pending[0] > 2 * self._tolerance_us:
+            self._pending = self._pending[1:]  # not one step: keep looking
+            return None
+        self._pending.clear()
+        self.correction_us += middle
+        return t_us + middle

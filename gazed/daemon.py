@@ -32,7 +32,7 @@ import zmq.asyncio
 
 import gazed
 from gazed.checksum import sha256_of
-from gazed.clock import FrameClock
+from gazed.clock import ClockSteps, FrameClock
 from gazed.config import Config, to_toml
 from gazed.control import ControlServer, RequestError
 from gazed.estimator import Estimator, GazeEstimate, estimator_from_config, finite
@@ -96,7 +96,10 @@ class Daemon:
         self._robot = robot
         self._notifier = Notifier(environ)
         self._clock = FrameClock(to_us(CLOCK_HORIZON_S))
-        self._slot: LatestSlot[tuple[Frame, int]] = LatestSlot()
+        self._slot: LatestSlot[tuple[Frame, int, int]] = LatestSlot()
+        """(frame, host receive time, capture time on the continuous clock)."""
+        self._steps = ClockSteps()
+        self._held_back = 0
         self._stop = asyncio.Event()
         self._session: LiveSession | None = None
         self._session_task: asyncio.Task[None] | None = None
@@ -233,8 +236,22 @@ class Daemon:
                 failures += 1
         async for frame in robot.frames():
             received = host_us()
-            self._clock.observe(received, to_us(frame.t_capture_s))
-            self._slot.put((frame, received))
+            step = self._steps.correction_us
+            t_us = self._steps.correct(self._clock, received, to_us(frame.t_capture_s))
+            if t_us is None:  # a possible step in the robot's clock: held back
+                self._held_back += 1
+                continue
+            if self._steps.correction_us != step:
+                log.warning(
+                    "the robot's clock stepped: capture times corrected",
+                    step_s=to_s(self._steps.correction_us - step),
+                )
+                if self._session is not None and self._session.recorder is not None:
+                    self._session.recorder.record(
+                        "clock_step", correction_us=self._steps.correction_us, host_us=received
+                    )
+            self._clock.observe(received, t_us)
+            self._slot.put((frame, received, t_us))
         log.warning("the camera stream ended; pages now advance by their watchdog")
 
     async def _inference(self, executor: ThreadPoolExecutor) -> None:
@@ -247,11 +264,11 @@ class Daemon:
             self._counters.frames_skipped = self._slot.skipped
             if item is None:
                 continue
-            frame, received = item
+            frame, received, t_capture_us = item
             self._busy_since = time.monotonic()
             try:
                 estimate: GazeEstimate = await loop.run_in_executor(
-                    executor, estimator.estimate, frame.image, frame.t_capture_s
+                    executor, estimator.estimate, frame.image, to_s(t_capture_us)
                 )
             except Exception:  # one bad frame must not end the service
                 log.exception("inference failed on a frame", seq=frame.seq)
@@ -261,7 +278,7 @@ class Daemon:
             estimate = finite(estimate)
             took = estimate.timings_ms
             self._counters.inference_ms.append(sum(took.values()))
-            result = FrameResult(to_us(frame.t_capture_s), frame.seq, estimate, received)
+            result = FrameResult(t_capture_us, frame.seq, estimate, received)
             session = self._session
             if session is not None and not session.finished:
                 session.on_frame(result)
@@ -319,7 +336,7 @@ class Daemon:
         timings = self._counters.inference_ms
         return {
             "frames_in": robot.frames_received,
-            "frames_rejected": robot.frames_rejected,
+            "frames_rejected": robot.frames_rejected + self._held_back,
             "frames_skipped": self._slot.skipped,
             "inference_ms": round(statistics.median(timings), 3) if timings else None,
             "provider": self._estimator.provider,

@@ -42,6 +42,9 @@ class Faults:
     """From then on, serve the same frame with the same timestamp."""
     wrong_size: bool = False
     """Serve images at half the subscribed resolution (with the header saying so)."""
+    clock_step_after_s: float | None = None
+    """From then on, stamp frames on a clock stepped by ``clock_step_s`` (an NTP step)."""
+    clock_step_s: float = 0.0
 
 
 class CallLog:
@@ -153,6 +156,9 @@ class _VideoDevice:
         if COLOR_SPACES.get(space) == "RGB":
             image = np.asarray(cv2.cvtColor(image, cv2.COLOR_BGR2RGB), dtype=np.uint8)
         stamp = self._epoch + index / self._fps  # the camera's clock: one stamp per frame
+        step_after = self._faults.clock_step_after_s
+        if step_after is not None and elapsed >= step_after:
+            stamp += self._faults.clock_step_s
         seconds = int(stamp)
         micros = round((stamp - seconds) * 1e6)
         return (

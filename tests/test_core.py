@@ -462,3 +462,26 @@ def test_timing_accuracy_scores_turns_only() -> None:
     assert (acc.evaluated, acc.on_time) == (1, 1)
     unfinished = page_outcomes([PageShown(0, 1)])
     assert timing_accuracy(unfinished, {1: S}, pages=3, early_us=S, late_us=S).evaluated == 0
+
+
+def test_clock_steps_are_confirmed_before_they_are_taken_out() -> None:
+    from gazed.clock import ClockSteps, FrameClock
+
+    clock, steps = FrameClock(10_000_000), ClockSteps(confirm=3)
+    host = 1_000_000_000
+    for i in range(10):  # frames every 100 ms, received 20 ms after capture
+        t = steps.correct(clock, host + i * 100_000 + 20_000, i * 100_000)
+        assert t == i * 100_000
+        clock.observe(host + i * 100_000 + 20_000, t)
+    # One frame 3 s late (a WiFi stall): held back, no step.
+    assert steps.correct(clock, host + 1_000_000 + 3_000_000, 1_000_000) is None
+    assert steps.correct(clock, host + 1_120_000, 1_100_000) == 1_100_000
+    assert steps.correction_us == 0
+    # The robot's clock steps back by 60 s: held until 3 frames agree, then corrected.
+    held = [
+        steps.correct(clock, host + 1_220_000 + k * 100_000, 1_200_000 + k * 100_000 - 60_000_000)
+        for k in range(3)
+    ]
+    assert held[:2] == [None, None]
+    assert held[2] == 1_400_000
+    assert steps.correction_us == 60_000_000

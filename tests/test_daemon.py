@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import itertools
 from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
@@ -342,4 +343,40 @@ async def test_button_mode_advances_by_the_tablet_button_only(tmp_path: Path, ro
     assert [p["page"] for p in presses] == [1, 2]
     assert all(c["t_us"] < p["t_us"] for c, p in zip(completions, presses, strict=True))
     assert of_type(recording, "watchdog") == []
+    replays_like_live(live.recorder.folder)
+
+
+@pytest.mark.parametrize("step_s", [-30.0, 30.0])
+async def test_a_step_in_the_robots_clock_is_taken_out(tmp_path: Path, step_s: float) -> None:
+    from robot_adapters.mock_robot import Faults
+
+    robot = MockRobot(
+        grey_frames(FACE_GREY), fps=FPS, faults=Faults(clock_step_after_s=2.0, clock_step_s=step_s)
+    )
+    robot.start("tcp://127.0.0.1:0")
+    daemon = Daemon(live_config(tmp_path, robot.url, 3))
+    try:
+        async with running(daemon):
+            reader = asyncio.create_task(participant(robot, {1: "gaze", 2: "timeout", 3: "gaze"}))
+            assert daemon.control is not None
+            await start_session(daemon.control.endpoint)
+            await until(lambda: bool(daemon.finished_sessions), 30)
+            reader.cancel()
+    finally:
+        robot.close()
+    live = daemon.finished_sessions[0]
+    assert [(a.page, a.reason.value) for a in live.advances] == [
+        (1, "gaze"),
+        (2, "timeout"),
+        (3, "gaze"),
+    ]
+    assert live.recorder is not None
+    recording = records(live.recorder.folder)
+    (step,) = of_type(recording, "clock_step")
+    assert abs(step["correction_us"] / 1e6 + step_s) < 0.2
+    times = [f["t_us"] for f in of_type(recording, "frame")]
+    assert times == sorted(times)  # continuous: no jump either way
+    assert max(b - a for a, b in itertools.pairwise(times)) < 1.5e6
+    shown = of_type(recording, "page")
+    assert of_type(recording, "advance")[1]["t_us"] == shown[1]["deadline_us"]
     replays_like_live(live.recorder.folder)
