@@ -98,7 +98,9 @@ class Daemon:
         self._clock = FrameClock(to_us(CLOCK_HORIZON_S))
         self._slot: LatestSlot[tuple[Frame, int, int]] = LatestSlot()
         """(frame, host receive time, capture time on the continuous clock)."""
-        self._steps = ClockSteps()
+        # Only a robot's own clock steps (NTP); a file's clock is its frame index (and runs
+        # ahead of the host at robot.pace = "fast"), a webcam's is the host's.
+        self._steps = ClockSteps() if config.robot.adapter == "pepper" else None
         self._held_back = 0
         self._stop = asyncio.Event()
         self._session: LiveSession | None = None
@@ -236,19 +238,21 @@ class Daemon:
                 failures += 1
         async for frame in robot.frames():
             received = host_us()
-            step = self._steps.correction_us
-            t_us = self._steps.correct(self._clock, received, to_us(frame.t_capture_s))
+            steps = self._steps
+            step = 0 if steps is None else steps.correction_us
+            captured = to_us(frame.t_capture_s)
+            t_us = captured if steps is None else steps.correct(self._clock, received, captured)
             if t_us is None:  # a possible step in the robot's clock: held back
                 self._held_back += 1
                 continue
-            if self._steps.correction_us != step:
+            if steps is not None and steps.correction_us != step:
                 log.warning(
                     "the robot's clock stepped: capture times corrected",
-                    step_s=to_s(self._steps.correction_us - step),
+                    step_s=to_s(steps.correction_us - step),
                 )
                 if self._session is not None and self._session.recorder is not None:
                     self._session.recorder.record(
-                        "clock_step", correction_us=self._steps.correction_us, host_us=received
+                        "clock_step", correction_us=steps.correction_us, host_us=received
                     )
             self._clock.observe(received, t_us)
             self._slot.put((frame, received, t_us))
