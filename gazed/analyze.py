@@ -19,6 +19,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from gazed.checksum import sha256_of
 from gazed.config import Config, ConfigError
 from gazed.estimator import Estimator, finite
 from gazed.mapper import GazeMapper, LabelledSample
@@ -120,7 +121,11 @@ def analyze(
         pages=pages_from.pages,
         condition=pages_from.condition,
         timeouts_us=pages_from.timeouts_us,
-        meta={"provider": estimator.provider, "analysed_from": str(pages_from.folder)},
+        meta={
+            "provider": estimator.provider,
+            "model": _model_meta(config),
+            "analysed_from": str(pages_from.folder),
+        },
         frame_fields=extras,
     )
     truth = pages_from.ground_truth()
@@ -128,6 +133,14 @@ def analyze(
         lines = ["page,t", *(f"{page},{t / 1e6}" for page, t in sorted(truth.items()))]
         (folder / "annotations.csv").write_text("\n".join(lines) + "\n", encoding="utf-8")
     return folder
+
+
+def _model_meta(config: Config) -> dict[str, str] | None:
+    """The model file and its sha256, as a live recording has them."""
+    path = Path(config.model.path)
+    if not path.is_file():
+        return None
+    return {"path": str(path), "sha256": config.model.sha256 or sha256_of(path)}
 
 
 def _decide(

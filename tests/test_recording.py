@@ -155,6 +155,8 @@ def test_analyze_reruns_the_vision_path_on_recorded_frames_and_on_a_video(
     assert result.code == 0, result.err
     (again,) = (tmp_path / "analysed").iterdir()
     replays_like_live(again)
+    model = read_recording(again).meta["model"]
+    assert model["sha256"] == read_recording(live).meta["model"]["sha256"]
     # The same model on the same frames (through JPEG): the same decisions as live.
     advances = [
         (e.page, e.reason) for e in live_events(read_recording(again)) if hasattr(e, "reason")
