@@ -21,7 +21,6 @@ import time
 from collections import deque
 from collections.abc import Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -41,7 +40,7 @@ from gazed.latest_slot import LatestSlot
 from gazed.mapper import GazeMapper
 from gazed.notify import Notifier
 from gazed.page_server import PageServer, TabletState
-from gazed.recorder import FORMAT_VERSION, Recorder
+from gazed.recorder import Recorder
 from gazed.scenario import Mode
 from gazed.scenario_folder import ScenarioFolder, load_scenario
 from gazed.session import FrameResult, LiveSession
@@ -65,14 +64,6 @@ TIMING_WINDOW = 50
 def host_us() -> int:
     """The host clock, integer microseconds (monotonic)."""
     return time.monotonic_ns() // 1000
-
-
-@dataclass
-class Counters:
-    """What the health event reports."""
-
-    frames_skipped: int = 0
-    inference_ms: deque[float] = field(default_factory=lambda: deque(maxlen=TIMING_WINDOW))
 
 
 class Daemon:
@@ -108,7 +99,8 @@ class Daemon:
         self._finishing: dict[str, asyncio.Task[None]] = {}
         self._tasks: asyncio.TaskGroup | None = None
         self._monitor = GazeMapper.from_config(config)
-        self._counters = Counters()
+        self._inference_ms: deque[float] = deque(maxlen=TIMING_WINDOW)
+        """The latest frames' inference times, for health."""
         self._busy_since: float | None = None
         self._beat = time.monotonic()
         self._model_sha256 = ""
@@ -265,7 +257,6 @@ class Daemon:
         while True:
             self._beat = time.monotonic()
             item = await self._slot.take(TAKE_TIMEOUT_S)
-            self._counters.frames_skipped = self._slot.skipped
             if item is None:
                 continue
             frame, received, t_capture_us = item
@@ -281,7 +272,7 @@ class Daemon:
                 self._busy_since = None
             estimate = finite(estimate)
             took = estimate.timings_ms
-            self._counters.inference_ms.append(sum(took.values()))
+            self._inference_ms.append(sum(took.values()))
             result = FrameResult(t_capture_us, frame.seq, estimate, received)
             session = self._session
             if session is not None and not session.finished:
@@ -299,16 +290,7 @@ class Daemon:
         )
         assert self.publisher is not None
         latency_ms = (self._clock.to_frame_time(host_us()) - result.t_us) / 1e3
-        self.publisher.publish(
-            "gaze",
-            to_s(result.t_us),
-            yaw=sample.yaw_deg,
-            pitch=sample.pitch_deg,
-            x=sample.x_m,
-            y=sample.y_m,
-            aoi=sample.aoi.value,
-            latency_ms=latency_ms,
-        )
+        self.publisher.publish("gaze", to_s(result.t_us), **sample.fields(), latency_ms=latency_ms)
 
     async def _health(self) -> None:
         interval = self.config.events.health_s
@@ -337,7 +319,7 @@ class Daemon:
         assert self._robot is not None
         assert self._estimator is not None
         robot = self._robot.health()
-        timings = self._counters.inference_ms
+        timings = self._inference_ms
         return {
             "frames_in": robot.frames_received,
             "frames_rejected": robot.frames_rejected + self._held_back,
@@ -372,19 +354,11 @@ class Daemon:
                 meta=self._meta(session_id, participant, condition),
                 frames=config.recording.frames,
             )
-            params = config.as_dict()
-            recorder.record(
-                "start",
-                format=FORMAT_VERSION,
+            recorder.record_start(
+                config,
                 session=session_id,
                 participant=participant,
                 condition=condition,
-                detector=params["detector"],
-                smoothing=params["smoothing"],
-                scenario=params["scenario"],
-                gaze=params["gaze"],
-                geometry=params["geometry"],
-                aoi=params["aoi"],
                 timeouts_us=self.scenario.timeouts_us(config.scenario.timeout_s),
                 host_us=host_us(),
             )

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 from gazed.aoi import Aoi, AoiMap
 from gazed.config import Config
@@ -28,6 +29,17 @@ class LabelledSample:
     """Plane point, metres; None without gaze or without an intersection."""
     aoi: Aoi
     """``tablet``, ``face``, ``elsewhere``, or ``none`` without gaze."""
+
+    def fields(self) -> dict[str, Any]:
+        """Its gaze as events and recordings carry it: ``yaw``, ``pitch``, ``x``, ``y``,
+        ``aoi``."""
+        return {
+            "yaw": self.yaw_deg,
+            "pitch": self.pitch_deg,
+            "x": self.x_m,
+            "y": self.y_m,
+            "aoi": self.aoi.value,
+        }
 
 
 class GazeMapper:

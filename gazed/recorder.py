@@ -16,7 +16,7 @@ import asyncio
 import json
 import threading
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import IO, Any
@@ -26,11 +26,15 @@ import numpy as np
 import numpy.typing as npt
 import structlog
 
+from gazed.config import Config
+
 log = structlog.get_logger("gazed.recorder")
 
 FORMAT_VERSION = 1
 FLUSH_S = 0.5
 STREAM = "session.jsonl"
+START_SECTIONS = ("detector", "smoothing", "scenario", "gaze", "geometry", "aoi")
+"""The configuration's sections the start record repeats (the parameters)."""
 
 
 class Recorder:
@@ -83,6 +87,29 @@ class Recorder:
         line = json.dumps({"type": kind, "n": self.records, **fields}, allow_nan=False)
         self._lines.append(line + "\n")
         self.records += 1
+
+    def record_start(
+        self,
+        config: Config,
+        *,
+        session: str,
+        participant: str,
+        condition: str,
+        timeouts_us: Sequence[int],
+        **fields: Any,
+    ) -> None:
+        """The first record: the format version and the parameters as run."""
+        params = config.as_dict()
+        self.record(
+            "start",
+            format=FORMAT_VERSION,
+            session=session,
+            participant=participant,
+            condition=condition,
+            **{name: params[name] for name in START_SECTIONS},
+            timeouts_us=list(timeouts_us),
+            **fields,
+        )
 
     def frame_image(self, seq: int, image: npt.NDArray[np.uint8]) -> None:
         """Keep a camera frame, when ``recording.frames`` asks for it."""

@@ -21,6 +21,9 @@ from gazed.recorder import FORMAT_VERSION, STREAM
 
 log = structlog.get_logger("gazed.recording")
 
+NEVER_US = 10**15
+"""A transition no replay reaches (about 30 years)."""
+
 
 class RecordingError(ValueError):
     """A recording that cannot be read; ``str()`` names the file, the line and the problem."""
@@ -106,6 +109,16 @@ class Recording:
                 if r["reason"] == "button"
             }
         return {}
+
+    def gaps_us(self) -> list[int]:
+        """The transition before each page from page 2 on, as run; a page never shown live
+        gets one no replay reaches (it stops before it)."""
+        gaps = [int(r["transition_us"]) for r in self.of("page")[1:]]
+        return gaps + [NEVER_US] * (self.pages - 1 - len(gaps))
+
+    def presses_us(self) -> list[int]:
+        """The times of the tablet-button presses that advanced pages, in order."""
+        return [int(r["t_us"]) for r in self.of("advance") if r["reason"] == "button"]
 
     def marks(self) -> dict[int, int]:
         """The experimenter's marks during the session: page -> first mark's time."""

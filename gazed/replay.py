@@ -16,6 +16,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from gazed.aoi import Aoi
 from gazed.config import Config, ConfigError
 from gazed.detector import State, StateDetector
 from gazed.mapper import GazeMapper
@@ -72,6 +73,38 @@ def event_json(event: Event) -> dict[str, Any]:
     }
 
 
+class _Timeline:
+    """Events and samples as they come, sorted at the end by (t, rank, arrival)."""
+
+    def __init__(self) -> None:
+        self._entries: list[tuple[int, int, int, dict[str, Any]]] = []
+        self.events: list[Event] = []
+
+    def emit(self, batch: list[Event]) -> None:
+        for event in batch:
+            self.events.append(event)
+            payload = event_json(event)
+            self._entries.append((event.t_us, _RANK[payload["event"]], len(self._entries), payload))
+
+    def sample(
+        self, t_us: int, page: int | None, aoi: Aoi, x: float | None, y: float | None
+    ) -> None:
+        payload = {
+            "event": "sample",
+            "t": to_s(t_us),
+            "page": page,
+            "aoi": aoi.value,
+            "x": x,
+            "y": y,
+        }
+        self._entries.append((t_us, 0, len(self._entries), payload))
+
+    def result(self, pages: int) -> ReplayResult:
+        self._entries.sort(key=lambda entry: entry[:3])
+        timeline = [entry[3] for entry in self._entries]
+        return ReplayResult(timeline, self.events, page_outcomes(self.events), pages)
+
+
 def replay_trace(
     trace: Trace,
     config: Config,
@@ -95,44 +128,19 @@ def replay_trace(
         )
     scenario = OfflineScenario.from_config(config, pages, gaps, trace.rows[0].t_us)
     sequence = scenario.sequence
-    # (t_us, rank, order) sorts the timeline; order keeps input order within a rank.
-    timeline: list[tuple[int, int, int, dict[str, Any]]] = []
-    events: list[Event] = []
-
-    def emit(batch: list[Event]) -> None:
-        for event in batch:
-            events.append(event)
-            payload = event_json(event)
-            timeline.append((event.t_us, _RANK[payload["event"]], len(timeline), payload))
-
+    timeline = _Timeline()
     for row in trace.rows:
         t_us = row.t_us
-        emit(scenario.catch_up(t_us))
+        timeline.emit(scenario.catch_up(t_us))
         if isinstance(row, AoiRow):
             aoi, x, y = row.aoi, None, None
         else:
             sample = mapper(t_us, row.yaw_deg, row.pitch_deg, row.eye_m)
             aoi, x, y = sample.aoi, sample.x_m, sample.y_m
-        page = sequence.page if sequence.counts(t_us, aoi) else None
-        timeline.append(
-            (
-                t_us,
-                0,
-                len(timeline),
-                {
-                    "event": "sample",
-                    "t": to_s(t_us),
-                    "page": page,
-                    "aoi": aoi.value,
-                    "x": x,
-                    "y": y,
-                },
-            )
-        )
-        emit(scenario.sample(t_us, aoi))
-    emit(scenario.catch_up(trace.rows[-1].t_us))
-    timeline.sort(key=lambda entry: entry[:3])
-    return ReplayResult([entry[3] for entry in timeline], events, page_outcomes(events), pages)
+        timeline.sample(t_us, sequence.page if sequence.counts(t_us, aoi) else None, aoi, x, y)
+        timeline.emit(scenario.sample(t_us, aoi))
+    timeline.emit(scenario.catch_up(trace.rows[-1].t_us))
+    return timeline.result(pages)
 
 
 def replay_recording(
@@ -144,70 +152,38 @@ def replay_recording(
     if not shown:
         raise ConfigError(f"{recording.folder}: no page was shown in this session")
     pages = recording.pages
-    gaps = [int(r["transition_us"]) for r in shown[1:]]
-    # Pages never shown live have no recorded transition: the replay stops before them.
-    gaps += [_NEVER] * (pages - 1 - len(gaps))
-    mode = Mode(recording.condition)
     sequence = PageSequence(
         pages,
         StateDetector(config.detector.params()),
         list(timeouts_us) if timeouts_us is not None else recording.timeouts_us,
-        mode,
+        Mode(recording.condition),
     )
-    scenario = OfflineScenario(sequence, gaps, int(shown[0]["t_us"]))
-    presses = [int(r["t_us"]) for r in recording.of("advance") if r["reason"] == "button"]
+    scenario = OfflineScenario(sequence, recording.gaps_us(), int(shown[0]["t_us"]))
+    presses = recording.presses_us()
     mapper = GazeMapper.from_config(config)
-    timeline: list[tuple[int, int, int, dict[str, Any]]] = []
-    events: list[Event] = []
-
-    def emit(batch: list[Event]) -> None:
-        for event in batch:
-            events.append(event)
-            payload = event_json(event)
-            timeline.append((event.t_us, _RANK[payload["event"]], len(timeline), payload))
+    timeline = _Timeline()
 
     def press_until(t_us: int) -> None:
         while presses and presses[0] <= t_us:
             at = presses.pop(0)
-            emit(scenario.catch_up(at))
+            timeline.emit(scenario.catch_up(at))
             if sequence.active:
-                emit([scenario.press(at)])
+                timeline.emit([scenario.press(at)])
 
-    frames = recording.frames()
-    for frame in frames:
+    for frame in recording.frames():
         t_us = frame.t_us
         press_until(t_us)
-        emit(scenario.catch_up(t_us))
+        timeline.emit(scenario.catch_up(t_us))
         sample = mapper(t_us, frame.yaw_raw, frame.pitch_raw, frame.eye_m, frame.spread_deg)
         # A late frame reached the core after its page had advanced live: it never counts.
         counts = not frame.late and sequence.counts(t_us, sample.aoi)
-        timeline.append(
-            (
-                t_us,
-                0,
-                len(timeline),
-                {
-                    "event": "sample",
-                    "t": to_s(t_us),
-                    "page": sequence.page if counts else None,
-                    "aoi": sample.aoi.value,
-                    "x": sample.x_m,
-                    "y": sample.y_m,
-                },
-            )
-        )
+        timeline.sample(t_us, sequence.page if counts else None, sample.aoi, sample.x_m, sample.y_m)
         if counts:
-            emit(scenario.sample(t_us, sample.aoi))
+            timeline.emit(scenario.sample(t_us, sample.aoi))
     # The live run went on past its last frame (a robot away, a timeout without frames).
-    end_us = recording.end_us
-    press_until(end_us)
-    emit(scenario.catch_up(end_us))
-    timeline.sort(key=lambda entry: entry[:3])
-    return ReplayResult([entry[3] for entry in timeline], events, page_outcomes(events), pages)
-
-
-_NEVER = 10**15
-"""A transition no replay reaches (about 30 years)."""
+    press_until(recording.end_us)
+    timeline.emit(scenario.catch_up(recording.end_us))
+    return timeline.result(pages)
 
 
 def live_events(recording: Recording) -> list[Event]:

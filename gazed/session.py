@@ -285,26 +285,13 @@ class LiveSession:
             pitch_spread=estimate.pitch_spread_deg,
             face=None if face is None else [*face.box, face.score],
             eye=None if estimate.eye_m is None else list(estimate.eye_m),
-            yaw=sample.yaw_deg,
-            pitch=sample.pitch_deg,
-            x=sample.x_m,
-            y=sample.y_m,
-            aoi=sample.aoi.value,
+            **sample.fields(),
             page=page,
             late=late,
             timings_ms=timings_ms,
             latency_ms=latency_ms,
         )
-        self._publish(
-            "gaze",
-            t_us,
-            yaw=sample.yaw_deg,
-            pitch=sample.pitch_deg,
-            x=sample.x_m,
-            y=sample.y_m,
-            aoi=sample.aoi.value,
-            latency_ms=latency_ms,
-        )
+        self._publish("gaze", t_us, **sample.fields(), latency_ms=latency_ms)
 
     def press(self, page: int) -> bool:
         """The tablet button on ``page``; True when it advanced the page."""

@@ -197,7 +197,7 @@ def write_recording(
     report take it like a live one. ``frame_fields`` adds fields to each frame's record
     (spreads, face box, timings)."""
     from gazed.config import to_toml
-    from gazed.recorder import FORMAT_VERSION, Recorder
+    from gazed.recorder import Recorder
 
     recorder = Recorder.create(
         root,
@@ -213,18 +213,9 @@ def write_recording(
             **(meta or {}),
         },
     )
-    params = config.as_dict()
     timeouts = list(timeouts_us or [to_us(config.scenario.timeout_s)] * pages)
-    recorder.record(
-        "start",
-        format=FORMAT_VERSION,
-        session=name,
-        participant=participant,
-        condition=condition,
-        detector=params["detector"],
-        smoothing=params["smoothing"],
-        scenario=params["scenario"],
-        timeouts_us=timeouts,
+    recorder.record_start(
+        config, session=name, participant=participant, condition=condition, timeouts_us=timeouts
     )
     extras = list(frame_fields) if frame_fields is not None else [{}] * len(session.rows)
     previous_us: int | None = None
@@ -245,11 +236,7 @@ def write_recording(
             yaw_raw=row.yaw_deg,
             pitch_raw=row.pitch_deg,
             eye=None if row.eye_m is None else list(row.eye_m),
-            yaw=sample.yaw_deg,
-            pitch=sample.pitch_deg,
-            x=sample.x_m,
-            y=sample.y_m,
-            aoi=sample.aoi.value,
+            **sample.fields(),
             page=page,
             late=False,
             **extra,

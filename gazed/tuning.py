@@ -28,14 +28,13 @@ from gazed.aoi import Aoi
 from gazed.config import Config, ConfigError
 from gazed.mapper import GazeMapper
 from gazed.metrics import PageOutcome
-from gazed.recording import Recording
+from gazed.recording import NEVER_US, Recording
 from gazed.scenario import Reason
 from gazed.timebase import to_us
 
 PAPER_N = (1, 3, 5, 10, 15)
 PAPER_W_S = (0.5, 1.0, 1.5, 2.0, 3.0)
 _CODES = {Aoi.NONE: 0, Aoi.TABLET: 1, Aoi.FACE: 2, Aoi.ELSEWHERE: 3}
-_NEVER = 10**15
 
 Ints = npt.NDArray[np.int64]
 Bools = npt.NDArray[np.bool_]
@@ -101,26 +100,21 @@ def session_of(recording: Recording, truth_us: dict[int, int] | None = None) -> 
                 "robot's clock stepped); gazed tune needs them in order"
             )
     shown = recording.of("page")
-    advances = recording.of("advance")
-    presses = [int(r["t_us"]) for r in advances if r["reason"] == "button"]
-    gaps = [int(r["transition_us"]) for r in shown[1:]]
-    pages = recording.pages
-    gaps += [_NEVER] * (pages - 1 - len(gaps))
     if truth_us is None:
         truth_us = recording.ground_truth()
     t = np.array([f.t_us for f in frames], dtype=np.int64)
     return Session(
         name=recording.session,
-        participant=recording.participant or recording.session,
+        participant=recording.participant,
         condition=recording.condition,
         config=recording.config(),
         t_us=t,
         counts=np.array([not f.late for f in frames], dtype=np.bool_),
         raw=[(f.yaw_raw, f.pitch_raw, f.eye_m, f.spread_deg) for f in frames],
-        first_show_us=int(shown[0]["t_us"]) if shown else _NEVER,
-        gaps_us=gaps,
+        first_show_us=int(shown[0]["t_us"]) if shown else NEVER_US,
+        gaps_us=recording.gaps_us(),
         timeouts_us=recording.timeouts_us,
-        presses_us=presses,
+        presses_us=recording.presses_us(),
         end_us=recording.end_us,
         truth_us=truth_us,
     )
@@ -218,9 +212,8 @@ def _first(
     prefix = np.concatenate(([0], np.cumsum(hits, dtype=np.int64)))
     inside = prefix[index + 1] - prefix[first_in]
     ok = (tail - t0 >= window_us) & (total >= min_samples)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        share = np.where(total > 0, inside / np.maximum(total, 1), 0.0)
-    found = np.flatnonzero(ok & (share > tau))
+    # total >= 1: a sample's window holds at least itself. The same float division as the core.
+    found = np.flatnonzero(ok & (inside / total > tau))
     return None if len(found) == 0 else start + int(found[0])
 
 
@@ -315,19 +308,6 @@ def grid(
 ) -> list[Params]:
     """Every combination, N varying slowest (labels are made once per N)."""
     return [Params(*p) for p in itertools.product(n, w_e, w_d, tau_e, tau_d)]
-
-
-def search(
-    points: Sequence[Params],
-    sessions: Sequence[Session],
-    *,
-    early_us: int,
-    late_us: int,
-    progress: Callable[[int], None] | None = None,
-) -> list[Score]:
-    """Score every point over all sessions; the best first."""
-    table = tally_table(points, sessions, early_us=early_us, late_us=late_us, progress=progress)
-    return rank(table, range(len(sessions)))
 
 
 def tally_table(

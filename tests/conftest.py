@@ -74,6 +74,19 @@ def config(*overrides: str) -> Config:
     return load_config(overrides=overrides)
 
 
+@pytest.fixture
+def robot() -> Iterator[Any]:
+    """The mock robot on a free loopback port, showing dark frames (a look at its face)."""
+    from robot_adapters.mock_robot import MockRobot
+    from tests.live import FPS
+    from tests.models import FACE_GREY, grey_frames
+
+    mock = MockRobot(grey_frames(FACE_GREY), fps=FPS)
+    mock.start("tcp://127.0.0.1:0")
+    yield mock
+    mock.close()
+
+
 @pytest.fixture(autouse=True)
 def _reset_structlog() -> Iterator[None]:
     yield

@@ -8,7 +8,7 @@ import json
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import zmq
 import zmq.asyncio
@@ -23,6 +23,9 @@ from tests.models import (
     grey_frames,
     write_brightness_model,
 )
+
+if TYPE_CHECKING:
+    from gazed.recording import Recording
 
 FPS = 20
 LOOK_AT_TABLET_S = 0.6
@@ -120,9 +123,26 @@ async def start_session(endpoint: str, **fields: Any) -> str:
     return str(reply["session"])
 
 
+async def whole_session(daemon: Any, robot: Any, plan: dict[int, str], **fields: Any) -> str:
+    """Start a session with a participant who reads as ``plan`` says; return its id once
+    it has ended."""
+    from tests.streams import until
+
+    reader = asyncio.create_task(participant(robot, plan))
+    try:
+        assert daemon.control is not None
+        session = await start_session(daemon.control.endpoint, **fields)
+        await until(lambda: bool(daemon.finished_sessions), 30)
+    finally:
+        reader.cancel()
+    return session
+
+
 def records(folder: Path) -> list[dict[str, Any]]:
-    """A recording's records."""
-    return [json.loads(line) for line in (folder / "session.jsonl").read_text().splitlines()]
+    """A recording's records, read back as gazed reads them."""
+    from gazed.recording import read_recording
+
+    return read_recording(folder).records
 
 
 def of_type(items: Iterable[dict[str, Any]], kind: str) -> list[dict[str, Any]]:
@@ -137,3 +157,35 @@ def replays_like_live(folder: Path) -> None:
     recording = read_recording(folder)
     replayed = replay_recording(recording, recording.config())
     assert replayed.events == live_events(recording)
+
+
+def hand_made(
+    root: Path,
+    name: str,
+    records: list[tuple[str, dict[str, Any]]],
+    *,
+    participant: str = "p",
+    condition: str = "gaze",
+    pages: int = 2,
+    overrides: tuple[str, ...] = (),
+    timeout_us: int = 10_000_000,
+) -> Recording:
+    """A recording written record by record, after its start record."""
+    from gazed.config import to_toml
+    from gazed.recorder import Recorder
+    from gazed.recording import read_recording
+
+    config = load_config(overrides=list(overrides))
+    meta = {"session": name, "participant": participant, "condition": condition}
+    recorder = Recorder.create(root, name, config_toml=to_toml(config), meta=meta)
+    recorder.record_start(
+        config,
+        session=name,
+        participant=participant,
+        condition=condition,
+        timeouts_us=[timeout_us] * pages,
+    )
+    for kind, fields in records:
+        recorder.record(kind, **fields)
+    recorder.finish()
+    return read_recording(recorder.folder)

@@ -25,6 +25,7 @@ from tests.live import (
     records,
     replays_like_live,
     start_session,
+    whole_session,
 )
 from tests.models import FACE_GREY, grey_frames
 from tests.streams import free_port, until
@@ -51,24 +52,12 @@ async def running(daemon: Daemon) -> AsyncIterator[Subscriber]:
         await asyncio.wait_for(task, 10)
 
 
-@pytest.fixture
-def robot() -> Any:
-    mock = MockRobot(grey_frames(FACE_GREY), fps=FPS)
-    mock.start("tcp://127.0.0.1:0")
-    yield mock
-    mock.close()
-
-
 async def test_pages_advance_in_order_by_gaze_or_timeout(tmp_path: Path, robot: Any) -> None:
     config = live_config(tmp_path, robot.url, 3)
     daemon = Daemon(config)
     plan = {1: "gaze", 2: "timeout", 3: "gaze"}
     async with running(daemon) as subscriber:
-        reader = asyncio.create_task(participant(robot, plan))
-        assert daemon.control is not None
-        session = await start_session(daemon.control.endpoint, participant="p01")
-        await until(lambda: bool(daemon.finished_sessions), 30)
-        reader.cancel()
+        session = await whole_session(daemon, robot, plan, participant="p01")
         await until(
             lambda: [p["event"] for p in subscriber.of("session", session)][-1:] == ["ended"]
         )
@@ -181,11 +170,7 @@ async def test_a_subscriber_that_never_reads_does_not_slow_the_pipeline(
         async with running(daemon) as subscriber:
             assert daemon.publisher is not None
             stuck.connect(daemon.publisher.endpoint)  # and never reads
-            reader = asyncio.create_task(participant(robot, {}))
-            assert daemon.control is not None
-            await start_session(daemon.control.endpoint)
-            await until(lambda: bool(daemon.finished_sessions), 30)
-            reader.cancel()
+            await whole_session(daemon, robot, {})
         skipped = daemon.health()["frames_skipped"]
         held = 0
         with contextlib.suppress(zmq.Again):
@@ -357,11 +342,7 @@ async def test_a_step_in_the_robots_clock_is_taken_out(tmp_path: Path, step_s: f
     daemon = Daemon(live_config(tmp_path, robot.url, 3))
     try:
         async with running(daemon):
-            reader = asyncio.create_task(participant(robot, {1: "gaze", 2: "timeout", 3: "gaze"}))
-            assert daemon.control is not None
-            await start_session(daemon.control.endpoint)
-            await until(lambda: bool(daemon.finished_sessions), 30)
-            reader.cancel()
+            await whole_session(daemon, robot, {1: "gaze", 2: "timeout", 3: "gaze"})
     finally:
         robot.close()
     live = daemon.finished_sessions[0]

@@ -5,16 +5,16 @@ from __future__ import annotations
 
 import csv
 from pathlib import Path
+from typing import Any
 
 import pytest
 
 pytest.importorskip("matplotlib", reason="gazed report needs matplotlib (gazed[report])")
 
-from gazed.config import load_config, to_toml
-from gazed.recorder import FORMAT_VERSION, Recorder
 from gazed.recording import read_recording
 from gazed.report import build_report
 from tests.conftest import run_cli
+from tests.live import hand_made
 from tests.test_tuning import _recordings
 
 S = 1_000_000  # microseconds
@@ -25,74 +25,71 @@ def _hand_made(
 ) -> Path:
     """Three-page sessions: (shown, advanced, reason) per page, seconds; one frame per
     page on the tablet and one at the face, the latter deciding gaze advances."""
-    config = load_config()
-    recorder = Recorder.create(
-        root,
-        name,
-        config_toml=to_toml(config),
-        meta={"session": name, "participant": "p1", "condition": condition},
-    )
-    recorder.record(
-        "start",
-        format=FORMAT_VERSION,
-        session=name,
-        participant="p1",
-        condition=condition,
-        timeouts_us=[10 * S] * 3,
-    )
+    records: list[tuple[str, dict[str, Any]]] = []
     previous = None
     for number, (shown, advanced, reason) in enumerate(pages, start=1):
-        recorder.record(
-            "page",
-            event="shown",
-            page=number,
-            t_us=round(shown * S),
-            transition_us=None if previous is None else round((shown - previous) * S),
-            deadline_us=None,
+        transition = None if previous is None else round((shown - previous) * S)
+        records.append(
+            (
+                "page",
+                {
+                    "event": "shown",
+                    "page": number,
+                    "t_us": round(shown * S),
+                    "transition_us": transition,
+                    "deadline_us": None,
+                },
+            )
         )
-        recorder.record(
-            "frame",
-            t_us=round((shown + 0.5) * S),
-            aoi="tablet",
-            page=number,
-            x=0.0,
-            y=0.3,
-            yaw=0.0,
-            pitch=-24.0,
-            yaw_raw=0.0,
-            pitch_raw=-24.0,
-        )
-        recorder.record(
-            "frame",
-            t_us=round((advanced - 0.1) * S),
-            aoi="face",
-            page=number,
-            x=0.0,
-            y=0.0,
-            yaw=0.0,
-            pitch=-8.0,
-            yaw_raw=0.0,
-            pitch_raw=-8.0,
-        )
+        for t, aoi, y, pitch in (
+            (shown + 0.5, "tablet", 0.3, -24.0),
+            (advanced - 0.1, "face", 0.0, -8.0),
+        ):
+            records.append(
+                (
+                    "frame",
+                    {
+                        "t_us": round(t * S),
+                        "aoi": aoi,
+                        "page": number,
+                        "x": 0.0,
+                        "y": y,
+                        "yaw": 0.0,
+                        "pitch": pitch,
+                        "yaw_raw": 0.0,
+                        "pitch_raw": pitch,
+                    },
+                )
+            )
         if reason != "timeout":
-            recorder.record(
-                "state",
-                page=number,
-                t_us=round((shown + 0.5) * S),
-                **{"from": "idle", "to": "engaged"},
+            records.append(
+                (
+                    "state",
+                    {
+                        "page": number,
+                        "t_us": round((shown + 0.5) * S),
+                        "from": "idle",
+                        "to": "engaged",
+                    },
+                )
             )
         if reason == "gaze":
-            recorder.record(
-                "state",
-                page=number,
-                t_us=round(advanced * S),
-                **{"from": "engaged", "to": "disengaged"},
+            records.append(
+                (
+                    "state",
+                    {
+                        "page": number,
+                        "t_us": round(advanced * S),
+                        "from": "engaged",
+                        "to": "disengaged",
+                    },
+                )
             )
-        recorder.record("advance", page=number, t_us=round(advanced * S), reason=reason)
+        records.append(("advance", {"page": number, "t_us": round(advanced * S), "reason": reason}))
         previous = advanced
-    recorder.record("end", reason="finished")
-    recorder.finish()
-    return recorder.folder
+    records.append(("end", {"reason": "finished"}))
+    recording = hand_made(root, name, records, participant="p1", condition=condition, pages=3)
+    return recording.folder
 
 
 def test_the_numbers_match_a_hand_count(tmp_path: Path) -> None:

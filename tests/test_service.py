@@ -18,21 +18,11 @@ pytest.importorskip("qi", reason="the mock robot needs qi (pip install 'gazed[pe
 
 from gazed.config import to_toml
 from gazed.daemon import Daemon
-from robot_adapters.mock_robot import MockRobot
 from tests.conftest import REPO, run_cli
 from tests.live import FPS, live_config, of_type, participant, write_scenario
-from tests.models import FACE_GREY, grey_frames
 from tests.streams import free_port, until
 
 SHUTDOWN_S = 5.0
-
-
-@pytest.fixture
-def robot() -> Any:
-    mock = MockRobot(grey_frames(FACE_GREY), fps=FPS)
-    mock.start("tcp://127.0.0.1:0")
-    yield mock
-    mock.close()
 
 
 def _start(tmp_path: Path, robot_url: str, *extra: str) -> tuple[subprocess.Popen[bytes], Path]:

@@ -16,7 +16,7 @@ from gazed.replay import replay_recording
 from gazed.scenario import PageAdvanced
 from gazed.simulate import Camera, simulate_session, write_recording
 from gazed.timebase import to_us
-from gazed.tuning import Params, evaluate, grid, labels, score, search, session_of
+from gazed.tuning import Params, evaluate, grid, labels, rank, score, session_of, tally_table
 from tests.conftest import run_cli
 
 PROFILES = [
@@ -79,7 +79,8 @@ def test_the_generating_parameters_beat_a_bad_point(tmp_path: Path) -> None:
     assert good_score.evaluated == bad_score.evaluated > 20
     assert good_score.accuracy > 0.5
     assert bad_score.accuracy < good_score.accuracy
-    ranked = search([bad, paper], sessions, early_us=early, late_us=late)
+    table = tally_table([bad, paper], sessions, early_us=early, late_us=late)
+    ranked = rank(table, range(len(sessions)))
     assert ranked[0].params == paper
 
 

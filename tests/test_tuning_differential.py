@@ -13,14 +13,14 @@ from typing import Any
 
 import pytest
 
-from gazed.config import ConfigError, load_config, to_toml
+from gazed.config import ConfigError, load_config
 from gazed.metrics import page_outcomes
 from gazed.participant import Profile
-from gazed.recorder import FORMAT_VERSION, Recorder
 from gazed.recording import Recording, read_recording
 from gazed.replay import live_events, replay_recording
 from gazed.simulate import Camera, simulate_session, write_recording
 from gazed.tuning import Params, evaluate, labels, session_of
+from tests.live import hand_made
 
 S = 1_000_000
 TAUS = (0.0, 0.25, 1 / 3, 0.4, 0.5, 2 / 3, 0.75, 1.0)
@@ -132,37 +132,6 @@ def test_random_recordings(tmp_path: Path, seed: int) -> None:
     _agree(read_recording(folder), points)
 
 
-def _made(
-    tmp_path: Path,
-    name: str,
-    records: list[tuple[str, Record]],
-    *,
-    condition: str = "gaze",
-    pages: int = 2,
-    overrides: tuple[str, ...] = (),
-    timeout_us: int = 10 * S,
-) -> Recording:
-    config = load_config(overrides=list(overrides))
-    recorder = Recorder.create(
-        tmp_path,
-        name,
-        config_toml=to_toml(config),
-        meta={"session": name, "participant": "p", "condition": condition},
-    )
-    recorder.record(
-        "start",
-        format=FORMAT_VERSION,
-        session=name,
-        participant="p",
-        condition=condition,
-        timeouts_us=[timeout_us] * pages,
-    )
-    for kind, fields in records:
-        recorder.record(kind, **fields)
-    recorder.finish()
-    return read_recording(recorder.folder)
-
-
 def _frame(t_us: int, angles: tuple[float, float] | None) -> tuple[str, Record]:
     yaw, pitch = angles if angles else (None, None)
     return ("frame", {"t_us": t_us, "yaw_raw": yaw, "pitch_raw": pitch})
@@ -187,7 +156,7 @@ POINT = Params(1, 0.5, 0.5, 0.4, 0.5)
 def test_hand_made_edge_cases(tmp_path: Path) -> None:
     tablet_then_face = [_frame(i * S // 10, TABLET) for i in range(8)]
     ties = tablet_then_face + [_frame(800_000 + 100_000 * (i // 2), FACE) for i in range(10)]
-    _agree(_made(tmp_path, "ties", [_page(1, 0), *ties]), [POINT])
+    _agree(hand_made(tmp_path, "ties", [_page(1, 0), *ties]), [POINT])
     button = [_frame(i * S // 10, TABLET if i < 10 else FACE) for i in range(30)]
     pressed = [
         _page(1, 0),
@@ -196,8 +165,8 @@ def test_hand_made_edge_cases(tmp_path: Path) -> None:
         _page(2, 2 * S + 1, 1),
         *button[20:],
     ]
-    _agree(_made(tmp_path, "button", pressed, condition="button"), [POINT])
-    _agree(_made(tmp_path, "unpressed", pressed[:22], condition="button"), [POINT])
+    _agree(hand_made(tmp_path, "button", pressed, condition="button"), [POINT])
+    _agree(hand_made(tmp_path, "unpressed", pressed[:22], condition="button"), [POINT])
     at_deadline = [_frame(i * S // 10, TABLET) for i in range(11)] + [
         _frame(S, FACE),
         _frame(S, FACE),
@@ -209,11 +178,11 @@ def test_hand_made_edge_cases(tmp_path: Path) -> None:
         _page(2, S, 0),
     ]
     short = ("scenario.timeout_s=1.0",)
-    _agree(_made(tmp_path, "deadline", records, overrides=short, timeout_us=S), [POINT])
+    _agree(hand_made(tmp_path, "deadline", records, overrides=short, timeout_us=S), [POINT])
     blind = [_frame(i * S // 10, None) for i in range(30)]
     counting = ("detector.count_missing=true", "detector.min_samples=1")
     _agree(
-        _made(tmp_path, "blind", [_page(1, 0), *blind], overrides=counting),
+        hand_made(tmp_path, "blind", [_page(1, 0), *blind], overrides=counting),
         [Params(1, 0.5, 0.5, 0.0, 0.0), POINT],
     )
 
@@ -221,12 +190,12 @@ def test_hand_made_edge_cases(tmp_path: Path) -> None:
 def test_a_session_without_frames_or_with_a_page_after_them_replays_as_live(
     tmp_path: Path,
 ) -> None:
-    empty = _made(tmp_path, "empty", [_page(1, 0)])
+    empty = hand_made(tmp_path, "empty", [_page(1, 0)])
     assert replay_recording(empty, empty.config()).events == live_events(empty)
     _agree(empty, [POINT])
     # The robot went away: page 1 timed out without frames, page 2 was shown, then a stop.
     frames = [_frame(i * S // 10, TABLET) for i in range(50)]
-    lost = _made(
+    lost = hand_made(
         tmp_path,
         "lost",
         [
@@ -245,7 +214,7 @@ def test_a_session_without_frames_or_with_a_page_after_them_replays_as_live(
 def test_capture_times_that_go_backwards_are_refused(tmp_path: Path) -> None:
     frames = [_frame(i * S // 10, TABLET) for i in range(12)]
     frames += [_frame(300_000 + i * S // 10, FACE) for i in range(12)]
-    stepped = _made(tmp_path, "stepped", [_page(1, 0), *frames])
+    stepped = hand_made(tmp_path, "stepped", [_page(1, 0), *frames])
     with pytest.raises(ConfigError, match="go backwards"):
         session_of(stepped)
 
@@ -264,29 +233,13 @@ def test_the_spread_gate_is_in_the_core_so_a_replay_can_move_it(tmp_path: Path) 
         )
         for i in range(40)
     ]
-    recording = _made(tmp_path, "unsure", [_page(1, 0), *unsure])
+    recording = hand_made(tmp_path, "unsure", [_page(1, 0), *unsure])
     loose = replay_recording(recording, recording.config())
     strict = replay_recording(recording, recording.config(["gaze.max_spread_deg=50"]))
     labels_of = [[e["aoi"] for e in r.timeline if e["event"] == "sample"] for r in (loose, strict)]
     assert set(labels_of[0]) == {"tablet"}
     assert labels_of[1] == ["tablet", "none"] * 20
-    gated = load_config(overrides=["gaze.max_spread_deg=50"])
-    (tmp_path / "g").mkdir()
-    recorder = Recorder.create(
-        tmp_path / "g",
-        "s",
-        config_toml=to_toml(gated),
-        meta={"session": "s", "participant": "p", "condition": "gaze"},
+    gated = hand_made(
+        tmp_path / "g", "s", [_page(1, 0), *unsure], pages=1, overrides=("gaze.max_spread_deg=50",)
     )
-    recorder.record(
-        "start",
-        format=FORMAT_VERSION,
-        session="s",
-        participant="p",
-        condition="gaze",
-        timeouts_us=[10 * S],
-    )
-    for kind, fields in [_page(1, 0), *unsure]:
-        recorder.record(kind, **fields)
-    recorder.finish()
-    _agree(read_recording(recorder.folder), [POINT, Params(3, 1.0, 1.0, 0.4, 0.5)])
+    _agree(gated, [POINT, Params(3, 1.0, 1.0, 0.4, 0.5)])
