@@ -19,7 +19,7 @@ import structlog
 import zmq
 import zmq.asyncio
 
-from gazed.events import endpoint_of
+from gazed.events import bind
 
 log = structlog.get_logger("gazed.control")
 
@@ -35,17 +35,11 @@ class ControlServer:
     """Serves requests with ``handler`` until cancelled."""
 
     def __init__(self, context: zmq.asyncio.Context, endpoint: str, handler: Handler) -> None:
-        socket = context.socket(zmq.ROUTER)
-        socket.setsockopt(zmq.LINGER, 0)
         # A client that vanished cannot make sends block: ROUTER drops what it cannot route.
-        try:
-            socket.bind(endpoint)
-        except zmq.ZMQError as why:
-            socket.close()
-            raise OSError(f"events.control = {endpoint!r}: cannot bind ({why})") from None
+        socket = context.socket(zmq.ROUTER)
+        self.endpoint = bind(socket, endpoint, "events.control")
         self._socket = socket
         self._handler = handler
-        self.endpoint = endpoint_of(socket, endpoint)
 
     async def serve(self) -> None:
         """Answer requests one at a time, forever."""

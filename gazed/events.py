@@ -29,14 +29,8 @@ class EventPublisher:
     def __init__(self, context: zmq.Context[Any], endpoint: str, hwm: int = 1000) -> None:
         socket = context.socket(zmq.PUB)
         socket.setsockopt(zmq.SNDHWM, hwm)
-        socket.setsockopt(zmq.LINGER, 0)
-        try:
-            socket.bind(endpoint)
-        except zmq.ZMQError as why:
-            socket.close()
-            raise OSError(f"events.pub = {endpoint!r}: cannot bind ({why})") from None
+        self.endpoint = bind(socket, endpoint, "events.pub")
         self._socket = socket
-        self.endpoint = endpoint_of(socket, endpoint)
         self.session = ""
         self._seq = 0
         self._listeners: list[Listener] = []
@@ -71,10 +65,18 @@ class EventPublisher:
         self._socket.close()
 
 
-def endpoint_of(socket: zmq.Socket[Any], asked: str) -> str:
-    """The address a socket is bound to (``tcp://127.0.0.1:0`` resolves to its real port)."""
+def bind(socket: zmq.Socket[Any], endpoint: str, key: str) -> str:
+    """Bind with LINGER 0 (closing never waits for unsent messages); returns the address
+    bound (``tcp://127.0.0.1:0`` resolves to its real port). A failure closes the socket
+    and is one OSError line naming the configuration ``key``."""
+    socket.setsockopt(zmq.LINGER, 0)
+    try:
+        socket.bind(endpoint)
+    except zmq.ZMQError as why:
+        socket.close()
+        raise OSError(f"{key} = {endpoint!r}: cannot bind ({why})") from None
     last = socket.getsockopt(zmq.LAST_ENDPOINT)
-    return last.decode() if isinstance(last, bytes) and last else asked
+    return last.decode() if isinstance(last, bytes) and last else endpoint
 
 
 def decode(frames: list[bytes]) -> tuple[str, dict[str, Any]]:
