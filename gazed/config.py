@@ -268,6 +268,12 @@ class ModelConfig:
         "ONNX Runtime providers in order of preference; the first available one runs",
     )
     intra_op_threads: int = _key(0, _int(0), "threads for one inference; 0: ONNX Runtime's choice")
+    spin_threads: bool = _key(
+        False,
+        _bool,
+        "let ONNX Runtime's threads busy-wait between inferences; off, they leave the cores to "
+        "the face detector and the rest of gazed (faster here, see models/README.md)",
+    )
     graph_optimization: str = _key(
         "all", _choice("all", "extended", "basic", "disabled"), "ONNX Runtime graph optimisations"
     )

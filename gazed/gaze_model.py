@@ -92,6 +92,7 @@ class GazeModel:
         *,
         providers: tuple[str, ...] = ("CPUExecutionProvider",),
         intra_op_threads: int = 0,
+        spin_threads: bool = False,
         graph_optimization: str = "all",
         sha256: str = "",
     ) -> None:
@@ -110,6 +111,11 @@ class GazeModel:
                 )
         options = ort.SessionOptions()
         options.intra_op_num_threads = intra_op_threads
+        # Spinning workers keep the cores busy after an inference, and take them from the
+        # face detector of the next frame (and from anything run beside the model).
+        options.add_session_config_entry(
+            "session.intra_op.allow_spinning", "1" if spin_threads else "0"
+        )
         options.graph_optimization_level = getattr(
             ort.GraphOptimizationLevel, _LEVELS[graph_optimization]
         )

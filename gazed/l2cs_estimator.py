@@ -45,6 +45,7 @@ class L2csEstimator:
             Path(m.path),
             providers=m.providers,
             intra_op_threads=m.intra_op_threads,
+            spin_threads=m.spin_threads,
             graph_optimization=m.graph_optimization,
             sha256=m.sha256,
         )

@@ -7,6 +7,11 @@ the int8 angles from the fp32 ones, in degrees, and the speed of both, side by s
 
     python scripts/quantize_int8.py --model l2cs.onnx --video faces.mp4 \\
         --face-model face_detection_yunet.onnx --out l2cs_int8.onnx [--json]
+
+Each convolution then gets the ONNX Runtime kernel that is faster for it on this machine
+(``gazed/int8_kernels.py``: the direct VNNI kernel or im2col plus QGEMM, which runs on AMX
+where the CPU has it), measured alone and then checked on the whole model; the numbers do
+not change. Run it on the machine that will run gazed, or pass ``--conv-kernels direct``.
 """
 
 from __future__ import annotations
@@ -23,9 +28,19 @@ from pathlib import Path
 import cv2
 import numpy as np
 import numpy.typing as npt
+import onnx
+from onnx import helper
 
 from gazed.faces import FaceError, YunetDetector
 from gazed.gaze_model import GazeModel, ModelError
+from gazed.int8_kernels import (
+    KernelError,
+    choose_gemm,
+    on_gemm,
+    quantized_convs,
+    route_to_gemm,
+    single_conv,
+)
 from gazed.preprocess import crop, to_tensor
 
 Tensor = npt.NDArray[np.float32]
@@ -99,6 +114,112 @@ def _median_ms(model: GazeModel, tensors: list[Tensor], repeats: int) -> float:
     return statistics.median(times)
 
 
+def conv_inputs(model: onnx.ModelProto, tensor: Tensor) -> dict[str, npt.NDArray[np.uint8]]:
+    """The uint8 activation each quantised convolution receives for ``tensor``, as NHWC."""
+    import onnxruntime as ort
+
+    wanted = sorted({conv.activation for conv in quantized_convs(model)})
+    probe = onnx.ModelProto()
+    probe.CopyFrom(model)
+    known = {o.name for o in probe.graph.output}
+    probe.graph.output.extend(
+        helper.make_tensor_value_info(name, onnx.TensorProto.UINT8, None)
+        for name in wanted
+        if name not in known
+    )
+    session = ort.InferenceSession(probe.SerializeToString(), providers=["CPUExecutionProvider"])
+    names = [o.name for o in session.get_outputs()]
+    values = dict(
+        zip(names, session.run(None, {session.get_inputs()[0].name: tensor}), strict=True)
+    )
+    return {name: np.ascontiguousarray(values[name][:1].transpose(0, 2, 3, 1)) for name in wanted}
+
+
+def time_convs(
+    model: onnx.ModelProto, tensor: Tensor, repeats: int = 15
+) -> dict[str, tuple[float, float]]:
+    """(direct ms, QGEMM ms) for each convolution still on the direct kernel, each alone on
+    its real input, the two kernels in alternation."""
+    import onnxruntime as ort
+
+    inputs = conv_inputs(model, tensor)
+    timings = {}
+    for conv in quantized_convs(model):
+        if on_gemm(model, conv):
+            continue
+        x = inputs[conv.activation]
+        hw = (int(x.shape[1]), int(x.shape[2]))
+        sessions = [
+            ort.InferenceSession(
+                single_conv(model, conv, hw, gemm=gemm).SerializeToString(),
+                providers=["CPUExecutionProvider"],
+            )
+            for gemm in (False, True)
+        ]
+        times: tuple[list[float], list[float]] = ([], [])
+        for session in sessions:
+            session.run(None, {conv.activation: x})  # warm-up
+        for _ in range(repeats):
+            for session, spent in zip(sessions, times, strict=True):
+                start = time.perf_counter()
+                session.run(None, {conv.activation: x})
+                spent.append((time.perf_counter() - start) * 1e3)
+        timings[conv.name] = (statistics.median(times[0]), statistics.median(times[1]))
+    return timings
+
+
+def time_models(paths: dict[str, Path], tensors: list[Tensor], rounds: int) -> dict[str, float]:
+    """Median ms per inference of each model on the same crops. Each model runs a block of
+    inferences in turn, its first one untimed, as the daemon runs one model back to back;
+    the blocks alternate over ``rounds`` so that the machine's noise falls on all of them."""
+    models = {label: GazeModel(path) for label, path in paths.items()}
+    times: dict[str, list[float]] = {label: [] for label in models}
+    for _ in range(rounds):
+        for label, model in models.items():
+            model.run(tensors[0])
+            for tensor in tensors:
+                start = time.perf_counter()
+                model.run(tensor)
+                times[label].append((time.perf_counter() - start) * 1e3)
+    return {label: round(statistics.median(spent), 2) for label, spent in times.items()}
+
+
+def choose_kernels(qdq: Path, out: Path, tensors: list[Tensor], mode: str) -> dict[str, object]:
+    """Write ``qdq`` to ``out`` with each convolution on the kernel ``mode`` asks for.
+
+    ``measure`` times every convolution on both kernels, then the whole model three ways
+    (all direct, as measured, all QGEMM) and keeps the fastest, so the result is never
+    slower than ONNX Runtime's own choice on this machine.
+    """
+    model = onnx.load(str(qdq))
+    names = [conv.name for conv in quantized_convs(model) if not on_gemm(model, conv)]
+    if mode == "direct" or not names:
+        onnx.save(model, str(out))
+        return {"conv_kernels": "direct", "gemm_convs": 0, "direct_convs": len(names)}
+    candidates = {"gemm": set(names)}
+    if mode == "measure":
+        candidates = {"direct": set(), "measured": choose_gemm(time_convs(model, tensors[0]))}
+        candidates["gemm"] = set(names)
+    paths = {label: out.with_name(f"{out.stem}.{label}{out.suffix}") for label in candidates}
+    try:
+        for label, chosen in candidates.items():
+            onnx.save(route_to_gemm(model, chosen), str(paths[label]))
+        whole = time_models(paths, tensors, 3) if len(paths) > 1 else {}
+        best = min(whole, key=whole.__getitem__) if whole else "gemm"
+        paths[best].replace(out)
+    finally:
+        for path in paths.values():
+            path.unlink(missing_ok=True)
+    report: dict[str, object] = {
+        "conv_kernels": best,
+        "gemm_convs": len(candidates[best]),
+        "direct_convs": len(names) - len(candidates[best]),
+    }
+    if whole:
+        report["whole_model_ms"] = whole
+    return report
+
+
 def compare(fp32: GazeModel, int8: GazeModel, held_out: list[Tensor]) -> dict[str, float]:
     """How far the int8 angles are from the fp32 ones, and how fast each model runs."""
     diffs = []
@@ -130,6 +251,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, required=True, help="the int8 ONNX model to write")
     parser.add_argument("--calibration", type=int, default=64, help="calibration crops (64)")
     parser.add_argument("--held-out", type=int, default=32, help="crops for the comparison (32)")
+    parser.add_argument(
+        "--conv-kernels",
+        choices=("measure", "direct", "gemm"),
+        default="measure",
+        help="ONNX Runtime kernel per convolution: measured here (default), all direct "
+        "(VNNI), or all im2col + QGEMM (AMX where the CPU has it)",
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     try:
@@ -148,10 +276,14 @@ def main(argv: list[str] | None = None) -> int:
         if not calibration or not held_out:
             print(f"{args.video}: no faces found to calibrate on", file=sys.stderr)
             return 2
-        quantize(args.model, args.out, calibration, fp32.input_name)
-        report = {"calibration_crops": len(calibration), "out": str(args.out)}
+        report: dict[str, object] = {"calibration_crops": len(calibration), "out": str(args.out)}
+        with tempfile.TemporaryDirectory(prefix="gazed-int8-") as scratch:
+            qdq = Path(scratch) / "qdq.onnx"
+            quantize(args.model, qdq, calibration, fp32.input_name)
+            timed = held_out[: min(len(held_out), 10)]
+            report.update(choose_kernels(qdq, args.out, timed, args.conv_kernels))
         report.update(compare(fp32, GazeModel(args.out), held_out))
-    except (ModelError, FaceError) as why:
+    except (ModelError, FaceError, KernelError) as why:
         print(f"quantize_int8: {why}", file=sys.stderr)
         return 2
     if args.json:
@@ -162,8 +294,11 @@ def main(argv: list[str] | None = None) -> int:
             f"on {report['held_out_crops']} held-out crops the angles differ from fp32 by "
             f"{report['median_diff_deg']} deg (median), {report['max_diff_deg']} deg (max); "
             f"{report['fp32_ms']} ms fp32 vs {report['int8_ms']} ms int8 "
-            f"({report['speedup']}x)"
+            f"({report['speedup']}x); convolutions on the {report['conv_kernels']} choice: "
+            f"{report['gemm_convs']} on QGEMM, {report['direct_convs']} direct"
         )
+        if "whole_model_ms" in report:
+            print(f"whole model, ms per inference by choice: {report['whole_model_ms']}")
     return 0
 
 

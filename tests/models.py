@@ -101,6 +101,47 @@ def write_decoded_model(path: Path) -> Path:
     return path
 
 
+def write_conv_model(path: Path, seed: int = 0) -> Path:
+    """A canonical model with convolutions (ResNet's stem, a 3x3 and a 1x1, ReLUs and a
+    residual add), small enough to quantise in a test."""
+    rng = np.random.default_rng(seed)
+
+    def conv(name: str, source: str, shape: tuple[int, int, int, int], **attrs: list[int]) -> None:
+        w = (rng.standard_normal(shape) / np.sqrt(np.prod(shape[1:]))).astype(np.float32)
+        b = (rng.standard_normal(shape[0]) * 0.1).astype(np.float32)
+        initializers.extend(
+            [numpy_helper.from_array(w, f"{name}_w"), numpy_helper.from_array(b, f"{name}_b")]
+        )
+        node = helper.make_node(
+            "Conv", [source, f"{name}_w", f"{name}_b"], [f"{name}_pre"], name=name
+        )
+        node.attribute.extend(helper.make_attribute(k, v) for k, v in attrs.items())
+        nodes.append(node)
+        nodes.append(helper.make_node("Relu", [f"{name}_pre"], [name]))
+
+    nodes: list[onnx.NodeProto] = []
+    initializers: list[onnx.TensorProto] = []
+    conv("stem", "image", (16, 3, 7, 7), strides=[2, 2], pads=[3, 3, 3, 3])
+    conv("wide", "stem", (32, 16, 3, 3), strides=[2, 2], pads=[1, 1, 1, 1])
+    conv("point", "wide", (32, 32, 1, 1))
+    nodes.append(helper.make_node("Add", ["wide", "point"], ["sum"]))
+    nodes.append(helper.make_node("GlobalAveragePool", ["sum"], ["pooled4"]))
+    nodes.append(helper.make_node("Flatten", ["pooled4"], ["pooled"], axis=1))
+    outputs = []
+    for name in ("yaw", "pitch"):
+        w = (rng.standard_normal((32, 90)) * 2).astype(np.float32)
+        initializers.append(numpy_helper.from_array(w, f"{name}_head"))
+        nodes.append(helper.make_node("MatMul", ["pooled", f"{name}_head"], [name]))
+        outputs.append(helper.make_tensor_value_info(name, TensorProto.FLOAT, ["batch", 90]))
+    image = helper.make_tensor_value_info("image", TensorProto.FLOAT, ["batch", 3, 448, 448])
+    graph = helper.make_graph(nodes, "conv_l2cs", [image], outputs, initializers)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    onnx.checker.check_model(model)
+    path.write_bytes(model.SerializeToString())
+    return path
+
+
 # Grey levels of uniform frames and where the brightness model says they look.
 TABLET_GREY, ELSEWHERE_GREY, FACE_GREY = 230, 128, 20
 

@@ -1,0 +1,208 @@
+"""Which ONNX Runtime kernel runs each int8 convolution of a static QDQ model.
+
+ONNX Runtime's CPU provider fuses each ``DequantizeLinear -> Conv -> QuantizeLinear`` of a
+QDQ model into a ``QLinearConv``, and then picks its kernel from the weights alone: S8
+weights whose zero points are all 0 go to its direct "symmetric" convolution (AVX-512 VNNI
+on this CPU), any others to im2col and its QGEMM, which MLAS runs on AMX tiles where the CPU
+has them. Neither wins everywhere: on this machine QGEMM is faster for the 28x28 and 14x14
+stages of ResNet-50 and slower for the 112x112 one, so the choice is made per convolution,
+by measurement (``scripts/quantize_int8.py``).
+
+A convolution is moved to the QGEMM kernel exactly: one output channel's zero point becomes
+-1 and its weights are lowered by one, so every ``(w - zero_point) * scale``, and with it
+every output, is unchanged (symmetric S8 quantisation uses [-127, 127], so -128 stays free).
+
+Everything here is pure: models in, models out.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import numpy as np
+import onnx
+from onnx import TensorProto, helper, numpy_helper
+
+_MS_DOMAIN = "com.microsoft"
+
+
+class KernelError(ValueError):
+    """A convolution that cannot be moved; ``str()`` says which and why."""
+
+
+@dataclass(frozen=True, slots=True)
+class QuantConv:
+    """One quantised convolution: the Conv node and the tensors around it."""
+
+    name: str
+    activation: str  # the uint8 tensor that feeds its input DequantizeLinear
+    output: str  # the uint8 tensor its QuantizeLinear writes
+    x_scale: str
+    x_zero_point: str
+    weight: str  # S8 [out, in, kh, kw]
+    w_scale: str
+    w_zero_point: str  # S8 [out]
+    y_scale: str
+    y_zero_point: str
+    bias: str | None  # int32 [out]
+    attributes: tuple[onnx.AttributeProto, ...]
+
+
+def quantized_convs(model: onnx.ModelProto) -> list[QuantConv]:
+    """Every convolution of ``model`` in the fused QDQ form with per-channel S8 weights.
+
+    Convolutions in any other form (fp32, U8 weights, a shared output) are left out: their
+    kernel is not chosen by the weights' zero points.
+    """
+    graph = model.graph
+    initializers = {i.name: i for i in graph.initializer}
+    producer = {out: node for node in graph.node for out in node.output}
+    consumers: dict[str, list[onnx.NodeProto]] = {}
+    for node in graph.node:
+        for name in node.input:
+            consumers.setdefault(name, []).append(node)
+
+    def dequantizer(name: str) -> onnx.NodeProto | None:
+        node = producer.get(name)
+        return node if node is not None and node.op_type == "DequantizeLinear" else None
+
+    found = []
+    for conv in graph.node:
+        if conv.op_type != "Conv" or len(conv.input) < 2:
+            continue
+        x, w = dequantizer(conv.input[0]), dequantizer(conv.input[1])
+        b = dequantizer(conv.input[2]) if len(conv.input) > 2 and conv.input[2] else None
+        after = consumers.get(conv.output[0], [])
+        if x is None or w is None or len(after) != 1 or after[0].op_type != "QuantizeLinear":
+            continue
+        if len(w.input) < 3 or w.input[0] not in initializers or w.input[2] not in initializers:
+            continue
+        weight, zero_point = initializers[w.input[0]], initializers[w.input[2]]
+        if weight.data_type != TensorProto.INT8 or len(weight.dims) != 4:
+            continue
+        if zero_point.data_type != TensorProto.INT8 or list(zero_point.dims) != [weight.dims[0]]:
+            continue
+        if len(x.input) < 3 or len(after[0].input) < 3 or (len(conv.input) > 2 and b is None):
+            continue
+        found.append(
+            QuantConv(
+                name=conv.name,
+                activation=x.input[0],
+                output=after[0].output[0],
+                x_scale=x.input[1],
+                x_zero_point=x.input[2],
+                weight=w.input[0],
+                w_scale=w.input[1],
+                w_zero_point=w.input[2],
+                y_scale=after[0].input[1],
+                y_zero_point=after[0].input[2],
+                bias=b.input[0] if b is not None else None,
+                attributes=tuple(conv.attribute),
+            )
+        )
+    return found
+
+
+def on_gemm(model: onnx.ModelProto, conv: QuantConv) -> bool:
+    """Whether ``conv`` already runs on the QGEMM kernel (a non-zero weight zero point)."""
+    zero_point = numpy_helper.to_array(_initializer(model, conv.w_zero_point))
+    return bool(np.any(zero_point != 0))
+
+
+def route_to_gemm(model: onnx.ModelProto, names: Iterable[str]) -> onnx.ModelProto:
+    """A copy of ``model`` whose convolutions ``names`` run on the QGEMM kernel, exactly."""
+    wanted = set(names)
+    routed = onnx.ModelProto()
+    routed.CopyFrom(model)
+    convs = {c.name: c for c in quantized_convs(routed)}
+    unknown = wanted - convs.keys()
+    if unknown:
+        raise KernelError(f"not quantised convolutions of this model: {', '.join(sorted(unknown))}")
+    for name in sorted(wanted):
+        conv = convs[name]
+        if on_gemm(routed, conv):
+            continue
+        weight_proto = _initializer(routed, conv.weight)
+        zero_point_proto = _initializer(routed, conv.w_zero_point)
+        weight, zero_point = _shifted(name, weight_proto, zero_point_proto)
+        weight_proto.CopyFrom(weight)
+        zero_point_proto.CopyFrom(zero_point)
+    return routed
+
+
+def single_conv(
+    model: onnx.ModelProto, conv: QuantConv, input_hw: tuple[int, int], *, gemm: bool
+) -> onnx.ModelProto:
+    """``conv`` alone, as the CPU provider runs it inside the model: a channels-last
+    ``com.microsoft.QLinearConv`` on an NHWC uint8 input [1, h, w, c]. With ``gemm`` it is
+    moved to the QGEMM kernel; without, it keeps the kernel it has in ``model``."""
+    inputs = [
+        conv.activation,
+        conv.x_scale,
+        conv.x_zero_point,
+        conv.weight,
+        conv.w_scale,
+        conv.w_zero_point,
+        conv.y_scale,
+        conv.y_zero_point,
+    ] + ([conv.bias] if conv.bias is not None else [])
+    initializers = [_initializer(model, name) for name in inputs[1:]]
+    weight = initializers[2]
+    if gemm and not on_gemm(model, conv):
+        initializers[2], initializers[4] = _shifted(conv.name, weight, initializers[4])
+    group = next((a.i for a in conv.attributes if a.name == "group"), 1)
+    channels = int(weight.dims[1]) * group
+    node = helper.make_node(
+        "QLinearConv", inputs, [conv.output], domain=_MS_DOMAIN, name=conv.name, channels_last=1
+    )
+    node.attribute.extend(conv.attributes)
+    height, width = input_hw
+    graph = helper.make_graph(
+        [node],
+        "single_conv",
+        [
+            helper.make_tensor_value_info(
+                conv.activation, TensorProto.UINT8, [1, height, width, channels]
+            )
+        ],
+        [helper.make_tensor_value_info(conv.output, TensorProto.UINT8, None)],
+        initializers,
+    )
+    opsets = [o for o in model.opset_import if o.domain not in ("", _MS_DOMAIN)]
+    opsets += [helper.make_opsetid("", 17), helper.make_opsetid(_MS_DOMAIN, 1)]
+    single = helper.make_model(graph, opset_imports=opsets)
+    single.ir_version = model.ir_version
+    return single
+
+
+def choose_gemm(timings: dict[str, tuple[float, float]], margin: float = 0.05) -> set[str]:
+    """The convolutions whose QGEMM time (second) beats the direct one (first) by ``margin``.
+
+    The margin keeps a convolution where it is when the two are within the noise.
+    """
+    return {name for name, (direct, gemm) in timings.items() if gemm < direct * (1 - margin)}
+
+
+def _shifted(
+    name: str, weight: onnx.TensorProto, zero_point: onnx.TensorProto
+) -> tuple[onnx.TensorProto, onnx.TensorProto]:
+    """The weights and zero points re-encoded for the QGEMM kernel, values unchanged."""
+    w = numpy_helper.to_array(weight).copy()
+    z = numpy_helper.to_array(zero_point).copy()
+    if int(w[0].min()) <= -128:
+        raise KernelError(
+            f"{name}: its first channel uses the weight value -128, so it cannot be moved "
+            "exactly (expected symmetric S8 weights in [-127, 127])"
+        )
+    w[0] -= 1
+    z[0] = -1
+    return numpy_helper.from_array(w, weight.name), numpy_helper.from_array(z, zero_point.name)
+
+
+def _initializer(model: onnx.ModelProto, name: str) -> onnx.TensorProto:
+    tensor: onnx.TensorProto
+    for tensor in model.graph.initializer:
+        if tensor.name == name:
+            return tensor
+    raise KernelError(f"{name}: not an initializer of the model")
