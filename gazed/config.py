@@ -268,11 +268,11 @@ class ModelConfig:
         "ONNX Runtime providers in order of preference; the first available one runs",
     )
     intra_op_threads: int = _key(0, _int(0), "threads for one inference; 0: ONNX Runtime's choice")
-    spin_threads: bool = _key(
-        False,
-        _bool,
-        "let ONNX Runtime's threads busy-wait between inferences; off, they leave the cores to "
-        "the face detector and the rest of gazed (faster here, see models/README.md)",
+    spin_wait_us: int = _key(
+        100,
+        _int(0),
+        "how long ONNX Runtime's idle threads busy-wait for the next operator before sleeping, "
+        "microseconds; 0: at once. Long waits take the cores from the face detector",
     )
     graph_optimization: str = _key(
         "all", _choice("all", "extended", "basic", "disabled"), "ONNX Runtime graph optimisations"

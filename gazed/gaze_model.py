@@ -92,7 +92,7 @@ class GazeModel:
         *,
         providers: tuple[str, ...] = ("CPUExecutionProvider",),
         intra_op_threads: int = 0,
-        spin_threads: bool = False,
+        spin_wait_us: int = 100,
         graph_optimization: str = "all",
         sha256: str = "",
     ) -> None:
@@ -111,11 +111,13 @@ class GazeModel:
                 )
         options = ort.SessionOptions()
         options.intra_op_num_threads = intra_op_threads
-        # Spinning workers keep the cores busy after an inference, and take them from the
-        # face detector of the next frame (and from anything run beside the model).
+        # A short spin bridges the gaps between operators; a long one (ONNX Runtime's default)
+        # keeps the cores busy after the inference, away from the next frame's face detector.
         options.add_session_config_entry(
-            "session.intra_op.allow_spinning", "1" if spin_threads else "0"
+            "session.intra_op.allow_spinning", "1" if spin_wait_us else "0"
         )
+        if spin_wait_us:
+            options.add_session_config_entry("session.intra_op.spin_duration_us", str(spin_wait_us))
         options.graph_optimization_level = getattr(
             ort.GraphOptimizationLevel, _LEVELS[graph_optimization]
         )

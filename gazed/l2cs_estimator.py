@@ -45,7 +45,7 @@ class L2csEstimator:
             Path(m.path),
             providers=m.providers,
             intra_op_threads=m.intra_op_threads,
-            spin_threads=m.spin_threads,
+            spin_wait_us=m.spin_wait_us,
             graph_optimization=m.graph_optimization,
             sha256=m.sha256,
         )

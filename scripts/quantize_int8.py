@@ -8,7 +8,9 @@ the int8 angles from the fp32 ones, in degrees, and the speed of both, side by s
     python scripts/quantize_int8.py --model l2cs.onnx --video faces.mp4 \\
         --face-model face_detection_yunet.onnx --out l2cs_int8.onnx [--json]
 
-Each convolution then gets the ONNX Runtime kernel that is faster for it on this machine
+The stem convolution is first rewritten as a space-to-depth and a stride-1 convolution
+(``gazed/space_to_depth.py``), which the int8 kernels run faster. Each convolution then
+gets the ONNX Runtime kernel that is faster for it on this machine
 (``gazed/int8_kernels.py``: the direct VNNI kernel or im2col plus QGEMM, which runs on AMX
 where the CPU has it), measured alone and then checked on the whole model; the numbers do
 not change. Run it on the machine that will run gazed, or pass ``--conv-kernels direct``.
@@ -42,6 +44,7 @@ from gazed.int8_kernels import (
     single_conv,
 )
 from gazed.preprocess import crop, to_tensor
+from gazed.space_to_depth import rewrite_stem
 
 Tensor = npt.NDArray[np.float32]
 
@@ -204,7 +207,7 @@ def choose_kernels(qdq: Path, out: Path, tensors: list[Tensor], mode: str) -> di
     try:
         for label, chosen in candidates.items():
             onnx.save(route_to_gemm(model, chosen), str(paths[label]))
-        whole = time_models(paths, tensors, 3) if len(paths) > 1 else {}
+        whole = time_models(paths, tensors, 6) if len(paths) > 1 else {}
         best = min(whole, key=whole.__getitem__) if whole else "gemm"
         paths[best].replace(out)
     finally:
@@ -278,8 +281,13 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         report: dict[str, object] = {"calibration_crops": len(calibration), "out": str(args.out)}
         with tempfile.TemporaryDirectory(prefix="gazed-int8-") as scratch:
-            qdq = Path(scratch) / "qdq.onnx"
-            quantize(args.model, qdq, calibration, fp32.input_name)
+            source, qdq = args.model, Path(scratch) / "qdq.onnx"
+            stem = rewrite_stem(onnx.load(str(args.model)))
+            if stem is not None:
+                source = Path(scratch) / "stem.onnx"
+                onnx.save(stem, str(source))
+            report["stem"] = "space-to-depth" if stem is not None else "as exported"
+            quantize(source, qdq, calibration, fp32.input_name)
             timed = held_out[: min(len(held_out), 10)]
             report.update(choose_kernels(qdq, args.out, timed, args.conv_kernels))
         report.update(compare(fp32, GazeModel(args.out), held_out))

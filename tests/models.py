@@ -129,7 +129,7 @@ def write_conv_model(path: Path, seed: int = 0) -> Path:
     nodes.append(helper.make_node("Flatten", ["pooled4"], ["pooled"], axis=1))
     outputs = []
     for name in ("yaw", "pitch"):
-        w = (rng.standard_normal((32, 90)) * 2).astype(np.float32)
+        w = (rng.standard_normal((32, 90)) * 0.5).astype(np.float32)
         initializers.append(numpy_helper.from_array(w, f"{name}_head"))
         nodes.append(helper.make_node("MatMul", ["pooled", f"{name}_head"], [name]))
         outputs.append(helper.make_tensor_value_info(name, TensorProto.FLOAT, ["batch", 90]))

@@ -151,6 +151,11 @@ def test_session_options_from_config(tmp_path: Path) -> None:
     path = write_model(tmp_path / "m.onnx")
     model = GazeModel(path, intra_op_threads=1, graph_optimization="basic")
     assert model.angles(np.zeros((1, 3, 448, 448), dtype=np.float32)).yaw_deg.shape == (1,)
+    for spin_us, allowed in ((0, "0"), (250, "1")):
+        options = GazeModel(path, spin_wait_us=spin_us)._session.get_session_options()
+        assert options.get_session_config_entry("session.intra_op.allow_spinning") == allowed
+        if spin_us:
+            assert options.get_session_config_entry("session.intra_op.spin_duration_us") == "250"
 
 
 def _frame(seed: int = 0) -> np.ndarray:

@@ -12,7 +12,7 @@ import pytest
 from gazed.gaze_model import GazeModel
 from gazed.preprocess import to_tensor
 from tests.conftest import REPO, asset
-from tests.models import write_model
+from tests.models import write_conv_model, write_model
 
 sys.path.insert(0, str(REPO / "scripts"))
 import quantize_int8
@@ -38,3 +38,22 @@ def test_quantize_makes_a_qdq_int8_model_and_reports_its_deviation(
     assert int8_weights  # S8 weights (TensorProto.INT8)
     blank = to_tensor([np.zeros((9, 9, 3), np.uint8)])
     assert GazeModel(out).angles(blank).yaw_deg.shape == (1,)
+
+
+def test_the_stem_is_rewritten_and_the_kernels_chosen(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    onnx = pytest.importorskip("onnx")
+    video, faces = asset("faces_classroom_640x480.mp4"), asset("face_detection_yunet.onnx")
+    model, out = write_conv_model(tmp_path / "fp32.onnx"), tmp_path / "int8.onnx"
+    args = ["--model", str(model), "--video", str(video), "--face-model", str(faces)]
+    args += ["--out", str(out), "--calibration", "4", "--held-out", "2", "--json"]
+    assert quantize_int8.main(args) == 0
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert report["stem"] == "space-to-depth"
+    assert report["conv_kernels"] in {"direct", "measured", "gemm"}
+    assert report["gemm_convs"] + report["direct_convs"] == 3
+    assert report["max_diff_deg"] < 5.0
+    ops = [node.op_type for node in onnx.load(str(out)).graph.node]
+    assert "SpaceToDepth" in ops
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fp32.onnx", "int8.onnx"]
