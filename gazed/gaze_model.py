@@ -83,6 +83,27 @@ def choose_providers(requested: tuple[str, ...], available: list[str]) -> list[s
     return chosen
 
 
+def session_options(
+    *, intra_op_threads: int = 0, spin_wait_us: int = 100, graph_optimization: str = "all"
+) -> Any:
+    """The ``onnxruntime.SessionOptions`` gazed runs a model with (``[model]`` keys)."""
+    import onnxruntime as ort
+
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = intra_op_threads
+    # A short spin bridges the gaps between operators; a long one (ONNX Runtime's default)
+    # keeps the cores busy after the inference, away from the next frame's face detector.
+    options.add_session_config_entry(
+        "session.intra_op.allow_spinning", "1" if spin_wait_us else "0"
+    )
+    if spin_wait_us:
+        options.add_session_config_entry("session.intra_op.spin_duration_us", str(spin_wait_us))
+    options.graph_optimization_level = getattr(
+        ort.GraphOptimizationLevel, _LEVELS[graph_optimization]
+    )
+    return options
+
+
 class GazeModel:
     """An opened gaze model; :meth:`angles` runs it on preprocessed face tensors."""
 
@@ -109,17 +130,10 @@ class GazeModel:
                 raise ModelError(
                     f"model.path = {str(path)!r}: sha256 is {actual}, model.sha256 expects {sha256}"
                 )
-        options = ort.SessionOptions()
-        options.intra_op_num_threads = intra_op_threads
-        # A short spin bridges the gaps between operators; a long one (ONNX Runtime's default)
-        # keeps the cores busy after the inference, away from the next frame's face detector.
-        options.add_session_config_entry(
-            "session.intra_op.allow_spinning", "1" if spin_wait_us else "0"
-        )
-        if spin_wait_us:
-            options.add_session_config_entry("session.intra_op.spin_duration_us", str(spin_wait_us))
-        options.graph_optimization_level = getattr(
-            ort.GraphOptimizationLevel, _LEVELS[graph_optimization]
+        options = session_options(
+            intra_op_threads=intra_op_threads,
+            spin_wait_us=spin_wait_us,
+            graph_optimization=graph_optimization,
         )
         chosen = choose_providers(providers, ort.get_available_providers())
         try:

@@ -34,7 +34,7 @@ import onnx
 from onnx import helper
 
 from gazed.faces import FaceError, YunetDetector
-from gazed.gaze_model import GazeModel, ModelError
+from gazed.gaze_model import GazeModel, ModelError, session_options
 from gazed.int8_kernels import (
     KernelError,
     choose_gemm,
@@ -155,6 +155,7 @@ def time_convs(
         sessions = [
             ort.InferenceSession(
                 single_conv(model, conv, hw, gemm=gemm).SerializeToString(),
+                session_options(),
                 providers=["CPUExecutionProvider"],
             )
             for gemm in (False, True)
