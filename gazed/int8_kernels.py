@@ -52,8 +52,8 @@ class QuantConv:
 def quantized_convs(model: onnx.ModelProto) -> list[QuantConv]:
     """Every convolution of ``model`` in the fused QDQ form with per-channel S8 weights.
 
-    Convolutions in any other form (fp32, U8 weights, a shared output) are left out: their
-    kernel is not chosen by the weights' zero points.
+    Convolutions in any other form (fp32, U8 weights, a shared output or weight) are left
+    out: their kernel is not chosen by the weights' zero points, or cannot be alone.
     """
     graph = model.graph
     initializers = {i.name: i for i in graph.initializer}
@@ -78,6 +78,8 @@ def quantized_convs(model: onnx.ModelProto) -> list[QuantConv]:
             continue
         if len(w.input) < 3 or w.input[0] not in initializers or w.input[2] not in initializers:
             continue
+        if any(len(consumers[name]) != 1 for name in (w.input[0], w.input[2])):
+            continue  # shared with another node: moving one would change the other
         weight, zero_point = initializers[w.input[0]], initializers[w.input[2]]
         if weight.data_type != TensorProto.INT8 or len(weight.dims) != 4:
             continue

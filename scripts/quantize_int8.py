@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import statistics
 import sys
 import tempfile
@@ -192,8 +193,8 @@ def choose_kernels(qdq: Path, out: Path, tensors: list[Tensor], mode: str) -> di
     """Write ``qdq`` to ``out`` with each convolution on the kernel ``mode`` asks for.
 
     ``measure`` times every convolution on both kernels, then the whole model three ways
-    (all direct, as measured, all QGEMM) and keeps the fastest, so the result is never
-    slower than ONNX Runtime's own choice on this machine.
+    (all direct, which is ONNX Runtime's own choice, as measured, all QGEMM) and keeps the
+    fastest. The candidates are written beside ``qdq`` (a scratch folder) and removed.
     """
     model = onnx.load(str(qdq))
     names = [conv.name for conv in quantized_convs(model) if not on_gemm(model, conv)]
@@ -204,13 +205,13 @@ def choose_kernels(qdq: Path, out: Path, tensors: list[Tensor], mode: str) -> di
     if mode == "measure":
         candidates = {"direct": set(), "measured": choose_gemm(time_convs(model, tensors[0]))}
         candidates["gemm"] = set(names)
-    paths = {label: out.with_name(f"{out.stem}.{label}{out.suffix}") for label in candidates}
+    paths = {label: qdq.with_name(f"{qdq.stem}.{label}{qdq.suffix}") for label in candidates}
     try:
         for label, chosen in candidates.items():
             onnx.save(route_to_gemm(model, chosen), str(paths[label]))
         whole = time_models(paths, tensors, 6) if len(paths) > 1 else {}
         best = min(whole, key=whole.__getitem__) if whole else "gemm"
-        paths[best].replace(out)
+        shutil.copyfile(paths[best], out)
     finally:
         for path in paths.values():
             path.unlink(missing_ok=True)
@@ -294,6 +295,9 @@ def main(argv: list[str] | None = None) -> int:
         report.update(compare(fp32, GazeModel(args.out), held_out))
     except (ModelError, FaceError, KernelError) as why:
         print(f"quantize_int8: {why}", file=sys.stderr)
+        return 2
+    except OSError as why:
+        print(f"quantize_int8: {why.filename}: {why.strerror}", file=sys.stderr)
         return 2
     if args.json:
         print(json.dumps(report))

@@ -57,3 +57,15 @@ def test_the_stem_is_rewritten_and_the_kernels_chosen(
     ops = [node.op_type for node in onnx.load(str(out)).graph.node]
     assert "SpaceToDepth" in ops
     assert sorted(p.name for p in tmp_path.iterdir()) == ["fp32.onnx", "int8.onnx"]
+
+
+def test_an_output_that_cannot_be_written_is_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    video, faces = asset("faces_classroom_640x480.mp4"), asset("face_detection_yunet.onnx")
+    model, out = write_model(tmp_path / "fp32.onnx"), tmp_path / "absent" / "int8.onnx"
+    args = ["--model", str(model), "--video", str(video), "--face-model", str(faces)]
+    args += ["--out", str(out), "--calibration", "2", "--held-out", "1"]
+    assert quantize_int8.main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"quantize_int8: {out}: No such file or directory"]
