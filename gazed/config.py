@@ -252,6 +252,10 @@ class RobotConfig:
     )
 
 
+# How long idle ONNX Runtime threads busy-wait for the next operator (``model.spin_wait_us``).
+SPIN_WAIT_US = 100
+
+
 @dataclass(frozen=True, slots=True)
 class ModelConfig:
     """``[model]``: the gaze model (an ONNX file with the canonical L2CS signature)."""
@@ -269,7 +273,7 @@ class ModelConfig:
     )
     intra_op_threads: int = _key(0, _int(0), "threads for one inference; 0: ONNX Runtime's choice")
     spin_wait_us: int = _key(
-        100,
+        SPIN_WAIT_US,
         _int(0),
         "how long ONNX Runtime's idle threads busy-wait for the next operator before sleeping, "
         "microseconds; 0: at once. Long waits take the cores from the face detector",

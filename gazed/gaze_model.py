@@ -18,6 +18,7 @@ import numpy.typing as npt
 import structlog
 
 from gazed.checksum import sha256_of
+from gazed.config import SPIN_WAIT_US
 from gazed.decoding import BINS, decode
 from gazed.preprocess import INPUT_SIZE
 
@@ -84,7 +85,10 @@ def choose_providers(requested: tuple[str, ...], available: list[str]) -> list[s
 
 
 def session_options(
-    *, intra_op_threads: int = 0, spin_wait_us: int = 100, graph_optimization: str = "all"
+    *,
+    intra_op_threads: int = 0,
+    spin_wait_us: int = SPIN_WAIT_US,
+    graph_optimization: str = "all",
 ) -> Any:
     """The ``onnxruntime.SessionOptions`` gazed runs a model with (``[model]`` keys)."""
     import onnxruntime as ort
@@ -113,7 +117,7 @@ class GazeModel:
         *,
         providers: tuple[str, ...] = ("CPUExecutionProvider",),
         intra_op_threads: int = 0,
-        spin_wait_us: int = 100,
+        spin_wait_us: int = SPIN_WAIT_US,
         graph_optimization: str = "all",
         sha256: str = "",
     ) -> None:

@@ -1,22 +1,23 @@
 """Which ONNX Runtime kernel runs each int8 convolution of a static QDQ model.
 
-ONNX Runtime's CPU provider fuses each ``DequantizeLinear -> Conv -> QuantizeLinear`` of a
-QDQ model into a ``QLinearConv``, and then picks its kernel from the weights alone: S8
-weights whose zero points are all 0 go to its direct "symmetric" convolution (AVX-512 VNNI
-on this CPU), any others to im2col and its QGEMM, which MLAS runs on AMX tiles where the CPU
-has them. Neither wins everywhere: on this machine QGEMM is faster for the 28x28 and 14x14
-stages of ResNet-50 and slower for the 112x112 one, so the choice is made per convolution,
-by measurement (``scripts/quantize_int8.py``).
+ONNX Runtime's CPU provider (x86-64, onnxruntime >= 1.32) fuses each ``DequantizeLinear ->
+Conv -> QuantizeLinear`` of a QDQ model into a ``QLinearConv`` and picks its kernel from the
+weights alone: S8 weights whose zero points are all 0 go to its direct "symmetric"
+convolution (AVX-512 VNNI or AVX2), any others to im2col and its QGEMM, which MLAS runs on
+AMX tiles where the CPU has them. Neither wins for every layer, so the choice is made per
+convolution, by measurement (``scripts/quantize_int8.py``, figures in models/README.md).
 
 A convolution is moved to the QGEMM kernel exactly: one output channel's zero point becomes
 -1 and its weights are lowered by one, so every ``(w - zero_point) * scale``, and with it
-every output, is unchanged (symmetric S8 quantisation uses [-127, 127], so -128 stays free).
+every output, is unchanged (symmetric S8 quantisation uses [-127, 127], so -128 is free in
+every channel whose weights it made).
 
 Everything here is pure: models in, models out.
 """
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass
 
@@ -35,7 +36,7 @@ class KernelError(ValueError):
 class QuantConv:
     """One quantised convolution: the Conv node and the tensors around it."""
 
-    name: str
+    name: str  # the node's name, or its output's when the name is empty or repeated
     activation: str  # the uint8 tensor that feeds its input DequantizeLinear
     output: str  # the uint8 tensor its QuantizeLinear writes
     x_scale: str
@@ -53,7 +54,8 @@ def quantized_convs(model: onnx.ModelProto) -> list[QuantConv]:
     """Every convolution of ``model`` in the fused QDQ form with per-channel S8 weights.
 
     Convolutions in any other form (fp32, U8 weights, a shared output or weight) are left
-    out: their kernel is not chosen by the weights' zero points, or cannot be alone.
+    out: their kernel is not chosen by the weights' zero points, or one of them could not be
+    moved alone.
     """
     graph = model.graph
     initializers = {i.name: i for i in graph.initializer}
@@ -67,29 +69,32 @@ def quantized_convs(model: onnx.ModelProto) -> list[QuantConv]:
         node = producer.get(name)
         return node if node is not None and node.op_type == "DequantizeLinear" else None
 
+    names = Counter(node.name for node in graph.node)
     found = []
     for conv in graph.node:
         if conv.op_type != "Conv" or len(conv.input) < 2:
             continue
         x, w = dequantizer(conv.input[0]), dequantizer(conv.input[1])
-        b = dequantizer(conv.input[2]) if len(conv.input) > 2 and conv.input[2] else None
+        has_bias = len(conv.input) > 2 and bool(conv.input[2])
+        b = dequantizer(conv.input[2]) if has_bias else None
         after = consumers.get(conv.output[0], [])
         if x is None or w is None or len(after) != 1 or after[0].op_type != "QuantizeLinear":
             continue
         if len(w.input) < 3 or w.input[0] not in initializers or w.input[2] not in initializers:
             continue
-        if any(len(consumers[name]) != 1 for name in (w.input[0], w.input[2])):
-            continue  # shared with another node: moving one would change the other
+        shared = (w.input[0], w.input[2], conv.input[1])
+        if any(len(consumers[name]) != 1 for name in shared):
+            continue  # shared with another node: moving one would move the other
         weight, zero_point = initializers[w.input[0]], initializers[w.input[2]]
         if weight.data_type != TensorProto.INT8 or len(weight.dims) != 4:
             continue
         if zero_point.data_type != TensorProto.INT8 or list(zero_point.dims) != [weight.dims[0]]:
             continue
-        if len(x.input) < 3 or len(after[0].input) < 3 or (len(conv.input) > 2 and b is None):
+        if len(x.input) < 3 or len(after[0].input) < 3 or (has_bias and b is None):
             continue
         found.append(
             QuantConv(
-                name=conv.name,
+                name=conv.name if names[conv.name] == 1 and conv.name else conv.output[0],
                 activation=x.input[0],
                 output=after[0].output[0],
                 x_scale=x.input[1],
@@ -120,7 +125,11 @@ def route_to_gemm(model: onnx.ModelProto, names: Iterable[str]) -> onnx.ModelPro
     convs = {c.name: c for c in quantized_convs(routed)}
     unknown = wanted - convs.keys()
     if unknown:
-        raise KernelError(f"not quantised convolutions of this model: {', '.join(sorted(unknown))}")
+        known = ", ".join(sorted(convs)[:3]) + (", ..." if len(convs) > 3 else "")
+        raise KernelError(
+            f"{', '.join(sorted(unknown))}: not among the {len(convs)} quantised convolutions "
+            f"of this model ({known or 'none'})"
+        )
     for name in sorted(wanted):
         conv = convs[name]
         if on_gemm(routed, conv):
@@ -189,16 +198,18 @@ def choose_gemm(timings: dict[str, tuple[float, float]], margin: float = 0.05) -
 def _shifted(
     name: str, weight: onnx.TensorProto, zero_point: onnx.TensorProto
 ) -> tuple[onnx.TensorProto, onnx.TensorProto]:
-    """The weights and zero points re-encoded for the QGEMM kernel, values unchanged."""
+    """The weights and zero points re-encoded for the QGEMM kernel, values unchanged: the
+    first channel without a -128 weight is lowered by one."""
     w = numpy_helper.to_array(weight).copy()
     z = numpy_helper.to_array(zero_point).copy()
-    if int(w[0].min()) <= -128:
+    free = [c for c in range(w.shape[0]) if int(w[c].min()) > -128]
+    if not free:
         raise KernelError(
-            f"{name}: its first channel uses the weight value -128, so it cannot be moved "
-            "exactly (expected symmetric S8 weights in [-127, 127])"
+            f"{name}: every output channel uses the weight value -128, so it cannot be moved "
+            "exactly (expected symmetric S8 weights, in [-127, 127])"
         )
-    w[0] -= 1
-    z[0] = -1
+    w[free[0]] -= 1
+    z[free[0]] = -1
     return numpy_helper.from_array(w, weight.name), numpy_helper.from_array(z, zero_point.name)
 
 
@@ -207,4 +218,4 @@ def _initializer(model: onnx.ModelProto, name: str) -> onnx.TensorProto:
     for tensor in model.graph.initializer:
         if tensor.name == name:
             return tensor
-    raise KernelError(f"{name}: not an initializer of the model")
+    raise KernelError(f"{name}: a convolution's tensor that is not an initializer of the model")

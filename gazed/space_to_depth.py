@@ -2,10 +2,10 @@
 
 ResNet's stem, a 7x7 stride-2 convolution on the 3 colour channels, is the slowest single
 int8 layer on ONNX Runtime's CPU kernels: with 3 input channels they vectorise poorly
-(8.4 ms alone against 3.2 ms for the rewritten form, on this machine). The same
-convolution over the padded input, cut into 2x2 blocks stacked as 12 channels
-(``SpaceToDepth``), is a ceil(k/2)-square stride-1 convolution whose weights are the
-original ones, rearranged, with zeros where the 7x7 kernel does not reach. The result is
+(figures in models/README.md). The same convolution over the padded input, cut into 2x2
+blocks stacked as 12 channels (``SpaceToDepth``), is a ceil(kh/2) x ceil(kw/2) stride-1
+convolution whose weights are the original ones, rearranged, with zeros where the original
+kernel does not reach. The result is
 the same in exact arithmetic (float32 rounding differs in the last bits), and per-channel
 int8 weights quantise to the same values.
 
@@ -23,9 +23,12 @@ _BLOCK = 2
 
 def rewrite_stem(model: onnx.ModelProto) -> onnx.ModelProto | None:
     """A copy of ``model`` with the convolution on its input rewritten, or None when there
-    is none of the kind: stride 2, no dilation, one group, float weights in the graph, and
-    a static spatial size that the padding makes even."""
+    is none of the kind: stride 2, no dilation, one group, float weights in the graph, a
+    static spatial size that the padding makes even, and opset 11 or later (for ``Pad``)."""
     graph = model.graph
+    opset = next((o.version for o in model.opset_import if o.domain in ("", "ai.onnx")), 0)
+    if opset < 11:
+        return None
     source = graph.input[0]
     initializers = {i.name: i for i in graph.initializer}
     at = next(
@@ -84,15 +87,19 @@ def rewrite_stem(model: onnx.ModelProto) -> onnx.ModelProto | None:
             numpy_helper.from_array(pad_amounts, f"{prefix}_pads"),
         ]
     )
-    graph.node.insert(
-        at, helper.make_node("Pad", [source.name, f"{prefix}_pads"], [f"{prefix}_padded"])
+    pad = helper.make_node(
+        "Pad", [source.name, f"{prefix}_pads"], [f"{prefix}_padded"], name=f"{prefix}_pad"
     )
-    graph.node.insert(
-        at + 1,
-        helper.make_node(
-            "SpaceToDepth", [f"{prefix}_padded"], [f"{prefix}_blocks"], blocksize=_BLOCK
-        ),
+    blocks = helper.make_node(
+        "SpaceToDepth",
+        [f"{prefix}_padded"],
+        [f"{prefix}_blocks"],
+        name=f"{prefix}_blocks",
+        blocksize=_BLOCK,
     )
+    graph.node.insert(at, pad)
+    graph.node.insert(at + 1, blocks)
+    old_weight = conv.input[1]
     conv.input[0], conv.input[1] = f"{prefix}_blocks", f"{prefix}_weight"
     del conv.attribute[:]
     conv.attribute.extend(
@@ -102,13 +109,27 @@ def rewrite_stem(model: onnx.ModelProto) -> onnx.ModelProto | None:
             helper.make_attribute("pads", [0, 0, 0, 0]),
         ]
     )
-    _drop_unused(graph)
+    _drop_if_unused(graph, old_weight)
     return rewritten
 
 
-def _drop_unused(graph: onnx.GraphProto) -> None:
-    """Remove initializers no node reads any more (the original stem weights)."""
-    used = {name for node in graph.node for name in node.input}
-    keep = [i for i in graph.initializer if i.name in used]
-    del graph.initializer[:]
-    graph.initializer.extend(keep)
+def _drop_if_unused(graph: onnx.GraphProto, name: str) -> None:
+    """Remove the initializer ``name`` (the original stem weights) if nothing reads it now;
+    subgraphs, graph outputs and inputs count as readers."""
+
+    def reads(g: onnx.GraphProto) -> bool:
+        if any(name in node.input for node in g.node):
+            return True
+        if any(name == v.name for v in [*g.output, *g.input]):
+            return True
+        return any(
+            reads(sub)
+            for node in g.node
+            for attr in node.attribute
+            for sub in [*([attr.g] if attr.HasField("g") else []), *attr.graphs]
+        )
+
+    if not reads(graph):
+        keep = [i for i in graph.initializer if i.name != name]
+        del graph.initializer[:]
+        graph.initializer.extend(keep)

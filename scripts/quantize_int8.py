@@ -26,7 +26,9 @@ import sys
 import tempfile
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -118,49 +120,61 @@ def _median_ms(model: GazeModel, tensors: list[Tensor], repeats: int) -> float:
     return statistics.median(times)
 
 
-def conv_inputs(model: onnx.ModelProto, tensor: Tensor) -> dict[str, npt.NDArray[np.uint8]]:
-    """The uint8 activation each quantised convolution receives for ``tensor``, as NHWC."""
+@contextmanager
+def _runtime_errors(what: str) -> Iterator[None]:
+    """onnxruntime's own exceptions (plain ``Exception`` subclasses) as one-line errors."""
+    try:
+        yield
+    except Exception as why:
+        if not type(why).__module__.startswith("onnxruntime"):
+            raise
+        first = (str(why).strip().splitlines() or [type(why).__name__])[0]
+        raise KernelError(f"{what}: onnxruntime failed: {first}") from None
+
+
+def _session(model: onnx.ModelProto) -> Any:
     import onnxruntime as ort
 
-    wanted = sorted({conv.activation for conv in quantized_convs(model)})
+    return ort.InferenceSession(
+        model.SerializeToString(), session_options(), providers=["CPUExecutionProvider"]
+    )
+
+
+def tensors_of(
+    model: onnx.ModelProto, tensor: Tensor, names: list[str]
+) -> dict[str, npt.NDArray[Any]]:
+    """The values the tensors ``names`` of ``model`` take for the input ``tensor``."""
     probe = onnx.ModelProto()
     probe.CopyFrom(model)
     known = {o.name for o in probe.graph.output}
     probe.graph.output.extend(
         helper.make_tensor_value_info(name, onnx.TensorProto.UINT8, None)
-        for name in wanted
+        for name in names
         if name not in known
     )
-    session = ort.InferenceSession(probe.SerializeToString(), providers=["CPUExecutionProvider"])
-    names = [o.name for o in session.get_outputs()]
-    values = dict(
-        zip(names, session.run(None, {session.get_inputs()[0].name: tensor}), strict=True)
-    )
-    return {name: np.ascontiguousarray(values[name][:1].transpose(0, 2, 3, 1)) for name in wanted}
+    session = _session(probe)
+    outputs = [o.name for o in session.get_outputs()]
+    values = session.run(None, {session.get_inputs()[0].name: tensor})
+    found = dict(zip(outputs, values, strict=True))
+    return {name: found[name] for name in names}
 
 
 def time_convs(
     model: onnx.ModelProto, tensor: Tensor, repeats: int = 15
 ) -> dict[str, tuple[float, float]]:
     """(direct ms, QGEMM ms) for each convolution still on the direct kernel, each alone on
-    its real input, the two kernels in alternation."""
-    import onnxruntime as ort
-
-    inputs = conv_inputs(model, tensor)
+    its real input (NHWC, as the CPU provider runs it), the two kernels in alternation.
+    A convolution that cannot be moved is left out, and stays where it is."""
+    convs = [c for c in quantized_convs(model) if not on_gemm(model, c)]
+    inputs = tensors_of(model, tensor, sorted({c.activation for c in convs}))
     timings = {}
-    for conv in quantized_convs(model):
-        if on_gemm(model, conv):
-            continue
-        x = inputs[conv.activation]
+    for conv in convs:
+        x = np.ascontiguousarray(inputs[conv.activation][:1].transpose(0, 2, 3, 1))
         hw = (int(x.shape[1]), int(x.shape[2]))
-        sessions = [
-            ort.InferenceSession(
-                single_conv(model, conv, hw, gemm=gemm).SerializeToString(),
-                session_options(),
-                providers=["CPUExecutionProvider"],
-            )
-            for gemm in (False, True)
-        ]
+        try:
+            sessions = [_session(single_conv(model, conv, hw, gemm=gemm)) for gemm in (False, True)]
+        except KernelError:
+            continue
         times: tuple[list[float], list[float]] = ([], [])
         for session in sessions:
             session.run(None, {conv.activation: x})  # warm-up
@@ -189,36 +203,58 @@ def time_models(paths: dict[str, Path], tensors: list[Tensor], rounds: int) -> d
     return {label: round(statistics.median(spent), 2) for label, spent in times.items()}
 
 
+def _same_outputs(a: onnx.ModelProto, b: onnx.ModelProto, tensors: list[Tensor]) -> bool:
+    first, second = _session(a), _session(b)
+    for tensor in tensors:
+        feed = {first.get_inputs()[0].name: tensor}
+        for x, y in zip(first.run(None, feed), second.run(None, feed), strict=True):
+            if not np.array_equal(x, y):
+                return False
+    return True
+
+
 def choose_kernels(qdq: Path, out: Path, tensors: list[Tensor], mode: str) -> dict[str, object]:
-    """Write ``qdq`` to ``out`` with each convolution on the kernel ``mode`` asks for.
+    """Write ``qdq`` to ``out`` with each convolution on the kernel ``mode`` asks for, after
+    checking that the written model's outputs are bit for bit those of ``qdq`` on
+    ``tensors``.
 
     ``measure`` times every convolution on both kernels, then the whole model three ways
     (all direct, which is ONNX Runtime's own choice, as measured, all QGEMM) and keeps the
-    fastest. The candidates are written beside ``qdq`` (a scratch folder) and removed.
+    fastest of the three medians.
     """
     model = onnx.load(str(qdq))
     names = [conv.name for conv in quantized_convs(model) if not on_gemm(model, conv)]
-    if mode == "direct" or not names:
-        onnx.save(model, str(out))
-        return {"conv_kernels": "direct", "gemm_convs": 0, "direct_convs": len(names)}
-    candidates = {"gemm": set(names)}
-    if mode == "measure":
-        candidates = {"direct": set(), "measured": choose_gemm(time_convs(model, tensors[0]))}
-        candidates["gemm"] = set(names)
-    paths = {label: qdq.with_name(f"{qdq.stem}.{label}{qdq.suffix}") for label in candidates}
-    try:
-        for label, chosen in candidates.items():
-            onnx.save(route_to_gemm(model, chosen), str(paths[label]))
-        whole = time_models(paths, tensors, 6) if len(paths) > 1 else {}
-        best = min(whole, key=whole.__getitem__) if whole else "gemm"
+    candidates: dict[str, set[str]] = {"direct": set()}
+    if mode == "gemm":
+        candidates = {"gemm": set(names)}
+    elif mode == "measure" and names:
+        with _runtime_errors("timing the convolutions"):
+            measured = choose_gemm(time_convs(model, tensors[0]))
+        candidates = {"direct": set(), "measured": measured, "gemm": set(names)}
+    whole: dict[str, float] = {}
+    with tempfile.TemporaryDirectory(prefix="gazed-kernels-") as scratch:
+        paths = {label: Path(scratch) / f"{label}.onnx" for label in candidates}
+        routed = {label: route_to_gemm(model, chosen) for label, chosen in candidates.items()}
+        for label, candidate in routed.items():
+            onnx.save(candidate, str(paths[label]))
+        with _runtime_errors("timing the whole model"):
+            if len(paths) > 1:
+                whole = time_models(paths, tensors, 6)
+        best = min(whole, key=whole.__getitem__) if whole else next(iter(candidates))
+        with _runtime_errors("checking the outputs"):
+            if best != "direct" and not _same_outputs(model, routed[best], tensors):
+                raise KernelError(
+                    f"the {best} choice changes the model's outputs with this onnxruntime "
+                    "(it needs 1.32 or later); use --conv-kernels direct"
+                )
         shutil.copyfile(paths[best], out)
-    finally:
-        for path in paths.values():
-            path.unlink(missing_ok=True)
+    written = routed[best]
+    moved = sorted(c.name for c in quantized_convs(written) if on_gemm(written, c))
     report: dict[str, object] = {
         "conv_kernels": best,
-        "gemm_convs": len(candidates[best]),
-        "direct_convs": len(names) - len(candidates[best]),
+        "gemm_convs": len(moved),
+        "direct_convs": len(quantized_convs(written)) - len(moved),
+        "moved_to_gemm": moved,
     }
     if whole:
         report["whole_model_ms"] = whole
@@ -234,7 +270,7 @@ def compare(fp32: GazeModel, int8: GazeModel, held_out: list[Tensor]) -> dict[st
             abs(float(a.yaw_deg[0] - b.yaw_deg[0])),
             abs(float(a.pitch_deg[0] - b.pitch_deg[0])),
         ]
-    timed = held_out[: min(len(held_out), 10)]
+    timed = held_out[:10]
     fp32.run(timed[0])  # warm-up
     int8.run(timed[0])
     fp32_ms, int8_ms = _median_ms(fp32, timed, 2), _median_ms(int8, timed, 2)
@@ -267,6 +303,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         fp32 = GazeModel(args.model)  # the signature is checked before any work
+        if not args.out.parent.is_dir():
+            print(f"quantize_int8: --out {args.out}: its folder does not exist", file=sys.stderr)
+            return 2
         # Even frames calibrate, odd frames measure: the two sets never share a crop.
         calibration: list[Tensor] = []
         held_out: list[Tensor] = []
@@ -290,14 +329,15 @@ def main(argv: list[str] | None = None) -> int:
                 onnx.save(stem, str(source))
             report["stem"] = "space-to-depth" if stem is not None else "as exported"
             quantize(source, qdq, calibration, fp32.input_name)
-            timed = held_out[: min(len(held_out), 10)]
+            timed = held_out[:10]
             report.update(choose_kernels(qdq, args.out, timed, args.conv_kernels))
         report.update(compare(fp32, GazeModel(args.out), held_out))
     except (ModelError, FaceError, KernelError) as why:
         print(f"quantize_int8: {why}", file=sys.stderr)
         return 2
     except OSError as why:
-        print(f"quantize_int8: {why.filename}: {why.strerror}", file=sys.stderr)
+        where = f"{why.filename}: {why.strerror}" if why.filename else str(why)
+        print(f"quantize_int8: {where}", file=sys.stderr)
         return 2
     if args.json:
         print(json.dumps(report))
@@ -310,6 +350,7 @@ def main(argv: list[str] | None = None) -> int:
             f"({report['speedup']}x); convolutions on the {report['conv_kernels']} choice: "
             f"{report['gemm_convs']} on QGEMM, {report['direct_convs']} direct"
         )
+        print(f"stem: {report['stem']}")
         if "whole_model_ms" in report:
             print(f"whole model, ms per inference by choice: {report['whole_model_ms']}")
     return 0

@@ -7,6 +7,7 @@ expected logits are easy to compute in numpy for any input.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -140,6 +141,14 @@ def write_conv_model(path: Path, seed: int = 0) -> Path:
     onnx.checker.check_model(model)
     path.write_bytes(model.SerializeToString())
     return path
+
+
+def run_model(model: onnx.ModelProto, feeds: dict[str, npt.NDArray[Any]]) -> list[Array]:
+    """Every output of ``model`` for ``feeds``, on ONNX Runtime's CPU provider."""
+    import onnxruntime as ort
+
+    session = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
+    return [np.asarray(out) for out in session.run(None, feeds)]
 
 
 # Grey levels of uniform frames and where the brightness model says they look.

@@ -1,4 +1,4 @@
-"""Moving int8 convolutions between ONNX Runtime's kernels, on a model the tests quantise."""
+"""Moving int8 convolutions between ONNX Runtime's kernels, on models the tests quantise."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import numpy as np
 import onnx
 import onnxruntime as ort
 import pytest
-from onnx import numpy_helper
+from onnx import TensorProto, helper, numpy_helper
 
 from gazed.int8_kernels import (
     KernelError,
@@ -20,7 +20,7 @@ from gazed.int8_kernels import (
     single_conv,
 )
 from tests.conftest import REPO
-from tests.models import write_conv_model
+from tests.models import run_model, write_conv_model
 
 sys.path.insert(0, str(REPO / "scripts"))
 import quantize_int8
@@ -28,23 +28,29 @@ import quantize_int8
 CONVS = ["stem", "wide", "point"]
 
 
-@pytest.fixture(scope="module")
-def qdq(tmp_path_factory: pytest.TempPathFactory) -> onnx.ModelProto:
-    folder = tmp_path_factory.mktemp("int8")
-    fp32 = write_conv_model(folder / "fp32.onnx")
+def quantised(fp32: Path, folder: Path) -> onnx.ModelProto:
     rng = np.random.default_rng(1)
     calibration = [rng.standard_normal((1, 3, 448, 448)).astype(np.float32) for _ in range(2)]
     quantize_int8.quantize(fp32, folder / "qdq.onnx", calibration, "image")
     return onnx.load(str(folder / "qdq.onnx"))
 
 
-def run(model: onnx.ModelProto, feeds: dict[str, np.ndarray]) -> list[np.ndarray]:
-    session = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
-    return [np.asarray(out) for out in session.run(None, feeds)]
+@pytest.fixture(scope="module")
+def qdq(tmp_path_factory: pytest.TempPathFactory) -> onnx.ModelProto:
+    folder = tmp_path_factory.mktemp("int8")
+    return quantised(write_conv_model(folder / "fp32.onnx"), folder)
 
 
 def images(count: int = 2) -> np.ndarray:
     return np.random.default_rng(7).standard_normal((count, 3, 448, 448)).astype(np.float32)
+
+
+def fused_ops(model: onnx.ModelProto, folder: Path) -> list[str]:
+    """The operators ONNX Runtime runs after its graph optimisations."""
+    options = ort.SessionOptions()
+    options.optimized_model_filepath = str(folder / "optimised.onnx")
+    ort.InferenceSession(model.SerializeToString(), options, providers=["CPUExecutionProvider"])
+    return [node.op_type for node in onnx.load(str(folder / "optimised.onnx")).graph.node]
 
 
 def test_every_quantised_convolution_is_found_on_the_direct_kernel(
@@ -56,38 +62,36 @@ def test_every_quantised_convolution_is_found_on_the_direct_kernel(
     assert all(c.bias is not None for c in convs)
 
 
-def test_moving_convolutions_keeps_every_output_bit_for_bit(qdq: onnx.ModelProto) -> None:
+def test_moving_convolutions_keeps_every_output_bit_for_bit(
+    qdq: onnx.ModelProto, tmp_path: Path
+) -> None:
     x = {"image": images()}
-    before = run(qdq, x)
+    before = run_model(qdq, x)
     for chosen in (["wide"], CONVS):
         routed = route_to_gemm(qdq, chosen)
+        # ONNX Runtime fuses them, so the moved weights do reach the integer kernels.
+        assert fused_ops(routed, tmp_path).count("QLinearConv") == len(CONVS)
         moved = {c.name for c in quantized_convs(routed) if on_gemm(routed, c)}
         assert moved == set(chosen)
-        for a, b in zip(before, run(routed, x), strict=True):
+        for a, b in zip(before, run_model(routed, x), strict=True):
             np.testing.assert_array_equal(a, b)
     assert not any(on_gemm(qdq, c) for c in quantized_convs(qdq))  # the input is untouched
     twice = route_to_gemm(route_to_gemm(qdq, ["wide"]), ["wide"])
     assert twice.SerializeToString() == route_to_gemm(qdq, ["wide"]).SerializeToString()
 
 
+@pytest.mark.parametrize("name", CONVS)
 def test_a_convolution_alone_computes_what_it_computes_in_the_model(
-    qdq: onnx.ModelProto,
+    qdq: onnx.ModelProto, name: str
 ) -> None:
-    probe = onnx.ModelProto()
-    probe.CopyFrom(qdq)
-    convs = {c.name: c for c in quantized_convs(qdq)}
-    wanted = [convs["wide"].activation, convs["wide"].output]
-    probe.graph.output.extend(
-        onnx.helper.make_tensor_value_info(n, onnx.TensorProto.UINT8, None) for n in wanted
-    )
-    x_nchw, y_nchw = run(probe, {"image": images(1)})[2:]
-    x = np.ascontiguousarray(x_nchw.transpose(0, 2, 3, 1))
-    hw = (x.shape[1], x.shape[2])
+    conv = {c.name: c for c in quantized_convs(qdq)}[name]
+    values = quantize_int8.tensors_of(qdq, images(1), [conv.activation, conv.output])
+    x = np.ascontiguousarray(values[conv.activation].transpose(0, 2, 3, 1))
     for gemm in (False, True):
-        alone = single_conv(qdq, convs["wide"], hw, gemm=gemm)
+        alone = single_conv(qdq, conv, (x.shape[1], x.shape[2]), gemm=gemm)
         assert alone.graph.node[0].domain == "com.microsoft"
-        (y,) = run(alone, {convs["wide"].activation: x})
-        np.testing.assert_array_equal(y, y_nchw.transpose(0, 2, 3, 1))
+        (y,) = run_model(alone, {conv.activation: x})
+        np.testing.assert_array_equal(y, values[conv.output].transpose(0, 2, 3, 1))
 
 
 def test_the_faster_kernel_is_chosen_only_beyond_the_noise() -> None:
@@ -96,17 +100,54 @@ def test_the_faster_kernel_is_chosen_only_beyond_the_noise() -> None:
     assert choose_gemm(timings, margin=0.0) == {"a", "b", "d"}
 
 
-def test_what_cannot_be_moved_is_named(qdq: onnx.ModelProto) -> None:
-    with pytest.raises(KernelError, match="not quantised convolutions of this model: nope"):
-        route_to_gemm(qdq, ["nope"])
-    broken = onnx.ModelProto()
-    broken.CopyFrom(qdq)
-    weight = next(t for t in broken.graph.initializer if t.name == quantized_convs(qdq)[1].weight)
+def with_weight(qdq: onnx.ModelProto, name: str, value: int, channels: slice) -> onnx.ModelProto:
+    changed = onnx.ModelProto()
+    changed.CopyFrom(qdq)
+    conv = {c.name: c for c in quantized_convs(changed)}[name]
+    weight = next(t for t in changed.graph.initializer if t.name == conv.weight)
     values = numpy_helper.to_array(weight).copy()
-    values[0, 0, 0, 0] = -128
+    values[channels, 0, 0, 0] = value
     weight.CopyFrom(numpy_helper.from_array(values, weight.name))
-    with pytest.raises(KernelError, match=r"wide: its first channel uses the weight value -128"):
-        route_to_gemm(broken, ["wide"])
+    return changed
+
+
+def test_a_channel_with_minus_128_is_passed_over_and_all_of_them_is_an_error(
+    qdq: onnx.ModelProto,
+) -> None:
+    first = with_weight(qdq, "wide", -128, slice(0, 1))
+    routed = route_to_gemm(first, ["wide"])
+    x = {"image": images()}
+    for a, b in zip(run_model(first, x), run_model(routed, x), strict=True):
+        np.testing.assert_array_equal(a, b)
+    every = with_weight(qdq, "wide", -128, slice(None))
+    with pytest.raises(KernelError, match=r"^wide: every output channel uses the weight value"):
+        route_to_gemm(every, ["wide"])
+    with pytest.raises(KernelError, match=r"^nope: not among the 3 quantised convolutions"):
+        route_to_gemm(qdq, ["nope"])
+
+
+def test_convolutions_that_share_their_weights_are_left_alone(tmp_path: Path) -> None:
+    rng = np.random.default_rng(2)
+    w = numpy_helper.from_array(rng.standard_normal((3, 3, 3, 3)).astype(np.float32), "w")
+    nodes = [
+        helper.make_node("Conv", ["image", "w"], ["a"], name="first", pads=[1, 1, 1, 1]),
+        helper.make_node("Conv", ["a", "w"], ["b"], name="second", pads=[1, 1, 1, 1]),
+        helper.make_node("Conv", ["b", "w2"], ["c"], name="own", pads=[1, 1, 1, 1]),
+    ]
+    w2 = numpy_helper.from_array(rng.standard_normal((3, 3, 3, 3)).astype(np.float32), "w2")
+    graph = helper.make_graph(
+        nodes,
+        "shared",
+        [helper.make_tensor_value_info("image", TensorProto.FLOAT, [1, 3, 448, 448])],
+        [helper.make_tensor_value_info("c", TensorProto.FLOAT, None)],
+        [w, w2],
+    )
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    onnx.save(model, str(tmp_path / "shared.onnx"))
+    assert [c.name for c in quantized_convs(quantised(tmp_path / "shared.onnx", tmp_path))] == [
+        "own"
+    ]
 
 
 @pytest.mark.parametrize("mode", ["measure", "direct", "gemm"])
@@ -115,20 +156,19 @@ def test_the_script_writes_the_chosen_kernels(
 ) -> None:
     source, out = tmp_path / "qdq.onnx", tmp_path / "int8.onnx"
     onnx.save(qdq, str(source))
-    tensors = list(images(2)[:, None])
-    report = quantize_int8.choose_kernels(source, out, tensors, mode)
+    report = quantize_int8.choose_kernels(source, out, list(images(2)[:, None]), mode)
+    moved = report["moved_to_gemm"]
+    assert isinstance(moved, list)
     written = onnx.load(str(out))
-    on = {c.name for c in quantized_convs(written) if on_gemm(written, c)}
-    assert report["gemm_convs"] == len(on)
-    assert report["direct_convs"] == len(CONVS) - len(on)
+    assert written.SerializeToString() == route_to_gemm(qdq, moved).SerializeToString()
+    assert report["gemm_convs"] == len(moved)
+    assert report["direct_convs"] == len(CONVS) - len(moved)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["int8.onnx", "qdq.onnx"]
     if mode == "measure":
-        assert report["conv_kernels"] in {"direct", "measured", "gemm"}
         whole = report["whole_model_ms"]
         assert isinstance(whole, dict)
         assert set(whole) == {"direct", "measured", "gemm"}
+        assert report["conv_kernels"] == min(whole, key=whole.__getitem__)
     else:
         assert report["conv_kernels"] == mode
-        assert len(on) == (len(CONVS) if mode == "gemm" else 0)
-    for a, b in zip(run(qdq, {"image": images()}), run(written, {"image": images()}), strict=True):
-        np.testing.assert_array_equal(a, b)
+        assert moved == (sorted(CONVS) if mode == "gemm" else [])

@@ -68,4 +68,4 @@ def test_an_output_that_cannot_be_written_is_one_line(
     args += ["--out", str(out), "--calibration", "2", "--held-out", "1"]
     assert quantize_int8.main(args) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == [f"quantize_int8: {out}: No such file or directory"]
+    assert err == [f"quantize_int8: --out {out}: its folder does not exist"]

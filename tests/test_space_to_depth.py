@@ -2,21 +2,25 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
 import onnx
-import onnxruntime as ort
 import pytest
 from onnx import TensorProto, helper, numpy_helper
 
+from gazed.int8_kernels import quantized_convs
 from gazed.space_to_depth import rewrite_stem
-from tests.models import write_conv_model
+from tests.conftest import REPO
+from tests.models import run_model, write_conv_model
+
+sys.path.insert(0, str(REPO / "scripts"))
+import quantize_int8
 
 
 def run(model: onnx.ModelProto, x: np.ndarray) -> list[np.ndarray]:
-    session = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
-    return [np.asarray(out) for out in session.run(None, {model.graph.input[0].name: x})]
+    return run_model(model, {model.graph.input[0].name: x})
 
 
 def one_conv(
@@ -61,20 +65,21 @@ def one_conv(
 
 
 @pytest.mark.parametrize(
-    ("kernel", "pads", "size"),
+    ("kernel", "pads", "size", "bias"),
     [
-        ((7, 7), [3, 3, 3, 3], (32, 32)),  # ResNet's stem
-        ((3, 3), [1, 1, 1, 1], (30, 34)),
-        ((4, 4), [0, 0, 0, 0], (32, 32)),
-        ((5, 3), [2, 1, 2, 1], (30, 32)),
-        ((1, 1), [0, 0, 0, 0], (16, 16)),
-        ((7, 7), [2, 3, 4, 3], (30, 32)),  # uneven padding
+        ((7, 7), [3, 3, 3, 3], (32, 32), True),  # ResNet's stem
+        ((3, 3), [1, 1, 1, 1], (30, 34), True),
+        ((4, 4), [0, 0, 0, 0], (32, 32), True),
+        ((5, 3), [2, 1, 2, 1], (30, 32), True),
+        ((1, 1), [0, 0, 0, 0], (16, 16), True),
+        ((7, 7), [2, 3, 4, 3], (30, 32), True),  # uneven padding
+        ((7, 7), [3, 3, 3, 3], (32, 32), False),  # no bias
     ],
 )
 def test_the_rewrite_gives_the_same_outputs(
-    kernel: tuple[int, int], pads: list[int], size: tuple[int, int]
+    kernel: tuple[int, int], pads: list[int], size: tuple[int, int], bias: bool
 ) -> None:
-    model = one_conv(kernel, pads, size)
+    model = one_conv(kernel, pads, size, bias=bias)
     rewritten = rewrite_stem(model)
     assert rewritten is not None
     assert [n.op_type for n in rewritten.graph.node] == ["Pad", "SpaceToDepth", "Conv"]
@@ -124,3 +129,26 @@ def test_a_dynamic_size_or_no_stem_is_left_alone() -> None:
     relu_first.graph.node.insert(0, helper.make_node("Relu", ["x"], ["r"]))
     relu_first.graph.node[1].input[0] = "r"
     assert rewrite_stem(relu_first) is None
+
+
+def test_the_rewritten_stem_quantises_to_the_same_weights(tmp_path: Path) -> None:
+    plain = write_conv_model(tmp_path / "plain.onnx")
+    rewritten = rewrite_stem(onnx.load(str(plain)))
+    assert rewritten is not None
+    onnx.save(rewritten, str(tmp_path / "stem.onnx"))
+    calibration = [np.random.default_rng(1).standard_normal((1, 3, 448, 448)).astype(np.float32)]
+    stems = []
+    for name in ("plain", "stem"):
+        quantize_int8.quantize(
+            tmp_path / f"{name}.onnx", tmp_path / f"{name}8.onnx", calibration, "image"
+        )
+        model = onnx.load(str(tmp_path / f"{name}8.onnx"))
+        conv = quantized_convs(model)[0]
+        tensors = {t.name: numpy_helper.to_array(t) for t in model.graph.initializer}
+        stems.append((tensors[conv.w_scale], tensors[conv.weight]))
+    (scale, weight), (scale2, weight2) = stems
+    np.testing.assert_array_equal(scale, scale2)
+    for channel, channel2 in zip(weight, weight2, strict=True):  # the same values, rearranged
+        np.testing.assert_array_equal(
+            np.sort(channel[channel != 0]), np.sort(channel2[channel2 != 0])
+        )
