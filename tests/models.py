@@ -67,12 +67,7 @@ def write_model(
         ]
         nodes.append(helper.make_node("Gemm", ["pooled", f"{name}_w", f"{name}_b"], [out]))
         outputs.append(helper.make_tensor_value_info(out, TensorProto.FLOAT, [batch, bins]))
-    graph = helper.make_graph(nodes, "tiny_l2cs", [image], outputs, initializers)
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
-    model.ir_version = 8
-    onnx.checker.check_model(model)
-    path.write_bytes(model.SerializeToString())
-    return path
+    return _saved(helper.make_graph(nodes, "tiny_l2cs", [image], outputs, initializers), path)
 
 
 def write_decoded_model(path: Path) -> Path:
@@ -95,11 +90,7 @@ def write_decoded_model(path: Path) -> Path:
         nodes.append(helper.make_node("Gemm", ["pooled", f"w{i}", f"b{i}"], [f"g{i}"]))
         nodes.append(helper.make_node("Reshape", [f"g{i}", "flat"], [name]))
     outputs = [helper.make_tensor_value_info(n, TensorProto.FLOAT, ["batch"]) for n in names]
-    graph = helper.make_graph(nodes, "tiny_decoded", [image], outputs, initializers)
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
-    model.ir_version = 8
-    path.write_bytes(model.SerializeToString())
-    return path
+    return _saved(helper.make_graph(nodes, "tiny_decoded", [image], outputs, initializers), path)
 
 
 def write_conv_model(path: Path, seed: int = 0) -> Path:
@@ -135,7 +126,11 @@ def write_conv_model(path: Path, seed: int = 0) -> Path:
         nodes.append(helper.make_node("MatMul", ["pooled", f"{name}_head"], [name]))
         outputs.append(helper.make_tensor_value_info(name, TensorProto.FLOAT, ["batch", 90]))
     image = helper.make_tensor_value_info("image", TensorProto.FLOAT, ["batch", 3, 448, 448])
-    graph = helper.make_graph(nodes, "conv_l2cs", [image], outputs, initializers)
+    return _saved(helper.make_graph(nodes, "conv_l2cs", [image], outputs, initializers), path)
+
+
+def _saved(graph: onnx.GraphProto, path: Path) -> Path:
+    """``graph`` as a checked opset-17 model in ``path``."""
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
     model.ir_version = 8
     onnx.checker.check_model(model)
