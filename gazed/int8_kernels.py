@@ -117,6 +117,15 @@ def on_gemm(model: onnx.ModelProto, conv: QuantConv) -> bool:
     return bool(np.any(zero_point != 0))
 
 
+def movable(model: onnx.ModelProto, conv: QuantConv) -> bool:
+    """Whether ``conv`` is on the direct kernel and can be moved exactly (one of its output
+    channels has no -128 weight)."""
+    if on_gemm(model, conv):
+        return False
+    weight = numpy_helper.to_array(_initializer(model, conv.weight))
+    return bool((weight.reshape(weight.shape[0], -1).min(axis=1) > -128).any())
+
+
 def route_to_gemm(model: onnx.ModelProto, names: Iterable[str]) -> onnx.ModelProto:
     """A copy of ``model`` whose convolutions ``names`` run on the QGEMM kernel, exactly."""
     wanted = set(names)

@@ -5,9 +5,8 @@ int8 layer on ONNX Runtime's CPU kernels: with 3 input channels they vectorise p
 (figures in models/README.md). The same convolution over the padded input, cut into 2x2
 blocks stacked as 12 channels (``SpaceToDepth``), is a ceil(kh/2) x ceil(kw/2) stride-1
 convolution whose weights are the original ones, rearranged, with zeros where the original
-kernel does not reach. The result is
-the same in exact arithmetic (float32 rounding differs in the last bits), and per-channel
-int8 weights quantise to the same values.
+kernel does not reach. The result is the same in exact arithmetic (float32 rounding differs
+in the last bits), and per-channel int8 weights quantise to the same values.
 
 Pure: a model in, a model out.
 """

@@ -41,6 +41,7 @@ from gazed.gaze_model import GazeModel, ModelError, session_options
 from gazed.int8_kernels import (
     KernelError,
     choose_gemm,
+    movable,
     on_gemm,
     quantized_convs,
     route_to_gemm,
@@ -143,7 +144,7 @@ def _session(model: onnx.ModelProto) -> Any:
 def tensors_of(
     model: onnx.ModelProto, tensor: Tensor, names: list[str]
 ) -> dict[str, npt.NDArray[Any]]:
-    """The values the tensors ``names`` of ``model`` take for the input ``tensor``."""
+    """The values the uint8 tensors ``names`` of ``model`` take for the input ``tensor``."""
     probe = onnx.ModelProto()
     probe.CopyFrom(model)
     known = {o.name for o in probe.graph.output}
@@ -162,19 +163,15 @@ def tensors_of(
 def time_convs(
     model: onnx.ModelProto, tensor: Tensor, repeats: int = 15
 ) -> dict[str, tuple[float, float]]:
-    """(direct ms, QGEMM ms) for each convolution still on the direct kernel, each alone on
-    its real input (NHWC, as the CPU provider runs it), the two kernels in alternation.
-    A convolution that cannot be moved is left out, and stays where it is."""
-    convs = [c for c in quantized_convs(model) if not on_gemm(model, c)]
+    """(direct ms, QGEMM ms) for each convolution that can be moved, each alone on its real
+    input (NHWC, as the CPU provider runs it), the two kernels in alternation."""
+    convs = [c for c in quantized_convs(model) if movable(model, c)]
     inputs = tensors_of(model, tensor, sorted({c.activation for c in convs}))
     timings = {}
     for conv in convs:
         x = np.ascontiguousarray(inputs[conv.activation][:1].transpose(0, 2, 3, 1))
         hw = (int(x.shape[1]), int(x.shape[2]))
-        try:
-            sessions = [_session(single_conv(model, conv, hw, gemm=gemm)) for gemm in (False, True)]
-        except KernelError:
-            continue
+        sessions = [_session(single_conv(model, conv, hw, gemm=gemm)) for gemm in (False, True)]
         times: tuple[list[float], list[float]] = ([], [])
         for session in sessions:
             session.run(None, {conv.activation: x})  # warm-up
@@ -223,7 +220,7 @@ def choose_kernels(qdq: Path, out: Path, tensors: list[Tensor], mode: str) -> di
     fastest of the three medians.
     """
     model = onnx.load(str(qdq))
-    names = [conv.name for conv in quantized_convs(model) if not on_gemm(model, conv)]
+    names = [conv.name for conv in quantized_convs(model) if movable(model, conv)]
     candidates: dict[str, set[str]] = {"direct": set()}
     if mode == "gemm":
         candidates = {"gemm": set(names)}

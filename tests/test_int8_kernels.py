@@ -14,6 +14,7 @@ from onnx import TensorProto, helper, numpy_helper
 from gazed.int8_kernels import (
     KernelError,
     choose_gemm,
+    movable,
     on_gemm,
     quantized_convs,
     route_to_gemm,
@@ -112,7 +113,7 @@ def with_weight(qdq: onnx.ModelProto, name: str, value: int, channels: slice) ->
 
 
 def test_a_channel_with_minus_128_is_passed_over_and_all_of_them_is_an_error(
-    qdq: onnx.ModelProto,
+    qdq: onnx.ModelProto, tmp_path: Path
 ) -> None:
     first = with_weight(qdq, "wide", -128, slice(0, 1))
     routed = route_to_gemm(first, ["wide"])
@@ -120,8 +121,15 @@ def test_a_channel_with_minus_128_is_passed_over_and_all_of_them_is_an_error(
     for a, b in zip(run_model(first, x), run_model(routed, x), strict=True):
         np.testing.assert_array_equal(a, b)
     every = with_weight(qdq, "wide", -128, slice(None))
+    assert [movable(every, c) for c in quantized_convs(every)] == [True, False, True]
     with pytest.raises(KernelError, match=r"^wide: every output channel uses the weight value"):
         route_to_gemm(every, ["wide"])
+    # The script moves the others and leaves it where it is.
+    onnx.save(every, str(tmp_path / "every.onnx"))
+    report = quantize_int8.choose_kernels(
+        tmp_path / "every.onnx", tmp_path / "int8.onnx", list(images(1)[:, None]), "gemm"
+    )
+    assert report["moved_to_gemm"] == ["point", "stem"]
     with pytest.raises(KernelError, match=r"^nope: not among the 3 quantised convolutions"):
         route_to_gemm(qdq, ["nope"])
 
