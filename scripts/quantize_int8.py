@@ -30,12 +30,13 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 import numpy.typing as npt
 import onnx
 from onnx import helper
 
+from gazed.analyze import video_frames
+from gazed.config import ConfigError
 from gazed.faces import FaceError, YunetDetector
 from gazed.gaze_model import GazeModel, ModelError, session_options
 from gazed.int8_kernels import (
@@ -53,27 +54,14 @@ from gazed.space_to_depth import rewrite_stem
 Tensor = npt.NDArray[np.float32]
 
 
-def face_tensors(video: Path, face_model: Path, *, every: int = 1) -> Iterator[tuple[int, Tensor]]:
-    """(frame index, [1, 3, 448, 448] tensor) for every face in every ``every``-th frame."""
+def face_tensors(video: Path, face_model: Path) -> Iterator[tuple[int, Tensor]]:
+    """(frame index, [1, 3, 448, 448] tensor) for every face in every frame of ``video``."""
     detector = YunetDetector(face_model)
-    capture = cv2.VideoCapture(str(video))
-    if not capture.isOpened():
-        raise FaceError(f"{video}: cannot be opened as a video")
-    index = 0
-    try:
-        while True:
-            ok, frame = capture.read()
-            if not ok:
-                return
-            if index % every == 0:
-                image = np.asarray(frame, dtype=np.uint8)
-                for face in detector.detect(image):
-                    pixels = crop(image, face.box)
-                    if pixels is not None:
-                        yield index, to_tensor([pixels])
-            index += 1
-    finally:
-        capture.release()
+    for _, index, image in video_frames(video, 0):
+        for face in detector.detect(image):
+            pixels = crop(image, face.box)
+            if pixels is not None:
+                yield index, to_tensor([pixels])
 
 
 class _Reader:
@@ -109,16 +97,6 @@ def quantize(model: Path, out: Path, calibration: list[Tensor], input_name: str)
             per_channel=True,
             calibrate_method=CalibrationMethod.MinMax,
         )
-
-
-def _median_ms(model: GazeModel, tensors: list[Tensor], repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        for tensor in tensors:
-            start = time.perf_counter()
-            model.run(tensor)
-            times.append((time.perf_counter() - start) * 1e3)
-    return statistics.median(times)
 
 
 @contextmanager
@@ -184,11 +162,12 @@ def time_convs(
     return timings
 
 
-def time_models(paths: dict[str, Path], tensors: list[Tensor], rounds: int) -> dict[str, float]:
+def time_models(
+    models: dict[str, GazeModel], tensors: list[Tensor], rounds: int
+) -> dict[str, float]:
     """Median ms per inference of each model on the same crops. Each model runs a block of
     inferences in turn, its first one untimed, as the daemon runs one model back to back;
     the blocks alternate over ``rounds`` so that the machine's noise falls on all of them."""
-    models = {label: GazeModel(path) for label, path in paths.items()}
     times: dict[str, list[float]] = {label: [] for label in models}
     for _ in range(rounds):
         for label, model in models.items():
@@ -236,7 +215,8 @@ def choose_kernels(qdq: Path, out: Path, tensors: list[Tensor], mode: str) -> di
             onnx.save(candidate, str(paths[label]))
         with _runtime_errors("timing the whole model"):
             if len(paths) > 1:
-                whole = time_models(paths, tensors, 6)
+                opened = {label: GazeModel(path) for label, path in paths.items()}
+                whole = time_models(opened, tensors, 6)
         best = min(whole, key=whole.__getitem__) if whole else next(iter(candidates))
         with _runtime_errors("checking the outputs"):
             if best != "direct" and not _same_outputs(model, routed[best], tensors):
@@ -267,16 +247,14 @@ def compare(fp32: GazeModel, int8: GazeModel, held_out: list[Tensor]) -> dict[st
             abs(float(a.yaw_deg[0] - b.yaw_deg[0])),
             abs(float(a.pitch_deg[0] - b.pitch_deg[0])),
         ]
-    timed = held_out[:10]
-    fp32.run(timed[0])  # warm-up
-    int8.run(timed[0])
-    fp32_ms, int8_ms = _median_ms(fp32, timed, 2), _median_ms(int8, timed, 2)
+    speed = time_models({"fp32": fp32, "int8": int8}, held_out[:10], 2)
+    fp32_ms, int8_ms = speed["fp32"], speed["int8"]
     return {
         "held_out_crops": len(held_out),
         "max_diff_deg": round(max(diffs), 4),
         "median_diff_deg": round(statistics.median(diffs), 4),
-        "fp32_ms": round(fp32_ms, 2),
-        "int8_ms": round(int8_ms, 2),
+        "fp32_ms": fp32_ms,
+        "int8_ms": int8_ms,
         "speedup": round(fp32_ms / int8_ms, 2),
     }
 
@@ -329,7 +307,7 @@ def main(argv: list[str] | None = None) -> int:
             timed = held_out[:10]
             report.update(choose_kernels(qdq, args.out, timed, args.conv_kernels))
         report.update(compare(fp32, GazeModel(args.out), held_out))
-    except (ModelError, FaceError, KernelError) as why:
+    except (ConfigError, ModelError, FaceError, KernelError) as why:
         print(f"quantize_int8: {why}", file=sys.stderr)
         return 2
     except OSError as why:
