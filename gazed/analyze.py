@@ -19,6 +19,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from gazed.annotations import write_annotations
 from gazed.checksum import sha256_of
 from gazed.config import Config, ConfigError
 from gazed.estimator import Estimator, finite
@@ -128,10 +129,11 @@ def analyze(
         },
         frame_fields=extras,
     )
+    # Whatever the truth is (annotations, marks, or a button session's presses), the new
+    # recording keeps it: it has no marks of its own, and a video may be annotated later.
     truth = pages_from.ground_truth()
-    if truth and pages_from.condition != "button":  # a button session's truth is its presses
-        lines = ["page,t", *(f"{page},{t / 1e6}" for page, t in sorted(truth.items()))]
-        (folder / "annotations.csv").write_text("\n".join(lines) + "\n", encoding="utf-8")
+    if truth:
+        write_annotations(folder / "annotations.csv", truth)
     return folder
 
 

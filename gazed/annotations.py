@@ -13,7 +13,7 @@ import csv
 import math
 from pathlib import Path
 
-from gazed.timebase import to_us
+from gazed.timebase import to_s, to_us
 from gazed.trace import TraceError
 
 
@@ -38,3 +38,9 @@ def read_annotations(path: Path) -> dict[int, int]:
             raise TraceError(f"{path}:{number}: page {page} is annotated twice")
         truth[page] = to_us(t)
     return truth
+
+
+def write_annotations(path: Path, truth: dict[int, int]) -> None:
+    """``truth`` (page -> finish time, microseconds) as the CSV :func:`read_annotations` reads."""
+    lines = ["page,t", *(f"{page},{to_s(t)}" for page, t in sorted(truth.items()))]
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from gazed.annotations import write_annotations
 from gazed.config import Config, ConfigError
 from gazed.detector import StateDetector
 from gazed.mapper import GazeMapper, LabelledSample
@@ -28,7 +29,7 @@ from gazed.scenario import (
     PageShown,
     StateChanged,
 )
-from gazed.timebase import to_s, to_us
+from gazed.timebase import to_us
 from gazed.trace import AngleRow
 
 if TYPE_CHECKING:
@@ -254,9 +255,7 @@ def write_recording(
     recorder.record("end", reason="finished")
     recorder.finish()
     if session.truth_us:
-        truth = sorted(session.truth_us.items())
-        lines = ["page,t", *(f"{page},{to_s(t)}" for page, t in truth)]
-        (recorder.folder / "annotations.csv").write_text("\n".join(lines) + "\n")
+        write_annotations(recorder.folder / "annotations.csv", session.truth_us)
     return recorder.folder
 
 

@@ -163,7 +163,7 @@ class PepperAdapter:
                 log.warning(
                     "cannot keep the robot still",
                     call=f"{service_name}.{method}",
-                    why=str(why).splitlines()[0] if str(why) else type(why).__name__,
+                    why=_first_line(why),
                 )
 
     def _remember(self, session: Any) -> None:
@@ -239,22 +239,23 @@ class PepperAdapter:
                         self._latest = (image, stamp, self._gate.received - 1)
                     self._signal()
             except AdapterError as why:  # reconnecting failed: back off below
-                self._lost(str(why), failures)
+                self._lost(why, failures)
                 failures += 1
                 continue
             except ValueError as why:  # a robot reply that is not an image
                 self._gate.reject(str(why))
             except Exception as why:  # the robot went away (WiFi): report, back off, retry
-                if self._connected:
-                    log.warning("robot lost", url=self._url, why=str(why).splitlines()[0])
-                self._lost(str(why), failures)
+                self._lost(why, failures)
                 failures += 1
                 continue
             self._stop.wait(max(0.0, period - (time.monotonic() - started)))
 
-    def _lost(self, why: str, failures: int) -> None:
-        if failures == 0:
-            log.info("reconnecting", url=self._url, why=why.splitlines()[0] if why else "")
+    def _lost(self, why: BaseException, failures: int) -> None:
+        # _first_line, not str(why).splitlines()[0]: an empty message must not kill this thread.
+        if self._connected:
+            log.warning("robot lost, reconnecting", url=self._url, why=_first_line(why))
+        elif failures == 0:
+            log.info("reconnecting", url=self._url, why=_first_line(why))
         self._drop_session()
         self._stop.wait(BACKOFF_S[min(failures, len(BACKOFF_S) - 1)])
 

@@ -143,7 +143,9 @@ def test_analyze_reruns_the_vision_path_on_recorded_frames_and_on_a_video(
 ) -> None:
     import cv2
 
+    from gazed.annotations import write_annotations
     from gazed.replay import live_events
+    from gazed.scenario import PageAdvanced
     from tests.live import replays_like_live
 
     live = asyncio.run(
@@ -151,19 +153,23 @@ def test_analyze_reruns_the_vision_path_on_recorded_frames_and_on_a_video(
     )
     images = sorted((live / "frames").glob("*.jpg"))
     assert len(images) == len(read_recording(live).of("frame"))
+    # Annotated after the session: the analysed recording keeps the annotations.
+    annotated = {1: 2_500_000, 2: 7_250_000}
+    write_annotations(live / "annotations.csv", annotated)
     result = run_cli("analyze", live, "--out", tmp_path / "analysed")
     assert result.code == 0, result.err
     (again,) = (tmp_path / "analysed").iterdir()
     replays_like_live(again)
+    assert read_recording(again).ground_truth() == annotated
     model = read_recording(again).meta["model"]
     assert model["sha256"] == read_recording(live).meta["model"]["sha256"]
+
     # The same model on the same frames (through JPEG): the same decisions as live.
-    advances = [
-        (e.page, e.reason) for e in live_events(read_recording(again)) if hasattr(e, "reason")
-    ]
-    assert advances == [
-        (e.page, e.reason) for e in live_events(read_recording(live)) if hasattr(e, "reason")
-    ]
+    def advances(folder: Path) -> list[tuple[int, str]]:
+        events = live_events(read_recording(folder))
+        return [(e.page, e.reason) for e in events if isinstance(e, PageAdvanced)]
+
+    assert advances(again) == advances(live)
     # A video of the session (20 fps from the session's first frame).
     video = tmp_path / "session.avi"
     writer = cv2.VideoWriter(str(video), cv2.VideoWriter.fourcc(*"MJPG"), 20.0, (640, 480))
