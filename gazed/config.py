@@ -69,7 +69,7 @@ def _float_above(lo: float) -> Check:
     return check
 
 
-def _duration(value: Any) -> float:
+def duration(value: Any) -> float:
     """Seconds that are at least one microsecond: the core compares integer microseconds."""
     allowed = "must be a duration in seconds >= 1e-06 (one microsecond)"
     return _number_where(value, lambda s: to_us(s) >= 1, allowed)
@@ -199,7 +199,7 @@ class SmoothingConfig:
 
     window: int = _key(3, _int(1), "N, the number of gaze samples averaged (paper: 3)")
     max_gap_s: float = _key(
-        0.5, _duration, "a longer gap between gaze samples clears the buffer, seconds"
+        0.5, duration, "a longer gap between gaze samples clears the buffer, seconds"
     )
 
 
@@ -354,8 +354,8 @@ class AoiConfig:
 class DetectorConfig:
     """``[detector]``: the state detector (paper's Table I)."""
 
-    w_e: float = _key(1.0, _duration, "engagement window W_e, seconds")
-    w_d: float = _key(1.0, _duration, "disengagement window W_d, seconds")
+    w_e: float = _key(1.0, duration, "engagement window W_e, seconds")
+    w_d: float = _key(1.0, duration, "disengagement window W_d, seconds")
     tau_e: float = _key(0.40, _float(0.0, 1.0), "tablet share over W_e to exceed")
     tau_d: float = _key(0.50, _float(0.0, 1.0), "face share over W_d to exceed")
     min_samples: int = _key(2, _int(1), "the fewest samples a window needs for a decision")
@@ -377,7 +377,7 @@ class DetectorConfig:
 class ScenarioConfig:
     """``[scenario]``: the page sequence and its watchdog."""
 
-    timeout_s: float = _key(10.0, _duration, "a page without a gaze completion advances after this")
+    timeout_s: float = _key(10.0, duration, "a page without a gaze completion advances after this")
     transition_s: float = _key(
         0.0, _float(0.0), "replay of a trace: time between an advance and the next page"
     )
@@ -438,7 +438,7 @@ class EventsConfig:
     hwm: int = _key(
         1000, _int(1), "messages kept for a slow subscriber; beyond them its messages are dropped"
     )
-    health_s: float = _key(1.0, _duration, "how often the health event is published, seconds")
+    health_s: float = _key(1.0, duration, "how often the health event is published, seconds")
 
 
 @dataclass(frozen=True, slots=True)

@@ -76,7 +76,6 @@ class Daemon:
         *,
         once: bool = False,
         estimator: Estimator | None = None,
-        robot: RobotAdapter | None = None,
         environ: Mapping[str, str] | None = None,
         listeners: Sequence[Listener] = (),
     ) -> None:
@@ -84,7 +83,7 @@ class Daemon:
         self._listeners = list(listeners)
         self.once = once
         self._estimator = estimator
-        self._robot = robot
+        self._robot: RobotAdapter | None = None
         self._notifier = Notifier(environ)
         self._clock = FrameClock(to_us(CLOCK_HORIZON_S))
         self._slot: LatestSlot[tuple[Frame, int, int]] = LatestSlot()
@@ -134,8 +133,7 @@ class Daemon:
             self._model_sha256 = config.model.sha256 or await asyncio.to_thread(
                 sha256_of, Path(config.model.path)
             )
-        robot = self._robot if self._robot is not None else adapter_from_config(config)
-        self._robot = robot
+        robot = self._robot = adapter_from_config(config)
         context = zmq.Context()
         async_context = zmq.asyncio.Context()
         executor = ThreadPoolExecutor(1, thread_name_prefix="gazed-inference")

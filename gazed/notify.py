@@ -32,11 +32,6 @@ class Notifier:
             # Called from the event loop: a full socket buffer is a logged failure, not a wait.
             self._socket.setblocking(False)
 
-    @property
-    def enabled(self) -> bool:
-        """Whether a service manager listens."""
-        return self._socket is not None
-
     def send(self, *lines: str) -> None:
         """Send ``KEY=value`` lines in one datagram; failures are logged, never raised."""
         if self._socket is None:

@@ -41,8 +41,6 @@ class RecordedFrame:
     """Captured before the last advance but processed after it: it did not count."""
     spread_deg: float | None
     """The larger of the heads' spreads (for ``gaze.max_spread_deg``), None if unknown."""
-    record: dict[str, Any]
-    """The whole record (spreads, face, plane point, label, timings...)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -141,7 +139,6 @@ class Recording:
                     None if eye is None else (float(eye[0]), float(eye[1]), float(eye[2])),
                     bool(r.get("late", False)),
                     max(spreads) if spreads else None,
-                    r,
                 )
             )
         return frames

@@ -8,14 +8,13 @@ is the shipped first-day-at-work scenario.
 
 from __future__ import annotations
 
-import math
 import tomllib
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from gazed.config import ConfigError
+from gazed.config import ConfigError, duration
 from gazed.timebase import to_us
 
 SCENARIO_FILE = "scenario.toml"
@@ -112,11 +111,8 @@ def _page(source: str, root: Path, number: int, entry: Any) -> ScenarioPage:
             raise ConfigError(f"{where}: file = {file!r}: no such file in {root}")
         file = target.relative_to(root).as_posix()
     timeout = entry.get("timeout_s")
-    if timeout is not None and (
-        isinstance(timeout, bool)
-        or not isinstance(timeout, int | float)
-        or not math.isfinite(timeout)
-        or to_us(timeout) < 1
-    ):
-        raise ConfigError(f"{where}: timeout_s = {timeout!r}: must be a duration in seconds > 0")
-    return ScenarioPage(number, say, file, url, None if timeout is None else float(timeout))
+    try:  # the check of every duration in the configuration
+        timeout_s = None if timeout is None else duration(timeout)
+    except ValueError as why:
+        raise ConfigError(f"{where}: timeout_s = {timeout!r}: {why}") from None
+    return ScenarioPage(number, say, file, url, timeout_s)

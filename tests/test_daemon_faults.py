@@ -114,7 +114,7 @@ async def test_a_frame_stuck_past_the_grace_does_not_count_and_says_so(tmp_path:
     replays_like_live(live.recorder.folder)
 
 
-async def test_a_stalled_inference_stage_stops_the_watchdog_pings(
+async def test_a_stalled_inference_stage_stops_answering_then_answers_again(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.setattr(gazed.daemon, "STALL_S", 0.3)
