@@ -274,9 +274,7 @@ def _measure(
         estimate = estimator.gaze_of(frame, face)
         t1 = time.perf_counter()
         t_us = index * 100_000
-        sample = mapper(
-            t_us, estimate.yaw_deg, estimate.pitch_deg, estimate.eye_m, estimate.spread_deg
-        )
+        sample = mapper.label(t_us, estimate)
         state(t_us, sample.aoi)
         core_ms = (time.perf_counter() - t1) * 1e3
         if ref is not None and ref_result is None:

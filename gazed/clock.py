@@ -39,10 +39,15 @@ class FrameClock:
 
     def to_frame_time(self, host_us: int) -> int:
         """A host moment on the frame clock (with the last known offset if frames stopped)."""
-        offset = self.offset_us
-        if offset is None:
+        t_us = self.frame_time_or_none(host_us)
+        if t_us is None:
             raise RuntimeError("no frame seen yet: the frame clock is unknown")
-        return host_us - offset
+        return t_us
+
+    def frame_time_or_none(self, host_us: int) -> int | None:
+        """:meth:`to_frame_time`, or None before the first frame."""
+        offset = self.offset_us
+        return None if offset is None else host_us - offset
 
 
 class ClockSteps:

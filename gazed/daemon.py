@@ -283,9 +283,7 @@ class Daemon:
     def _monitor_frame(self, result: FrameResult) -> None:
         """Between sessions the gaze is still published, to place a participant."""
         estimate = result.estimate
-        sample = self._monitor(
-            result.t_us, estimate.yaw_deg, estimate.pitch_deg, estimate.eye_m, estimate.spread_deg
-        )
+        sample = self._monitor.label(result.t_us, estimate)
         assert self.publisher is not None
         latency_ms = (self._clock.to_frame_time(host_us()) - result.t_us) / 1e3
         self.publisher.publish("gaze", to_s(result.t_us), **sample.fields(), latency_ms=latency_ms)
@@ -328,8 +326,8 @@ class Daemon:
         }
 
     def _frame_now_s(self) -> float | None:
-        offset = self._clock.offset_us
-        return None if offset is None else to_s(host_us() - offset)
+        t_us = self._clock.frame_time_or_none(host_us())
+        return None if t_us is None else to_s(t_us)
 
     # --- sessions ---------------------------------------------------------------------
 

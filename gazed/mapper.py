@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from gazed.aoi import Aoi, AoiMap
 from gazed.config import Config
 from gazed.geometry import PlaneProjector, Vec3, gaze_direction
 from gazed.smoothing import GazeSmoother
 from gazed.timebase import to_us
+
+if TYPE_CHECKING:
+    from gazed.estimator import GazeEstimate
 
 
 @dataclass(frozen=True, slots=True)
@@ -93,6 +96,10 @@ class GazeMapper:
     def needs_eye(self) -> bool:
         """Whether each frame must give the eye position (``geometry.eye = "face"``)."""
         return self._eye_m is None
+
+    def label(self, t_us: int, estimate: GazeEstimate) -> LabelledSample:
+        """Label one estimator result (angles, eye position and spread) captured at ``t_us``."""
+        return self(t_us, estimate.yaw_deg, estimate.pitch_deg, estimate.eye_m, estimate.spread_deg)
 
     def __call__(
         self,

@@ -32,6 +32,7 @@ from gazed.recorder import Recorder
 from gazed.scenario import Event, Mode, PageAdvanced, PageSequence, StateChanged
 from gazed.scenario_folder import ScenarioFolder
 from gazed.timebase import to_s, to_us
+from gazed.watchdog import PageWatchdog
 from robot_adapters.base import AdapterError, RobotAdapter
 
 log = structlog.get_logger("gazed.session")
@@ -150,17 +151,17 @@ class LiveSession:
             )
             self._publish("page", shown.t_us, page=shown.page, event="shown")
             self._advanced.clear()
-            await self._until_advanced(shown.page, watchdog.deadline_us)
+            await self._until_advanced(shown.page, watchdog)
             previous_us = self.advances[-1].t_us
         self.end_reason = "finished"
 
-    async def _until_advanced(self, page: int, deadline_us: int | None) -> None:
+    async def _until_advanced(self, page: int, watchdog: PageWatchdog) -> None:
         """Wait for the page's advance, with its watchdog running beside (a watchdog that
         failed is an error here, not a page that never ends)."""
         advanced = asyncio.create_task(self._advanced.wait())
         waits: set[asyncio.Task[Any]] = {advanced}
-        if deadline_us is not None:
-            waits.add(asyncio.create_task(self._watch(page, deadline_us)))
+        if watchdog.deadline_us is not None:
+            waits.add(asyncio.create_task(self._watch(page, watchdog)))
         try:
             while not advanced.done():
                 done, _ = await asyncio.wait(waits, return_when=asyncio.FIRST_COMPLETED)
@@ -195,18 +196,23 @@ class LiveSession:
                 await asyncio.sleep(RETRY_S[min(failures, len(RETRY_S) - 1)])
                 failures += 1
 
-    async def _watch(self, page: int, deadline_us: int) -> None:
+    async def _watch(self, page: int, watchdog: PageWatchdog) -> None:
         """The page watchdog with its grace for frames captured before the deadline."""
-        await self._sleep_until(deadline_us)
-        grace_end_us = deadline_us + self._grace_us
+        deadline_us = watchdog.deadline_us
+        assert deadline_us is not None
+        while not watchdog.expired(now := self.frame_now_us()):
+            await asyncio.sleep(min(WAIT_STEP_S, to_s(deadline_us - now)))
         while self._on(page):
             newest = self.last_frame_us
             now = self.frame_now_us()
-            if (newest is not None and newest >= deadline_us) or now >= grace_end_us:
+            if (newest is not None and watchdog.expired(newest)) or watchdog.grace_over(
+                now, self._grace_us
+            ):
                 break
             self._progress.clear()
+            grace_left_us = deadline_us + self._grace_us - now
             with contextlib.suppress(TimeoutError):  # asyncio.timeout: see latest_slot
-                async with asyncio.timeout(min(WAIT_STEP_S, to_s(grace_end_us - now))):
+                async with asyncio.timeout(min(WAIT_STEP_S, to_s(grace_left_us))):
                     await self._progress.wait()
         if self._on(page):
             fired_us = self.frame_now_us()
@@ -222,10 +228,6 @@ class LiveSession:
             )
             self._advance(event)
 
-    async def _sleep_until(self, t_us: int) -> None:
-        while (remaining := t_us - self.frame_now_us()) > 0:
-            await asyncio.sleep(min(WAIT_STEP_S, to_s(remaining)))
-
     def _on(self, page: int) -> bool:
         return self.sequence.active and self.sequence.page == page
 
@@ -236,13 +238,11 @@ class LiveSession:
         started = time.perf_counter()
         estimate = frame.estimate
         t_us = frame.t_us
-        sample = self.mapper(
-            t_us, estimate.yaw_deg, estimate.pitch_deg, estimate.eye_m, estimate.spread_deg
-        )
+        sample = self.mapper.label(t_us, estimate)
         page = self.sequence.page if self.sequence.counts(t_us, sample.aoi) else None
         events = self.sequence.sample(t_us, sample.aoi)
         timings_ms = {**estimate.timings_ms, "core": (time.perf_counter() - started) * 1e3}
-        latency_ms = (self._clock.to_frame_time(self._host_us()) - t_us) / 1e3
+        latency_ms = (self.frame_now_us() - t_us) / 1e3
         # Captured before the last advance yet processed after it (a stall longer than the
         # watchdog's grace): it did not count, though its time says it could have.
         late = page is None and bool(self.advances) and t_us < self.advances[-1].t_us
@@ -274,6 +274,7 @@ class LiveSession:
         estimate = frame.estimate
         t_us = frame.t_us
         face = estimate.face
+        fields = sample.fields()
         self._record(
             "frame",
             t_us=t_us,
@@ -285,13 +286,13 @@ class LiveSession:
             pitch_spread=estimate.pitch_spread_deg,
             face=None if face is None else [*face.box, face.score],
             eye=None if estimate.eye_m is None else list(estimate.eye_m),
-            **sample.fields(),
+            **fields,
             page=page,
             late=late,
             timings_ms=timings_ms,
             latency_ms=latency_ms,
         )
-        self._publish("gaze", t_us, **sample.fields(), latency_ms=latency_ms)
+        self._publish("gaze", t_us, **fields, latency_ms=latency_ms)
 
     def press(self, page: int) -> bool:
         """The tablet button on ``page``; True when it advanced the page."""
@@ -357,6 +358,5 @@ class LiveSession:
 
     def _publish(self, topic: str, t_us: int | None, **fields: Any) -> None:
         if t_us is None:
-            offset = self._clock.offset_us
-            t_us = None if offset is None else self._host_us() - offset
+            t_us = self._clock.frame_time_or_none(self._host_us())
         self._publisher.publish(topic, None if t_us is None else to_s(t_us), **fields)
