@@ -18,7 +18,7 @@ from typing import Any
 
 from gazed.aoi import Aoi
 from gazed.config import Config, ConfigError
-from gazed.detector import State, StateDetector
+from gazed.detector import State
 from gazed.mapper import GazeMapper
 from gazed.metrics import PageOutcome, page_outcomes
 from gazed.recording import Recording
@@ -27,7 +27,6 @@ from gazed.scenario import (
     Mode,
     OfflineScenario,
     PageAdvanced,
-    PageSequence,
     PageShown,
     Reason,
     StateChanged,
@@ -151,14 +150,15 @@ def replay_recording(
     shown = recording.of("page")
     if not shown:
         raise ConfigError(f"{recording.folder}: no page was shown in this session")
-    pages = recording.pages
-    sequence = PageSequence(
-        pages,
-        StateDetector(config.detector.params()),
-        list(timeouts_us) if timeouts_us is not None else recording.timeouts_us,
-        Mode(recording.condition),
+    scenario = OfflineScenario.from_config(
+        config,
+        recording.pages,
+        recording.gaps_us(),
+        int(shown[0]["t_us"]),
+        mode=Mode(recording.condition),
+        timeouts_us=recording.timeouts_us if timeouts_us is None else timeouts_us,
     )
-    scenario = OfflineScenario(sequence, recording.gaps_us(), int(shown[0]["t_us"]))
+    sequence = scenario.sequence
     presses = recording.presses_us()
     mapper = GazeMapper.from_config(config)
     timeline = _Timeline()
@@ -183,7 +183,7 @@ def replay_recording(
     # The live run went on past its last frame (a robot away, a timeout without frames).
     press_until(recording.end_us)
     timeline.emit(scenario.catch_up(recording.end_us))
-    return timeline.result(pages)
+    return timeline.result(recording.pages)
 
 
 def live_events(recording: Recording) -> list[Event]:

@@ -177,14 +177,22 @@ class OfflineScenario:
 
     @classmethod
     def from_config(
-        cls, config: Config, pages: int, gaps_us: Sequence[int], first_show_us: int
+        cls,
+        config: Config,
+        pages: int,
+        gaps_us: Sequence[int],
+        first_show_us: int,
+        *,
+        mode: Mode = Mode.GAZE,
+        timeouts_us: Sequence[int] | None = None,
     ) -> OfflineScenario:
-        """A ``gaze``-mode scenario with the configuration's detector and timeout."""
+        """A scenario with the configuration's detector, and its timeout unless the pages
+        have their own (``timeouts_us``, one per page)."""
         sequence = PageSequence(
             pages,
             StateDetector(config.detector.params()),
-            to_us(config.scenario.timeout_s),
-            Mode.GAZE,
+            to_us(config.scenario.timeout_s) if timeouts_us is None else timeouts_us,
+            mode,
         )
         return cls(sequence, gaps_us, first_show_us)
 

@@ -17,7 +17,6 @@ from typing import TYPE_CHECKING, Any
 
 from gazed.annotations import write_annotations
 from gazed.config import Config, ConfigError
-from gazed.detector import StateDetector
 from gazed.mapper import GazeMapper, LabelledSample
 from gazed.participant import Participant, Profile, Scene
 from gazed.scenario import (
@@ -25,7 +24,6 @@ from gazed.scenario import (
     Mode,
     OfflineScenario,
     PageAdvanced,
-    PageSequence,
     PageShown,
     StateChanged,
 )
@@ -154,13 +152,13 @@ def simulate_session(
             continue
         previous_us = t_us
         if scenario is None:  # page 1 appears with the first frame, as in a replay
-            sequence = PageSequence(
+            scenario = OfflineScenario.from_config(
+                config,
                 pages,
-                StateDetector(config.detector.params()),
-                timeout_us,
-                Mode.BUTTON if button else Mode.GAZE,
+                [transition_us] * (pages - 1),
+                t_us,
+                mode=Mode.BUTTON if button else Mode.GAZE,
             )
-            scenario = OfflineScenario(sequence, [transition_us] * (pages - 1), t_us)
         catch_up(scenario, t_us)
         if t_us <= face_lost_until_us:
             row = AngleRow(t_us, None, None)
