@@ -188,5 +188,5 @@ def start_of(recording: Recording) -> int:
     frames = recording.of("frame")
     if frames:
         return int(frames[0]["t_us"])
-    shown = recording.of("page")
-    return int(shown[0]["t_us"]) if shown else 0
+    shown_us = recording.first_shown_us
+    return 0 if shown_us is None else shown_us

@@ -971,7 +971,7 @@ def _replay_recording(args: argparse.Namespace, out: TextIO) -> int:
         )
         print(f"replayed with the recorded parameters: {same}", file=out)
     if recording.condition == "button":
-        presses = {r["page"]: int(r["t_us"]) for r in recording.of("advance")}
+        presses = recording.presses()
         print("\nbutton condition: the gaze detector's would-be completion per page", file=out)
         for outcome in result.outcomes:
             press = presses.get(outcome.page)

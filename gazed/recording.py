@@ -101,11 +101,7 @@ class Recording:
         if marks := self.marks():
             return marks
         if self.condition == "button":
-            return {
-                int(r["page"]): int(r["t_us"])
-                for r in self.of("advance")
-                if r["reason"] == "button"
-            }
+            return self.presses()
         return {}
 
     def gaps_us(self) -> list[int]:
@@ -114,9 +110,21 @@ class Recording:
         gaps = [int(r["transition_us"]) for r in self.of("page")[1:]]
         return gaps + [NEVER_US] * (self.pages - 1 - len(gaps))
 
+    @property
+    def first_shown_us(self) -> int | None:
+        """When page 1 was shown, None if no page was."""
+        shown = self.of("page")
+        return int(shown[0]["t_us"]) if shown else None
+
+    def presses(self) -> dict[int, int]:
+        """Page -> time of the tablet-button press that advanced it, in order."""
+        return {
+            int(r["page"]): int(r["t_us"]) for r in self.of("advance") if r["reason"] == "button"
+        }
+
     def presses_us(self) -> list[int]:
         """The times of the tablet-button presses that advanced pages, in order."""
-        return [int(r["t_us"]) for r in self.of("advance") if r["reason"] == "button"]
+        return list(self.presses().values())
 
     def marks(self) -> dict[int, int]:
         """The experimenter's marks during the session: page -> first mark's time."""

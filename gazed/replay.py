@@ -147,14 +147,14 @@ def replay_recording(
 ) -> ReplayResult:
     """Run the core over a recording's frames with ``config`` (the recorded one, or with
     overrides); ``timeouts_us`` replaces the recorded per-page timeouts."""
-    shown = recording.of("page")
-    if not shown:
+    first_shown_us = recording.first_shown_us
+    if first_shown_us is None:
         raise ConfigError(f"{recording.folder}: no page was shown in this session")
     scenario = OfflineScenario.from_config(
         config,
         recording.pages,
         recording.gaps_us(),
-        int(shown[0]["t_us"]),
+        first_shown_us,
         mode=Mode(recording.condition),
         timeouts_us=recording.timeouts_us if timeouts_us is None else timeouts_us,
     )

@@ -227,8 +227,7 @@ def _write_samples(
         writer = csv.writer(stream)
         writer.writerow(columns)
         for r in recordings:
-            shown = r.of("page")
-            origin = int(shown[0]["t_us"]) if shown else 0
+            origin = r.first_shown_us or 0
             for f in r.of("frame"):
                 page = f.get("page")
                 writer.writerow(
@@ -443,7 +442,9 @@ def _timeline_figure(out: Path, recording: Recording) -> Path:
 
     frames = recording.of("frame")
     shown = recording.of("page")
-    origin = int(shown[0]["t_us"]) if shown else (int(frames[0]["t_us"]) if frames else 0)
+    origin = recording.first_shown_us
+    if origin is None:
+        origin = int(frames[0]["t_us"]) if frames else 0
     figure, axes = plt.subplots(figsize=(12, 4))
     t = [to_s(int(f["t_us"]) - origin) for f in frames]
     for key, label in (("yaw", "yaw"), ("pitch", "pitch")):

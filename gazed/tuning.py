@@ -99,7 +99,7 @@ def session_of(recording: Recording, truth_us: dict[int, int] | None = None) -> 
                 f"{recording.folder}: capture times go backwards at {frame.t_us} us (the "
                 "robot's clock stepped); gazed tune needs them in order"
             )
-    shown = recording.of("page")
+    first_shown_us = recording.first_shown_us
     if truth_us is None:
         truth_us = recording.ground_truth()
     t = np.array([f.t_us for f in frames], dtype=np.int64)
@@ -111,7 +111,7 @@ def session_of(recording: Recording, truth_us: dict[int, int] | None = None) -> 
         t_us=t,
         counts=np.array([not f.late for f in frames], dtype=np.bool_),
         raw=[(f.yaw_raw, f.pitch_raw, f.eye_m, f.spread_deg) for f in frames],
-        first_show_us=int(shown[0]["t_us"]) if shown else NEVER_US,
+        first_show_us=NEVER_US if first_shown_us is None else first_shown_us,
         gaps_us=recording.gaps_us(),
         timeouts_us=recording.timeouts_us,
         presses_us=recording.presses_us(),
