@@ -281,24 +281,6 @@ def pooled(params: Params, tallies: Iterable[Tally]) -> Score:
     return Score(params, sum(t.evaluated for t in items), sum(t.on_time for t in items), latency)
 
 
-def score(
-    params: Params,
-    sessions: Sequence[Session],
-    codes: Sequence[npt.NDArray[np.int8]],
-    *,
-    early_us: int,
-    late_us: int,
-) -> Score:
-    """Timing-aware accuracy of ``params`` over ``sessions``, pooled over their turns."""
-    return pooled(
-        params,
-        (
-            tally(params, s, c, early_us=early_us, late_us=late_us)
-            for s, c in zip(sessions, codes, strict=True)
-        ),
-    )
-
-
 def grid(
     n: Iterable[int],
     w_e: Iterable[float],
@@ -319,18 +301,30 @@ def tally_table(
     progress: Callable[[int], None] | None = None,
 ) -> dict[Params, list[Tally]]:
     """Each point's tally on each session (labels made once per N)."""
-    by_n: dict[int, list[npt.NDArray[np.int8]]] = {}
+    tallies = _Tallier(sessions, early_us, late_us)
     table: dict[Params, list[Tally]] = {}
     for done, params in enumerate(points, start=1):
-        if params.n not in by_n:
-            by_n[params.n] = [labels(s, params.n) for s in sessions]
-        table[params] = [
-            tally(params, s, c, early_us=early_us, late_us=late_us)
-            for s, c in zip(sessions, by_n[params.n], strict=True)
-        ]
+        table[params] = tallies(params)
         if progress is not None:
             progress(done)
     return table
+
+
+class _Tallier:
+    """A point's tallies on every session, with the labels made once per N."""
+
+    def __init__(self, sessions: Sequence[Session], early_us: int, late_us: int) -> None:
+        self._sessions = sessions
+        self._early_us, self._late_us = early_us, late_us
+        self._by_n: dict[int, list[npt.NDArray[np.int8]]] = {}
+
+    def __call__(self, params: Params) -> list[Tally]:
+        if params.n not in self._by_n:
+            self._by_n[params.n] = [labels(s, params.n) for s in self._sessions]
+        return [
+            tally(params, s, c, early_us=self._early_us, late_us=self._late_us)
+            for s, c in zip(self._sessions, self._by_n[params.n], strict=True)
+        ]
 
 
 def rank(table: dict[Params, list[Tally]], subset: Iterable[int]) -> list[Score]:
@@ -380,7 +374,7 @@ def bayesian(
     except ImportError:
         raise ConfigError("--trials needs optuna: pip install 'gazed[tune]'") from None
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    by_n: dict[int, list[npt.NDArray[np.int8]]] = {}
+    tallies_of = _Tallier(sessions, early_us, late_us)
     table: dict[Params, list[Tally]] = {}
 
     def objective(trial: Any) -> float:
@@ -391,13 +385,7 @@ def bayesian(
             trial.suggest_float("tau_e", 0.1, 0.9, step=0.01),
             trial.suggest_float("tau_d", 0.1, 0.9, step=0.01),
         )
-        if params.n not in by_n:
-            by_n[params.n] = [labels(s, params.n) for s in sessions]
-        tallies = [
-            tally(params, s, c, early_us=early_us, late_us=late_us)
-            for s, c in zip(sessions, by_n[params.n], strict=True)
-        ]
-        table[params] = tallies
+        tallies = table[params] = tallies_of(params)
         result = pooled(params, tallies)
         if progress is not None:
             progress(len(table))

@@ -16,7 +16,18 @@ from gazed.replay import replay_recording
 from gazed.scenario import PageAdvanced
 from gazed.simulate import Camera, simulate_session, write_recording
 from gazed.timebase import to_us
-from gazed.tuning import Params, evaluate, grid, labels, rank, score, session_of, tally_table
+from gazed.tuning import (
+    Params,
+    Score,
+    Session,
+    evaluate,
+    grid,
+    labels,
+    pooled,
+    rank,
+    session_of,
+    tally_table,
+)
 from tests.conftest import run_cli
 
 PROFILES = [
@@ -25,6 +36,12 @@ PROFILES = [
     (Profile(reading_s=3.0, never_looks_back=True), Camera(jitter_ms=20, drop=0.1)),
     (Profile(reading_s=5.0, bias_pitch_deg=6.0), Camera(rate_hz=12.0, face_loss=0.05)),
 ]
+
+
+def score(params: Params, sessions: list[Session], *, early_us: int, late_us: int) -> Score:
+    """``params`` scored over ``sessions``, their turns pooled."""
+    table = tally_table([params], sessions, early_us=early_us, late_us=late_us)
+    return pooled(params, table[params])
 
 
 def _recordings(root: Path, *overrides: str, count: int = len(PROFILES)) -> list[Path]:
@@ -70,12 +87,8 @@ def test_the_generating_parameters_beat_a_bad_point(tmp_path: Path) -> None:
     paper = Params(3, 1.0, 1.0, 0.4, 0.5)
     bad = Params(15, 3.0, 3.0, 0.7, 0.7)  # W_d longer than a look back: never completes
     early, late = to_us(1.0), to_us(2.0)
-    good_score = score(
-        paper, sessions, [labels(s, 3) for s in sessions], early_us=early, late_us=late
-    )
-    bad_score = score(
-        bad, sessions, [labels(s, 15) for s in sessions], early_us=early, late_us=late
-    )
+    good_score = score(paper, sessions, early_us=early, late_us=late)
+    bad_score = score(bad, sessions, early_us=early, late_us=late)
     assert good_score.evaluated == bad_score.evaluated > 20
     assert good_score.accuracy > 0.5
     assert bad_score.accuracy < good_score.accuracy
@@ -107,7 +120,7 @@ def test_tune_prints_a_ranking_a_cross_validation_and_a_snippet(tmp_path: Path) 
 
 def test_the_bayesian_search_explores_and_finds_good_points(tmp_path: Path) -> None:
     pytest.importorskip("optuna", reason="--trials needs optuna (pip install 'gazed[tune]')")
-    from gazed.tuning import bayesian, pooled
+    from gazed.tuning import bayesian
 
     sessions = [session_of(read_recording(f)) for f in _recordings(tmp_path / "recs", count=4)]
     early, late = to_us(1.0), to_us(2.0)
@@ -115,13 +128,7 @@ def test_the_bayesian_search_explores_and_finds_good_points(tmp_path: Path) -> N
     assert len(table) >= 35  # distinct points, not one point again and again
     assert len({p.n for p in table}) >= 5
     best = max(pooled(p, t).accuracy for p, t in table.items())
-    bad = score(
-        Params(15, 3.0, 3.0, 0.9, 0.9),
-        sessions,
-        [labels(s, 15) for s in sessions],
-        early_us=early,
-        late_us=late,
-    )
+    bad = score(Params(15, 3.0, 3.0, 0.9, 0.9), sessions, early_us=early, late_us=late)
     assert best > bad.accuracy + 0.3
     result = run_cli(
         "tune", tmp_path / "recs", "--n", "3", "--w-e", "1", "--w-d", "1", "--trials", "5", "--json"
