@@ -23,7 +23,6 @@ from gazed.annotations import write_annotations
 from gazed.checksum import sha256_of
 from gazed.config import Config, ConfigError
 from gazed.estimator import Estimator, finite
-from gazed.mapper import GazeMapper, LabelledSample
 from gazed.recording import Recording
 from gazed.replay import replay_recording
 from gazed.simulate import SimulatedSession, write_recording
@@ -174,13 +173,7 @@ def _decide(
     records = [pages_from.start, *kept, *frames]
     staged = dataclasses.replace(pages_from, records=records)
     result = replay_recording(staged, config)
-    mapper = GazeMapper.from_config(config)
-    staged_frames = staged.frames()
-    labelled: list[LabelledSample] = [
-        mapper(f.t_us, f.yaw_raw, f.pitch_raw, f.eye_m, f.spread_deg) for f in staged_frames
-    ]
-    counted = [e["page"] for e in result.timeline if e["event"] == "sample"]
-    return SimulatedSession(rows, result.events, {}, list(zip(labelled, counted, strict=True)))
+    return SimulatedSession(rows, result.events, {}, result.samples)
 
 
 def start_of(recording: Recording) -> int:

@@ -19,7 +19,7 @@ from typing import Any
 from gazed.aoi import Aoi
 from gazed.config import Config, ConfigError
 from gazed.detector import State
-from gazed.mapper import GazeMapper
+from gazed.mapper import GazeMapper, LabelledSample
 from gazed.metrics import PageOutcome, page_outcomes
 from gazed.recording import Recording
 from gazed.scenario import (
@@ -50,6 +50,9 @@ class ReplayResult:
     """One entry per shown page."""
     pages: int
     """The scenario's number of pages."""
+    samples: list[tuple[LabelledSample, int | None]]
+    """Each labelled frame (recordings and angle traces, not ``t,aoi`` traces) with the
+    page it counted for."""
 
 
 def event_json(event: Event) -> dict[str, Any]:
@@ -78,6 +81,7 @@ class _Timeline:
     def __init__(self) -> None:
         self._entries: list[tuple[int, int, int, dict[str, Any]]] = []
         self.events: list[Event] = []
+        self.samples: list[tuple[LabelledSample, int | None]] = []
 
     def emit(self, batch: list[Event]) -> None:
         for event in batch:
@@ -101,7 +105,8 @@ class _Timeline:
     def result(self, pages: int) -> ReplayResult:
         self._entries.sort(key=lambda entry: entry[:3])
         timeline = [entry[3] for entry in self._entries]
-        return ReplayResult(timeline, self.events, page_outcomes(self.events), pages)
+        outcomes = page_outcomes(self.events)
+        return ReplayResult(timeline, self.events, outcomes, pages, self.samples)
 
 
 def replay_trace(
@@ -131,12 +136,16 @@ def replay_trace(
     for row in trace.rows:
         t_us = row.t_us
         timeline.emit(scenario.catch_up(t_us))
+        sample = None
         if isinstance(row, AoiRow):
             aoi, x, y = row.aoi, None, None
         else:
             sample = mapper(t_us, row.yaw_deg, row.pitch_deg, row.eye_m)
             aoi, x, y = sample.aoi, sample.x_m, sample.y_m
-        timeline.sample(t_us, sequence.page if sequence.counts(t_us, aoi) else None, aoi, x, y)
+        page = sequence.page if sequence.counts(t_us, aoi) else None
+        timeline.sample(t_us, page, aoi, x, y)
+        if sample is not None:
+            timeline.samples.append((sample, page))
         timeline.emit(scenario.sample(t_us, aoi))
     timeline.emit(scenario.catch_up(trace.rows[-1].t_us))
     return timeline.result(pages)
@@ -177,7 +186,9 @@ def replay_recording(
         sample = mapper(t_us, frame.yaw_raw, frame.pitch_raw, frame.eye_m, frame.spread_deg)
         # A late frame reached the core after its page had advanced live: it never counts.
         counts = not frame.late and sequence.counts(t_us, sample.aoi)
-        timeline.sample(t_us, sequence.page if counts else None, sample.aoi, sample.x_m, sample.y_m)
+        page = sequence.page if counts else None
+        timeline.sample(t_us, page, sample.aoi, sample.x_m, sample.y_m)
+        timeline.samples.append((sample, page))
         if counts:
             timeline.emit(scenario.sample(t_us, sample.aoi))
     # The live run went on past its last frame (a robot away, a timeout without frames).
