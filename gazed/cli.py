@@ -17,7 +17,7 @@ import structlog
 
 from gazed.bench import BenchError
 from gazed.checksum import sha256_of
-from gazed.config import Config, ConfigError, load_config, parse_override, to_toml
+from gazed.config import Config, ConfigError, load_config, to_toml
 from gazed.export import ExportError
 from gazed.faces import FaceError
 from gazed.gaze_model import ModelError
@@ -938,10 +938,7 @@ def _replay_recording(args: argparse.Namespace, out: TextIO) -> int:
         raise ConfigError("--config: a recording brings the configuration it ran with; use --set")
     recording = read_recording(args.trace)
     config = recording.config(args.overrides)
-    timeouts = None
-    if any(parse_override(o)[:2] == ("scenario", "timeout_s") for o in args.overrides):
-        timeouts = [to_us(config.scenario.timeout_s)] * recording.pages
-    result = replay_recording(recording, config, timeouts_us=timeouts)
+    result = replay_recording(recording, config)
     if args.json:
         for entry in result.timeline:
             if args.samples or entry["event"] != "sample":

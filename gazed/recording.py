@@ -53,6 +53,8 @@ class Recording:
     records: list[dict[str, Any]]
     """Every record, in the order they happened (the file's order)."""
     torn: bool
+    run_config: Config
+    """The configuration the session ran with (its ``config.toml``), read once."""
     """Whether a torn last record was skipped."""
 
     @property
@@ -153,6 +155,8 @@ class Recording:
 
     def config(self, overrides: Sequence[str] = ()) -> Config:
         """The configuration as run, with ``--set`` overrides."""
+        if not overrides:
+            return self.run_config
         return load_config(self.folder / "config.toml", overrides)
 
 
@@ -195,10 +199,10 @@ def read_recording(path: Path) -> Recording:
     if not isinstance(start.get("timeouts_us"), list) or not start["timeouts_us"]:
         raise RecordingError(f"{stream}:1: the start record has no page timeouts")
     try:
-        load_config(folder / "config.toml")
+        run_config = load_config(folder / "config.toml")
     except ConfigError as why:
         raise RecordingError(f"{folder}: its config.toml cannot be loaded: {why}") from None
-    return Recording(folder, meta, start, records, torn)
+    return Recording(folder, meta, start, records, torn, run_config)
 
 
 def _check_version(source: Path, version: Any) -> None:

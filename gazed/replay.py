@@ -151,21 +151,23 @@ def replay_trace(
     return timeline.result(pages)
 
 
-def replay_recording(
-    recording: Recording, config: Config, *, timeouts_us: Sequence[int] | None = None
-) -> ReplayResult:
+def replay_recording(recording: Recording, config: Config) -> ReplayResult:
     """Run the core over a recording's frames with ``config`` (the recorded one, or with
-    overrides); ``timeouts_us`` replaces the recorded per-page timeouts."""
+    overrides). The pages keep their recorded timeouts unless ``config`` changes
+    ``scenario.timeout_s``, which then applies to every page."""
     first_shown_us = recording.first_shown_us
     if first_shown_us is None:
         raise ConfigError(f"{recording.folder}: no page was shown in this session")
+    timeouts_us = recording.timeouts_us
+    if config.scenario.timeout_s != recording.run_config.scenario.timeout_s:
+        timeouts_us = [to_us(config.scenario.timeout_s)] * recording.pages
     scenario = OfflineScenario.from_config(
         config,
         recording.pages,
         recording.gaps_us(),
         first_shown_us,
         mode=Mode(recording.condition),
-        timeouts_us=recording.timeouts_us if timeouts_us is None else timeouts_us,
+        timeouts_us=timeouts_us,
     )
     sequence = scenario.sequence
     presses = recording.presses_us()
