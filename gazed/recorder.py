@@ -27,6 +27,7 @@ import numpy.typing as npt
 import structlog
 
 from gazed.config import Config
+from gazed.scenario import Event, PageShown, StateChanged
 
 log = structlog.get_logger("gazed.recorder")
 
@@ -87,6 +88,19 @@ class Recorder:
         line = json.dumps({"type": kind, "n": self.records, **fields}, allow_nan=False)
         self._lines.append(line + "\n")
         self.records += 1
+
+    def record_event(self, event: Event, **extra: Any) -> None:
+        """A core event as its record (docs/recording.md): ``page`` (shown), ``state`` or
+        ``advance``; ``extra`` adds what only the caller knows (url, transition, deadline,
+        the moment the robot was told)."""
+        if isinstance(event, PageShown):
+            self.record("page", event="shown", page=event.page, t_us=event.t_us, **extra)
+        elif isinstance(event, StateChanged):
+            states = {"from": event.from_state.value, "to": event.to_state.value}
+            self.record("state", page=event.page, t_us=event.t_us, **states, **extra)
+        else:
+            reason = event.reason.value
+            self.record("advance", page=event.page, t_us=event.t_us, reason=reason, **extra)
 
     def record_start(
         self,

@@ -140,14 +140,8 @@ class LiveSession:
             watchdog = self.sequence.watchdog
             assert watchdog is not None
             transition_us = None if previous_us is None else shown.t_us - previous_us
-            self._record(
-                "page",
-                event="shown",
-                page=shown.page,
-                t_us=shown.t_us,
-                url=url,
-                transition_us=transition_us,
-                deadline_us=watchdog.deadline_us,
+            self._record_event(
+                shown, url=url, transition_us=transition_us, deadline_us=watchdog.deadline_us
             )
             self._publish("page", shown.t_us, page=shown.page, event="shown")
             self._advanced.clear()
@@ -324,13 +318,9 @@ class LiveSession:
     def _handle(self, events: list[Event]) -> None:
         for event in events:
             if isinstance(event, StateChanged):
-                fields = {
-                    "page": event.page,
-                    "from": event.from_state.value,
-                    "to": event.to_state.value,
-                }
-                self._record("state", t_us=event.t_us, **fields)
-                self._publish("state", event.t_us, **fields)
+                self._record_event(event)
+                states = {"from": event.from_state.value, "to": event.to_state.value}
+                self._publish("state", event.t_us, page=event.page, **states)
                 if event.to_state is State.DISENGAGED and self.mode is Mode.BUTTON:
                     # Shadow mode: the gaze detector's would-be completion of this page.
                     self._record("completion", page=event.page, t_us=event.t_us)
@@ -339,13 +329,7 @@ class LiveSession:
 
     def _advance(self, event: PageAdvanced) -> None:
         self.advances.append(event)
-        self._record(
-            "advance",
-            page=event.page,
-            t_us=event.t_us,
-            reason=event.reason.value,
-            acted_us=self.frame_now_us(),
-        )
+        self._record_event(event, acted_us=self.frame_now_us())
         self._publish(
             "page", event.t_us, page=event.page, event="advanced", reason=event.reason.value
         )
@@ -355,6 +339,10 @@ class LiveSession:
     def _record(self, kind: str, **fields: Any) -> None:
         if self.recorder is not None:
             self.recorder.record(kind, **fields)
+
+    def _record_event(self, event: Event, **extra: Any) -> None:
+        if self.recorder is not None:
+            self.recorder.record_event(event, **extra)
 
     def _publish(self, topic: str, t_us: int | None, **fields: Any) -> None:
         if t_us is None:

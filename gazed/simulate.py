@@ -265,24 +265,12 @@ def _record_event(
     condition: str,
 ) -> int | None:
     if isinstance(event, PageShown):
-        transition = None if previous_us is None else event.t_us - previous_us
         timeout = None if condition == "button" else timeouts_us[event.page - 1]
-        recorder.record(
-            "page",
-            event="shown",
-            page=event.page,
-            t_us=event.t_us,
-            transition_us=transition,
+        recorder.record_event(
+            event,
+            transition_us=None if previous_us is None else event.t_us - previous_us,
             deadline_us=None if timeout is None else event.t_us + timeout,
         )
-    elif isinstance(event, StateChanged):
-        recorder.record(
-            "state",
-            page=event.page,
-            t_us=event.t_us,
-            **{"from": event.from_state.value, "to": event.to_state.value},
-        )
-    else:
-        recorder.record("advance", page=event.page, t_us=event.t_us, reason=event.reason.value)
-        return event.t_us
-    return previous_us
+        return previous_us
+    recorder.record_event(event)
+    return event.t_us if isinstance(event, PageAdvanced) else previous_us
