@@ -88,9 +88,7 @@ class Daemon:
         self._clock = FrameClock(to_us(CLOCK_HORIZON_S))
         self._slot: LatestSlot[tuple[Frame, int, int]] = LatestSlot()
         """(frame, host receive time, capture time on the continuous clock)."""
-        # Only a robot's own clock steps (NTP); a file's clock is its frame index (and runs
-        # ahead of the host at robot.pace = "fast"), a webcam's is the host's.
-        self._steps = ClockSteps() if config.robot.adapter == "pepper" else None
+        self._steps: ClockSteps | None = None
         self._held_back = 0
         self._stop = asyncio.Event()
         self._session: LiveSession | None = None
@@ -134,6 +132,8 @@ class Daemon:
                 sha256_of, Path(config.model.path)
             )
         robot = self._robot = adapter_from_config(config)
+        # Only a robot's own clock steps (NTP): a file's or a webcam's never does.
+        self._steps = ClockSteps() if robot.own_clock else None
         context = zmq.Context()
         async_context = zmq.asyncio.Context()
         executor = ThreadPoolExecutor(1, thread_name_prefix="gazed-inference")
@@ -220,7 +220,7 @@ class Daemon:
                 await robot.connect()
                 break
             except AdapterError as why:
-                if self.config.robot.adapter != "pepper":
+                if not robot.comes_back:
                     raise  # a video file or a webcam does not come back by waiting
                 if failures == 0:
                     log.warning("robot not reachable, retrying", why=str(why))

@@ -62,6 +62,12 @@ class Health:
 class RobotAdapter(Protocol):
     """A robot (or a stand-in) as the daemon sees it."""
 
+    own_clock: bool
+    """Whether capture times come from the robot's own clock, which NTP can step."""
+    comes_back: bool
+    """Whether a robot that cannot be reached may answer later (on WiFi), so connecting is
+    retried; a video file or a webcam that fails to open does not."""
+
     async def connect(self) -> None:
         """Open the connection; raises :class:`AdapterError` when it cannot."""
         ...

@@ -80,6 +80,10 @@ class _Source:
 class FileAdapter:
     """Frames from a file; pages and speech are logged."""
 
+    # Its clock is the frame index (ahead of the host at pace = "fast").
+    own_clock = False
+    comes_back = False
+
     def __init__(
         self,
         path: Path,

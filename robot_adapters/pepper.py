@@ -63,6 +63,9 @@ def decode_image(reply: Any) -> tuple[Image, float]:
 class PepperAdapter:
     """The robot over a ``qi`` session."""
 
+    own_clock = True
+    comes_back = True
+
     def __init__(
         self,
         url: str,

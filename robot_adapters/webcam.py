@@ -37,6 +37,10 @@ def _open(camera: str) -> cv2.VideoCapture:
 class WebcamAdapter:
     """Frames from ``cv2.VideoCapture(index or path)``, newest first."""
 
+    # Its clock is the host's.
+    own_clock = False
+    comes_back = False
+
     def __init__(self, camera: str) -> None:
         self._camera = camera
         self._capture: cv2.VideoCapture | None = None

@@ -76,6 +76,8 @@ def stack() -> Iterator[contextlib.ExitStack]:
 @pytest.mark.parametrize("name", sorted(ADAPTERS))
 async def test_the_adapter_contract(name: str, tmp_path: Path, stack: contextlib.ExitStack) -> None:
     adapter = ADAPTERS[name](tmp_path, stack)
+    # Only the robot keeps its own (steppable) clock and is worth waiting for.
+    assert adapter.own_clock is adapter.comes_back is name.startswith("pepper")
     await adapter.connect()
     try:
         frames = await take(adapter.frames(), 3)
