@@ -46,7 +46,7 @@ from gazed.scenario_folder import ScenarioFolder, load_scenario
 from gazed.session import FrameResult, LiveSession
 from gazed.timebase import to_s, to_us
 from robot_adapters import adapter_from_config
-from robot_adapters.base import AdapterError, Frame, RobotAdapter
+from robot_adapters.base import Frame, RobotAdapter, retried
 
 log = structlog.get_logger("gazed.daemon")
 
@@ -214,18 +214,10 @@ class Daemon:
     # --- stages -----------------------------------------------------------------------
 
     async def _capture(self, robot: RobotAdapter) -> None:
-        failures = 0
-        while True:
-            try:
-                await robot.connect()
-                break
-            except AdapterError as why:
-                if not robot.comes_back:
-                    raise  # a video file or a webcam does not come back by waiting
-                if failures == 0:
-                    log.warning("robot not reachable, retrying", why=str(why))
-                await asyncio.sleep(CONNECT_RETRY_S[min(failures, len(CONNECT_RETRY_S) - 1)])
-                failures += 1
+        if robot.comes_back:
+            await retried(robot.connect, CONNECT_RETRY_S, "connect")
+        else:  # a video file or a webcam does not come back by waiting
+            await robot.connect()
         async for frame in robot.frames():
             received = host_us()
             steps = self._steps

@@ -33,7 +33,7 @@ from gazed.scenario import Event, Mode, PageAdvanced, PageSequence, StateChanged
 from gazed.scenario_folder import ScenarioFolder
 from gazed.timebase import to_s, to_us
 from gazed.watchdog import PageWatchdog
-from robot_adapters.base import AdapterError, RobotAdapter
+from robot_adapters.base import RobotAdapter, retried
 
 log = structlog.get_logger("gazed.session")
 
@@ -179,16 +179,7 @@ class LiveSession:
         self, what: str, call: Callable[[str], Awaitable[None]], arg: str
     ) -> None:
         """A robot command, retried while the robot is away (the session waits for it)."""
-        failures = 0
-        while True:
-            try:
-                await call(arg)
-                return
-            except AdapterError as why:
-                if failures == 0:
-                    log.warning("robot command failed, retrying", command=what, why=str(why))
-                await asyncio.sleep(RETRY_S[min(failures, len(RETRY_S) - 1)])
-                failures += 1
+        await retried(lambda: call(arg), RETRY_S, what)
 
     async def _watch(self, page: int, watchdog: PageWatchdog) -> None:
         """The page watchdog with its grace for frames captured before the deadline."""

@@ -8,9 +8,10 @@ loop: blocking work runs in worker threads.
 
 from __future__ import annotations
 
-from collections.abc import AsyncIterator
+import asyncio
+from collections.abc import AsyncIterator, Awaitable, Callable, Sequence
 from dataclasses import dataclass
-from typing import Literal, Protocol
+from typing import Literal, Protocol, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -57,6 +58,24 @@ class Health:
     """Frames handed on."""
     frames_rejected: int
     """Frames dropped: a bad size or a repeated capture time."""
+
+
+_T = TypeVar("_T")
+
+
+async def retried(call: Callable[[], Awaitable[_T]], delays_s: Sequence[float], what: str) -> _T:
+    """``call()``, again after each :class:`AdapterError` (a robot away), waiting
+    ``delays_s[k]`` after the k-th failure (the last one from then on); the first failure
+    is logged, naming ``what``."""
+    failures = 0
+    while True:
+        try:
+            return await call()
+        except AdapterError as why:
+            if failures == 0:
+                log.warning("robot not answering, retrying", call=what, why=str(why))
+            await asyncio.sleep(delays_s[min(failures, len(delays_s) - 1)])
+            failures += 1
 
 
 class RobotAdapter(Protocol):

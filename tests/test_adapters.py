@@ -7,6 +7,7 @@ import contextlib
 import itertools
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from types import SimpleNamespace
 
 import cv2
 import numpy as np
@@ -200,3 +201,32 @@ def test_adapters_are_chosen_by_name(tmp_path: Path) -> None:
 
     pepper = adapter_from_config(load_config(overrides=["robot.adapter=pepper"]))
     assert isinstance(pepper, PepperAdapter)
+
+
+async def test_retried_calls_again_after_each_adapter_error_with_the_backoff(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import robot_adapters.base
+    from robot_adapters.base import retried
+
+    waits: list[float] = []
+
+    async def no_wait(seconds: float) -> None:
+        waits.append(seconds)
+
+    monkeypatch.setattr(robot_adapters.base, "asyncio", SimpleNamespace(sleep=no_wait))
+    failures = iter(range(3))
+
+    async def flaky() -> str:
+        if next(failures, None) is not None:
+            raise AdapterError("robot away")
+        return "answered"
+
+    assert await retried(flaky, (0.5, 1.0), "flaky") == "answered"
+    assert waits == [0.5, 1.0, 1.0]  # the last delay from then on
+
+    async def broken() -> None:
+        raise ValueError("not an adapter error")
+
+    with pytest.raises(ValueError, match="not an adapter error"):
+        await retried(broken, (0.01,), "broken")
