@@ -17,10 +17,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from gazed.aoi import AoiMap, Rect
-from gazed.detector import DetectorParams
-from gazed.geometry import IDENTITY, Matrix3, PlanePose, Vec3, rotation_problem
-from gazed.timebase import to_us
+from gazed.core.aoi import AoiMap, Rect
+from gazed.core.detector import DetectorParams
+from gazed.core.geometry import IDENTITY, Matrix3, PlanePose, Vec3, rotation_problem
+from gazed.core.timebase import to_us
 
 
 class ConfigError(ValueError):

@@ -15,11 +15,11 @@ import statistics
 import time
 
 from gazed.config import load_config
-from gazed.mapper import GazeMapper
-from gazed.replay import replay_trace
-from gazed.scenario import OfflineScenario
-from gazed.simulate import Camera, simulate_session
-from gazed.trace import AngleRow, Trace
+from gazed.core.labels import GazeMapper
+from gazed.core.pages import OfflineScenario
+from gazed.record.trace import AngleRow, Trace
+from gazed.study.replay import replay_trace
+from gazed.study.simulate import Camera, simulate_session
 
 TARGET = 50_000
 

@@ -33,11 +33,11 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from gazed.cli.demo import ParticipantEstimator, participant_for
 from gazed.config import load_config
-from gazed.daemon import Daemon
-from gazed.demo import ParticipantEstimator, participant_for
-from gazed.estimator import GazeEstimate, Image, estimator_from_config
 from gazed.logs import configure_logging
+from gazed.service.daemon import Daemon
+from gazed.vision.estimator import GazeEstimate, Image, estimator_from_config
 from robot_adapters.mock_robot import CallLog, MockRobot, load_frames
 
 CAMERA_HZ = 10

@@ -9,7 +9,7 @@ the int8 angles from the fp32 ones, in degrees, and the speed of both, side by s
         --face-model face_detection_yunet.onnx --out l2cs_int8.onnx [--json]
 
 The stem convolution is first rewritten as a space-to-depth and a stride-1 convolution
-(``gazed/space_to_depth.py``), which the int8 kernels run faster. Each convolution then
+(``gazed/modeltools/space_to_depth.py``), which the int8 kernels run faster. Each convolution then
 gets the ONNX Runtime kernel that is faster for it on this machine
 (``gazed/int8_kernels.py``: the direct VNNI kernel or im2col plus QGEMM, which runs on AMX
 where the CPU has it), measured alone and then checked on the whole model; the numbers do
@@ -35,11 +35,8 @@ import numpy.typing as npt
 import onnx
 from onnx import helper
 
-from gazed.analyze import video_frames
 from gazed.config import ConfigError
-from gazed.faces import FaceError, YunetDetector
-from gazed.gaze_model import GazeModel, ModelError, session_options
-from gazed.int8_kernels import (
+from gazed.modeltools.int8_kernels import (
     KernelError,
     choose_gemm,
     movable,
@@ -48,8 +45,11 @@ from gazed.int8_kernels import (
     route_to_gemm,
     single_conv,
 )
-from gazed.preprocess import crop, to_tensor
-from gazed.space_to_depth import rewrite_stem
+from gazed.modeltools.space_to_depth import rewrite_stem
+from gazed.study.analyze import video_frames
+from gazed.vision.faces import FaceError, YunetDetector
+from gazed.vision.gaze_model import GazeModel, ModelError, session_options
+from gazed.vision.preprocess import crop, to_tensor
 
 Tensor = npt.NDArray[np.float32]
 

@@ -16,8 +16,8 @@ import structlog
 
 from gazed.cli import main
 from gazed.config import Config, load_config
-from gazed.replay import replay_trace
-from gazed.trace import parse_trace
+from gazed.record.trace import parse_trace
+from gazed.study.replay import replay_trace
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("GAZED_SHARED", REPO.parent / "shared"))

@@ -14,8 +14,8 @@ import zmq
 import zmq.asyncio
 
 from gazed.config import Config, load_config
-from gazed.control import request
-from gazed.events import decode
+from gazed.service.control import request
+from gazed.service.events import decode
 from tests.models import (
     ELSEWHERE_GREY,
     FACE_GREY,
@@ -25,7 +25,7 @@ from tests.models import (
 )
 
 if TYPE_CHECKING:
-    from gazed.recording import Recording
+    from gazed.record.reader import Recording
 
 FPS = 20
 LOOK_AT_TABLET_S = 0.6
@@ -140,7 +140,7 @@ async def whole_session(daemon: Any, robot: Any, plan: dict[int, str], **fields:
 
 def records(folder: Path) -> list[dict[str, Any]]:
     """A recording's records, read back as gazed reads them."""
-    from gazed.recording import read_recording
+    from gazed.record.reader import read_recording
 
     return read_recording(folder).records
 
@@ -151,8 +151,8 @@ def of_type(items: Iterable[dict[str, Any]], kind: str) -> list[dict[str, Any]]:
 
 def replays_like_live(folder: Path) -> None:
     """The recording, replayed with its own parameters, decides what the live run did."""
-    from gazed.recording import read_recording
-    from gazed.replay import live_events, replay_recording
+    from gazed.record.reader import read_recording
+    from gazed.study.replay import live_events, replay_recording
 
     recording = read_recording(folder)
     replayed = replay_recording(recording, recording.config())
@@ -172,8 +172,8 @@ def hand_made(
 ) -> Recording:
     """A recording written record by record, after its start record."""
     from gazed.config import to_toml
-    from gazed.recorder import Recorder
-    from gazed.recording import read_recording
+    from gazed.record.reader import read_recording
+    from gazed.record.writer import Recorder
 
     config = load_config(overrides=list(overrides))
     meta = {"session": name, "participant": participant, "condition": condition}

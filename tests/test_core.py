@@ -6,10 +6,10 @@ import math
 
 import pytest
 
-from gazed.aoi import Aoi, AoiMap, Rect
-from gazed.clock import FrameClock
-from gazed.detector import DetectorParams, State, StateDetector, Transition
-from gazed.geometry import (
+from gazed.core.aoi import Aoi, AoiMap, Rect
+from gazed.core.clock import FrameClock
+from gazed.core.detector import DetectorParams, State, StateDetector, Transition
+from gazed.core.geometry import (
     IDENTITY,
     PlanePose,
     PlaneProjector,
@@ -17,12 +17,20 @@ from gazed.geometry import (
     gaze_direction,
     rotation_problem,
 )
-from gazed.mapper import GazeMapper
-from gazed.metrics import PageOutcome, page_outcomes, success, timing_accuracy
-from gazed.scenario import Event, Mode, PageAdvanced, PageSequence, PageShown, Reason, StateChanged
-from gazed.smoothing import GazeSmoother
-from gazed.timebase import to_s, to_us
-from gazed.watchdog import PageWatchdog
+from gazed.core.labels import GazeMapper
+from gazed.core.metrics import PageOutcome, page_outcomes, success, timing_accuracy
+from gazed.core.pages import (
+    Event,
+    Mode,
+    PageAdvanced,
+    PageSequence,
+    PageShown,
+    Reason,
+    StateChanged,
+)
+from gazed.core.smoothing import GazeSmoother
+from gazed.core.timebase import to_s, to_us
+from gazed.core.watchdog import PageWatchdog
 from tests.conftest import config
 
 S = 1_000_000  # one second in microseconds
@@ -465,7 +473,7 @@ def test_timing_accuracy_scores_turns_only() -> None:
 
 
 def test_clock_steps_are_confirmed_before_they_are_taken_out() -> None:
-    from gazed.clock import ClockSteps, FrameClock
+    from gazed.core.clock import ClockSteps, FrameClock
 
     clock, steps = FrameClock(10_000_000), ClockSteps(confirm=3)
     host = 1_000_000_000

@@ -14,7 +14,7 @@ import pytest
 
 pytest.importorskip("qi", reason="the mock robot needs qi (pip install 'gazed[pepper]')")
 
-from gazed.daemon import Daemon
+from gazed.service.daemon import Daemon
 from robot_adapters.mock_robot import MockRobot
 from tests.live import (
     FPS,
@@ -225,7 +225,7 @@ async def test_the_control_socket_answers_everything(tmp_path: Path, robot: Any)
     import zmq
     import zmq.asyncio
 
-    from gazed.control import request
+    from gazed.service.control import request
 
     daemon = Daemon(live_config(tmp_path, robot.url, 2))
     async with running(daemon):
@@ -277,7 +277,7 @@ async def test_the_control_socket_answers_everything(tmp_path: Path, robot: Any)
     live = daemon.finished_sessions[0]
     assert live.recorder is not None
     assert records(live.recorder.folder)[-1]["reason"] == "stopped"
-    from gazed.recording import read_recording
+    from gazed.record.reader import read_recording
 
     recording = read_recording(live.recorder.folder)
     assert list(recording.marks()) == [1]

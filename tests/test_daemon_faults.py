@@ -15,11 +15,11 @@ import cv2
 import numpy as np
 import pytest
 
-import gazed.daemon
+import gazed.service.daemon
 from gazed.config import Config
-from gazed.control import request
-from gazed.daemon import Daemon
-from gazed.estimator import GazeEstimate
+from gazed.service.control import request
+from gazed.service.daemon import Daemon
+from gazed.vision.estimator import GazeEstimate
 from tests.live import live_config, of_type, records, replays_like_live
 from tests.streams import until
 
@@ -117,7 +117,7 @@ async def test_a_frame_stuck_past_the_grace_does_not_count_and_says_so(tmp_path:
 async def test_a_stalled_inference_stage_stops_answering_then_answers_again(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setattr(gazed.daemon, "STALL_S", 0.3)
+    monkeypatch.setattr(gazed.service.daemon, "STALL_S", 0.3)
     blocking = threading.Event()
 
     def stall(t: float) -> float:

@@ -15,9 +15,9 @@ import pytest
 torch = pytest.importorskip("torch", reason="the exporter needs torch (the export extra)")
 onnx = pytest.importorskip("onnx", reason="the exporter check needs onnx")
 
-from gazed.export import ExportError, build_l2cs, export_l2cs, load_checkpoint  # noqa: E402
-from gazed.gaze_model import GazeModel  # noqa: E402
-from gazed.preprocess import INPUT_SIZE  # noqa: E402
+from gazed.modeltools.export import ExportError, build_l2cs, export_l2cs, load_checkpoint  # noqa: E402
+from gazed.vision.gaze_model import GazeModel  # noqa: E402
+from gazed.vision.preprocess import INPUT_SIZE  # noqa: E402
 from tests.conftest import run_cli  # noqa: E402
 
 OFFICIAL_PREFIXES = {"conv1", "bn1", "layer1", "layer2", "layer3", "layer4"}
@@ -77,7 +77,7 @@ def test_the_exported_model_agrees_with_torch(checkpoint: Path, exported: Path) 
     x = np.random.default_rng(7).standard_normal((3, 3, 448, 448)).astype(np.float32)
     with torch.no_grad():
         yaw, pitch = (t.numpy() for t in model(torch.from_numpy(x)))
-    from gazed.decoding import decode
+    from gazed.vision.decoding import decode
 
     got = GazeModel(exported).angles(x)
     assert np.abs(got.yaw_deg - decode(yaw)[0]).max() <= 0.01

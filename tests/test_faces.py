@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from gazed.config import FaceConfig
-from gazed.faces import (
+from gazed.vision.faces import (
     Face,
     FaceError,
     PrimaryFace,

@@ -9,16 +9,16 @@ import pytest
 import structlog
 from onnx import TensorProto
 
-from gazed.aoi import Aoi
 from gazed.config import CameraConfig, ConfigError, load_config
-from gazed.decoding import BIN_ANGLES_DEG, decode
-from gazed.estimator import estimator_from_config
-from gazed.eye_position import eye_position
-from gazed.faces import Face, WholeFrame
-from gazed.gaze_model import GazeModel, ModelError, choose_providers
-from gazed.l2cs_estimator import L2csEstimator
-from gazed.mapper import GazeMapper
-from gazed.preprocess import crop, to_tensor, to_tensor_reference
+from gazed.core.aoi import Aoi
+from gazed.core.labels import GazeMapper
+from gazed.vision.decoding import BIN_ANGLES_DEG, decode
+from gazed.vision.estimator import estimator_from_config
+from gazed.vision.eye_position import eye_position
+from gazed.vision.faces import Face, WholeFrame
+from gazed.vision.gaze_model import GazeModel, ModelError, choose_providers
+from gazed.vision.l2cs import L2csEstimator
+from gazed.vision.preprocess import crop, to_tensor, to_tensor_reference
 from tests.models import heads, logits, write_decoded_model, write_model
 
 

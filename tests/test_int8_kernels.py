@@ -11,7 +11,7 @@ import onnxruntime as ort
 import pytest
 from onnx import TensorProto, helper, numpy_helper
 
-from gazed.int8_kernels import (
+from gazed.modeltools.int8_kernels import (
     KernelError,
     choose_gemm,
     movable,

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from gazed import models
-from gazed.models import FetchError, fetch
+from gazed.modeltools import fetch as models
+from gazed.modeltools.fetch import FetchError, fetch
 from tests.conftest import run_cli
 
 

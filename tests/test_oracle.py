@@ -10,9 +10,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gazed.config import load_config
-from gazed.replay import replay_trace
-from gazed.simulate import Camera, simulate_session
-from gazed.trace import AngleRow, Trace, parse_trace
+from gazed.record.trace import AngleRow, Trace, parse_trace
+from gazed.study.replay import replay_trace
+from gazed.study.simulate import Camera, simulate_session
 from tests.oracle import reference_replay
 
 LABELS = ["tablet", "face", "elsewhere", "none"]

@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 
 from gazed.config import ConfigError
-from gazed.page_server import PageServer, TabletState
-from gazed.scenario_folder import load_scenario, shipped_scenario
+from gazed.service.pages import PageServer, TabletState
+from gazed.service.scenario_folder import load_scenario, shipped_scenario
 from tests.live import write_scenario
 
 

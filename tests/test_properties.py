@@ -10,9 +10,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gazed.config import load_config
-from gazed.geometry import PlanePose, PlaneProjector, gaze_angles, gaze_direction
-from gazed.replay import replay_trace
-from gazed.trace import parse_trace
+from gazed.core.geometry import PlanePose, PlaneProjector, gaze_angles, gaze_direction
+from gazed.record.trace import parse_trace
+from gazed.study.replay import replay_trace
 
 finite = st.floats(-1.0, 1.0, allow_nan=False)
 

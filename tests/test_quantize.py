@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gazed.gaze_model import GazeModel
-from gazed.int8_kernels import on_gemm, quantized_convs
-from gazed.preprocess import to_tensor
+from gazed.modeltools.int8_kernels import on_gemm, quantized_convs
+from gazed.vision.gaze_model import GazeModel
+from gazed.vision.preprocess import to_tensor
 from tests.conftest import REPO, asset
 from tests.models import write_conv_model, write_model
 

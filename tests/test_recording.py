@@ -12,8 +12,8 @@ import pytest
 
 pytest.importorskip("qi", reason="the mock robot needs qi (pip install 'gazed[pepper]')")
 
-from gazed.daemon import Daemon
-from gazed.recording import RecordingError, read_recording
+from gazed.record.reader import RecordingError, read_recording
+from gazed.service.daemon import Daemon
 from robot_adapters.mock_robot import MockRobot
 from tests.conftest import run_cli
 from tests.live import FPS, live_config, participant, start_session
@@ -143,9 +143,9 @@ def test_analyze_reruns_the_vision_path_on_recorded_frames_and_on_a_video(
 ) -> None:
     import cv2
 
-    from gazed.annotations import write_annotations
-    from gazed.replay import live_events
-    from gazed.scenario import PageAdvanced
+    from gazed.core.pages import PageAdvanced
+    from gazed.record.annotations import write_annotations
+    from gazed.study.replay import live_events
     from tests.live import replays_like_live
 
     live = asyncio.run(

@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 
 from gazed.config import ConfigError, load_config
-from gazed.replay import replay_trace
-from gazed.trace import parse_trace
+from gazed.record.trace import parse_trace
+from gazed.study.replay import replay_trace
 from tests.conftest import aoi_trace, replay_lines
 
 TIMEOUT_1S = ("scenario.timeout_s=1.0",)

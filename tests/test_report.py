@@ -11,8 +11,8 @@ import pytest
 
 pytest.importorskip("matplotlib", reason="gazed report needs matplotlib (gazed[report])")
 
-from gazed.recording import read_recording
-from gazed.report import build_report
+from gazed.record.reader import read_recording
+from gazed.study.report import build_report
 from tests.conftest import run_cli
 from tests.live import hand_made
 from tests.test_tuning import _recordings

@@ -17,7 +17,7 @@ import pytest
 pytest.importorskip("qi", reason="the mock robot needs qi (pip install 'gazed[pepper]')")
 
 from gazed.config import to_toml
-from gazed.daemon import SHUTDOWN_S, Daemon
+from gazed.service.daemon import SHUTDOWN_S, Daemon
 from tests.conftest import REPO, run_cli
 from tests.live import FPS, live_config, of_type, participant, write_scenario
 from tests.streams import free_port, until

@@ -8,15 +8,15 @@ from pathlib import Path
 
 import pytest
 
-from gazed.aoi import Aoi
 from gazed.cli import example_trace
 from gazed.config import load_config
-from gazed.mapper import GazeMapper
-from gazed.metrics import success
-from gazed.participant import Participant, Profile, Scene
-from gazed.replay import replay_trace
-from gazed.simulate import Camera, simulate_session
-from gazed.trace import Trace
+from gazed.core.aoi import Aoi
+from gazed.core.labels import GazeMapper
+from gazed.core.metrics import success
+from gazed.record.trace import Trace
+from gazed.study.participant import Participant, Profile, Scene
+from gazed.study.replay import replay_trace
+from gazed.study.simulate import Camera, simulate_session
 from tests.conftest import REPO, run_cli
 
 

@@ -10,8 +10,8 @@ import onnx
 import pytest
 from onnx import TensorProto, helper, numpy_helper
 
-from gazed.int8_kernels import quantized_convs
-from gazed.space_to_depth import rewrite_stem
+from gazed.modeltools.int8_kernels import quantized_convs
+from gazed.modeltools.space_to_depth import rewrite_stem
 from tests.conftest import REPO
 from tests.models import run_model, write_conv_model
 

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from gazed.aoi import Aoi
-from gazed.trace import AngleRow, TraceError, format_angle_rows, parse_trace, read_trace
+from gazed.core.aoi import Aoi
+from gazed.record.trace import AngleRow, TraceError, format_angle_rows, parse_trace, read_trace
 from tests.conftest import run_cli
 
 

@@ -9,14 +9,14 @@ from typing import Any
 import pytest
 
 from gazed.config import load_config
-from gazed.metrics import page_outcomes
-from gazed.participant import Profile
-from gazed.recording import read_recording
-from gazed.replay import replay_recording
-from gazed.scenario import PageAdvanced
-from gazed.simulate import Camera, simulate_session, write_recording
-from gazed.timebase import to_us
-from gazed.tuning import (
+from gazed.core.metrics import page_outcomes
+from gazed.core.pages import PageAdvanced
+from gazed.core.timebase import to_us
+from gazed.record.reader import read_recording
+from gazed.study.participant import Profile
+from gazed.study.replay import replay_recording
+from gazed.study.simulate import Camera, simulate_session, write_recording
+from gazed.study.tuning import (
     Params,
     Score,
     Session,
@@ -120,7 +120,7 @@ def test_tune_prints_a_ranking_a_cross_validation_and_a_snippet(tmp_path: Path) 
 
 def test_the_bayesian_search_explores_and_finds_good_points(tmp_path: Path) -> None:
     pytest.importorskip("optuna", reason="--trials needs optuna (pip install 'gazed[tune]')")
-    from gazed.tuning import bayesian
+    from gazed.study.tuning import bayesian
 
     sessions = [session_of(read_recording(f)) for f in _recordings(tmp_path / "recs", count=4)]
     early, late = to_us(1.0), to_us(2.0)

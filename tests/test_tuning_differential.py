@@ -14,12 +14,12 @@ from typing import Any
 import pytest
 
 from gazed.config import ConfigError, load_config
-from gazed.metrics import page_outcomes
-from gazed.participant import Profile
-from gazed.recording import Recording, read_recording
-from gazed.replay import live_events, replay_recording
-from gazed.simulate import Camera, simulate_session, write_recording
-from gazed.tuning import Params, evaluate, labels, session_of
+from gazed.core.metrics import page_outcomes
+from gazed.record.reader import Recording, read_recording
+from gazed.study.participant import Profile
+from gazed.study.replay import live_events, replay_recording
+from gazed.study.simulate import Camera, simulate_session, write_recording
+from gazed.study.tuning import Params, evaluate, labels, session_of
 from tests.live import hand_made
 
 S = 1_000_000

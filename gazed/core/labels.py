@@ -1,0 +1,129 @@
+"""A frame's gaze to a labelled sample: signs, smoothing, projection, AOI (algorithm.md, 1, 3-5)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+from gazed.config import Config
+from gazed.core.aoi import Aoi, AoiMap
+from gazed.core.geometry import PlaneProjector, Vec3, gaze_direction
+from gazed.core.smoothing import GazeSmoother
+from gazed.core.timebase import to_us
+
+if TYPE_CHECKING:
+    from gazed.vision.estimator import GazeEstimate
+
+
+@dataclass(frozen=True, slots=True)
+class LabelledSample:
+    """A frame after the per-frame core: its smoothed gaze, plane point and AOI."""
+
+    t_us: int
+    """Capture time, integer microseconds on the frame clock."""
+    yaw_deg: float | None
+    """Smoothed yaw after ``gaze.yaw_sign``, degrees; None without gaze."""
+    pitch_deg: float | None
+    """Smoothed pitch after ``gaze.pitch_sign``, degrees; None without gaze."""
+    x_m: float | None
+    """Plane point, metres; None without gaze or without an intersection."""
+    y_m: float | None
+    """Plane point, metres; None without gaze or without an intersection."""
+    aoi: Aoi
+    """``tablet``, ``face``, ``elsewhere``, or ``none`` without gaze."""
+
+    def fields(self) -> dict[str, Any]:
+        """Its gaze as events and recordings carry it: ``yaw``, ``pitch``, ``x``, ``y``,
+        ``aoi``."""
+        return {
+            "yaw": self.yaw_deg,
+            "pitch": self.pitch_deg,
+            "x": self.x_m,
+            "y": self.y_m,
+            "aoi": self.aoi.value,
+        }
+
+
+class GazeMapper:
+    """Turns raw model angles into labelled samples; smoothing state lives across pages."""
+
+    __slots__ = (
+        "_aois",
+        "_eye_m",
+        "_max_spread",
+        "_pitch_sign",
+        "_project",
+        "_smooth",
+        "_yaw_sign",
+    )
+
+    def __init__(
+        self,
+        *,
+        smoother: GazeSmoother,
+        projector: PlaneProjector,
+        aois: AoiMap,
+        eye_m: Vec3 | None,
+        yaw_sign: int = 1,
+        pitch_sign: int = 1,
+        max_spread_deg: float = 0.0,
+    ) -> None:
+        self._smooth = smoother
+        self._project = projector
+        self._aois = aois
+        self._eye_m = eye_m
+        self._yaw_sign = yaw_sign
+        self._pitch_sign = pitch_sign
+        self._max_spread = max_spread_deg
+
+    @classmethod
+    def from_config(cls, config: Config) -> GazeMapper:
+        """The mapper the configuration describes (with ``geometry.eye = "face"`` every
+        frame must bring its own eye position)."""
+        geometry = config.geometry
+        return cls(
+            smoother=GazeSmoother(config.smoothing.window, to_us(config.smoothing.max_gap_s)),
+            projector=PlaneProjector(geometry.pose()),
+            aois=config.aoi.mapping(),
+            eye_m=geometry.eye_position_m if geometry.eye == "fixed" else None,
+            yaw_sign=config.gaze.yaw_sign,
+            pitch_sign=config.gaze.pitch_sign,
+            max_spread_deg=config.gaze.max_spread_deg,
+        )
+
+    @property
+    def needs_eye(self) -> bool:
+        """Whether each frame must give the eye position (``geometry.eye = "face"``)."""
+        return self._eye_m is None
+
+    def label(self, t_us: int, estimate: GazeEstimate) -> LabelledSample:
+        """Label one estimator result (angles, eye position and spread) captured at ``t_us``."""
+        return self(t_us, estimate.yaw_deg, estimate.pitch_deg, estimate.eye_m, estimate.spread_deg)
+
+    def __call__(
+        self,
+        t_us: int,
+        yaw_raw_deg: float | None,
+        pitch_raw_deg: float | None,
+        eye_m: Vec3 | None = None,
+        spread_deg: float | None = None,
+    ) -> LabelledSample:
+        """Label one frame; ``None`` angles mean the frame has no gaze. ``spread_deg`` (the
+        larger of the two heads' spreads) meets ``gaze.max_spread_deg``: a frame whose model
+        is unsure has no gaze either (algorithm.md 2.3). The gate is here, in the core, so
+        that recordings keep the raw angles and a replay can try another threshold."""
+        gated = self._max_spread > 0 and spread_deg is not None and spread_deg > self._max_spread
+        if yaw_raw_deg is None or pitch_raw_deg is None or gated:
+            return LabelledSample(t_us, None, None, None, None, Aoi.NONE)
+        eye = self._eye_m if self._eye_m is not None else eye_m
+        if eye is None:
+            raise ValueError("geometry.eye = 'face' needs the eye position of every frame")
+        yaw, pitch = self._smooth(
+            t_us,
+            math.radians(self._yaw_sign * yaw_raw_deg),
+            math.radians(self._pitch_sign * pitch_raw_deg),
+        )
+        point = self._project(eye, gaze_direction(yaw, pitch))
+        x, y = (None, None) if point is None else point
+        return LabelledSample(t_us, math.degrees(yaw), math.degrees(pitch), x, y, self._aois(point))

@@ -1,0 +1,215 @@
+"""Reading a session recording (docs/recording.md): the folder ``gazed run`` writes.
+
+A recording is read back whatever happened to the process that wrote it: a torn last
+record (a ``kill -9`` in the middle of a write) is skipped with a warning; anything else
+that is not a record, or a format newer than this gazed reads, is one clear error.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import structlog
+
+from gazed.config import Config, ConfigError, load_config
+from gazed.core.geometry import Vec3
+from gazed.record.writer import FORMAT_VERSION, STREAM
+
+log = structlog.get_logger("gazed.recording")
+
+NEVER_US = 10**15
+"""A transition no replay reaches (about 30 years)."""
+
+
+class RecordingError(ValueError):
+    """A recording that cannot be read; ``str()`` names the file, the line and the problem."""
+
+
+@dataclass(frozen=True, slots=True)
+class RecordedFrame:
+    """One processed frame."""
+
+    t_us: int
+    yaw_raw: float | None
+    pitch_raw: float | None
+    eye_m: Vec3 | None
+    late: bool
+    """Captured before the last advance but processed after it: it did not count."""
+    spread_deg: float | None
+    """The larger of the heads' spreads (for ``gaze.max_spread_deg``), None if unknown."""
+
+
+@dataclass(frozen=True, slots=True)
+class Recording:
+    """A session as recorded."""
+
+    folder: Path
+    meta: dict[str, Any]
+    start: dict[str, Any]
+    records: list[dict[str, Any]]
+    """Every record, in the order they happened (the file's order)."""
+    torn: bool
+    run_config: Config
+    """The configuration the session ran with (its ``config.toml``), read once."""
+    """Whether a torn last record was skipped."""
+
+    @property
+    def session(self) -> str:
+        return str(self.start.get("session", self.folder.name))
+
+    @property
+    def participant(self) -> str:
+        """The participant id; a session started without one is its own participant."""
+        return str(self.meta.get("participant") or self.session)
+
+    @property
+    def condition(self) -> str:
+        return str(self.start.get("condition", "gaze"))
+
+    @property
+    def timeouts_us(self) -> list[int]:
+        """Each page's timeout as run."""
+        return [int(t) for t in self.start["timeouts_us"]]
+
+    @property
+    def pages(self) -> int:
+        return len(self.start["timeouts_us"])
+
+    def of(self, kind: str) -> list[dict[str, Any]]:
+        """The records of one type, in order."""
+        return [r for r in self.records if r["type"] == kind]
+
+    @property
+    def end_us(self) -> int:
+        """Where a replay stops: the last frame, advance or page shown (the live run went on
+        past its last frame when frames stopped)."""
+        times = [int(r["t_us"]) for r in self.records if r["type"] in {"frame", "advance", "page"}]
+        return max(times) if times else -1
+
+    def ground_truth(self, annotations: Path | None = None) -> dict[int, int]:
+        """Page -> completion time: ``annotations`` (a file) if given, else the recording's
+        own ``annotations.csv``, else the experimenter's marks, else (button) the presses."""
+        from gazed.record.annotations import read_annotations
+
+        own = self.folder / "annotations.csv"
+        if annotations is not None:
+            return read_annotations(annotations)
+        if own.is_file():
+            return read_annotations(own)
+        if marks := self.marks():
+            return marks
+        if self.condition == "button":
+            return self.presses()
+        return {}
+
+    def gaps_us(self) -> list[int]:
+        """The transition before each page from page 2 on, as run; a page never shown live
+        gets one no replay reaches (it stops before it)."""
+        gaps = [int(r["transition_us"]) for r in self.of("page")[1:]]
+        return gaps + [NEVER_US] * (self.pages - 1 - len(gaps))
+
+    @property
+    def first_shown_us(self) -> int | None:
+        """When page 1 was shown, None if no page was."""
+        shown = self.of("page")
+        return int(shown[0]["t_us"]) if shown else None
+
+    def presses(self) -> dict[int, int]:
+        """Page -> time of the tablet-button press that advanced it, in order."""
+        return {
+            int(r["page"]): int(r["t_us"]) for r in self.of("advance") if r["reason"] == "button"
+        }
+
+    def presses_us(self) -> list[int]:
+        """The times of the tablet-button presses that advanced pages, in order."""
+        return list(self.presses().values())
+
+    def marks(self) -> dict[int, int]:
+        """The experimenter's marks during the session: page -> first mark's time."""
+        found: dict[int, int] = {}
+        for r in self.of("mark"):
+            found.setdefault(int(r["page"]), int(r["t_us"]))
+        return found
+
+    def frames(self) -> list[RecordedFrame]:
+        """The processed frames, in capture (and processing) order."""
+        frames = []
+        for r in self.of("frame"):
+            eye = r.get("eye")
+            spreads = [s for s in (r.get("yaw_spread"), r.get("pitch_spread")) if s is not None]
+            frames.append(
+                RecordedFrame(
+                    int(r["t_us"]),
+                    r.get("yaw_raw"),
+                    r.get("pitch_raw"),
+                    None if eye is None else (float(eye[0]), float(eye[1]), float(eye[2])),
+                    bool(r.get("late", False)),
+                    max(spreads) if spreads else None,
+                )
+            )
+        return frames
+
+    def config(self, overrides: Sequence[str] = ()) -> Config:
+        """The configuration as run, with ``--set`` overrides."""
+        if not overrides:
+            return self.run_config
+        return load_config(self.folder / "config.toml", overrides)
+
+
+def is_recording(path: Path) -> bool:
+    """Whether ``path`` is a recording's folder (or its ``session.jsonl``)."""
+    folder = path.parent if path.name == STREAM else path
+    return folder.is_dir() and (folder / STREAM).is_file()
+
+
+def read_recording(path: Path) -> Recording:
+    """Read a recording folder (or its ``session.jsonl``)."""
+    folder = path.parent if path.name == STREAM else path
+    stream = folder / STREAM
+    try:
+        meta = json.loads((folder / "meta.json").read_text(encoding="utf-8"))
+        lines = stream.read_text(encoding="utf-8").splitlines()
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as why:
+        raise RecordingError(f"{folder}: not a gazed recording ({why})") from None
+    if not isinstance(meta, dict):
+        raise RecordingError(f"{folder / 'meta.json'}: not a JSON object")
+    _check_version(folder / "meta.json", meta.get("format"))
+    records: list[dict[str, Any]] = []
+    torn = False
+    for number, line in enumerate(lines, start=1):
+        try:
+            record = json.loads(line)
+            if not isinstance(record, dict) or "type" not in record:
+                raise ValueError("not a record")
+        except ValueError:
+            if number == len(lines):  # a kill -9 in the middle of a write
+                log.warning("torn last record skipped", file=str(stream), line=number)
+                torn = True
+                break
+            raise RecordingError(f"{stream}:{number}: not a JSON record") from None
+        records.append(record)
+    if not records or records[0]["type"] != "start":
+        raise RecordingError(f"{stream}:1: the first record must be the session's start")
+    start = records[0]
+    _check_version(stream, start.get("format"))
+    if not isinstance(start.get("timeouts_us"), list) or not start["timeouts_us"]:
+        raise RecordingError(f"{stream}:1: the start record has no page timeouts")
+    try:
+        run_config = load_config(folder / "config.toml")
+    except ConfigError as why:
+        raise RecordingError(f"{folder}: its config.toml cannot be loaded: {why}") from None
+    return Recording(folder, meta, start, records, torn, run_config)
+
+
+def _check_version(source: Path, version: Any) -> None:
+    if not isinstance(version, int) or version < 1:
+        raise RecordingError(f"{source}: no recording format version")
+    if version > FORMAT_VERSION:
+        raise RecordingError(
+            f"{source}: recording format {version} is newer than this gazed reads "
+            f"({FORMAT_VERSION}); upgrade gazed"
+        )

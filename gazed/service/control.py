@@ -1,0 +1,102 @@
+"""The control socket (``events.control``): msgpack maps in, msgpack maps out.
+
+Requests are ``{"cmd": "status"}``, ``{"cmd": "start", "participant": ..., "condition":
+"gaze" | "button"}``, ``{"cmd": "stop"}`` and ``{"cmd": "mark"}`` (the experimenter's key
+press: the participant finished reading the page on screen now); replies are
+``{"ok": true, ...}`` or ``{"ok": false, "error": "..."}``. A ROUTER socket serves REQ and
+DEALER clients alike, and every request, however malformed, gets exactly one reply: no
+client can leave the socket stuck.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Awaitable, Callable
+from typing import Any
+
+import msgpack
+import structlog
+import zmq
+import zmq.asyncio
+
+from gazed.service.events import bind
+
+log = structlog.get_logger("gazed.control")
+
+Handler = Callable[[dict[str, Any]], Awaitable[dict[str, Any]]]
+COMMANDS = ("status", "start", "stop", "mark")
+
+
+class RequestError(ValueError):
+    """A request that cannot be served; ``str()`` is the reply's error."""
+
+
+class ControlServer:
+    """Serves requests with ``handler`` until cancelled."""
+
+    def __init__(self, context: zmq.asyncio.Context, endpoint: str, handler: Handler) -> None:
+        # A client that vanished cannot make sends block: ROUTER drops what it cannot route.
+        socket = context.socket(zmq.ROUTER)
+        self.endpoint = bind(socket, endpoint, "events.control")
+        self._socket = socket
+        self._handler = handler
+
+    async def serve(self) -> None:
+        """Answer requests one at a time, forever."""
+        while True:
+            frames = await self._socket.recv_multipart()
+            # [identity, (empty delimiter from REQ), body...]
+            split = frames.index(b"", 1) + 1 if b"" in frames[1:] else 1
+            envelope, body = frames[:split], frames[split:]
+            reply = await self._answer(body)
+            await self._socket.send_multipart([*envelope, msgpack.packb(reply, use_bin_type=True)])
+
+    async def _answer(self, body: list[bytes]) -> dict[str, Any]:
+        try:
+            request = parse_request(body)
+            return await self._handler(request)
+        except RequestError as why:
+            return {"ok": False, "error": str(why)}
+        except asyncio.CancelledError:
+            raise
+        except Exception as why:  # a handler bug must not leave the client without a reply
+            log.exception("control request failed")
+            return {"ok": False, "error": f"internal error: {why}"}
+
+    def close(self) -> None:
+        """Close the socket."""
+        self._socket.close()
+
+
+def parse_request(body: list[bytes]) -> dict[str, Any]:
+    """A request map from the message body, or :class:`RequestError`."""
+    if len(body) != 1:
+        raise RequestError(f"a request is one msgpack map, got {len(body)} message parts")
+    try:
+        request = msgpack.unpackb(body[0], raw=False)
+    except (ValueError, msgpack.UnpackException):
+        raise RequestError("a request is one msgpack map; this is not msgpack") from None
+    if not isinstance(request, dict):
+        raise RequestError(f"a request is a msgpack map, got {type(request).__name__}")
+    cmd = request.get("cmd")
+    if cmd not in COMMANDS:
+        raise RequestError(f"cmd = {cmd!r}: must be one of {', '.join(COMMANDS)}")
+    return request
+
+
+async def request(endpoint: str, message: dict[str, Any], timeout_s: float = 5.0) -> dict[str, Any]:
+    """Send one request and wait for its reply (for ``gazed`` clients and tests)."""
+    context = zmq.asyncio.Context.instance()
+    socket = context.socket(zmq.REQ)
+    socket.setsockopt(zmq.LINGER, 0)
+    try:
+        socket.connect(endpoint)
+        await socket.send(msgpack.packb(message, use_bin_type=True))
+        if not await socket.poll(int(timeout_s * 1000)):
+            raise TimeoutError(f"{endpoint}: no reply within {timeout_s:g} s")
+        reply = msgpack.unpackb(await socket.recv(), raw=False)
+    finally:
+        socket.close()
+    if not isinstance(reply, dict):
+        raise ValueError(f"{endpoint}: the reply is not a map")
+    return reply

@@ -1,0 +1,341 @@
+"""One live session: the scenario's pages through the robot, frames through the core.
+
+Everything here runs on the event loop, so a page advances exactly once whatever comes
+first: a gaze completion from a frame, the watchdog, or the tablet button. For each page
+the robot says the transition, shows the page, and the detector is reset at the moment the
+page is shown (on the frame clock); in ``gaze`` mode the page watchdog is armed
+(algorithm.md 7): when its deadline passes in capture time, frames captured before it may
+still complete the page for at most ``scenario.watchdog_grace_s``; otherwise the page
+advances by ``timeout`` at the deadline. If frames stop (robot lost), the watchdog keeps
+time on the host clock with the last known offset.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import time
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass
+from typing import Any
+
+import structlog
+
+from gazed.config import Config
+from gazed.core.clock import FrameClock
+from gazed.core.detector import State, StateDetector
+from gazed.core.labels import GazeMapper, LabelledSample
+from gazed.core.pages import Event, Mode, PageAdvanced, PageSequence, StateChanged
+from gazed.core.timebase import to_s, to_us
+from gazed.core.watchdog import PageWatchdog
+from gazed.record.writer import Recorder
+from gazed.service.events import EventPublisher
+from gazed.service.pages import PageServer
+from gazed.service.scenario_folder import ScenarioFolder
+from gazed.vision.estimator import GazeEstimate
+from robot_adapters.base import RobotAdapter, retried
+
+log = structlog.get_logger("gazed.session")
+
+WAIT_STEP_S = 0.05
+"""The longest sleep of a timer between looks at the frame clock (its offset moves)."""
+RETRY_S = (0.2, 0.5, 1.0, 2.0)
+
+
+@dataclass(frozen=True, slots=True)
+class FrameResult:
+    """What the inference stage hands the session for one frame."""
+
+    t_us: int
+    """Capture time on the frame clock."""
+    seq: int
+    estimate: GazeEstimate
+    received_us: int
+    """Host time when the frame arrived (``time.monotonic`` microseconds)."""
+
+
+class LiveSession:
+    """Runs one scenario; feed frames with :meth:`on_frame`, presses with :meth:`press`."""
+
+    def __init__(
+        self,
+        *,
+        session_id: str,
+        participant: str,
+        mode: Mode,
+        config: Config,
+        scenario: ScenarioFolder,
+        robot: RobotAdapter,
+        clock: FrameClock,
+        host_us: Callable[[], int],
+        publisher: EventPublisher,
+        pages: PageServer,
+        recorder: Recorder | None,
+    ) -> None:
+        self.session_id = session_id
+        self.participant = participant
+        self.mode = mode
+        self._config = config
+        self._scenario = scenario
+        self._robot = robot
+        self._clock = clock
+        self._host_us = host_us
+        self._publisher = publisher
+        self._pages = pages
+        self.recorder = recorder
+        """Where the session is written, None when recording is off."""
+        self.mapper = GazeMapper.from_config(config)
+        self.sequence = PageSequence(
+            len(scenario.pages),
+            StateDetector(config.detector.params()),
+            scenario.timeouts_us(config.scenario.timeout_s),
+            mode,
+        )
+        self._grace_us = to_us(config.scenario.watchdog_grace_s)
+        self._advanced = asyncio.Event()
+        self._progress = asyncio.Event()
+        self.last_frame_us: int | None = None
+        """Capture time of the newest frame the core has processed."""
+        self.advances: list[PageAdvanced] = []
+        self.end_reason = ""
+
+    @property
+    def finished(self) -> bool:
+        """Whether the last page has advanced."""
+        return self.sequence.finished
+
+    def frame_now_us(self) -> int:
+        """Now, on the frame clock."""
+        return self._clock.to_frame_time(self._host_us())
+
+    # --- the page loop ----------------------------------------------------------------
+
+    async def run(self) -> None:
+        """Show every page in turn until the last one has advanced."""
+        self._publish(
+            "session",
+            None,
+            event="started",
+            participant=self.participant,
+            condition=self.mode.value,
+            pages=len(self._scenario.pages),
+        )
+        while self._clock.offset_us is None:  # the frame clock starts with the first frame
+            await asyncio.sleep(WAIT_STEP_S)
+        previous_us: int | None = None
+        for page in self._scenario.pages:
+            if page.say:
+                start_us = self.frame_now_us()
+                await self._robot_call("say", self._robot.say, page.say)
+                self._record(
+                    "say",
+                    page=page.number,
+                    text=page.say,
+                    start_us=start_us,
+                    end_us=self.frame_now_us(),
+                )
+            url = self._pages.page_url(page, button=self.mode is Mode.BUTTON)
+            await self._robot_call("show_page", self._robot.show_page, url)
+            shown = self.sequence.show(self._show_time_us())
+            watchdog = self.sequence.watchdog
+            assert watchdog is not None
+            transition_us = None if previous_us is None else shown.t_us - previous_us
+            self._record_event(
+                shown, url=url, transition_us=transition_us, deadline_us=watchdog.deadline_us
+            )
+            self._publish("page", shown.t_us, page=shown.page, event="shown")
+            self._advanced.clear()
+            await self._until_advanced(shown.page, watchdog)
+            previous_us = self.advances[-1].t_us
+        self.end_reason = "finished"
+
+    async def _until_advanced(self, page: int, watchdog: PageWatchdog) -> None:
+        """Wait for the page's advance, with its watchdog running beside (a watchdog that
+        failed is an error here, not a page that never ends)."""
+        advanced = asyncio.create_task(self._advanced.wait())
+        waits: set[asyncio.Task[Any]] = {advanced}
+        if watchdog.deadline_us is not None:
+            waits.add(asyncio.create_task(self._watch(page, watchdog)))
+        try:
+            while not advanced.done():
+                done, _ = await asyncio.wait(waits, return_when=asyncio.FIRST_COMPLETED)
+                for task in done - {advanced}:
+                    task.result()  # raises what the watchdog raised
+                    waits.discard(task)
+        finally:
+            for task in waits:
+                task.cancel()
+            await asyncio.gather(*waits, return_exceptions=True)
+
+    def _show_time_us(self) -> int:
+        """Now on the frame clock, and after every frame already processed: the clock's
+        offset can grow (its minimum slides), and a frame the core has seen must not
+        count for a page shown after it, in a replay as live."""
+        now = self.frame_now_us()
+        newest = self.last_frame_us
+        return now if newest is None or now > newest else newest + 1
+
+    async def _robot_call(
+        self, what: str, call: Callable[[str], Awaitable[None]], arg: str
+    ) -> None:
+        """A robot command, retried while the robot is away (the session waits for it)."""
+        await retried(lambda: call(arg), RETRY_S, what)
+
+    async def _watch(self, page: int, watchdog: PageWatchdog) -> None:
+        """The page watchdog with its grace for frames captured before the deadline."""
+        deadline_us = watchdog.deadline_us
+        assert deadline_us is not None
+        while not watchdog.expired(now := self.frame_now_us()):
+            await asyncio.sleep(min(WAIT_STEP_S, to_s(deadline_us - now)))
+        while self._on(page):
+            newest = self.last_frame_us
+            now = self.frame_now_us()
+            if (newest is not None and watchdog.expired(newest)) or watchdog.grace_over(
+                now, self._grace_us
+            ):
+                break
+            self._progress.clear()
+            grace_left_us = deadline_us + self._grace_us - now
+            with contextlib.suppress(TimeoutError):  # asyncio.timeout: see latest_slot
+                async with asyncio.timeout(min(WAIT_STEP_S, to_s(grace_left_us))):
+                    await self._progress.wait()
+        if self._on(page):
+            fired_us = self.frame_now_us()
+            event = self.sequence.timeout()
+            # The newest frame the core had seen: frames captured before the deadline that
+            # arrive after this did not count (``late`` in their records).
+            self._record(
+                "watchdog",
+                page=page,
+                deadline_us=deadline_us,
+                fired_us=fired_us,
+                newest_frame_us=self.last_frame_us,
+            )
+            self._advance(event)
+
+    def _on(self, page: int) -> bool:
+        return self.sequence.active and self.sequence.page == page
+
+    # --- inputs ---------------------------------------------------------------------
+
+    def on_frame(self, frame: FrameResult) -> LabelledSample:
+        """One frame through the core: label it, feed the page, act on what it decides."""
+        started = time.perf_counter()
+        estimate = frame.estimate
+        t_us = frame.t_us
+        sample = self.mapper.label(t_us, estimate)
+        page = self.sequence.page if self.sequence.counts(t_us, sample.aoi) else None
+        events = self.sequence.sample(t_us, sample.aoi)
+        timings_ms = {**estimate.timings_ms, "core": (time.perf_counter() - started) * 1e3}
+        latency_ms = (self.frame_now_us() - t_us) / 1e3
+        # Captured before the last advance yet processed after it (a stall longer than the
+        # watchdog's grace): it did not count, though its time says it could have.
+        late = page is None and bool(self.advances) and t_us < self.advances[-1].t_us
+        try:
+            self._frame_out(
+                frame,
+                sample=sample,
+                page=page,
+                late=late,
+                timings_ms=timings_ms,
+                latency_ms=latency_ms,
+            )
+        finally:  # whatever happens to the record, the page's decision is acted on
+            self._handle(events)
+            self.last_frame_us = t_us
+            self._progress.set()
+        return sample
+
+    def _frame_out(
+        self,
+        frame: FrameResult,
+        *,
+        sample: LabelledSample,
+        page: int | None,
+        late: bool,
+        timings_ms: dict[str, float],
+        latency_ms: float,
+    ) -> None:
+        estimate = frame.estimate
+        t_us = frame.t_us
+        face = estimate.face
+        fields = sample.fields()
+        self._record(
+            "frame",
+            t_us=t_us,
+            seq=frame.seq,
+            received_us=frame.received_us,
+            yaw_raw=estimate.yaw_deg,
+            pitch_raw=estimate.pitch_deg,
+            yaw_spread=estimate.yaw_spread_deg,
+            pitch_spread=estimate.pitch_spread_deg,
+            face=None if face is None else [*face.box, face.score],
+            eye=None if estimate.eye_m is None else list(estimate.eye_m),
+            **fields,
+            page=page,
+            late=late,
+            timings_ms=timings_ms,
+            latency_ms=latency_ms,
+        )
+        self._publish("gaze", t_us, **fields, latency_ms=latency_ms)
+
+    def press(self, page: int) -> bool:
+        """The tablet button on ``page``; True when it advanced the page."""
+        if self._clock.offset_us is None:  # no frame yet: no page can be on screen
+            return False
+        t_us = self.frame_now_us()
+        self._record("button", page=page, t_us=t_us, on_page=self.sequence.page)
+        if self.mode is not Mode.BUTTON or not self._on(page):
+            return False
+        self._advance(self.sequence.press(t_us))
+        return True
+
+    def mark(self) -> int | None:
+        """The experimenter's mark: the participant finished reading the page on screen
+        now (ground truth for tune and report). Returns the page, None when none is on."""
+        if self._clock.offset_us is None or not self.sequence.active:
+            return None
+        page = self.sequence.page
+        self._record("mark", page=page, t_us=self.frame_now_us())
+        return page
+
+    def stop(self, reason: str) -> None:
+        """Note why the session ended early."""
+        if not self.end_reason:
+            self.end_reason = reason
+
+    # --- outputs ----------------------------------------------------------------------
+
+    def _handle(self, events: list[Event]) -> None:
+        for event in events:
+            if isinstance(event, StateChanged):
+                self._record_event(event)
+                states = {"from": event.from_state.value, "to": event.to_state.value}
+                self._publish("state", event.t_us, page=event.page, **states)
+                if event.to_state is State.DISENGAGED and self.mode is Mode.BUTTON:
+                    # Shadow mode: the gaze detector's would-be completion of this page.
+                    self._record("completion", page=event.page, t_us=event.t_us)
+            elif isinstance(event, PageAdvanced):
+                self._advance(event)
+
+    def _advance(self, event: PageAdvanced) -> None:
+        self.advances.append(event)
+        self._record_event(event, acted_us=self.frame_now_us())
+        self._publish(
+            "page", event.t_us, page=event.page, event="advanced", reason=event.reason.value
+        )
+        log.info("page advanced", page=event.page, reason=event.reason.value, t=to_s(event.t_us))
+        self._advanced.set()
+
+    def _record(self, kind: str, **fields: Any) -> None:
+        if self.recorder is not None:
+            self.recorder.record(kind, **fields)
+
+    def _record_event(self, event: Event, **extra: Any) -> None:
+        if self.recorder is not None:
+            self.recorder.record_event(event, **extra)
+
+    def _publish(self, topic: str, t_us: int | None, **fields: Any) -> None:
+        if t_us is None:
+            t_us = self._clock.frame_time_or_none(self._host_us())
+        self._publisher.publish(topic, None if t_us is None else to_s(t_us), **fields)

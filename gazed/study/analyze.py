@@ -1,0 +1,185 @@
+"""``gazed analyze``: the vision path run offline over a video or a session's frames.
+
+The paper ran L2CS over the button-condition videos afterwards. Here the frames come from
+a video file (capture times: ``start + index / fps``) or from a recording's own
+``frames/`` (``recording.frames = true``; capture times from its frame records), the
+pages from a recording of the session (when each page was shown, the transitions, the
+presses), and the result is a new recording that replay, tune and report take like any
+other: its frames carry the new model's angles, its decisions are the core's on them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from gazed.checksum import sha256_of
+from gazed.config import Config, ConfigError
+from gazed.record.annotations import write_annotations
+from gazed.record.reader import Recording
+from gazed.record.trace import AngleRow
+from gazed.study.replay import replay_recording
+from gazed.study.simulate import SimulatedSession, write_recording
+from gazed.vision.estimator import Estimator, finite
+
+Image = np.ndarray[Any, np.dtype[np.uint8]]
+
+
+def video_frames(path: Path, start_us: int) -> Iterator[tuple[int, int, Image]]:
+    """(capture time, index, image) of every frame of a video."""
+    capture = cv2.VideoCapture(str(path))
+    if not capture.isOpened():
+        raise ConfigError(f"{path}: cannot be opened as a video")
+    fps = float(capture.get(cv2.CAP_PROP_FPS) or 0.0)
+    if not fps > 0:
+        capture.release()
+        raise ConfigError(f"{path}: the video does not say its frame rate")
+    index = 0
+    try:
+        while True:
+            ok, image = capture.read()
+            if not ok:
+                return
+            yield start_us + round(index * 1e6 / fps), index, np.asarray(image, dtype=np.uint8)
+            index += 1
+    finally:
+        capture.release()
+
+
+def recorded_frames(recording: Recording) -> Iterator[tuple[int, int, Image]]:
+    """(capture time, seq, image) of a recording's kept frames."""
+    folder = recording.folder / "frames"
+    if not folder.is_dir():
+        raise ConfigError(
+            f"{recording.folder}: has no frames/ (record with recording.frames = true, or "
+            "give the session's video)"
+        )
+    times = {int(r["seq"]): int(r["t_us"]) for r in recording.of("frame") if "seq" in r}
+    for path in sorted(folder.glob("*.jpg")):
+        seq = int(path.stem)
+        image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if image is None or seq not in times:
+            continue
+        yield times[seq], seq, np.asarray(image, dtype=np.uint8)
+
+
+def analyze(
+    frames: Iterator[tuple[int, int, Image]],
+    pages_from: Recording,
+    *,
+    config: Config,
+    estimator: Estimator,
+    out: Path,
+    name: str,
+    progress: Callable[[int], None] | None = None,
+) -> Path:
+    """Estimate every frame, run the core with the session's pages, write a recording."""
+    rows: list[AngleRow] = []
+    extras: list[dict[str, Any]] = []
+    previous = -1
+    for count, (t_us, seq, image) in enumerate(frames, start=1):
+        if t_us <= previous:
+            continue  # a repeated capture time is a repeated frame
+        previous = t_us
+        started = time.perf_counter()
+        estimate = finite(estimator.estimate(image, t_us / 1e6))
+        took = (time.perf_counter() - started) * 1e3
+        rows.append(AngleRow(t_us, estimate.yaw_deg, estimate.pitch_deg, estimate.eye_m))
+        face = estimate.face
+        extras.append(
+            {
+                "seq": seq,
+                "yaw_spread": estimate.yaw_spread_deg,
+                "pitch_spread": estimate.pitch_spread_deg,
+                "face": None if face is None else [*face.box, face.score],
+                "timings_ms": {**estimate.timings_ms, "total": took},
+            }
+        )
+        if progress is not None:
+            progress(count)
+    if not rows:
+        raise ConfigError("gazed analyze: no frames to analyse")
+    session = _decide(
+        rows,
+        [e["yaw_spread"] for e in extras],
+        [e["pitch_spread"] for e in extras],
+        pages_from,
+        config,
+    )
+    folder = write_recording(
+        out,
+        name,
+        config,
+        session,
+        participant=pages_from.participant,
+        pages=pages_from.pages,
+        condition=pages_from.condition,
+        timeouts_us=pages_from.timeouts_us,
+        meta={
+            "provider": estimator.provider,
+            "model": _model_meta(config),
+            "analysed_from": str(pages_from.folder),
+        },
+        frame_fields=extras,
+    )
+    # Whatever the truth is (annotations, marks, or a button session's presses), the new
+    # recording keeps it: it has no marks of its own, and a video may be annotated later.
+    truth = pages_from.ground_truth()
+    if truth:
+        write_annotations(folder / "annotations.csv", truth)
+    return folder
+
+
+def _model_meta(config: Config) -> dict[str, str] | None:
+    """The model file and its sha256, as a live recording has them."""
+    path = Path(config.model.path)
+    if not path.is_file():
+        return None
+    return {"path": str(path), "sha256": config.model.sha256 or sha256_of(path)}
+
+
+def _decide(
+    rows: list[AngleRow],
+    yaw_spreads: list[float | None],
+    pitch_spreads: list[float | None],
+    pages_from: Recording,
+    config: Config,
+) -> SimulatedSession:
+    """The core over the new angles, with the session's pages (as a replay does)."""
+    frames = [
+        {
+            "type": "frame",
+            "t_us": r.t_us,
+            "yaw_raw": r.yaw_deg,
+            "pitch_raw": r.pitch_deg,
+            "yaw_spread": ys,
+            "pitch_spread": ps,
+            "eye": None if r.eye_m is None else list(r.eye_m),
+            "late": False,
+        }
+        for r, ys, ps in zip(rows, yaw_spreads, pitch_spreads, strict=True)
+    ]
+    kept = [
+        r
+        for r in pages_from.records
+        if r["type"] == "page" or (r["type"] == "advance" and r["reason"] == "button")
+    ]
+    records = [pages_from.start, *kept, *frames]
+    staged = dataclasses.replace(pages_from, records=records)
+    result = replay_recording(staged, config)
+    return SimulatedSession(rows, result.events, {}, result.samples)
+
+
+def start_of(recording: Recording) -> int:
+    """The capture time a session's video most likely starts at: its first frame."""
+    frames = recording.of("frame")
+    if frames:
+        return int(frames[0]["t_us"])
+    shown_us = recording.first_shown_us
+    return 0 if shown_us is None else shown_us

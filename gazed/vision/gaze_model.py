@@ -1,0 +1,209 @@
+"""The gaze model: an ONNX Runtime session over any file with the canonical L2CS signature.
+
+Canonical: one float32 input [batch, 3, 448, 448] (algorithm.md 2.2) and two float32
+outputs ``yaw`` and ``pitch``, each [batch, 90] bin logits. A variant with the decoding in
+the graph is recognised by its outputs ``yaw_deg``, ``pitch_deg``, ``yaw_spread_deg``,
+``pitch_spread_deg`` ([batch] each). onnxruntime is imported when a model is opened, so
+that a GPU build (onnxruntime-gpu) installed in its place is the one used.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import structlog
+
+from gazed.checksum import sha256_of
+from gazed.config import SPIN_WAIT_US
+from gazed.vision.decoding import BINS, decode
+from gazed.vision.preprocess import INPUT_SIZE
+
+log = structlog.get_logger("gazed.model")
+
+LOGIT_OUTPUTS = ("yaw", "pitch")
+DECODED_OUTPUTS = ("yaw_deg", "pitch_deg", "yaw_spread_deg", "pitch_spread_deg")
+GPU_PROVIDERS = frozenset(
+    {
+        "TensorrtExecutionProvider",
+        "CUDAExecutionProvider",
+        "ROCMExecutionProvider",
+        "MIGraphXExecutionProvider",
+        "DmlExecutionProvider",
+        "CoreMLExecutionProvider",
+        "OpenVINOExecutionProvider",
+    }
+)
+_LEVELS = {
+    "disabled": "ORT_DISABLE_ALL",
+    "basic": "ORT_ENABLE_BASIC",
+    "extended": "ORT_ENABLE_EXTENDED",
+    "all": "ORT_ENABLE_ALL",
+}
+EXPECTED = (
+    "expected one float32 input [batch, 3, 448, 448] and float32 outputs 'yaw' and 'pitch' "
+    "[batch, 90] (or 'yaw_deg', 'pitch_deg', 'yaw_spread_deg', 'pitch_spread_deg' [batch])"
+)
+
+FloatArray = npt.NDArray[np.float64]
+
+
+class ModelError(ValueError):
+    """A model file that cannot be used; ``str()`` says what was expected."""
+
+
+@dataclass(frozen=True, slots=True)
+class Angles:
+    """Decoded raw model angles for a batch of faces, degrees (model convention)."""
+
+    yaw_deg: FloatArray
+    pitch_deg: FloatArray
+    yaw_spread_deg: FloatArray
+    pitch_spread_deg: FloatArray
+
+
+def choose_providers(requested: tuple[str, ...], available: list[str]) -> list[str]:
+    """The requested providers that this onnxruntime has, in the requested order."""
+    chosen = [p for p in requested if p in available]
+    missing_gpu = [p for p in requested if p in GPU_PROVIDERS and p not in available]
+    if missing_gpu:
+        log.warning(
+            "GPU provider asked for but not available",
+            missing=missing_gpu,
+            available=available,
+            hint="pip uninstall -y onnxruntime && pip install onnxruntime-gpu",
+        )
+    if not chosen:
+        raise ModelError(
+            f"model.providers = {list(requested)}: none is available in this onnxruntime; "
+            f"available: {available}"
+        )
+    return chosen
+
+
+def session_options(
+    *,
+    intra_op_threads: int = 0,
+    spin_wait_us: int = SPIN_WAIT_US,
+    graph_optimization: str = "all",
+) -> Any:
+    """The ``onnxruntime.SessionOptions`` gazed runs a model with (``[model]`` keys)."""
+    import onnxruntime as ort
+
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = intra_op_threads
+    # A short spin bridges the gaps between operators; a long one (ONNX Runtime's default)
+    # keeps the cores busy after the inference, away from the next frame's face detector.
+    options.add_session_config_entry(
+        "session.intra_op.allow_spinning", "1" if spin_wait_us else "0"
+    )
+    if spin_wait_us:
+        options.add_session_config_entry("session.intra_op.spin_duration_us", str(spin_wait_us))
+    options.graph_optimization_level = getattr(
+        ort.GraphOptimizationLevel, _LEVELS[graph_optimization]
+    )
+    return options
+
+
+class GazeModel:
+    """An opened gaze model; :meth:`angles` runs it on preprocessed face tensors."""
+
+    def __init__(
+        self,
+        path: Path,
+        *,
+        providers: tuple[str, ...] = ("CPUExecutionProvider",),
+        intra_op_threads: int = 0,
+        spin_wait_us: int = SPIN_WAIT_US,
+        graph_optimization: str = "all",
+        sha256: str = "",
+    ) -> None:
+        import onnxruntime as ort
+
+        if not path.is_file():
+            raise ModelError(
+                f"model.path = {str(path)!r}: no such file; make it with `gazed export-l2cs "
+                "L2CSNet_gaze360.pkl OUT.onnx` (models/README.md says where the weights are)"
+            )
+        if sha256:
+            actual = sha256_of(path)
+            if actual != sha256:
+                raise ModelError(
+                    f"model.path = {str(path)!r}: sha256 is {actual}, model.sha256 expects {sha256}"
+                )
+        options = session_options(
+            intra_op_threads=intra_op_threads,
+            spin_wait_us=spin_wait_us,
+            graph_optimization=graph_optimization,
+        )
+        chosen = choose_providers(providers, ort.get_available_providers())
+        try:
+            self._session = ort.InferenceSession(str(path), options, providers=chosen)
+        except Exception as why:  # onnxruntime raises its own exception types, unexported
+            first = str(why).strip().splitlines()[0] if str(why).strip() else type(why).__name__
+            raise ModelError(
+                f"model.path = {str(path)!r}: not a usable ONNX model: {first}"
+            ) from None
+        self.path = path
+        self.provider: str = self._session.get_providers()[0]
+        if self.provider != chosen[0]:
+            # onnxruntime falls back silently when a listed provider fails to start.
+            log.warning("provider fell back", wanted=chosen[0], using=self.provider)
+        self.decoded, self.input_name, self._fixed_batch = _check_signature(self._session, path)
+        log.info("gaze model loaded", path=str(path), provider=self.provider, decoded=self.decoded)
+
+    def run(self, batch: npt.NDArray[np.float32]) -> list[npt.NDArray[np.float32]]:
+        """The model's raw outputs for a [N, 3, 448, 448] batch (logits, or decoded angles)."""
+        names = list(DECODED_OUTPUTS if self.decoded else LOGIT_OUTPUTS)
+        if self._fixed_batch == 1 and batch.shape[0] != 1:
+            parts = [
+                self._session.run(names, {self.input_name: batch[i : i + 1]})
+                for i in range(len(batch))
+            ]
+            return [np.concatenate([p[k] for p in parts]) for k in range(len(names))]
+        outputs: list[npt.NDArray[np.float32]] = self._session.run(names, {self.input_name: batch})
+        return outputs
+
+    def postprocess(self, outputs: list[npt.NDArray[np.float32]]) -> Angles:
+        """Angles and spreads from :meth:`run`'s outputs (decoding the logits if needed)."""
+        if self.decoded:
+            return Angles(*(np.asarray(o, dtype=np.float64).reshape(-1) for o in outputs))
+        yaw, yaw_spread = decode(outputs[0])
+        pitch, pitch_spread = decode(outputs[1])
+        return Angles(yaw, pitch, yaw_spread, pitch_spread)
+
+    def angles(self, batch: npt.NDArray[np.float32]) -> Angles:
+        """Yaw, pitch and their spreads for a [N, 3, 448, 448] batch."""
+        return self.postprocess(self.run(batch))
+
+
+def _check_signature(session: Any, path: Path) -> tuple[bool, str, int | None]:
+    inputs = session.get_inputs()
+    if len(inputs) != 1:
+        raise ModelError(f"{path}: has {len(inputs)} inputs; {EXPECTED}")
+    image = inputs[0]
+    shape = list(image.shape)
+    if image.type != "tensor(float)" or len(shape) != 4 or shape[1:] != [3, INPUT_SIZE, INPUT_SIZE]:
+        raise ModelError(f"{path}: input {image.name!r} is {image.type} {shape}; {EXPECTED}")
+    fixed_batch = shape[0] if isinstance(shape[0], int) else None
+    if fixed_batch not in (None, 1):
+        raise ModelError(
+            f"{path}: input {image.name!r} has a fixed batch of {fixed_batch}; {EXPECTED}"
+        )
+    outputs = {o.name: o for o in session.get_outputs()}
+    if set(LOGIT_OUTPUTS) <= set(outputs):
+        for name in LOGIT_OUTPUTS:
+            out = outputs[name]
+            if out.type != "tensor(float)" or len(out.shape) != 2 or out.shape[1] != BINS:
+                raise ModelError(f"{path}: output {name!r} is {out.type} {out.shape}; {EXPECTED}")
+        return False, image.name, fixed_batch
+    if set(DECODED_OUTPUTS) <= set(outputs):
+        for name in DECODED_OUTPUTS:
+            out = outputs[name]
+            if out.type != "tensor(float)" or len(out.shape) != 1:
+                raise ModelError(f"{path}: output {name!r} is {out.type} {out.shape}; {EXPECTED}")
+        return True, image.name, fixed_batch
+    raise ModelError(f"{path}: outputs are {sorted(outputs)}; {EXPECTED}")
