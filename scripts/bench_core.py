@@ -15,8 +15,7 @@ import statistics
 import time
 
 from gazed.config import load_config
-from gazed.core.labels import GazeMapper
-from gazed.core.pages import OfflineScenario
+from gazed.config.builders import gaze_mapper, offline_scenario
 from gazed.record.trace import AngleRow, Trace
 from gazed.study.replay import replay_trace
 from gazed.study.simulate import Camera, simulate_session
@@ -26,8 +25,8 @@ TARGET = 50_000
 
 def core_only(rows: list[AngleRow], pages: int) -> None:
     config = load_config()
-    mapper = GazeMapper.from_config(config)
-    scenario = OfflineScenario.from_config(config, pages, [0] * (pages - 1), rows[0].t_us)
+    mapper = gaze_mapper(config)
+    scenario = offline_scenario(config, pages, [0] * (pages - 1), rows[0].t_us)
     for row in rows:
         scenario.catch_up(row.t_us)
         scenario.sample(row.t_us, mapper(row.t_us, row.yaw_deg, row.pitch_deg).aoi)

@@ -35,9 +35,8 @@ import numpy.typing as npt
 import onnx
 from onnx import helper
 
-from gazed.config import ConfigError
+from gazed.errors import ConfigError, FaceError, KernelError, ModelError
 from gazed.modeltools.int8_kernels import (
-    KernelError,
     choose_gemm,
     movable,
     on_gemm,
@@ -47,8 +46,8 @@ from gazed.modeltools.int8_kernels import (
 )
 from gazed.modeltools.space_to_depth import rewrite_stem
 from gazed.study.analyze import video_frames
-from gazed.vision.faces import FaceError, YunetDetector
-from gazed.vision.gaze_model import GazeModel, ModelError, session_options
+from gazed.vision.faces import YunetDetector
+from gazed.vision.gaze_model import GazeModel, session_options
 from gazed.vision.preprocess import crop, to_tensor
 
 Tensor = npt.NDArray[np.float32]

@@ -8,7 +8,8 @@ from pathlib import Path
 import pytest
 
 from gazed.config import load_config
-from gazed.modeltools.bench import BenchError, run_bench
+from gazed.errors import BenchError
+from gazed.modeltools.bench import run_bench
 from tests.conftest import asset, run_cli
 from tests.models import write_model
 

@@ -7,7 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from gazed.config import Config, ConfigError, describe_keys, load_config, parse_override
+from gazed.config import Config, describe_keys, load_config, parse_override
+from gazed.errors import ConfigError
 from tests.conftest import REPO, run_cli
 
 

@@ -6,6 +6,7 @@ import math
 
 import pytest
 
+from gazed.config.builders import gaze_mapper
 from gazed.core.aoi import Aoi, AoiMap, Rect
 from gazed.core.clock import FrameClock
 from gazed.core.detector import DetectorParams, State, StateDetector, Transition
@@ -17,7 +18,6 @@ from gazed.core.geometry import (
     gaze_direction,
     rotation_problem,
 )
-from gazed.core.labels import GazeMapper
 from gazed.core.metrics import PageOutcome, page_outcomes, success, timing_accuracy
 from gazed.core.pages import (
     Event,
@@ -68,10 +68,8 @@ def test_gaze_angles_inverts_the_direction() -> None:
 
 
 def test_signs_are_applied_once_to_raw_angles() -> None:
-    plain = GazeMapper.from_config(config("smoothing.window=1"))
-    flipped = GazeMapper.from_config(
-        config("smoothing.window=1", "gaze.yaw_sign=-1", "gaze.pitch_sign=-1")
-    )
+    plain = gaze_mapper(config("smoothing.window=1"))
+    flipped = gaze_mapper(config("smoothing.window=1", "gaze.yaw_sign=-1", "gaze.pitch_sign=-1"))
     a = plain(0, 10.0, -12.0)
     b = flipped(0, -10.0, 12.0)
     assert (a.x_m, a.y_m, a.aoi) == (b.x_m, b.y_m, b.aoi)
@@ -107,7 +105,7 @@ def test_smoothing_gap_clears_only_when_strictly_exceeded() -> None:
 
 
 def test_frames_without_gaze_do_not_enter_smoothing() -> None:
-    mapper = GazeMapper.from_config(config("smoothing.window=2", "smoothing.max_gap_s=0.5"))
+    mapper = gaze_mapper(config("smoothing.window=2", "smoothing.max_gap_s=0.5"))
     mapper(0, 10.0, 0.0)
     assert mapper(100_000, None, None).aoi is Aoi.NONE
     assert mapper(400_000, 20.0, 0.0).yaw_deg == pytest.approx(15.0)
@@ -115,7 +113,7 @@ def test_frames_without_gaze_do_not_enter_smoothing() -> None:
 
 def test_smoothing_is_not_reset_when_a_page_is_shown() -> None:
     # The mapper has no notion of pages: the sequence resets only the detector.
-    mapper = GazeMapper.from_config(config("smoothing.window=3"))
+    mapper = gaze_mapper(config("smoothing.window=3"))
     mapper(0, 30.0, 0.0)
     sequence = PageSequence(2, StateDetector(config().detector.params()), 10 * S)
     sequence.show(50_000)
@@ -180,7 +178,7 @@ def test_aoi_bounds_are_inclusive_and_tablet_is_tested_first() -> None:
 
 
 def test_a_frame_without_gaze_is_labelled_none() -> None:
-    assert GazeMapper.from_config(config())(0, None, None).aoi is Aoi.NONE
+    assert gaze_mapper(config())(0, None, None).aoi is Aoi.NONE
 
 
 def test_rectangles_need_min_below_max() -> None:

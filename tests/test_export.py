@@ -15,7 +15,8 @@ import pytest
 torch = pytest.importorskip("torch", reason="the exporter needs torch (the export extra)")
 onnx = pytest.importorskip("onnx", reason="the exporter check needs onnx")
 
-from gazed.modeltools.export import ExportError, build_l2cs, export_l2cs, load_checkpoint  # noqa: E402
+from gazed.errors import ExportError  # noqa: E402
+from gazed.modeltools.export import build_l2cs, export_l2cs, load_checkpoint  # noqa: E402
 from gazed.vision.gaze_model import GazeModel  # noqa: E402
 from gazed.vision.preprocess import INPUT_SIZE  # noqa: E402
 from tests.conftest import run_cli  # noqa: E402

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from gazed.config import FaceConfig
+from gazed.errors import FaceError
 from gazed.vision.faces import (
     Face,
-    FaceError,
     PrimaryFace,
     WholeFrame,
     YunetDetector,

@@ -9,14 +9,16 @@ import pytest
 import structlog
 from onnx import TensorProto
 
-from gazed.config import CameraConfig, ConfigError, load_config
+from gazed.config import CameraConfig, load_config
+from gazed.config.builders import gaze_mapper
 from gazed.core.aoi import Aoi
 from gazed.core.labels import GazeMapper
+from gazed.errors import ConfigError, ModelError
 from gazed.vision.decoding import BIN_ANGLES_DEG, decode
 from gazed.vision.estimator import estimator_from_config
 from gazed.vision.eye_position import eye_position
 from gazed.vision.faces import Face, WholeFrame
-from gazed.vision.gaze_model import GazeModel, ModelError, choose_providers
+from gazed.vision.gaze_model import GazeModel, choose_providers
 from gazed.vision.l2cs import L2csEstimator
 from gazed.vision.preprocess import crop, to_tensor, to_tensor_reference
 from tests.models import heads, logits, write_decoded_model, write_model
@@ -180,7 +182,7 @@ def test_the_estimator_on_the_whole_frame(tmp_path: Path) -> None:
 
 
 def _gate(max_spread_deg: float) -> GazeMapper:
-    return GazeMapper.from_config(load_config(overrides=[f"gaze.max_spread_deg={max_spread_deg}"]))
+    return gaze_mapper(load_config(overrides=[f"gaze.max_spread_deg={max_spread_deg}"]))
 
 
 def test_the_spread_gate_turns_a_flat_frame_into_no_gaze(tmp_path: Path) -> None:

@@ -11,8 +11,8 @@ import onnxruntime as ort
 import pytest
 from onnx import TensorProto, helper, numpy_helper
 
+from gazed.errors import KernelError
 from gazed.modeltools.int8_kernels import (
-    KernelError,
     choose_gemm,
     movable,
     on_gemm,

@@ -12,8 +12,9 @@ from pathlib import Path
 
 import pytest
 
+from gazed.errors import FetchError
 from gazed.modeltools import fetch as models
-from gazed.modeltools.fetch import FetchError, fetch
+from gazed.modeltools.fetch import fetch
 from tests.conftest import run_cli
 
 

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from gazed.config import ConfigError
+from gazed.errors import ConfigError
 from gazed.service.pages import PageServer, TabletState
 from gazed.service.scenario_folder import load_scenario, shipped_scenario
 from tests.live import write_scenario

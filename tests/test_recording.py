@@ -12,7 +12,8 @@ import pytest
 
 pytest.importorskip("qi", reason="the mock robot needs qi (pip install 'gazed[pepper]')")
 
-from gazed.record.reader import RecordingError, read_recording
+from gazed.errors import RecordingError
+from gazed.record.reader import read_recording
 from gazed.service.daemon import Daemon
 from robot_adapters.mock_robot import MockRobot
 from tests.conftest import run_cli

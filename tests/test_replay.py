@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from gazed.config import ConfigError, load_config
+from gazed.config import load_config
+from gazed.errors import ConfigError
 from gazed.record.trace import parse_trace
 from gazed.study.replay import replay_trace
 from tests.conftest import aoi_trace, replay_lines

@@ -10,8 +10,8 @@ import pytest
 
 from gazed.cli import example_trace
 from gazed.config import load_config
+from gazed.config.builders import gaze_mapper
 from gazed.core.aoi import Aoi
-from gazed.core.labels import GazeMapper
 from gazed.core.metrics import success
 from gazed.record.trace import Trace
 from gazed.study.participant import Participant, Profile, Scene
@@ -57,7 +57,7 @@ def _hit_rate(target: Aoi, noise_deg: float) -> float:
     rect = scene.tablet if target is Aoi.TABLET else scene.face
     centre = ((rect.x_min + rect.x_max) / 2, (rect.y_min + rect.y_max) / 2)
     participant.target = lambda t_us: centre  # type: ignore[method-assign]
-    mapper = GazeMapper.from_config(config)
+    mapper = gaze_mapper(config)
     n = 2000
     return (
         sum(mapper(t * 100_000, *participant.gaze(t * 100_000)).aoi is target for t in range(n)) / n

@@ -7,7 +7,8 @@ from pathlib import Path
 import pytest
 
 from gazed.core.aoi import Aoi
-from gazed.record.trace import AngleRow, TraceError, format_angle_rows, parse_trace, read_trace
+from gazed.errors import TraceError
+from gazed.record.trace import AngleRow, format_angle_rows, parse_trace, read_trace
 from tests.conftest import run_cli
 
 

@@ -13,8 +13,9 @@ from typing import Any
 
 import pytest
 
-from gazed.config import ConfigError, load_config
+from gazed.config import load_config
 from gazed.core.metrics import page_outcomes
+from gazed.errors import ConfigError
 from gazed.record.reader import Recording, read_recording
 from gazed.study.participant import Profile
 from gazed.study.replay import live_events, replay_recording

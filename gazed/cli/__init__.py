@@ -16,22 +16,17 @@ from typing import Any, NoReturn, TextIO
 import structlog
 
 from gazed.checksum import sha256_of
-from gazed.config import Config, ConfigError, load_config, to_toml
+from gazed.config import Config, load_config, to_toml
 from gazed.core.metrics import success
 from gazed.core.timebase import to_s, to_us
+from gazed.errors import ConfigError, GazedError
 from gazed.logs import configure_logging
-from gazed.modeltools.bench import BenchError
-from gazed.modeltools.export import ExportError
-from gazed.modeltools.fetch import FetchError
 from gazed.modeltools.fetch import fetch as fetch_models
-from gazed.record.reader import RecordingError
-from gazed.record.trace import TraceError, format_angle_rows, read_trace
+from gazed.record.trace import format_angle_rows, read_trace
 from gazed.study.participant import Profile
 from gazed.study.replay import ReplayResult, replay_trace
 from gazed.study.simulate import Camera, simulate_session
 from gazed.study.tuning import PAPER_N, PAPER_W_S
-from gazed.vision.faces import FaceError
-from gazed.vision.gaze_model import ModelError
 from robot_adapters.base import AdapterError
 
 EXIT_OK = 0
@@ -459,18 +454,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         # The reader went away (`gazed replay --json | head`): nothing of ours failed.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return EXIT_OK
-    except (
-        ConfigError,
-        TraceError,
-        RecordingError,
-        ExportError,
-        ModelError,
-        FaceError,
-        BenchError,
-        FetchError,
-        AdapterError,
-        OSError,
-    ) as why:
+    except (GazedError, AdapterError, OSError) as why:
         print(f"gazed {args.command}: {why}", file=sys.stderr)
         return EXIT_BAD_INPUT
 

@@ -4,16 +4,31 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
-from gazed.config import Config
 from gazed.core.aoi import Aoi, AoiMap
 from gazed.core.geometry import PlaneProjector, Vec3, gaze_direction
 from gazed.core.smoothing import GazeSmoother
-from gazed.core.timebase import to_us
 
-if TYPE_CHECKING:
-    from gazed.vision.estimator import GazeEstimate
+
+class GazeReading(Protocol):
+    """One frame's gaze as an estimator gives it (``gazed.vision.estimator.GazeEstimate``)."""
+
+    @property
+    def yaw_deg(self) -> float | None:
+        """Raw model yaw, degrees; None without gaze."""
+
+    @property
+    def pitch_deg(self) -> float | None:
+        """Raw model pitch, degrees; None without gaze."""
+
+    @property
+    def eye_m(self) -> Vec3 | None:
+        """The eyes in the camera frame, metres, when the estimator places them."""
+
+    @property
+    def spread_deg(self) -> float | None:
+        """The larger of the two heads' spreads, degrees; None when unknown."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -77,27 +92,12 @@ class GazeMapper:
         self._pitch_sign = pitch_sign
         self._max_spread = max_spread_deg
 
-    @classmethod
-    def from_config(cls, config: Config) -> GazeMapper:
-        """The mapper the configuration describes (with ``geometry.eye = "face"`` every
-        frame must bring its own eye position)."""
-        geometry = config.geometry
-        return cls(
-            smoother=GazeSmoother(config.smoothing.window, to_us(config.smoothing.max_gap_s)),
-            projector=PlaneProjector(geometry.pose()),
-            aois=config.aoi.mapping(),
-            eye_m=geometry.eye_position_m if geometry.eye == "fixed" else None,
-            yaw_sign=config.gaze.yaw_sign,
-            pitch_sign=config.gaze.pitch_sign,
-            max_spread_deg=config.gaze.max_spread_deg,
-        )
-
     @property
     def needs_eye(self) -> bool:
         """Whether each frame must give the eye position (``geometry.eye = "face"``)."""
         return self._eye_m is None
 
-    def label(self, t_us: int, estimate: GazeEstimate) -> LabelledSample:
+    def label(self, t_us: int, estimate: GazeReading) -> LabelledSample:
         """Label one estimator result (angles, eye position and spread) captured at ``t_us``."""
         return self(t_us, estimate.yaw_deg, estimate.pitch_deg, estimate.eye_m, estimate.spread_deg)
 

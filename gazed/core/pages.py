@@ -10,10 +10,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import StrEnum
 
-from gazed.config import Config
 from gazed.core.aoi import Aoi
 from gazed.core.detector import State, StateDetector
-from gazed.core.timebase import to_us
 from gazed.core.watchdog import PageWatchdog
 
 
@@ -174,27 +172,6 @@ class OfflineScenario:
         self.sequence = sequence
         self._gaps_us = list(gaps_us)
         self._next_show_us = first_show_us
-
-    @classmethod
-    def from_config(
-        cls,
-        config: Config,
-        pages: int,
-        gaps_us: Sequence[int],
-        first_show_us: int,
-        *,
-        mode: Mode = Mode.GAZE,
-        timeouts_us: Sequence[int] | None = None,
-    ) -> OfflineScenario:
-        """A scenario with the configuration's detector, and its timeout unless the pages
-        have their own (``timeouts_us``, one per page)."""
-        sequence = PageSequence(
-            pages,
-            StateDetector(config.detector.params()),
-            to_us(config.scenario.timeout_s) if timeouts_us is None else timeouts_us,
-            mode,
-        )
-        return cls(sequence, gaps_us, first_show_us)
 
     def catch_up(self, t_us: int) -> list[Event]:
         """Every watchdog advance and page show due at or before ``t_us``, in order."""

@@ -24,18 +24,15 @@ import numpy as np
 import numpy.typing as npt
 
 from gazed.config import Config
+from gazed.config.builders import gaze_mapper
 from gazed.core.detector import StateDetector
-from gazed.core.labels import GazeMapper
+from gazed.errors import BenchError
 from gazed.vision.decoding import decode
 from gazed.vision.l2cs import L2csEstimator
 from gazed.vision.preprocess import FIRST_SIZE, INPUT_SIZE, MEAN_RGB, STD_RGB, crop, to_tensor
 
 Image = npt.NDArray[np.uint8]
 STAGES = ("decode", "face", "preprocess", "model", "postprocess", "core")
-
-
-class BenchError(ValueError):
-    """A benchmark that cannot run as asked."""
 
 
 @dataclass
@@ -252,7 +249,7 @@ def _measure(
     warmup: int,
 ) -> dict[str, Any]:
     ours, theirs = _Timings(), _Timings()
-    mapper = GazeMapper.from_config(config)
+    mapper = gaze_mapper(config)
     state = StateDetector(config.detector.params())
     state.reset(0)
     totals: list[float] = []

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from gazed.errors import ExportError
 from gazed.vision.decoding import BIN_ANGLES_DEG, BINS, decode
 from gazed.vision.gaze_model import DECODED_OUTPUTS, LOGIT_OUTPUTS
 from gazed.vision.preprocess import INPUT_SIZE
@@ -35,10 +36,6 @@ LOGIT_TOLERANCE = 1e-4
 ANGLE_TOLERANCE_DEG = 0.01
 RESNET50_LAYERS = (3, 4, 6, 3)
 FEATURES = 2048
-
-
-class ExportError(ValueError):
-    """A checkpoint that cannot be exported, or an export that failed its own check."""
 
 
 def _torch() -> Any:

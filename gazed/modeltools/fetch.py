@@ -19,6 +19,7 @@ from typing import BinaryIO
 import structlog
 
 from gazed.checksum import sha256_of
+from gazed.errors import FetchError
 
 log = structlog.get_logger("gazed.models")
 
@@ -62,10 +63,6 @@ MODELS = (
 )
 
 Opener = Callable[[str], BinaryIO]
-
-
-class FetchError(ValueError):
-    """A download that failed or did not match its checksum."""
 
 
 def _open(url: str) -> BinaryIO:

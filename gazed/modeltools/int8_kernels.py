@@ -25,11 +25,9 @@ import numpy as np
 import onnx
 from onnx import TensorProto, helper, numpy_helper
 
+from gazed.errors import KernelError
+
 _MS_DOMAIN = "com.microsoft"
-
-
-class KernelError(ValueError):
-    """A convolution that cannot be moved; ``str()`` says which and why."""
 
 
 @dataclass(frozen=True, slots=True)

@@ -14,7 +14,7 @@ import math
 from pathlib import Path
 
 from gazed.core.timebase import to_s, to_us
-from gazed.record.trace import TraceError
+from gazed.errors import TraceError
 
 
 def read_annotations(path: Path) -> dict[int, int]:

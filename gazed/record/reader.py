@@ -15,18 +15,15 @@ from typing import Any
 
 import structlog
 
-from gazed.config import Config, ConfigError, load_config
+from gazed.config import Config, load_config
 from gazed.core.geometry import Vec3
+from gazed.errors import ConfigError, RecordingError
 from gazed.record.writer import FORMAT_VERSION, STREAM
 
 log = structlog.get_logger("gazed.recording")
 
 NEVER_US = 10**15
 """A transition no replay reaches (about 30 years)."""
-
-
-class RecordingError(ValueError):
-    """A recording that cannot be read; ``str()`` names the file, the line and the problem."""
 
 
 @dataclass(frozen=True, slots=True)

@@ -18,14 +18,11 @@ from typing import Literal
 from gazed.core.aoi import Aoi
 from gazed.core.geometry import Vec3
 from gazed.core.timebase import to_s, to_us
+from gazed.errors import TraceError
 
 MAX_ANGLE_DEG = 180.0
 EYE_COLUMNS = ("eye_x", "eye_y", "eye_z")
 _AOIS = {a.value: a for a in Aoi}
-
-
-class TraceError(ValueError):
-    """A trace that cannot be replayed; ``str()`` names the file, the line and the reason."""
 
 
 @dataclass(frozen=True, slots=True)

@@ -19,16 +19,13 @@ import structlog
 import zmq
 import zmq.asyncio
 
+from gazed.errors import RequestError
 from gazed.service.events import bind
 
 log = structlog.get_logger("gazed.control")
 
 Handler = Callable[[dict[str, Any]], Awaitable[dict[str, Any]]]
 COMMANDS = ("status", "start", "stop", "mark")
-
-
-class RequestError(ValueError):
-    """A request that cannot be served; ``str()`` is the reply's error."""
 
 
 class ControlServer:

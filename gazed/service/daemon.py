@@ -32,12 +32,13 @@ import zmq.asyncio
 import gazed
 from gazed.checksum import sha256_of
 from gazed.config import Config, to_toml
+from gazed.config.builders import gaze_mapper
 from gazed.core.clock import ClockSteps, FrameClock
-from gazed.core.labels import GazeMapper
 from gazed.core.pages import Mode
 from gazed.core.timebase import to_s, to_us
+from gazed.errors import RequestError
 from gazed.record.writer import Recorder
-from gazed.service.control import ControlServer, RequestError
+from gazed.service.control import ControlServer
 from gazed.service.events import EventPublisher, Listener
 from gazed.service.latest_slot import LatestSlot
 from gazed.service.pages import PageServer, TabletState
@@ -95,7 +96,7 @@ class Daemon:
         self._session_task: asyncio.Task[None] | None = None
         self._finishing: dict[str, asyncio.Task[None]] = {}
         self._tasks: asyncio.TaskGroup | None = None
-        self._monitor = GazeMapper.from_config(config)
+        self._monitor = gaze_mapper(config)
         self._inference_ms: deque[float] = deque(maxlen=TIMING_WINDOW)
         """The latest frames' inference times, for health."""
         self._busy_since: float | None = None

@@ -14,8 +14,9 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from gazed.config import ConfigError, duration
+from gazed.config import duration
 from gazed.core.timebase import to_us
+from gazed.errors import ConfigError
 
 SCENARIO_FILE = "scenario.toml"
 SHIPPED = "first-day-at-work"

@@ -22,10 +22,11 @@ from typing import Any
 import structlog
 
 from gazed.config import Config
+from gazed.config.builders import gaze_mapper, page_sequence
 from gazed.core.clock import FrameClock
-from gazed.core.detector import State, StateDetector
-from gazed.core.labels import GazeMapper, LabelledSample
-from gazed.core.pages import Event, Mode, PageAdvanced, PageSequence, StateChanged
+from gazed.core.detector import State
+from gazed.core.labels import LabelledSample
+from gazed.core.pages import Event, Mode, PageAdvanced, StateChanged
 from gazed.core.timebase import to_s, to_us
 from gazed.core.watchdog import PageWatchdog
 from gazed.record.writer import Recorder
@@ -84,12 +85,12 @@ class LiveSession:
         self._pages = pages
         self.recorder = recorder
         """Where the session is written, None when recording is off."""
-        self.mapper = GazeMapper.from_config(config)
-        self.sequence = PageSequence(
+        self.mapper = gaze_mapper(config)
+        self.sequence = page_sequence(
+            config,
             len(scenario.pages),
-            StateDetector(config.detector.params()),
-            scenario.timeouts_us(config.scenario.timeout_s),
-            mode,
+            mode=mode,
+            timeouts_us=scenario.timeouts_us(config.scenario.timeout_s),
         )
         self._grace_us = to_us(config.scenario.watchdog_grace_s)
         self._advanced = asyncio.Event()

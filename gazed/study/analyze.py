@@ -20,7 +20,8 @@ import cv2
 import numpy as np
 
 from gazed.checksum import sha256_of
-from gazed.config import Config, ConfigError
+from gazed.config import Config
+from gazed.errors import ConfigError
 from gazed.record.annotations import write_annotations
 from gazed.record.reader import Recording
 from gazed.record.trace import AngleRow

@@ -16,21 +16,22 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from gazed.config import Config, ConfigError
+from gazed.config import Config
+from gazed.config.builders import gaze_mapper, offline_scenario
 from gazed.core.aoi import Aoi
 from gazed.core.detector import State
-from gazed.core.labels import GazeMapper, LabelledSample
+from gazed.core.labels import LabelledSample
 from gazed.core.metrics import PageOutcome, page_outcomes
 from gazed.core.pages import (
     Event,
     Mode,
-    OfflineScenario,
     PageAdvanced,
     PageShown,
     Reason,
     StateChanged,
 )
 from gazed.core.timebase import to_s, to_us
+from gazed.errors import ConfigError
 from gazed.record.reader import Recording
 from gazed.record.trace import AoiRow, Trace
 
@@ -124,13 +125,13 @@ def replay_trace(
     if transitions_us is None:
         transitions_us = to_us(config.scenario.transition_s)
     gaps = [transitions_us] * (pages - 1) if isinstance(transitions_us, int) else transitions_us
-    mapper = GazeMapper.from_config(config)
+    mapper = gaze_mapper(config)
     if trace.kind == "angles" and mapper.needs_eye and not trace.has_eye:
         raise ConfigError(
             'geometry.eye = "face": needs eye_x,eye_y,eye_z columns in the trace; '
             'use geometry.eye = "fixed" with geometry.eye_position_m'
         )
-    scenario = OfflineScenario.from_config(config, pages, gaps, trace.rows[0].t_us)
+    scenario = offline_scenario(config, pages, gaps, trace.rows[0].t_us)
     sequence = scenario.sequence
     timeline = _Timeline()
     for row in trace.rows:
@@ -161,7 +162,7 @@ def replay_recording(recording: Recording, config: Config) -> ReplayResult:
     timeouts_us = recording.timeouts_us
     if config.scenario.timeout_s != recording.run_config.scenario.timeout_s:
         timeouts_us = [to_us(config.scenario.timeout_s)] * recording.pages
-    scenario = OfflineScenario.from_config(
+    scenario = offline_scenario(
         config,
         recording.pages,
         recording.gaps_us(),
@@ -171,7 +172,7 @@ def replay_recording(recording: Recording, config: Config) -> ReplayResult:
     )
     sequence = scenario.sequence
     presses = recording.presses_us()
-    mapper = GazeMapper.from_config(config)
+    mapper = gaze_mapper(config)
     timeline = _Timeline()
 
     def press_until(t_us: int) -> None:

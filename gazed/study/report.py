@@ -27,9 +27,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from gazed.config import ConfigError
 from gazed.core.metrics import PageOutcome, page_outcomes, success
 from gazed.core.timebase import to_s
+from gazed.errors import ConfigError
 from gazed.record.reader import Recording
 from gazed.study.replay import live_events
 

@@ -15,8 +15,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from gazed.config import Config, ConfigError
-from gazed.core.labels import GazeMapper, LabelledSample
+from gazed.config import Config
+from gazed.config.builders import gaze_mapper, offline_scenario
+from gazed.core.labels import LabelledSample
 from gazed.core.pages import (
     Event,
     Mode,
@@ -26,6 +27,7 @@ from gazed.core.pages import (
     StateChanged,
 )
 from gazed.core.timebase import to_us
+from gazed.errors import ConfigError
 from gazed.record.annotations import write_annotations
 from gazed.record.trace import AngleRow
 from gazed.study.participant import Participant, Profile, Scene
@@ -93,7 +95,7 @@ def simulate_session(
     profile = profile or Profile()
     camera = camera or Camera()
     participant = Participant(profile, Scene.from_config(config), seed)
-    mapper = GazeMapper.from_config(config)
+    mapper = gaze_mapper(config)
     if mapper.needs_eye:
         raise ConfigError(
             'geometry.eye = "face": simulate places the eyes at geometry.eye_position_m; '
@@ -152,7 +154,7 @@ def simulate_session(
             continue
         previous_us = t_us
         if scenario is None:  # page 1 appears with the first frame, as in a replay
-            scenario = OfflineScenario.from_config(
+            scenario = offline_scenario(
                 config,
                 pages,
                 [transition_us] * (pages - 1),

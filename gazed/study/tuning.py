@@ -24,12 +24,13 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from gazed.config import Config, ConfigError
+from gazed.config import Config
+from gazed.config.builders import gaze_mapper
 from gazed.core.aoi import Aoi
-from gazed.core.labels import GazeMapper
 from gazed.core.metrics import PageOutcome
 from gazed.core.pages import Reason
 from gazed.core.timebase import to_us
+from gazed.errors import ConfigError
 from gazed.record.reader import NEVER_US, Recording
 
 PAPER_N = (1, 3, 5, 10, 15)
@@ -125,7 +126,7 @@ def labels(session: Session, n: int) -> npt.NDArray[np.int8]:
     3 elsewhere)."""
     base = session.config
     config = dataclasses.replace(base, smoothing=dataclasses.replace(base.smoothing, window=n))
-    mapper = GazeMapper.from_config(config)
+    mapper = gaze_mapper(config)
     codes = np.empty(len(session.raw), dtype=np.int8)
     times = session.t_us.tolist()
     for i, (t, (yaw, pitch, eye, spread)) in enumerate(zip(times, session.raw, strict=True)):

@@ -18,6 +18,7 @@ import numpy as np
 import numpy.typing as npt
 
 from gazed.config import FaceConfig
+from gazed.errors import FaceError
 
 KEEP_IOU = 0.3
 """The same person is kept while their box overlaps the previous one by at least this."""
@@ -25,10 +26,6 @@ KEEP_IOU = 0.3
 Box = tuple[float, float, float, float]
 Point = tuple[float, float]
 Image = npt.NDArray[np.uint8]
-
-
-class FaceError(ValueError):
-    """A face detector that cannot be set up; ``str()`` says how to fix it."""
 
 
 @dataclass(frozen=True, slots=True)

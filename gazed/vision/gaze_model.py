@@ -19,6 +19,7 @@ import structlog
 
 from gazed.checksum import sha256_of
 from gazed.config import SPIN_WAIT_US
+from gazed.errors import ModelError
 from gazed.vision.decoding import BINS, decode
 from gazed.vision.preprocess import INPUT_SIZE
 
@@ -49,10 +50,6 @@ EXPECTED = (
 )
 
 FloatArray = npt.NDArray[np.float64]
-
-
-class ModelError(ValueError):
-    """A model file that cannot be used; ``str()`` says what was expected."""
 
 
 @dataclass(frozen=True, slots=True)

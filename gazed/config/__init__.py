@@ -21,10 +21,7 @@ from gazed.core.aoi import AoiMap, Rect
 from gazed.core.detector import DetectorParams
 from gazed.core.geometry import IDENTITY, Matrix3, PlanePose, Vec3, rotation_problem
 from gazed.core.timebase import to_us
-
-
-class ConfigError(ValueError):
-    """A configuration that cannot be used; ``str()`` is the one-line message for the user."""
+from gazed.errors import ConfigError
 
 
 class _Invalid(ValueError):

@@ -1,0 +1,64 @@
+"""The core's processors as a configuration describes them.
+
+The core (:mod:`gazed.core`) takes plain numbers and never reads a :class:`Config`; these
+functions are the one place that turns configuration sections into its constructors'
+arguments, for the live session, replays, simulations, tuning and the benchmarks alike.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from gazed.config import Config
+from gazed.core.detector import StateDetector
+from gazed.core.geometry import PlaneProjector
+from gazed.core.labels import GazeMapper
+from gazed.core.pages import Mode, OfflineScenario, PageSequence
+from gazed.core.smoothing import GazeSmoother
+from gazed.core.timebase import to_us
+
+
+def gaze_mapper(config: Config) -> GazeMapper:
+    """The mapper the configuration describes (with ``geometry.eye = "face"`` every frame
+    must bring its own eye position)."""
+    geometry = config.geometry
+    return GazeMapper(
+        smoother=GazeSmoother(config.smoothing.window, to_us(config.smoothing.max_gap_s)),
+        projector=PlaneProjector(geometry.pose()),
+        aois=config.aoi.mapping(),
+        eye_m=geometry.eye_position_m if geometry.eye == "fixed" else None,
+        yaw_sign=config.gaze.yaw_sign,
+        pitch_sign=config.gaze.pitch_sign,
+        max_spread_deg=config.gaze.max_spread_deg,
+    )
+
+
+def page_sequence(
+    config: Config,
+    pages: int,
+    *,
+    mode: Mode = Mode.GAZE,
+    timeouts_us: int | Sequence[int] | None = None,
+) -> PageSequence:
+    """``pages`` pages with the configuration's detector, and its timeout unless the pages
+    have their own (``timeouts_us``, one per page)."""
+    return PageSequence(
+        pages,
+        StateDetector(config.detector.params()),
+        to_us(config.scenario.timeout_s) if timeouts_us is None else timeouts_us,
+        mode,
+    )
+
+
+def offline_scenario(
+    config: Config,
+    pages: int,
+    gaps_us: Sequence[int],
+    first_show_us: int,
+    *,
+    mode: Mode = Mode.GAZE,
+    timeouts_us: Sequence[int] | None = None,
+) -> OfflineScenario:
+    """A replay's or a simulation's page sequence (see :func:`page_sequence`)."""
+    sequence = page_sequence(config, pages, mode=mode, timeouts_us=timeouts_us)
+    return OfflineScenario(sequence, gaps_us, first_show_us)
