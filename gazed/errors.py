@@ -40,6 +40,19 @@ class OverwriteError(GazedError):
     """An output that exists already and is not overwritten."""
 
 
+class OutputError(GazedError):
+    """An output file or folder that cannot be written (no such parent, no permission, a
+    full disk)."""
+
+
+class DependencyError(GazedError):
+    """An optional dependency (an extra) that is not installed; names what to install."""
+
+
+class VideoError(GazedError):
+    """A video or a folder of images that cannot be read as frames."""
+
+
 class TraceError(GazedError):
     """A CSV trace or annotation file that cannot be read; names the line."""
 

@@ -1,9 +1,9 @@
-"""The adapter protocol, the frame and input types, and the frame gate every adapter uses.
+"""The adapter protocol, the frame type, and the frame gate every adapter uses.
 
 An adapter is connected once, streams frames (newest first: a consumer that falls behind
-misses frames, it never makes them queue), shows pages, speaks, reports input events and
-its health, and is closed (safe to call twice). Nothing in an adapter blocks the event
-loop: blocking work runs in worker threads.
+misses frames, it never makes them queue), shows pages, speaks, reports its health, and is
+closed (safe to call twice). Nothing in an adapter blocks the event loop: blocking work
+runs in worker threads.
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from __future__ import annotations
 import asyncio
 from collections.abc import AsyncIterator, Awaitable, Callable, Sequence
 from dataclasses import dataclass
-from typing import Literal, Protocol, TypeVar
+from typing import Protocol, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -36,17 +36,6 @@ class Frame:
     """Capture time in seconds on the source's own clock."""
     seq: int
     """Sequence number, counting every frame handed on."""
-
-
-@dataclass(frozen=True, slots=True)
-class InputEvent:
-    """A touch on the tablet, or a press of a page's button."""
-
-    kind: Literal["touch", "button"]
-    t_s: float
-    """When it happened, host clock (``time.monotonic``)."""
-    x: float | None = None
-    y: float | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -105,10 +94,6 @@ class RobotAdapter(Protocol):
 
     async def say(self, text: str) -> None:
         """Say a sentence; returns when it has been spoken."""
-        ...
-
-    def inputs(self) -> AsyncIterator[InputEvent]:
-        """Touch and button events, until close."""
         ...
 
     def health(self) -> Health:

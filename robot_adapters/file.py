@@ -17,8 +17,8 @@ import cv2
 import numpy as np
 import structlog
 
-from gazed.config import Config
-from robot_adapters.base import AdapterError, Frame, FrameGate, Health, Image, InputEvent
+from robot_adapters.base import AdapterError, Frame, FrameGate, Health, Image
+from robot_adapters.settings import RobotSettings
 
 log = structlog.get_logger("gazed.robot.file")
 
@@ -109,19 +109,18 @@ class FileAdapter:
         """Every URL asked to be shown, in order."""
 
     @classmethod
-    def from_config(cls, config: Config) -> FileAdapter:
-        """The adapter ``[robot]`` describes."""
-        robot = config.robot
-        if not robot.video:
+    def from_settings(cls, settings: RobotSettings) -> FileAdapter:
+        """The adapter the settings describe."""
+        if not settings.video:
             raise AdapterError(
                 'robot.video is empty: robot.adapter = "file" needs a video or folder'
             )
         return cls(
-            Path(robot.video),
-            pace=robot.pace,
-            rate_hz=robot.rate_hz,
-            loop=robot.loop,
-            resize=robot.resize,
+            Path(settings.video),
+            pace=settings.pace,
+            rate_hz=settings.rate_hz,
+            loop=settings.loop,
+            resize=settings.resize,
         )
 
     async def connect(self) -> None:
@@ -190,12 +189,6 @@ class FileAdapter:
     async def say(self, text: str) -> None:
         """Log the sentence (there is no voice)."""
         log.info("say", text=text)
-
-    async def inputs(self) -> AsyncIterator[InputEvent]:
-        """No input events: waits until close."""
-        await self._closed.wait()
-        return
-        yield  # an async generator that yields nothing
 
     def health(self) -> Health:
         """Connected while open; the frame counters."""

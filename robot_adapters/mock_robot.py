@@ -2,10 +2,10 @@
 
 It hosts ``ALVideoDevice`` (frames from a video file or an image folder at a chosen rate,
 with the real ``getImageRemote`` layout and colour spaces, stamped on its own clock),
-``ALTabletService`` (records URLs and JavaScript, fires ``onTouchDown``),
-``ALTextToSpeech`` (records text, takes a configurable time per word), ``ALMemory``
-(``getData``, ``insertData``, ``raiseEvent``), and the calls that keep a robot still
-(``ALAutonomousLife``, ``ALBasicAwareness``, ``ALMotion``). Every call it receives is
+``ALTabletService`` (records URLs and JavaScript), ``ALTextToSpeech`` (records text, takes
+a configurable time per word), ``ALMemory`` (``getData``, ``insertData``, ``raiseEvent``),
+and the calls that keep a robot still (``ALAutonomousLife``, ``ALBasicAwareness``,
+``ALMotion``). Every call it receives is
 logged as one JSON line. Faults for tests: close the connection after N seconds, stall the
 frames (the same image and timestamp again and again), or serve the wrong image size.
 """
@@ -200,7 +200,6 @@ def _services(log: CallLog, seconds_per_word: float) -> dict[str, Any]:
 
     class ALTabletService:
         def __init__(self) -> None:
-            self.onTouchDown = qi.Signal("(ff)")
             self.onJSEvent = qi.Signal("(s)")
 
         @qi.bind(qi.Bool, [qi.String])
@@ -353,7 +352,7 @@ class MockRobot:
             **_services(self.log, self._seconds_per_word),
         }
         for name, service in self.services.items():
-            session.registerService(name, service)
+            self._ids[name] = session.registerService(name, service)
         self._session = session
         self.url = session.endpoints()[0]
         if self._faults.close_after_s is not None:
@@ -369,10 +368,6 @@ class MockRobot:
         self._frames = frames
         if self._device is not None:
             self._device.frames = frames
-
-    def touch(self, x: float, y: float) -> None:
-        """Fire the tablet's ``onTouchDown(x, y)`` signal."""
-        self.services["ALTabletService"].onTouchDown(x, y)
 
     def close(self) -> None:
         """Stop serving; safe twice."""

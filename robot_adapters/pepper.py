@@ -5,16 +5,14 @@ camera's rate, decodes the documented layout, converts RGB to BGR when asked for
 each frame with the robot's own timestamp and keeps only the newest one; a frame whose
 timestamp repeats the previous one is a repeat and is dropped. When the robot goes away the
 thread reports it, retries with backoff, and frames resume by themselves when it is back.
-Touches come from the tablet service's ``onTouchDown`` signal (``ALMemory.subscriber``
-fails on NAOqi 2.5 with qi 3.x). On connect (``robot.keep_still``) autonomous life and basic
-awareness are stopped and the head is held, so the camera stays where the AOIs were
-measured; close restores the robot's previous state.
+On connect (``robot.keep_still``) autonomous life and basic awareness are stopped and the
+head is held, so the camera stays where the AOIs were measured; close restores the robot's
+previous state.
 """
 
 from __future__ import annotations
 
 import asyncio
-import collections
 import contextlib
 import threading
 import time
@@ -24,8 +22,8 @@ from typing import Any
 import numpy as np
 import structlog
 
-from gazed.config import Config
-from robot_adapters.base import AdapterError, Frame, FrameGate, Health, Image, InputEvent
+from robot_adapters.base import AdapterError, Frame, FrameGate, Health, Image
+from robot_adapters.settings import RobotSettings
 
 log = structlog.get_logger("gazed.robot.pepper")
 
@@ -37,7 +35,6 @@ BACKOFF_S = (0.1, 0.2, 0.5, 1.0)  # capped at 1 s: frames resume within about 1 
 CALL_TIMEOUT_S = 5.0
 JOIN_TIMEOUT_S = 1.0  # a poll stuck in a call is released when close ends the session
 RESTORE_TIMEOUT_S = 1.0
-INPUT_BUFFER = 64
 
 
 def decode_image(reply: Any) -> tuple[Image, float]:
@@ -98,22 +95,19 @@ class PepperAdapter:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._new: asyncio.Event | None = None
         self._closed = asyncio.Event()
-        self._touches: collections.deque[InputEvent] = collections.deque(maxlen=INPUT_BUFFER)
-        self._touched: asyncio.Event | None = None
 
     @classmethod
-    def from_config(cls, config: Config) -> PepperAdapter:
-        """The adapter ``[robot]`` describes."""
-        r = config.robot
+    def from_settings(cls, settings: RobotSettings) -> PepperAdapter:
+        """The adapter the settings describe."""
         return cls(
-            r.url,
-            fps=r.fps,
-            color_space=r.color_space,
-            connect_timeout_s=r.connect_timeout_s,
-            keep_still=r.keep_still,
-            head=(r.head_yaw_rad, r.head_pitch_rad),
-            user=r.user,
-            password=r.password,
+            settings.url,
+            fps=settings.fps,
+            color_space=settings.color_space,
+            connect_timeout_s=settings.connect_timeout_s,
+            keep_still=settings.keep_still,
+            head=(settings.head_yaw_rad, settings.head_pitch_rad),
+            user=settings.user,
+            password=settings.password,
         )
 
     # --- blocking qi work, always in worker threads -------------------------------
@@ -207,9 +201,6 @@ class PepperAdapter:
             if self._keep_still:
                 self._hold_still(session, first=not self._held)
                 self._held = True
-            tablet = _optional(session, "ALTabletService")
-            if tablet is not None:
-                tablet.onTouchDown.connect(self._on_touch)
         except Exception as why:  # e.g. NAOqi still booting: "Cannot find service"
             with contextlib.suppress(Exception):
                 session.close()
@@ -270,19 +261,6 @@ class PepperAdapter:
             with contextlib.suppress(Exception):
                 session.close()
 
-    def _on_touch(self, x: float, y: float) -> None:
-        loop, touched = self._loop, self._touched
-        if loop is None or touched is None:
-            return
-        event = InputEvent("touch", time.monotonic(), float(x), float(y))
-        with contextlib.suppress(RuntimeError):
-            loop.call_soon_threadsafe(self._push_touch, event)
-
-    def _push_touch(self, event: InputEvent) -> None:
-        self._touches.append(event)
-        if self._touched is not None:
-            self._touched.set()
-
     def _signal(self) -> None:
         loop, new = self._loop, self._new
         if loop is not None and new is not None:
@@ -324,7 +302,6 @@ class PepperAdapter:
         """Connect, subscribe to the top camera, start polling."""
         self._loop = asyncio.get_running_loop()
         self._new = asyncio.Event()
-        self._touched = asyncio.Event()
         await asyncio.to_thread(self._start)
         self._thread = threading.Thread(target=self._poll, name="gazed-pepper-poll", daemon=True)
         self._thread.start()
@@ -335,8 +312,6 @@ class PepperAdapter:
         self._closed.set()
         self._stop.set()
         self._signal()
-        if self._touched is not None:
-            self._touched.set()
         thread, self._thread = self._thread, None
         if thread is not None:
             await asyncio.to_thread(thread.join, JOIN_TIMEOUT_S)
@@ -367,17 +342,6 @@ class PepperAdapter:
         timeout = CALL_TIMEOUT_S + len(text.split())
         await asyncio.to_thread(self._call, "ALTextToSpeech", "say", text, timeout_s=timeout)
 
-    async def inputs(self) -> AsyncIterator[InputEvent]:
-        """Touches on the tablet, until close."""
-        touched = self._touched
-        if touched is None:
-            return
-        while not self._closed.is_set():
-            await touched.wait()
-            touched.clear()
-            while self._touches:
-                yield self._touches.popleft()
-
     def health(self) -> Health:
         """Whether the robot answers now; the frame counters."""
         with self._lock:
@@ -388,13 +352,6 @@ class PepperAdapter:
 def _first_line(why: BaseException) -> str:
     text = str(why).strip()
     return text.splitlines()[0] if text else type(why).__name__
-
-
-def _optional(session: Any, name: str) -> Any:
-    try:
-        return session.service(name)
-    except Exception:
-        return None
 
 
 class _Authenticators:

@@ -21,8 +21,8 @@ import cv2
 import numpy as np
 import structlog
 
-from gazed.config import Config
-from robot_adapters.base import AdapterError, Frame, FrameGate, Health, Image, InputEvent
+from robot_adapters.base import AdapterError, Frame, FrameGate, Health, Image
+from robot_adapters.settings import RobotSettings
 
 log = structlog.get_logger("gazed.robot.webcam")
 
@@ -57,9 +57,9 @@ class WebcamAdapter:
         """Every URL asked to be shown, in order (the page server shows them)."""
 
     @classmethod
-    def from_config(cls, config: Config) -> WebcamAdapter:
-        """The adapter ``[robot]`` describes."""
-        return cls(config.robot.camera)
+    def from_settings(cls, settings: RobotSettings) -> WebcamAdapter:
+        """The adapter the settings describe."""
+        return cls(settings.camera)
 
     async def connect(self) -> None:
         """Open the camera and start grabbing."""
@@ -167,12 +167,6 @@ class WebcamAdapter:
             with contextlib.suppress(ProcessLookupError):
                 process.kill()
             raise
-
-    async def inputs(self) -> AsyncIterator[InputEvent]:
-        """No input events of its own (the page's button posts to the daemon): until close."""
-        await self._closed.wait()
-        return
-        yield  # an async generator that yields nothing
 
     def health(self) -> Health:
         """Connected while grabbing; the frame counters."""

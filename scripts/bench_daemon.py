@@ -33,10 +33,10 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from gazed.cli.demo import ParticipantEstimator, participant_for
 from gazed.config import load_config
 from gazed.logs import configure_logging
 from gazed.service.daemon import Daemon
+from gazed.study.scripted import ParticipantEstimator, participant_for
 from gazed.vision.estimator import GazeEstimate, Image, estimator_from_config
 from robot_adapters.mock_robot import CallLog, MockRobot, load_frames
 

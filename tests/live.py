@@ -172,20 +172,24 @@ def hand_made(
 ) -> Recording:
     """A recording written record by record, after its start record."""
     from gazed.config import to_toml
+    from gazed.core.pages import Mode
+    from gazed.record import schema
     from gazed.record.reader import read_recording
     from gazed.record.writer import Recorder
 
     config = load_config(overrides=list(overrides))
     meta = {"session": name, "participant": participant, "condition": condition}
     recorder = Recorder.create(root, name, config_toml=to_toml(config), meta=meta)
-    recorder.record_start(
-        config,
-        session=name,
-        participant=participant,
-        condition=condition,
-        timeouts_us=[timeout_us] * pages,
+    recorder.write(
+        schema.start(
+            config,
+            session=name,
+            participant=participant,
+            condition=Mode(condition),
+            timeouts_us=[timeout_us] * pages,
+        )
     )
     for kind, fields in records:
-        recorder.record(kind, **fields)
+        recorder.write(schema.Record(schema.Kind(kind), fields))
     recorder.finish()
     return read_recording(recorder.folder)

@@ -5,6 +5,8 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import itertools
+import subprocess
+import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from types import SimpleNamespace
@@ -15,7 +17,10 @@ import pytest
 import structlog
 
 from gazed.config import load_config
-from robot_adapters import adapter_from_config
+from gazed.errors import ConfigError
+from gazed.registry import resolve
+from gazed.service.robot import adapter_from_config
+from robot_adapters import ADAPTERS as NAMED
 from robot_adapters.base import AdapterError, FrameGate, RobotAdapter
 from robot_adapters.file import FileAdapter
 from robot_adapters.webcam import WebcamAdapter
@@ -98,8 +103,6 @@ async def test_the_adapter_contract(name: str, tmp_path: Path, stack: contextlib
         await adapter.close()
         await adapter.close()  # safe twice
     assert not adapter.health().connected
-    inputs = [event async for event in adapter.inputs()]
-    assert inputs == []
 
 
 async def test_file_times_are_the_frame_index_over_the_rate(tmp_path: Path) -> None:
@@ -201,6 +204,25 @@ def test_adapters_are_chosen_by_name(tmp_path: Path) -> None:
 
     pepper = adapter_from_config(load_config(overrides=["robot.adapter=pepper"]))
     assert isinstance(pepper, PepperAdapter)
+
+
+def test_an_unknown_name_is_one_error_naming_what_is_available() -> None:
+    assert resolve(NAMED, "file", "robot.adapter") is FileAdapter
+    with pytest.raises(
+        ConfigError,
+        match=r"^robot\.adapter = 'nao' is not available; available: "
+        r"file, pepper, webcam$",
+    ):
+        resolve(NAMED, "nao", "robot.adapter")
+
+
+def test_the_adapters_load_nothing_of_gazed() -> None:
+    modules = "robot_adapters.file, robot_adapters.webcam, robot_adapters.pepper"
+    script = (
+        f"import sys, {modules}; print(sorted(m for m in sys.modules if m.startswith('gazed')))"
+    )
+    loaded = subprocess.run([sys.executable, "-c", script], capture_output=True, check=True)
+    assert loaded.stdout.decode().strip() == "[]"
 
 
 async def test_retried_calls_again_after_each_adapter_error_with_the_backoff(

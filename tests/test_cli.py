@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import os
 import shutil
 import subprocess
@@ -10,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from gazed.cli import example_trace
+from gazed.cli.replay import example_trace
 from tests.conftest import REPO, run_cli
 
 
@@ -118,6 +119,28 @@ def test_usage_errors_exit_2_in_one_line(args: list[str], expected: str) -> None
     assert result.code == 2
     assert expected in result.err
     assert result.err.strip().count("\n") == 0
+
+
+def test_a_failure_of_the_system_is_one_line_and_exit_1(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Not bad input (2), and no traceback: the system failed a valid request."""
+
+    def disk_full(config: object) -> str:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr("gazed.cli.config.to_toml", disk_full)
+    result = run_cli("config")
+    assert result.code == 1
+    assert result.err == "gazed config: [Errno 28] No space left on device\n"
+
+
+def test_the_commands_in_their_order() -> None:
+    result = run_cli("--help")
+    assert result.code == 0
+    commands = (
+        "replay,export-l2cs,bench,models,mock-robot,run,check,demo,events,control,tune,analyze,"
+        "report,config,simulate"
+    )
+    assert "{" + commands + "}" in result.out
 
 
 def test_missing_trace_exits_2(tmp_path: Path) -> None:

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from gazed.config import Config, describe_keys, load_config, parse_override
+from gazed.core.pages import Mode
 from gazed.errors import ConfigError
 from tests.conftest import REPO, run_cli
 
@@ -42,6 +43,11 @@ def test_paths_are_absolute_and_a_files_own_are_relative_to_it(tmp_path: Path) -
     assert config.face.model_path == "/abs/y.onnx"
     overridden = load_config(path, ["model.path=other.onnx"])
     assert overridden.model.path == str(Path.cwd() / "other.onnx")
+
+
+def test_the_mode_is_a_condition() -> None:
+    assert load_config().scenario.mode is Mode.GAZE
+    assert load_config(overrides=["scenario.mode=button"]).scenario.mode is Mode.BUTTON
 
 
 def test_config_is_frozen() -> None:
@@ -108,6 +114,22 @@ def _write(tmp_path: Path, text: str) -> Path:
         ("detector = 3\n", "detector = 3: [detector] must be a table"),
         ("[detector\n", "not valid TOML"),
         ("[geometry]\neye_position_m = [0, 0, 0]\n", "lies on the robot plane"),
+        (
+            '[robot]\nadapter = "nao"\n',
+            'robot.adapter = "nao": must be one of "file" | "webcam" | "pepper"',
+        ),
+        ("[robot]\nrate_hz = 0\n", "robot.rate_hz = 0: must be a number > 0"),
+        ("[robot]\nfps = 0\n", "robot.fps = 0: must be an integer >= 1"),
+        (
+            "[robot]\nhead_pitch_rad = 1\n",
+            "robot.head_pitch_rad = 1: must be a number in [-0.7, 0.6]",
+        ),
+        ("[robot]\nloop = 1\n", "robot.loop = 1: must be true or false"),
+        ("[robot]\ncamera = 0\n", "robot.camera = 0: must be a string"),
+        (
+            '[scenario]\nmode = "shadow"\n',
+            'scenario.mode = "shadow": must be one of "gaze" | "button"',
+        ),
     ],
 )
 def test_bad_files_get_one_line_naming_file_key_value(

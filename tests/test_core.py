@@ -491,3 +491,31 @@ def test_clock_steps_are_confirmed_before_they_are_taken_out() -> None:
     assert held[:2] == [None, None]
     assert held[2] == 1_400_000
     assert steps.correction_us == 60_000_000
+
+
+def test_capture_times_hold_back_count_and_report_a_step_once() -> None:
+    from gazed.core.clock import CaptureTimes, ClockSteps, FrameClock, Stamp
+
+    times = CaptureTimes(FrameClock(10_000_000), ClockSteps(confirm=3))
+    host = 1_000_000_000
+    for i in range(10):  # frames every 100 ms, received 20 ms after capture
+        assert times.stamp(host + i * 100_000 + 20_000, i * 100_000) == Stamp(i * 100_000, 0)
+    assert times.clock.offset_us == host + 20_000
+    # The robot's clock steps back by 60 s: two frames held back, the third confirms it.
+    stamps = [
+        times.stamp(host + 1_020_000 + k * 100_000, 1_000_000 + k * 100_000 - 60_000_000)
+        for k in range(4)
+    ]
+    held, confirmed = [Stamp(None, 0)] * 2, Stamp(1_200_000, 60_000_000)
+    assert stamps == [*held, confirmed, Stamp(1_300_000, 0)]
+    assert (times.held_back, times.correction_us) == (2, 60_000_000)
+    assert times.clock.offset_us == host + 20_000  # continuous: the offset did not move
+
+
+def test_capture_times_of_a_source_without_its_own_clock_are_its_own() -> None:
+    from gazed.core.clock import CaptureTimes, FrameClock, Stamp
+
+    times = CaptureTimes(FrameClock(10_000_000))
+    assert times.stamp(5_000_000, 0) == Stamp(0, 0)
+    assert times.stamp(5_100_000, -60_000_000) == Stamp(-60_000_000, 0)  # never a step
+    assert (times.held_back, times.correction_us) == (0, 0)

@@ -1,6 +1,6 @@
 """The daemon when things go wrong, on the file adapter (no robot) with a scripted estimator:
 a model that answers NaN, a frame stuck in inference past the watchdog's grace, a stalled
-stage, a stop before or right at the start of a session."""
+stage, a stop before or right at the start of a session, a command there is not."""
 
 from __future__ import annotations
 
@@ -15,8 +15,10 @@ import cv2
 import numpy as np
 import pytest
 
-import gazed.service.daemon
+import gazed.service.pipeline
+import gazed.service.sessions
 from gazed.config import Config
+from gazed.errors import RequestError
 from gazed.service.control import request
 from gazed.service.daemon import Daemon
 from gazed.vision.estimator import GazeEstimate
@@ -117,7 +119,7 @@ async def test_a_frame_stuck_past_the_grace_does_not_count_and_says_so(tmp_path:
 async def test_a_stalled_inference_stage_stops_answering_then_answers_again(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setattr(gazed.service.daemon, "STALL_S", 0.3)
+    monkeypatch.setattr(gazed.service.pipeline, "STALL_S", 0.3)
     blocking = threading.Event()
 
     def stall(t: float) -> float:
@@ -143,7 +145,7 @@ async def test_a_stop_before_the_session_starts_is_not_a_success(tmp_path: Path)
     daemon = Daemon(file_config(tmp_path), once=True, estimator=Scripted())
     daemon.request_stop()
     assert await asyncio.wait_for(daemon.run(), 20) == 1
-    assert daemon.finished_sessions == []
+    assert daemon.finished_sessions == ()
     assert not (tmp_path / "recordings").exists()
 
 
@@ -174,3 +176,44 @@ async def test_start_then_stop_at_once_closes_the_recording(tmp_path: Path) -> N
         recording = records(live.recorder.folder)
         assert [recording[0]["type"], recording[-1]["type"]] == ["start", "end"]
         assert recording[-1]["reason"] == "stopped"
+
+
+async def test_an_unknown_command_is_refused_not_taken_for_a_start(tmp_path: Path) -> None:
+    daemon = Daemon(file_config(tmp_path), estimator=Scripted())
+    task = asyncio.create_task(daemon.run())
+    try:
+        await until(daemon.ready.is_set, 20)
+        endpoint = daemon.control.endpoint
+        commands = "must be one of status, start, stop, mark"
+        for message, cmd in (({"cmd": "dance"}, "'dance'"), ({}, "None"), ({"cmd": 1}, "1")):
+            reply = await request(endpoint, message)
+            assert reply == {"ok": False, "error": f"cmd = {cmd}: {commands}"}
+        with pytest.raises(RequestError, match="cmd = 'begin'"):
+            await daemon._on_request({"cmd": "begin", "participant": "p1"})
+        status = await request(endpoint, {"cmd": "status"})
+        assert status["ok"]
+        assert status["session"] is None
+    finally:
+        daemon.request_stop()
+        await asyncio.wait_for(task, 10)
+    assert daemon.finished_sessions == ()
+    assert not (tmp_path / "recordings").exists()
+
+
+async def test_only_the_latest_finished_sessions_are_kept(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(gazed.service.sessions, "FINISHED_KEPT", 2)
+    daemon = Daemon(file_config(tmp_path), estimator=Scripted())
+    task = asyncio.create_task(daemon.run())
+    try:
+        await until(daemon.ready.is_set, 20)
+        ended = []
+        for _ in range(3):
+            await daemon._on_request({"cmd": "start"})
+            ended.append((await daemon._on_request({"cmd": "stop"}))["session"])
+    finally:
+        daemon.request_stop()
+        await asyncio.wait_for(task, 10)
+    assert [live.session_id for live in daemon.finished_sessions] == ended[1:]
+    assert len(list((tmp_path / "recordings").iterdir())) == 3  # the recordings all stay

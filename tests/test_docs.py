@@ -18,11 +18,37 @@ def test_readme_starts_with_exactly_two_commands() -> None:
     assert "pytest" in first_block[1]
 
 
+def _paragraphs(text: str) -> list[str]:
+    return [" ".join(block.split()) for block in text.split("\n\n")]
+
+
 def test_the_projects_algorithm_is_the_design_notes_copy() -> None:
+    """Word for word, but for the opening paragraph: the design notes point at the paper's
+    file beside them, the project cites it by its title."""
     shared = SHARED / "docs" / "algorithm.md"
     if not shared.exists():
         pytest.skip(f"no design notes at {shared}")
-    assert (REPO / "docs" / "algorithm.md").read_text() == shared.read_text()
+    ours, theirs = (
+        _paragraphs((REPO / "docs" / "algorithm.md").read_text()),
+        _paragraphs(shared.read_text()),
+    )
+    assert len(ours) == len(theirs)
+    differ = [i for i, (a, b) in enumerate(zip(ours, theirs, strict=True)) if a != b]
+    assert differ == [1], differ
+    assert "Gaze-Aware Task Progression Detection Framework" in ours[1]
+    assert (
+        ours[1].replace(
+            '"Gaze-Aware Task Progression Detection Framework for Human-Robot Interaction Using '
+            'RGB Cameras" (Cheng, Hindriks, Belopolsky, IEEE RA-L 2026; sections',
+            "in `../seeds/000_d1cf17c9a4f3baff.txt` (sections",
+        )
+        == theirs[1]
+    )
+
+
+def test_no_doc_points_outside_the_repository() -> None:
+    for doc in [REPO / "README.md", *(REPO / "docs").glob("*.md"), REPO / "models" / "README.md"]:
+        assert "../" not in doc.read_text(), doc
 
 
 def test_the_image_installs_the_way_the_readme_does() -> None:

@@ -84,16 +84,6 @@ async def test_stale_subscriptions_are_cleaned(robot: MockRobot) -> None:
     assert len(robot.log.named("unsubscribe")) >= 6
 
 
-async def test_touches_come_from_the_tablet_signal(robot: MockRobot) -> None:
-    adapter = PepperAdapter(robot.url)
-    await adapter.connect()
-    events = adapter.inputs()
-    robot.touch(120.0, 340.0)
-    event = await asyncio.wait_for(anext(events), 5.0)
-    await adapter.close()
-    assert (event.kind, event.x, event.y) == ("touch", 120.0, 340.0)
-
-
 async def test_an_unreachable_robot_is_a_clear_error_after_the_timeout() -> None:
     port = free_port()
     adapter = PepperAdapter(f"tcp://127.0.0.1:{port}", connect_timeout_s=0.5)

@@ -5,19 +5,23 @@ from __future__ import annotations
 
 import asyncio
 import json
+import re
 import shutil
 from pathlib import Path
+from typing import Any
 
 import pytest
 
 pytest.importorskip("qi", reason="the mock robot needs qi (pip install 'gazed[pepper]')")
 
-from gazed.errors import RecordingError
+from gazed.core.pages import Mode
+from gazed.errors import MissingFileError, RecordingError
 from gazed.record.reader import read_recording
+from gazed.record.schema import Kind
 from gazed.service.daemon import Daemon
 from robot_adapters.mock_robot import MockRobot
-from tests.conftest import run_cli
-from tests.live import FPS, live_config, participant, start_session
+from tests.conftest import REPO, run_cli
+from tests.live import FPS, hand_made, live_config, participant, start_session
 from tests.models import FACE_GREY, grey_frames
 from tests.streams import until
 
@@ -111,9 +115,62 @@ def test_a_bad_record_or_a_newer_format_is_one_line(recorded: Path, tmp_path: Pa
     assert run_cli("replay", recorded, "--config", recorded / "config.toml").code == 2
 
 
+def test_every_record_has_the_documented_fields_in_order(recorded: Path) -> None:
+    recording = read_recording(recorded)
+    assert recording.condition is Mode.GAZE
+    documented = {
+        Kind.START: "format session participant condition detector smoothing scenario gaze "
+        "geometry aoi timeouts_us host_us",
+        Kind.FRAME: "t_us seq received_us yaw_raw pitch_raw yaw_spread pitch_spread face eye "
+        "yaw pitch x y aoi page late timings_ms latency_ms",
+        Kind.PAGE: "event page t_us url transition_us deadline_us",
+        Kind.STATE: "page t_us from to",
+        Kind.ADVANCE: "page t_us reason acted_us",
+        Kind.WATCHDOG: "page deadline_us fired_us newest_frame_us",
+        Kind.END: "reason host_us",
+    }
+    for kind, fields in documented.items():
+        records = recording.of(kind)
+        assert records, kind
+        assert {tuple(r) for r in records} == {("type", "n", *fields.split())}, kind
+    assert [r["n"] for r in recording.records] == list(range(len(recording.records)))
+
+
+def test_what_a_reader_cannot_use_is_one_error_naming_its_line(tmp_path: Path) -> None:
+    with pytest.raises(MissingFileError, match="absent: not a gazed recording"):
+        read_recording(tmp_path / "absent")
+    shown = {"event": "shown", "page": 1, "t_us": 0, "transition_us": None, "deadline_us": None}
+    good: list[tuple[str, dict[str, Any]]] = [
+        ("page", shown),
+        ("frame", {"t_us": 5, "yaw_raw": None, "pitch_raw": None}),
+    ]
+    folder = hand_made(tmp_path, "good", good).folder
+    for record, expected in [
+        ('{"type": "frame", "yaw_raw": 1.0}', "the frame record has no integer t_us"),
+        ('{"type": "mark", "t_us": 1.5, "page": 1}', "the mark record has no integer t_us"),
+        ('{"type": "advance", "t_us": 1, "page": 1}', "the advance record's reason must be"),
+    ]:
+        broken = tmp_path / "broken"
+        shutil.rmtree(broken, ignore_errors=True)
+        shutil.copytree(folder, broken)
+        lines = (broken / "session.jsonl").read_text().splitlines()
+        lines.insert(2, record)
+        (broken / "session.jsonl").write_text("\n".join(lines) + "\n")
+        with pytest.raises(RecordingError, match=re.escape(f"session.jsonl:3: {expected}")):
+            read_recording(broken)
+    start = (
+        (folder / "session.jsonl").read_text().replace('"condition": "gaze"', '"condition": "x"')
+    )
+    (folder / "session.jsonl").write_text(start)
+    with pytest.raises(
+        RecordingError, match=r"session\.jsonl:1: condition 'x' is not gaze or button"
+    ):
+        read_recording(folder)
+
+
 def test_annotations_score_the_replay(recorded: Path, tmp_path: Path) -> None:
     recording = read_recording(recorded)
-    advances = {r["page"]: r["t_us"] / 1e6 for r in recording.of("advance")}
+    advances = {r["page"]: r["t_us"] / 1e6 for r in recording.of(Kind.ADVANCE)}
     truth = tmp_path / "truth.csv"
     # Page 1 finished 0.5 s before its gaze completion (on time); page 2 never completed.
     truth.write_text(f"page,t\n1,{advances[1] - 0.5}\n2,{advances[2] - 3}\n")
@@ -153,7 +210,7 @@ def test_analyze_reruns_the_vision_path_on_recorded_frames_and_on_a_video(
         _record(tmp_path, {1: "gaze", 2: "timeout", 3: "gaze"}, "gaze", "recording.frames=true")
     )
     images = sorted((live / "frames").glob("*.jpg"))
-    assert len(images) == len(read_recording(live).of("frame"))
+    assert len(images) == len(read_recording(live).of(Kind.FRAME))
     # Annotated after the session: the analysed recording keeps the annotations.
     annotated = {1: 2_500_000, 2: 7_250_000}
     write_annotations(live / "annotations.csv", annotated)
@@ -184,7 +241,15 @@ def test_analyze_reruns_the_vision_path_on_recorded_frames_and_on_a_video(
     (made,) = (tmp_path / "video").iterdir()
     replays_like_live(made)
     # Capture times: the session's first frame, then one per 1/20 s of video.
-    times = [r["t_us"] for r in read_recording(made).of("frame")]
-    first = read_recording(live).of("frame")[0]["t_us"]
+    times = [r["t_us"] for r in read_recording(made).of(Kind.FRAME)]
+    first = read_recording(live).of(Kind.FRAME)[0]["t_us"]
     assert times == [first + round(i * 1e6 / 20) for i in range(len(images))]
     assert run_cli("analyze", video, "--out", tmp_path / "x").code == 2  # no pages
+
+
+def test_the_documented_record_types_are_the_schema_kinds() -> None:
+    doc = (REPO / "docs" / "recording.md").read_text()
+    table = doc.split("## session.jsonl")[1].split("\n## ")[0]
+    rows = [line for line in table.splitlines() if line.startswith("| `")]
+    documented = [row.split("`")[1] for row in rows[1:]]  # rows[0] is the header
+    assert sorted(documented) == sorted(Kind)

@@ -11,6 +11,7 @@ import pytest
 
 pytest.importorskip("matplotlib", reason="gazed report needs matplotlib (gazed[report])")
 
+from gazed.core.pages import Mode
 from gazed.record.reader import read_recording
 from gazed.study.report import build_report
 from tests.conftest import run_cli
@@ -118,7 +119,7 @@ def test_the_numbers_match_a_hand_count(tmp_path: Path) -> None:
     # The paper's rule: button page 1 took 12 s > 10 s; it goes, with gaze page 1.
     strict = build_report(recordings, tmp_path / "strict", exclude_slow_button=True)
     assert [(p.session, p.page) for p in strict.pages if p.excluded] == [("g", 1), ("b", 1)]
-    assert strict.per_participant["gaze"] == {"p1": 0.0}  # only page 2 is left: a timeout
+    assert strict.per_participant[Mode.GAZE] == {"p1": 0.0}  # only page 2 is left: a timeout
     html = (tmp_path / "strict" / "index.html").read_text()
     assert "Excluded: button trials over 10 s and their paired gaze trials (2 pages)" in html
     with (tmp_path / "out" / "samples.csv").open() as stream:

@@ -8,11 +8,15 @@ from pathlib import Path
 
 import pytest
 
-from gazed.cli import example_trace
+from gazed.cli.replay import example_trace
 from gazed.config import load_config
 from gazed.config.builders import gaze_mapper
 from gazed.core.aoi import Aoi
 from gazed.core.metrics import success
+from gazed.core.pages import Mode
+from gazed.record.offline import write_recording
+from gazed.record.reader import read_recording
+from gazed.record.schema import Kind
 from gazed.record.trace import Trace
 from gazed.study.participant import Participant, Profile, Scene
 from gazed.study.replay import replay_trace
@@ -140,3 +144,29 @@ def test_bias_moves_the_gaze() -> None:
     yb, pb = b.gaze(123)
     assert yb - ya == pytest.approx(10.0)
     assert pb - pa == pytest.approx(-5.0)
+
+
+@pytest.mark.parametrize("condition", list(Mode))
+def test_a_simulated_recording_has_the_documented_fields_it_knows(
+    tmp_path: Path, condition: Mode
+) -> None:
+    config = load_config()
+    session = simulate_session(config, seed=2, pages=2, condition=condition)
+    folder = write_recording(tmp_path, "s", config, session, participant="p", condition=condition)
+    recording = read_recording(folder)
+    assert recording.condition is condition
+    sample = ["yaw", "pitch", "x", "y", "aoi"]
+    frame = ["type", "n", "t_us", "yaw_raw", "pitch_raw", "eye", *sample, "page", "late"]
+    assert {tuple(r) for r in recording.of(Kind.FRAME)} == {tuple(frame)}
+    page = ["type", "n", "event", "page", "t_us", "transition_us", "deadline_us"]
+    assert [list(r) for r in recording.of(Kind.PAGE)] == [page, page]
+    deadlines = [r["deadline_us"] for r in recording.of(Kind.PAGE)]
+    assert (deadlines == [None, None]) is (condition is Mode.BUTTON)
+    assert [list(r) for r in recording.of(Kind.ADVANCE)] == [
+        ["type", "n", "page", "t_us", "reason"]
+    ] * 2
+    assert recording.records[-1] == {
+        "type": "end",
+        "n": len(recording.records) - 1,
+        "reason": "finished",
+    }

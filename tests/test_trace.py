@@ -7,7 +7,8 @@ from pathlib import Path
 import pytest
 
 from gazed.core.aoi import Aoi
-from gazed.errors import TraceError
+from gazed.errors import MissingFileError, TraceError
+from gazed.record.annotations import read_annotations
 from gazed.record.trace import AngleRow, format_angle_rows, parse_trace, read_trace
 from tests.conftest import run_cli
 
@@ -90,12 +91,16 @@ def test_cli_exits_2_with_the_line_number(tmp_path: Path, body: str) -> None:
 
 
 def test_unreadable_files(tmp_path: Path) -> None:
-    with pytest.raises(TraceError, match="cannot read the trace"):
+    with pytest.raises(MissingFileError, match="cannot read the trace"):
         read_trace(tmp_path / "absent.csv")
     binary = tmp_path / "b.csv"
     binary.write_bytes(b"\xff\xfe\x00t")
     with pytest.raises(TraceError, match="not a UTF-8 text file"):
         read_trace(binary)
+    with pytest.raises(MissingFileError, match="cannot read the annotations"):
+        read_annotations(tmp_path / "absent.csv")
+    with pytest.raises(TraceError, match="cannot read the annotations"):
+        read_annotations(binary)
 
 
 def test_a_byte_order_mark_and_crlf_line_ends_are_read(tmp_path: Path) -> None:

@@ -10,12 +10,13 @@ import pytest
 
 from gazed.config import load_config
 from gazed.core.metrics import page_outcomes
-from gazed.core.pages import PageAdvanced
+from gazed.core.pages import Mode, PageAdvanced
 from gazed.core.timebase import to_us
+from gazed.record.offline import write_recording
 from gazed.record.reader import read_recording
 from gazed.study.participant import Profile
 from gazed.study.replay import replay_recording
-from gazed.study.simulate import Camera, simulate_session, write_recording
+from gazed.study.simulate import Camera, simulate_session
 from gazed.study.tuning import (
     Params,
     Score,
@@ -36,6 +37,17 @@ PROFILES = [
     (Profile(reading_s=3.0, never_looks_back=True), Camera(jitter_ms=20, drop=0.1)),
     (Profile(reading_s=5.0, bias_pitch_deg=6.0), Camera(rate_hz=12.0, face_loss=0.05)),
 ]
+
+
+def as_overrides(params: Params) -> list[str]:
+    """The point as ``--set`` overrides."""
+    return [
+        f"smoothing.window={params.n}",
+        f"detector.w_e={params.w_e_s!r}",
+        f"detector.w_d={params.w_d_s!r}",
+        f"detector.tau_e={params.tau_e!r}",
+        f"detector.tau_d={params.tau_d!r}",
+    ]
 
 
 def score(params: Params, sessions: list[Session], *, early_us: int, late_us: int) -> Score:
@@ -75,7 +87,7 @@ def test_the_evaluator_is_the_core_on_every_grid_point(test_set: list[Path]) -> 
         session = session_of(recording)
         by_n = {n: labels(session, n) for n in (1, 3, 5)}
         for params in points:
-            config = recording.config(params.overrides())
+            config = recording.config(as_overrides(params))
             core = page_outcomes(replay_recording(recording, config).events)
             assert evaluate(session, by_n[params.n], params) == core, (folder.name, params)
             checked += 1
@@ -147,10 +159,12 @@ def json_loads(text: str) -> dict[str, Any]:
 
 def test_button_sessions_are_scored_by_their_presses_and_replay_exactly(tmp_path: Path) -> None:
     config = load_config(overrides=["scenario.transition_s=0.7"])
-    simulated = simulate_session(config, seed=5, condition="button")
+    simulated = simulate_session(config, seed=5, condition=Mode.BUTTON)
     reasons = [e.reason.value for e in simulated.events if isinstance(e, PageAdvanced)]
     assert reasons == ["button"] * 7
-    folder = write_recording(tmp_path, "b", config, simulated, participant="p", condition="button")
+    folder = write_recording(
+        tmp_path, "b", config, simulated, participant="p", condition=Mode.BUTTON
+    )
     (folder / "annotations.csv").unlink()  # the presses are the ground truth then
     recording = read_recording(folder)
     assert replay_recording(recording, recording.config()).events == simulated.events
@@ -158,6 +172,6 @@ def test_button_sessions_are_scored_by_their_presses_and_replay_exactly(tmp_path
     assert sorted(session.truth_us) == list(range(1, 8))
     for params in grid((1, 3), (0.5, 1.0), (0.5, 1.5), (0.4,), (0.5,)):
         core = page_outcomes(
-            replay_recording(recording, recording.config(params.overrides())).events
+            replay_recording(recording, recording.config(as_overrides(params))).events
         )
         assert evaluate(session, labels(session, params.n), params) == core

@@ -15,13 +15,16 @@ import pytest
 
 from gazed.config import load_config
 from gazed.core.metrics import page_outcomes
-from gazed.errors import ConfigError
+from gazed.core.pages import Mode
+from gazed.errors import RecordingError
+from gazed.record.offline import write_recording
 from gazed.record.reader import Recording, read_recording
 from gazed.study.participant import Profile
 from gazed.study.replay import live_events, replay_recording
-from gazed.study.simulate import Camera, simulate_session, write_recording
+from gazed.study.simulate import Camera, simulate_session
 from gazed.study.tuning import Params, evaluate, labels, session_of
 from tests.live import hand_made
+from tests.test_tuning import as_overrides
 
 S = 1_000_000
 TAUS = (0.0, 0.25, 1 / 3, 0.4, 0.5, 2 / 3, 0.75, 1.0)
@@ -36,7 +39,7 @@ def _agree(recording: Recording, points: list[Params]) -> None:
     for params in points:
         codes = by_n.setdefault(params.n, labels(session, params.n))
         core = page_outcomes(
-            replay_recording(recording, recording.config(params.overrides())).events
+            replay_recording(recording, recording.config(as_overrides(params))).events
         )
         assert evaluate(session, codes, params) == core, (recording.folder.name, params)
 
@@ -92,7 +95,7 @@ def test_random_recordings(tmp_path: Path, seed: int) -> None:
         never_looks_back=rng.random() < 0.15,
         lookback_s=rng.choice([0.5, 2.0]),
     )
-    condition = "button" if rng.random() < 0.3 else "gaze"
+    condition = Mode.BUTTON if rng.random() < 0.3 else Mode.GAZE
     config = load_config(
         overrides=[
             f"scenario.transition_s={rng.choice([0.0, 0.1, 0.7])!r}",
@@ -216,7 +219,7 @@ def test_capture_times_that_go_backwards_are_refused(tmp_path: Path) -> None:
     frames = [_frame(i * S // 10, TABLET) for i in range(12)]
     frames += [_frame(300_000 + i * S // 10, FACE) for i in range(12)]
     stepped = hand_made(tmp_path, "stepped", [_page(1, 0), *frames])
-    with pytest.raises(ConfigError, match="go backwards"):
+    with pytest.raises(RecordingError, match="go backwards"):
         session_of(stepped)
 
 

@@ -1,71 +1,107 @@
 """``gazed demo``: the mock robot, the daemon and a simulated participant, in closed loop.
 
 The mock robot is a real NAOqi server on loopback and the daemon talks to it through the
-Pepper adapter, exactly as to a robot. The participant watches the mock's tablet: they
-start reading when the robot actually shows a page (``showWebview``) and look at the robot
-while it speaks; for every frame the scripted estimator answers where they look at that
-frame's capture time. With a model file the real vision path runs instead, on the mock
-robot's video.
+Pepper adapter, exactly as to a robot. The participant watches the mock's tablet and a
+scripted estimator answers for them (:mod:`gazed.study.scripted`). With a model file the
+real vision path runs instead, on the mock robot's video.
 """
 
 from __future__ import annotations
 
-import threading
+import argparse
+import json
+import sys
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any, TextIO
-from urllib.parse import parse_qs, urlsplit
 
 import numpy as np
 
-from gazed.config import Config
-from gazed.core.timebase import to_us
-from gazed.study.participant import Participant, Profile, Scene
-from gazed.vision.estimator import GazeEstimate, Image
+from gazed.cli.options import Subparsers, config_options, non_negative, positive
+from gazed.cli.service import serve
+from gazed.config import load_config
+from gazed.core.pages import Reason
+from gazed.errors import DependencyError, UsageError
+from gazed.logs import configure_logging
+from gazed.study.scripted import participant_for
+from gazed.vision.estimator import Image
 
 SYNTHETIC_FRAMES = 10
 
 
-class ParticipantEstimator:
-    """A scripted estimator: a simulated participant's raw model angles at a capture time."""
-
-    provider = "simulated participant (no model)"
-
-    def __init__(self, participant: Participant) -> None:
-        self._participant = participant
-        self._lock = threading.Lock()  # the tablet's news arrive on qi's threads
-
-    def estimate(self, image_bgr: Image, t_capture_s: float) -> GazeEstimate:
-        """Where the participant looks at ``t_capture_s``."""
-        with self._lock:
-            yaw, pitch = self._participant.gaze(to_us(t_capture_s))
-        return GazeEstimate(yaw, pitch, timings_ms={"model": 0.0})
-
-    def robot_did(self, call: Mapping[str, Any]) -> None:
-        """The mock robot's call log: a page appeared, or the robot started speaking."""
-        method = call.get("method")
-        with self._lock:
-            if method == "showWebview":
-                page = page_of(str(call["args"][0]))
-                if page is not None:
-                    self._participant.page_shown(page, to_us(float(call["t"])))
-            elif method == "say":
-                self._participant.page_ended()
+def register(commands: Subparsers) -> None:
+    """Add ``gazed demo``."""
+    demo = commands.add_parser(
+        "demo",
+        help="mock robot + daemon + simulated participant: no robot, no weights, no network",
+        description="Start a mock Pepper on loopback, the daemon against it, and a simulated "
+        "participant who reads the pages the robot shows, and print the timeline. With "
+        "--model the real vision path runs on the mock robot's video instead. Needs qi: "
+        "pip install 'gazed[pepper]'.",
+    )
+    config_options(demo)
+    demo.add_argument("--model", type=Path, help="an L2CS ONNX model: run the vision path")
+    demo.add_argument("--video", type=Path, help="the mock robot's camera (default: synthetic)")
+    demo.add_argument("--seed", type=int, default=1, help="the participant's seed (1)")
+    demo.add_argument(
+        "--reading-s", type=positive, default=4.0, help="mean reading time per page (4)"
+    )
+    demo.add_argument(
+        "--seconds-per-word", type=non_negative, default=0.08, help="robot speech (0.08)"
+    )
+    demo.set_defaults(handler=_demo)
 
 
-def page_of(url: str) -> int | None:
-    """The page number of a URL the daemon showed (``...?page=K`` or ``/wrap/K``)."""
-    parts = urlsplit(url)
-    numbers = parse_qs(parts.query).get("page", [])
-    if numbers and numbers[0].isdigit():
-        return int(numbers[0])
-    tail = parts.path.rstrip("/").rsplit("/", 1)[-1]
-    return int(tail) if parts.path.startswith("/wrap/") and tail.isdigit() else None
+def _demo(args: argparse.Namespace) -> int:
+    from gazed.service.daemon import Daemon
 
+    try:
+        from robot_adapters.mock_robot import CallLog, MockRobot, load_frames
+    except ImportError:
+        raise DependencyError("gazed demo needs qi: pip install 'gazed[pepper]'") from None
+    import qi
 
-def participant_for(config: Config, *, seed: int, reading_s: float) -> ParticipantEstimator:
-    """The demo's reader, in the configuration's scene."""
-    profile = Profile(reading_s=reading_s, reading_sd_s=min(1.5, reading_s / 3))
-    return ParticipantEstimator(Participant(profile, Scene.from_config(config), seed))
+    qi.logging.setLevel(qi.logging.WARNING)  # the timeline, not qi's service registrations
+    if args.log_level is None:
+        configure_logging("warning")
+    base = load_config(args.config, args.overrides)
+    estimator = None
+    if args.model is None:
+        estimator = participant_for(base, seed=args.seed, reading_s=args.reading_s)
+    try:
+        frames = load_frames(args.video) if args.video else synthetic_frames()
+    except ValueError as why:
+        raise UsageError(f"--video {why}") from None
+    robot = MockRobot(
+        frames,
+        fps=10.0,
+        log=CallLog(listener=None if estimator is None else estimator.robot_did),
+        seconds_per_word=args.seconds_per_word,
+    )
+    url = robot.start("tcp://127.0.0.1:0")
+    try:
+        demo_keys = ["robot.adapter=pepper", f"robot.url={json.dumps(url)}"]
+        if args.model is not None:
+            demo_keys.append(f"model.path={json.dumps(str(args.model))}")
+        else:
+            demo_keys.append("face.detector=none")  # the scripted estimator needs no face
+        config = load_config(args.config, [*args.overrides, *demo_keys])
+        who = (
+            "the participant reads each page, then looks at the robot"
+            if estimator is not None
+            else f"the vision path runs {args.model} on the mock robot's camera"
+        )
+        print(f"mock robot at {url}; {who}")
+        daemon = Daemon(config, once=True, estimator=estimator, listeners=[Timeline(sys.stdout)])
+        code = serve(daemon)
+        for session in daemon.finished_sessions:
+            turns = session.advances[:-1]
+            by_gaze = sum(a.reason == Reason.GAZE for a in turns)
+            where = "" if session.recorder is None else f"; recording: {session.recorder.folder}"
+            print(f"{by_gaze} of {len(turns)} turns by gaze{where}")
+        return code
+    finally:
+        robot.close()
 
 
 def synthetic_frames(width: int = 640, height: int = 480) -> list[Image]:

@@ -3,11 +3,14 @@
 The daemon's own moments (a page shown, a timer) are converted to capture time with an
 offset kept from the frames: host receive time minus capture time, its minimum over the
 last seconds. The minimum is the least delayed frame, the best estimate of the clock offset.
+A source whose own clock steps (a robot's NTP) is kept continuous by :class:`ClockSteps`;
+:class:`CaptureTimes` does both for each frame as it arrives.
 """
 
 from __future__ import annotations
 
 from collections import deque
+from dataclasses import dataclass
 
 
 class FrameClock:
@@ -94,3 +97,48 @@ class ClockSteps:
         self._pending.clear()
         self.correction_us += middle
         return t_us + middle
+
+
+@dataclass(frozen=True, slots=True)
+class Stamp:
+    """What :meth:`CaptureTimes.stamp` says about one frame."""
+
+    t_us: int | None
+    """The capture time on the frame clock; None: held back (a step not yet confirmed)."""
+    step_us: int
+    """The step in the source's clock this frame confirmed, 0 for none."""
+
+
+class CaptureTimes:
+    """Puts every frame's capture time on the frame clock and feeds the clock with it; with
+    ``steps``, a source whose own clock can step (a robot's NTP) stays continuous."""
+
+    __slots__ = ("_steps", "clock", "held_back")
+
+    def __init__(self, clock: FrameClock, steps: ClockSteps | None = None) -> None:
+        self.clock = clock
+        self._steps = steps
+        self.held_back = 0
+        """Frames held back while a possible step was unconfirmed."""
+
+    @property
+    def correction_us(self) -> int:
+        """Added to every capture time (the sum of the steps so far)."""
+        return 0 if self._steps is None else self._steps.correction_us
+
+    def stamp(self, host_us: int, capture_us: int) -> Stamp:
+        """The frame captured at ``capture_us`` on its source's clock, received at
+        ``host_us``: its time on the frame clock, which it then counts in."""
+        steps = self._steps
+        if steps is None:
+            t_us: int | None = capture_us
+            step_us = 0
+        else:
+            before_us = steps.correction_us
+            t_us = steps.correct(self.clock, host_us, capture_us)
+            step_us = steps.correction_us - before_us
+        if t_us is None:
+            self.held_back += 1
+            return Stamp(None, 0)
+        self.clock.observe(host_us, t_us)
+        return Stamp(t_us, step_us)

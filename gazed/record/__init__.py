@@ -1,3 +1,3 @@
-"""The on-disk contracts: the record schema, the recording writer and reader, annotations and
-CSV traces (docs/recording.md).
+"""The on-disk contracts: the record schema, the recording writer (live, and for a session
+made offline) and reader, annotations and CSV traces (docs/recording.md).
 """

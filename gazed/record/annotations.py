@@ -14,13 +14,16 @@ import math
 from pathlib import Path
 
 from gazed.core.timebase import to_s, to_us
-from gazed.errors import TraceError
+from gazed.errors import MissingFileError, TraceError
 
 
 def read_annotations(path: Path) -> dict[int, int]:
-    """Page -> finish time in integer microseconds; a bad row is one TraceError line."""
+    """Page -> finish time in integer microseconds; a bad row is one TraceError line, a
+    file that is not there a MissingFileError."""
     try:
         text = path.read_text(encoding="utf-8-sig")
+    except FileNotFoundError as why:
+        raise MissingFileError(f"{path}: cannot read the annotations ({why})") from None
     except (OSError, UnicodeDecodeError) as why:
         raise TraceError(f"{path}: cannot read the annotations ({why})") from None
     rows = csv.DictReader(text.splitlines())

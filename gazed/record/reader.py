@@ -17,8 +17,11 @@ import structlog
 
 from gazed.config import Config, load_config
 from gazed.core.geometry import Vec3
-from gazed.errors import ConfigError, RecordingError
-from gazed.record.writer import FORMAT_VERSION, STREAM
+from gazed.core.pages import Mode, Reason
+from gazed.errors import ConfigError, MissingFileError, RecordingError
+from gazed.record import schema
+from gazed.record.schema import FORMAT_VERSION, Kind
+from gazed.record.writer import STREAM
 
 log = structlog.get_logger("gazed.recording")
 
@@ -39,6 +42,22 @@ class RecordedFrame:
     spread_deg: float | None
     """The larger of the heads' spreads (for ``gaze.max_spread_deg``), None if unknown."""
 
+    @classmethod
+    def of(
+        cls,
+        t_us: int,
+        yaw_raw: float | None,
+        pitch_raw: float | None,
+        eye_m: Vec3 | None,
+        *,
+        yaw_spread: float | None,
+        pitch_spread: float | None,
+        late: bool = False,
+    ) -> RecordedFrame:
+        """A frame with the spreads as its record has them."""
+        spreads = [s for s in (yaw_spread, pitch_spread) if s is not None]
+        return cls(t_us, yaw_raw, pitch_raw, eye_m, late, max(spreads) if spreads else None)
+
 
 @dataclass(frozen=True, slots=True)
 class Recording:
@@ -50,9 +69,11 @@ class Recording:
     records: list[dict[str, Any]]
     """Every record, in the order they happened (the file's order)."""
     torn: bool
+    """Whether a torn last record was skipped."""
     run_config: Config
     """The configuration the session ran with (its ``config.toml``), read once."""
-    """Whether a torn last record was skipped."""
+    condition: Mode
+    """The start record's condition (``gaze`` when it has none)."""
 
     @property
     def session(self) -> str:
@@ -64,10 +85,6 @@ class Recording:
         return str(self.meta.get("participant") or self.session)
 
     @property
-    def condition(self) -> str:
-        return str(self.start.get("condition", "gaze"))
-
-    @property
     def timeouts_us(self) -> list[int]:
         """Each page's timeout as run."""
         return [int(t) for t in self.start["timeouts_us"]]
@@ -76,7 +93,7 @@ class Recording:
     def pages(self) -> int:
         return len(self.start["timeouts_us"])
 
-    def of(self, kind: str) -> list[dict[str, Any]]:
+    def of(self, kind: Kind) -> list[dict[str, Any]]:
         """The records of one type, in order."""
         return [r for r in self.records if r["type"] == kind]
 
@@ -84,7 +101,8 @@ class Recording:
     def end_us(self) -> int:
         """Where a replay stops: the last frame, advance or page shown (the live run went on
         past its last frame when frames stopped)."""
-        times = [int(r["t_us"]) for r in self.records if r["type"] in {"frame", "advance", "page"}]
+        ends = {Kind.FRAME, Kind.ADVANCE, Kind.PAGE}
+        times = [int(r["t_us"]) for r in self.records if r["type"] in ends]
         return max(times) if times else -1
 
     def ground_truth(self, annotations: Path | None = None) -> dict[int, int]:
@@ -99,26 +117,28 @@ class Recording:
             return read_annotations(own)
         if marks := self.marks():
             return marks
-        if self.condition == "button":
+        if self.condition is Mode.BUTTON:
             return self.presses()
         return {}
 
     def gaps_us(self) -> list[int]:
         """The transition before each page from page 2 on, as run; a page never shown live
         gets one no replay reaches (it stops before it)."""
-        gaps = [int(r["transition_us"]) for r in self.of("page")[1:]]
+        gaps = [int(r["transition_us"]) for r in self.of(Kind.PAGE)[1:]]
         return gaps + [NEVER_US] * (self.pages - 1 - len(gaps))
 
     @property
     def first_shown_us(self) -> int | None:
         """When page 1 was shown, None if no page was."""
-        shown = self.of("page")
+        shown = self.of(Kind.PAGE)
         return int(shown[0]["t_us"]) if shown else None
 
     def presses(self) -> dict[int, int]:
         """Page -> time of the tablet-button press that advanced it, in order."""
         return {
-            int(r["page"]): int(r["t_us"]) for r in self.of("advance") if r["reason"] == "button"
+            int(r["page"]): int(r["t_us"])
+            for r in self.of(Kind.ADVANCE)
+            if r["reason"] == Reason.BUTTON
         }
 
     def presses_us(self) -> list[int]:
@@ -128,24 +148,24 @@ class Recording:
     def marks(self) -> dict[int, int]:
         """The experimenter's marks during the session: page -> first mark's time."""
         found: dict[int, int] = {}
-        for r in self.of("mark"):
+        for r in self.of(Kind.MARK):
             found.setdefault(int(r["page"]), int(r["t_us"]))
         return found
 
     def frames(self) -> list[RecordedFrame]:
         """The processed frames, in capture (and processing) order."""
         frames = []
-        for r in self.of("frame"):
+        for r in self.of(Kind.FRAME):
             eye = r.get("eye")
-            spreads = [s for s in (r.get("yaw_spread"), r.get("pitch_spread")) if s is not None]
             frames.append(
-                RecordedFrame(
+                RecordedFrame.of(
                     int(r["t_us"]),
                     r.get("yaw_raw"),
                     r.get("pitch_raw"),
                     None if eye is None else (float(eye[0]), float(eye[1]), float(eye[2])),
-                    bool(r.get("late", False)),
-                    max(spreads) if spreads else None,
+                    yaw_spread=r.get("yaw_spread"),
+                    pitch_spread=r.get("pitch_spread"),
+                    late=bool(r.get("late", False)),
                 )
             )
         return frames
@@ -165,6 +185,8 @@ def is_recording(path: Path) -> bool:
 
 def read_recording(path: Path) -> Recording:
     """Read a recording folder (or its ``session.jsonl``)."""
+    if not path.exists():
+        raise MissingFileError(f"{path}: not a gazed recording (no such file or folder)")
     folder = path.parent if path.name == STREAM else path
     stream = folder / STREAM
     try:
@@ -188,18 +210,26 @@ def read_recording(path: Path) -> Recording:
                 torn = True
                 break
             raise RecordingError(f"{stream}:{number}: not a JSON record") from None
+        try:
+            schema.check(record)
+        except ValueError as why:
+            raise RecordingError(f"{stream}:{number}: {why}") from None
         records.append(record)
-    if not records or records[0]["type"] != "start":
+    if not records or records[0]["type"] != Kind.START:
         raise RecordingError(f"{stream}:1: the first record must be the session's start")
     start = records[0]
     _check_version(stream, start.get("format"))
     if not isinstance(start.get("timeouts_us"), list) or not start["timeouts_us"]:
         raise RecordingError(f"{stream}:1: the start record has no page timeouts")
+    condition = start.get("condition", Mode.GAZE)
+    if condition not in tuple(Mode):
+        allowed = " or ".join(Mode)
+        raise RecordingError(f"{stream}:1: condition {condition!r} is not {allowed}")
     try:
         run_config = load_config(folder / "config.toml")
-    except ConfigError as why:
+    except (ConfigError, MissingFileError) as why:
         raise RecordingError(f"{folder}: its config.toml cannot be loaded: {why}") from None
-    return Recording(folder, meta, start, records, torn, run_config)
+    return Recording(folder, meta, start, records, torn, run_config, Mode(condition))
 
 
 def _check_version(source: Path, version: Any) -> None:

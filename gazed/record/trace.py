@@ -18,7 +18,7 @@ from typing import Literal
 from gazed.core.aoi import Aoi
 from gazed.core.geometry import Vec3
 from gazed.core.timebase import to_s, to_us
-from gazed.errors import TraceError
+from gazed.errors import MissingFileError, TraceError
 
 MAX_ANGLE_DEG = 180.0
 EYE_COLUMNS = ("eye_x", "eye_y", "eye_z")
@@ -163,11 +163,13 @@ def _angle_row(
 
 
 def read_trace(path: Path) -> Trace:
-    """Read and validate a trace file."""
+    """Read and validate a trace file; MissingFileError when there is none."""
     try:
         # utf-8-sig: spreadsheets save CSV with a byte-order mark.
         with path.open(encoding="utf-8-sig", newline="") as handle:
             return parse_trace(handle, str(path))
+    except FileNotFoundError as why:
+        raise MissingFileError(f"{path}: cannot read the trace: {why.strerror}") from None
     except OSError as why:
         raise TraceError(f"{path}: cannot read the trace: {why.strerror}") from None
     except UnicodeDecodeError:

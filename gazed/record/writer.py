@@ -16,7 +16,7 @@ import asyncio
 import json
 import threading
 from collections import deque
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import IO, Any
@@ -26,20 +26,17 @@ import numpy as np
 import numpy.typing as npt
 import structlog
 
-from gazed.config import Config
-from gazed.core.pages import Event, PageShown, StateChanged
+from gazed.errors import OutputError, OverwriteError
+from gazed.record.schema import FORMAT_VERSION, Record
 
 log = structlog.get_logger("gazed.recorder")
 
-FORMAT_VERSION = 1
 FLUSH_S = 0.5
 STREAM = "session.jsonl"
-START_SECTIONS = ("detector", "smoothing", "scenario", "gaze", "geometry", "aoi")
-"""The configuration's sections the start record repeats (the parameters)."""
 
 
 class Recorder:
-    """One session's recording; :meth:`record` never blocks, :meth:`run` flushes.
+    """One session's recording; :meth:`write` never blocks, :meth:`run` flushes.
 
     Records are taken from the buffer inside the writing thread, under its lock, so a
     flush that is cancelled or overtaken loses nothing and keeps the order.
@@ -72,58 +69,27 @@ class Recorder:
     ) -> Recorder:
         """Make the session's folder (it must not exist) and write the config and metadata."""
         folder = root / session
-        folder.mkdir(parents=True, exist_ok=False)
-        (folder / "config.toml").write_text(config_toml, encoding="utf-8")
-        (folder / "meta.json").write_text(
-            json.dumps({"format": FORMAT_VERSION, **meta}, indent=2) + "\n", encoding="utf-8"
-        )
-        recorder = cls(folder, frames=frames)
-        recorder._stream = (folder / STREAM).open("a", encoding="utf-8")
-        if frames:
-            (folder / "frames").mkdir()
+        try:
+            folder.mkdir(parents=True, exist_ok=False)
+            (folder / "config.toml").write_text(config_toml, encoding="utf-8")
+            (folder / "meta.json").write_text(
+                json.dumps({"format": FORMAT_VERSION, **meta}, indent=2) + "\n", encoding="utf-8"
+            )
+            recorder = cls(folder, frames=frames)
+            recorder._stream = (folder / STREAM).open("a", encoding="utf-8")
+            if frames:
+                (folder / "frames").mkdir()
+        except FileExistsError:
+            raise OverwriteError(f"{folder}: exists already") from None
+        except OSError as why:
+            raise OutputError(f"{folder}: cannot write the recording: {why.strerror}") from None
         return recorder
 
-    def record(self, kind: str, **fields: Any) -> None:
-        """Append one record (written at the next flush)."""
-        line = json.dumps({"type": kind, "n": self.records, **fields}, allow_nan=False)
-        self._lines.append(line + "\n")
+    def write(self, record: Record) -> None:
+        """Append one record, made by :mod:`gazed.record.schema` (written at the next flush)."""
+        fields = {"type": record.kind.value, "n": self.records, **record.fields}
+        self._lines.append(json.dumps(fields, allow_nan=False) + "\n")
         self.records += 1
-
-    def record_event(self, event: Event, **extra: Any) -> None:
-        """A core event as its record (docs/recording.md): ``page`` (shown), ``state`` or
-        ``advance``; ``extra`` adds what only the caller knows (url, transition, deadline,
-        the moment the robot was told)."""
-        if isinstance(event, PageShown):
-            self.record("page", event="shown", page=event.page, t_us=event.t_us, **extra)
-        elif isinstance(event, StateChanged):
-            states = {"from": event.from_state.value, "to": event.to_state.value}
-            self.record("state", page=event.page, t_us=event.t_us, **states, **extra)
-        else:
-            reason = event.reason.value
-            self.record("advance", page=event.page, t_us=event.t_us, reason=reason, **extra)
-
-    def record_start(
-        self,
-        config: Config,
-        *,
-        session: str,
-        participant: str,
-        condition: str,
-        timeouts_us: Sequence[int],
-        **fields: Any,
-    ) -> None:
-        """The first record: the format version and the parameters as run."""
-        params = config.as_dict()
-        self.record(
-            "start",
-            format=FORMAT_VERSION,
-            session=session,
-            participant=participant,
-            condition=condition,
-            **{name: params[name] for name in START_SECTIONS},
-            timeouts_us=list(timeouts_us),
-            **fields,
-        )
 
     def frame_image(self, seq: int, image: npt.NDArray[np.uint8]) -> None:
         """Keep a camera frame, when ``recording.frames`` asks for it."""

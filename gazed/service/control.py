@@ -11,7 +11,8 @@ client can leave the socket stuck.
 from __future__ import annotations
 
 import asyncio
-from collections.abc import Awaitable, Callable
+from collections.abc import Awaitable, Callable, Mapping
+from enum import StrEnum
 from typing import Any
 
 import msgpack
@@ -19,13 +20,23 @@ import structlog
 import zmq
 import zmq.asyncio
 
+from gazed.core.pages import Mode
 from gazed.errors import RequestError
 from gazed.service.events import bind
 
 log = structlog.get_logger("gazed.control")
 
 Handler = Callable[[dict[str, Any]], Awaitable[dict[str, Any]]]
-COMMANDS = ("status", "start", "stop", "mark")
+MAX_PARTICIPANT = 64
+
+
+class Command(StrEnum):
+    """What a request's ``cmd`` asks for."""
+
+    STATUS = "status"
+    START = "start"
+    STOP = "stop"
+    MARK = "mark"
 
 
 class ControlServer:
@@ -75,10 +86,28 @@ def parse_request(body: list[bytes]) -> dict[str, Any]:
         raise RequestError("a request is one msgpack map; this is not msgpack") from None
     if not isinstance(request, dict):
         raise RequestError(f"a request is a msgpack map, got {type(request).__name__}")
-    cmd = request.get("cmd")
-    if cmd not in COMMANDS:
-        raise RequestError(f"cmd = {cmd!r}: must be one of {', '.join(COMMANDS)}")
     return request
+
+
+def command_of(request: Mapping[str, Any]) -> Command:
+    """The request's command, or :class:`RequestError` naming the commands there are."""
+    cmd = request.get("cmd")
+    if not isinstance(cmd, str) or cmd not in set(Command):
+        raise RequestError(f"cmd = {cmd!r}: must be one of {', '.join(Command)}")
+    return Command(cmd)
+
+
+def start_fields(request: Mapping[str, Any], condition: str) -> tuple[str, Mode]:
+    """A start request's participant and condition (``condition`` when it names none), or
+    :class:`RequestError`."""
+    participant = request.get("participant", "")
+    condition = request.get("condition", condition)
+    if not isinstance(participant, str) or len(participant) > MAX_PARTICIPANT:
+        raise RequestError(f"participant must be a string of at most {MAX_PARTICIPANT} characters")
+    try:
+        return participant, Mode(condition)
+    except ValueError:
+        raise RequestError(f"condition = {condition!r}: must be {' or '.join(Mode)}") from None
 
 
 async def request(endpoint: str, message: dict[str, Any], timeout_s: float = 5.0) -> dict[str, Any]:

@@ -9,16 +9,29 @@ never slows down for it.
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
+from enum import StrEnum
 from typing import Any
 
 import msgpack
 import structlog
 import zmq
 
+from gazed.errors import ConfigError
+
 log = structlog.get_logger("gazed.events")
 
 SCHEMA_VERSION = 1
-TOPICS = ("session", "page", "state", "gaze", "health")
+
+
+class Topic(StrEnum):
+    """The events' topics (docs/events.md); on the wire, the value as plain text."""
+
+    SESSION = "session"
+    PAGE = "page"
+    STATE = "state"
+    GAZE = "gaze"
+    HEALTH = "health"
+
 
 Listener = Callable[[str, Mapping[str, Any]], None]
 
@@ -44,11 +57,9 @@ class EventPublisher:
         self.session = session
         self._seq = 0
 
-    def publish(self, topic: str, t_s: float | None, **fields: Any) -> dict[str, Any]:
+    def publish(self, topic: Topic, t_s: float | None, **fields: Any) -> dict[str, Any]:
         """Send one event now, never blocking; returns the payload as sent (``t_s`` None:
         the frame clock is not known yet, no frame has arrived)."""
-        if topic not in TOPICS:
-            raise ValueError(f"unknown event topic {topic!r}; topics: {', '.join(TOPICS)}")
         payload = {"v": SCHEMA_VERSION, "seq": self._seq, "t": t_s, "session": self.session}
         payload.update(fields)
         self._seq += 1
@@ -57,7 +68,7 @@ class EventPublisher:
             [topic.encode(), msgpack.packb(payload, use_bin_type=True)], flags=zmq.NOBLOCK
         )
         for listener in self._listeners:
-            listener(topic, payload)
+            listener(topic.value, payload)
         return payload
 
     def close(self) -> None:
@@ -68,13 +79,13 @@ class EventPublisher:
 def bind(socket: zmq.Socket[Any], endpoint: str, key: str) -> str:
     """Bind with LINGER 0 (closing never waits for unsent messages); returns the address
     bound (``tcp://127.0.0.1:0`` resolves to its real port). A failure closes the socket
-    and is one OSError line naming the configuration ``key``."""
+    and is one ConfigError line naming the configuration ``key``."""
     socket.setsockopt(zmq.LINGER, 0)
     try:
         socket.bind(endpoint)
     except zmq.ZMQError as why:
         socket.close()
-        raise OSError(f"{key} = {endpoint!r}: cannot bind ({why})") from None
+        raise ConfigError(f"{key} = {endpoint!r}: cannot bind ({why})") from None
     last = socket.getsockopt(zmq.LAST_ENDPOINT)
     return last.decode() if isinstance(last, bytes) and last else endpoint
 
@@ -95,12 +106,12 @@ def decode(frames: list[bytes]) -> tuple[str, dict[str, Any]]:
 def format_event(topic: str, payload: Mapping[str, Any]) -> str:
     """One readable line for ``gazed events``."""
     head = f"{payload.get('t', 0.0):14.3f}  {topic:<7} #{payload.get('seq', '?')}"
-    if topic == "page":
+    if topic == Topic.PAGE:
         reason = f" ({payload['reason']})" if payload.get("reason") else ""
         return f"{head}  page {payload.get('page')} {payload.get('event')}{reason}"
-    if topic == "state":
+    if topic == Topic.STATE:
         return f"{head}  page {payload.get('page')} {payload.get('from')} -> {payload.get('to')}"
-    if topic == "gaze":
+    if topic == Topic.GAZE:
         yaw, pitch = payload.get("yaw"), payload.get("pitch")
         angles = "no gaze" if yaw is None or pitch is None else f"yaw {yaw:6.1f} pitch {pitch:6.1f}"
         return f"{head}  {angles}  {payload.get('aoi'):<9} {payload.get('latency_ms', 0):5.1f} ms"

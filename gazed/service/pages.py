@@ -23,6 +23,7 @@ from urllib.parse import quote
 import structlog
 from aiohttp import web
 
+from gazed.errors import ConfigError
 from gazed.service.scenario_folder import ScenarioFolder, ScenarioPage
 
 log = structlog.get_logger("gazed.pages")
@@ -80,7 +81,7 @@ class PageServer:
             await site.start()
         except OSError as why:
             await runner.cleanup()
-            raise OSError(f"pages.listen = {listen!r}: cannot bind ({why.strerror})") from None
+            raise ConfigError(f"pages.listen = {listen!r}: cannot bind ({why.strerror})") from None
         self._runner = runner
         bound_host, bound_port = runner.addresses[0][:2]
         if public_url:

@@ -29,8 +29,10 @@ from gazed.core.labels import LabelledSample
 from gazed.core.pages import Event, Mode, PageAdvanced, StateChanged
 from gazed.core.timebase import to_s, to_us
 from gazed.core.watchdog import PageWatchdog
+from gazed.record import schema
+from gazed.record.schema import Record
 from gazed.record.writer import Recorder
-from gazed.service.events import EventPublisher
+from gazed.service.events import EventPublisher, Topic
 from gazed.service.pages import PageServer
 from gazed.service.scenario_folder import ScenarioFolder
 from gazed.vision.estimator import GazeEstimate
@@ -114,7 +116,7 @@ class LiveSession:
     async def run(self) -> None:
         """Show every page in turn until the last one has advanced."""
         self._publish(
-            "session",
+            Topic.SESSION,
             None,
             event="started",
             participant=self.participant,
@@ -129,11 +131,7 @@ class LiveSession:
                 start_us = self.frame_now_us()
                 await self._robot_call("say", self._robot.say, page.say)
                 self._record(
-                    "say",
-                    page=page.number,
-                    text=page.say,
-                    start_us=start_us,
-                    end_us=self.frame_now_us(),
+                    schema.say(page.number, page.say, start_us=start_us, end_us=self.frame_now_us())
                 )
             url = self._pages.page_url(page, button=self.mode is Mode.BUTTON)
             await self._robot_call("show_page", self._robot.show_page, url)
@@ -141,10 +139,12 @@ class LiveSession:
             watchdog = self.sequence.watchdog
             assert watchdog is not None
             transition_us = None if previous_us is None else shown.t_us - previous_us
-            self._record_event(
-                shown, url=url, transition_us=transition_us, deadline_us=watchdog.deadline_us
+            self._record(
+                schema.page_shown(
+                    shown, transition_us=transition_us, deadline_us=watchdog.deadline_us, url=url
+                )
             )
-            self._publish("page", shown.t_us, page=shown.page, event="shown")
+            self._publish(Topic.PAGE, shown.t_us, page=shown.page, event="shown")
             self._advanced.clear()
             await self._until_advanced(shown.page, watchdog)
             previous_us = self.advances[-1].t_us
@@ -206,11 +206,12 @@ class LiveSession:
             # The newest frame the core had seen: frames captured before the deadline that
             # arrive after this did not count (``late`` in their records).
             self._record(
-                "watchdog",
-                page=page,
-                deadline_us=deadline_us,
-                fired_us=fired_us,
-                newest_frame_us=self.last_frame_us,
+                schema.watchdog(
+                    page,
+                    deadline_us=deadline_us,
+                    fired_us=fired_us,
+                    newest_frame_us=self.last_frame_us,
+                )
             )
             self._advance(event)
 
@@ -258,34 +259,28 @@ class LiveSession:
         latency_ms: float,
     ) -> None:
         estimate = frame.estimate
-        t_us = frame.t_us
-        face = estimate.face
-        fields = sample.fields()
+        measured = schema.Measured.of(frame.seq, estimate, timings_ms)
         self._record(
-            "frame",
-            t_us=t_us,
-            seq=frame.seq,
-            received_us=frame.received_us,
-            yaw_raw=estimate.yaw_deg,
-            pitch_raw=estimate.pitch_deg,
-            yaw_spread=estimate.yaw_spread_deg,
-            pitch_spread=estimate.pitch_spread_deg,
-            face=None if face is None else [*face.box, face.score],
-            eye=None if estimate.eye_m is None else list(estimate.eye_m),
-            **fields,
-            page=page,
-            late=late,
-            timings_ms=timings_ms,
-            latency_ms=latency_ms,
+            schema.frame(
+                sample,
+                yaw_raw=estimate.yaw_deg,
+                pitch_raw=estimate.pitch_deg,
+                eye=estimate.eye_m,
+                page=page,
+                late=late,
+                measured=measured,
+                received_us=frame.received_us,
+                latency_ms=latency_ms,
+            )
         )
-        self._publish("gaze", t_us, **fields, latency_ms=latency_ms)
+        self._publish(Topic.GAZE, frame.t_us, **sample.fields(), latency_ms=latency_ms)
 
     def press(self, page: int) -> bool:
         """The tablet button on ``page``; True when it advanced the page."""
         if self._clock.offset_us is None:  # no frame yet: no page can be on screen
             return False
         t_us = self.frame_now_us()
-        self._record("button", page=page, t_us=t_us, on_page=self.sequence.page)
+        self._record(schema.button(page, t_us, on_page=self.sequence.page))
         if self.mode is not Mode.BUTTON or not self._on(page):
             return False
         self._advance(self.sequence.press(t_us))
@@ -297,7 +292,7 @@ class LiveSession:
         if self._clock.offset_us is None or not self.sequence.active:
             return None
         page = self.sequence.page
-        self._record("mark", page=page, t_us=self.frame_now_us())
+        self._record(schema.mark(page, self.frame_now_us()))
         return page
 
     def stop(self, reason: str) -> None:
@@ -310,33 +305,29 @@ class LiveSession:
     def _handle(self, events: list[Event]) -> None:
         for event in events:
             if isinstance(event, StateChanged):
-                self._record_event(event)
+                self._record(schema.state(event))
                 states = {"from": event.from_state.value, "to": event.to_state.value}
-                self._publish("state", event.t_us, page=event.page, **states)
+                self._publish(Topic.STATE, event.t_us, page=event.page, **states)
                 if event.to_state is State.DISENGAGED and self.mode is Mode.BUTTON:
                     # Shadow mode: the gaze detector's would-be completion of this page.
-                    self._record("completion", page=event.page, t_us=event.t_us)
+                    self._record(schema.completion(event.page, event.t_us))
             elif isinstance(event, PageAdvanced):
                 self._advance(event)
 
     def _advance(self, event: PageAdvanced) -> None:
         self.advances.append(event)
-        self._record_event(event, acted_us=self.frame_now_us())
+        self._record(schema.advance(event, acted_us=self.frame_now_us()))
         self._publish(
-            "page", event.t_us, page=event.page, event="advanced", reason=event.reason.value
+            Topic.PAGE, event.t_us, page=event.page, event="advanced", reason=event.reason.value
         )
         log.info("page advanced", page=event.page, reason=event.reason.value, t=to_s(event.t_us))
         self._advanced.set()
 
-    def _record(self, kind: str, **fields: Any) -> None:
+    def _record(self, record: Record) -> None:
         if self.recorder is not None:
-            self.recorder.record(kind, **fields)
+            self.recorder.write(record)
 
-    def _record_event(self, event: Event, **extra: Any) -> None:
-        if self.recorder is not None:
-            self.recorder.record_event(event, **extra)
-
-    def _publish(self, topic: str, t_us: int | None, **fields: Any) -> None:
+    def _publish(self, topic: Topic, t_us: int | None, **fields: Any) -> None:
         if t_us is None:
             t_us = self._clock.frame_time_or_none(self._host_us())
         self._publisher.publish(topic, None if t_us is None else to_s(t_us), **fields)

@@ -10,7 +10,6 @@ other: its frames carry the new model's angles, its decisions are the core's on 
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -21,12 +20,13 @@ import numpy as np
 
 from gazed.checksum import sha256_of
 from gazed.config import Config
-from gazed.errors import ConfigError
+from gazed.errors import RecordingError, VideoError
 from gazed.record.annotations import write_annotations
-from gazed.record.reader import Recording
+from gazed.record.offline import OfflineSession, write_recording
+from gazed.record.reader import RecordedFrame, Recording
+from gazed.record.schema import Kind, Measured
 from gazed.record.trace import AngleRow
 from gazed.study.replay import replay_recording
-from gazed.study.simulate import SimulatedSession, write_recording
 from gazed.vision.estimator import Estimator, finite
 
 Image = np.ndarray[Any, np.dtype[np.uint8]]
@@ -36,11 +36,11 @@ def video_frames(path: Path, start_us: int) -> Iterator[tuple[int, int, Image]]:
     """(capture time, index, image) of every frame of a video."""
     capture = cv2.VideoCapture(str(path))
     if not capture.isOpened():
-        raise ConfigError(f"{path}: cannot be opened as a video")
+        raise VideoError(f"{path}: cannot be opened as a video")
     fps = float(capture.get(cv2.CAP_PROP_FPS) or 0.0)
     if not fps > 0:
         capture.release()
-        raise ConfigError(f"{path}: the video does not say its frame rate")
+        raise VideoError(f"{path}: the video does not say its frame rate")
     index = 0
     try:
         while True:
@@ -57,11 +57,11 @@ def recorded_frames(recording: Recording) -> Iterator[tuple[int, int, Image]]:
     """(capture time, seq, image) of a recording's kept frames."""
     folder = recording.folder / "frames"
     if not folder.is_dir():
-        raise ConfigError(
+        raise RecordingError(
             f"{recording.folder}: has no frames/ (record with recording.frames = true, or "
             "give the session's video)"
         )
-    times = {int(r["seq"]): int(r["t_us"]) for r in recording.of("frame") if "seq" in r}
+    times = {int(r["seq"]): int(r["t_us"]) for r in recording.of(Kind.FRAME) if "seq" in r}
     for path in sorted(folder.glob("*.jpg")):
         seq = int(path.stem)
         image = cv2.imread(str(path), cv2.IMREAD_COLOR)
@@ -82,7 +82,7 @@ def analyze(
 ) -> Path:
     """Estimate every frame, run the core with the session's pages, write a recording."""
     rows: list[AngleRow] = []
-    extras: list[dict[str, Any]] = []
+    measured: list[Measured] = []
     previous = -1
     for count, (t_us, seq, image) in enumerate(frames, start=1):
         if t_us <= previous:
@@ -92,27 +92,12 @@ def analyze(
         estimate = finite(estimator.estimate(image, t_us / 1e6))
         took = (time.perf_counter() - started) * 1e3
         rows.append(AngleRow(t_us, estimate.yaw_deg, estimate.pitch_deg, estimate.eye_m))
-        face = estimate.face
-        extras.append(
-            {
-                "seq": seq,
-                "yaw_spread": estimate.yaw_spread_deg,
-                "pitch_spread": estimate.pitch_spread_deg,
-                "face": None if face is None else [*face.box, face.score],
-                "timings_ms": {**estimate.timings_ms, "total": took},
-            }
-        )
+        measured.append(Measured.of(seq, estimate, {**estimate.timings_ms, "total": took}))
         if progress is not None:
             progress(count)
     if not rows:
-        raise ConfigError("gazed analyze: no frames to analyse")
-    session = _decide(
-        rows,
-        [e["yaw_spread"] for e in extras],
-        [e["pitch_spread"] for e in extras],
-        pages_from,
-        config,
-    )
+        raise VideoError("gazed analyze: no frames to analyse")
+    session = _decide(rows, measured, pages_from, config)
     folder = write_recording(
         out,
         name,
@@ -127,7 +112,7 @@ def analyze(
             "model": _model_meta(config),
             "analysed_from": str(pages_from.folder),
         },
-        frame_fields=extras,
+        measured=measured,
     )
     # Whatever the truth is (annotations, marks, or a button session's presses), the new
     # recording keeps it: it has no marks of its own, and a video may be annotated later.
@@ -146,40 +131,27 @@ def _model_meta(config: Config) -> dict[str, str] | None:
 
 
 def _decide(
-    rows: list[AngleRow],
-    yaw_spreads: list[float | None],
-    pitch_spreads: list[float | None],
-    pages_from: Recording,
-    config: Config,
-) -> SimulatedSession:
+    rows: list[AngleRow], measured: list[Measured], pages_from: Recording, config: Config
+) -> OfflineSession:
     """The core over the new angles, with the session's pages (as a replay does)."""
     frames = [
-        {
-            "type": "frame",
-            "t_us": r.t_us,
-            "yaw_raw": r.yaw_deg,
-            "pitch_raw": r.pitch_deg,
-            "yaw_spread": ys,
-            "pitch_spread": ps,
-            "eye": None if r.eye_m is None else list(r.eye_m),
-            "late": False,
-        }
-        for r, ys, ps in zip(rows, yaw_spreads, pitch_spreads, strict=True)
+        RecordedFrame.of(
+            row.t_us,
+            row.yaw_deg,
+            row.pitch_deg,
+            row.eye_m,
+            yaw_spread=m.yaw_spread,
+            pitch_spread=m.pitch_spread,
+        )
+        for row, m in zip(rows, measured, strict=True)
     ]
-    kept = [
-        r
-        for r in pages_from.records
-        if r["type"] == "page" or (r["type"] == "advance" and r["reason"] == "button")
-    ]
-    records = [pages_from.start, *kept, *frames]
-    staged = dataclasses.replace(pages_from, records=records)
-    result = replay_recording(staged, config)
-    return SimulatedSession(rows, result.events, {}, result.samples)
+    result = replay_recording(pages_from, config, frames=frames)
+    return OfflineSession(rows, result.events, {}, result.samples)
 
 
 def start_of(recording: Recording) -> int:
     """The capture time a session's video most likely starts at: its first frame."""
-    frames = recording.of("frame")
+    frames = recording.of(Kind.FRAME)
     if frames:
         return int(frames[0]["t_us"])
     shown_us = recording.first_shown_us

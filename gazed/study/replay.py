@@ -24,15 +24,15 @@ from gazed.core.labels import LabelledSample
 from gazed.core.metrics import PageOutcome, page_outcomes
 from gazed.core.pages import (
     Event,
-    Mode,
     PageAdvanced,
     PageShown,
     Reason,
     StateChanged,
 )
 from gazed.core.timebase import to_s, to_us
-from gazed.errors import ConfigError
-from gazed.record.reader import Recording
+from gazed.errors import ConfigError, RecordingError
+from gazed.record.reader import RecordedFrame, Recording
+from gazed.record.schema import Kind
 from gazed.record.trace import AoiRow, Trace
 
 # At equal t the output order is sample, state, advance, page (algorithm.md, 10).
@@ -152,13 +152,23 @@ def replay_trace(
     return timeline.result(pages)
 
 
-def replay_recording(recording: Recording, config: Config) -> ReplayResult:
+def replay_recording(
+    recording: Recording, config: Config, *, frames: Sequence[RecordedFrame] | None = None
+) -> ReplayResult:
     """Run the core over a recording's frames with ``config`` (the recorded one, or with
     overrides). The pages keep their recorded timeouts unless ``config`` changes
-    ``scenario.timeout_s``, which then applies to every page."""
+    ``scenario.timeout_s``, which then applies to every page. ``frames`` replaces the
+    recorded frames (analyze: a new model's angles over the session's pages and presses)."""
     first_shown_us = recording.first_shown_us
     if first_shown_us is None:
-        raise ConfigError(f"{recording.folder}: no page was shown in this session")
+        raise RecordingError(f"{recording.folder}: no page was shown in this session")
+    if frames is None:
+        frames, end_us = recording.frames(), recording.end_us
+    else:
+        # The session's own advances are what is being redone: only its shows and presses
+        # bound the end.
+        shown = [int(r["t_us"]) for r in recording.of(Kind.PAGE)]
+        end_us = max([f.t_us for f in frames] + shown + recording.presses_us())
     timeouts_us = recording.timeouts_us
     if config.scenario.timeout_s != recording.run_config.scenario.timeout_s:
         timeouts_us = [to_us(config.scenario.timeout_s)] * recording.pages
@@ -167,7 +177,7 @@ def replay_recording(recording: Recording, config: Config) -> ReplayResult:
         recording.pages,
         recording.gaps_us(),
         first_shown_us,
-        mode=Mode(recording.condition),
+        mode=recording.condition,
         timeouts_us=timeouts_us,
     )
     sequence = scenario.sequence
@@ -182,7 +192,7 @@ def replay_recording(recording: Recording, config: Config) -> ReplayResult:
             if sequence.active:
                 timeline.emit([scenario.press(at)])
 
-    for frame in recording.frames():
+    for frame in frames:
         t_us = frame.t_us
         press_until(t_us)
         timeline.emit(scenario.catch_up(t_us))
@@ -195,8 +205,8 @@ def replay_recording(recording: Recording, config: Config) -> ReplayResult:
         if counts:
             timeline.emit(scenario.sample(t_us, sample.aoi))
     # The live run went on past its last frame (a robot away, a timeout without frames).
-    press_until(recording.end_us)
-    timeline.emit(scenario.catch_up(recording.end_us))
+    press_until(end_us)
+    timeline.emit(scenario.catch_up(end_us))
     return timeline.result(recording.pages)
 
 
@@ -205,12 +215,12 @@ def live_events(recording: Recording) -> list[Event]:
     events: list[Event] = []
     for r in recording.records:
         kind = r["type"]
-        if kind == "page":
+        if kind == Kind.PAGE:
             events.append(PageShown(int(r["t_us"]), int(r["page"])))
-        elif kind == "state":
+        elif kind == Kind.STATE:
             events.append(
                 StateChanged(int(r["t_us"]), int(r["page"]), State(r["from"]), State(r["to"]))
             )
-        elif kind == "advance":
+        elif kind == Kind.ADVANCE:
             events.append(PageAdvanced(int(r["t_us"]), int(r["page"]), Reason(r["reason"])))
     return events

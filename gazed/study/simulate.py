@@ -10,30 +10,17 @@ same times (page 1 appears with the first frame, as in a replay).
 from __future__ import annotations
 
 import random
-from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from pathlib import Path
-from typing import TYPE_CHECKING, Any
 
 from gazed.config import Config
 from gazed.config.builders import gaze_mapper, offline_scenario
 from gazed.core.labels import LabelledSample
-from gazed.core.pages import (
-    Event,
-    Mode,
-    OfflineScenario,
-    PageAdvanced,
-    PageShown,
-    StateChanged,
-)
+from gazed.core.pages import Event, Mode, OfflineScenario, PageAdvanced, PageShown
 from gazed.core.timebase import to_us
 from gazed.errors import ConfigError
-from gazed.record.annotations import write_annotations
+from gazed.record.offline import OfflineSession
 from gazed.record.trace import AngleRow
 from gazed.study.participant import Participant, Profile, Scene
-
-if TYPE_CHECKING:
-    from gazed.record.writer import Recorder
 
 MAX_RATE_HZ = 1000.0
 
@@ -62,18 +49,6 @@ class Camera:
             raise ValueError("camera drop must be in [0, 1) and face_loss in [0, 1]")
 
 
-@dataclass(frozen=True, slots=True)
-class SimulatedSession:
-    """A simulated session: the trace, and what the core decided while it was made."""
-
-    rows: list[AngleRow]
-    events: list[Event]
-    truth_us: dict[int, int]
-    """Page -> when the participant finished reading it (the ground truth)."""
-    samples: list[tuple[LabelledSample, int | None]]
-    """Each row as the core saw it, with the page it counted for."""
-
-
 def simulate_session(
     config: Config,
     *,
@@ -82,16 +57,14 @@ def simulate_session(
     seed: int = 0,
     pages: int = 7,
     tail_s: float = 1.0,
-    condition: str = "gaze",
+    condition: Mode = Mode.GAZE,
     press_delay_s: float = 1.5,
-) -> SimulatedSession:
+) -> OfflineSession:
     """One participant's session, run in closed loop; ends ``tail_s`` after the last page.
 
     In the ``button`` condition (the paper's control) there is no timeout: the participant
     finishes a page, looks back at the robot as readers do, and presses the tablet's button
     ``press_delay_s`` after finishing; the detector runs in shadow."""
-    if condition not in ("gaze", "button"):
-        raise ConfigError(f"condition {condition!r}: must be gaze or button")
     profile = profile or Profile()
     camera = camera or Camera()
     participant = Participant(profile, Scene.from_config(config), seed)
@@ -106,7 +79,7 @@ def simulate_session(
     rng = random.Random(f"gazed-camera/{seed}")
     period_us = to_us(1.0 / camera.rate_hz)
     press_us = to_us(press_delay_s)
-    button = condition == "button"
+    button = condition is Mode.BUTTON
     # A safe upper bound: every page times out (button: the longest reading is drawn below
     # mean + 6 sd).
     page_us = timeout_us
@@ -159,7 +132,7 @@ def simulate_session(
                 pages,
                 [transition_us] * (pages - 1),
                 t_us,
-                mode=Mode.BUTTON if button else Mode.GAZE,
+                mode=condition,
             )
         catch_up(scenario, t_us)
         if t_us <= face_lost_until_us:
@@ -177,102 +150,4 @@ def simulate_session(
             end_us = t_us + to_us(tail_s)
     if scenario is not None:
         catch_up(scenario, rows[-1].t_us)
-    return SimulatedSession(rows, events, dict(participant.finished_us), samples)
-
-
-def write_recording(
-    root: Path,
-    name: str,
-    config: Config,
-    session: SimulatedSession,
-    *,
-    participant: str,
-    pages: int = 7,
-    condition: str = "gaze",
-    timeouts_us: Sequence[int] | None = None,
-    meta: Mapping[str, Any] | None = None,
-    frame_fields: Sequence[Mapping[str, Any]] | None = None,
-) -> Path:
-    """Write a session made offline (simulated, or analysed from a video) as a recording
-    (docs/recording.md), with its ground truth as ``annotations.csv``: replay, tune and
-    report take it like a live one. ``frame_fields`` adds fields to each frame's record
-    (spreads, face box, timings)."""
-    from gazed.config import to_toml
-    from gazed.record.writer import Recorder
-
-    recorder = Recorder.create(
-        root,
-        name,
-        config_toml=to_toml(config),
-        meta={
-            "session": name,
-            "participant": participant,
-            "condition": condition,
-            "model": None,
-            "provider": "simulated participant",
-            "robot": None,
-            **(meta or {}),
-        },
-    )
-    timeouts = list(timeouts_us or [to_us(config.scenario.timeout_s)] * pages)
-    recorder.record_start(
-        config, session=name, participant=participant, condition=condition, timeouts_us=timeouts
-    )
-    extras = list(frame_fields) if frame_fields is not None else [{}] * len(session.rows)
-    previous_us: int | None = None
-    events = iter(session.events)
-    pending = next(events, None)
-    for row, (sample, page), extra in zip(session.rows, session.samples, extras, strict=True):
-        # Events happen at or before the frame that caused them; a show, before it.
-        while (
-            pending is not None
-            and pending.t_us <= row.t_us
-            and not (isinstance(pending, StateChanged | PageAdvanced) and pending.t_us == row.t_us)
-        ):
-            previous_us = _record_event(recorder, pending, previous_us, timeouts, condition)
-            pending = next(events, None)
-        recorder.record(
-            "frame",
-            t_us=row.t_us,
-            yaw_raw=row.yaw_deg,
-            pitch_raw=row.pitch_deg,
-            eye=None if row.eye_m is None else list(row.eye_m),
-            **sample.fields(),
-            page=page,
-            late=False,
-            **extra,
-        )
-        while (
-            pending is not None
-            and pending.t_us == row.t_us
-            and isinstance(pending, StateChanged | PageAdvanced)
-        ):
-            previous_us = _record_event(recorder, pending, previous_us, timeouts, condition)
-            pending = next(events, None)
-    while pending is not None:
-        previous_us = _record_event(recorder, pending, previous_us, timeouts, condition)
-        pending = next(events, None)
-    recorder.record("end", reason="finished")
-    recorder.finish()
-    if session.truth_us:
-        write_annotations(recorder.folder / "annotations.csv", session.truth_us)
-    return recorder.folder
-
-
-def _record_event(
-    recorder: Recorder,
-    event: Event,
-    previous_us: int | None,
-    timeouts_us: Sequence[int],
-    condition: str,
-) -> int | None:
-    if isinstance(event, PageShown):
-        timeout = None if condition == "button" else timeouts_us[event.page - 1]
-        recorder.record_event(
-            event,
-            transition_us=None if previous_us is None else event.t_us - previous_us,
-            deadline_us=None if timeout is None else event.t_us + timeout,
-        )
-        return previous_us
-    recorder.record_event(event)
-    return event.t_us if isinstance(event, PageAdvanced) else previous_us
+    return OfflineSession(rows, events, dict(participant.finished_us), samples)

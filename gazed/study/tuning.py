@@ -28,9 +28,9 @@ from gazed.config import Config
 from gazed.config.builders import gaze_mapper
 from gazed.core.aoi import Aoi
 from gazed.core.metrics import PageOutcome
-from gazed.core.pages import Reason
+from gazed.core.pages import Mode, Reason
 from gazed.core.timebase import to_us
-from gazed.errors import ConfigError
+from gazed.errors import DependencyError, RecordingError
 from gazed.record.reader import NEVER_US, Recording
 
 PAPER_N = (1, 3, 5, 10, 15)
@@ -51,24 +51,13 @@ class Params:
     tau_e: float
     tau_d: float
 
-    def overrides(self) -> list[str]:
-        """The point as ``--set`` overrides."""
-        return [
-            f"smoothing.window={self.n}",
-            f"detector.w_e={self.w_e_s!r}",
-            f"detector.w_d={self.w_d_s!r}",
-            f"detector.tau_e={self.tau_e!r}",
-            f"detector.tau_d={self.tau_d!r}",
-        ]
-
 
 @dataclass(frozen=True, slots=True)
 class Session:
     """What the evaluator needs of one recording, labels aside."""
 
-    name: str
     participant: str
-    condition: str
+    condition: Mode
     config: Config
     t_us: Ints
     """Frame capture times, in processing order (non-decreasing)."""
@@ -87,6 +76,7 @@ class Session:
 
     @property
     def pages(self) -> int:
+        """How many pages the scenario has."""
         return len(self.timeouts_us)
 
 
@@ -96,7 +86,7 @@ def session_of(recording: Recording, truth_us: dict[int, int] | None = None) -> 
     frames = recording.frames()
     for previous, frame in itertools.pairwise(frames):
         if frame.t_us < previous.t_us:
-            raise ConfigError(
+            raise RecordingError(
                 f"{recording.folder}: capture times go backwards at {frame.t_us} us (the "
                 "robot's clock stepped); gazed tune needs them in order"
             )
@@ -105,9 +95,8 @@ def session_of(recording: Recording, truth_us: dict[int, int] | None = None) -> 
         truth_us = recording.ground_truth()
     t = np.array([f.t_us for f in frames], dtype=np.int64)
     return Session(
-        name=recording.session,
         participant=recording.participant,
-        condition=recording.condition,
+        condition=Mode(recording.condition),
         config=recording.config(),
         t_us=t,
         counts=np.array([not f.late for f in frames], dtype=np.bool_),
@@ -142,7 +131,7 @@ def evaluate(session: Session, codes: npt.NDArray[np.int8], params: Params) -> l
     min_samples = detector.min_samples
     usable = session.counts if detector.count_missing else session.counts & (codes != 0)
     t_all = session.t_us
-    button = session.condition == "button"
+    button = session.condition is Mode.BUTTON
     outcomes: list[PageOutcome] = []
     t0 = session.first_show_us
     for page in range(1, session.pages + 1):
@@ -240,6 +229,7 @@ class Score:
 
     @property
     def accuracy(self) -> float:
+        """The share of evaluated turns completed on time."""
         return self.on_time / self.evaluated if self.evaluated else 0.0
 
     def key(self) -> tuple[float, float]:
@@ -373,7 +363,7 @@ def bayesian(
     try:
         import optuna
     except ImportError:
-        raise ConfigError("--trials needs optuna: pip install 'gazed[tune]'") from None
+        raise DependencyError("--trials needs optuna: pip install 'gazed[tune]'") from None
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     tallies_of = _Tallier(sessions, early_us, late_us)
     table: dict[Params, list[Tally]] = {}

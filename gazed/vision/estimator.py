@@ -7,7 +7,6 @@ onnxruntime (or a GPU build of it) loads only when chosen.
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -17,6 +16,7 @@ import numpy as np
 import numpy.typing as npt
 
 from gazed.core.geometry import Vec3
+from gazed.registry import resolve
 
 if TYPE_CHECKING:
     from gazed.config import Config
@@ -64,12 +64,12 @@ class Estimator(Protocol):
 
 
 ESTIMATORS = {"l2cs": "gazed.vision.l2cs:L2csEstimator"}
+"""Each estimator's name and where it is, ``"module:Class"`` (see :mod:`gazed.registry`)."""
 
 
 def estimator_from_config(config: Config, name: str = "l2cs") -> Estimator:
     """Import the named estimator and build it from the configuration."""
-    module_name, _, attribute = ESTIMATORS[name].partition(":")
-    factory = getattr(importlib.import_module(module_name), attribute)
+    factory = resolve(ESTIMATORS, name, "estimator")
     estimator: Estimator = factory.from_config(config)
     return estimator
 

@@ -1,0 +1,124 @@
+"""What the commands share: argument types, ``--config``/``--set``, recording folders, progress."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, NoReturn, TypeAlias
+
+from gazed.errors import EXIT_BAD_INPUT, MissingFileError, RecordingError
+
+MAX_PAGES = 1000
+
+Subparsers: TypeAlias = "argparse._SubParsersAction[argparse.ArgumentParser]"
+"""What ``add_subparsers`` returns; each command module's ``register`` adds to it."""
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with usage errors on one line and exit code 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: {message}\n")
+
+
+def config_options(parser: argparse.ArgumentParser) -> None:
+    """``--config FILE`` and the repeatable ``--set SECTION.KEY=VALUE``."""
+    parser.add_argument("--config", type=Path, help="a TOML configuration (default: built in)")
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override a key with a TOML literal, e.g. --set detector.tau_e=0.3 (repeatable)",
+    )
+
+
+def count(low: int, high: int) -> Callable[[str], int]:
+    """An integer from ``low`` to ``high``."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"{text} must be from {low} to {high}")
+        return value
+
+    return parse
+
+
+pages = count(1, MAX_PAGES)
+
+
+def value_list(kind: Callable[[str], float], *, zero: bool = False) -> Callable[[str], list[Any]]:
+    """Comma-separated values, each > 0 (or >= 0 with ``zero``)."""
+
+    def parse(text: str) -> list[Any]:
+        try:
+            parsed = [kind(v) for v in text.split(",") if v.strip()]
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r}: expected values like 1,3,5") from None
+        if not parsed or any(
+            not math.isfinite(v) or v < 0 or (v == 0 and not zero) for v in parsed
+        ):
+            raise argparse.ArgumentTypeError(f"{text!r}: expected values {'>=' if zero else '>'} 0")
+        return parsed
+
+    return parse
+
+
+def positive(text: str) -> float:
+    """A finite number > 0."""
+    value = non_negative(text)
+    if value == 0:
+        raise argparse.ArgumentTypeError(f"{text} must be > 0")
+    return value
+
+
+def non_negative(text: str) -> float:
+    """A finite number >= 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not value >= 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"{text} must be a finite number >= 0")
+    return value
+
+
+def recording_folders(paths: Sequence[Path]) -> list[Path]:
+    """Recording folders, each given or found one level inside a given folder."""
+    from gazed.record.reader import is_recording
+
+    folders: list[Path] = []
+    for path in paths:
+        if is_recording(path):
+            folders.append(path)
+        elif path.is_dir() and (found := sorted(p for p in path.iterdir() if is_recording(p))):
+            folders.extend(found)
+        else:
+            kind = RecordingError if path.exists() else MissingFileError
+            raise kind(f"{path}: not a recording, nor a folder of recordings")
+    return folders
+
+
+def progress(total: int) -> Callable[[int], None]:
+    """A progress bar on stderr; in a log (not a terminal), a line per quarter."""
+    width = 30
+    terminal = sys.stderr.isatty()
+
+    def show(done: int) -> None:
+        if terminal:
+            filled = width * done // total
+            end = "\n" if done == total else ""
+            bar = "#" * filled + "." * (width - filled)
+            print(f"\r  [{bar}] {done}/{total}", end=end, file=sys.stderr, flush=True)
+        elif done == total or (4 * done) // total != (4 * (done - 1)) // total:
+            print(f"  {done}/{total} points", file=sys.stderr, flush=True)
+
+    return show

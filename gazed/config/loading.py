@@ -1,0 +1,155 @@
+"""Loading a configuration: a TOML file and ``--set`` overrides, checked key by key, then
+as a whole, and frozen.
+
+Errors are one line that names the source, the key, the bad value and what is allowed.
+"""
+
+from __future__ import annotations
+
+import difflib
+import json
+import tomllib
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from gazed.config.checks import Invalid, check_of
+from gazed.config.sections import SECTIONS, Config, section_keys
+from gazed.errors import ConfigError
+
+
+def _suggest(word: str, options: Sequence[str]) -> str:
+    close = difflib.get_close_matches(word, options, n=1, cutoff=0.6)
+    return f" (did you mean {close[0]}?)" if close else ""
+
+
+def _all_keys() -> list[str]:
+    return [f"{section}.{key}" for section in SECTIONS for key in section_keys(section)]
+
+
+def _show(value: Any) -> str:
+    try:
+        return json.dumps(value)
+    except (TypeError, ValueError):
+        return repr(value)
+
+
+def _check_value(source: str, section: str, key: str, value: Any) -> Any:
+    if section not in SECTIONS:
+        raise ConfigError(
+            f"{source}: [{section}]: unknown section{_suggest(section, list(SECTIONS))}; "
+            f"allowed: {', '.join(SECTIONS)}"
+        )
+    keys = section_keys(section)
+    if key not in keys:
+        # A key put in the wrong section is found there too.
+        elsewhere = [f"{s}.{key}" for s in SECTIONS if key in section_keys(s)]
+        hint = (
+            f" (did you mean {elsewhere[0]}?)"
+            if elsewhere
+            else _suggest(f"{section}.{key}", [f"{section}.{k}" for k in keys])
+        )
+        raise ConfigError(
+            f"{source}: {section}.{key}: unknown key{hint}; [{section}] allows {', '.join(keys)}"
+        )
+    try:
+        return check_of(keys[key])(value)
+    except Invalid as why:
+        raise ConfigError(f"{source}: {section}.{key} = {_show(value)}: {why}") from None
+
+
+def parse_override(text: str) -> tuple[str, str, Any]:
+    """Split ``section.key=value`` into its parts, the value read as a TOML literal."""
+    name, sep, raw = text.partition("=")
+    section, dot, key = name.strip().partition(".")
+    if not sep or not dot or not section or not key:
+        raise ConfigError(f"--set {text}: expected section.key=value, e.g. detector.tau_e=0.4")
+    raw = raw.strip()
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        # A bare word, path or address such as `face`, `models/m.onnx` or
+        # `tcp://127.0.0.1:5570` is meant as a string;
+        # anything else is a typo.
+        if not raw or not all(c.isalnum() or c in "_-./:" for c in raw):
+            raise ConfigError(f"--set {text}: {raw!r} is not a TOML value") from None
+        value = raw
+    return section, key.strip(), value
+
+
+def load_config(path: Path | None = None, overrides: Sequence[str] = ()) -> Config:
+    """Load ``path`` (or the defaults), apply ``--set`` overrides, validate, freeze."""
+    values: dict[str, dict[str, Any]] = {}
+    sources: dict[str, str] = {}  # "section.key" -> where its value came from
+    if path is not None:
+        source = str(path)
+        try:
+            data = tomllib.loads(path.read_text(encoding="utf-8"))
+        except OSError as why:
+            raise ConfigError(f"{source}: cannot read the config: {why.strerror}") from None
+        except UnicodeDecodeError:
+            raise ConfigError(f"{source}: not a UTF-8 text file") from None
+        except tomllib.TOMLDecodeError as why:
+            raise ConfigError(f"{source}: not valid TOML: {why}") from None
+        for section, table in data.items():
+            if not isinstance(table, dict):
+                if section in SECTIONS:
+                    raise ConfigError(
+                        f"{source}: {section} = {_show(table)}: [{section}] must be a table"
+                    )
+                owner = [k for k in _all_keys() if k.endswith(f".{section}")]
+                hint = f" (did you mean {owner[0]}?)" if owner else ""
+                raise ConfigError(
+                    f"{source}: {section} = {_show(table)}: keys belong in a [section]{hint}"
+                )
+            for key, value in table.items():
+                values.setdefault(section, {})[key] = _check_value(source, section, key, value)
+                sources[f"{section}.{key}"] = source
+    for text in overrides:
+        section, key, value = parse_override(text)
+        values.setdefault(section, {})[key] = _check_value("--set", section, key, value)
+        sources[f"{section}.{key}"] = "--set"
+    # Paths become absolute: a file's own relative to its folder (wherever the service
+    # starts), defaults and --set relative to the working directory.
+    for section, key in _PATH_KEYS:
+        given = values.get(section, {}).get(key, section_keys(section)[key].default)
+        if not given:  # an optional path left empty
+            continue
+        from_file = path is not None and sources.get(f"{section}.{key}") == str(path)
+        base = path.parent if from_file and path is not None else Path.cwd()
+        values.setdefault(section, {})[key] = str((base / given).absolute())
+    config = Config(**{name: cls(**values.get(name, {})) for name, cls in SECTIONS.items()})
+    _check_whole(config, sources)
+    return config
+
+
+_PATH_KEYS = (
+    ("model", "path"),
+    ("face", "model_path"),
+    ("robot", "video"),
+    ("scenario", "path"),
+    ("recording", "dir"),
+)
+
+
+def _check_whole(config: Config, sources: Mapping[str, str]) -> None:
+    geometry = config.geometry
+    if geometry.eye == "face" and config.face.detector == "none":
+        source = sources.get("geometry.eye", sources.get("face.detector", "defaults"))
+        raise ConfigError(
+            f'{source}: geometry.eye = "face": needs face landmarks, which face.detector = '
+            '"none" does not give; use face.detector = "yunet" or geometry.eye = "fixed"'
+        )
+    pose = geometry.pose()
+    normal = tuple(pose.rotation[i][2] for i in range(3))
+    eye, origin = geometry.eye_position_m, pose.origin_m
+    distance = sum(normal[i] * (eye[i] - origin[i]) for i in range(3))
+    if abs(distance) < 1e-6:
+        names = ("eye_position_m", "plane_origin_m", "plane_rotation")
+        source = next(
+            (sources[f"geometry.{n}"] for n in names if f"geometry.{n}" in sources), "defaults"
+        )
+        raise ConfigError(
+            f"{source}: geometry.eye_position_m = {_show(list(eye))}: lies on the robot plane "
+            "(geometry.plane_origin_m, plane_rotation); the eyes must be in front of it"
+        )

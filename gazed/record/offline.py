@@ -1,0 +1,161 @@
+"""A session made offline (simulated, or analysed from a video) written as a recording.
+
+The recording is what a live run of the same frames would have written (docs/recording.md),
+with the session's ground truth as ``annotations.csv``: replay, tune and report take it
+like a live one.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from gazed.config import Config, to_toml
+from gazed.core.labels import LabelledSample
+from gazed.core.pages import Event, Mode, PageAdvanced, PageShown, StateChanged
+from gazed.core.timebase import to_us
+from gazed.record import schema
+from gazed.record.annotations import write_annotations
+from gazed.record.trace import AngleRow
+from gazed.record.writer import Recorder
+
+
+@dataclass(frozen=True, slots=True)
+class OfflineSession:
+    """A session run offline: the frames, and what the core decided on them."""
+
+    rows: list[AngleRow]
+    events: list[Event]
+    truth_us: dict[int, int]
+    """Page -> when the participant finished reading it (the ground truth), if known."""
+    samples: list[tuple[LabelledSample, int | None]]
+    """Each row as the core saw it, with the page it counted for."""
+
+
+def write_recording(
+    root: Path,
+    name: str,
+    config: Config,
+    session: OfflineSession,
+    *,
+    participant: str,
+    pages: int = 7,
+    condition: Mode = Mode.GAZE,
+    timeouts_us: Sequence[int] | None = None,
+    meta: Mapping[str, Any] | None = None,
+    measured: Sequence[schema.Measured] | None = None,
+) -> Path:
+    """Write ``session`` as the recording ``root/name`` and return its folder; ``measured``
+    is what the vision path measured in each row (analyze), none for a simulated one."""
+    recorder = Recorder.create(
+        root,
+        name,
+        config_toml=to_toml(config),
+        meta={
+            "session": name,
+            "participant": participant,
+            "condition": condition.value,
+            "model": None,
+            "provider": "simulated participant",
+            "robot": None,
+            **(meta or {}),
+        },
+    )
+    timeouts = list(timeouts_us or [to_us(config.scenario.timeout_s)] * pages)
+    recorder.write(
+        schema.start(
+            config,
+            session=name,
+            participant=participant,
+            condition=condition,
+            timeouts_us=timeouts,
+        )
+    )
+    events = _EventWriter(recorder, timeouts, condition, iter(session.events))
+    seen: Sequence[schema.Measured | None] = (
+        measured if measured is not None else [None] * len(session.rows)
+    )
+    for row, (sample, page), frame in zip(session.rows, session.samples, seen, strict=True):
+        # Events happen at or before the frame that caused them; a page is shown before it.
+        events.before_frame(row.t_us)
+        recorder.write(
+            schema.frame(
+                sample,
+                yaw_raw=row.yaw_deg,
+                pitch_raw=row.pitch_deg,
+                eye=row.eye_m,
+                page=page,
+                measured=frame,
+            )
+        )
+        events.after_frame(row.t_us)
+    events.rest()
+    recorder.write(schema.end("finished"))
+    recorder.finish()
+    if session.truth_us:
+        write_annotations(recorder.folder / "annotations.csv", session.truth_us)
+    return recorder.folder
+
+
+class _EventWriter:
+    """The session's events, written in order between its frames; a page shown gets its
+    transition from the advance before and its deadline."""
+
+    def __init__(
+        self,
+        recorder: Recorder,
+        timeouts_us: Sequence[int],
+        condition: Mode,
+        events: Iterator[Event],
+    ) -> None:
+        self._recorder = recorder
+        self._timeouts_us = timeouts_us
+        self._condition = condition
+        self._events = events
+        self._pending: Event | None = next(events, None)
+        self._advanced_us: int | None = None
+
+    def before_frame(self, t_us: int) -> None:
+        """The events up to a frame's time that it did not cause."""
+        while (
+            (event := self._pending) is not None
+            and event.t_us <= t_us
+            and not _caused_by_frame(event, t_us)
+        ):
+            self._write(event)
+
+    def after_frame(self, t_us: int) -> None:
+        """The state change and advance the frame at ``t_us`` caused."""
+        while (event := self._pending) is not None and _caused_by_frame(event, t_us):
+            self._write(event)
+
+    def rest(self) -> None:
+        """The events after the last frame."""
+        while self._pending is not None:
+            self._write(self._pending)
+
+    def _write(self, event: Event) -> None:
+        if isinstance(event, PageShown):
+            timeout_us = None
+            if self._condition is Mode.GAZE:
+                timeout_us = self._timeouts_us[event.page - 1]
+            previous_us = self._advanced_us
+            record = schema.page_shown(
+                event,
+                transition_us=None if previous_us is None else event.t_us - previous_us,
+                deadline_us=None if timeout_us is None else event.t_us + timeout_us,
+            )
+        elif isinstance(event, StateChanged):
+            record = schema.state(event)
+        else:
+            record = schema.advance(event)
+            self._advanced_us = event.t_us
+        self._recorder.write(record)
+        self._pending = next(self._events, None)
+
+
+def _caused_by_frame(event: Event, t_us: int) -> bool:
+    """A state change or an advance at a frame's time is that frame's doing."""
+    return isinstance(event, StateChanged | PageAdvanced) and event.t_us == t_us

@@ -1,0 +1,266 @@
+"""The records of ``session.jsonl`` (docs/recording.md), each kind built in one place.
+
+A builder returns a :class:`Record`: its :class:`Kind` and its fields in their order on
+disk; the :class:`~gazed.record.writer.Recorder` numbers and writes it. A field that only
+some writers know (the live run's host times, what the vision path measured) is left out
+when it is not given, so a simulated recording has exactly the fields it had before.
+:func:`check` is the reader's side: what a record must carry to be read back.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from enum import StrEnum
+from typing import Any, Protocol
+
+from gazed.config import Config
+from gazed.core.detector import State
+from gazed.core.geometry import Vec3
+from gazed.core.labels import LabelledSample
+from gazed.core.pages import Mode, PageAdvanced, PageShown, Reason, StateChanged
+
+FORMAT_VERSION = 1
+START_SECTIONS = ("detector", "smoothing", "scenario", "gaze", "geometry", "aoi")
+"""The configuration's sections the start record repeats (the parameters)."""
+
+
+class Kind(StrEnum):
+    """A record's ``type``."""
+
+    START = "start"
+    FRAME = "frame"
+    SAY = "say"
+    PAGE = "page"
+    STATE = "state"
+    COMPLETION = "completion"
+    BUTTON = "button"
+    MARK = "mark"
+    WATCHDOG = "watchdog"
+    ADVANCE = "advance"
+    CLOCK_STEP = "clock_step"
+    END = "end"
+
+
+_TIMED = frozenset(
+    {Kind.FRAME, Kind.PAGE, Kind.STATE, Kind.ADVANCE, Kind.COMPLETION, Kind.BUTTON, Kind.MARK}
+)
+"""The kinds that happen at a moment on the frame clock (``t_us``)."""
+_OF_A_PAGE = _TIMED - {Kind.FRAME}
+"""The kinds that name their ``page``."""
+
+
+@dataclass(frozen=True, slots=True)
+class Record:
+    """One record before the writer numbers it."""
+
+    kind: Kind
+    fields: Mapping[str, Any]
+    """Everything but ``type`` and ``n``, in the order written."""
+
+
+@dataclass(frozen=True, slots=True)
+class Measured:
+    """What the vision path measured in a frame beside its angles (a simulated frame has
+    none of it)."""
+
+    seq: int
+    """The frame's number from the camera (or the video)."""
+    yaw_spread: float | None
+    pitch_spread: float | None
+    face: Sequence[float] | None
+    """``[x_min, y_min, x_max, y_max, score]``, None when no face was found."""
+    timings_ms: Mapping[str, float]
+    """Milliseconds per stage."""
+
+    @classmethod
+    def of(cls, seq: int, estimate: Estimated, timings_ms: Mapping[str, float]) -> Measured:
+        """What an estimator's result (``gazed.vision.estimator.GazeEstimate``) adds to its
+        frame's record."""
+        face = estimate.face
+        return cls(
+            seq,
+            estimate.yaw_spread_deg,
+            estimate.pitch_spread_deg,
+            None if face is None else [*face.box, face.score],
+            timings_ms,
+        )
+
+
+class _Face(Protocol):
+    @property
+    def box(self) -> Sequence[float]: ...
+
+    @property
+    def score(self) -> float: ...
+
+
+class Estimated(Protocol):
+    """The record's view of an estimator's result (the record layer imports no vision)."""
+
+    @property
+    def yaw_spread_deg(self) -> float | None: ...
+
+    @property
+    def pitch_spread_deg(self) -> float | None: ...
+
+    @property
+    def face(self) -> _Face | None: ...
+
+
+def start(
+    config: Config,
+    *,
+    session: str,
+    participant: str,
+    condition: Mode,
+    timeouts_us: Sequence[int],
+    host_us: int | None = None,
+) -> Record:
+    """The first record: the format version and the parameters as run."""
+    params = config.as_dict()
+    fields: dict[str, Any] = {
+        "format": FORMAT_VERSION,
+        "session": session,
+        "participant": participant,
+        "condition": condition.value,
+        **{name: params[name] for name in START_SECTIONS},
+        "timeouts_us": list(timeouts_us),
+    }
+    return Record(Kind.START, _given(fields, host_us=host_us))
+
+
+def frame(
+    sample: LabelledSample,
+    *,
+    yaw_raw: float | None,
+    pitch_raw: float | None,
+    eye: Vec3 | None,
+    page: int | None,
+    late: bool = False,
+    measured: Measured | None = None,
+    received_us: int | None = None,
+    latency_ms: float | None = None,
+) -> Record:
+    """A processed frame: its raw gaze, the core's sample of it (``t_us`` is the sample's)
+    and the page it counted for; ``received_us`` and ``latency_ms`` are the live run's."""
+    fields: dict[str, Any] = {"t_us": sample.t_us}
+    if measured is not None:
+        fields["seq"] = measured.seq
+    if received_us is not None:
+        fields["received_us"] = received_us
+    fields |= {"yaw_raw": yaw_raw, "pitch_raw": pitch_raw}
+    if measured is not None:
+        face = measured.face
+        fields["yaw_spread"] = measured.yaw_spread
+        fields["pitch_spread"] = measured.pitch_spread
+        fields["face"] = None if face is None else list(face)
+    fields |= {"eye": None if eye is None else list(eye), **sample.fields()}
+    fields |= {"page": page, "late": late}
+    if measured is not None:
+        fields["timings_ms"] = dict(measured.timings_ms)
+    if latency_ms is not None:
+        fields["latency_ms"] = latency_ms
+    return Record(Kind.FRAME, fields)
+
+
+def say(page: int, text: str, *, start_us: int, end_us: int) -> Record:
+    """The transition sentence the robot said before a page."""
+    return Record(Kind.SAY, {"page": page, "text": text, "start_us": start_us, "end_us": end_us})
+
+
+def page_shown(
+    event: PageShown,
+    *,
+    transition_us: int | None,
+    deadline_us: int | None,
+    url: str | None = None,
+) -> Record:
+    """A page shown (its ``url`` is the live run's)."""
+    fields = _given({"event": "shown", "page": event.page, "t_us": event.t_us}, url=url)
+    return Record(Kind.PAGE, {**fields, "transition_us": transition_us, "deadline_us": deadline_us})
+
+
+def state(event: StateChanged) -> Record:
+    """The detector's state changed on a page."""
+    states = {"from": event.from_state.value, "to": event.to_state.value}
+    return Record(Kind.STATE, {"page": event.page, "t_us": event.t_us, **states})
+
+
+def advance(event: PageAdvanced, *, acted_us: int | None = None) -> Record:
+    """A page advanced; ``acted_us``: when the live run acted on it."""
+    fields = {"page": event.page, "t_us": event.t_us, "reason": event.reason.value}
+    return Record(Kind.ADVANCE, _given(fields, acted_us=acted_us))
+
+
+def completion(page: int, t_us: int) -> Record:
+    """Button mode: the shadow detector's would-be completion of a page."""
+    return Record(Kind.COMPLETION, {"page": page, "t_us": t_us})
+
+
+def button(page: int, t_us: int, *, on_page: int) -> Record:
+    """The tablet's button pressed on ``page`` while ``on_page`` was shown."""
+    return Record(Kind.BUTTON, {"page": page, "t_us": t_us, "on_page": on_page})
+
+
+def mark(page: int, t_us: int) -> Record:
+    """The experimenter marked the end of reading a page."""
+    return Record(Kind.MARK, {"page": page, "t_us": t_us})
+
+
+def watchdog(page: int, *, deadline_us: int, fired_us: int, newest_frame_us: int | None) -> Record:
+    """A page's watchdog fired after its grace."""
+    return Record(
+        Kind.WATCHDOG,
+        {
+            "page": page,
+            "deadline_us": deadline_us,
+            "fired_us": fired_us,
+            "newest_frame_us": newest_frame_us,
+        },
+    )
+
+
+def clock_step(correction_us: int, *, host_us: int) -> Record:
+    """The robot's clock stepped; ``correction_us`` is now added to every capture time."""
+    return Record(Kind.CLOCK_STEP, {"correction_us": correction_us, "host_us": host_us})
+
+
+def end(reason: str, *, host_us: int | None = None) -> Record:
+    """The last record: why the session ended (``finished``, ``stopped``, ``shutdown``)."""
+    return Record(Kind.END, _given({"reason": reason}, host_us=host_us))
+
+
+def _given(fields: dict[str, Any], **optional: Any) -> dict[str, Any]:
+    """``fields`` and, after them, the ``optional`` ones that are not None."""
+    return fields | {name: value for name, value in optional.items() if value is not None}
+
+
+def check(record: Mapping[str, Any]) -> None:
+    """Raise ValueError, saying what is missing, for a record a reader cannot use; a kind
+    this gazed does not know is left alone (a later gazed may add one to format 1)."""
+    try:
+        kind = Kind(record["type"])
+    except ValueError:
+        return
+    if kind in _TIMED:
+        _integer(record, "t_us", kind)
+    if kind in _OF_A_PAGE:
+        _integer(record, "page", kind)
+    if kind is Kind.ADVANCE:
+        _one_of(record, "reason", Reason, kind)
+    if kind is Kind.STATE:
+        _one_of(record, "from", State, kind)
+        _one_of(record, "to", State, kind)
+
+
+def _integer(record: Mapping[str, Any], name: str, kind: Kind) -> None:
+    value = record.get(name)
+    if not isinstance(value, int) or isinstance(value, bool):
+        raise ValueError(f"the {kind} record has no integer {name}")
+
+
+def _one_of(record: Mapping[str, Any], name: str, values: type[StrEnum], kind: Kind) -> None:
+    if record.get(name) not in tuple(values):
+        allowed = ", ".join(values)
+        raise ValueError(f"the {kind} record's {name} must be one of {allowed}")

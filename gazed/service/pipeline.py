@@ -1,0 +1,157 @@
+"""The frame pipeline: capture from the robot, the latest-frame slot, inference on a worker
+thread, each result handed to a sink (the sessions), with the timings and health of it all.
+
+    capture (adapter.frames) -> latest-frame slot -> inference (worker thread) -> sink
+
+Every frame is stamped on the frame clock as it arrives (:class:`gazed.core.clock.CaptureTimes`);
+what that finds (a step in the robot's clock) is logged here and recorded in the session's
+recording.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import statistics
+import time
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any, Protocol
+
+import structlog
+
+from gazed.core.clock import CaptureTimes, ClockSteps, FrameClock
+from gazed.core.timebase import to_s, to_us
+from gazed.record import schema
+from gazed.record.writer import Recorder
+from gazed.service.latest_slot import LatestSlot
+from gazed.service.session import FrameResult
+from gazed.vision.estimator import Estimator, finite
+from robot_adapters.base import Frame, Image, RobotAdapter, retried
+
+# The daemon's logger: these lines have always been the daemon's.
+log = structlog.get_logger("gazed.daemon")
+
+STALL_S = 10.0
+"""An inference call running longer than this means the stage no longer answers."""
+TAKE_TIMEOUT_S = 1.0
+CONNECT_RETRY_S = (0.5, 1.0, 2.0, 5.0)
+TIMING_WINDOW = 50
+
+
+def host_us() -> int:
+    """The host clock, integer microseconds (monotonic)."""
+    return time.monotonic_ns() // 1000
+
+
+def frame_now_s(clock: FrameClock) -> float | None:
+    """Now on the frame clock, in seconds; None before the first frame."""
+    t_us = clock.frame_time_or_none(host_us())
+    return None if t_us is None else to_s(t_us)
+
+
+class FrameSink(Protocol):
+    """Where the pipeline hands each frame's result."""
+
+    @property
+    def recorder(self) -> Recorder | None:
+        """The recording under way now, None when there is none."""
+        ...
+
+    def on_frame(self, result: FrameResult, image: Image) -> None:
+        """One frame's result, with the image it came from."""
+        ...
+
+
+class Pipeline:
+    """Runs :meth:`capture` and :meth:`inference` (two stages of the daemon's TaskGroup)."""
+
+    def __init__(
+        self,
+        robot: RobotAdapter,
+        estimator: Estimator,
+        executor: ThreadPoolExecutor,
+        clock: FrameClock,
+        sink: FrameSink,
+    ) -> None:
+        self._robot = robot
+        self._estimator = estimator
+        self._executor = executor
+        self._sink = sink
+        # Only a robot's own clock steps (NTP): a file's or a webcam's never does.
+        self._times = CaptureTimes(clock, ClockSteps() if robot.own_clock else None)
+        self._slot: LatestSlot[tuple[Frame, int, int]] = LatestSlot()
+        """(frame, host receive time, capture time on the continuous clock)."""
+        self._inference_ms: deque[float] = deque(maxlen=TIMING_WINDOW)
+        """The latest frames' inference times, for health."""
+        self._busy_since: float | None = None
+        self._beat = time.monotonic()
+
+    async def capture(self) -> None:
+        """Connect, then offer every frame to the slot until the camera stream ends."""
+        robot = self._robot
+        if robot.comes_back:
+            await retried(robot.connect, CONNECT_RETRY_S, "connect")
+        else:  # a video file or a webcam does not come back by waiting
+            await robot.connect()
+        async for frame in robot.frames():
+            received = host_us()
+            stamp = self._times.stamp(received, to_us(frame.t_capture_s))
+            if stamp.t_us is None:  # a possible step in the robot's clock: held back
+                continue
+            if stamp.step_us:
+                log.warning(
+                    "the robot's clock stepped: capture times corrected", step_s=to_s(stamp.step_us)
+                )
+                recorder = self._sink.recorder
+                if recorder is not None:
+                    recorder.write(schema.clock_step(self._times.correction_us, host_us=received))
+            self._slot.put((frame, received, stamp.t_us))
+        log.warning("the camera stream ended; pages now advance by their watchdog")
+
+    async def inference(self) -> None:
+        """Take the newest frame, estimate its gaze on the worker thread, hand it on."""
+        loop = asyncio.get_running_loop()
+        estimator = self._estimator
+        while True:
+            self._beat = time.monotonic()
+            item = await self._slot.take(TAKE_TIMEOUT_S)
+            if item is None:
+                continue
+            frame, received, t_capture_us = item
+            self._busy_since = time.monotonic()
+            try:
+                estimate = await loop.run_in_executor(
+                    self._executor, estimator.estimate, frame.image, to_s(t_capture_us)
+                )
+            except Exception:  # one bad frame must not end the service
+                log.exception("inference failed on a frame", seq=frame.seq)
+                continue
+            finally:
+                self._busy_since = None
+            estimate = finite(estimate)
+            self._inference_ms.append(sum(estimate.timings_ms.values()))
+            self._sink.on_frame(
+                FrameResult(t_capture_us, frame.seq, estimate, received), frame.image
+            )
+
+    def stages_answer(self) -> bool:
+        """Whether the inference stage is alive (waiting for frames counts, as while the
+        robot is away)."""
+        now = time.monotonic()
+        busy = self._busy_since
+        return now - self._beat < STALL_S + TAKE_TIMEOUT_S and (
+            busy is None or now - busy < STALL_S
+        )
+
+    def health(self) -> dict[str, Any]:
+        """The health event's fields."""
+        robot = self._robot.health()
+        timings = self._inference_ms
+        return {
+            "frames_in": robot.frames_received,
+            "frames_rejected": robot.frames_rejected + self._times.held_back,
+            "frames_skipped": self._slot.skipped,
+            "inference_ms": round(statistics.median(timings), 3) if timings else None,
+            "provider": self._estimator.provider,
+            "robot_connected": robot.connected,
+        }

@@ -1,0 +1,286 @@
+"""The daemon's sessions: one at a time, each with its recording, closed exactly once.
+
+A session starts from the control socket or at start-up and runs as a task of the daemon's
+TaskGroup; whoever ends it (its last page, a stop, the shutdown) waits for the one closing,
+shielded so that a stop arriving meanwhile cannot cut the recording's last flush. Between
+sessions the gaze is still published, to place a participant in front of the robot.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import re
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import structlog
+
+import gazed
+from gazed.config import Config, to_toml
+from gazed.config.builders import gaze_mapper
+from gazed.core.clock import FrameClock
+from gazed.core.pages import Mode
+from gazed.core.timebase import to_s
+from gazed.errors import RequestError
+from gazed.record import schema
+from gazed.record.writer import Recorder
+from gazed.service.events import EventPublisher, Topic
+from gazed.service.pages import PageServer, TabletState
+from gazed.service.pipeline import frame_now_s, host_us
+from gazed.service.scenario_folder import ScenarioFolder
+from gazed.service.session import FrameResult, LiveSession
+from robot_adapters.base import Image, RobotAdapter
+
+# The daemon's logger: these lines have always been the daemon's.
+log = structlog.get_logger("gazed.daemon")
+
+FINISHED_KEPT = 16
+"""How many finished sessions are kept (for the demo's summary and the tests)."""
+
+
+@dataclass(eq=False, slots=True)
+class _Running:
+    """A session with its recording's flusher, and its closing once one has begun."""
+
+    session: LiveSession
+    flusher: asyncio.Task[None] | None = None
+    closing: asyncio.Task[None] | None = None
+
+
+class SessionManager:
+    """Starts, runs and ends sessions; the sink of the frame pipeline and the tablet's
+    state and button (:attr:`pages`)."""
+
+    def __init__(
+        self,
+        config: Config,
+        *,
+        scenario: ScenarioFolder,
+        robot: RobotAdapter,
+        clock: FrameClock,
+        publisher: EventPublisher,
+        tasks: asyncio.TaskGroup,
+        provider: str,
+        model_sha256: str,
+        on_end: Callable[[LiveSession], None],
+    ) -> None:
+        self._config = config
+        self._scenario = scenario
+        self._robot = robot
+        self._clock = clock
+        self._publisher = publisher
+        self._tasks = tasks
+        self._provider = provider
+        self._model_sha256 = model_sha256
+        self._on_end = on_end
+        self.pages = PageServer(scenario, state=self.tablet_state, press=self.press)
+        """The tablet's pages (not yet serving: the daemon starts and closes it)."""
+        self._monitor = gaze_mapper(config)
+        self._current: tuple[_Running, asyncio.Task[None]] | None = None
+        self._finished: deque[LiveSession] = deque(maxlen=FINISHED_KEPT)
+
+    @property
+    def session(self) -> LiveSession | None:
+        """The session running now."""
+        return None if self._current is None else self._current[0].session
+
+    @property
+    def finished(self) -> tuple[LiveSession, ...]:
+        """The latest finished sessions, oldest first (at most :data:`FINISHED_KEPT`)."""
+        return tuple(self._finished)
+
+    @property
+    def recorder(self) -> Recorder | None:
+        """The recording of the session running now, None without one."""
+        session = self.session
+        return None if session is None else session.recorder
+
+    def status(self) -> dict[str, Any]:
+        """The session running now, as the control socket's status tells it."""
+        session = self.session
+        return {
+            "session": None if session is None else session.session_id,
+            "participant": None if session is None else session.participant,
+            "condition": None if session is None else session.mode.value,
+            "page": None if session is None else session.sequence.page,
+            "state": None if session is None else session.sequence.state.value,
+        }
+
+    # --- start, end -------------------------------------------------------------------
+
+    def start(self, participant: str, mode: Mode) -> LiveSession:
+        """Start a session now; :class:`RequestError` while one is running."""
+        if self._current is not None:
+            busy = self._current[0].session.session_id
+            raise RequestError(f"session {busy} is running; stop it first")
+        config = self._config
+        stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S.%fZ")
+        name = re.sub(r"[^A-Za-z0-9_-]+", "_", participant) or "anonymous"
+        session_id = f"{stamp}-{name}-{mode.value}"
+        recorder = None
+        if config.recording.dir:
+            recorder = Recorder.create(
+                Path(config.recording.dir),
+                session_id,
+                config_toml=to_toml(config),
+                meta=self._meta(session_id, participant, mode),
+                frames=config.recording.frames,
+            )
+            recorder.write(
+                schema.start(
+                    config,
+                    session=session_id,
+                    participant=participant,
+                    condition=mode,
+                    timeouts_us=self._scenario.timeouts_us(config.scenario.timeout_s),
+                    host_us=host_us(),
+                )
+            )
+        self._publisher.begin(session_id)
+        session = LiveSession(
+            session_id=session_id,
+            participant=participant,
+            mode=mode,
+            config=config,
+            scenario=self._scenario,
+            robot=self._robot,
+            clock=self._clock,
+            host_us=host_us,
+            publisher=self._publisher,
+            pages=self.pages,
+            recorder=recorder,
+        )
+        running = _Running(session)
+        self._current = (running, self._tasks.create_task(self._run(running)))
+        log.info(
+            "session started",
+            session=session_id,
+            participant=participant,
+            condition=mode.value,
+            recording=None if recorder is None else str(recorder.folder),
+        )
+        return session
+
+    async def end(self, reason: str) -> str | None:
+        """End the session running now and wait for its closing; returns its id, None
+        when none was running."""
+        if self._current is None:
+            return None
+        running, task = self._current
+        session = running.session
+        if not task.done() and not session.finished:
+            session.stop(reason)
+            task.cancel()
+        # asyncio.wait: the task's cancellation is not raised here, a cancellation of ours is.
+        await asyncio.wait([task])
+        if not task.cancelled():
+            task.result()  # what the session raised, if it failed
+        # Cancelled before it ever ran, its own cleanup did not start either.
+        await self._finish(running)
+        return session.session_id
+
+    async def _run(self, running: _Running) -> None:
+        session = running.session
+        if session.recorder is not None:
+            running.flusher = asyncio.create_task(session.recorder.run())
+        try:
+            await session.run()
+        except asyncio.CancelledError:
+            session.stop("stopped")
+            raise
+        finally:
+            # Shielded: a stop that arrives now must not cut the recording's last flush.
+            await asyncio.shield(self._finish(running))
+
+    def _finish(self, running: _Running) -> asyncio.Task[None]:
+        """The one closing of a session (whoever asks first starts it, all wait for it)."""
+        if running.closing is None:
+            running.closing = asyncio.create_task(self._close(running))
+        return running.closing
+
+    async def _close(self, running: _Running) -> None:
+        """Close a session: its recording flushed, the end announced, the slot freed."""
+        session = running.session
+        self._finished.append(session)
+        if self._current is not None and self._current[0] is running:
+            self._current = None
+        if running.flusher is not None:
+            running.flusher.cancel()
+            await asyncio.gather(running.flusher, return_exceptions=True)
+        reason = session.end_reason or "stopped"
+        self._publisher.publish(
+            Topic.SESSION, frame_now_s(self._clock), event="ended", reason=reason
+        )
+        self._publisher.begin("")  # between sessions
+        recorder = session.recorder
+        if recorder is not None:
+            recorder.write(schema.end(reason, host_us=host_us()))
+            await recorder.close()
+        log.info("session ended", session=session.session_id, reason=reason)
+        self._on_end(session)
+
+    def _meta(self, session_id: str, participant: str, mode: Mode) -> dict[str, Any]:
+        config = self._config
+        scenario = self._scenario
+        return {
+            "session": session_id,
+            "participant": participant,
+            "condition": mode.value,
+            "gazed_version": gazed.__version__,
+            "started_utc": datetime.now(UTC).isoformat(),
+            "model": (
+                {"path": config.model.path, "sha256": self._model_sha256}
+                if self._model_sha256
+                else None
+            ),
+            "provider": self._provider,
+            "robot": {"adapter": config.robot.adapter, "url": config.robot.url},
+            "scenario": {
+                "title": scenario.title,
+                "root": str(scenario.root),
+                "pages": [
+                    {"page": p.number, "file": p.file, "url": p.url, "say": p.say}
+                    for p in scenario.pages
+                ],
+            },
+        }
+
+    # --- inputs -----------------------------------------------------------------------
+
+    def on_frame(self, result: FrameResult, image: Image) -> None:
+        """A frame through the session running now; between sessions, its gaze only."""
+        session = self.session
+        if session is not None and not session.finished:
+            session.on_frame(result)
+            if session.recorder is not None:
+                session.recorder.frame_image(result.seq, image)
+            return
+        sample = self._monitor.label(result.t_us, result.estimate)
+        latency_ms = (self._clock.to_frame_time(host_us()) - result.t_us) / 1e3
+        self._publisher.publish(
+            Topic.GAZE, to_s(result.t_us), **sample.fields(), latency_ms=latency_ms
+        )
+
+    def mark(self) -> tuple[str, int]:
+        """The experimenter's mark on the page on screen: (session, page)."""
+        session = self.session
+        marked = None if session is None else session.mark()
+        if session is None or marked is None:
+            raise RequestError("no page is on screen to mark")
+        return session.session_id, marked
+
+    def press(self, page: int) -> bool:
+        """The tablet button on ``page``; True when it advanced the page."""
+        session = self.session
+        return session is not None and session.press(page)
+
+    def tablet_state(self) -> TabletState:
+        """What the tablet should show now."""
+        session = self.session
+        if session is None:
+            return TabletState("", 0, button=False)
+        return TabletState(session.session_id, session.sequence.page, session.mode is Mode.BUTTON)

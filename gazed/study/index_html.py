@@ -1,0 +1,83 @@
+"""The report's ``index.html``: the numbers by condition and by session, with the figures."""
+
+from __future__ import annotations
+
+import html
+import statistics
+from pathlib import Path
+
+from gazed.core.pages import Mode
+from gazed.study.tables import PageRow, SessionSummary
+
+
+def write_index(
+    path: Path,
+    sessions: list[SessionSummary],
+    pages: list[PageRow],
+    per_participant: dict[Mode, dict[str, float]],
+    *,
+    excluded_over_s: float | None,
+) -> Path:
+    """Write ``index.html``; ``excluded_over_s``: the limit of the paper's exclusion rule,
+    None when it was not applied."""
+    e = html.escape
+    parts = [
+        "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>gazed report</title>",
+        "<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto}"
+        "table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:4px 8px}"
+        "img{max-width:100%}</style></head><body><h1>gazed report</h1>",
+        f"<p>{len(sessions)} sessions, {len({s.participant for s in sessions})} participants."
+        + (
+            f" Excluded: button trials over {excluded_over_s:g} s and their paired gaze trials "
+            f"({sum(p.excluded for p in pages)} pages)."
+            if excluded_over_s is not None
+            else ""
+        )
+        + "</p>",
+        "<h2>Success rate by condition</h2><table><tr><th>condition</th><th>participants"
+        "</th><th>turns</th><th>by gaze</th><th>mean per participant</th><th>median</th>"
+        "<th>mean page duration</th></tr>",
+    ]
+    for condition, rates in per_participant.items():
+        chosen = [s for s in sessions if s.condition is condition]
+        durations = [
+            p.duration_s
+            for p in pages
+            if p.condition is condition and not p.excluded and p.duration_s is not None
+        ]
+        values = list(rates.values())
+        mean_duration = f"{statistics.mean(durations):.2f} s" if durations else "n/a"
+        parts.append(
+            f"<tr><td>{e(condition)}</td><td>{len(rates)}</td>"
+            f"<td>{sum(s.turns for s in chosen)}</td><td>{sum(s.successful for s in chosen)}</td>"
+            f"<td>{100 * statistics.mean(values):.1f} %</td>"
+            f"<td>{100 * statistics.median(values):.1f} %</td><td>{mean_duration}</td></tr>"
+        )
+    parts.append("</table>")
+    for title, name in (
+        ("Success rate per participant", "success_per_participant.png"),
+        ("Page durations", "page_durations.png"),
+        ("Gaze allocation", "gaze_allocation.png"),
+        ("Gaze density on the robot plane", "gaze_heatmap.png"),
+    ):
+        parts.append(f"<h2>{title}</h2><img src='{name}' alt='{title}'>")
+    parts.append(
+        "<h2>Sessions</h2><table><tr><th>session</th><th>participant</th>"
+        "<th>condition</th><th>turns</th><th>by gaze</th><th>rate</th></tr>"
+    )
+    for s in sessions:
+        rate = "n/a" if s.rate is None else f"{100 * s.rate:.1f} %"
+        parts.append(
+            f"<tr><td>{e(s.session)}</td><td>{e(s.participant)}</td><td>{e(s.condition)}</td>"
+            f"<td>{s.turns}</td><td>{s.successful}</td><td>{rate}</td></tr>"
+        )
+    parts.append("</table><h2>Timelines</h2>")
+    for s in sessions:
+        name = f"timeline_{s.session}.png"
+        parts.append(f"<h3>{e(s.session)}</h3><img src='{e(name)}' alt='timeline'>")
+    parts.append(
+        "<p>Data: <a href='samples.csv'>samples.csv</a> (one row per frame), "
+        "<a href='pages.csv'>pages.csv</a> (one row per page).</p></body></html>"
+    )
+    path.write_text("\n".join(parts), encoding="utf-8")
+    return path

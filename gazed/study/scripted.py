@@ -1,0 +1,61 @@
+"""A scripted estimator: a simulated participant answers where they look, for the demo.
+
+The participant watches the mock robot's tablet: they start reading when the robot actually
+shows a page (``showWebview`` in the mock's call log) and look at the robot while it speaks;
+for every frame the estimator answers where they look at that frame's capture time.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Mapping
+from typing import Any
+from urllib.parse import parse_qs, urlsplit
+
+from gazed.config import Config
+from gazed.core.timebase import to_us
+from gazed.study.participant import Participant, Profile, Scene
+from gazed.vision.estimator import GazeEstimate, Image
+
+
+class ParticipantEstimator:
+    """A scripted estimator: a simulated participant's raw model angles at a capture time."""
+
+    provider = "simulated participant (no model)"
+
+    def __init__(self, participant: Participant) -> None:
+        self._participant = participant
+        self._lock = threading.Lock()  # the tablet's news arrive on qi's threads
+
+    def estimate(self, image_bgr: Image, t_capture_s: float) -> GazeEstimate:
+        """Where the participant looks at ``t_capture_s``."""
+        with self._lock:
+            yaw, pitch = self._participant.gaze(to_us(t_capture_s))
+        return GazeEstimate(yaw, pitch, timings_ms={"model": 0.0})
+
+    def robot_did(self, call: Mapping[str, Any]) -> None:
+        """The mock robot's call log: a page appeared, or the robot started speaking."""
+        method = call.get("method")
+        with self._lock:
+            if method == "showWebview":
+                page = page_of(str(call["args"][0]))
+                if page is not None:
+                    self._participant.page_shown(page, to_us(float(call["t"])))
+            elif method == "say":
+                self._participant.page_ended()
+
+
+def page_of(url: str) -> int | None:
+    """The page number of a URL the daemon showed (``...?page=K`` or ``/wrap/K``)."""
+    parts = urlsplit(url)
+    numbers = parse_qs(parts.query).get("page", [])
+    if numbers and numbers[0].isdigit():
+        return int(numbers[0])
+    tail = parts.path.rstrip("/").rsplit("/", 1)[-1]
+    return int(tail) if parts.path.startswith("/wrap/") and tail.isdigit() else None
+
+
+def participant_for(config: Config, *, seed: int, reading_s: float) -> ParticipantEstimator:
+    """The demo's reader, in the configuration's scene."""
+    profile = Profile(reading_s=reading_s, reading_sd_s=min(1.5, reading_s / 3))
+    return ParticipantEstimator(Participant(profile, Scene.from_config(config), seed))
