@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from tests.conftest import REPO, SHARED
+from tests.support.paths import REPO, SHARED
 
 
 def test_readme_starts_with_exactly_two_commands() -> None:

@@ -10,9 +10,11 @@ from pathlib import Path
 
 import pytest
 
+from tests.support.paths import REPO
+
 pytest.importorskip("importlinter", reason="lint-imports comes with the dev extra")
 
-REPO = Path(__file__).resolve().parents[1]
+
 LINT_IMPORTS = Path(sys.executable).with_name("lint-imports")
 
 

@@ -1,0 +1,1 @@
+"""The configuration (gazed.config)."""

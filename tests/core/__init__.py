@@ -1,0 +1,1 @@
+"""The pure core (gazed.core), its oracle and its golden traces."""

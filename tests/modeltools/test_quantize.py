@@ -1,0 +1,71 @@
+"""The int8 script, on a model the test builds and the shared face video."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gazed.modeltools.int8_kernels import on_gemm, quantized_convs
+from gazed.vision.gaze_model import GazeModel
+from gazed.vision.preprocess import to_tensor
+from tests.support.models import write_conv_model, write_model
+from tests.support.paths import REPO, asset
+
+sys.path.insert(0, str(REPO / "scripts"))
+import quantize_int8
+
+
+def quantize(model: Path, out: Path, calibration: int, held_out: int) -> int:
+    """The script's exit code for ``model``, on the shared face video, with ``--json``."""
+    video, faces = asset("faces_classroom_640x480.mp4"), asset("face_detection_yunet.onnx")
+    args = ["--model", str(model), "--video", str(video), "--face-model", str(faces)]
+    args += ["--out", str(out), "--calibration", str(calibration), "--held-out", str(held_out)]
+    return quantize_int8.main([*args, "--json"])
+
+
+def test_quantize_makes_a_qdq_int8_model_and_reports_its_deviation(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    onnx = pytest.importorskip("onnx")
+    model, out = write_model(tmp_path / "fp32.onnx"), tmp_path / "int8.onnx"
+    assert quantize(model, out, 8, 4) == 0
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert report["calibration_crops"] == 8
+    assert report["held_out_crops"] == 4
+    assert 0 <= report["median_diff_deg"] <= report["max_diff_deg"] < 5.0
+    ops = {node.op_type for node in onnx.load(str(out)).graph.node}
+    assert {"QuantizeLinear", "DequantizeLinear"} <= ops
+    int8_weights = [t for t in onnx.load(str(out)).graph.initializer if t.data_type == 3]
+    assert int8_weights  # S8 weights (TensorProto.INT8)
+    blank = to_tensor([np.zeros((9, 9, 3), np.uint8)])
+    assert GazeModel(out).angles(blank).yaw_deg.shape == (1,)
+
+
+def test_the_stem_is_rewritten_and_the_kernels_chosen(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    onnx = pytest.importorskip("onnx")
+    model, out = write_conv_model(tmp_path / "fp32.onnx"), tmp_path / "int8.onnx"
+    assert quantize(model, out, 4, 2) == 0
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert report["stem"] == "space-to-depth"
+    assert report["max_diff_deg"] < 5.0
+    written = onnx.load(str(out))
+    assert "SpaceToDepth" in [node.op_type for node in written.graph.node]
+    convs = quantized_convs(written)
+    assert len(convs) == report["gemm_convs"] + report["direct_convs"] == 3
+    assert sorted(c.name for c in convs if on_gemm(written, c)) == report["moved_to_gemm"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fp32.onnx", "int8.onnx"]
+
+
+def test_an_output_that_cannot_be_written_is_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    model, out = write_model(tmp_path / "fp32.onnx"), tmp_path / "absent" / "int8.onnx"
+    assert quantize(model, out, 2, 1) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"quantize_int8: --out {out}: its folder does not exist"]

@@ -1,0 +1,1 @@
+"""The robot adapters (robot_adapters)."""

@@ -1,0 +1,363 @@
+"""The daemon end to end, with real parts on loopback: the mock robot over qi, the Pepper
+adapter, an ONNX model whose gaze follows the frames' brightness, ZeroMQ, HTTP."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import itertools
+from collections.abc import AsyncIterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+pytest.importorskip("qi", reason="the mock robot needs qi (pip install 'gazed[pepper]')")
+
+from gazed.service.daemon import Daemon
+from robot_adapters.mock_robot import MockRobot
+from tests.support.live import (
+    FPS,
+    Subscriber,
+    live_config,
+    of_type,
+    participant,
+    records,
+    replays_like_live,
+    start_session,
+    whole_session,
+)
+from tests.support.models import FACE_GREY, grey_frames
+from tests.support.streams import free_port, until
+
+
+@contextlib.asynccontextmanager
+async def running(daemon: Daemon) -> AsyncIterator[Subscriber]:
+    """The daemon serving, a subscriber connected (and past ZeroMQ's slow join)."""
+    task = asyncio.create_task(daemon.run())
+    try:
+        await until(lambda: daemon.ready.is_set() or task.done(), 20)
+        if task.done():
+            task.result()
+        assert daemon.publisher is not None
+        subscriber = Subscriber(daemon.publisher.endpoint)
+        listening = asyncio.create_task(subscriber.run())
+        await until(lambda: bool(subscriber.of("health")), 20)
+        try:
+            yield subscriber
+        finally:
+            listening.cancel()
+    finally:
+        daemon.request_stop()
+        await asyncio.wait_for(task, 10)
+
+
+async def test_pages_advance_in_order_by_gaze_or_timeout(tmp_path: Path, robot: Any) -> None:
+    config = live_config(tmp_path, robot.url, 3)
+    daemon = Daemon(config)
+    plan = {1: "gaze", 2: "timeout", 3: "gaze"}
+    async with running(daemon) as subscriber:
+        session = await whole_session(daemon, robot, plan, participant="p01")
+        await until(
+            lambda: [p["event"] for p in subscriber.of("session", session)][-1:] == ["ended"]
+        )
+    live = daemon.finished_sessions[0]
+    assert [(a.page, a.reason.value) for a in live.advances] == [
+        (1, "gaze"),
+        (2, "timeout"),
+        (3, "gaze"),
+    ]
+    # The robot was asked for each page once, in order, each after its sentence.
+    calls = [c for c in robot.log.calls if c["method"] in {"say", "showWebview"}]
+    assert [c["method"] for c in calls] == ["say", "showWebview"] * 3
+    assert [c["args"][0].rsplit("page=", 1)[1] for c in calls[1::2]] == ["1", "2", "3"]
+    # Events: each page shown and advanced exactly once, seq without gaps.
+    events = [p for _, p in subscriber.events if p["session"] == session]
+    assert [p["seq"] for p in events] == list(range(len(events)))
+    pages = subscriber.of("page", session)
+    assert [(p["page"], p["event"], p.get("reason")) for p in pages] == [
+        (1, "shown", None),
+        (1, "advanced", "gaze"),
+        (2, "shown", None),
+        (2, "advanced", "timeout"),
+        (3, "shown", None),
+        (3, "advanced", "gaze"),
+    ]
+    assert all(p["v"] == 1 for p in events)
+    # The recording says the same, at the same times, and the timeout is at the deadline.
+    assert live.recorder is not None
+    recording = records(live.recorder.folder)
+    assert recording[0]["type"] == "start"
+    assert recording[0]["format"] == 1
+    assert recording[-1] == {**recording[-1], "type": "end", "reason": "finished"}
+    advances = of_type(recording, "advance")
+    assert [(r["page"], r["reason"], r["t_us"] / 1e6) for r in advances] == [
+        (p["page"], p["reason"], p["t"]) for p in pages if p["event"] == "advanced"
+    ]
+    shown = of_type(recording, "page")
+    assert advances[1]["t_us"] == shown[1]["deadline_us"]
+    assert [r["transition_us"] is None for r in shown] == [True, False, False]
+    for record, call in zip(shown, calls[1::2], strict=True):
+        # The page counts from when the robot had it: the mock logs on the camera's clock,
+        # and the frame clock knows it within a frame period (stamps are a frame's start).
+        assert abs(record["t_us"] / 1e6 - call["t"]) < 0.3 + 1 / FPS
+    # A gaze advance is decided by a frame, and that frame is recorded as the page's.
+    frames = {r["t_us"]: r for r in of_type(recording, "frame")}
+    assert frames[advances[0]["t_us"]]["page"] == 1
+    assert frames[advances[0]["t_us"]]["aoi"] == "face"
+    assert len(subscriber.of("gaze", session)) == len(frames)
+    replays_like_live(live.recorder.folder)
+    states = of_type(recording, "state")
+    assert [(s["page"], s["to"]) for s in states] == [
+        (1, "engaged"),
+        (1, "disengaged"),
+        (3, "engaged"),
+        (3, "disengaged"),
+    ]
+
+
+async def test_the_robot_lost_and_back_mid_session(tmp_path: Path) -> None:
+    url = f"tcp://127.0.0.1:{free_port()}"
+    first = MockRobot(grey_frames(FACE_GREY), fps=FPS)
+    first.start(url)
+    second = MockRobot(grey_frames(FACE_GREY), fps=FPS)
+    daemon = Daemon(live_config(tmp_path, url, 3))
+    try:
+        async with running(daemon):
+            reader = asyncio.create_task(participant(first, {1: "gaze"}))
+            assert daemon.control is not None
+            await start_session(daemon.control.endpoint)
+            live = daemon.session
+            assert live is not None
+            await until(lambda: live.sequence.page == 2 and live.sequence.active, 20)
+            reader.cancel()
+            first.close()  # WiFi gone while page 2 is on screen; its 1.5 s pass meanwhile
+            await until(lambda: len(live.advances) == 2, 10)
+            assert not daemon.health()["robot_connected"]
+            second.start(url)
+            reader = asyncio.create_task(participant(second, {3: "gaze"}))
+            await until(lambda: bool(daemon.finished_sessions), 30)
+            reader.cancel()
+    finally:
+        first.close()
+        second.close()
+    assert [(a.page, a.reason.value) for a in live.advances] == [
+        (1, "gaze"),
+        (2, "timeout"),
+        (3, "gaze"),
+    ]
+    assert live.recorder is not None
+    recording = records(live.recorder.folder)
+    shown = of_type(recording, "page")
+    # The watchdog kept time without frames: the timeout is at the deadline exactly.
+    assert of_type(recording, "advance")[1]["t_us"] == shown[1]["deadline_us"]
+    assert [c["args"][0].rsplit("page=", 1)[1] for c in second.log.named("showWebview")] == ["3"]
+    replays_like_live(live.recorder.folder)
+
+
+async def test_a_subscriber_that_never_reads_does_not_slow_the_pipeline(
+    tmp_path: Path, robot: Any
+) -> None:
+    import zmq
+
+    daemon = Daemon(live_config(tmp_path, robot.url, 2, "events.hwm=2"))
+    context = zmq.Context()
+    stuck = context.socket(zmq.SUB)
+    stuck.setsockopt(zmq.RCVHWM, 1)
+    stuck.setsockopt(zmq.RCVBUF, 1024)
+    stuck.setsockopt(zmq.SUBSCRIBE, b"")
+    try:
+        async with running(daemon) as subscriber:
+            assert daemon.publisher is not None
+            stuck.connect(daemon.publisher.endpoint)  # and never reads
+            await whole_session(daemon, robot, {})
+        skipped = daemon.health()["frames_skipped"]
+        held = 0
+        with contextlib.suppress(zmq.Again):
+            while True:
+                stuck.recv_multipart(zmq.NOBLOCK)
+                held += 1
+    finally:
+        stuck.close(linger=0)
+        context.term()
+    live = daemon.finished_sessions[0]
+    assert [a.reason.value for a in live.advances] == ["gaze", "gaze"]
+    assert live.recorder is not None
+    frames = of_type(records(live.recorder.folder), "frame")
+    # Every frame was taken on time (none went stale while events were being sent), while
+    # the stuck subscriber held its messages and the reading one got everything.
+    assert skipped == 0
+    assert held >= 1  # it was connected (kernel buffers hold what its queue cannot)
+    assert len(subscriber.of("gaze", live.session_id)) == len(frames)
+
+
+async def test_systemd_hears_ready_and_watchdog_while_the_robot_is_away(tmp_path: Path) -> None:
+    import socket
+
+    path = tmp_path / "notify.sock"
+    listener = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    listener.bind(str(path))
+    listener.setblocking(False)
+    environ = {"NOTIFY_SOCKET": str(path), "WATCHDOG_USEC": "200000"}
+    nobody = f"tcp://127.0.0.1:{free_port()}"  # the robot is off
+    daemon = Daemon(live_config(tmp_path, nobody, 1), environ=environ)
+    heard: list[str] = []
+
+    def drain() -> list[str]:
+        with contextlib.suppress(BlockingIOError):
+            while True:
+                heard.extend(listener.recv(4096).decode().splitlines())
+        return heard
+
+    try:
+        async with running(daemon):
+            await until(lambda: drain().count("WATCHDOG=1") >= 3, 10)
+            assert not daemon.health()["robot_connected"]
+        drain()
+    finally:
+        listener.close()
+    assert heard.index("READY=1") < heard.index("WATCHDOG=1")
+    assert "STOPPING=1" in heard
+
+
+async def test_the_control_socket_answers_everything(tmp_path: Path, robot: Any) -> None:
+    import msgpack
+    import zmq
+    import zmq.asyncio
+
+    from gazed.service.control import request
+
+    daemon = Daemon(live_config(tmp_path, robot.url, 2))
+    async with running(daemon):
+        assert daemon.control is not None
+        endpoint = daemon.control.endpoint
+        status = await request(endpoint, {"cmd": "status"})
+        assert status["ok"]
+        assert status["session"] is None
+        assert status["provider"] == "CPUExecutionProvider"
+        socket = zmq.asyncio.Context.instance().socket(zmq.DEALER)
+        socket.setsockopt(zmq.LINGER, 0)
+        socket.connect(endpoint)
+        try:
+            for body in (
+                [b"\xc1"],  # not msgpack
+                [msgpack.packb([1, 2])],
+                [msgpack.packb({"cmd": "dance"})],
+                [msgpack.packb({"cmd": "status"}), b"extra"],
+                [msgpack.packb({"cmd": "start", "condition": "maybe"})],
+                [msgpack.packb({"cmd": "stop"})],  # nothing to stop
+                [msgpack.packb({"cmd": "mark"})],  # no page on screen
+            ):
+                await socket.send_multipart([b"", *body])
+                reply = msgpack.unpackb((await asyncio.wait_for(socket.recv_multipart(), 5))[-1])
+                assert reply["ok"] is False
+                assert reply["error"]
+        finally:
+            socket.close()
+        started = await request(
+            endpoint, {"cmd": "start", "participant": "p7", "condition": "button"}
+        )
+        assert started["ok"]
+        session = daemon.session
+        assert session is not None
+        await until(lambda: session.sequence.active, 20)
+        marked = await request(endpoint, {"cmd": "mark"})
+        assert marked == {"ok": True, "session": started["session"], "page": 1}
+        again = await request(endpoint, {"cmd": "start"})
+        assert not again["ok"]
+        assert "running" in again["error"]
+        status = await request(endpoint, {"cmd": "status"})
+        assert (status["session"], status["participant"], status["condition"]) == (
+            started["session"],
+            "p7",
+            "button",
+        )
+        stopped = await request(endpoint, {"cmd": "stop"})
+        assert stopped == {"ok": True, "session": started["session"]}
+    live = daemon.finished_sessions[0]
+    assert live.recorder is not None
+    assert records(live.recorder.folder)[-1]["reason"] == "stopped"
+    from gazed.record.reader import read_recording
+
+    recording = read_recording(live.recorder.folder)
+    assert list(recording.marks()) == [1]
+
+
+async def test_button_mode_advances_by_the_tablet_button_only(tmp_path: Path, robot: Any) -> None:
+    import urllib.request
+
+    daemon = Daemon(live_config(tmp_path, robot.url, 2))
+    async with running(daemon):
+        reader = asyncio.create_task(participant(robot, {}))
+        assert daemon.control is not None
+        await start_session(daemon.control.endpoint, condition="button")
+        live = daemon.session
+        assert live is not None
+
+        def shown() -> int:
+            return len(robot.log.named("showWebview"))
+
+        def fetch(request: str | urllib.request.Request) -> bytes:
+            with urllib.request.urlopen(request, timeout=5) as reply:
+                return bytes(reply.read())
+
+        for page in (1, 2):
+            await until(lambda: shown() == page, 20)  # noqa: B023 (awaited at once)
+            url = robot.log.named("showWebview")[-1]["args"][0]
+            assert url.endswith(f"?page={page}")
+            html = await asyncio.to_thread(fetch, url)
+            assert b'id="gazed-button"' in html
+            # The reader looks back; the shadow detector sees it, the page stays, past its
+            # 1.5 s timeout too (there is none in button mode).
+            await asyncio.sleep(2.0)
+            assert len(live.advances) == page - 1
+            assert daemon.pages is not None
+            press = urllib.request.Request(
+                f"{daemon.pages.base_url}/button", data=b"page=%d" % page
+            )
+            body = await asyncio.to_thread(fetch, press)
+            assert body == b'{"ok": true}'
+        await until(lambda: bool(daemon.finished_sessions), 10)
+        reader.cancel()
+    assert [a.reason.value for a in live.advances] == ["button", "button"]
+    assert live.recorder is not None
+    recording = records(live.recorder.folder)
+    completions = of_type(recording, "completion")
+    presses = of_type(recording, "button")
+    assert [c["page"] for c in completions] == [1, 2]
+    assert [p["page"] for p in presses] == [1, 2]
+    assert all(c["t_us"] < p["t_us"] for c, p in zip(completions, presses, strict=True))
+    assert of_type(recording, "watchdog") == []
+    replays_like_live(live.recorder.folder)
+
+
+@pytest.mark.parametrize("step_s", [-30.0, 30.0])
+async def test_a_step_in_the_robots_clock_is_taken_out(tmp_path: Path, step_s: float) -> None:
+    from robot_adapters.mock_robot import Faults
+
+    robot = MockRobot(
+        grey_frames(FACE_GREY), fps=FPS, faults=Faults(clock_step_after_s=2.0, clock_step_s=step_s)
+    )
+    robot.start("tcp://127.0.0.1:0")
+    daemon = Daemon(live_config(tmp_path, robot.url, 3))
+    try:
+        async with running(daemon):
+            await whole_session(daemon, robot, {1: "gaze", 2: "timeout", 3: "gaze"})
+    finally:
+        robot.close()
+    live = daemon.finished_sessions[0]
+    assert [(a.page, a.reason.value) for a in live.advances] == [
+        (1, "gaze"),
+        (2, "timeout"),
+        (3, "gaze"),
+    ]
+    assert live.recorder is not None
+    recording = records(live.recorder.folder)
+    (step,) = of_type(recording, "clock_step")
+    assert abs(step["correction_us"] / 1e6 + step_s) < 0.2
+    times = [f["t_us"] for f in of_type(recording, "frame")]
+    assert times == sorted(times)  # continuous: no jump either way
+    assert max(b - a for a, b in itertools.pairwise(times)) < 1.5e6
+    shown = of_type(recording, "page")
+    assert of_type(recording, "advance")[1]["t_us"] == shown[1]["deadline_us"]
+    replays_like_live(live.recorder.folder)

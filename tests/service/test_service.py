@@ -1,0 +1,236 @@
+"""``gazed run`` as a process (SIGTERM, kill -9), ``gazed demo``, ``check``, ``events``,
+``control``: the service as its users start it."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+pytest.importorskip("qi", reason="the mock robot needs qi (pip install 'gazed[pepper]')")
+
+from gazed.config import to_toml
+from gazed.service.daemon import SHUTDOWN_S, Daemon
+from tests.support.cli import run_cli
+from tests.support.live import FPS, live_config, of_type, participant, write_scenario
+from tests.support.paths import REPO
+from tests.support.streams import free_port, until
+
+
+def _start(tmp_path: Path, robot_url: str, *extra: str) -> tuple[subprocess.Popen[bytes], Path]:
+    config = live_config(tmp_path, robot_url, 3, "scenario.timeout_s=30", *extra)
+    path = tmp_path / "gazed.toml"
+    path.write_text(to_toml(config))
+    process = subprocess.Popen(
+        [sys.executable, "-m", "gazed.cli", "run", "--config", str(path), "--once"],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    return process, tmp_path / "recordings"
+
+
+def _session_folder(recordings: Path) -> Path:
+    (folder,) = recordings.iterdir()
+    return folder
+
+
+def _lines(folder: Path) -> list[str]:
+    return (folder / "session.jsonl").read_text().splitlines()
+
+
+async def test_sigterm_mid_page_stops_cleanly_and_loses_nothing(tmp_path: Path, robot: Any) -> None:
+    process, recordings = _start(tmp_path, robot.url)
+    try:
+        await until(lambda: bool(robot.log.named("showWebview")), 60)
+        await asyncio.sleep(1.0)  # page 1 on screen, frames flowing
+        asked = time.monotonic()
+        process.send_signal(signal.SIGTERM)
+        code = await asyncio.to_thread(process.wait, SHUTDOWN_S + 5)
+        took = time.monotonic() - asked
+    finally:
+        process.kill()
+        _, err = process.communicate()
+    assert code == 1, err.decode()[-2000:]  # --once: the scenario did not finish
+    assert took < SHUTDOWN_S
+    assert robot.log.named("unsubscribe")  # the camera was released
+    lines = _lines(_session_folder(recordings))
+    records = [json.loads(line) for line in lines]  # every line whole
+    assert records[-1]["type"] == "end"
+    assert records[-1]["reason"] == "shutdown"
+    frames = of_type(records, "frame")
+    assert len(frames) >= FPS / 2
+    # Nothing lost between flushes: the records are numbered, without a gap.
+    assert [r["n"] for r in records] == list(range(len(records)))
+
+
+async def test_kill_9_loses_at_most_the_last_second(tmp_path: Path, robot: Any) -> None:
+    process, recordings = _start(tmp_path, robot.url)
+    try:
+        await until(lambda: bool(robot.log.named("showWebview")), 60)
+        await asyncio.sleep(2.0)
+        killed_at = time.time()
+        process.kill()
+        await asyncio.to_thread(process.wait, 10)
+    finally:
+        process.kill()
+        process.communicate()
+    lines = _lines(_session_folder(recordings))
+    records = []
+    for line in lines:
+        try:
+            records.append(json.loads(line))
+        except json.JSONDecodeError:  # a torn last line is possible, nothing before it
+            assert line is lines[-1]
+    assert [r["n"] for r in records] == list(range(len(records)))
+    frames = of_type(records, "frame")
+    assert frames
+    # Frame times are the mock camera's clock, which is time.time(): the newest frame on
+    # disk is at most the flush period plus a frame and some scheduling slack old.
+    assert killed_at - frames[-1]["t_us"] / 1e6 < 1.0 + 1 / FPS + 0.5
+
+
+def test_demo_runs_the_whole_loop_without_robot_or_weights(tmp_path: Path) -> None:
+    scenario = write_scenario(tmp_path / "scenario", 2)
+    command = [
+        sys.executable,
+        "-m",
+        "gazed.cli",
+        "demo",
+        "--reading-s",
+        "1",
+        "--seconds-per-word",
+        "0",
+        "--set",
+        f"scenario.path={json.dumps(str(scenario))}",
+        "--set",
+        'events.pub="tcp://127.0.0.1:0"',
+        "--set",
+        'events.control="tcp://127.0.0.1:0"',
+        "--set",
+        'pages.listen="127.0.0.1:0"',
+        "--set",
+        f"recording.dir={json.dumps(str(tmp_path / 'rec'))}",
+    ]
+    done = subprocess.run(
+        command, check=False, cwd=REPO, capture_output=True, text=True, timeout=120
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    out = done.stdout
+    for line in (
+        "page 1 shown",
+        "page 1: idle -> engaged",
+        "page 1 advanced by gaze",
+        "page 2 advanced",
+        "1 of 1 turns by gaze",
+    ):
+        assert line in out, out
+    assert out.index("page 1 shown") < out.index("page 1 advanced") < out.index("page 2 shown")
+    assert "Traceback" not in done.stderr
+
+
+async def test_check_reports_the_robot_and_the_model(tmp_path: Path, robot: Any) -> None:
+    config = live_config(tmp_path, robot.url, 1)
+    path = tmp_path / "gazed.toml"
+    path.write_text(to_toml(config))
+    good = await asyncio.to_thread(run_cli, "check", "--config", path)
+    assert good.code == 0, good.err
+    assert "ok    robot: pepper answers" in good.out
+    assert "ok    scenario: 'test', 1 pages" in good.out
+    nobody = f'robot.url="tcp://127.0.0.1:{free_port()}"'
+    away = await asyncio.to_thread(run_cli, "check", "--config", path, "--set", nobody)
+    assert away.code == 1
+    assert "FAIL  robot (pepper)" in away.out
+    (tmp_path / "bad.onnx").write_bytes(b"not a model")
+    bad_model = f"model.path={json.dumps(str(tmp_path / 'bad.onnx'))}"
+    broken = await asyncio.to_thread(run_cli, "check", "--config", path, "--set", bad_model)
+    assert broken.code == 2
+    assert "bad.onnx" in broken.err
+    assert broken.err.count("\n") == 1
+
+
+async def test_events_and_control_commands(tmp_path: Path, robot: Any) -> None:
+    daemon = Daemon(live_config(tmp_path, robot.url, 1))
+    task = asyncio.create_task(daemon.run())
+    printer = None
+    try:
+        await until(daemon.ready.is_set, 20)
+        assert daemon.publisher is not None
+        assert daemon.control is not None
+        reader = asyncio.create_task(participant(robot, {}))
+        command = [sys.executable, "-m", "gazed.cli", "events", "--topic", "page", "--json"]
+        command += ["--count", "2", "--endpoint", daemon.publisher.endpoint]
+        printer = subprocess.Popen(
+            command, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
+        await until(lambda: bool(daemon.health()["frames_in"]), 20)
+        await asyncio.sleep(1.0)  # the subscriber process starts and joins
+        control = daemon.control.endpoint
+        status = await asyncio.to_thread(run_cli, "control", "status", "--endpoint", control)
+        assert status.code == 0
+        assert json.loads(status.out)["session"] is None
+        started = await asyncio.to_thread(
+            run_cli, "control", "start", "--participant", "p9", "--endpoint", control
+        )
+        assert started.code == 0
+        out, err = await asyncio.to_thread(printer.communicate, timeout=30)
+        assert printer.returncode == 0, err
+        reader.cancel()
+    finally:
+        if printer is not None:
+            printer.kill()
+        daemon.request_stop()
+        await asyncio.wait_for(task, 10)
+    events = [json.loads(line) for line in out.splitlines()]
+    assert [(e["topic"], e["page"], e["event"]) for e in events] == [
+        ("page", 1, "shown"),
+        ("page", 1, "advanced"),
+    ]
+    assert events[0]["session"] == json.loads(started.out)["session"]
+
+
+def test_control_without_a_daemon_says_so() -> None:
+    result = run_cli("control", "status", "--endpoint", f"tcp://127.0.0.1:{free_port()}")
+    assert result.code == 1
+    assert "no reply" in result.err
+
+
+def test_run_with_a_busy_port_is_one_line(tmp_path: Path) -> None:
+    import socket
+
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        config = live_config(tmp_path, "tcp://127.0.0.1:1", 1, f'pages.listen="127.0.0.1:{port}"')
+        path = tmp_path / "gazed.toml"
+        path.write_text(to_toml(config))
+        done = subprocess.run(
+            [sys.executable, "-m", "gazed.cli", "run", "--config", str(path)],
+            check=False,
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+    assert done.returncode == 2
+    assert done.stderr.strip().splitlines()[-1].startswith("gazed run: pages.listen")
+
+
+def test_run_on_a_missing_video_is_one_line(tmp_path: Path) -> None:
+    config = live_config(tmp_path, "tcp://127.0.0.1:1", 1)
+    path = tmp_path / "gazed.toml"
+    path.write_text(to_toml(config))
+    missing = json.dumps(str(tmp_path / "missing.mp4"))
+    result = run_cli(
+        "run", "--config", path, "--set", "robot.adapter=file", "--set", f"robot.video={missing}"
+    )
+    assert result.code == 2
+    assert result.err.strip().splitlines()[-1].startswith("gazed run: robot.video")

@@ -1,0 +1,195 @@
+"""A live rig for the daemon tests: the mock robot over qi, a scenario, the brightness model,
+a participant who changes what the camera sees, and a real ZeroMQ subscriber."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import zmq
+import zmq.asyncio
+
+from gazed.config import Config, load_config
+from gazed.service.control import request
+from gazed.service.events import decode
+from tests.support.models import (
+    ELSEWHERE_GREY,
+    FACE_GREY,
+    TABLET_GREY,
+    grey_frames,
+    write_brightness_model,
+)
+
+if TYPE_CHECKING:
+    from gazed.record.reader import Recording
+
+FPS = 20
+LOOK_AT_TABLET_S = 0.6
+
+
+def write_scenario(folder: Path, pages: int, *, timeouts: dict[int, float] | None = None) -> Path:
+    """A scenario of ``pages`` tiny HTML pages, each said with a three-word sentence."""
+    folder.mkdir(parents=True, exist_ok=True)
+    lines = ['title = "test"']
+    for k in range(1, pages + 1):
+        (folder / f"p{k}.html").write_text(f"<html><body><p>page {k}</p></body></html>")
+        lines += ["[[pages]]", f'file = "p{k}.html"', f'say = "This is {k}."']
+        if timeouts and k in timeouts:
+            lines.append(f"timeout_s = {timeouts[k]}")
+    (folder / "scenario.toml").write_text("\n".join(lines) + "\n")
+    return folder
+
+
+def live_config(tmp_path: Path, robot_url: str, pages: int = 3, *extra: str) -> Config:
+    """Short windows and timeouts, every socket on a free loopback port."""
+    scenario = write_scenario(tmp_path / "scenario", pages)
+    model = write_brightness_model(tmp_path / "brightness.onnx")
+    return load_config(
+        overrides=[
+            "robot.adapter=pepper",
+            f"robot.url={json.dumps(robot_url)}",
+            f"robot.fps={FPS}",
+            "robot.connect_timeout_s=1.0",
+            f"model.path={json.dumps(str(model))}",
+            "face.detector=none",
+            "detector.w_e=0.3",
+            "detector.w_d=0.3",
+            "scenario.timeout_s=1.5",
+            "scenario.watchdog_grace_s=0.2",
+            f"scenario.path={json.dumps(str(scenario))}",
+            'events.pub="tcp://127.0.0.1:0"',
+            'events.control="tcp://127.0.0.1:0"',
+            "events.health_s=0.2",
+            'pages.listen="127.0.0.1:0"',
+            f"recording.dir={json.dumps(str(tmp_path / 'recordings'))}",
+            *extra,
+        ]
+    )
+
+
+async def participant(robot: Any, plan: dict[int, str]) -> None:
+    """Reads each page as ``plan`` says: ``gaze`` looks at the tablet and then back at the
+    robot's face; ``timeout`` looks elsewhere until the page goes."""
+    seen = 0
+    robot.set_frames(grey_frames(FACE_GREY))
+    while True:
+        shown = robot.log.named("showWebview")
+        if len(shown) > seen:
+            seen = len(shown)
+            page = int(shown[-1]["args"][0].rsplit("page=", 1)[1])
+            if plan.get(page, "gaze") == "gaze":
+                robot.set_frames(grey_frames(TABLET_GREY))
+                await asyncio.sleep(LOOK_AT_TABLET_S)
+                robot.set_frames(grey_frames(FACE_GREY))
+            else:
+                robot.set_frames(grey_frames(ELSEWHERE_GREY))
+        await asyncio.sleep(0.01)
+
+
+@dataclass
+class Subscriber:
+    """A real SUB socket that keeps every event it receives."""
+
+    endpoint: str
+    events: list[tuple[str, dict[str, Any]]] = field(default_factory=list)
+
+    async def run(self) -> None:
+        context = zmq.asyncio.Context.instance()
+        socket = context.socket(zmq.SUB)
+        socket.setsockopt(zmq.LINGER, 0)
+        socket.setsockopt(zmq.SUBSCRIBE, b"")
+        socket.connect(self.endpoint)
+        try:
+            while True:
+                self.events.append(decode(await socket.recv_multipart()))
+        finally:
+            socket.close()
+
+    def of(self, topic: str, session: str | None = None) -> list[dict[str, Any]]:
+        return [
+            p
+            for t, p in self.events
+            if t == topic and (session is None or p.get("session") == session)
+        ]
+
+
+async def start_session(endpoint: str, **fields: Any) -> str:
+    reply = await request(endpoint, {"cmd": "start", **fields})
+    assert reply["ok"], reply
+    return str(reply["session"])
+
+
+async def whole_session(daemon: Any, robot: Any, plan: dict[int, str], **fields: Any) -> str:
+    """Start a session with a participant who reads as ``plan`` says; return its id once
+    it has ended."""
+    from tests.support.streams import until
+
+    reader = asyncio.create_task(participant(robot, plan))
+    try:
+        assert daemon.control is not None
+        session = await start_session(daemon.control.endpoint, **fields)
+        await until(lambda: bool(daemon.finished_sessions), 30)
+    finally:
+        reader.cancel()
+    return session
+
+
+def records(folder: Path) -> list[dict[str, Any]]:
+    """A recording's records, read back as gazed reads them."""
+    from gazed.record.reader import read_recording
+
+    return read_recording(folder).records
+
+
+def of_type(items: Iterable[dict[str, Any]], kind: str) -> list[dict[str, Any]]:
+    return [r for r in items if r["type"] == kind]
+
+
+def replays_like_live(folder: Path) -> None:
+    """The recording, replayed with its own parameters, decides what the live run did."""
+    from gazed.record.reader import read_recording
+    from gazed.study.replay import live_events, replay_recording
+
+    recording = read_recording(folder)
+    replayed = replay_recording(recording, recording.config())
+    assert replayed.events == live_events(recording)
+
+
+def hand_made(
+    root: Path,
+    name: str,
+    records: list[tuple[str, dict[str, Any]]],
+    *,
+    participant: str = "p",
+    condition: str = "gaze",
+    pages: int = 2,
+    overrides: tuple[str, ...] = (),
+    timeout_us: int = 10_000_000,
+) -> Recording:
+    """A recording written record by record, after its start record."""
+    from gazed.config import to_toml
+    from gazed.core.pages import Mode
+    from gazed.record import schema
+    from gazed.record.reader import read_recording
+    from gazed.record.writer import Recorder
+
+    config = load_config(overrides=list(overrides))
+    meta = {"session": name, "participant": participant, "condition": condition}
+    recorder = Recorder.create(root, name, config_toml=to_toml(config), meta=meta)
+    recorder.write(
+        schema.start(
+            config,
+            session=name,
+            participant=participant,
+            condition=Mode(condition),
+            timeouts_us=[timeout_us] * pages,
+        )
+    )
+    for kind, fields in records:
+        recorder.write(schema.Record(schema.Kind(kind), fields))
+    recorder.finish()
+    return read_recording(recorder.folder)

@@ -1,0 +1,1 @@
+"""Per-frame inference (gazed.vision)."""
