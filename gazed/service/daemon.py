@@ -11,8 +11,9 @@ the stages answer, ``WATCHDOG=1`` goes out, also while the robot is away. A stop
 its recording, unsubscribes the camera and closes the sockets within :data:`SHUTDOWN_S`.
 
 The frames go through :mod:`gazed.service.pipeline`, the sessions are
-:mod:`gazed.service.sessions`; the daemon holds what they use, answers the control
-socket and talks to systemd.
+:mod:`gazed.service.sessions`, and what they use is opened by
+:mod:`gazed.service.resources` onto the daemon's ``AsyncExitStack``; the daemon runs the
+stages, answers the control socket and talks to systemd.
 """
 
 from __future__ import annotations
@@ -20,53 +21,25 @@ from __future__ import annotations
 import asyncio
 import contextlib
 from collections.abc import Mapping, Sequence
-from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import structlog
-import zmq
-import zmq.asyncio
 
-from gazed.checksum import sha256_of
 from gazed.config import Config
-from gazed.core.clock import FrameClock
 from gazed.core.pages import Mode
-from gazed.core.timebase import to_us
 from gazed.errors import RequestError
 from gazed.service.control import Command, ControlServer, Handler, command_of, start_fields
 from gazed.service.events import EventPublisher, Listener, Topic
 from gazed.service.pages import PageServer
-from gazed.service.pipeline import Pipeline, frame_now_s
-from gazed.service.robot import adapter_from_config
-from gazed.service.scenario_folder import load_scenario
+from gazed.service.pipeline import frame_now_s
+from gazed.service.resources import Resources, open_resources
 from gazed.service.session import LiveSession
-from gazed.service.sessions import SessionManager
-from gazed.service.systemd import Notifier
-from gazed.vision.estimator import Estimator, estimator_from_config
-from robot_adapters.base import RobotAdapter
+from gazed.vision.estimator import Estimator
 
 log = structlog.get_logger("gazed.daemon")
 
 SHUTDOWN_S = 5.0
-CLOSE_ROBOT_S = 3.5
-CLOSE_PAGES_S = 1.0
-CLOCK_HORIZON_S = 10.0
-
-
-@dataclass(frozen=True, slots=True)
-class _Live:
-    """What :meth:`Daemon.run` opened for the stages."""
-
-    notifier: Notifier
-    publisher: EventPublisher
-    control: ControlServer
-    clock: FrameClock
-    pipeline: Pipeline
-    sessions: SessionManager
-    tasks: asyncio.TaskGroup
-    """Not entered yet: :meth:`Daemon._serve` runs the stages in it, the sessions theirs."""
+"""The longest a clean stop takes; :mod:`gazed.service.resources` bounds each step within it."""
 
 
 class Daemon:
@@ -89,7 +62,7 @@ class Daemon:
         self._environ = environ
         self._listeners = list(listeners)
         self._stop = asyncio.Event()
-        self._live: _Live | None = None
+        self._live: Resources | None = None
         self._handlers: dict[Command, Handler] = {
             Command.STATUS: self._status_request,
             Command.START: self._start_request,
@@ -102,7 +75,7 @@ class Daemon:
         """Set once the model is loaded and the sockets are bound."""
 
     @property
-    def _parts(self) -> _Live:
+    def _parts(self) -> Resources:
         if self._live is None:
             raise RuntimeError("the daemon is not running: await run() first")
         return self._live
@@ -141,7 +114,15 @@ class Daemon:
     async def run(self) -> int:
         """Serve until stopped; returns the exit code (0: clean)."""
         async with contextlib.AsyncExitStack() as stack:
-            live = self._live = await self._open(stack)
+            live = self._live = await open_resources(
+                stack,
+                self.config,
+                estimator=self._estimator,
+                environ=self._environ,
+                listeners=self._listeners,
+                on_request=self._on_request,
+                on_end=self._session_ended,
+            )
             live.notifier.send("READY=1", "STATUS=model loaded, sockets bound")
             self.ready.set()
             try:
@@ -153,64 +134,7 @@ class Daemon:
                 raise group.exceptions[0] from None
         return self.exit_code
 
-    async def _open(self, stack: contextlib.AsyncExitStack) -> _Live:
-        """Load, bind and start what the stages use; ``stack`` releases it all in reverse,
-        each step bounded so the whole stays within SHUTDOWN_S."""
-        config = self.config
-        scenario = await asyncio.to_thread(load_scenario, config.scenario.path)
-        estimator, model_sha256 = self._estimator, ""
-        if estimator is None:
-            estimator = await asyncio.to_thread(estimator_from_config, config)
-            model_sha256 = config.model.sha256 or await asyncio.to_thread(
-                sha256_of, Path(config.model.path)
-            )
-        robot = adapter_from_config(config)
-        stack.callback(log.info, "stopped")
-        notifier = stack.enter_context(contextlib.closing(Notifier(self._environ)))
-        executor = ThreadPoolExecutor(1, thread_name_prefix="gazed-inference")
-        stack.callback(executor.shutdown, wait=False, cancel_futures=True)
-        async_context = zmq.asyncio.Context()
-        stack.callback(async_context.term)
-        context: zmq.Context[Any] = zmq.Context()
-        stack.callback(context.term)
-        publisher = stack.enter_context(
-            contextlib.closing(EventPublisher(context, config.events.pub, config.events.hwm))
-        )
-        for listener in self._listeners:
-            publisher.listen(listener)
-        control = stack.enter_context(
-            contextlib.closing(
-                ControlServer(async_context, config.events.control, self._on_request)
-            )
-        )
-        clock = FrameClock(to_us(CLOCK_HORIZON_S))
-        tasks = asyncio.TaskGroup()
-        sessions = SessionManager(
-            config,
-            scenario=scenario,
-            robot=robot,
-            clock=clock,
-            publisher=publisher,
-            tasks=tasks,
-            provider=estimator.provider,
-            model_sha256=model_sha256,
-            on_end=self._session_ended,
-        )
-        stack.push_async_callback(_close_pages, sessions.pages)
-        # The robot goes first: it is connected only once the stages run.
-        stack.push_async_callback(_close_robot, robot)
-        base = await sessions.pages.start(config.pages.listen, config.pages.public_url)
-        log.info(
-            "ready",
-            events=publisher.endpoint,
-            control=control.endpoint,
-            pages=base,
-            provider=estimator.provider,
-        )
-        pipeline = Pipeline(robot, estimator, executor, clock, sessions)
-        return _Live(notifier, publisher, control, clock, pipeline, sessions, tasks)
-
-    async def _serve(self, live: _Live) -> None:
+    async def _serve(self, live: Resources) -> None:
         """The stages, under one TaskGroup, until a stop."""
         config = self.config
         async with live.tasks as tasks:
@@ -235,7 +159,7 @@ class Daemon:
 
     # --- health -----------------------------------------------------------------------
 
-    async def _health(self, live: _Live) -> None:
+    async def _health(self, live: Resources) -> None:
         interval = self.config.events.health_s
         if live.notifier.watchdog_s is not None:
             interval = min(interval, live.notifier.watchdog_s / 2)
@@ -283,15 +207,3 @@ class Daemon:
     def status(self) -> dict[str, Any]:
         """What ``{"cmd": "status"}`` answers besides ``ok``."""
         return {**self._parts.sessions.status(), **self.health()}
-
-
-async def _close_robot(robot: RobotAdapter) -> None:
-    try:
-        await asyncio.wait_for(robot.close(), CLOSE_ROBOT_S)
-    except TimeoutError:
-        log.warning("the robot did not close in time", timeout_s=CLOSE_ROBOT_S)
-
-
-async def _close_pages(pages: PageServer) -> None:
-    with contextlib.suppress(TimeoutError):
-        await asyncio.wait_for(pages.close(), CLOSE_PAGES_S)

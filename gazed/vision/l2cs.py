@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -90,16 +89,6 @@ class L2csEstimator:
             "postprocess": (t3 - t2) * 1e3,
         }
         return dataclasses.replace(estimate, timings_ms=timings)
-
-    def estimate_faces(self, image_bgr: Image, faces: Sequence[Face]) -> list[GazeEstimate]:
-        """The gaze of each given face of one frame, in one model call."""
-        results = [GazeEstimate(None, None, face=f) for f in faces]
-        usable = [(i, c) for i, f in enumerate(faces) if (c := crop(image_bgr, f.box)) is not None]
-        if usable:
-            angles = self.model.angles(to_tensor([c for _, c in usable]))
-            for row, (i, _) in enumerate(usable):
-                results[i] = self._estimate(angles, row, faces[i])
-        return results
 
     def _estimate(self, angles: Angles, row: int, face: Face) -> GazeEstimate:
         yaw, pitch = float(angles.yaw_deg[row]), float(angles.pitch_deg[row])

@@ -53,13 +53,3 @@ def to_tensor(crops_bgr: Sequence[Image]) -> Tensor:
         crop=False,
     )
     return np.ascontiguousarray(np.multiply(blob, _INV_STD), dtype=np.float32)
-
-
-def to_tensor_reference(crop_bgr: Image) -> Tensor:
-    """The same tensor computed plainly in float, step by step as algorithm.md 2.2 says."""
-    rgb = cv2.cvtColor(crop_bgr, cv2.COLOR_BGR2RGB)
-    small = cv2.resize(rgb, (FIRST_SIZE, FIRST_SIZE), interpolation=cv2.INTER_LINEAR)
-    large = cv2.resize(small, (INPUT_SIZE, INPUT_SIZE), interpolation=cv2.INTER_LINEAR)
-    x = large.astype(np.float32) / 255.0
-    x = (x - MEAN_RGB) / STD_RGB
-    return np.ascontiguousarray(x.transpose(2, 0, 1)[None], dtype=np.float32)

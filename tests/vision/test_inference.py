@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 import structlog
@@ -20,8 +21,28 @@ from gazed.vision.eye_position import eye_position
 from gazed.vision.faces import Face, WholeFrame
 from gazed.vision.gaze_model import GazeModel, choose_providers
 from gazed.vision.l2cs import L2csEstimator
-from gazed.vision.preprocess import crop, to_tensor, to_tensor_reference
+from gazed.vision.preprocess import (
+    FIRST_SIZE,
+    INPUT_SIZE,
+    MEAN_RGB,
+    STD_RGB,
+    Image,
+    Tensor,
+    crop,
+    to_tensor,
+)
 from tests.support.models import heads, logits, write_decoded_model, write_model
+
+
+def to_tensor_reference(crop_bgr: Image) -> Tensor:
+    """The model input computed plainly in float, step by step as algorithm.md 2.2 says: the
+    reference the fast path is checked against."""
+    rgb = cv2.cvtColor(crop_bgr, cv2.COLOR_BGR2RGB)
+    small = cv2.resize(rgb, (FIRST_SIZE, FIRST_SIZE), interpolation=cv2.INTER_LINEAR)
+    large = cv2.resize(small, (INPUT_SIZE, INPUT_SIZE), interpolation=cv2.INTER_LINEAR)
+    x = large.astype(np.float32) / 255.0
+    x = (x - MEAN_RGB) / STD_RGB
+    return np.ascontiguousarray(x.transpose(2, 0, 1)[None], dtype=np.float32)
 
 
 def test_decode_one_hot_and_uniform() -> None:
@@ -197,7 +218,7 @@ def test_the_spread_gate_turns_a_flat_frame_into_no_gaze(tmp_path: Path) -> None
     assert _gate(0.0)(*args).aoi is not Aoi.NONE
 
 
-def test_several_faces_in_one_call(tmp_path: Path) -> None:
+def test_the_gaze_of_each_face(tmp_path: Path) -> None:
     weights = heads(seed=6)
     estimator = L2csEstimator(GazeModel(write_model(tmp_path / "m.onnx", weights)), WholeFrame())
     frame = _frame(1)
@@ -206,7 +227,7 @@ def test_several_faces_in_one_call(tmp_path: Path) -> None:
         Face((700, 0, 800, 10), 0.9),
         Face((300, 200, 420, 330), 0.8),
     ]
-    results = estimator.estimate_faces(frame, faces)
+    results = [estimator.gaze_of(frame, face) for face in faces]
     assert results[1].yaw_deg is None  # outside the frame
     for result, face in zip(results, faces, strict=True):
         pixels = crop(frame, face.box)
@@ -251,7 +272,7 @@ def test_face_mode_gives_the_eye_position_and_no_gaze_without_eyes(tmp_path: Pat
     estimator = L2csEstimator(model, WholeFrame(), camera=camera)
     with_eyes = Face((0, 0, 640, 480), 1.0, ((290.0, 200.0), (350.0, 200.0)))
     without = Face((0, 0, 640, 480), 1.0)
-    seen, blind = estimator.estimate_faces(_frame(), [with_eyes, without])
+    seen, blind = (estimator.gaze_of(_frame(), face) for face in (with_eyes, without))
     assert seen.eye_m == pytest.approx((0.0, -40 * 0.63 / 500, 0.63))
     assert seen.yaw_deg is not None
     assert blind.yaw_deg is None  # the gaze cannot be placed without the eyes

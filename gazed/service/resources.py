@@ -1,0 +1,135 @@
+"""What the daemon holds while it runs, opened in order onto one ``AsyncExitStack``.
+
+:func:`open_resources` loads the scenario and the model, binds the sockets (events,
+control, pages) and builds the pipeline and the session manager over them; the stack
+releases everything in reverse, each step bounded so that the whole stays within the
+daemon's ``SHUTDOWN_S``: the robot first (3.5 s), the page server (1 s), the sockets, the
+ZeroMQ contexts, the inference executor, the systemd notifier.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import structlog
+import zmq
+import zmq.asyncio
+
+from gazed.checksum import sha256_of
+from gazed.config import Config
+from gazed.core.clock import FrameClock
+from gazed.core.timebase import to_us
+from gazed.service.control import ControlServer, Handler
+from gazed.service.events import EventPublisher, Listener
+from gazed.service.pages import PageServer
+from gazed.service.pipeline import Pipeline
+from gazed.service.robot import adapter_from_config
+from gazed.service.scenario_folder import load_scenario
+from gazed.service.session import LiveSession
+from gazed.service.sessions import SessionManager
+from gazed.service.systemd import Notifier
+from gazed.vision.estimator import Estimator, estimator_from_config
+from robot_adapters.base import RobotAdapter
+
+# The daemon's logger: "ready" and "stopped" have always been the daemon's lines.
+log = structlog.get_logger("gazed.daemon")
+
+CLOSE_ROBOT_S = 3.5
+CLOSE_PAGES_S = 1.0
+CLOCK_HORIZON_S = 10.0
+
+
+@dataclass(frozen=True, slots=True)
+class Resources:
+    """What the stages use, ready: none of it is optional."""
+
+    notifier: Notifier
+    publisher: EventPublisher
+    control: ControlServer
+    clock: FrameClock
+    pipeline: Pipeline
+    sessions: SessionManager
+    tasks: asyncio.TaskGroup
+    """Not entered yet: the daemon runs the stages in it, the sessions theirs."""
+
+
+async def open_resources(
+    stack: contextlib.AsyncExitStack,
+    config: Config,
+    *,
+    estimator: Estimator | None,
+    environ: Mapping[str, str] | None,
+    listeners: Sequence[Listener],
+    on_request: Handler,
+    on_end: Callable[[LiveSession], None],
+) -> Resources:
+    """Load, bind and start what the stages use; ``stack`` releases it all in reverse,
+    each step bounded so the whole stays within SHUTDOWN_S."""
+    scenario = await asyncio.to_thread(load_scenario, config.scenario.path)
+    model_sha256 = ""
+    if estimator is None:
+        estimator = await asyncio.to_thread(estimator_from_config, config)
+        model_sha256 = config.model.sha256 or await asyncio.to_thread(
+            sha256_of, Path(config.model.path)
+        )
+    robot = adapter_from_config(config)
+    stack.callback(log.info, "stopped")
+    notifier = stack.enter_context(contextlib.closing(Notifier(environ)))
+    executor = ThreadPoolExecutor(1, thread_name_prefix="gazed-inference")
+    stack.callback(executor.shutdown, wait=False, cancel_futures=True)
+    async_context = zmq.asyncio.Context()
+    stack.callback(async_context.term)
+    context: zmq.Context[Any] = zmq.Context()
+    stack.callback(context.term)
+    publisher = stack.enter_context(
+        contextlib.closing(EventPublisher(context, config.events.pub, config.events.hwm))
+    )
+    for listener in listeners:
+        publisher.listen(listener)
+    control = stack.enter_context(
+        contextlib.closing(ControlServer(async_context, config.events.control, on_request))
+    )
+    clock = FrameClock(to_us(CLOCK_HORIZON_S))
+    tasks = asyncio.TaskGroup()
+    sessions = SessionManager(
+        config,
+        scenario=scenario,
+        robot=robot,
+        clock=clock,
+        publisher=publisher,
+        tasks=tasks,
+        provider=estimator.provider,
+        model_sha256=model_sha256,
+        on_end=on_end,
+    )
+    stack.push_async_callback(_close_pages, sessions.pages)
+    # The robot goes first: it is connected only once the stages run.
+    stack.push_async_callback(_close_robot, robot)
+    base = await sessions.pages.start(config.pages.listen, config.pages.public_url)
+    log.info(
+        "ready",
+        events=publisher.endpoint,
+        control=control.endpoint,
+        pages=base,
+        provider=estimator.provider,
+    )
+    pipeline = Pipeline(robot, estimator, executor, clock, sessions)
+    return Resources(notifier, publisher, control, clock, pipeline, sessions, tasks)
+
+
+async def _close_robot(robot: RobotAdapter) -> None:
+    try:
+        await asyncio.wait_for(robot.close(), CLOSE_ROBOT_S)
+    except TimeoutError:
+        log.warning("the robot did not close in time", timeout_s=CLOSE_ROBOT_S)
+
+
+async def _close_pages(pages: PageServer) -> None:
+    with contextlib.suppress(TimeoutError):
+        await asyncio.wait_for(pages.close(), CLOSE_PAGES_S)
