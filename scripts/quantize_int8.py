@@ -9,11 +9,11 @@ the int8 angles from the fp32 ones, in degrees, and the speed of both, side by s
         --face-model face_detection_yunet.onnx --out l2cs_int8.onnx [--json]
 
 The stem convolution is first rewritten as a space-to-depth and a stride-1 convolution
-(``gazed/modeltools/space_to_depth.py``), which the int8 kernels run faster. Each convolution then
-gets the ONNX Runtime kernel that is faster for it on this machine
-(``gazed/int8_kernels.py``: the direct VNNI kernel or im2col plus QGEMM, which runs on AMX
-where the CPU has it), measured alone and then checked on the whole model; the numbers do
-not change. Run it on the machine that will run gazed, or pass ``--conv-kernels direct``.
+(``gazed/modeltools/space_to_depth.py``), which the int8 kernels run faster. Each
+convolution then gets the ONNX Runtime kernel that is faster for it on this machine
+(``gazed/modeltools/int8_kernels.py``: the direct VNNI kernel or im2col plus QGEMM, which
+runs on AMX where the CPU has it), measured alone and then checked on the whole model; the
+numbers do not change. Run it on the machine that will run gazed, or pass ``--conv-kernels direct``.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ import numpy.typing as npt
 import onnx
 from onnx import helper
 
-from gazed.errors import ConfigError, FaceError, KernelError, ModelError
+from gazed.errors import GazedError, KernelError
 from gazed.modeltools.int8_kernels import (
     choose_gemm,
     movable,
@@ -306,7 +306,7 @@ def main(argv: list[str] | None = None) -> int:
             timed = held_out[:10]
             report.update(choose_kernels(qdq, args.out, timed, args.conv_kernels))
         report.update(compare(fp32, GazeModel(args.out), held_out))
-    except (ConfigError, ModelError, FaceError, KernelError) as why:
+    except GazedError as why:
         print(f"quantize_int8: {why}", file=sys.stderr)
         return 2
     except OSError as why:

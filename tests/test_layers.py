@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
@@ -65,3 +66,27 @@ def test_a_planted_violation_fails(
     assert "BROKEN" in done.stdout
     dotted = module.removesuffix(".py").removesuffix("/__init__").replace("/", ".")
     assert f"{dotted} ->" in done.stdout, done.stdout
+
+
+def test_importing_the_core_loads_nothing_of_gazed_outside_it() -> None:
+    """What the contracts say of imports holds at run time too: the package's public API
+    loads the configuration only when it is asked for."""
+    probe = (
+        "import json, sys, gazed.core.aoi, gazed.core.pages, gazed.core.labels; "
+        "print(json.dumps(sorted(m for m in sys.modules if m.startswith('gazed'))))"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", probe], capture_output=True, text=True, timeout=60, check=True
+    )
+    loaded = json.loads(done.stdout)
+    assert [m for m in loaded if m != "gazed" and not m.startswith("gazed.core")] == []
+
+
+def test_the_public_api_names_resolve() -> None:
+    import gazed
+
+    for name in gazed.__all__:
+        assert getattr(gazed, name) is not None, name
+    assert gazed.Mode("button") is gazed.Mode.BUTTON
+    with pytest.raises(AttributeError, match="no attribute 'nothing'"):
+        _ = gazed.nothing

@@ -16,7 +16,7 @@ from typing import NoReturn
 from gazed import __version__
 from gazed.cli import client, config, demo, models, replay, service, simulate, study, tune
 from gazed.cli.options import Parser
-from gazed.errors import EXIT_FAILED, EXIT_OK, GazedError, RobotError
+from gazed.errors import EXIT_BAD_INPUT, EXIT_OK, GazedError, RobotError
 from gazed.logs import configure_logging
 from robot_adapters.base import AdapterError
 
@@ -38,11 +38,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         # The reader went away (`gazed replay --json | head`): nothing of ours failed.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return EXIT_OK
-    except (GazedError, OSError) as why:
+    except GazedError as why:
         print(f"gazed {args.command}: {why}", file=sys.stderr)
-        # An OSError that gets here is the system failing a valid request (a full disk, a
-        # permission): not bad input, and no bug of ours to trace back.
-        return why.exit_code if isinstance(why, GazedError) else EXIT_FAILED
+        return why.exit_code
+    except OSError as why:
+        # The known file problems are GazedErrors where they happen; one that still gets
+        # here (a permission, a full disk) is told in one line, with the exit code such
+        # failures have always had.
+        print(f"gazed {args.command}: {why}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     return code
 
 

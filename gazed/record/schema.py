@@ -3,7 +3,8 @@
 A builder returns a :class:`Record`: its :class:`Kind` and its fields in their order on
 disk; the :class:`~gazed.record.writer.Recorder` numbers and writes it. A field that only
 some writers know (the live run's host times, what the vision path measured) is left out
-when it is not given, so a simulated recording has exactly the fields it had before.
+when it is not given, so a simulated recording has no such fields; every writer puts a
+frame's fields in the one order of docs/recording.md.
 :func:`check` is the reader's side: what a record must carry to be read back.
 """
 

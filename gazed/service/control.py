@@ -21,7 +21,7 @@ import zmq
 import zmq.asyncio
 
 from gazed.core.pages import Mode
-from gazed.errors import RequestError
+from gazed.errors import GazedError, RequestError
 from gazed.service.events import bind
 
 log = structlog.get_logger("gazed.control")
@@ -63,7 +63,7 @@ class ControlServer:
         try:
             request = parse_request(body)
             return await self._handler(request)
-        except RequestError as why:
+        except GazedError as why:  # a refusal, or a request the service cannot carry out
             return {"ok": False, "error": str(why)}
         except asyncio.CancelledError:
             raise

@@ -1,4 +1,4 @@
-"""``gazed run``: one asyncio process, every task owned by one TaskGroup.
+"""``gazed run``: one asyncio process; the stages and the sessions are tasks of one TaskGroup.
 
     capture (adapter.frames) -> latest-frame slot -> inference (worker thread) -> core
         -> actions (robot), events (ZeroMQ PUB), recorder
@@ -9,6 +9,8 @@ away, so a robot that is off does not stop the service from starting. While the 
 the stages answer, ``WATCHDOG=1`` goes out, also while the robot is away. A stop
 (``SIGTERM``, ``SIGINT``, ``{"cmd": "stop"}`` for the session) ends the session, flushes
 its recording, unsubscribes the camera and closes the sockets within :data:`SHUTDOWN_S`.
+A session's recording flusher and its closing are the session manager's own tasks, which it
+awaits: the closing is shielded, so that no cancellation can cut a recording short.
 
 The frames go through :mod:`gazed.service.pipeline`, the sessions are
 :mod:`gazed.service.sessions`, and what they use is opened by

@@ -122,15 +122,15 @@ def test_usage_errors_exit_2_in_one_line(args: list[str], expected: str) -> None
     assert result.err.strip().count("\n") == 0
 
 
-def test_a_failure_of_the_system_is_one_line_and_exit_1(monkeypatch: pytest.MonkeyPatch) -> None:
-    """Not bad input (2), and no traceback: the system failed a valid request."""
+def test_a_failure_of_the_system_is_one_line(monkeypatch: pytest.MonkeyPatch) -> None:
+    """No traceback, and the exit code such failures have always had."""
 
     def disk_full(config: object) -> str:
         raise OSError(errno.ENOSPC, "No space left on device")
 
     monkeypatch.setattr("gazed.cli.config.to_toml", disk_full)
     result = run_cli("config")
-    assert result.code == 1
+    assert result.code == 2
     assert result.err == "gazed config: [Errno 28] No space left on device\n"
 
 

@@ -37,10 +37,8 @@ async def _record(
     try:
         await until(daemon.ready.is_set, 20)
         reader = asyncio.create_task(participant(robot, plan))
-        assert daemon.control is not None
         await start_session(daemon.control.endpoint, participant="p3", condition=condition)
         if condition == "button":
-            assert daemon.pages is not None
             for page in (1, 2, 3):
                 await until(lambda k=page: len(robot.log.named("showWebview")) == k, 20)  # type: ignore[misc]
                 await asyncio.sleep(1.5)

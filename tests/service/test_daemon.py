@@ -39,7 +39,6 @@ async def running(daemon: Daemon) -> AsyncIterator[Subscriber]:
         await until(lambda: daemon.ready.is_set() or task.done(), 20)
         if task.done():
             task.result()
-        assert daemon.publisher is not None
         subscriber = Subscriber(daemon.publisher.endpoint)
         listening = asyncio.create_task(subscriber.run())
         await until(lambda: bool(subscriber.of("health")), 20)
@@ -125,7 +124,6 @@ async def test_the_robot_lost_and_back_mid_session(tmp_path: Path) -> None:
     try:
         async with running(daemon):
             reader = asyncio.create_task(participant(first, {1: "gaze"}))
-            assert daemon.control is not None
             await start_session(daemon.control.endpoint)
             live = daemon.session
             assert live is not None
@@ -168,7 +166,6 @@ async def test_a_subscriber_that_never_reads_does_not_slow_the_pipeline(
     stuck.setsockopt(zmq.SUBSCRIBE, b"")
     try:
         async with running(daemon) as subscriber:
-            assert daemon.publisher is not None
             stuck.connect(daemon.publisher.endpoint)  # and never reads
             await whole_session(daemon, robot, {})
         skipped = daemon.health()["frames_skipped"]
@@ -229,7 +226,6 @@ async def test_the_control_socket_answers_everything(tmp_path: Path, robot: Any)
 
     daemon = Daemon(live_config(tmp_path, robot.url, 2))
     async with running(daemon):
-        assert daemon.control is not None
         endpoint = daemon.control.endpoint
         status = await request(endpoint, {"cmd": "status"})
         assert status["ok"]
@@ -289,7 +285,6 @@ async def test_button_mode_advances_by_the_tablet_button_only(tmp_path: Path, ro
     daemon = Daemon(live_config(tmp_path, robot.url, 2))
     async with running(daemon):
         reader = asyncio.create_task(participant(robot, {}))
-        assert daemon.control is not None
         await start_session(daemon.control.endpoint, condition="button")
         live = daemon.session
         assert live is not None
@@ -311,7 +306,6 @@ async def test_button_mode_advances_by_the_tablet_button_only(tmp_path: Path, ro
             # 1.5 s timeout too (there is none in button mode).
             await asyncio.sleep(2.0)
             assert len(live.advances) == page - 1
-            assert daemon.pages is not None
             press = urllib.request.Request(
                 f"{daemon.pages.base_url}/button", data=b"page=%d" % page
             )

@@ -154,7 +154,6 @@ async def test_start_then_stop_at_once_closes_the_recording(tmp_path: Path) -> N
     task = asyncio.create_task(daemon.run())
     try:
         await until(daemon.ready.is_set, 20)
-        assert daemon.control is not None
         endpoint = daemon.control.endpoint
         for _ in range(2):  # over the socket: the session task has just begun
             started = await request(endpoint, {"cmd": "start"})

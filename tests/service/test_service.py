@@ -162,8 +162,6 @@ async def test_events_and_control_commands(tmp_path: Path, robot: Any) -> None:
     printer = None
     try:
         await until(daemon.ready.is_set, 20)
-        assert daemon.publisher is not None
-        assert daemon.control is not None
         reader = asyncio.create_task(participant(robot, {}))
         command = [sys.executable, "-m", "gazed.cli", "events", "--topic", "page", "--json"]
         command += ["--count", "2", "--endpoint", daemon.publisher.endpoint]

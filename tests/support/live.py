@@ -130,7 +130,6 @@ async def whole_session(daemon: Any, robot: Any, plan: dict[int, str], **fields:
 
     reader = asyncio.create_task(participant(robot, plan))
     try:
-        assert daemon.control is not None
         session = await start_session(daemon.control.endpoint, **fields)
         await until(lambda: bool(daemon.finished_sessions), 30)
     finally:
