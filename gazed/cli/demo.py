@@ -21,7 +21,7 @@ from gazed.cli.options import Subparsers, config_options, non_negative, positive
 from gazed.cli.service import serve
 from gazed.config import load_config
 from gazed.core.pages import Reason
-from gazed.errors import DependencyError, UsageError
+from gazed.errors import DependencyError, VideoError
 from gazed.logs import configure_logging
 from gazed.study.scripted import participant_for
 from gazed.vision.estimator import Image
@@ -71,7 +71,7 @@ def _demo(args: argparse.Namespace) -> int:
     try:
         frames = load_frames(args.video) if args.video else synthetic_frames()
     except ValueError as why:
-        raise UsageError(f"--video {why}") from None
+        raise VideoError(f"--video {why}") from None
     robot = MockRobot(
         frames,
         fps=10.0,

@@ -16,7 +16,15 @@ import structlog
 
 from gazed.cli.options import Subparsers, config_options, non_negative, positive
 from gazed.config import load_config
-from gazed.errors import EXIT_FAILED, EXIT_OK, ConfigError, DependencyError, UsageError
+from gazed.errors import (
+    EXIT_FAILED,
+    EXIT_OK,
+    ConfigError,
+    DependencyError,
+    OutputError,
+    UsageError,
+    VideoError,
+)
 from gazed.logs import configure_logging
 
 if TYPE_CHECKING:
@@ -162,14 +170,14 @@ def _mock_robot(args: argparse.Namespace) -> int:
     try:
         frames = load_frames(args.video)
     except ValueError as why:
-        raise UsageError(f"--video {why}") from None
+        raise VideoError(f"--video {why}") from None
     stop = threading.Event()
     for number in (signal.SIGINT, signal.SIGTERM):
         signal.signal(number, lambda *_: stop.set())
     try:
         log_file = args.log.open("a", encoding="utf-8") if args.log else None
     except OSError as why:
-        raise UsageError(str(why)) from None
+        raise OutputError(f"--log {args.log}: cannot append to it: {why.strerror}") from None
     faults = Faults(args.close_after, args.stall_after, args.wrong_size)
     robot = MockRobot(
         frames,
