@@ -216,3 +216,25 @@ async def test_only_the_latest_finished_sessions_are_kept(
         await asyncio.wait_for(task, 10)
     assert [live.session_id for live in daemon.finished_sessions] == ended[1:]
     assert len(list((tmp_path / "recordings").iterdir())) == 3  # the recordings all stay
+
+
+async def test_a_recording_folder_that_cannot_be_made_refuses_the_start(tmp_path: Path) -> None:
+    """A GazedError in a command is its reply, and the service goes on serving."""
+    blocker = tmp_path / "not-a-folder"
+    blocker.write_text("a file where the recordings should go\n")
+    config = file_config(tmp_path, 1, f"recording.dir={json.dumps(str(blocker))}")
+    daemon = Daemon(config, estimator=Scripted())
+    task = asyncio.create_task(daemon.run())
+    try:
+        await until(daemon.ready.is_set, 20)
+        reply = await request(daemon.control.endpoint, {"cmd": "start", "participant": "p1"})
+        assert reply["ok"] is False
+        assert "cannot write the recording" in reply["error"]
+        assert "internal error" not in reply["error"]
+        status = await request(daemon.control.endpoint, {"cmd": "status"})
+        assert status["ok"]
+        assert status["session"] is None
+    finally:
+        daemon.request_stop()
+        await asyncio.wait_for(task, 10)
+    assert daemon.finished_sessions == ()
