@@ -11,6 +11,13 @@ from gazed.core.geometry import PlaneProjector, Vec3, gaze_direction
 from gazed.core.smoothing import GazeSmoother
 
 
+def larger_spread(yaw_spread_deg: float | None, pitch_spread_deg: float | None) -> float | None:
+    """The larger of a frame's two spreads, the one ``gaze.max_spread_deg`` gates on (None
+    when neither is known): one rule for the live estimate and a recorded frame."""
+    spreads = [s for s in (yaw_spread_deg, pitch_spread_deg) if s is not None]
+    return max(spreads) if spreads else None
+
+
 class GazeReading(Protocol):
     """One frame's gaze as an estimator gives it (``gazed.vision.estimator.GazeEstimate``)."""
 

@@ -17,6 +17,7 @@ import structlog
 
 from gazed.config import Config, load_config
 from gazed.core.geometry import Vec3
+from gazed.core.labels import larger_spread
 from gazed.core.pages import Mode, Reason
 from gazed.errors import ConfigError, MissingFileError, RecordingError
 from gazed.record import schema
@@ -55,8 +56,8 @@ class RecordedFrame:
         late: bool = False,
     ) -> RecordedFrame:
         """A frame with the spreads as its record has them."""
-        spreads = [s for s in (yaw_spread, pitch_spread) if s is not None]
-        return cls(t_us, yaw_raw, pitch_raw, eye_m, late, max(spreads) if spreads else None)
+        spread = larger_spread(yaw_spread, pitch_spread)
+        return cls(t_us, yaw_raw, pitch_raw, eye_m, late, spread)
 
 
 @dataclass(frozen=True, slots=True)

@@ -16,6 +16,7 @@ import numpy as np
 import numpy.typing as npt
 
 from gazed.core.geometry import Vec3
+from gazed.core.labels import larger_spread
 from gazed.registry import resolve
 
 if TYPE_CHECKING:
@@ -47,8 +48,7 @@ class GazeEstimate:
     @property
     def spread_deg(self) -> float | None:
         """The larger of the two spreads, for ``gaze.max_spread_deg``; None when unknown."""
-        spreads = [s for s in (self.yaw_spread_deg, self.pitch_spread_deg) if s is not None]
-        return max(spreads) if spreads else None
+        return larger_spread(self.yaw_spread_deg, self.pitch_spread_deg)
 
 
 class Estimator(Protocol):
