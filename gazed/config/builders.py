@@ -10,6 +10,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from gazed.config import Config
+from gazed.core.adaptive import OffsetCalibrator, Targets
+from gazed.core.aoi import Rect
 from gazed.core.detector import StateDetector
 from gazed.core.geometry import PlaneProjector
 from gazed.core.labels import GazeMapper
@@ -18,9 +20,26 @@ from gazed.core.smoothing import GazeSmoother
 from gazed.core.timebase import to_us
 
 
-def gaze_mapper(config: Config) -> GazeMapper:
+def calibrator(config: Config) -> OffsetCalibrator | None:
+    """A fresh offset calibrator for one session with ``detector.kind = "adaptive"``, None
+    for the paper's detector. Give the same one to :func:`gaze_mapper` and
+    :func:`page_sequence` (or :func:`offline_scenario`), and tell it the robot's speech."""
+    if config.detector.kind != "adaptive":
+        return None
+    geometry = config.geometry
+    pose = geometry.pose()
+
+    def centre(rect: Rect) -> tuple[float, float, float]:
+        return pose.to_camera((rect.x_min + rect.x_max) / 2, (rect.y_min + rect.y_max) / 2)
+
+    targets = Targets(face_m=centre(config.aoi.face), tablet_m=centre(config.aoi.tablet))
+    eye = geometry.eye_position_m if geometry.eye == "fixed" else None
+    return OffsetCalibrator(config.adaptive.params(), targets, eye)
+
+
+def gaze_mapper(config: Config, calibrator: OffsetCalibrator | None = None) -> GazeMapper:
     """The mapper the configuration describes (with ``geometry.eye = "face"`` every frame
-    must bring its own eye position)."""
+    must bring its own eye position), correcting gaze by ``calibrator``'s offset if given."""
     geometry = config.geometry
     return GazeMapper(
         smoother=GazeSmoother(config.smoothing.window, to_us(config.smoothing.max_gap_s)),
@@ -30,6 +49,7 @@ def gaze_mapper(config: Config) -> GazeMapper:
         yaw_sign=config.gaze.yaw_sign,
         pitch_sign=config.gaze.pitch_sign,
         max_spread_deg=config.gaze.max_spread_deg,
+        calibrator=calibrator,
     )
 
 
@@ -39,14 +59,16 @@ def page_sequence(
     *,
     mode: Mode = Mode.GAZE,
     timeouts_us: int | Sequence[int] | None = None,
+    calibrator: OffsetCalibrator | None = None,
 ) -> PageSequence:
     """``pages`` pages with the configuration's detector, and its timeout unless the pages
-    have their own (``timeouts_us``, one per page)."""
+    have their own (``timeouts_us``, one per page); ``calibrator`` hears of every page."""
     return PageSequence(
         pages,
         StateDetector(config.detector.params()),
         to_us(config.scenario.timeout_s) if timeouts_us is None else timeouts_us,
         mode,
+        calibrator,
     )
 
 
@@ -58,7 +80,10 @@ def offline_scenario(
     *,
     mode: Mode = Mode.GAZE,
     timeouts_us: Sequence[int] | None = None,
+    calibrator: OffsetCalibrator | None = None,
 ) -> OfflineScenario:
     """A replay's or a simulation's page sequence (see :func:`page_sequence`)."""
-    sequence = page_sequence(config, pages, mode=mode, timeouts_us=timeouts_us)
+    sequence = page_sequence(
+        config, pages, mode=mode, timeouts_us=timeouts_us, calibrator=calibrator
+    )
     return OfflineScenario(sequence, gaps_us, first_show_us)

@@ -14,6 +14,7 @@ from typing import Any, Literal
 
 from gazed.config import checks
 from gazed.config.checks import key
+from gazed.core.adaptive import AdaptiveParams
 from gazed.core.aoi import AoiMap, Rect
 from gazed.core.detector import DetectorParams
 from gazed.core.geometry import IDENTITY, Matrix3, PlanePose, Vec3
@@ -159,6 +160,12 @@ class AoiConfig:
 class DetectorConfig:
     """``[detector]``: the state detector (paper's Table I)."""
 
+    kind: str = key(
+        "paper",
+        checks.choice("paper", "adaptive"),
+        "paper: the paper's detector on the model's gaze; adaptive: the same on gaze "
+        "corrected by each participant's offset, learnt from speech and page anchors",
+    )
     w_e: float = key(1.0, checks.duration, "engagement window W_e, seconds")
     w_d: float = key(1.0, checks.duration, "disengagement window W_d, seconds")
     tau_e: float = key(0.40, checks.number_in(0.0, 1.0), "tablet share over W_e to exceed")
@@ -175,6 +182,41 @@ class DetectorConfig:
             self.tau_d,
             self.min_samples,
             self.count_missing,
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class AdaptiveConfig:
+    """``[adaptive]``: how ``detector.kind = "adaptive"`` learns a participant's offset."""
+
+    face_lag_s: float = key(
+        0.3, checks.number_in(0.0, 10.0), "speech frames are face anchors from this after it starts"
+    )
+    tablet_from_s: float = key(
+        0.5, checks.number_in(0.0, 10.0), "page frames are tablet anchors from this after the show"
+    )
+    tablet_span_s: float = key(2.5, checks.duration, "... for this long, seconds")
+    sigma_deg: float = key(
+        8.0, checks.number_in(0.5, 45.0), "how far one person's gaze at a target scatters"
+    )
+    prior_frames: float = key(
+        10.0, checks.number_in(0.0, 1000.0), "pseudo-anchors at zero offset (shrinkage)"
+    )
+    pool: int = key(150, checks.integer(1), "anchors of each kind kept, the most recent")
+    max_offset_deg: float = key(
+        25.0, checks.number_in(0.0, 90.0), "the largest correction per angle, degrees"
+    )
+
+    def params(self) -> AdaptiveParams:
+        """The calibrator's parameters in integer microseconds."""
+        return AdaptiveParams(
+            face_lag_us=to_us(self.face_lag_s),
+            tablet_from_us=to_us(self.tablet_from_s),
+            tablet_span_us=to_us(self.tablet_span_s),
+            sigma_deg=self.sigma_deg,
+            prior_frames=self.prior_frames,
+            pool=self.pool,
+            max_offset_deg=self.max_offset_deg,
         )
 
 
@@ -288,6 +330,7 @@ class Config:
     geometry: GeometryConfig = field(default_factory=GeometryConfig)
     aoi: AoiConfig = field(default_factory=AoiConfig)
     detector: DetectorConfig = field(default_factory=DetectorConfig)
+    adaptive: AdaptiveConfig = field(default_factory=AdaptiveConfig)
     scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
     events: EventsConfig = field(default_factory=EventsConfig)
     pages: PagesConfig = field(default_factory=PagesConfig)

@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, Protocol
 
+from gazed.core.adaptive import AnchorKind, OffsetCalibrator
 from gazed.core.aoi import Aoi, AoiMap
 from gazed.core.geometry import PlaneProjector, Vec3, gaze_direction
 from gazed.core.smoothing import GazeSmoother
@@ -68,10 +69,14 @@ class LabelledSample:
 
 
 class GazeMapper:
-    """Turns raw model angles into labelled samples; smoothing state lives across pages."""
+    """Turns raw model angles into labelled samples; smoothing state lives across pages.
+
+    With a ``calibrator`` (``detector.kind = "adaptive"``) every gaze sample is corrected by
+    the participant's offset in force before it is smoothed (algorithm.md, 11)."""
 
     __slots__ = (
         "_aois",
+        "_calibrator",
         "_eye_m",
         "_max_spread",
         "_pitch_sign",
@@ -90,6 +95,7 @@ class GazeMapper:
         yaw_sign: int = 1,
         pitch_sign: int = 1,
         max_spread_deg: float = 0.0,
+        calibrator: OffsetCalibrator | None = None,
     ) -> None:
         self._smooth = smoother
         self._project = projector
@@ -98,11 +104,30 @@ class GazeMapper:
         self._yaw_sign = yaw_sign
         self._pitch_sign = pitch_sign
         self._max_spread = max_spread_deg
+        self._calibrator = calibrator
+
+    @property
+    def calibrator(self) -> OffsetCalibrator | None:
+        """The adaptive detector's offset estimate, None for the paper's detector."""
+        return self._calibrator
 
     @property
     def needs_eye(self) -> bool:
         """Whether each frame must give the eye position (``geometry.eye = "face"``)."""
         return self._eye_m is None
+
+    def anchor(
+        self, kind: AnchorKind, yaw_raw_deg: float, pitch_raw_deg: float, eye_m: Vec3 | None
+    ) -> None:
+        """An explicit anchor for the calibrator (raw model angles, as a frame has them)."""
+        if self._calibrator is None:
+            return
+        eye = self._eye_m if self._eye_m is not None else eye_m
+        if eye is None:
+            raise ValueError("geometry.eye = 'face' needs the eye position of every anchor")
+        self._calibrator.anchor(
+            kind, self._yaw_sign * yaw_raw_deg, self._pitch_sign * pitch_raw_deg, eye
+        )
 
     def label(self, t_us: int, estimate: GazeReading) -> LabelledSample:
         """Label one estimator result (angles, eye position and spread) captured at ``t_us``."""
@@ -126,11 +151,16 @@ class GazeMapper:
         eye = self._eye_m if self._eye_m is not None else eye_m
         if eye is None:
             raise ValueError("geometry.eye = 'face' needs the eye position of every frame")
-        yaw, pitch = self._smooth(
-            t_us,
-            math.radians(self._yaw_sign * yaw_raw_deg),
-            math.radians(self._pitch_sign * pitch_raw_deg),
-        )
+        yaw_deg = self._yaw_sign * yaw_raw_deg
+        pitch_deg = self._pitch_sign * pitch_raw_deg
+        calibrator = self._calibrator
+        if calibrator is not None:
+            calibrator.before(t_us)
+            calibrator.observe(t_us, yaw_deg, pitch_deg, eye)
+            offset_yaw, offset_pitch = calibrator.offset_deg
+            yaw_deg -= offset_yaw
+            pitch_deg -= offset_pitch
+        yaw, pitch = self._smooth(t_us, math.radians(yaw_deg), math.radians(pitch_deg))
         point = self._project(eye, gaze_direction(yaw, pitch))
         x, y = (None, None) if point is None else point
         return LabelledSample(t_us, math.degrees(yaw), math.degrees(pitch), x, y, self._aois(point))

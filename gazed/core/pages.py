@@ -9,6 +9,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import StrEnum
+from typing import Protocol
 
 from gazed.core.aoi import Aoi
 from gazed.core.detector import State, StateDetector
@@ -60,14 +61,25 @@ class PageAdvanced:
 Event = PageShown | StateChanged | PageAdvanced
 
 
+class PageObserver(Protocol):
+    """Told when pages come and go (the adaptive detector's calibrator)."""
+
+    def shown(self, t_us: int) -> None:
+        """A page was shown at ``t_us``."""
+
+    def advanced(self, t_us: int) -> None:
+        """The shown page advanced at ``t_us``."""
+
+
 class PageSequence:
     """``pages`` pages shown one after another; each advances exactly once.
 
     ``timeouts_us`` gives each page's timeout (one value for all, or one per page); in
     ``button`` mode there is none and a gaze completion is only recorded (shadow mode).
+    ``observer`` hears of every show and advance.
     """
 
-    __slots__ = ("_detector", "_timeouts_us", "mode", "page", "pages", "watchdog")
+    __slots__ = ("_detector", "_observer", "_timeouts_us", "mode", "page", "pages", "watchdog")
 
     def __init__(
         self,
@@ -75,6 +87,7 @@ class PageSequence:
         detector: StateDetector,
         timeouts_us: int | Sequence[int],
         mode: Mode = Mode.GAZE,
+        observer: PageObserver | None = None,
     ) -> None:
         if pages < 1:
             raise ValueError(f"a scenario needs at least one page, got {pages}")
@@ -84,6 +97,7 @@ class PageSequence:
         self.pages = pages
         self.mode = mode
         self._detector = detector
+        self._observer = observer
         self._timeouts_us = per_page
         self.page = 0
         """The current or last page, 0 before the first is shown."""
@@ -113,6 +127,8 @@ class PageSequence:
         timeout = self._timeouts_us[self.page - 1] if self.mode is Mode.GAZE else None
         self.watchdog = PageWatchdog(t_us, timeout)
         self._detector.reset(t_us)
+        if self._observer is not None:
+            self._observer.shown(t_us)
         return PageShown(t_us, self.page)
 
     def counts(self, t_us: int, aoi: Aoi) -> bool:
@@ -152,6 +168,8 @@ class PageSequence:
 
     def _advance(self, t_us: int, reason: Reason) -> PageAdvanced:
         self.watchdog = None
+        if self._observer is not None:
+            self._observer.advanced(t_us)
         return PageAdvanced(t_us, self.page, reason)
 
 

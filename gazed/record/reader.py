@@ -142,6 +142,20 @@ class Recording:
             if r["reason"] == Reason.BUTTON
         }
 
+    def says_us(self) -> list[tuple[int, int]]:
+        """When the robot spoke: (start, end) on the frame clock, in order."""
+        return [(int(r["start_us"]), int(r["end_us"])) for r in self.of(Kind.SAY)]
+
+    def anchors(self) -> list[tuple[str, float, float, Vec3 | None]]:
+        """The calibration check's explicit anchors the session started with: (target,
+        raw yaw, raw pitch, eye or None), in order."""
+        found: list[tuple[str, float, float, Vec3 | None]] = []
+        for r in self.of(Kind.ANCHORS):
+            for target in ("face", "tablet"):
+                for yaw, pitch, eye in r[target]:
+                    found.append((target, float(yaw), float(pitch), _vec3(eye)))
+        return found
+
     def presses_us(self) -> list[int]:
         """The times of the tablet-button presses that advanced pages, in order."""
         return list(self.presses().values())
@@ -163,7 +177,7 @@ class Recording:
                     int(r["t_us"]),
                     r.get("yaw_raw"),
                     r.get("pitch_raw"),
-                    None if eye is None else (float(eye[0]), float(eye[1]), float(eye[2])),
+                    _vec3(eye),
                     yaw_spread=r.get("yaw_spread"),
                     pitch_spread=r.get("pitch_spread"),
                     late=bool(r.get("late", False)),
@@ -176,6 +190,10 @@ class Recording:
         if not overrides:
             return self.run_config
         return load_config(self.folder / "config.toml", overrides)
+
+
+def _vec3(value: Any) -> Vec3 | None:
+    return None if value is None else (float(value[0]), float(value[1]), float(value[2]))
 
 
 def is_recording(path: Path) -> bool:

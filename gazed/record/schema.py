@@ -32,6 +32,7 @@ class Kind(StrEnum):
     START = "start"
     FRAME = "frame"
     SAY = "say"
+    ANCHORS = "anchors"
     PAGE = "page"
     STATE = "state"
     COMPLETION = "completion"
@@ -170,6 +171,20 @@ def say(page: int, text: str, *, start_us: int, end_us: int) -> Record:
     return Record(Kind.SAY, {"page": page, "text": text, "start_us": start_us, "end_us": end_us})
 
 
+def anchors(
+    source: str,
+    face: Sequence[tuple[float, float, Vec3 | None]],
+    tablet: Sequence[tuple[float, float, Vec3 | None]],
+) -> Record:
+    """The calibration check's frames a session starts from (``detector.kind = "adaptive"``):
+    raw yaw, raw pitch and eye of each frame at the face target and at the tablet target."""
+
+    def rows(frames: Sequence[tuple[float, float, Vec3 | None]]) -> list[list[Any]]:
+        return [[yaw, pitch, None if eye is None else list(eye)] for yaw, pitch, eye in frames]
+
+    return Record(Kind.ANCHORS, {"source": source, "face": rows(face), "tablet": rows(tablet)})
+
+
 def page_shown(
     event: PageShown,
     *,
@@ -248,6 +263,13 @@ def check(record: Mapping[str, Any]) -> None:
         _integer(record, "t_us", kind)
     if kind in _OF_A_PAGE:
         _integer(record, "page", kind)
+    if kind is Kind.SAY:
+        _integer(record, "start_us", kind)
+        _integer(record, "end_us", kind)
+    if kind is Kind.ANCHORS:
+        for target in ("face", "tablet"):
+            if not isinstance(record.get(target), list):
+                raise ValueError(f"the {kind} record has no list {target}")
     if kind is Kind.ADVANCE:
         _one_of(record, "reason", Reason, kind)
     if kind is Kind.STATE:

@@ -22,7 +22,7 @@ from typing import Any
 import structlog
 
 from gazed.config import Config
-from gazed.config.builders import gaze_mapper, page_sequence
+from gazed.config.builders import calibrator, gaze_mapper, page_sequence
 from gazed.core.clock import FrameClock
 from gazed.core.detector import State
 from gazed.core.labels import LabelledSample
@@ -87,12 +87,15 @@ class LiveSession:
         self._pages = pages
         self.recorder = recorder
         """Where the session is written, None when recording is off."""
-        self.mapper = gaze_mapper(config)
+        self.calibrator = calibrator(config)
+        """The adaptive detector's offset estimate; None for the paper's detector."""
+        self.mapper = gaze_mapper(config, self.calibrator)
         self.sequence = page_sequence(
             config,
             len(scenario.pages),
             mode=mode,
             timeouts_us=scenario.timeouts_us(config.scenario.timeout_s),
+            calibrator=self.calibrator,
         )
         self._grace_us = to_us(config.scenario.watchdog_grace_s)
         self._advanced = asyncio.Event()
@@ -130,9 +133,10 @@ class LiveSession:
             if page.say:
                 start_us = self.frame_now_us()
                 await self._robot_call("say", self._robot.say, page.say)
-                self._record(
-                    schema.say(page.number, page.say, start_us=start_us, end_us=self.frame_now_us())
-                )
+                end_us = self.frame_now_us()
+                self._record(schema.say(page.number, page.say, start_us=start_us, end_us=end_us))
+                if self.calibrator is not None:  # known before the page, as in a replay
+                    self.calibrator.say(start_us, end_us)
             url = self._pages.page_url(page, button=self.mode is Mode.BUTTON)
             await self._robot_call("show_page", self._robot.show_page, url)
             shown = self.sequence.show(self._show_time_us())

@@ -17,7 +17,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from gazed.config import Config
-from gazed.config.builders import gaze_mapper, offline_scenario
+from gazed.config.builders import calibrator, gaze_mapper, offline_scenario
+from gazed.core.adaptive import AnchorKind
 from gazed.core.aoi import Aoi
 from gazed.core.detector import State
 from gazed.core.labels import LabelledSample
@@ -125,13 +126,14 @@ def replay_trace(
     if transitions_us is None:
         transitions_us = to_us(config.scenario.transition_s)
     gaps = [transitions_us] * (pages - 1) if isinstance(transitions_us, int) else transitions_us
-    mapper = gaze_mapper(config)
+    offsets = calibrator(config)
+    mapper = gaze_mapper(config, offsets)
     if trace.kind == "angles" and mapper.needs_eye and not trace.has_eye:
         raise ConfigError(
             'geometry.eye = "face": needs eye_x,eye_y,eye_z columns in the trace; '
             'use geometry.eye = "fixed" with geometry.eye_position_m'
         )
-    scenario = offline_scenario(config, pages, gaps, trace.rows[0].t_us)
+    scenario = offline_scenario(config, pages, gaps, trace.rows[0].t_us, calibrator=offsets)
     sequence = scenario.sequence
     timeline = _Timeline()
     for row in trace.rows:
@@ -172,6 +174,12 @@ def replay_recording(
     timeouts_us = recording.timeouts_us
     if config.scenario.timeout_s != recording.run_config.scenario.timeout_s:
         timeouts_us = [to_us(config.scenario.timeout_s)] * recording.pages
+    offsets = calibrator(config)
+    if offsets is not None:
+        # What the robot said is a fact of the recording, whatever the replay decides: the
+        # calibrator uses a speech only for frames captured before the page it preceded.
+        for say in recording.says_us():
+            offsets.say(*say)
     scenario = offline_scenario(
         config,
         recording.pages,
@@ -179,10 +187,13 @@ def replay_recording(
         first_shown_us,
         mode=recording.condition,
         timeouts_us=timeouts_us,
+        calibrator=offsets,
     )
     sequence = scenario.sequence
     presses = recording.presses_us()
-    mapper = gaze_mapper(config)
+    mapper = gaze_mapper(config, offsets)
+    for target, yaw, pitch, eye in recording.anchors():
+        mapper.anchor(AnchorKind(target), yaw, pitch, eye)
     timeline = _Timeline()
 
     def press_until(t_us: int) -> None:

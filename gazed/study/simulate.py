@@ -13,7 +13,7 @@ import random
 from dataclasses import dataclass
 
 from gazed.config import Config
-from gazed.config.builders import gaze_mapper, offline_scenario
+from gazed.config.builders import calibrator, gaze_mapper, offline_scenario
 from gazed.core.labels import LabelledSample
 from gazed.core.pages import Event, Mode, OfflineScenario, PageAdvanced, PageShown
 from gazed.core.timebase import to_us
@@ -68,7 +68,8 @@ def simulate_session(
     profile = profile or Profile()
     camera = camera or Camera()
     participant = Participant(profile, Scene.from_config(config), seed)
-    mapper = gaze_mapper(config)
+    offsets = calibrator(config)
+    mapper = gaze_mapper(config, offsets)
     if mapper.needs_eye:
         raise ConfigError(
             'geometry.eye = "face": simulate places the eyes at geometry.eye_position_m; '
@@ -133,6 +134,7 @@ def simulate_session(
                 [transition_us] * (pages - 1),
                 t_us,
                 mode=condition,
+                calibrator=offsets,
             )
         catch_up(scenario, t_us)
         if t_us <= face_lost_until_us:
