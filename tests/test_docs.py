@@ -24,7 +24,8 @@ def _paragraphs(text: str) -> list[str]:
 
 def test_the_projects_algorithm_is_the_design_notes_copy() -> None:
     """Word for word, but for the opening paragraph: the design notes point at the paper's
-    file beside them, the project cites it by its title."""
+    file beside them, the project cites it by its title; the project's own sections (the
+    adaptive detector) follow the copy."""
     shared = SHARED / "docs" / "algorithm.md"
     if not shared.exists():
         pytest.skip(f"no design notes at {shared}")
@@ -32,7 +33,8 @@ def test_the_projects_algorithm_is_the_design_notes_copy() -> None:
         _paragraphs((REPO / "docs" / "algorithm.md").read_text()),
         _paragraphs(shared.read_text()),
     )
-    assert len(ours) == len(theirs)
+    assert ours[len(theirs)].startswith("## 11. The adaptive detector")
+    ours = ours[: len(theirs)]
     differ = [i for i, (a, b) in enumerate(zip(ours, theirs, strict=True)) if a != b]
     assert differ == [1], differ
     assert "Gaze-Aware Task Progression Detection Framework" in ours[1]

@@ -14,14 +14,26 @@ from collections.abc import Sequence
 from typing import NoReturn
 
 from gazed import __version__
-from gazed.cli import client, config, demo, models, replay, service, simulate, study, tune
+from gazed.cli import (
+    calibrate,
+    client,
+    config,
+    demo,
+    detect,
+    models,
+    replay,
+    service,
+    simulate,
+    study,
+    tune,
+)
 from gazed.cli.options import Parser
 from gazed.errors import EXIT_BAD_INPUT, EXIT_OK, GazedError, RobotError
 from gazed.logs import configure_logging
 from robot_adapters.base import AdapterError
 
 # The order of `gazed --help`.
-GROUPS = (replay, models, service, demo, client, tune, study, config, simulate)
+GROUPS = (replay, models, service, demo, client, calibrate, tune, study, config, simulate, detect)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -17,6 +17,10 @@ from gazed.service.events import Topic, decode, format_event
 
 log = structlog.get_logger("gazed")
 
+CALIBRATE_WAIT_S = 120.0
+"""How long ``gazed control calibrate`` waits for the check (``gazed calibrate`` knows the
+configuration's own bound)."""
+
 
 def register(commands: Subparsers) -> None:
     """Add ``gazed events`` and ``gazed control``."""
@@ -49,7 +53,7 @@ def register(commands: Subparsers) -> None:
     control.add_argument(
         "--endpoint", default="tcp://127.0.0.1:5571", help="the control socket (events.control)"
     )
-    control.add_argument("--participant", default="", help="start: the participant id")
+    control.add_argument("--participant", default="", help="start, calibrate: the participant id")
     control.add_argument(
         "--condition", choices=[m.value for m in Mode], help="start: the condition"
     )
@@ -91,12 +95,13 @@ def _events(args: argparse.Namespace) -> int:
 
 def _control(args: argparse.Namespace) -> int:
     message: dict[str, object] = {"cmd": args.cmd}
-    if args.cmd == Command.START:
+    if args.cmd in {Command.START, Command.CALIBRATE}:
         message["participant"] = args.participant
-        if args.condition:
-            message["condition"] = args.condition
+    if args.cmd == Command.START and args.condition:
+        message["condition"] = args.condition
+    wait_s = CALIBRATE_WAIT_S if args.cmd == Command.CALIBRATE else 5.0
     try:
-        reply = asyncio.run(request(args.endpoint, message))
+        reply = asyncio.run(request(args.endpoint, message, wait_s))
     except TimeoutError as why:
         raise RequestError(str(why)) from None
     print(json.dumps(reply))

@@ -3,7 +3,8 @@
 The mock robot is a real NAOqi server on loopback and the daemon talks to it through the
 Pepper adapter, exactly as to a robot. The participant watches the mock's tablet and a
 scripted estimator answers for them (:mod:`gazed.study.scripted`). With a model file the
-real vision path runs instead, on the mock robot's video.
+real vision path runs instead, on the mock robot's video. The calibration check runs first
+(``calibration.at_start``), and its summary is printed before the session.
 """
 
 from __future__ import annotations
@@ -35,7 +36,8 @@ def register(commands: Subparsers) -> None:
         "demo",
         help="mock robot + daemon + simulated participant: no robot, no weights, no network",
         description="Start a mock Pepper on loopback, the daemon against it, and a simulated "
-        "participant who reads the pages the robot shows, and print the timeline. With "
+        "participant who reads the pages the robot shows; run the calibration check, then "
+        "the session, and print the check's summary and the session's timeline. With "
         "--model the real vision path runs on the mock robot's video instead. Needs qi: "
         "pip install 'gazed[pepper]'.",
     )
@@ -80,7 +82,11 @@ def _demo(args: argparse.Namespace) -> int:
     )
     url = robot.start("tcp://127.0.0.1:0")
     try:
-        demo_keys = ["robot.adapter=pepper", f"robot.url={json.dumps(url)}"]
+        demo_keys = [
+            "robot.adapter=pepper",
+            f"robot.url={json.dumps(url)}",
+            "calibration.at_start=true",
+        ]
         if args.model is not None:
             demo_keys.append(f"model.path={json.dumps(str(args.model))}")
         else:
@@ -118,7 +124,8 @@ def synthetic_frames(width: int = 640, height: int = 480) -> list[Image]:
 
 
 class Timeline:
-    """Prints the session as it happens: pages shown, state changes, advances."""
+    """Prints the session as it happens: the calibration check's summary, pages shown,
+    state changes, advances."""
 
     def __init__(self, out: TextIO) -> None:
         self._out = out
@@ -127,6 +134,9 @@ class Timeline:
     def __call__(self, topic: str, payload: Mapping[str, Any]) -> None:
         """An event listener (see :meth:`gazed.service.events.EventPublisher.listen`)."""
         t = payload.get("t")
+        if topic == "calibration":
+            self._calibration(payload)
+            return
         if topic not in {"page", "state", "session"}:
             return
         if topic == "session" and payload.get("event") == "started":
@@ -147,4 +157,17 @@ class Timeline:
         else:
             what = f"session {payload.get('event')} ({payload.get('reason')})"
         self._out.write(f"{at}  {what}\n")
+        self._out.flush()
+
+    def _calibration(self, payload: Mapping[str, Any]) -> None:
+        from gazed.core.calibration import describe
+
+        event = payload.get("event")
+        if event == "started":
+            lines = ["calibration check: the robot asks for a look at its eyes, then at its tablet"]
+        elif event == "finished":
+            lines = ["calibration check:", *(f"  {line}" for line in describe(payload))]
+        else:
+            lines = [f"{payload.get('error')}; the session goes on without it"]
+        self._out.write("".join(f"{line}\n" for line in lines))
         self._out.flush()

@@ -1,9 +1,12 @@
 """``gazed simulate``: a synthetic participant, in closed loop with the core, as a trace or a
-recording."""
+recording; or a population of them with the paper's and the adaptive detector side by side
+(``--population N``, docs/simulation.md)."""
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import json
 import os
 import sys
 import tempfile
@@ -11,13 +14,19 @@ from pathlib import Path
 
 import structlog
 
-from gazed.cli.options import Subparsers, config_options, non_negative, pages
-from gazed.config import load_config
+from gazed.cli.options import Subparsers, config_options, count, non_negative, pages
+from gazed.config import Config, load_config
 from gazed.core.pages import Mode
 from gazed.core.timebase import to_s
 from gazed.errors import EXIT_OK, OutputError, OverwriteError, UsageError
 from gazed.record.trace import format_angle_rows
 from gazed.study.participant import Profile
+from gazed.study.population import (
+    MAX_PARTICIPANTS,
+    POPULATION_SPEECH_S,
+    format_report,
+    population_report,
+)
 from gazed.study.simulate import Camera, simulate_session
 
 log = structlog.get_logger("gazed")
@@ -27,9 +36,21 @@ def register(commands: Subparsers) -> None:
     """Add ``gazed simulate``."""
     simulate = commands.add_parser(
         "simulate",
-        help="write a synthetic participant's trace",
+        help="write a synthetic participant's trace, or report on a simulated population",
         description="Simulate a participant in closed loop with the core and write the "
-        "t,yaw,pitch trace of raw model angles.",
+        "t,yaw,pitch trace of raw model angles (or a recording); with --population N, run "
+        "N drawn participants with detector.kind paper and adaptive and report both side "
+        "by side.",
+    )
+    simulate.add_argument(
+        "--population",
+        type=count(1, MAX_PARTICIPANTS),
+        metavar="N",
+        help="report on N simulated participants, biased and without bias, with both "
+        "detector kinds (docs/simulation.md)",
+    )
+    simulate.add_argument(
+        "--json", action="store_true", help="--population: the report as one JSON object"
     )
     simulate.add_argument("--out", help="output CSV trace, or - for stdout")
     simulate.add_argument(
@@ -38,16 +59,22 @@ def register(commands: Subparsers) -> None:
         help="also (or instead) write the session as a recording in this folder, with its "
         "ground truth (annotations.csv), for replay and tune",
     )
-    simulate.add_argument("--participant", default="", help="--recording: the participant id")
+    simulate.add_argument("--participant", help="--recording: the participant id")
     simulate.add_argument(
         "--condition",
         choices=[m.value for m in Mode],
-        default=Mode.GAZE.value,
-        help="button: the participant presses the tablet button after reading (no timeout)",
+        help="button: the participant presses the tablet button after reading (no timeout; "
+        "default gaze)",
     )
     config_options(simulate)
     simulate.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     simulate.add_argument("--pages", type=pages, default=7, help="pages (default 7)")
+    simulate.add_argument(
+        "--speech-s",
+        type=non_negative,
+        help="the robot speaks this long before every page, which is shown when it ends "
+        f"(replaces scenario.transition_s; default 0, with --population {POPULATION_SPEECH_S:g})",
+    )
     defaults_p, defaults_c = Profile(), Camera()
     knobs: list[tuple[str, float, str]] = [
         ("--reading-s", defaults_p.reading_s, "mean reading time per page, s"),
@@ -63,57 +90,58 @@ def register(commands: Subparsers) -> None:
         ("--face-loss", defaults_c.face_loss, "probability per frame that face loss starts"),
         ("--face-loss-s", defaults_c.face_loss_s, "length of a face loss, s"),
     ]
+    # The participant's knobs default to None, so that --population can refuse them.
     for flag, default, text in knobs:
-        simulate.add_argument(
-            flag, type=non_negative, default=default, help=f"{text} ({default:g})"
-        )
+        simulate.add_argument(flag, type=non_negative, help=f"{text} ({default:g})")
     for flag, text in (("--bias-yaw-deg", "yaw"), ("--bias-pitch-deg", "pitch")):
-        simulate.add_argument(flag, type=float, default=0.0, help=f"constant {text} error, deg")
+        simulate.add_argument(flag, type=float, help=f"constant {text} error, deg (0)")
+    shares: list[tuple[str, float, str]] = [
+        ("--lookback-share", defaults_p.lookback_share, "share of pages with a look back"),
+        ("--speech-tablet", defaults_p.speech_tablet, "share of speeches spent reading on"),
+        ("--speech-away", defaults_p.speech_away, "share of speeches spent looking away"),
+    ]
+    for flag, default, text in shares:
+        simulate.add_argument(flag, type=non_negative, help=f"{text} ({default:g})")
     simulate.add_argument(
-        "--never-looks-back", action="store_true", help="a reader who never looks at the face"
+        "--never-looks-back",
+        action="store_true",
+        default=None,
+        help="a reader who never looks at the face",
     )
     simulate.set_defaults(handler=_simulate)
 
 
+SINGLE_ONLY = ("out", "recording", "participant", "condition")
+"""The options of one participant's session, besides the profile's and camera's knobs."""
+
+
 def _simulate(args: argparse.Namespace) -> int:
     config = load_config(args.config, args.overrides)
+    if args.population is not None:
+        return _population(args, config)
+    if args.json:
+        raise UsageError("--json goes with --population N")
     if args.out is None and args.recording is None:
         raise UsageError("gazed simulate needs --out FILE, --recording DIR, or both")
+    condition = Mode(args.condition or Mode.GAZE.value)
     try:
-        profile = Profile(
-            reading_s=args.reading_s,
-            reading_sd_s=args.reading_sd_s,
-            reaction_s=args.reaction_s,
-            lookback_s=args.lookback_s,
-            reread_s=args.reread_s,
-            noise_deg=args.noise_deg,
-            bias_yaw_deg=args.bias_yaw_deg,
-            bias_pitch_deg=args.bias_pitch_deg,
-            glance_rate_hz=args.glance_rate_hz,
-            never_looks_back=args.never_looks_back,
-        )
-        camera = Camera(
-            rate_hz=args.rate_hz,
-            jitter_ms=args.jitter_ms,
-            drop=args.drop,
-            face_loss=args.face_loss,
-            face_loss_s=args.face_loss_s,
+        profile, camera = _participant(args)
+        session = simulate_session(
+            config,
+            profile=profile,
+            camera=camera,
+            seed=args.seed,
+            pages=args.pages,
+            condition=condition,
+            speech_s=args.speech_s or 0.0,
         )
     except ValueError as why:
         raise UsageError(str(why)) from None
-    session = simulate_session(
-        config,
-        profile=profile,
-        camera=camera,
-        seed=args.seed,
-        pages=args.pages,
-        condition=Mode(args.condition),
-    )
     rows = session.rows
     if args.recording is not None:
         from gazed.record.offline import write_recording
 
-        name = f"simulated-{args.condition}-seed{args.seed}"
+        name = f"simulated-{condition.value}-seed{args.seed}"
         if (args.recording / name).exists():
             raise OverwriteError(f"--recording {args.recording}: {name} exists already")
         folder = write_recording(
@@ -123,7 +151,7 @@ def _simulate(args: argparse.Namespace) -> int:
             session,
             participant=args.participant or name,
             pages=args.pages,
-            condition=Mode(args.condition),
+            condition=condition,
         )
         log.info("recording written", path=str(folder), frames=len(rows))
         if args.out is None:
@@ -137,6 +165,43 @@ def _simulate(args: argparse.Namespace) -> int:
     except OSError as why:
         raise OutputError(f"--out {args.out}: cannot write the trace: {why.strerror}") from None
     log.info("trace written", path=args.out, frames=len(rows), seconds=to_s(rows[-1].t_us))
+    return EXIT_OK
+
+
+def _participant(args: argparse.Namespace) -> tuple[Profile, Camera]:
+    """The one participant the options describe, the defaults where not given."""
+    given = {name: value for name, value in vars(args).items() if value is not None}
+    profile_keys = {f.name for f in dataclasses.fields(Profile)}
+    camera_keys = {f.name for f in dataclasses.fields(Camera)}
+    profile = Profile(**{k: v for k, v in given.items() if k in profile_keys})
+    camera = Camera(**{k: v for k, v in given.items() if k in camera_keys})
+    return profile, camera
+
+
+def _population(args: argparse.Namespace, config: Config) -> int:
+    """``--population N``: the side-by-side report on stdout."""
+    knobs = {f.name for f in dataclasses.fields(Profile)} | {
+        f.name for f in dataclasses.fields(Camera)
+    }
+    given = sorted(
+        "--" + name.replace("_", "-")
+        for name, value in vars(args).items()
+        if value is not None and (name in knobs or name in SINGLE_ONLY)
+    )
+    if given:
+        raise UsageError(
+            f"--population draws its participants and reports on stdout: {', '.join(given)} "
+            "describe one participant's session (allowed: --seed, --pages, --speech-s, "
+            "--json, --config, --set)"
+        )
+    speech_s = POPULATION_SPEECH_S if args.speech_s is None else args.speech_s
+    try:
+        report = population_report(
+            config, args.population, seed=args.seed, pages=args.pages, speech_s=speech_s
+        )
+    except ValueError as why:
+        raise UsageError(str(why)) from None
+    sys.stdout.write(json.dumps(report) + "\n" if args.json else format_report(report))
     return EXIT_OK
 
 

@@ -27,14 +27,19 @@ def calibrator(config: Config) -> OffsetCalibrator | None:
     if config.detector.kind != "adaptive":
         return None
     geometry = config.geometry
-    pose = geometry.pose()
+    eye = geometry.eye_position_m if geometry.eye == "fixed" else None
+    return OffsetCalibrator(config.adaptive.params(), anchor_targets(config), eye)
+
+
+def anchor_targets(config: Config) -> Targets:
+    """Where an anchor's participant looks, in the camera frame: the centres of the face
+    and tablet AOIs (the adaptive detector's targets, and the calibration check's)."""
+    pose = config.geometry.pose()
 
     def centre(rect: Rect) -> tuple[float, float, float]:
         return pose.to_camera((rect.x_min + rect.x_max) / 2, (rect.y_min + rect.y_max) / 2)
 
-    targets = Targets(face_m=centre(config.aoi.face), tablet_m=centre(config.aoi.tablet))
-    eye = geometry.eye_position_m if geometry.eye == "fixed" else None
-    return OffsetCalibrator(config.adaptive.params(), targets, eye)
+    return Targets(face_m=centre(config.aoi.face), tablet_m=centre(config.aoi.tablet))
 
 
 def gaze_mapper(config: Config, calibrator: OffsetCalibrator | None = None) -> GazeMapper:

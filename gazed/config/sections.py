@@ -199,8 +199,10 @@ class AdaptiveConfig:
     sigma_deg: float = key(
         8.0, checks.number_in(0.5, 45.0), "how far one person's gaze at a target scatters"
     )
-    prior_frames: float = key(
-        10.0, checks.number_in(0.0, 1000.0), "pseudo-anchors at zero offset (shrinkage)"
+    bias_sd_deg: float = key(
+        8.0,
+        checks.number_in(0.5, 45.0),
+        "how large offsets are between people (the prior on the offset), degrees",
     )
     pool: int = key(150, checks.integer(1), "anchors of each kind kept, the most recent")
     max_offset_deg: float = key(
@@ -214,10 +216,39 @@ class AdaptiveConfig:
             tablet_from_us=to_us(self.tablet_from_s),
             tablet_span_us=to_us(self.tablet_span_s),
             sigma_deg=self.sigma_deg,
-            prior_frames=self.prior_frames,
+            bias_sd_deg=self.bias_sd_deg,
             pool=self.pool,
             max_offset_deg=self.max_offset_deg,
         )
+
+
+@dataclass(frozen=True, slots=True)
+class CalibrationConfig:
+    """``[calibration]``: the calibration check (``gazed calibrate``, docs/calibration.md)."""
+
+    face_say: str = key(
+        "Please look at my eyes for a few seconds.",
+        checks.text,
+        "what the robot says to ask for a look at its eyes; empty: nothing",
+    )
+    tablet_say: str = key(
+        "Now please look at the dot on my tablet.",
+        checks.text,
+        "what it says once the dot is on its tablet; empty: nothing",
+    )
+    done_say: str = key("Thank you.", checks.text, "what it says at the end; empty: nothing")
+    settle_s: float = key(
+        0.5, checks.number_in(0.0, 10.0), "after each sentence, frames are not taken for this long"
+    )
+    collect_s: float = key(
+        3.0, checks.number_in(0.5, 60.0), "how long frames are taken at each target, seconds"
+    )
+    at_start: bool = key(
+        False,
+        checks.boolean,
+        "run the check when the daemon starts, before the session it starts itself "
+        "(scenario.autostart, --once)",
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -331,6 +362,7 @@ class Config:
     aoi: AoiConfig = field(default_factory=AoiConfig)
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     adaptive: AdaptiveConfig = field(default_factory=AdaptiveConfig)
+    calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
     scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
     events: EventsConfig = field(default_factory=EventsConfig)
     pages: PagesConfig = field(default_factory=PagesConfig)

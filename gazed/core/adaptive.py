@@ -9,9 +9,9 @@ themselves; the gaze of that page is corrected by it before smoothing, and the p
 detector decides on the corrected gaze. It knows nothing before the first anchors, so it
 starts as the paper's detector.
 
-Pure and deterministic: it sees frames, speech intervals, page shows and advances in the
-order the caller gives them, and every decision depends only on capture times, so a
-replay of a recording, in the recorded order, redoes what the live run did.
+Pure and deterministic: it sees frames, speech intervals, page shows and ends of reading
+in the order the caller gives them, and every decision depends only on capture times, so
+a replay of a recording, in the recorded order, redoes what the live run did.
 """
 
 from __future__ import annotations
@@ -26,14 +26,23 @@ import numpy.typing as npt
 
 from gazed.core.geometry import Vec3, gaze_angles
 
-# The mixture's weights (face, tablet, neither) for each kind of anchor: a speech anchor
-# is mostly a look at the face, a page anchor mostly reading; both admit the other target,
-# which keeps a participant who reads on while the robot speaks from pulling the offset.
-PRIORS = {"face": (0.6, 0.3, 0.1), "tablet": (0.2, 0.7, 0.1)}
+# The mixture's weights (face, tablet, neither) that each kind of anchor starts from: a
+# speech anchor is mostly a look at the face, a page anchor mostly reading. Each pool's
+# weights are then estimated from its anchors (with these as a weak prior of
+# WEIGHT_PSEUDO anchors), so a participant who reads on while the robot speaks, or looks
+# back early, does not pull the offset towards the wrong target.
+# The two are mirror images: when the anchors show a single cluster, explaining it as the
+# face or as the tablet fits equally well, and the prior on the offset picks the smaller.
+PRIORS = {"face": (0.6, 0.3, 0.1), "tablet": (0.3, 0.6, 0.1)}
+WEIGHT_PSEUDO = 5.0
 OUTLIER_SIGMAS = 3.0
 """An anchor further than this many sigmas from both targets is explained by neither."""
+FAR = math.exp(-(OUTLIER_SIGMAS**2) / 2.0)
 ITERATIONS = 10
 """EM steps from each start."""
+MIN_TABLET = 5
+"""No estimate before this many tablet anchors: speech alone (before the first page) cannot
+tell a look at the face from reading seen through an offset, and guessing costs page 1."""
 PENDING = 4096
 """Frames kept until the next page show sorts them, the most recent: two minutes at 30 Hz
 (a page on screen longer than that loses its tablet anchors)."""
@@ -55,11 +64,14 @@ class AdaptiveParams:
     tablet_from_us: int = 500_000
     """A page frame is a tablet anchor from this long after the page is shown..."""
     tablet_span_us: int = 2_500_000
-    """...for this long (and never after the page advanced)."""
+    """...for this long, and never after the page's reading ended (its completion or
+    advance)."""
     sigma_deg: float = 8.0
     """How far one person's gaze at a target scatters around it, degrees."""
-    prior_frames: float = 10.0
-    """Pseudo-anchors at zero offset: few anchors move the offset little."""
+    bias_sd_deg: float = 8.0
+    """How large offsets are between people (the prior on the offset), degrees: few anchors
+    move the offset little, and of two explanations the data fits equally the smaller
+    offset wins."""
     pool: int = 150
     """Anchors kept of each kind, the most recent."""
     max_offset_deg: float = 25.0
@@ -68,8 +80,8 @@ class AdaptiveParams:
     def __post_init__(self) -> None:
         if min(self.face_lag_us, self.tablet_from_us) < 0 or self.tablet_span_us <= 0:
             raise ValueError("adaptive lags must be >= 0 and the tablet span > 0")
-        if not (self.sigma_deg > 0 and self.prior_frames >= 0 and self.max_offset_deg >= 0):
-            raise ValueError("adaptive sigma_deg must be > 0, prior_frames and max_offset >= 0")
+        if not (self.sigma_deg > 0 and self.bias_sd_deg > 0 and self.max_offset_deg >= 0):
+            raise ValueError("adaptive sigma_deg and bias_sd_deg must be > 0, max_offset >= 0")
         if self.pool < 1:
             raise ValueError("adaptive pool must be >= 1")
 
@@ -92,7 +104,7 @@ class OffsetCalibrator:
     """Estimates one participant's gaze offset from the session's anchors.
 
     Call :meth:`say` for every speech interval (at the latest before the page after it is
-    shown), :meth:`shown` and :meth:`advanced` as pages come and go (the page sequence
+    shown), :meth:`shown` and :meth:`finished` as pages come and go (the page sequence
     does), and per frame with gaze :meth:`before` and then :meth:`observe`, in processing
     order. :attr:`offset_deg` is the correction to subtract from the signed gaze.
     """
@@ -121,7 +133,7 @@ class OffsetCalibrator:
         self._pending: deque[tuple[int, Residual]] = deque(maxlen=PENDING)
         self._says: list[tuple[int, int]] = []
         self._pages: list[tuple[int, int | None]] = []
-        """The pages shown since the last estimate: (shown, advanced or None)."""
+        """The pages shown since the last estimate: (shown, reading ended or None)."""
         self._due_us: int | None = None
         self.offset_deg = (0.0, 0.0)
         """(yaw, pitch) degrees, in the signed gaze's frame."""
@@ -141,9 +153,10 @@ class OffsetCalibrator:
         self._pages.append((t_us, None))
         self._due_us = t_us
 
-    def advanced(self, t_us: int) -> None:
-        """The newest page advanced at ``t_us``."""
-        if self._pages:
+    def finished(self, t_us: int) -> None:
+        """The newest page's reading ended at ``t_us`` (its gaze completion, in button mode
+        the shadow detector's, or its advance): later frames of it are no anchors."""
+        if self._pages and self._pages[-1][1] is None:
             self._pages[-1] = (self._pages[-1][0], t_us)
 
     def anchor(self, kind: AnchorKind, yaw_deg: float, pitch_deg: float, eye_m: Vec3) -> None:
@@ -164,7 +177,7 @@ class OffsetCalibrator:
     def observe(self, t_us: int, yaw_deg: float, pitch_deg: float, eye_m: Vec3) -> None:
         """A frame with gaze (signed, uncorrected degrees) captured at ``t_us``. What kind of
         anchor it is, if any, is decided by its time alone at the next estimate, when the
-        page it fell in has advanced and the speech around it is known."""
+        page it fell in has ended and the speech around it is known."""
         self._pending.append((t_us, self._residual(yaw_deg, pitch_deg, eye_m)))
 
     # --- the estimate ---------------------------------------------------------------------
@@ -175,8 +188,8 @@ class OffsetCalibrator:
 
     def _classify(self, shown_us: int) -> None:
         """Sort the frames captured before the show at ``shown_us`` into the pools, by time:
-        a frame on a page (shown <= t < advanced) is a tablet anchor inside the page's
-        tablet window; a frame between pages is a face anchor while the robot speaks."""
+        a frame of a page's reading (shown <= t < ended) is a tablet anchor inside the page's
+        tablet window; any other frame is a face anchor while the robot speaks."""
         p = self.params
         kept: deque[tuple[int, Residual]] = deque(maxlen=PENDING)
         for t_us, residual in self._pending:
@@ -196,31 +209,23 @@ class OffsetCalibrator:
 
     def _estimate(self) -> None:
         face, tablet = list(self._face), list(self._tablet)
-        if not face and not tablet:
+        if len(tablet) < MIN_TABLET:
             return
         p = self.params
-        residuals = np.array(face + tablet, dtype=np.float64).reshape(-1, 2, 2)
-        priors = np.array(
-            [PRIORS["face"]] * len(face) + [PRIORS["tablet"]] * len(tablet), dtype=np.float64
-        )
+        pools = [
+            (np.array(anchors, dtype=np.float64), np.array(PRIORS[kind], dtype=np.float64))
+            for anchors, kind in ((face, "face"), (tablet, "tablet"))
+            if anchors
+        ]
         starts = [(0.0, 0.0), self.offset_deg]
         if face:
-            starts.append(_median(residuals[: len(face), 0]))
+            starts.append(_median(pools[0][0][:, 0:2]))
         if tablet:
-            starts.append(_median(residuals[len(face) :, 1]))
-        best, best_score = starts[0], -math.inf
-        for start in starts:
-            offset = np.array(start, dtype=np.float64)
-            for _ in range(ITERATIONS):
-                offset = _em_step(residuals, priors, offset, p.sigma_deg, p.prior_frames)
-            score = _score(residuals, priors, offset, p.sigma_deg, p.prior_frames)
-            if score > best_score:
-                best, best_score = (float(offset[0]), float(offset[1])), score
-        limit = p.max_offset_deg
-        self.offset_deg = (
-            min(limit, max(-limit, best[0])),
-            min(limit, max(-limit, best[1])),
-        )
+            starts.append(_median(pools[-1][0][:, 2:4]))
+        mixture = _Mixture(pools, p.sigma_deg, p.bias_sd_deg, p.max_offset_deg)
+        offsets, scores = mixture.fit(np.array(starts, dtype=np.float64))
+        best = int(np.argmax(scores))  # the first of equal scores
+        self.offset_deg = (float(offsets[best, 0]), float(offsets[best, 1]))
         self.updates += 1
 
 
@@ -241,30 +246,59 @@ def _median(values: Floats) -> tuple[float, float]:
     return float(middle[0]), float(middle[1])
 
 
-def _likelihoods(
-    residuals: Floats, priors: Floats, offset: Floats, sigma: float
-) -> tuple[Floats, Floats]:
-    """Per anchor, the weighted likelihood of the face and tablet explanations (n, 2) and
-    the total with the outlier's (n,)."""
-    d2 = ((residuals - offset) ** 2).sum(axis=2)
-    weighted = priors[:, :2] * np.exp(-d2 / (2.0 * sigma * sigma))
-    total = weighted.sum(axis=1) + priors[:, 2] * math.exp(-(OUTLIER_SIGMAS**2) / 2.0)
-    return weighted, total
+class _Mixture:
+    """Anchors explained by the face, the tablet or neither, around one offset: per pool
+    its own weights, a Gaussian of sigma around each target shifted by the offset, a flat
+    outlier level, and a Gaussian prior of bias_sd on the offset, held within +-limit
+    (algorithm.md, 11.3). Every start is fitted at once (one row each)."""
 
+    def __init__(
+        self, pools: list[tuple[Floats, Floats]], sigma: float, bias_sd: float, limit: float
+    ) -> None:
+        self._pools = pools
+        """Per pool: its anchors' residuals (n, 4: face yaw, pitch, tablet yaw, pitch) and
+        its nominal weights (face, tablet, neither)."""
+        self._scale = 1.0 / (2.0 * sigma * sigma)
+        self._shrink = (sigma / bias_sd) ** 2
+        self._bias_sd = bias_sd
+        self._limit = limit
 
-def _em_step(
-    residuals: Floats, priors: Floats, offset: Floats, sigma: float, prior_frames: float
-) -> Floats:
-    weighted, total = _likelihoods(residuals, priors, offset, sigma)
-    responsibility = weighted / total[:, None]
-    moved = (responsibility[:, :, None] * residuals).sum(axis=(0, 1))
-    result: Floats = moved / (prior_frames + responsibility.sum())
-    return result
+    def fit(self, starts: Floats) -> tuple[Floats, Floats]:
+        """EM from each start (rows): the offsets reached and their scores (the log
+        posterior)."""
+        offset = np.clip(starts, -self._limit, self._limit)
+        weights = [np.tile(nominal, (len(starts), 1)) for _, nominal in self._pools]
+        for _ in range(ITERATIONS):
+            moved = np.zeros_like(offset)
+            mass = np.zeros(len(offset))
+            for i, (residuals, nominal) in enumerate(self._pools):
+                face, tablet, neither, _ = self._explain(residuals, offset, weights[i])
+                explained = np.stack([face.sum(1), tablet.sum(1), neither.sum(1)], axis=1)
+                counts = explained + WEIGHT_PSEUDO * nominal
+                weights[i] = counts / counts.sum(axis=1, keepdims=True)
+                moved[:, 0] += face @ residuals[:, 0] + tablet @ residuals[:, 2]
+                moved[:, 1] += face @ residuals[:, 1] + tablet @ residuals[:, 3]
+                mass += explained[:, 0] + explained[:, 1]
+            # Held within the largest correction at every step: a far cluster (a steady
+            # look elsewhere) is never taken for a target seen through a huge offset.
+            offset = np.clip(moved / (mass + self._shrink)[:, None], -self._limit, self._limit)
+        score = -(offset**2).sum(axis=1) / (2.0 * self._bias_sd**2)
+        for i, (residuals, nominal) in enumerate(self._pools):
+            total = self._explain(residuals, offset, weights[i])[3]
+            score += np.log(total).sum(axis=1)
+            score += WEIGHT_PSEUDO * (nominal * np.log(weights[i])).sum(axis=1)
+        return offset, score
 
-
-def _score(
-    residuals: Floats, priors: Floats, offset: Floats, sigma: float, prior_frames: float
-) -> float:
-    _, total = _likelihoods(residuals, priors, offset, sigma)
-    penalty = prior_frames * float((offset**2).sum()) / (2.0 * sigma * sigma)
-    return float(np.log(total).sum()) - penalty
+    def _explain(
+        self, residuals: Floats, offset: Floats, weights: Floats
+    ) -> tuple[Floats, Floats, Floats, Floats]:
+        """Per start and anchor (rows, columns): the responsibilities of the face, the
+        tablet and neither, and the total weighted likelihood."""
+        by, bp = offset[:, 0:1], offset[:, 1:2]
+        d_face = (residuals[:, 0] - by) ** 2 + (residuals[:, 1] - bp) ** 2
+        d_tablet = (residuals[:, 2] - by) ** 2 + (residuals[:, 3] - bp) ** 2
+        face = weights[:, 0:1] * np.exp(-self._scale * d_face)
+        tablet = weights[:, 1:2] * np.exp(-self._scale * d_tablet)
+        neither = np.broadcast_to(weights[:, 2:3] * FAR, face.shape)
+        total = face + tablet + neither
+        return face / total, tablet / total, neither / total, total

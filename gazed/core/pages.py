@@ -67,8 +67,9 @@ class PageObserver(Protocol):
     def shown(self, t_us: int) -> None:
         """A page was shown at ``t_us``."""
 
-    def advanced(self, t_us: int) -> None:
-        """The shown page advanced at ``t_us``."""
+    def finished(self, t_us: int) -> None:
+        """The shown page's reading ended at ``t_us``: its gaze completion (in ``button``
+        mode the shadow detector's), or its advance if that came first."""
 
 
 class PageSequence:
@@ -148,8 +149,11 @@ class PageSequence:
         if change is None:
             return []
         events: list[Event] = [StateChanged(t_us, self.page, change.from_state, change.to_state)]
-        if change.to_state is State.DISENGAGED and self.mode is Mode.GAZE:
-            events.append(self._advance(t_us, Reason.GAZE))
+        if change.to_state is State.DISENGAGED:
+            if self.mode is Mode.GAZE:
+                events.append(self._advance(t_us, Reason.GAZE))
+            elif self._observer is not None:
+                self._observer.finished(t_us)
         return events
 
     def timeout(self) -> PageAdvanced:
@@ -169,7 +173,7 @@ class PageSequence:
     def _advance(self, t_us: int, reason: Reason) -> PageAdvanced:
         self.watchdog = None
         if self._observer is not None:
-            self._observer.advanced(t_us)
+            self._observer.finished(t_us)
         return PageAdvanced(t_us, self.page, reason)
 
 

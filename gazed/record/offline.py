@@ -8,7 +8,7 @@ like a live one.
 from __future__ import annotations
 
 from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +21,9 @@ from gazed.record.annotations import write_annotations
 from gazed.record.trace import AngleRow
 from gazed.record.writer import Recorder
 
+SIMULATED_SPEECH = "(simulated speech)"
+"""The text of a speech a simulated session records: the simulation knows only its times."""
+
 
 @dataclass(frozen=True, slots=True)
 class OfflineSession:
@@ -32,6 +35,8 @@ class OfflineSession:
     """Page -> when the participant finished reading it (the ground truth), if known."""
     samples: list[tuple[LabelledSample, int | None]]
     """Each row as the core saw it, with the page it counted for."""
+    says_us: list[tuple[int, int]] = field(default_factory=list)
+    """When the robot spoke, ``[start, end)`` in order; the n-th speech precedes page n."""
 
 
 def write_recording(
@@ -73,7 +78,7 @@ def write_recording(
             timeouts_us=timeouts,
         )
     )
-    events = _EventWriter(recorder, timeouts, condition, iter(session.events))
+    events = _EventWriter(recorder, timeouts, condition, iter(session.events), session.says_us)
     seen: Sequence[schema.Measured | None] = (
         measured if measured is not None else [None] * len(session.rows)
     )
@@ -101,7 +106,9 @@ def write_recording(
 
 class _EventWriter:
     """The session's events, written in order between its frames; a page shown gets its
-    transition from the advance before and its deadline."""
+    transition from the advance before and its deadline. A speech is written where the
+    live daemon writes it, when it has ended: after the frames captured during it, before
+    the page it precedes."""
 
     def __init__(
         self,
@@ -109,6 +116,7 @@ class _EventWriter:
         timeouts_us: Sequence[int],
         condition: Mode,
         events: Iterator[Event],
+        says_us: Sequence[tuple[int, int]],
     ) -> None:
         self._recorder = recorder
         self._timeouts_us = timeouts_us
@@ -116,9 +124,13 @@ class _EventWriter:
         self._events = events
         self._pending: Event | None = next(events, None)
         self._advanced_us: int | None = None
+        self._says = list(says_us)
+        self._said = 0
+        """How many speeches are written."""
 
     def before_frame(self, t_us: int) -> None:
-        """The events up to a frame's time that it did not cause."""
+        """The speeches ended and the events up to a frame's time that it did not cause."""
+        self._say_until(t_us)
         while (
             (event := self._pending) is not None
             and event.t_us <= t_us
@@ -132,12 +144,25 @@ class _EventWriter:
             self._write(event)
 
     def rest(self) -> None:
-        """The events after the last frame."""
+        """The events and speeches after the last frame."""
         while self._pending is not None:
             self._write(self._pending)
+        self._say_until(None)
+
+    def _say_until(self, t_us: int | None) -> None:
+        """Write the speeches that ended at or before ``t_us`` (None: all that are left)."""
+        while self._said < len(self._says):
+            start_us, end_us = self._says[self._said]
+            if t_us is not None and end_us > t_us:
+                return
+            self._said += 1
+            self._recorder.write(
+                schema.say(self._said, SIMULATED_SPEECH, start_us=start_us, end_us=end_us)
+            )
 
     def _write(self, event: Event) -> None:
         if isinstance(event, PageShown):
+            self._say_until(event.t_us)
             timeout_us = None
             if self._condition is Mode.GAZE:
                 timeout_us = self._timeouts_us[event.page - 1]

@@ -22,7 +22,7 @@ from gazed.core.labels import LabelledSample
 from gazed.core.pages import Mode, PageAdvanced, PageShown, Reason, StateChanged
 
 FORMAT_VERSION = 1
-START_SECTIONS = ("detector", "smoothing", "scenario", "gaze", "geometry", "aoi")
+START_SECTIONS = ("detector", "adaptive", "smoothing", "scenario", "gaze", "geometry", "aoi")
 """The configuration's sections the start record repeats (the parameters)."""
 
 
@@ -41,6 +41,7 @@ class Kind(StrEnum):
     WATCHDOG = "watchdog"
     ADVANCE = "advance"
     CLOCK_STEP = "clock_step"
+    CALIBRATION = "calibration"
     END = "end"
 
 
@@ -235,6 +236,26 @@ def watchdog(page: int, *, deadline_us: int, fired_us: int, newest_frame_us: int
             "newest_frame_us": newest_frame_us,
         },
     )
+
+
+def calibration(
+    check: str,
+    participant: str,
+    *,
+    windows_us: Mapping[str, tuple[int, int]],
+    summary: Mapping[str, Any] | None,
+    error: str | None,
+) -> Record:
+    """The calibration check's result (its own recording, docs/calibration.md): the window
+    of frames taken at each target reached, the summary (None when the check failed) and
+    why it failed (None when it did not)."""
+    fields: dict[str, Any] = {"calibration": check, "participant": participant}
+    for target in ("face", "tablet"):
+        window = windows_us.get(target)
+        fields[f"{target}_us"] = None if window is None else list(window)
+    if summary is not None:
+        fields |= summary
+    return Record(Kind.CALIBRATION, {**fields, "error": error})
 
 
 def clock_step(correction_us: int, *, host_us: int) -> Record:

@@ -1,11 +1,14 @@
 """The control socket (``events.control``): msgpack maps in, msgpack maps out.
 
 Requests are ``{"cmd": "status"}``, ``{"cmd": "start", "participant": ..., "condition":
-"gaze" | "button"}``, ``{"cmd": "stop"}`` and ``{"cmd": "mark"}`` (the experimenter's key
-press: the participant finished reading the page on screen now); replies are
-``{"ok": true, ...}`` or ``{"ok": false, "error": "..."}``. A ROUTER socket serves REQ and
-DEALER clients alike, and every request, however malformed, gets exactly one reply: no
-client can leave the socket stuck.
+"gaze" | "button", "calibration": true | false}``, ``{"cmd": "stop"}``, ``{"cmd": "mark"}``
+(the experimenter's key press: the participant finished reading the page on screen now) and
+``{"cmd": "calibrate", "participant": ...}`` (the calibration check, between sessions);
+replies are ``{"ok": true, ...}`` or ``{"ok": false, "error": "..."}``. A ROUTER socket
+serves REQ and DEALER clients alike, and every request, however malformed, gets exactly one
+reply: no client can leave the socket stuck. Each request is answered in its own task, so a
+check that takes seconds holds up no other request (a DEALER client that sends several gets
+the replies in the order they are ready).
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ class Command(StrEnum):
     START = "start"
     STOP = "stop"
     MARK = "mark"
+    CALIBRATE = "calibrate"
 
 
 class ControlServer:
@@ -50,14 +54,18 @@ class ControlServer:
         self._handler = handler
 
     async def serve(self) -> None:
-        """Answer requests one at a time, forever."""
-        while True:
-            frames = await self._socket.recv_multipart()
-            # [identity, (empty delimiter from REQ), body...]
-            split = frames.index(b"", 1) + 1 if b"" in frames[1:] else 1
-            envelope, body = frames[:split], frames[split:]
-            reply = await self._answer(body)
-            await self._socket.send_multipart([*envelope, msgpack.packb(reply, use_bin_type=True)])
+        """Answer requests until cancelled, each in its own task; cancelling this cancels
+        the requests still being answered, and waits for them."""
+        async with asyncio.TaskGroup() as answering:
+            while True:
+                answering.create_task(self._reply(await self._socket.recv_multipart()))
+
+    async def _reply(self, frames: list[bytes]) -> None:
+        # [identity, (empty delimiter from REQ), body...]
+        split = frames.index(b"", 1) + 1 if b"" in frames[1:] else 1
+        envelope, body = frames[:split], frames[split:]
+        reply = await self._answer(body)
+        await self._socket.send_multipart([*envelope, msgpack.packb(reply, use_bin_type=True)])
 
     async def _answer(self, body: list[bytes]) -> dict[str, Any]:
         try:
@@ -100,14 +108,30 @@ def command_of(request: Mapping[str, Any]) -> Command:
 def start_fields(request: Mapping[str, Any], condition: str) -> tuple[str, Mode]:
     """A start request's participant and condition (``condition`` when it names none), or
     :class:`RequestError`."""
-    participant = request.get("participant", "")
+    participant = participant_field(request)
     condition = request.get("condition", condition)
-    if not isinstance(participant, str) or len(participant) > MAX_PARTICIPANT:
-        raise RequestError(f"participant must be a string of at most {MAX_PARTICIPANT} characters")
     try:
         return participant, Mode(condition)
     except ValueError:
         raise RequestError(f"condition = {condition!r}: must be {' or '.join(Mode)}") from None
+
+
+def participant_field(request: Mapping[str, Any]) -> str:
+    """A request's participant (``""`` when it names none), or :class:`RequestError`."""
+    participant = request.get("participant", "")
+    if not isinstance(participant, str) or len(participant) > MAX_PARTICIPANT:
+        raise RequestError(f"participant must be a string of at most {MAX_PARTICIPANT} characters")
+    return participant
+
+
+def calibration_field(request: Mapping[str, Any]) -> bool:
+    """Whether a start request lets the session start from the participant's latest
+    calibration check (``"calibration"``, true unless it says false), or
+    :class:`RequestError`."""
+    wanted = request.get("calibration", True)
+    if not isinstance(wanted, bool):
+        raise RequestError(f"calibration = {wanted!r}: must be true or false")
+    return wanted
 
 
 async def request(endpoint: str, message: dict[str, Any], timeout_s: float = 5.0) -> dict[str, Any]:

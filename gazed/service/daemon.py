@@ -29,8 +29,16 @@ import structlog
 
 from gazed.config import Config
 from gazed.core.pages import Mode
-from gazed.errors import RequestError
-from gazed.service.control import Command, ControlServer, Handler, command_of, start_fields
+from gazed.errors import GazedError, RequestError
+from gazed.service.control import (
+    Command,
+    ControlServer,
+    Handler,
+    calibration_field,
+    command_of,
+    participant_field,
+    start_fields,
+)
 from gazed.service.events import EventPublisher, Listener, Topic
 from gazed.service.pages import PageServer
 from gazed.service.pipeline import frame_now_s
@@ -70,6 +78,7 @@ class Daemon:
             Command.START: self._start_request,
             Command.STOP: self._stop_request,
             Command.MARK: self._mark_request,
+            Command.CALIBRATE: self._calibrate_request,
         }
         self.exit_code = 1 if once else 0
         """``--once``: 0 only when the session's last page advanced."""
@@ -138,7 +147,6 @@ class Daemon:
 
     async def _serve(self, live: Resources) -> None:
         """The stages, under one TaskGroup, until a stop."""
-        config = self.config
         async with live.tasks as tasks:
             stages = [
                 tasks.create_task(live.pipeline.capture()),
@@ -146,13 +154,29 @@ class Daemon:
                 tasks.create_task(self._health(live)),
                 tasks.create_task(live.control.serve()),
             ]
-            if (self.once or config.scenario.autostart) and not self._stop.is_set():
-                live.sessions.start(config.scenario.participant, Mode(config.scenario.mode))
+            if not self._stop.is_set():
+                stages.append(tasks.create_task(self._begin(live)))
             await self._stop.wait()
             live.notifier.send("STOPPING=1")
             await live.sessions.end("shutdown")
             for task in stages:
                 task.cancel()
+
+    async def _begin(self, live: Resources) -> None:
+        """What the daemon does by itself at start-up: the calibration check
+        (``calibration.at_start``), then the session (``--once``, ``scenario.autostart``)."""
+        config = self.config
+        participant = config.scenario.participant
+        if config.calibration.at_start:
+            try:
+                await live.sessions.calibrate(participant)
+            except GazedError as why:  # the session starts anyway, knowing nothing yet
+                log.warning("the calibration check at start-up failed", why=str(why))
+        if (self.once or config.scenario.autostart) and not self._stop.is_set():
+            try:
+                live.sessions.start(participant, Mode(config.scenario.mode))
+            except RequestError as why:  # one was started from the control socket meanwhile
+                log.warning("no session started at start-up", why=str(why))
 
     def _session_ended(self, session: LiveSession) -> None:
         if self.once:
@@ -191,10 +215,23 @@ class Daemon:
 
     async def _start_request(self, request: dict[str, Any]) -> dict[str, Any]:
         participant, mode = start_fields(request, self.config.scenario.mode)
+        calibrated = calibration_field(request)
         if self._stop.is_set():
             raise RequestError("gazed is shutting down")
-        session = self._parts.sessions.start(participant, mode)
-        return {"ok": True, "session": session.session_id}
+        session = self._parts.sessions.start(participant, mode, calibrated=calibrated)
+        anchors = session.anchors
+        return {
+            "ok": True,
+            "session": session.session_id,
+            "calibration": None if anchors is None else anchors.check_id,
+        }
+
+    async def _calibrate_request(self, request: dict[str, Any]) -> dict[str, Any]:
+        participant = participant_field(request)
+        if self._stop.is_set():
+            raise RequestError("gazed is shutting down")
+        calibration = await self._parts.sessions.calibrate(participant)
+        return {"ok": True, **calibration.fields()}
 
     async def _stop_request(self, request: dict[str, Any]) -> dict[str, Any]:
         ended = await self._parts.sessions.end("stopped")

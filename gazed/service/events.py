@@ -31,6 +31,7 @@ class Topic(StrEnum):
     STATE = "state"
     GAZE = "gaze"
     HEALTH = "health"
+    CALIBRATION = "calibration"
 
 
 Listener = Callable[[str, Mapping[str, Any]], None]
@@ -115,5 +116,26 @@ def format_event(topic: str, payload: Mapping[str, Any]) -> str:
         yaw, pitch = payload.get("yaw"), payload.get("pitch")
         angles = "no gaze" if yaw is None or pitch is None else f"yaw {yaw:6.1f} pitch {pitch:6.1f}"
         return f"{head}  {angles}  {payload.get('aoi'):<9} {payload.get('latency_ms', 0):5.1f} ms"
+    if topic == Topic.CALIBRATION:
+        return f"{head}  {_calibration(payload)}"
     rest = {k: v for k, v in payload.items() if k not in {"v", "seq", "t", "session"}}
     return f"{head}  " + " ".join(f"{k}={v}" for k, v in rest.items())
+
+
+def _calibration(payload: Mapping[str, Any]) -> str:
+    """A calibration event in a line: its hit rates, before and after the correction."""
+    who = payload.get("participant")
+    what = f"check {payload.get('calibration')} ({who!r}) {payload.get('event')}"
+    if payload.get("event") == "failed":
+        return f"{what}: {payload.get('error')}"
+    if payload.get("event") != "finished":
+        return what
+    rates = []
+    for target in ("face", "tablet"):
+        numbers = payload.get(target) or {}
+        before, after = numbers.get("hit_rate"), numbers.get("corrected_hit_rate")
+        if before is None or after is None:
+            rates.append(f"{target} no gaze")
+        else:
+            rates.append(f"{target} {100 * before:.0f} % -> {100 * after:.0f} %")
+    return f"{what}: " + ", ".join(rates) + f", improves={payload.get('improves')}"

@@ -6,6 +6,8 @@
 - ``/wrap/<K>``: page K when it is a URL, in a frame, with the button in ``button`` mode.
 - ``/tablet``: follows the current page live (webcam mode: a browser window under the
   camera); ``/state`` is what it polls.
+- ``/calibration/target``: the calibration check's target, a dot in the middle of the
+  tablet (docs/calibration.md).
 - ``POST /button``: the one button mechanism, on Pepper and in webcam mode alike.
 
 The pages' JavaScript is plain ES5 with XMLHttpRequest: Pepper 1.8's tablet runs an old
@@ -29,6 +31,7 @@ from gazed.service.scenario_folder import ScenarioFolder, ScenarioPage
 log = structlog.get_logger("gazed.pages")
 
 STATE_POLL_MS = 250
+TARGET_PATH = "/calibration/target"
 
 
 @dataclass(frozen=True, slots=True)
@@ -41,6 +44,8 @@ class TabletState:
     advanced stays, as it does on Pepper's tablet until the next ``showWebview``."""
     button: bool
     """Whether the page has the button (``button`` mode)."""
+    target: bool = False
+    """Whether the calibration check's target is on screen (between sessions)."""
 
 
 class PageServer:
@@ -66,6 +71,7 @@ class PageServer:
                 web.get("/state", self._state_json),
                 web.get("/scenario/{path:.+}", self._file),
                 web.get("/wrap/{page:\\d+}", self._wrap),
+                web.get(TARGET_PATH, self._target),
                 web.post("/button", self._button),
             ]
         )
@@ -112,6 +118,10 @@ class PageServer:
         assert page.url is not None
         return f"{self.base_url}/wrap/{page.number}" if button else page.url
 
+    def target_url(self) -> str:
+        """The URL of the calibration check's target."""
+        return f"{self.base_url}{TARGET_PATH}"
+
     # --- handlers ---------------------------------------------------------------
 
     async def _index(self, request: web.Request) -> web.StreamResponse:
@@ -120,7 +130,9 @@ class PageServer:
     async def _state_json(self, request: web.Request) -> web.Response:
         state = self._state()
         url = ""
-        if 1 <= state.page <= len(self.scenario.pages):
+        if state.target:
+            url = TARGET_PATH
+        elif 1 <= state.page <= len(self.scenario.pages):
             url = self.page_url(self.scenario.pages[state.page - 1], button=state.button)
             url = url.removeprefix(self.base_url)
         body = {"session": state.session, "page": state.page, "url": url, "button": state.button}
@@ -168,6 +180,14 @@ class PageServer:
             body = _with_button(body, number)
         return web.Response(text=body, content_type="text/html", charset="utf-8")
 
+    async def _target(self, request: web.Request) -> web.Response:
+        return web.Response(
+            text=_TARGET,
+            content_type="text/html",
+            charset="utf-8",
+            headers={"Cache-Control": "no-store"},
+        )
+
     async def _button(self, request: web.Request) -> web.Response:
         form = await request.post()
         page = str(form.get("page", ""))
@@ -203,6 +223,18 @@ def _with_button(text: str, page: int) -> str:
     at = text.lower().rfind("</body>")
     return text + snippet if at < 0 else text[:at] + snippet + text[at:]
 
+
+# The dot sits in the middle of the screen, where the tablet AOI's centre is meant to be.
+_TARGET = """<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>gazed calibration target</title>
+<meta name="viewport" content="width=1280, height=800">
+<style>html,body{margin:0;height:100%;overflow:hidden;background:#fff}
+#dot{position:absolute;left:50%;top:50%;width:64px;height:64px;margin:-32px 0 0 -32px;
+border-radius:50%;background:#d1242f}
+#dot div{position:absolute;left:24px;top:24px;width:16px;height:16px;border-radius:50%;
+background:#fff}</style></head>
+<body><div id="dot"><div></div></div></body></html>
+"""
 
 _TABLET = (
     """<!DOCTYPE html>

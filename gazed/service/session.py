@@ -23,6 +23,7 @@ import structlog
 
 from gazed.config import Config
 from gazed.config.builders import calibrator, gaze_mapper, page_sequence
+from gazed.core.adaptive import AnchorKind
 from gazed.core.clock import FrameClock
 from gazed.core.detector import State
 from gazed.core.labels import LabelledSample
@@ -32,6 +33,7 @@ from gazed.core.watchdog import PageWatchdog
 from gazed.record import schema
 from gazed.record.schema import Record
 from gazed.record.writer import Recorder
+from gazed.service.calibration import Calibration
 from gazed.service.events import EventPublisher, Topic
 from gazed.service.pages import PageServer
 from gazed.service.scenario_folder import ScenarioFolder
@@ -74,6 +76,7 @@ class LiveSession:
         publisher: EventPublisher,
         pages: PageServer,
         recorder: Recorder | None,
+        anchors: Calibration | None = None,
     ) -> None:
         self.session_id = session_id
         self.participant = participant
@@ -97,6 +100,10 @@ class LiveSession:
             timeouts_us=scenario.timeouts_us(config.scenario.timeout_s),
             calibrator=self.calibrator,
         )
+        self.anchors = None if self.calibrator is None else anchors
+        """The calibration check the adaptive detector starts from, None without one."""
+        if self.anchors is not None:
+            self._seed(self.anchors)
         self._grace_us = to_us(config.scenario.watchdog_grace_s)
         self._advanced = asyncio.Event()
         self._progress = asyncio.Event()
@@ -109,6 +116,14 @@ class LiveSession:
     def finished(self) -> bool:
         """Whether the last page has advanced."""
         return self.sequence.finished
+
+    def _seed(self, check: Calibration) -> None:
+        """Start the adaptive detector from a calibration check's frames, recorded first,
+        before any frame or page, in the order a replay gives them back."""
+        self._record(schema.anchors(check.check_id, check.face, check.tablet))
+        for kind, frames in ((AnchorKind.FACE, check.face), (AnchorKind.TABLET, check.tablet)):
+            for yaw_raw, pitch_raw, eye in frames:
+                self.mapper.anchor(kind, yaw_raw, pitch_raw, eye)
 
     def frame_now_us(self) -> int:
         """Now, on the frame clock."""

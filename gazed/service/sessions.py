@@ -3,14 +3,17 @@
 A session starts from the control socket or at start-up and runs as a task of the daemon's
 TaskGroup; whoever ends it (its last page, a stop, the shutdown) waits for the one closing,
 shielded so that a stop arriving meanwhile cannot cut the recording's last flush. Between
-sessions the gaze is still published, to place a participant in front of the robot.
+sessions the gaze is still published, to place a participant in front of the robot, and the
+calibration check may run (:mod:`gazed.service.calibration`, one at a time, never during a
+session); the latest check of each participant is kept, and a session of theirs with
+``detector.kind = "adaptive"`` starts from it.
 """
 
 from __future__ import annotations
 
 import asyncio
 import re
-from collections import deque
+from collections import OrderedDict, deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -28,6 +31,8 @@ from gazed.core.timebase import to_s
 from gazed.errors import RequestError
 from gazed.record import schema
 from gazed.record.writer import Recorder
+from gazed.service import calibration
+from gazed.service.calibration import Calibration, CalibrationCheck
 from gazed.service.events import EventPublisher, Topic
 from gazed.service.pages import PageServer, TabletState
 from gazed.service.pipeline import frame_now_s, host_us
@@ -40,6 +45,8 @@ log = structlog.get_logger("gazed.daemon")
 
 FINISHED_KEPT = 16
 """How many finished sessions are kept (for the demo's summary and the tests)."""
+CALIBRATIONS_KEPT = 256
+"""How many participants' latest calibration checks are kept, the most recent."""
 
 
 @dataclass(eq=False, slots=True)
@@ -82,6 +89,8 @@ class SessionManager:
         self._monitor = gaze_mapper(config)
         self._current: tuple[_Running, asyncio.Task[None]] | None = None
         self._finished: deque[LiveSession] = deque(maxlen=FINISHED_KEPT)
+        self._check: CalibrationCheck | None = None
+        self._calibrations: OrderedDict[str, Calibration] = OrderedDict()
 
     @property
     def session(self) -> LiveSession | None:
@@ -95,9 +104,16 @@ class SessionManager:
 
     @property
     def recorder(self) -> Recorder | None:
-        """The recording of the session running now, None without one."""
+        """The recording of the session (or the calibration check) running now, None
+        without one."""
         session = self.session
-        return None if session is None else session.recorder
+        if session is None:
+            return None if self._check is None else self._check.recorder
+        return session.recorder
+
+    def calibration(self, participant: str) -> Calibration | None:
+        """The participant's latest calibration check, None without one."""
+        return self._calibrations.get(participant)
 
     def status(self) -> dict[str, Any]:
         """The session running now, as the control socket's status tells it."""
@@ -108,19 +124,22 @@ class SessionManager:
             "condition": None if session is None else session.mode.value,
             "page": None if session is None else session.sequence.page,
             "state": None if session is None else session.sequence.state.value,
+            "calibration": None if self._check is None else self._check.check_id,
         }
 
     # --- start, end -------------------------------------------------------------------
 
-    def start(self, participant: str, mode: Mode) -> LiveSession:
-        """Start a session now; :class:`RequestError` while one is running."""
+    def start(self, participant: str, mode: Mode, *, calibrated: bool = True) -> LiveSession:
+        """Start a session now; :class:`RequestError` while one (or a calibration check) is
+        running. With ``detector.kind = "adaptive"`` it starts from the participant's latest
+        calibration check, unless ``calibrated`` is false."""
         if self._current is not None:
             busy = self._current[0].session.session_id
             raise RequestError(f"session {busy} is running; stop it first")
+        if self._check is not None:
+            raise RequestError(f"calibration check {self._check.check_id} is running; wait for it")
         config = self._config
-        stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S.%fZ")
-        name = re.sub(r"[^A-Za-z0-9_-]+", "_", participant) or "anonymous"
-        session_id = f"{stamp}-{name}-{mode.value}"
+        session_id = f"{_stamp()}-{_name(participant)}-{mode.value}"
         recorder = None
         if config.recording.dir:
             recorder = Recorder.create(
@@ -153,6 +172,7 @@ class SessionManager:
             publisher=self._publisher,
             pages=self.pages,
             recorder=recorder,
+            anchors=self.calibration(participant) if calibrated else None,
         )
         running = _Running(session)
         self._current = (running, self._tasks.create_task(self._run(running)))
@@ -164,6 +184,61 @@ class SessionManager:
             recording=None if recorder is None else str(recorder.folder),
         )
         return session
+
+    async def calibrate(self, participant: str) -> Calibration:
+        """Run the calibration check now and keep it as the participant's latest;
+        :class:`RequestError` while a session or another check is running, or when the
+        check fails."""
+        if self._current is not None:
+            busy = self._current[0].session.session_id
+            raise RequestError(
+                f"session {busy} is running; the calibration check runs between sessions"
+            )
+        if self._check is not None:
+            raise RequestError(f"calibration check {self._check.check_id} is running already")
+        config = self._config
+        check_id = f"{_stamp()}-{_name(participant)}-calibration"
+        recorder = None
+        if config.recording.dir:
+            meta = self._meta(check_id, participant, config.scenario.mode)
+            del meta["condition"], meta["scenario"]
+            recorder = Recorder.create(
+                Path(config.recording.dir) / calibration.FOLDER,
+                check_id,
+                config_toml=to_toml(config),
+                meta={**meta, "kind": "calibration"},
+                frames=config.recording.frames,
+            )
+            recorder.write(
+                schema.start(
+                    config,
+                    session=check_id,
+                    participant=participant,
+                    condition=config.scenario.mode,
+                    timeouts_us=self._scenario.timeouts_us(config.scenario.timeout_s),
+                    host_us=host_us(),
+                )
+            )
+        check = self._check = CalibrationCheck(
+            check_id=check_id,
+            participant=participant,
+            config=config,
+            robot=self._robot,
+            clock=self._clock,
+            host_us=host_us,
+            publisher=self._publisher,
+            pages=self.pages,
+            recorder=recorder,
+        )
+        try:
+            result = await check.run()
+        finally:
+            self._check = None
+        self._calibrations[participant] = result
+        self._calibrations.move_to_end(participant)
+        while len(self._calibrations) > CALIBRATIONS_KEPT:
+            self._calibrations.popitem(last=False)
+        return result
 
     async def end(self, reason: str) -> str | None:
         """End the session running now and wait for its closing; returns its id, None
@@ -261,6 +336,11 @@ class SessionManager:
             return
         sample = self._monitor.label(result.t_us, result.estimate)
         latency_ms = (self._clock.to_frame_time(host_us()) - result.t_us) / 1e3
+        check = self._check
+        if check is not None:
+            check.on_frame(result, sample, latency_ms=latency_ms)
+            if check.recorder is not None:
+                check.recorder.frame_image(result.seq, image)
         self._publisher.publish(
             Topic.GAZE, to_s(result.t_us), **sample.fields(), latency_ms=latency_ms
         )
@@ -282,5 +362,16 @@ class SessionManager:
         """What the tablet should show now."""
         session = self.session
         if session is None:
-            return TabletState("", 0, button=False)
+            target = self._check is not None and self._check.target_shown
+            return TabletState("", 0, button=False, target=target)
         return TabletState(session.session_id, session.sequence.page, session.mode is Mode.BUTTON)
+
+
+def _stamp() -> str:
+    """Now, as the start of a session's (or a check's) id: UTC to the microsecond."""
+    return datetime.now(UTC).strftime("%Y%m%dT%H%M%S.%fZ")
+
+
+def _name(participant: str) -> str:
+    """The participant id as it goes into a folder's name."""
+    return re.sub(r"[^A-Za-z0-9_-]+", "_", participant) or "anonymous"

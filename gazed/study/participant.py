@@ -4,7 +4,9 @@ The model is usable in closed loop: tell it when each page is shown and ask, for
 which raw model angles a gaze estimator would report. Per page it reads the tablet line by
 line for a drawn reading time (with short glances elsewhere), then looks back at the
 robot's face; if the page does not change it reads on and looks back again. Between pages
-(while the robot speaks) it looks at the face. Everything is deterministic for a seed.
+it looks at the face; told when the robot speaks, it may instead, for a whole speech, keep
+reading the tablet or look away (its profile's shares). Everything is deterministic for a
+seed.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import bisect
 import math
 import random
 from dataclasses import dataclass
+from enum import StrEnum
 
 from gazed.config import Config
 from gazed.core.aoi import Rect
@@ -50,6 +53,14 @@ class Profile:
     """Short glances elsewhere while reading, per second."""
     never_looks_back: bool = False
     """A reader who never signals with a look at the face (the paper's 'rare gaze shift')."""
+    lookback_share: float = 1.0
+    """Share of pages on which the reader looks back when done; on the others they read on
+    until the page changes (a reader who seldom looks back)."""
+    speech_tablet: float = 0.0
+    """Share of the robot's speeches during which the participant keeps reading the tablet
+    instead of looking at the robot's face."""
+    speech_away: float = 0.0
+    """Share of the robot's speeches during which the participant looks away, elsewhere."""
 
     def __post_init__(self) -> None:
         for name in ("reading_s", "reaction_s", "lookback_s", "reread_s", "reading_sd_s"):
@@ -63,6 +74,11 @@ class Profile:
             low = 0.0 if name == "noise_deg" else -MAX_ANGLE_DEG
             if not low <= value <= MAX_ANGLE_DEG:  # also rejects nan
                 raise ValueError(f"participant {name} must be in [{low:g}, {MAX_ANGLE_DEG:g}]")
+        for name in ("lookback_share", "speech_tablet", "speech_away"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"participant {name} must be in [0, 1]")
+        if self.speech_tablet + self.speech_away > 1.0:
+            raise ValueError("participant speech_tablet + speech_away must be at most 1")
 
 
 @dataclass(frozen=True, slots=True)
@@ -95,6 +111,23 @@ class _PagePlan:
     reading_us: int
     glances_us: tuple[int, ...]
     elsewhere: tuple[float, float]
+    looks_back: bool
+
+
+class Listening(StrEnum):
+    """Where a participant looks during one of the robot's speeches."""
+
+    FACE = "face"
+    TABLET = "tablet"
+    AWAY = "away"
+
+
+@dataclass(frozen=True, slots=True)
+class _Speech:
+    start_us: int
+    end_us: int
+    listening: Listening
+    away: tuple[float, float]
 
 
 class Participant:
@@ -105,6 +138,9 @@ class Participant:
         self.scene = scene
         self.seed = seed
         self._plan: _PagePlan | None = None
+        self._fixation: tuple[float, float] | None = None
+        self._speeches: list[_Speech] = []
+        self._speech_starts: list[int] = []
         self.finished_us: dict[int, int] = {}
         """Page -> when the participant finished reading it: the ground truth."""
 
@@ -123,19 +159,49 @@ class Participant:
                 break
             glances.append(to_us(p.reaction_s + t))
         side = 1.0 if rng.random() < 0.5 else -1.0
-        self._plan = _PagePlan(t_us, to_us(reading_s), tuple(glances), (0.6 * side, 0.1))
+        # A stream of its own, so that the default profile draws exactly what it always did.
+        looks_back = (
+            random.Random(f"gazed-participant/{self.seed}/lookback/{page}").random()
+            < p.lookback_share
+        )
+        self._plan = _PagePlan(
+            t_us, to_us(reading_s), tuple(glances), (0.6 * side, 0.1), looks_back
+        )
         self.finished_us[page] = t_us + to_us(p.reaction_s) + to_us(reading_s)
 
     def page_ended(self) -> None:
         """The page advanced: look at the robot while it speaks."""
         self._plan = None
 
+    def robot_speaks(self, start_us: int, end_us: int) -> Listening:
+        """The robot speaks during ``[start_us, end_us)`` (between pages, in time order):
+        draw where this participant looks meanwhile, and return it."""
+        p = self.profile
+        rng = random.Random(f"gazed-participant/{self.seed}/speech/{len(self._speeches)}")
+        draw = rng.random()
+        listening = Listening.FACE
+        if draw < p.speech_tablet:
+            listening = Listening.TABLET
+        elif draw < p.speech_tablet + p.speech_away:
+            listening = Listening.AWAY
+        side = 1.0 if rng.random() < 0.5 else -1.0
+        self._speeches.append(_Speech(start_us, end_us, listening, (0.6 * side, 0.1)))
+        self._speech_starts.append(start_us)
+        return listening
+
+    def fixate(self, point: tuple[float, float] | None) -> None:
+        """Look at the plane point ``(x, y)`` until told otherwise (the calibration check's
+        targets); ``None`` goes back to reading and listening as before."""
+        self._fixation = point
+
     def target(self, t_us: int) -> tuple[float, float]:
         """The plane point the participant looks at, at ``t_us``."""
+        if self._fixation is not None:
+            return self._fixation
         plan, p, scene = self._plan, self.profile, self.scene
         face = _centre(scene.face)
         if plan is None:
-            return face
+            return self._listening(t_us, face)
         since_us = t_us - plan.shown_us
         reaction_us = to_us(p.reaction_s)
         if since_us < reaction_us:
@@ -146,7 +212,7 @@ class Participant:
         reading_us = since_us - reaction_us
         if reading_us < plan.reading_us:
             return _reading_point(scene.tablet, reading_us / plan.reading_us)
-        if p.never_looks_back:
+        if p.never_looks_back or not plan.looks_back:
             return _reading_point(scene.tablet, (reading_us / plan.reading_us) % 1.0)
         # Done: look back, then read on and look back again while the page stays.
         after_us = reading_us - plan.reading_us
@@ -155,6 +221,19 @@ class Participant:
         if phase_us < lookback_us:
             return face
         return _reading_point(scene.tablet, (phase_us - lookback_us) / reread_us)
+
+    def _listening(self, t_us: int, face: tuple[float, float]) -> tuple[float, float]:
+        """Between pages: the face, unless a speech under way is heard elsewhere."""
+        index = bisect.bisect_right(self._speech_starts, t_us) - 1
+        if index < 0:
+            return face
+        speech = self._speeches[index]
+        if t_us >= speech.end_us or speech.listening is Listening.FACE:
+            return face
+        if speech.listening is Listening.AWAY:
+            return speech.away
+        progress = (t_us - speech.start_us) / (speech.end_us - speech.start_us)
+        return _reading_point(self.scene.tablet, progress)
 
     def gaze(self, t_us: int) -> tuple[float, float]:
         """The raw (yaw, pitch) degrees the model reports at ``t_us``, noise and bias included."""

@@ -2,7 +2,10 @@
 
 The participant watches the mock robot's tablet: they start reading when the robot actually
 shows a page (``showWebview`` in the mock's call log) and look at the robot while it speaks;
-for every frame the estimator answers where they look at that frame's capture time.
+for every frame the estimator answers where they look at that frame's capture time. In the
+calibration check they do as asked: at the robot's eyes from its first sentence
+(``calibration.face_say``), at the middle of the tablet once it shows a page that is none
+of the scenario's (the check's dot), until the robot says anything else.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ from typing import Any
 from urllib.parse import parse_qs, urlsplit
 
 from gazed.config import Config
+from gazed.core.aoi import Rect
 from gazed.core.timebase import to_us
 from gazed.study.participant import Participant, Profile, Scene
 from gazed.vision.estimator import GazeEstimate, Image
@@ -23,8 +27,12 @@ class ParticipantEstimator:
 
     provider = "simulated participant (no model)"
 
-    def __init__(self, participant: Participant) -> None:
+    def __init__(
+        self, participant: Participant, *, face_say: str = "", tablet_say: str = ""
+    ) -> None:
         self._participant = participant
+        self._face_say = face_say
+        self._tablet_say = tablet_say
         self._lock = threading.Lock()  # the tablet's news arrive on qi's threads
 
     def estimate(self, image_bgr: Image, t_capture_s: float) -> GazeEstimate:
@@ -36,13 +44,23 @@ class ParticipantEstimator:
     def robot_did(self, call: Mapping[str, Any]) -> None:
         """The mock robot's call log: a page appeared, or the robot started speaking."""
         method = call.get("method")
+        participant = self._participant
+        scene = participant.scene
         with self._lock:
             if method == "showWebview":
                 page = page_of(str(call["args"][0]))
-                if page is not None:
-                    self._participant.page_shown(page, to_us(float(call["t"])))
+                if page is None:  # the calibration check's dot
+                    participant.fixate(_middle(scene.tablet))
+                else:
+                    participant.fixate(None)
+                    participant.page_shown(page, to_us(float(call["t"])))
             elif method == "say":
-                self._participant.page_ended()
+                text = str(call["args"][0])
+                if self._face_say and text == self._face_say:
+                    participant.fixate(_middle(scene.face))
+                elif not (self._tablet_say and text == self._tablet_say):
+                    participant.fixate(None)
+                    participant.page_ended()
 
 
 def page_of(url: str) -> int | None:
@@ -56,6 +74,16 @@ def page_of(url: str) -> int | None:
 
 
 def participant_for(config: Config, *, seed: int, reading_s: float) -> ParticipantEstimator:
-    """The demo's reader, in the configuration's scene."""
+    """The demo's reader, in the configuration's scene, who knows the calibration check's
+    sentences."""
     profile = Profile(reading_s=reading_s, reading_sd_s=min(1.5, reading_s / 3))
-    return ParticipantEstimator(Participant(profile, Scene.from_config(config), seed))
+    check = config.calibration
+    return ParticipantEstimator(
+        Participant(profile, Scene.from_config(config), seed),
+        face_say=check.face_say,
+        tablet_say=check.tablet_say,
+    )
+
+
+def _middle(rect: Rect) -> tuple[float, float]:
+    return (rect.x_min + rect.x_max) / 2, (rect.y_min + rect.y_max) / 2

@@ -5,6 +5,12 @@ of face loss; every frame goes through the same core as a replay, and the pages 
 shows are the ones the participant reads. The result is a ``t,yaw,pitch`` trace of raw
 model angles which, replayed with the same configuration, shows the same pages at the
 same times (page 1 appears with the first frame, as in a replay).
+
+With robot speech (``speech_s > 0``) the robot speaks before every page, page 1 included,
+as the live daemon does: the speech starts with the first frame or at the advance of the
+page before, and the page is shown when it ends (the transition is the speech). Each
+speech is given to the adaptive detector's calibrator and to the participant before its
+page is shown; such a session is replayed from its recording, which holds the speeches.
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ from gazed.record.trace import AngleRow
 from gazed.study.participant import Participant, Profile, Scene
 
 MAX_RATE_HZ = 1000.0
+MAX_SPEECH_S = 60.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -59,12 +66,16 @@ def simulate_session(
     tail_s: float = 1.0,
     condition: Mode = Mode.GAZE,
     press_delay_s: float = 1.5,
+    speech_s: float = 0.0,
 ) -> OfflineSession:
     """One participant's session, run in closed loop; ends ``tail_s`` after the last page.
 
     In the ``button`` condition (the paper's control) there is no timeout: the participant
     finishes a page, looks back at the robot as readers do, and presses the tablet's button
-    ``press_delay_s`` after finishing; the detector runs in shadow."""
+    ``press_delay_s`` after finishing; the detector runs in shadow. ``speech_s > 0``: the
+    robot speaks that long before every page, which replaces ``scenario.transition_s``."""
+    if not 0.0 <= speech_s <= MAX_SPEECH_S:  # also rejects nan
+        raise ValueError(f"speech_s must be in [0, {MAX_SPEECH_S:g}] s")
     profile = profile or Profile()
     camera = camera or Camera()
     participant = Participant(profile, Scene.from_config(config), seed)
@@ -76,7 +87,8 @@ def simulate_session(
             'use geometry.eye = "fixed"'
         )
     timeout_us = to_us(config.scenario.timeout_s)
-    transition_us = to_us(config.scenario.transition_s)
+    speech_us = to_us(speech_s)
+    transition_us = speech_us if speech_us else to_us(config.scenario.transition_s)
     rng = random.Random(f"gazed-camera/{seed}")
     period_us = to_us(1.0 / camera.rate_hz)
     press_us = to_us(press_delay_s)
@@ -88,13 +100,23 @@ def simulate_session(
         page_us = (
             to_us(profile.reaction_s + profile.reading_s + 6 * profile.reading_sd_s) + press_us
         )
-    limit_us = pages * (page_us + transition_us) + to_us(tail_s) + 2 * period_us
+    limit_us = speech_us + pages * (page_us + transition_us) + to_us(tail_s) + 2 * period_us
     end_us: int | None = None
     face_lost_until_us = -1
     rows: list[AngleRow] = []
     events: list[Event] = []
     samples: list[tuple[LabelledSample, int | None]] = []
+    says: list[tuple[int, int]] = []
     scenario: OfflineScenario | None = None
+
+    def speak(start_us: int) -> None:
+        """The robot speaks from ``start_us``: the calibrator and the participant hear of it
+        now, before the page after it is shown."""
+        end = start_us + speech_us
+        says.append((start_us, end))
+        if offsets is not None:
+            offsets.say(start_us, end)
+        participant.robot_speaks(start_us, end)
 
     def tell(batch: list[Event]) -> None:
         for event in batch:
@@ -103,9 +125,27 @@ def simulate_session(
                 participant.page_shown(event.page, event.t_us)
             elif isinstance(event, PageAdvanced):
                 participant.page_ended()
+                if speech_us and event.page < pages:
+                    speak(event.t_us)
+
+    def step(scenario: OfflineScenario, t_us: int) -> None:
+        """Every timeout and page show due by ``t_us``; with speech one at a time, so that
+        the speech an advance starts is told before the page after it is shown."""
+        sequence = scenario.sequence
+        while True:
+            bound = t_us
+            watchdog = sequence.watchdog
+            if speech_us and watchdog is not None and watchdog.expired(t_us):
+                assert watchdog.deadline_us is not None
+                bound = watchdog.deadline_us
+            elif speech_us and watchdog is None and not sequence.finished:
+                bound = min(t_us, says[-1][1])
+            tell(scenario.catch_up(bound))
+            if bound == t_us:
+                return
 
     def catch_up(scenario: OfflineScenario, t_us: int) -> None:
-        tell(scenario.catch_up(t_us))
+        step(scenario, t_us)
         sequence = scenario.sequence
         # Button: every press due by now (a press at a frame's time comes before it).
         while button and sequence.active:
@@ -113,7 +153,7 @@ def simulate_session(
             if press > t_us:
                 break
             tell([scenario.press(press)])
-            tell(scenario.catch_up(t_us))
+            step(scenario, t_us)
 
     previous_us = 0
     for frame in range(limit_us // period_us + 1):
@@ -127,12 +167,14 @@ def simulate_session(
         if lost:
             continue
         previous_us = t_us
-        if scenario is None:  # page 1 appears with the first frame, as in a replay
+        if scenario is None:  # page 1 appears with the first frame (or its speech's end)
+            if speech_us:
+                speak(t_us)
             scenario = offline_scenario(
                 config,
                 pages,
                 [transition_us] * (pages - 1),
-                t_us,
+                t_us + speech_us,
                 mode=condition,
                 calibrator=offsets,
             )
@@ -152,4 +194,4 @@ def simulate_session(
             end_us = t_us + to_us(tail_s)
     if scenario is not None:
         catch_up(scenario, rows[-1].t_us)
-    return OfflineSession(rows, events, dict(participant.finished_us), samples)
+    return OfflineSession(rows, events, dict(participant.finished_us), samples, says)

@@ -7,9 +7,16 @@ transition after the advance of page k) but computes each page's window shares f
 its samples at once with prefix sums. It decides exactly what :func:`replay_recording`
 decides: the tests check every grid point of a test set.
 
+With ``detector.kind = "adaptive"`` the labels depend on the offset in force on each page,
+which is estimated at each page show, whose time depends on the decisions before it: no
+labelling ahead of time can be right. Such sessions are evaluated exactly instead, each
+point by a replay (:func:`replay_outcomes`), and the adaptive detector's own parameters
+(:data:`ADAPTIVE`) join the point.
+
 The objective is the timing-aware accuracy of algorithm.md section 9 against each
 session's ground truth (annotations, or the presses of a ``button`` session), ties broken
-by the lower mean absolute latency.
+by the lower mean absolute latency; both paths score their outcomes with
+:func:`score_outcomes`.
 """
 
 from __future__ import annotations
@@ -17,7 +24,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -30,8 +37,9 @@ from gazed.core.aoi import Aoi
 from gazed.core.metrics import PageOutcome
 from gazed.core.pages import Mode, Reason
 from gazed.core.timebase import to_us
-from gazed.errors import DependencyError, RecordingError
+from gazed.errors import DependencyError, RecordingError, UsageError
 from gazed.record.reader import NEVER_US, Recording
+from gazed.study.replay import replay_recording
 
 PAPER_N = (1, 3, 5, 10, 15)
 PAPER_W_S = (0.5, 1.0, 1.5, 2.0, 3.0)
@@ -39,6 +47,28 @@ _CODES = {Aoi.NONE: 0, Aoi.TABLET: 1, Aoi.FACE: 2, Aoi.ELSEWHERE: 3}
 
 Ints = npt.NDArray[np.int64]
 Bools = npt.NDArray[np.bool_]
+
+
+@dataclass(frozen=True, slots=True)
+class Knob:
+    """One of the adaptive detector's parameters the search varies: its ``[adaptive]`` key
+    (as in :attr:`Params.adaptive`) and the Bayesian search's range."""
+
+    key: str
+    low: float
+    high: float
+    step: float
+
+
+ADAPTIVE = (
+    Knob("sigma_deg", 2.0, 20.0, 0.1),
+    Knob("bias_sd_deg", 1.0, 20.0, 0.1),
+    Knob("tablet_span_s", 0.5, 6.0, 0.05),
+    Knob("face_lag_s", 0.0, 1.5, 0.05),
+    Knob("tablet_from_s", 0.0, 2.0, 0.05),
+)
+"""The adaptive parameters in the search: the mixture's spread and its prior on the offset,
+and the anchor windows. ``pool`` and ``max_offset_deg`` are safety bounds, not tuned."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -50,6 +80,27 @@ class Params:
     w_d_s: float
     tau_e: float
     tau_d: float
+    adaptive: tuple[tuple[str, float], ...] = ()
+    """The adaptive parameters this point sets, ``([adaptive] key, value)`` in
+    :data:`ADAPTIVE` order; a key left out keeps the session's own value. Empty on a paper
+    point, which is then what it always was."""
+
+    def __post_init__(self) -> None:
+        order = [k.key for k in ADAPTIVE]
+        keys = [key for key, _ in self.adaptive]
+        if any(key not in order for key in keys) or keys != sorted(keys, key=order.index):
+            raise ValueError(f"Params.adaptive: keys of {', '.join(order)}, in that order")
+
+    def overrides(self) -> list[str]:
+        """The point as ``--set`` overrides."""
+        return [
+            f"smoothing.window={self.n}",
+            f"detector.w_e={self.w_e_s!r}",
+            f"detector.w_d={self.w_d_s!r}",
+            f"detector.tau_e={self.tau_e!r}",
+            f"detector.tau_d={self.tau_d!r}",
+            *(f"adaptive.{key}={value!r}" for key, value in self.adaptive),
+        ]
 
 
 @dataclass(frozen=True, slots=True)
@@ -73,16 +124,36 @@ class Session:
     end_us: int
     truth_us: dict[int, int]
     """Page -> ground-truth completion time."""
+    recording: Recording
+    overrides: tuple[str, ...]
+    """The ``--set`` overrides that made :attr:`config` of the recorded configuration."""
 
     @property
     def pages(self) -> int:
         """How many pages the scenario has."""
         return len(self.timeouts_us)
 
+    @property
+    def exact(self) -> bool:
+        """Whether each point needs a replay (``detector.kind = "adaptive"``)."""
+        return self.config.detector.kind == "adaptive"
 
-def session_of(recording: Recording, truth_us: dict[int, int] | None = None) -> Session:
-    """A recording prepared for the search; ground truth ``truth_us``, else the recording's
-    own (:meth:`Recording.ground_truth`)."""
+    @property
+    def name(self) -> str:
+        """The recording's session name."""
+        return self.recording.session
+
+
+def session_of(
+    recording: Recording, truth_us: dict[int, int] | None = None, overrides: Sequence[str] = ()
+) -> Session:
+    """A recording prepared for the search, its configuration with ``--set`` ``overrides``;
+    ground truth ``truth_us``, else the recording's own (:meth:`Recording.ground_truth`)."""
+    config = recording.config(overrides)
+    timeouts_us = recording.timeouts_us
+    if config.scenario.timeout_s != recording.run_config.scenario.timeout_s:
+        # As a replay does: a new timeout applies to every page.
+        timeouts_us = [to_us(config.scenario.timeout_s)] * recording.pages
     frames = recording.frames()
     for previous, frame in itertools.pairwise(frames):
         if frame.t_us < previous.t_us:
@@ -97,22 +168,46 @@ def session_of(recording: Recording, truth_us: dict[int, int] | None = None) -> 
     return Session(
         participant=recording.participant,
         condition=Mode(recording.condition),
-        config=recording.config(),
+        config=config,
         t_us=t,
         counts=np.array([not f.late for f in frames], dtype=np.bool_),
         raw=[(f.yaw_raw, f.pitch_raw, f.eye_m, f.spread_deg) for f in frames],
         first_show_us=NEVER_US if first_shown_us is None else first_shown_us,
         gaps_us=recording.gaps_us(),
-        timeouts_us=recording.timeouts_us,
+        timeouts_us=timeouts_us,
         presses_us=recording.presses_us(),
         end_us=recording.end_us,
         truth_us=truth_us,
+        recording=recording,
+        overrides=tuple(overrides),
     )
+
+
+def detector_kind(sessions: Sequence[Session]) -> str:
+    """The one detector kind of ``sessions`` (their configurations with the overrides);
+    a mix cannot be searched together, the points of the two have different parameters."""
+    kinds: dict[str, list[str]] = {}
+    for session in sessions:
+        kinds.setdefault(session.config.detector.kind, []).append(session.name)
+    if len(kinds) > 1:
+        mix = "; ".join(f"{kind}: {_some(names)}" for kind, names in sorted(kinds.items()))
+        raise UsageError(
+            f"the recordings mix detector kinds ({mix}): tune one kind at a time, or give "
+            "them all one with --set detector.kind=paper or --set detector.kind=adaptive"
+        )
+    return next(iter(kinds), "paper")
+
+
+def _some(names: Sequence[str], shown: int = 3) -> str:
+    more = f" and {len(names) - shown} more" if len(names) > shown else ""
+    return ", ".join(names[:shown]) + more
 
 
 def labels(session: Session, n: int) -> npt.NDArray[np.int8]:
     """Each frame's AOI code with smoothing window ``n`` (0 none, 1 tablet, 2 face,
-    3 elsewhere)."""
+    3 elsewhere). Paper sessions only: an adaptive session's labels depend on its decisions."""
+    if session.exact:
+        raise ValueError("labels: an adaptive session has no labels ahead of its decisions")
     base = session.config
     config = dataclasses.replace(base, smoothing=dataclasses.replace(base.smoothing, window=n))
     mapper = gaze_mapper(config)
@@ -125,7 +220,7 @@ def labels(session: Session, n: int) -> npt.NDArray[np.int8]:
 
 def evaluate(session: Session, codes: npt.NDArray[np.int8], params: Params) -> list[PageOutcome]:
     """The page outcomes the core would produce on this session with ``params`` (labels
-    made with ``params.n``)."""
+    made with ``params.n``): the fast path, paper sessions only."""
     detector = session.config.detector
     w_e, w_d = to_us(params.w_e_s), to_us(params.w_d_s)
     min_samples = detector.min_samples
@@ -238,6 +333,13 @@ class Score:
         return (-self.accuracy, latency)
 
 
+def replay_outcomes(session: Session, params: Params) -> list[PageOutcome]:
+    """The page outcomes of a replay of the session with ``params`` over its configuration:
+    the exact path, any detector kind."""
+    config = session.recording.config([*session.overrides, *params.overrides()])
+    return replay_recording(session.recording, config).outcomes
+
+
 def tally(
     params: Params,
     session: Session,
@@ -246,12 +348,26 @@ def tally(
     early_us: int,
     late_us: int,
 ) -> Tally:
-    """Score ``params`` on one session. Every turn with a ground truth counts, also one
-    these parameters never reach before the recording ends (it is not on time): all points
-    share one denominator."""
+    """Score ``params`` on one paper session, by the fast path (:func:`evaluate`)."""
+    outcomes = evaluate(session, codes, params)
+    return score_outcomes(outcomes, session, early_us=early_us, late_us=late_us)
+
+
+def tally_exact(params: Params, session: Session, *, early_us: int, late_us: int) -> Tally:
+    """Score ``params`` on one session by a replay (:func:`replay_outcomes`)."""
+    outcomes = replay_outcomes(session, params)
+    return score_outcomes(outcomes, session, early_us=early_us, late_us=late_us)
+
+
+def score_outcomes(
+    outcomes: Iterable[PageOutcome], session: Session, *, early_us: int, late_us: int
+) -> Tally:
+    """Score one session's page outcomes against its truth. Every turn with a ground truth
+    counts, also one never reached before the recording ends (it is not on time): all
+    points share one denominator."""
     evaluated = sum(1 for page in session.truth_us if page < session.pages)
     on_time = latency_sum = completions = 0
-    for outcome in evaluate(session, codes, params):
+    for outcome in outcomes:
         truth = session.truth_us.get(outcome.page)
         if truth is None or outcome.page == session.pages or outcome.completion_us is None:
             continue
@@ -278,9 +394,25 @@ def grid(
     w_d: Iterable[float],
     tau_e: Iterable[float],
     tau_d: Iterable[float],
+    *,
+    adaptive: Mapping[str, Iterable[float]] | None = None,
 ) -> list[Params]:
-    """Every combination, N varying slowest (labels are made once per N)."""
-    return [Params(*p) for p in itertools.product(n, w_e, w_d, tau_e, tau_d)]
+    """Every combination, N varying slowest (labels are made once per N); ``adaptive``
+    gives values for some of the :data:`ADAPTIVE` keys (an adaptive point)."""
+    given = dict(adaptive or {})
+    unknown = sorted(set(given) - {k.key for k in ADAPTIVE})
+    if unknown:
+        raise ValueError(f"grid: not adaptive parameters: {', '.join(unknown)}")
+    keys = [k.key for k in ADAPTIVE if k.key in given]
+    extras = [
+        tuple(zip(keys, values, strict=True))
+        for values in itertools.product(*(given[k] for k in keys))
+    ]
+    return [
+        Params(*base, adaptive=extra)
+        for base in itertools.product(n, w_e, w_d, tau_e, tau_d)
+        for extra in extras
+    ]
 
 
 def tally_table(
@@ -291,7 +423,8 @@ def tally_table(
     late_us: int,
     progress: Callable[[int], None] | None = None,
 ) -> dict[Params, list[Tally]]:
-    """Each point's tally on each session (labels made once per N)."""
+    """Each point's tally on each session (paper: labels made once per N; adaptive: a
+    replay per point and session)."""
     tallies = _Tallier(sessions, early_us, late_us)
     table: dict[Params, list[Tally]] = {}
     for done, params in enumerate(points, start=1):
@@ -302,14 +435,23 @@ def tally_table(
 
 
 class _Tallier:
-    """A point's tallies on every session, with the labels made once per N."""
+    """A point's tallies on every session: paper sessions with the labels made once per N,
+    adaptive ones by a replay each."""
 
     def __init__(self, sessions: Sequence[Session], early_us: int, late_us: int) -> None:
+        self._exact = detector_kind(sessions) == "adaptive"
         self._sessions = sessions
         self._early_us, self._late_us = early_us, late_us
         self._by_n: dict[int, list[npt.NDArray[np.int8]]] = {}
 
     def __call__(self, params: Params) -> list[Tally]:
+        if self._exact:
+            return [
+                tally_exact(params, s, early_us=self._early_us, late_us=self._late_us)
+                for s in self._sessions
+            ]
+        if params.adaptive:
+            raise ValueError("the adaptive parameters of a point apply to adaptive sessions only")
         if params.n not in self._by_n:
             self._by_n[params.n] = [labels(s, params.n) for s in self._sessions]
         return [
@@ -359,13 +501,15 @@ def bayesian(
     progress: Callable[[int], None] | None = None,
 ) -> dict[Params, list[Tally]]:
     """A Bayesian search (optuna's TPE) over all five parameters, continuous windows and
-    thresholds: N in [1, 15], W in [0.3, 3] s (10 ms steps), tau in [0.1, 0.9]."""
+    thresholds: N in [1, 15], W in [0.3, 3] s (10 ms steps), tau in [0.1, 0.9]; for
+    adaptive sessions also over the :data:`ADAPTIVE` parameters, in their ranges."""
     try:
         import optuna
     except ImportError:
         raise DependencyError("--trials needs optuna: pip install 'gazed[tune]'") from None
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     tallies_of = _Tallier(sessions, early_us, late_us)
+    knobs = ADAPTIVE if detector_kind(sessions) == "adaptive" else ()
     table: dict[Params, list[Tally]] = {}
 
     def objective(trial: Any) -> float:
@@ -375,6 +519,7 @@ def bayesian(
             trial.suggest_float("w_d", 0.3, 3.0, step=0.01),
             trial.suggest_float("tau_e", 0.1, 0.9, step=0.01),
             trial.suggest_float("tau_d", 0.1, 0.9, step=0.01),
+            tuple((k.key, trial.suggest_float(k.key, k.low, k.high, step=k.step)) for k in knobs),
         )
         tallies = table[params] = tallies_of(params)
         result = pooled(params, tallies)

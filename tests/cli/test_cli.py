@@ -138,8 +138,8 @@ def test_the_commands_in_their_order() -> None:
     result = run_cli("--help")
     assert result.code == 0
     commands = (
-        "replay,export-l2cs,bench,models,mock-robot,run,check,demo,events,control,tune,analyze,"
-        "report,config,simulate"
+        "replay,export-l2cs,bench,models,mock-robot,run,check,demo,events,control,calibrate,tune,"
+        "analyze,report,config,simulate,detect"
     )
     assert "{" + commands + "}" in result.out
 

@@ -21,7 +21,15 @@ from gazed.record.schema import Kind
 from gazed.service.daemon import Daemon
 from robot_adapters.mock_robot import MockRobot
 from tests.support.cli import run_cli
-from tests.support.live import FPS, hand_made, live_config, participant, start_session
+from tests.support.live import (
+    FPS,
+    KINDS,
+    hand_made,
+    live_config,
+    participant,
+    replays_like_live,
+    start_session,
+)
 from tests.support.models import FACE_GREY, grey_frames
 from tests.support.paths import REPO
 from tests.support.streams import until
@@ -55,13 +63,15 @@ async def _record(
     return recorder.folder
 
 
-@pytest.fixture(scope="module")
-def recorded(tmp_path_factory: pytest.TempPathFactory) -> Path:
+@pytest.fixture(scope="module", params=KINDS)
+def recorded(tmp_path_factory: pytest.TempPathFactory, request: pytest.FixtureRequest) -> Path:
     folder = tmp_path_factory.mktemp("live")
-    return asyncio.run(_record(folder, {1: "gaze", 2: "timeout", 3: "gaze"}))
+    kind = f"detector.kind={json.dumps(request.param)}"
+    return asyncio.run(_record(folder, {1: "gaze", 2: "timeout", 3: "gaze"}, "gaze", kind))
 
 
 def test_replay_of_a_recording_says_it_matches_the_live_run(recorded: Path) -> None:
+    replays_like_live(recorded)
     result = run_cli("replay", recorded)
     assert result.code == 0, result.err
     assert "the same decisions as the live run" in result.out
@@ -118,8 +128,8 @@ def test_every_record_has_the_documented_fields_in_order(recorded: Path) -> None
     recording = read_recording(recorded)
     assert recording.condition is Mode.GAZE
     documented = {
-        Kind.START: "format session participant condition detector smoothing scenario gaze "
-        "geometry aoi timeouts_us host_us",
+        Kind.START: "format session participant condition detector adaptive smoothing scenario "
+        "gaze geometry aoi timeouts_us host_us",
         Kind.FRAME: "t_us seq received_us yaw_raw pitch_raw yaw_spread pitch_spread face eye "
         "yaw pitch x y aoi page late timings_ms latency_ms",
         Kind.PAGE: "event page t_us url transition_us deadline_us",
@@ -203,7 +213,6 @@ def test_analyze_reruns_the_vision_path_on_recorded_frames_and_on_a_video(
     from gazed.core.pages import PageAdvanced
     from gazed.record.annotations import write_annotations
     from gazed.study.replay import live_events
-    from tests.support.live import replays_like_live
 
     live = asyncio.run(
         _record(tmp_path, {1: "gaze", 2: "timeout", 3: "gaze"}, "gaze", "recording.frames=true")

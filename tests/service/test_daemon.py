@@ -18,6 +18,7 @@ from gazed.service.daemon import Daemon
 from robot_adapters.mock_robot import MockRobot
 from tests.support.live import (
     FPS,
+    KINDS,
     Subscriber,
     live_config,
     of_type,
@@ -51,8 +52,11 @@ async def running(daemon: Daemon) -> AsyncIterator[Subscriber]:
         await asyncio.wait_for(task, 10)
 
 
-async def test_pages_advance_in_order_by_gaze_or_timeout(tmp_path: Path, robot: Any) -> None:
-    config = live_config(tmp_path, robot.url, 3)
+@pytest.mark.parametrize("kind", KINDS)
+async def test_pages_advance_in_order_by_gaze_or_timeout(
+    tmp_path: Path, robot: Any, kind: str
+) -> None:
+    config = live_config(tmp_path, robot.url, 3, kind=kind)
     daemon = Daemon(config)
     plan = {1: "gaze", 2: "timeout", 3: "gaze"}
     async with running(daemon) as subscriber:
@@ -115,12 +119,13 @@ async def test_pages_advance_in_order_by_gaze_or_timeout(tmp_path: Path, robot: 
     ]
 
 
-async def test_the_robot_lost_and_back_mid_session(tmp_path: Path) -> None:
+@pytest.mark.parametrize("kind", KINDS)
+async def test_the_robot_lost_and_back_mid_session(tmp_path: Path, kind: str) -> None:
     url = f"tcp://127.0.0.1:{free_port()}"
     first = MockRobot(grey_frames(FACE_GREY), fps=FPS)
     first.start(url)
     second = MockRobot(grey_frames(FACE_GREY), fps=FPS)
-    daemon = Daemon(live_config(tmp_path, url, 3))
+    daemon = Daemon(live_config(tmp_path, url, 3, kind=kind))
     try:
         async with running(daemon):
             reader = asyncio.create_task(participant(first, {1: "gaze"}))
@@ -279,10 +284,13 @@ async def test_the_control_socket_answers_everything(tmp_path: Path, robot: Any)
     assert list(recording.marks()) == [1]
 
 
-async def test_button_mode_advances_by_the_tablet_button_only(tmp_path: Path, robot: Any) -> None:
+@pytest.mark.parametrize("kind", KINDS)
+async def test_button_mode_advances_by_the_tablet_button_only(
+    tmp_path: Path, robot: Any, kind: str
+) -> None:
     import urllib.request
 
-    daemon = Daemon(live_config(tmp_path, robot.url, 2))
+    daemon = Daemon(live_config(tmp_path, robot.url, 2, kind=kind))
     async with running(daemon):
         reader = asyncio.create_task(participant(robot, {}))
         await start_session(daemon.control.endpoint, condition="button")
@@ -325,15 +333,18 @@ async def test_button_mode_advances_by_the_tablet_button_only(tmp_path: Path, ro
     replays_like_live(live.recorder.folder)
 
 
+@pytest.mark.parametrize("kind", KINDS)
 @pytest.mark.parametrize("step_s", [-30.0, 30.0])
-async def test_a_step_in_the_robots_clock_is_taken_out(tmp_path: Path, step_s: float) -> None:
+async def test_a_step_in_the_robots_clock_is_taken_out(
+    tmp_path: Path, step_s: float, kind: str
+) -> None:
     from robot_adapters.mock_robot import Faults
 
     robot = MockRobot(
         grey_frames(FACE_GREY), fps=FPS, faults=Faults(clock_step_after_s=2.0, clock_step_s=step_s)
     )
     robot.start("tcp://127.0.0.1:0")
-    daemon = Daemon(live_config(tmp_path, robot.url, 3))
+    daemon = Daemon(live_config(tmp_path, robot.url, 3, kind=kind))
     try:
         async with running(daemon):
             await whole_session(daemon, robot, {1: "gaze", 2: "timeout", 3: "gaze"})

@@ -22,7 +22,7 @@ from gazed.errors import RequestError
 from gazed.service.control import request
 from gazed.service.daemon import Daemon
 from gazed.vision.estimator import GazeEstimate
-from tests.support.live import live_config, of_type, records, replays_like_live
+from tests.support.live import KINDS, live_config, of_type, records, replays_like_live
 from tests.support.streams import until
 
 RATE_HZ = 20
@@ -83,7 +83,10 @@ async def test_a_model_that_answers_nan_is_a_frame_without_gaze(tmp_path: Path) 
     assert all(f["yaw_raw"] is None and f["aoi"] == "none" for f in frames)
 
 
-async def test_a_frame_stuck_past_the_grace_does_not_count_and_says_so(tmp_path: Path) -> None:
+@pytest.mark.parametrize("kind", KINDS)
+async def test_a_frame_stuck_past_the_grace_does_not_count_and_says_so(
+    tmp_path: Path, kind: str
+) -> None:
     stalled = threading.Event()
     holder: dict[str, Daemon] = {}
 
@@ -99,7 +102,8 @@ async def test_a_frame_stuck_past_the_grace_does_not_count_and_says_so(tmp_path:
             return 0.8
         return 0.0
 
-    daemon = Daemon(file_config(tmp_path, 2), once=True, estimator=Scripted(stall=stall))
+    kind_set = f"detector.kind={json.dumps(kind)}"
+    daemon = Daemon(file_config(tmp_path, 2, kind_set), once=True, estimator=Scripted(stall=stall))
     holder["daemon"] = daemon
     live = await _session(daemon)
     assert stalled.is_set()
@@ -183,7 +187,7 @@ async def test_an_unknown_command_is_refused_not_taken_for_a_start(tmp_path: Pat
     try:
         await until(daemon.ready.is_set, 20)
         endpoint = daemon.control.endpoint
-        commands = "must be one of status, start, stop, mark"
+        commands = "must be one of status, start, stop, mark, calibrate"
         for message, cmd in (({"cmd": "dance"}, "'dance'"), ({}, "None"), ({"cmd": 1}, "1")):
             reply = await request(endpoint, message)
             assert reply == {"ok": False, "error": f"cmd = {cmd}: {commands}"}

@@ -125,6 +125,9 @@ def test_demo_runs_the_whole_loop_without_robot_or_weights(tmp_path: Path) -> No
     assert done.returncode == 0, done.stderr[-2000:]
     out = done.stdout
     for line in (
+        "calibration check: the robot asks for a look at its eyes, then at its tablet",
+        "  face ",
+        "(corrected rates are measured on the frames the correction was learnt from)",
         "page 1 shown",
         "page 1: idle -> engaged",
         "page 1 advanced by gaze",
@@ -132,7 +135,15 @@ def test_demo_runs_the_whole_loop_without_robot_or_weights(tmp_path: Path) -> No
         "1 of 1 turns by gaze",
     ):
         assert line in out, out
+    # The check first, with the scripted participant looking where the robot asks.
+    face = next(line for line in out.splitlines() if line.startswith("  face "))
+    tablet = next(line for line in out.splitlines() if line.startswith("  tablet "))
+    for target in (face, tablet):
+        assert " 0 with gaze" not in target
+    assert out.index("adaptive detector's correction") < out.index("page 1 shown")
     assert out.index("page 1 shown") < out.index("page 1 advanced") < out.index("page 2 shown")
+    (check,) = (tmp_path / "rec" / "calibrations").iterdir()
+    assert (check / "session.jsonl").read_text().count('"type": "calibration"') == 1
     assert "Traceback" not in done.stderr
 
 

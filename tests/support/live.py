@@ -29,6 +29,8 @@ if TYPE_CHECKING:
 
 FPS = 20
 LOOK_AT_TABLET_S = 0.6
+KINDS = ("paper", "adaptive")
+"""The detector kinds every live test of gaze sessions runs with."""
 
 
 def write_scenario(folder: Path, pages: int, *, timeouts: dict[int, float] | None = None) -> Path:
@@ -44,8 +46,11 @@ def write_scenario(folder: Path, pages: int, *, timeouts: dict[int, float] | Non
     return folder
 
 
-def live_config(tmp_path: Path, robot_url: str, pages: int = 3, *extra: str) -> Config:
-    """Short windows and timeouts, every socket on a free loopback port."""
+def live_config(
+    tmp_path: Path, robot_url: str, pages: int = 3, *extra: str, kind: str = "paper"
+) -> Config:
+    """Short windows and timeouts, every socket on a free loopback port; ``kind`` is
+    ``detector.kind``."""
     scenario = write_scenario(tmp_path / "scenario", pages)
     model = write_brightness_model(tmp_path / "brightness.onnx")
     return load_config(
@@ -66,6 +71,7 @@ def live_config(tmp_path: Path, robot_url: str, pages: int = 3, *extra: str) -> 
             "events.health_s=0.2",
             'pages.listen="127.0.0.1:0"',
             f"recording.dir={json.dumps(str(tmp_path / 'recordings'))}",
+            f"detector.kind={json.dumps(kind)}",
             *extra,
         ]
     )
@@ -149,13 +155,23 @@ def of_type(items: Iterable[dict[str, Any]], kind: str) -> list[dict[str, Any]]:
 
 
 def replays_like_live(folder: Path) -> None:
-    """The recording, replayed with its own parameters, decides what the live run did."""
+    """The recording, replayed with its own parameters, decides what the live run did, and
+    labels every frame exactly as it was labelled live (the adaptive detector's corrected
+    gaze included: with two pages shown or more, its correction must have moved the gaze)."""
     from gazed.record.reader import read_recording
+    from gazed.record.schema import Kind
     from gazed.study.replay import live_events, replay_recording
 
     recording = read_recording(folder)
     replayed = replay_recording(recording, recording.config())
     assert replayed.events == live_events(recording)
+    names = ("yaw", "pitch", "x", "y", "aoi")
+    live = [tuple(r[k] for k in names) for r in recording.of(Kind.FRAME)]
+    again = [tuple(s.fields()[k] for k in names) for s, _ in replayed.samples]
+    assert again == live
+    if recording.config().detector.kind == "adaptive" and len(recording.of(Kind.PAGE)) >= 2:
+        paper = replay_recording(recording, recording.config(['detector.kind="paper"']))
+        assert [s.pitch_deg for s, _ in paper.samples] != [s.pitch_deg for s, _ in replayed.samples]
 
 
 def hand_made(

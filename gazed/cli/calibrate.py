@@ -1,0 +1,76 @@
+"""``gazed calibrate``: the calibration check, asked of a running daemon (docs/calibration.md)."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+from typing import Any
+
+from gazed.cli.options import Subparsers, config_options
+from gazed.config import load_config
+from gazed.errors import EXIT_OK, RequestError
+
+ANSWER_S = 3.0
+"""How long the daemon has to answer ``status`` before it is taken not to be running."""
+SLACK_S = 5.0
+"""How much longer than the check's own bound its reply is waited for."""
+
+
+def register(commands: Subparsers) -> None:
+    """Add ``gazed calibrate``."""
+    calibrate = commands.add_parser(
+        "calibrate",
+        help="the calibration check: hit rates, offsets and the adaptive correction",
+        description="Ask the running daemon of this configuration for the calibration check "
+        "(between sessions): the robot asks the participant to look at its eyes, then at a "
+        "dot in the middle of its tablet; print per target the hit rate of the paper's AOIs, "
+        "the median offset, and whether the adaptive detector's correction brings the hit "
+        'rates up. A later session of the participant with detector.kind = "adaptive" '
+        "starts from it. Exit 1 when the daemon is not there or refuses.",
+    )
+    config_options(calibrate)
+    calibrate.add_argument("--participant", default="", help="the participant id")
+    calibrate.add_argument("--json", action="store_true", help="the reply as one JSON object")
+    calibrate.set_defaults(handler=_calibrate)
+
+
+def _calibrate(args: argparse.Namespace) -> int:
+    from gazed.core.calibration import describe
+    from gazed.service.calibration import time_bound_s
+
+    config = load_config(args.config, args.overrides)
+    endpoint = config.events.control
+    reply = asyncio.run(_ask(endpoint, args.participant, time_bound_s(config) + SLACK_S))
+    if args.json:
+        print(json.dumps(reply))
+        return EXIT_OK
+    print(f"calibration check {reply['calibration']} of participant {reply['participant']!r}")
+    for line in describe(reply):
+        print(f"  {line}")
+    if reply.get("recording"):
+        print(f"  recording: {reply['recording']}")
+    return EXIT_OK
+
+
+async def _ask(endpoint: str, participant: str, wait_s: float) -> dict[str, Any]:
+    """The check's reply; :class:`RequestError` when nobody answers or the daemon refuses."""
+    from gazed.service.control import Command, request
+
+    # A status first: a daemon that is not there is told in seconds, not after the check's
+    # whole bound.
+    try:
+        await request(endpoint, {"cmd": Command.STATUS.value}, ANSWER_S)
+    except TimeoutError:
+        raise RequestError(
+            f"no gazed run answers on {endpoint} (events.control): start it with this "
+            "configuration first"
+        ) from None
+    message = {"cmd": Command.CALIBRATE.value, "participant": participant}
+    try:
+        reply = await request(endpoint, message, wait_s)
+    except TimeoutError as why:
+        raise RequestError(str(why)) from None
+    if not reply.get("ok"):
+        raise RequestError(str(reply.get("error", "the daemon refused")))
+    return reply

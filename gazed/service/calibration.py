@@ -1,0 +1,336 @@
+"""The calibration check (docs/calibration.md): the paper's pretest, between sessions.
+
+The robot asks the participant to look at its eyes and, a short settle after the sentence,
+the frames of the next ``calibration.collect_s`` are taken as looks at its face; then the
+tablet shows a dot in its middle (the page server's target), the robot asks for a look at
+it, and the frames are taken again. :mod:`gazed.core.calibration` sums them up: hit rates
+with the paper's AOIs, the median offsets, and what the adaptive detector's correction does.
+
+Everything runs on the event loop: the robot is called through its adapter (its own worker
+threads), each call bounded, the whole check bounded by :func:`time_bound_s`; frames arrive
+from the pipeline through :meth:`CalibrationCheck.on_frame`. A robot that goes away ends the
+check with one :class:`~gazed.errors.RequestError`; a cancellation (the daemon's shutdown)
+ends it too. Either way its recording is closed, shielded from a second cancellation.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import time
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import structlog
+
+from gazed.config import Config
+from gazed.config.builders import anchor_targets, calibrator, gaze_mapper
+from gazed.core.adaptive import AnchorKind
+from gazed.core.calibration import (
+    CalibrationSummary,
+    CheckFrame,
+    CheckGeometry,
+    gaze_frames,
+    summarize,
+)
+from gazed.core.clock import FrameClock
+from gazed.core.geometry import Vec3
+from gazed.core.labels import GazeMapper, LabelledSample
+from gazed.core.timebase import to_s, to_us
+from gazed.errors import RequestError
+from gazed.record import schema
+from gazed.record.writer import Recorder
+from gazed.service.events import EventPublisher, Topic
+from gazed.service.pages import PageServer
+from robot_adapters.base import AdapterError, RobotAdapter
+
+if TYPE_CHECKING:
+    from gazed.service.session import FrameResult
+
+log = structlog.get_logger("gazed.calibration")
+
+FOLDER = "calibrations"
+"""The checks' recordings go in this folder of ``recording.dir``, apart from the sessions."""
+FIRST_FRAME_S = 10.0
+"""The longest the check waits for the camera's first frame (the frame clock)."""
+LATE_FRAME_S = 0.5
+"""After a window closes, how long frames captured inside it may still arrive."""
+CALL_S = 5.0
+"""The longest a robot call may take, besides speaking."""
+SPEECH_S_PER_WORD = 1.0
+"""How long a sentence may take to say, per word."""
+WAIT_STEP_S = 0.05
+ADVICE = "is the robot connected? (gazed control status)"
+
+Anchor = tuple[float, float, Vec3 | None]
+"""A frame at a target as a session starts from it: raw yaw, raw pitch, eye."""
+
+
+def time_bound_s(config: Config) -> float:
+    """The longest the check can take with ``config``: a client waits this long for its
+    reply (and a little more)."""
+    check = config.calibration
+    sentences = (check.face_say, check.tablet_say, check.done_say)
+    speech = sum(_say_bound_s(text) for text in sentences if text)
+    windows = 2 * (check.settle_s + check.collect_s + LATE_FRAME_S)
+    return FIRST_FRAME_S + speech + CALL_S + windows
+
+
+def _say_bound_s(text: str) -> float:
+    return CALL_S + SPEECH_S_PER_WORD * len(text.split())
+
+
+@dataclass(frozen=True, slots=True)
+class Calibration:
+    """A finished check: its summary, and the frames a later session starts from."""
+
+    check_id: str
+    participant: str
+    summary: CalibrationSummary
+    face: tuple[Anchor, ...]
+    """The frames with gaze at the robot's eyes."""
+    tablet: tuple[Anchor, ...]
+    """The frames with gaze at the tablet's dot."""
+    folder: Path | None
+    """Its recording, None when recording is off."""
+
+    def fields(self) -> dict[str, Any]:
+        """The control reply's fields (besides ``ok``) and the ``finished`` event's."""
+        return {
+            "calibration": self.check_id,
+            "participant": self.participant,
+            **self.summary.fields(),
+            "recording": None if self.folder is None else str(self.folder),
+        }
+
+
+class CalibrationCheck:
+    """One check; run it with :meth:`run`, feed it every frame with :meth:`on_frame`."""
+
+    def __init__(
+        self,
+        *,
+        check_id: str,
+        participant: str,
+        config: Config,
+        robot: RobotAdapter,
+        clock: FrameClock,
+        host_us: Callable[[], int],
+        publisher: EventPublisher,
+        pages: PageServer,
+        recorder: Recorder | None,
+    ) -> None:
+        self.check_id = check_id
+        self.participant = participant
+        self._config = config
+        self._robot = robot
+        self._clock = clock
+        self._host_us = host_us
+        self._publisher = publisher
+        self._pages = pages
+        self.recorder = recorder
+        """Where the check is written, None when recording is off."""
+        self.target_shown = False
+        """Whether the tablet's dot is on screen (the tablet's state says so)."""
+        self._frames: list[CheckFrame] = []
+        self._windows: dict[AnchorKind, tuple[int, int]] = {}
+        self._progress = asyncio.Event()
+
+    def on_frame(self, frame: FrameResult, sample: LabelledSample, *, latency_ms: float) -> None:
+        """A frame from the pipeline, with the paper's label of it (as published)."""
+        estimate = frame.estimate
+        self._frames.append(
+            CheckFrame(
+                frame.t_us,
+                estimate.yaw_deg,
+                estimate.pitch_deg,
+                estimate.eye_m,
+                estimate.spread_deg,
+            )
+        )
+        self._record(
+            schema.frame(
+                sample,
+                yaw_raw=estimate.yaw_deg,
+                pitch_raw=estimate.pitch_deg,
+                eye=estimate.eye_m,
+                page=None,
+                measured=schema.Measured.of(frame.seq, estimate, estimate.timings_ms),
+                received_us=frame.received_us,
+                latency_ms=latency_ms,
+            )
+        )
+        self._progress.set()
+
+    # --- the check ------------------------------------------------------------------------
+
+    async def run(self) -> Calibration:
+        """The whole check; :class:`RequestError` when it cannot be done (no frames, the
+        robot gone, too slow)."""
+        flusher = None if self.recorder is None else asyncio.create_task(self.recorder.run())
+        self._publish(event="started", participant=self.participant)
+        log.info("calibration check started", calibration=self.check_id)
+        bound_s = time_bound_s(self._config)
+        try:
+            try:
+                async with asyncio.timeout(bound_s):
+                    await self._steps()
+            except AdapterError as why:
+                raise RequestError(f"the robot did not answer: {why}") from None
+            except TimeoutError:
+                raise RequestError(f"it did not finish within {bound_s:g} s") from None
+            calibration = self._summary()
+        except RequestError as why:
+            error = f"calibration check {self.check_id} failed: {why}"
+            self._record(self._result(None, error))
+            self._publish(event="failed", participant=self.participant, error=error)
+            log.warning("calibration check failed", calibration=self.check_id, why=str(why))
+            await asyncio.shield(self._close(flusher, "failed"))
+            raise RequestError(error) from None
+        except asyncio.CancelledError:
+            await asyncio.shield(self._close(flusher, "shutdown"))
+            raise
+        self._record(self._result(calibration.summary, None))
+        self._publish(event="finished", **calibration.fields())
+        log.info("calibration check finished", **calibration.fields())
+        await asyncio.shield(self._close(flusher, "finished"))
+        return calibration
+
+    async def _steps(self) -> None:
+        check = self._config.calibration
+        await self._first_frame()
+        await self._say(check.face_say)
+        await self._collect(AnchorKind.FACE)
+        self.target_shown = True
+        await self._call(self._robot.show_page(self._pages.target_url()), CALL_S)
+        await self._say(check.tablet_say)
+        await self._collect(AnchorKind.TABLET)
+        await self._say(check.done_say)
+
+    async def _first_frame(self) -> None:
+        deadline = time.monotonic() + FIRST_FRAME_S
+        while self._clock.offset_us is None:
+            if time.monotonic() > deadline:
+                raise RequestError(f"no camera frame within {FIRST_FRAME_S:g} s: {ADVICE}")
+            await asyncio.sleep(WAIT_STEP_S)
+
+    async def _say(self, text: str) -> None:
+        if not text:
+            return
+        start_us = self._now_us()
+        await self._call(self._robot.say(text), _say_bound_s(text))
+        self._record(schema.say(0, text, start_us=start_us, end_us=self._now_us()))
+
+    async def _call(self, call: Awaitable[None], bound_s: float) -> None:
+        try:
+            async with asyncio.timeout(bound_s):
+                await call
+        except TimeoutError:
+            raise AdapterError(f"a robot call took longer than {bound_s:g} s") from None
+
+    async def _collect(self, target: AnchorKind) -> None:
+        """Take the frames of one window, a settle after now, until every frame captured
+        in it has arrived (or :data:`LATE_FRAME_S` passed)."""
+        check = self._config.calibration
+        start_us = self._now_us() + to_us(check.settle_s)
+        end_us = start_us + to_us(check.collect_s)
+        self._windows[target] = (start_us, end_us)
+        while (now_us := self._now_us()) < end_us:
+            await asyncio.sleep(min(WAIT_STEP_S, to_s(end_us - now_us)))
+        late = time.monotonic() + LATE_FRAME_S
+        while not (self._frames and self._frames[-1].t_us >= end_us):
+            left = late - time.monotonic()
+            if left <= 0:
+                break
+            self._progress.clear()
+            try:
+                async with asyncio.timeout(min(WAIT_STEP_S, left)):
+                    await self._progress.wait()
+            except TimeoutError:
+                continue
+
+    def _summary(self) -> Calibration:
+        config = self._config
+        adaptive = config_with_adaptive(config)
+        estimator = calibrator(adaptive)
+        assert estimator is not None  # the configuration's kind is adaptive
+        geometry = config.geometry
+        scene = CheckGeometry(
+            anchor_targets(config),
+            geometry.eye_position_m if geometry.eye == "fixed" else None,
+            config.gaze.yaw_sign,
+            config.gaze.pitch_sign,
+        )
+        face, tablet = self.frames(AnchorKind.FACE), self.frames(AnchorKind.TABLET)
+
+        def paper() -> GazeMapper:
+            return gaze_mapper(config)
+
+        summary = summarize(face, tablet, geometry=scene, paper=paper, calibrator=estimator)
+        return Calibration(
+            self.check_id,
+            self.participant,
+            summary,
+            _anchors(gaze_frames(face, paper())),
+            _anchors(gaze_frames(tablet, paper())),
+            None if self.recorder is None else self.recorder.folder,
+        )
+
+    def frames(self, target: AnchorKind) -> list[CheckFrame]:
+        """The frames taken at ``target``: captured in its window."""
+        window = self._windows.get(target)
+        if window is None:
+            return []
+        start_us, end_us = window
+        return [f for f in self._frames if start_us <= f.t_us < end_us]
+
+    # --- outputs --------------------------------------------------------------------------
+
+    def _result(self, summary: CalibrationSummary | None, error: str | None) -> schema.Record:
+        return schema.calibration(
+            self.check_id,
+            self.participant,
+            windows_us={kind.value: window for kind, window in self._windows.items()},
+            summary=None if summary is None else summary.fields(),
+            error=error,
+        )
+
+    async def _close(self, flusher: asyncio.Task[None] | None, reason: str) -> None:
+        recorder = self.recorder
+        if flusher is not None:
+            flusher.cancel()
+            await asyncio.gather(flusher, return_exceptions=True)
+        if recorder is not None:
+            recorder.write(schema.end(reason, host_us=self._host_us()))
+            await recorder.close()
+
+    def _now_us(self) -> int:
+        return self._clock.to_frame_time(self._host_us())
+
+    def _record(self, record: schema.Record) -> None:
+        if self.recorder is not None:
+            self.recorder.write(record)
+
+    def _publish(self, **fields: Any) -> None:
+        t_us = self._clock.frame_time_or_none(self._host_us())
+        fields.setdefault("calibration", self.check_id)
+        self._publisher.publish(Topic.CALIBRATION, None if t_us is None else to_s(t_us), **fields)
+
+
+def config_with_adaptive(config: Config) -> Config:
+    """``config`` with ``detector.kind = "adaptive"``: the check's correction is the
+    adaptive detector's whatever the daemon runs."""
+    return dataclasses.replace(
+        config, detector=dataclasses.replace(config.detector, kind="adaptive")
+    )
+
+
+def _anchors(frames: list[CheckFrame]) -> tuple[Anchor, ...]:
+    """Frames with gaze as anchors (the test only narrows the types: they all have angles)."""
+    return tuple(
+        (f.yaw_raw, f.pitch_raw, f.eye_m)
+        for f in frames
+        if f.yaw_raw is not None and f.pitch_raw is not None
+    )

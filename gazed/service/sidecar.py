@@ -1,0 +1,347 @@
+"""``gazed detect``'s engine: the detection core answering JSON lines (docs/detect.md).
+
+A robot stack that is not gazed's own (Unity, ROS, a browser) sends what it knows, one JSON
+object per line: a new session, the robot's speech, a page shown, a frame's gaze. Every
+line gets exactly one JSON line back, and a frame's reply carries the core's decision for
+it. :class:`Sidecar` does the answering and nothing else: no I/O, no clock, no asyncio;
+the command (:mod:`gazed.cli.detect`) reads and writes the lines.
+
+The decisions are the core's (algorithm.md 3-8, and 11 for ``detector.kind =
+"adaptive"``): one gaze mapper and one calibrator per session, and per page line a
+one-page :class:`~gazed.core.pages.PageSequence` over the session's detector, with the
+calibrator as its observer, armed at the page's show time. Fed the frames and page times
+of a replay, it decides what the replay decides.
+
+Every line is checked in full before anything changes: a malformed line is answered
+``{"error": ...}`` and leaves the session as it was.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable
+from typing import Any, Final
+
+from gazed.config import Config
+from gazed.config.builders import calibrator, gaze_mapper
+from gazed.core.adaptive import OffsetCalibrator
+from gazed.core.detector import State, StateDetector
+from gazed.core.geometry import Vec3
+from gazed.core.labels import larger_spread
+from gazed.core.pages import Mode, PageAdvanced, PageSequence
+from gazed.core.timebase import to_us
+from gazed.errors import RequestError
+
+MAX_LINE_BYTES: Final = 65_536
+"""The longest line answered, its newline included: a client cannot make the sidecar hold
+more than this of one line (the command discards the rest of a longer one)."""
+MAX_PER_SESSION: Final = 100_000
+"""The most ``say`` lines, and the most ``page`` lines, one session takes: the adaptive
+detector keeps speech and pages until frames with gaze sort them, so a client that sends
+only those could otherwise grow it without end."""
+MAX_ANGLE_DEG: Final = 180.0
+# Times are signed 64-bit integers, as every client language has them.
+T_MIN_US: Final = -(2**63)
+T_MAX_US: Final = 2**63 - 1
+
+KINDS: Final = ("session", "say", "page", "frame")
+_FIELDS: Final = {
+    "session": frozenset({"kind", "participant"}),
+    "say": frozenset({"kind", "t_us", "end_us"}),
+    "page": frozenset({"kind", "page", "t_us"}),
+    "frame": frozenset({"kind", "t_us", "yaw", "pitch", "spread_yaw", "spread_pitch", "eye"}),
+}
+_OK: Final = '{"ok": true}'
+_MISSING: Final = object()
+
+
+def _reject_constant(name: str) -> float:
+    raise ValueError(f"{name}: JSON has no nan or infinity")
+
+
+_decode: Callable[[str], Any] = json.JSONDecoder(parse_constant=_reject_constant).decode
+"""One decoder for every line (``json.loads`` with an option builds a new one per call)."""
+
+
+def _shown(value: object) -> str:
+    """A bad value as an error quotes it: JSON, at most 40 characters of it."""
+    if isinstance(value, list):
+        return "an array"
+    if isinstance(value, dict):
+        return "an object"
+    text = json.dumps(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _time(message: dict[str, Any], key: str, kind: str) -> int:
+    value = message.get(key, _MISSING)
+    if value is _MISSING:
+        raise RequestError(f"a {kind} line needs {key!r}: integer microseconds on the frame clock")
+    if type(value) is not int or not T_MIN_US <= value <= T_MAX_US:
+        raise RequestError(
+            f"{kind} {key} = {_shown(value)}: must be an integer number of microseconds "
+            "(a signed 64-bit integer, no fraction, not a string or a boolean)"
+        )
+    return value
+
+
+def _angle(message: dict[str, Any], key: str) -> float | None:
+    value = message.get(key, _MISSING)
+    if value is None:
+        return None
+    if value is _MISSING:
+        raise RequestError(f"a frame line needs {key!r}: raw model degrees, or null without a face")
+    kind = type(value)
+    if (kind is not float and kind is not int) or not -MAX_ANGLE_DEG <= value <= MAX_ANGLE_DEG:
+        raise RequestError(
+            f"frame {key} = {_shown(value)}: must be a number of degrees within [-180, 180], "
+            "or null for a frame without a face"
+        )
+    return float(value)
+
+
+def _spread(message: dict[str, Any], key: str) -> float | None:
+    value = message.get(key)
+    if value is None:
+        return None
+    kind = type(value)
+    if (kind is not float and kind is not int) or not 0.0 <= value < math.inf:
+        raise RequestError(
+            f"frame {key} = {_shown(value)}: must be a finite number of degrees >= 0, or null"
+        )
+    return float(value)
+
+
+def _eye(message: dict[str, Any]) -> Vec3 | None:
+    value = message.get("eye")
+    if value is None:
+        return None
+    if (
+        type(value) is not list
+        or len(value) != 3
+        or not all((type(v) is float or type(v) is int) and math.isfinite(v) for v in value)
+    ):
+        raise RequestError(
+            f"frame eye = {_shown(value)}: must be [x, y, z], three finite numbers "
+            "(metres, camera frame), or null"
+        )
+    return (float(value[0]), float(value[1]), float(value[2]))
+
+
+def _error(message: str) -> str:
+    return json.dumps({"error": message})
+
+
+class Sidecar:
+    """Answers ``gazed detect``'s input lines, one reply line per input line.
+
+    Starts with a session already open (as if a ``session`` line had come first), so a
+    client that serves one participant may send pages and frames straight away.
+    """
+
+    __slots__ = (
+        "_calibrator",
+        "_config",
+        "_detector",
+        "_last_frame_us",
+        "_last_page_us",
+        "_mapper",
+        "_page",
+        "_pages",
+        "_says",
+        "_sequence",
+        "_timeout_us",
+        "participant",
+        "sessions",
+    )
+
+    def __init__(self, config: Config) -> None:
+        self._config = config
+        self._timeout_us = to_us(config.scenario.timeout_s)
+        self.sessions = 0
+        """How many ``session`` lines began a session."""
+        self._new_session(None)
+
+    def _new_session(self, participant: str | None) -> None:
+        config = self._config
+        self.participant = participant
+        """The participant the current session's ``session`` line named (None before one)."""
+        self._calibrator = calibrator(config)
+        self._mapper = gaze_mapper(config, self._calibrator)
+        self._detector = StateDetector(config.detector.params())
+        self._sequence: PageSequence | None = None
+        self._page: int | None = None
+        self._last_frame_us: int | None = None
+        self._last_page_us: int | None = None
+        self._says = 0
+        self._pages = 0
+
+    @property
+    def calibrator(self) -> OffsetCalibrator | None:
+        """The current session's offset estimate (``detector.kind = "adaptive"``), None for
+        the paper's detector."""
+        return self._calibrator
+
+    def answer(self, line: str | bytes) -> str:
+        """The reply to one input line, as one line of JSON without its newline."""
+        if len(line) > MAX_LINE_BYTES:
+            return _error(
+                f"line longer than {MAX_LINE_BYTES} bytes: one JSON object per line, "
+                "at most that long with its newline"
+            )
+        try:
+            message = _decode(line.decode() if isinstance(line, bytes) else line)
+        except RecursionError:
+            return _error("not JSON: nested too deeply; a line is one flat JSON object")
+        except UnicodeDecodeError:
+            return _error("not UTF-8 text: a line is one JSON object in UTF-8")
+        except ValueError as why:  # JSONDecodeError, and the nan and inf refused above
+            return _error(f"not JSON: {why}; each line must be one JSON object")
+        if type(message) is not dict:
+            return _error(f'a line must be a JSON object with a "kind", got {_shown(message)}')
+        kind = message.get("kind")
+        try:
+            if kind == "frame":  # nearly every line: first
+                return self._frame(message)
+            if kind == "page":
+                return self._show(message)
+            if kind == "say":
+                return self._say(message)
+            if kind == "session":
+                return self._session(message)
+        except RequestError as why:
+            return _error(str(why))
+        if kind is None:
+            return _error(f'a line needs a "kind": one of {", ".join(KINDS)}')
+        return _error(f"kind = {_shown(kind)} is not one of {', '.join(KINDS)}")
+
+    # --- the lines ------------------------------------------------------------------------
+
+    @staticmethod
+    def _fields(message: dict[str, Any], kind: str) -> None:
+        allowed = _FIELDS[kind]
+        if not message.keys() <= allowed:
+            unknown = sorted(set(message) - allowed)
+            raise RequestError(
+                f"{kind} line: unknown field {_shown(unknown[0])}; "
+                f"allowed: {', '.join(sorted(allowed))}"
+            )
+
+    def _session(self, message: dict[str, Any]) -> str:
+        self._fields(message, "session")
+        participant = message.get("participant", _MISSING)
+        if type(participant) is not str:
+            raise RequestError(
+                'a session line needs "participant": a string naming who takes part'
+                + ("" if participant is _MISSING else f", got {_shown(participant)}")
+            )
+        self._new_session(participant)
+        self.sessions += 1
+        return _OK
+
+    def _say(self, message: dict[str, Any]) -> str:
+        self._fields(message, "say")
+        start_us = _time(message, "t_us", "say")
+        end_us = _time(message, "end_us", "say")
+        if end_us < start_us:
+            raise RequestError(
+                f"say end_us = {end_us} is before its t_us = {start_us}: the speech is "
+                "[t_us, end_us), end_us >= t_us"
+            )
+        self._says = self._count(self._says, "say")
+        if self._calibrator is not None:
+            self._calibrator.say(start_us, end_us)
+        return _OK
+
+    @staticmethod
+    def _count(lines: int, kind: str) -> int:
+        if lines >= MAX_PER_SESSION:
+            raise RequestError(
+                f"a session takes at most {MAX_PER_SESSION} {kind} lines; "
+                'start a new one with {"kind": "session", ...}'
+            )
+        return lines + 1
+
+    def _show(self, message: dict[str, Any]) -> str:
+        self._fields(message, "page")
+        page = message.get("page", _MISSING)
+        if type(page) is not int or not 1 <= page <= T_MAX_US:
+            raise RequestError(
+                'a page line needs "page": the page\'s number, an integer from 1 to 2^63 - 1'
+                + ("" if page is _MISSING else f", got {_shown(page)}")
+            )
+        t_us = _time(message, "t_us", "page")
+        for what, before in (("frame", self._last_frame_us), ("page", self._last_page_us)):
+            if before is not None and t_us < before:
+                raise RequestError(
+                    f"page t_us = {t_us} is before the last {what}'s ({before}): a page is "
+                    "shown at or after every frame and page already sent"
+                )
+        self._pages = self._count(self._pages, "page")
+        sequence = self._sequence
+        if sequence is not None and sequence.active:
+            # The client moved on without the core's advance. A deadline it had reached is
+            # the page's timeout, at the deadline, as a replay would take it; before it,
+            # the page left the screen now. Either way the page line's reply is only "ok".
+            watchdog = sequence.watchdog
+            assert watchdog is not None
+            if watchdog.expired(t_us):
+                sequence.timeout()
+            elif self._calibrator is not None:
+                self._calibrator.finished(t_us)
+        sequence = PageSequence(1, self._detector, self._timeout_us, Mode.GAZE, self._calibrator)
+        sequence.show(t_us)
+        self._sequence = sequence
+        self._page = page
+        self._last_page_us = t_us
+        return _OK
+
+    def _frame(self, message: dict[str, Any]) -> str:
+        if not message.keys() <= _FIELDS["frame"]:
+            self._fields(message, "frame")
+        t_us = _time(message, "t_us", "frame")
+        yaw = _angle(message, "yaw")
+        pitch = _angle(message, "pitch")
+        if (yaw is None) is not (pitch is None):
+            raise RequestError(
+                "frame: yaw and pitch are both numbers, or both null (no face); got only "
+                + ("pitch" if yaw is None else "yaw")
+            )
+        spread = larger_spread(_spread(message, "spread_yaw"), _spread(message, "spread_pitch"))
+        eye = _eye(message)
+        if eye is None and yaw is not None and self._mapper.needs_eye:
+            raise RequestError(
+                'frame: geometry.eye = "face" needs "eye": [x, y, z] (metres, camera frame) '
+                "on every frame with gaze"
+            )
+        last = self._last_frame_us
+        if last is not None and t_us < last:
+            raise RequestError(
+                f"frame t_us = {t_us} goes backwards: the previous frame was at {last}; "
+                "frames come in capture order (equal times are allowed)"
+            )
+        self._last_frame_us = t_us
+        sequence = self._sequence
+        advance: PageAdvanced | None = None
+        # The watchdog first (algorithm.md 7): a frame at the deadline does not count.
+        if sequence is not None:
+            watchdog = sequence.watchdog
+            if watchdog is not None and watchdog.expired(t_us):
+                advance = sequence.timeout()
+        aoi = self._mapper(t_us, yaw, pitch, eye, spread).aoi
+        page = "null"
+        if sequence is not None and sequence.counts(t_us, aoi):
+            page = str(self._page)
+            events = sequence.sample(t_us, aoi)
+            if events and type(events[-1]) is PageAdvanced:
+                advance = events[-1]
+        state = State.IDLE if sequence is None else sequence.state
+        if advance is None:
+            done = "null"
+        else:
+            done = f'{{"reason": "{advance.reason.value}", "t_us": {advance.t_us}}}'
+        return (
+            f'{{"t_us": {t_us}, "page": {page}, "state": "{state.value}", '
+            f'"label": "{aoi.value}", "advance": {done}}}'
+        )

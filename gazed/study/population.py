@@ -1,0 +1,362 @@
+"""A simulated population of participants, and the paper's and the adaptive detector's
+figures on it side by side (``gazed simulate --population N``, docs/simulation.md).
+
+Each participant is drawn from the population's seed and their index alone, so the first
+N of a larger population are the same people. The population comes twice: as drawn, and
+"without bias" (every bias zero, all else equal); each participant's session runs once
+per detector kind with the same seeds, so the kinds see the same people reading the same
+pages and differ only in their decisions.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import random
+import statistics
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from gazed.config import Config
+from gazed.core.metrics import page_outcomes, success, timing_accuracy
+from gazed.core.pages import PageAdvanced, Reason
+from gazed.core.timebase import to_us
+from gazed.study.participant import Profile
+from gazed.study.simulate import Camera, simulate_session
+
+KINDS = ("paper", "adaptive")
+MAX_PARTICIPANTS = 100_000
+POPULATION_SPEECH_S = 2.0
+"""How long the robot speaks before each page, unless told: a short transition sentence."""
+
+GLASSES_SHARE = 0.3
+"""Share of participants who wear glasses."""
+BIAS_PITCH_MAX_DEG = 12.0
+"""Largest pitch bias without glasses; each person's is uniform in [0, this], either sign."""
+BIAS_YAW_MAX_DEG = 6.0
+"""Largest yaw bias without glasses (the model errs less across than up and down)."""
+GLASSES_BIAS = 1.5
+"""Glasses scale both biases..."""
+GLASSES_NOISE_DEG = 2.0
+"""...and add this to the per-frame noise."""
+NOISE_DEG = (5.5, 9.0)
+"""Per-frame noise, uniform (the paper's hit rates of 40 to 50 % are about 7.5)."""
+RARE_LOOKBACK_SHARE = 0.15
+"""Share of readers who seldom look back; a third of them never do."""
+TABLET_LISTENER_SHARE = 0.1
+"""Share of participants who mostly keep reading while the robot speaks."""
+
+EARLY_S = 1.0
+"""Accept a completion this long before the true end of reading..."""
+LATE_S = 2.0
+"""...and this long after it (algorithm.md 9, the gazed defaults)."""
+PREMATURE_S = 1.0
+"""A gaze advance more than this before the true end of reading is premature."""
+
+
+@dataclass(frozen=True, slots=True)
+class Member:
+    """One participant of a population."""
+
+    index: int
+    seed: int
+    """The session's seed: the same for both detector kinds and both twins."""
+    profile: Profile
+    camera: Camera
+    glasses: bool
+
+    @property
+    def traits(self) -> tuple[str, ...]:
+        """The groups the report breaks its figures down by."""
+        p = self.profile
+        found = []
+        if self.glasses:
+            found.append("glasses")
+        if p.lookback_share < 1.0:
+            found.append("rare look-back")
+        if p.speech_tablet >= 0.5:
+            found.append("reads while the robot speaks")
+        if abs(p.bias_pitch_deg) >= 10.0 or abs(p.bias_yaw_deg) >= 10.0:
+            found.append("bias >= 10 deg")
+        return tuple(found)
+
+
+def draw_population(n: int, seed: int = 0) -> list[Member]:
+    """``n`` participants drawn from ``seed`` (see docs/simulation.md for every draw)."""
+    if not 1 <= n <= MAX_PARTICIPANTS:
+        raise ValueError(f"a population has 1 to {MAX_PARTICIPANTS} participants, got {n}")
+    return [_member(index, seed) for index in range(n)]
+
+
+def _member(index: int, seed: int) -> Member:
+    rng = random.Random(f"gazed-population/{seed}/{index}")
+    glasses = rng.random() < GLASSES_SHARE
+    scale = GLASSES_BIAS if glasses else 1.0
+    bias_pitch = scale * rng.uniform(0.0, BIAS_PITCH_MAX_DEG) * rng.choice((-1.0, 1.0))
+    bias_yaw = scale * rng.uniform(0.0, BIAS_YAW_MAX_DEG) * rng.choice((-1.0, 1.0))
+    noise = rng.uniform(*NOISE_DEG) + (GLASSES_NOISE_DEG if glasses else 0.0)
+    reading = rng.uniform(3.0, 7.0)
+    lookback_share = 1.0
+    if rng.random() < RARE_LOOKBACK_SHARE:
+        lookback_share = 0.0 if rng.random() < 1 / 3 else rng.uniform(0.2, 0.6)
+    if rng.random() < TABLET_LISTENER_SHARE:
+        speech_tablet = rng.uniform(0.5, 0.85)
+    else:
+        speech_tablet = rng.uniform(0.0, 0.2)
+    speech_away = rng.uniform(0.0, 0.15)
+    profile = Profile(
+        reading_s=reading,
+        reading_sd_s=0.25 * reading,
+        reaction_s=rng.uniform(0.2, 0.6),
+        lookback_s=rng.uniform(1.0, 3.0),
+        reread_s=rng.uniform(1.0, 2.5),
+        noise_deg=noise,
+        bias_yaw_deg=bias_yaw,
+        bias_pitch_deg=bias_pitch,
+        glance_rate_hz=rng.uniform(0.05, 0.3),
+        lookback_share=lookback_share,
+        speech_tablet=speech_tablet,
+        speech_away=speech_away,
+    )
+    camera = Camera(
+        rate_hz=10.0,
+        jitter_ms=5.0,
+        drop=0.02,
+        face_loss=rng.uniform(0.0, 0.03),
+        face_loss_s=rng.uniform(0.2, 1.0),
+    )
+    return Member(index, rng.randrange(2**32), profile, camera, glasses)
+
+
+def without_bias(members: Iterable[Member]) -> list[Member]:
+    """The same participants with every bias zero, all else equal."""
+    return [
+        dataclasses.replace(
+            m, profile=dataclasses.replace(m.profile, bias_yaw_deg=0.0, bias_pitch_deg=0.0)
+        )
+        for m in members
+    ]
+
+
+@dataclass(frozen=True, slots=True)
+class SessionFigures:
+    """One participant's session with one detector kind."""
+
+    turns: int
+    successful: int
+    evaluated: int
+    on_time: int
+    premature: int
+    """Gaze advances more than :data:`PREMATURE_S` before the true end of reading."""
+    latencies_us: tuple[int, ...]
+    """Completion minus truth of each turn with a completion."""
+
+
+def run_member(config: Config, member: Member, *, pages: int, speech_s: float) -> SessionFigures:
+    """Run one participant in closed loop with ``config``'s detector."""
+    session = simulate_session(
+        config,
+        profile=member.profile,
+        camera=member.camera,
+        seed=member.seed,
+        pages=pages,
+        speech_s=speech_s,
+    )
+    outcomes = page_outcomes(session.events)
+    turns = success(outcomes, pages)
+    truth = session.truth_us
+    timing = timing_accuracy(
+        outcomes, truth, pages=pages, early_us=to_us(EARLY_S), late_us=to_us(LATE_S)
+    )
+    latencies = tuple(
+        o.completion_us - truth[o.page]
+        for o in outcomes
+        if o.page < pages and o.advanced_us is not None and o.completion_us is not None
+    )
+    premature = sum(
+        1
+        for e in session.events
+        if isinstance(e, PageAdvanced)
+        and e.reason is Reason.GAZE
+        and e.page < pages
+        and e.t_us < truth[e.page] - to_us(PREMATURE_S)
+    )
+    return SessionFigures(
+        turns.turns, turns.successful, timing.evaluated, timing.on_time, premature, latencies
+    )
+
+
+def kind_figures(sessions: Sequence[SessionFigures]) -> dict[str, Any]:
+    """A kind's figures over a population's sessions: rates pooled over turns, and the
+    median participant's success rate."""
+    turns = sum(s.turns for s in sessions)
+    successful = sum(s.successful for s in sessions)
+    evaluated = sum(s.evaluated for s in sessions)
+    on_time = sum(s.on_time for s in sessions)
+    premature = sum(s.premature for s in sessions)
+    latencies = [lat for s in sessions for lat in s.latencies_us]
+    rates = [s.successful / s.turns for s in sessions if s.turns]
+    return {
+        "turns": turns,
+        "successful": successful,
+        "success": _ratio(successful, turns),
+        "success_median": statistics.median(rates) if rates else None,
+        "on_time": on_time,
+        "timing_accuracy": _ratio(on_time, evaluated),
+        "premature": premature,
+        "premature_rate": _ratio(premature, turns),
+        "mean_latency_s": sum(latencies) / len(latencies) / 1e6 if latencies else None,
+    }
+
+
+def population_report(
+    config: Config,
+    n: int,
+    *,
+    seed: int = 0,
+    pages: int = 7,
+    speech_s: float = POPULATION_SPEECH_S,
+) -> dict[str, Any]:
+    """The side-by-side report of ``gazed simulate --population N``: per population
+    (``biased`` as drawn, ``unbiased`` its twin) and detector kind the pooled figures, the
+    issue's target figures, and the biased population's figures by participant group."""
+    members = draw_population(n, seed)
+    configs = {kind: _with_kind(config, kind) for kind in KINDS}
+    twins = {"biased": members, "unbiased": without_bias(members)}
+    runs = {
+        name: {
+            kind: [run_member(c, m, pages=pages, speech_s=speech_s) for m in people]
+            for kind, c in configs.items()
+        }
+        for name, people in twins.items()
+    }
+    populations = {
+        name: {kind: kind_figures(sessions) for kind, sessions in by_kind.items()}
+        for name, by_kind in runs.items()
+    }
+    groups: dict[str, dict[str, Any]] = {}
+    for trait in sorted({t for m in members for t in m.traits}):
+        chosen = [i for i, m in enumerate(members) if trait in m.traits]
+        groups[trait] = {"participants": len(chosen)} | {
+            kind: _ratio(
+                sum(runs["biased"][kind][i].successful for i in chosen),
+                sum(runs["biased"][kind][i].turns for i in chosen),
+            )
+            for kind in KINDS
+        }
+    worse = {
+        name: sum(
+            a.successful < p.successful
+            for p, a in zip(by_kind["paper"], by_kind["adaptive"], strict=True)
+        )
+        for name, by_kind in runs.items()
+    }
+    return {
+        "participants": n,
+        "seed": seed,
+        "pages": pages,
+        "speech_s": speech_s,
+        "accept_s": [-EARLY_S, LATE_S],
+        "premature_s": PREMATURE_S,
+        "populations": populations,
+        "targets": _targets(populations),
+        "adaptive_worse": worse,
+        "groups": groups,
+    }
+
+
+def _targets(populations: dict[str, dict[str, dict[str, Any]]]) -> dict[str, float | None]:
+    """The issue's figures: what adaptive recovers of the paper's no-bias success on the
+    biased population, what the bias costs the paper (a share of its successful turns),
+    adaptive minus paper without bias (points), and adaptive's premature rate minus the
+    paper's (points) on each population."""
+    biased, unbiased = populations["biased"], populations["unbiased"]
+    reference = unbiased["paper"]["success"]
+    paper_biased = biased["paper"]["success"]
+    adaptive_biased = biased["adaptive"]["success"]
+
+    def points(a: float | None, b: float | None) -> float | None:
+        return None if a is None or b is None else 100.0 * (a - b)
+
+    return {
+        "adaptive_recovers": (
+            None if not reference or adaptive_biased is None else adaptive_biased / reference
+        ),
+        "bias_costs_paper": (
+            None if not reference or paper_biased is None else 1.0 - paper_biased / reference
+        ),
+        "unbiased_adaptive_minus_paper_points": points(unbiased["adaptive"]["success"], reference),
+        "premature_biased_adaptive_minus_paper_points": points(
+            biased["adaptive"]["premature_rate"], biased["paper"]["premature_rate"]
+        ),
+        "premature_unbiased_adaptive_minus_paper_points": points(
+            unbiased["adaptive"]["premature_rate"], unbiased["paper"]["premature_rate"]
+        ),
+    }
+
+
+def _with_kind(config: Config, kind: str) -> Config:
+    return dataclasses.replace(config, detector=dataclasses.replace(config.detector, kind=kind))
+
+
+def _ratio(a: int, b: int) -> float | None:
+    return a / b if b else None
+
+
+def format_report(report: dict[str, Any]) -> str:
+    """The report as a readable table."""
+    pops = report["populations"]
+    lines = [
+        f"{report['participants']} simulated participants (seed {report['seed']}), "
+        f"{report['pages']} pages, robot speech {report['speech_s']:g} s before each page",
+        "",
+        f"{'':28}{'biased':>20}{'without bias':>20}",
+        f"{'':28}{'paper':>10}{'adaptive':>10}{'paper':>10}{'adaptive':>10}",
+    ]
+    early, late = report["accept_s"]
+    rows: list[tuple[str, str, Callable[[Any], str]]] = [
+        ("success (turns by gaze)", "success", _percent),
+        ("  median participant", "success_median", _percent),
+        (f"timing accuracy [{early:+g}, {late:+g}] s", "timing_accuracy", _percent),
+        (f"premature (> {report['premature_s']:g} s early)", "premature_rate", _percent),
+        ("mean latency", "mean_latency_s", _seconds),
+        ("turns", "turns", str),
+    ]
+    for label, key, show in rows:
+        cells = [show(pops[name][kind][key]) for name in ("biased", "unbiased") for kind in KINDS]
+        lines.append(f"{label:28}" + "".join(f"{c:>10}" for c in cells))
+    t = report["targets"]
+    lines += [
+        "",
+        f"bias costs the paper {_percent(t['bias_costs_paper'])} of its successful turns",
+        f"adaptive on the biased population reaches {_percent(t['adaptive_recovers'])} of "
+        "the paper's success without bias",
+        f"without bias, adaptive minus paper: {_points(t['unbiased_adaptive_minus_paper_points'])}",
+        "premature advances, adaptive minus paper: "
+        f"{_points(t['premature_biased_adaptive_minus_paper_points'])} biased, "
+        f"{_points(t['premature_unbiased_adaptive_minus_paper_points'])} without bias",
+        "participants with fewer gaze turns under adaptive than paper: "
+        f"{report['adaptive_worse']['biased']} biased, "
+        f"{report['adaptive_worse']['unbiased']} without bias",
+        "",
+        f"{'biased population, success by group':40}{'n':>6}{'paper':>10}{'adaptive':>10}",
+    ]
+    for trait, figures in report["groups"].items():
+        lines.append(
+            f"{trait:40}{figures['participants']:>6}"
+            f"{_percent(figures['paper']):>10}{_percent(figures['adaptive']):>10}"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def _percent(value: float | None) -> str:
+    return "-" if value is None else f"{100 * value:.1f} %"
+
+
+def _points(value: float | None) -> str:
+    return "-" if value is None else f"{value:+.1f} points"
+
+
+def _seconds(value: float | None) -> str:
+    return "-" if value is None or math.isnan(value) else f"{value:+.2f} s"

@@ -1,0 +1,188 @@
+"""The adaptive detector's offset estimate (algorithm.md, 11), on anchors made to order."""
+
+from __future__ import annotations
+
+import math
+import random
+
+import pytest
+
+from gazed.config import load_config
+from gazed.config.builders import calibrator, gaze_mapper
+from gazed.core.adaptive import AdaptiveParams, AnchorKind, OffsetCalibrator, Targets
+from gazed.core.geometry import gaze_angles
+
+EYE = (0.0, -0.15, 1.0)
+TARGETS = Targets(face_m=(0.0, -0.015, 0.0), tablet_m=(0.0, 0.275, 0.0))
+S = 1_000_000
+
+
+def look(point: tuple[float, float, float]) -> tuple[float, float]:
+    yaw, pitch = gaze_angles(tuple(p - e for p, e in zip(point, EYE, strict=True)))  # type: ignore[arg-type]
+    return math.degrees(yaw), math.degrees(pitch)
+
+
+FACE, TABLET = look(TARGETS.face_m), look(TARGETS.tablet_m)
+ELSEWHERE = (FACE[0] + 40.0, FACE[1] + 40.0)
+
+
+class Session:
+    """Drives a calibrator as a live session would: speech, a page, frames at 10 Hz."""
+
+    def __init__(self, bias: tuple[float, float], seed: int = 0, **params: float) -> None:
+        self.calibrator = OffsetCalibrator(AdaptiveParams(**params), TARGETS, EYE)  # type: ignore[arg-type]
+        self.bias = bias
+        self.t_us = 0
+        self.rng = random.Random(seed)
+
+    def frames(self, seconds: float, where: tuple[float, float], noise: float = 3.0) -> None:
+        for _ in range(round(seconds * 10)):
+            yaw = where[0] + self.bias[0] + self.rng.gauss(0.0, noise)
+            pitch = where[1] + self.bias[1] + self.rng.gauss(0.0, noise)
+            self.calibrator.before(self.t_us)
+            self.calibrator.observe(self.t_us, yaw, pitch, EYE)
+            self.t_us += 100_000
+
+    def speech(self, seconds: float, where: tuple[float, float] = FACE) -> None:
+        start = self.t_us
+        self.frames(seconds, where)
+        self.calibrator.say(start, self.t_us)
+
+    def page(self, reading: tuple[float, float] = TABLET, seconds: float = 4.0) -> None:
+        self.calibrator.shown(self.t_us)
+        self.frames(seconds, reading)
+        self.calibrator.finished(self.t_us)
+
+    def offset(self) -> tuple[float, float]:
+        """The estimate made at the next page show."""
+        self.calibrator.shown(self.t_us)
+        self.calibrator.before(self.t_us)
+        return self.calibrator.offset_deg
+
+
+def test_without_anchors_it_knows_nothing_and_corrects_nothing() -> None:
+    session = Session((5.0, -10.0))
+    session.frames(3.0, TABLET)  # frames before any page or speech anchor nothing
+    assert session.offset() == (0.0, 0.0)
+    assert session.calibrator.updates == 0
+
+
+@pytest.mark.parametrize("bias", [(0.0, 0.0), (4.0, -12.0), (-6.0, 9.0), (0.0, -16.0)])
+def test_speech_and_pages_recover_the_participants_offset(bias: tuple[float, float]) -> None:
+    session = Session(bias)
+    for _ in range(3):
+        session.speech(2.5)
+        session.page()
+    yaw, pitch = session.offset()
+    assert abs(yaw - bias[0]) < 1.5
+    assert abs(pitch - bias[1]) < 1.5
+
+
+def test_pages_alone_recover_a_moderate_offset() -> None:
+    session = Session((3.0, -8.0))
+    for _ in range(3):
+        session.page()
+    yaw, pitch = session.offset()
+    assert abs(yaw - 3.0) < 1.5
+    assert abs(pitch + 8.0) < 1.5
+
+
+def test_a_reader_who_reads_on_while_the_robot_speaks_does_not_pull_the_offset() -> None:
+    session = Session((2.0, -10.0))
+    for _ in range(4):
+        session.speech(2.5, TABLET)  # eyes on the tablet all through the speech
+        session.page()
+    yaw, pitch = session.offset()
+    assert abs(yaw - 2.0) < 1.5
+    assert abs(pitch + 10.0) < 1.5
+
+
+def test_one_cluster_is_explained_by_the_smaller_offset() -> None:
+    # Someone who looks at the robot's face during speech and page alike: the face at zero
+    # offset, or the tablet seen 15 degrees too high; the smaller wins.
+    session = Session((0.0, 0.0))
+    for _ in range(3):
+        session.speech(2.5, FACE)
+        session.page(FACE)
+    yaw, pitch = session.offset()
+    assert abs(yaw) < 1.5
+    assert abs(pitch) < 1.5
+
+
+def test_a_steady_look_elsewhere_is_never_taken_for_a_target() -> None:
+    # A reader who looks away from the tablet on every page, and at the robot while it
+    # speaks: the look away is neither target.
+    session = Session((0.0, 0.0))
+    for _ in range(3):
+        session.speech(2.5)
+        session.page(ELSEWHERE)
+    assert session.offset() == pytest.approx((0.0, 0.0), abs=1.0)
+
+
+def test_the_correction_is_held_within_its_limit() -> None:
+    session = Session((0.0, -20.0), max_offset_deg=10.0)
+    for _ in range(3):
+        session.speech(2.5)
+        session.page()
+    assert session.offset()[1] == -10.0
+
+
+def test_frames_anchor_by_their_capture_time_whatever_the_order_of_the_news() -> None:
+    """A speech told before its frames or after them, and a frame captured before a page
+    show but processed after it, give the same estimate (live and replay agree)."""
+
+    def run(say_first: bool, late_frame_after_show: bool) -> tuple[float, float]:
+        rng = random.Random(3)
+        gaze = [(TABLET[0] + rng.gauss(0, 3), TABLET[1] - 9 + rng.gauss(0, 3)) for _ in range(40)]
+        face = [(FACE[0] + rng.gauss(0, 3), FACE[1] - 9 + rng.gauss(0, 3)) for _ in range(25)]
+        cal = OffsetCalibrator(AdaptiveParams(), TARGETS, EYE)
+        cal.shown(0)
+        for i, (yaw, pitch) in enumerate(gaze):
+            cal.before(i * 100_000)
+            cal.observe(i * 100_000, yaw, pitch, EYE)
+        cal.finished(4 * S)
+        if say_first:
+            cal.say(4 * S, 6_500_000)
+        for i, (yaw, pitch) in enumerate(face[:-1]):
+            t = 4 * S + i * 100_000
+            cal.before(t)
+            cal.observe(t, yaw, pitch, EYE)
+        if not say_first:
+            cal.say(4 * S, 6_500_000)
+        last = 4 * S + 24 * 100_000
+        if not late_frame_after_show:
+            cal.before(last)
+            cal.observe(last, *face[-1], EYE)
+        cal.shown(6_500_000)
+        if late_frame_after_show:  # in inference when the page was shown
+            cal.before(last)
+            cal.observe(last, *face[-1], EYE)
+        cal.before(6_600_000)
+        assert cal.updates == 1  # the first show had no anchors yet
+        return cal.offset_deg
+
+    results = {run(a, b) for a in (True, False) for b in (True, False)}
+    assert len(results) == 1
+    (offset,) = results
+    assert offset[1] == pytest.approx(-9.0, abs=1.5)
+
+
+def test_explicit_anchors_start_the_first_page_corrected() -> None:
+    config = load_config(overrides=['detector.kind="adaptive"'])
+    offsets = calibrator(config)
+    assert offsets is not None
+    mapper = gaze_mapper(config, offsets)
+    for _ in range(30):
+        mapper.anchor(AnchorKind.FACE, FACE[0] + 5.0, FACE[1] - 10.0, None)
+        mapper.anchor(AnchorKind.TABLET, TABLET[0] + 5.0, TABLET[1] - 10.0, None)
+    offsets.shown(0)
+    sample = mapper(0, FACE[0] + 5.0, FACE[1] - 10.0)
+    assert offsets.offset_deg == pytest.approx((5.0, -10.0), abs=0.5)
+    assert sample.aoi.value == "face"
+    assert calibrator(load_config()) is None  # the paper's detector has none
+
+
+def test_parameters_are_checked() -> None:
+    for bad in ({"sigma_deg": 0.0}, {"tablet_span_us": 0}, {"pool": 0}, {"bias_sd_deg": -1.0}):
+        with pytest.raises(ValueError, match="adaptive"):
+            AdaptiveParams(**bad)

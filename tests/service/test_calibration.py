@@ -1,0 +1,406 @@
+"""The calibration check live: the mock robot over qi, the Pepper adapter, ZeroMQ, HTTP; the
+check's reply, event and recording, its refusals, and the session that starts from it."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import time
+import urllib.request
+from collections.abc import AsyncIterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+pytest.importorskip("qi", reason="the mock robot needs qi (pip install 'gazed[pepper]')")
+
+from gazed.config import Config, load_config, to_toml
+from gazed.service.control import request
+from gazed.service.daemon import SHUTDOWN_S, Daemon
+from gazed.service.events import format_event
+from gazed.study.participant import Participant, Profile, Scene
+from gazed.study.scripted import ParticipantEstimator
+from robot_adapters.mock_robot import CallLog, MockRobot
+from tests.support.cli import run_cli
+from tests.support.live import (
+    FPS,
+    LOOK_AT_TABLET_S,
+    Subscriber,
+    live_config,
+    of_type,
+    records,
+    replays_like_live,
+    start_session,
+)
+from tests.support.models import FACE_GREY, TABLET_GREY, grey_frames
+from tests.support.streams import free_port, until
+
+CHECK = ("calibration.settle_s=0.2", "calibration.collect_s=1.0")
+"""A short check: a second of frames at each target."""
+TARGET = "/calibration/target"
+
+
+@contextlib.asynccontextmanager
+async def running(daemon: Daemon) -> AsyncIterator[Subscriber]:
+    """The daemon serving, a subscriber connected (and past ZeroMQ's slow join)."""
+    task = asyncio.create_task(daemon.run())
+    try:
+        await until(lambda: daemon.ready.is_set() or task.done(), 20)
+        if task.done():
+            task.result()
+        subscriber = Subscriber(daemon.publisher.endpoint)
+        listening = asyncio.create_task(subscriber.run())
+        await until(lambda: bool(subscriber.of("health")), 20)
+        try:
+            yield subscriber
+        finally:
+            listening.cancel()
+    finally:
+        daemon.request_stop()
+        await asyncio.wait_for(task, 10)
+
+
+async def looks_as_asked(robot: MockRobot, config: Config) -> None:
+    """A participant (for the brightness model) who looks at the robot's face when it asks,
+    and at the tablet once it shows the check's dot."""
+    seen = 0
+    while True:
+        calls = robot.log.calls
+        for call in calls[seen:]:
+            if call["method"] == "say" and call["args"][0] == config.calibration.face_say:
+                robot.set_frames(grey_frames(FACE_GREY))
+            elif call["method"] == "showWebview" and call["args"][0].endswith(TARGET):
+                robot.set_frames(grey_frames(TABLET_GREY))
+        seen = len(calls)
+        await asyncio.sleep(0.01)
+
+
+async def reads_pages(robot: MockRobot) -> None:
+    """Reads each page shown from now on, then looks back at the robot's face."""
+    seen = len(robot.log.named("showWebview"))
+    robot.set_frames(grey_frames(FACE_GREY))
+    while True:
+        shown = robot.log.named("showWebview")
+        if len(shown) > seen:
+            seen = len(shown)
+            if "page=" in shown[-1]["args"][0]:
+                robot.set_frames(grey_frames(TABLET_GREY))
+                await asyncio.sleep(LOOK_AT_TABLET_S)
+                robot.set_frames(grey_frames(FACE_GREY))
+        await asyncio.sleep(0.01)
+
+
+async def whole_session(daemon: Daemon, robot: MockRobot, **fields: Any) -> None:
+    """A session started with ``fields`` and read to its end."""
+    done = len(daemon.finished_sessions)
+    reader = asyncio.create_task(reads_pages(robot))
+    try:
+        await start_session(daemon.control.endpoint, **fields)
+        await until(lambda: len(daemon.finished_sessions) > done, 30)
+    finally:
+        reader.cancel()
+
+
+async def calibrate(endpoint: str, participant: str = "p1") -> dict[str, Any]:
+    return await request(endpoint, {"cmd": "calibrate", "participant": participant}, 30)
+
+
+async def http_get(url: str) -> str:
+    """A GET in a thread: the page server answers on this event loop."""
+
+    def get() -> str:
+        with urllib.request.urlopen(url, timeout=5) as answer:
+            text: str = answer.read().decode()
+            return text
+
+    return await asyncio.to_thread(get)
+
+
+async def tablet_url(base_url: str) -> str:
+    """What the tablet's ``/state`` says to show."""
+    url: str = json.loads(await http_get(f"{base_url}/state"))["url"]
+    return url
+
+
+async def test_the_check_asks_measures_replies_publishes_and_records(
+    tmp_path: Path, robot: Any
+) -> None:
+    config = live_config(tmp_path, robot.url, 2, *CHECK)
+    daemon = Daemon(config)
+    async with running(daemon) as subscriber:
+        endpoint = daemon.control.endpoint
+        looker = asyncio.create_task(looks_as_asked(robot, config))
+        try:
+            check = asyncio.create_task(calibrate(endpoint))
+            await until(lambda: daemon.status()["calibration"] is not None, 10)
+            # One check at a time, and no session while it runs; the socket still answers.
+            again = await calibrate(endpoint, "p2")
+            assert not again["ok"]
+            assert "is running already" in again["error"]
+            start = await request(endpoint, {"cmd": "start", "participant": "p1"})
+            assert not start["ok"]
+            assert "calibration check" in start["error"]
+            base = daemon.pages.base_url
+            while await tablet_url(base) != TARGET:  # the dot, once the robot shows it
+                assert not check.done()
+                await asyncio.sleep(0.05)
+            assert 'id="dot"' in await http_get(f"{base}{TARGET}")
+            reply = await check
+        finally:
+            looker.cancel()
+        assert await tablet_url(daemon.pages.base_url) == ""  # the check is over
+        assert daemon.status()["calibration"] is None
+        await until(lambda: len(subscriber.of("calibration")) == 2)
+    assert reply["ok"], reply
+    # The brightness model: a dark frame looks at the face (pitch -8), a bright one at the
+    # tablet (-24), yaw 0; the default AOIs' centres are at -7.7 and -23.0 degrees.
+    for target, pitch in (("face", -0.3), ("tablet", -1.0)):
+        numbers = reply[target]
+        assert numbers["frames"] >= FPS / 2
+        assert numbers["gaze_frames"] == numbers["frames"]
+        assert numbers["hit_rate"] == numbers["corrected_hit_rate"] == 1.0
+        assert numbers["offset_deg"] == pytest.approx([0.0, pitch], abs=0.2)
+    assert reply["improves"] is False
+    assert reply["gain"] == 0.0
+    # The robot was asked in order: the eyes, the dot shown, the dot, thanks.
+    calls = [c for c in robot.log.calls if c["method"] in {"say", "showWebview"}]
+    sentences = config.calibration
+    assert [c["args"][0] for c in calls] == [
+        sentences.face_say,
+        f"{daemon.pages.base_url}{TARGET}",
+        sentences.tablet_say,
+        sentences.done_say,
+    ]
+    # The event carries what the reply does.
+    started, finished = subscriber.of("calibration")
+    assert (started["event"], started["calibration"]) == ("started", reply["calibration"])
+    assert finished["event"] == "finished"
+    assert {k: finished[k] for k in reply if k != "ok"} == {
+        k: v for k, v in reply.items() if k != "ok"
+    }
+    assert started["session"] == finished["session"] == ""
+    line = format_event("calibration", finished)
+    assert line.endswith("finished: face 100 % -> 100 %, tablet 100 % -> 100 %, improves=False")
+    # The recording, apart from the sessions', holds the frames, the sentences, the result.
+    folder = Path(reply["recording"])
+    assert folder.parent == tmp_path / "recordings" / "calibrations"
+    meta = json.loads((folder / "meta.json").read_text())
+    assert (meta["kind"], meta["participant"]) == ("calibration", "p1")
+    written = records(folder)
+    assert [r["type"] for r in written[:1] + written[-2:]] == ["start", "calibration", "end"]
+    assert written[-1]["reason"] == "finished"
+    says = of_type(written, "say")
+    assert [s["text"] for s in says] == [
+        sentences.face_say,
+        sentences.tablet_say,
+        sentences.done_say,
+    ]
+    result = written[-2]
+    assert result["error"] is None
+    assert {k: result[k] for k in ("face", "tablet", "correction_deg", "gain", "improves")} == {
+        k: reply[k] for k in ("face", "tablet", "correction_deg", "gain", "improves")
+    }
+    frames = of_type(written, "frame")
+    for target in ("face", "tablet"):
+        start_us, end_us = result[f"{target}_us"]
+        assert start_us >= says[0]["end_us"]
+        taken = [f for f in frames if start_us <= f["t_us"] < end_us]
+        assert len(taken) == reply[target]["frames"]
+        assert {f["aoi"] for f in taken} == {target}
+    assert result["face_us"][1] < result["tablet_us"][0]
+    assert result["tablet_us"][0] >= says[1]["end_us"]
+
+
+async def test_a_known_bias_is_recovered_live(tmp_path: Path) -> None:
+    # The scripted participant of the demo, whose model reads 5 degrees left and 12 up.
+    scene = load_config(overrides=list(CHECK))
+    bias = (5.0, 12.0)
+    profile = Profile(noise_deg=3.0, bias_yaw_deg=bias[0], bias_pitch_deg=bias[1])
+    estimator = ParticipantEstimator(
+        Participant(profile, Scene.from_config(scene), seed=3),
+        face_say=scene.calibration.face_say,
+        tablet_say=scene.calibration.tablet_say,
+    )
+    mock = MockRobot(grey_frames(FACE_GREY), fps=FPS, log=CallLog(listener=estimator.robot_did))
+    url = mock.start("tcp://127.0.0.1:0")
+    try:
+        config = live_config(tmp_path, url, 2, *CHECK, "calibration.collect_s=2.0")
+        daemon = Daemon(config, estimator=estimator)
+        async with running(daemon):
+            reply = await calibrate(daemon.control.endpoint)
+    finally:
+        mock.close()
+    assert reply["ok"], reply
+    for target in ("face", "tablet"):
+        numbers = reply[target]
+        assert numbers["gaze_frames"] >= FPS
+        assert numbers["offset_deg"] == pytest.approx(list(bias), abs=2.0)
+        assert numbers["corrected_hit_rate"] > numbers["hit_rate"]
+    assert reply["correction_deg"] == pytest.approx(list(bias), abs=2.5)
+    assert reply["improves"] is True
+
+
+async def test_no_check_during_a_session(tmp_path: Path, robot: Any) -> None:
+    daemon = Daemon(live_config(tmp_path, robot.url, 2, *CHECK, "scenario.timeout_s=30"))
+    async with running(daemon):
+        endpoint = daemon.control.endpoint
+        started = await request(endpoint, {"cmd": "start", "participant": "p1"})
+        assert started["ok"]
+        assert started["calibration"] is None  # none was made
+        refused = await calibrate(endpoint)
+        assert not refused["ok"]
+        assert refused["error"] == (
+            f"session {started['session']} is running; the calibration check runs between sessions"
+        )
+        assert (await request(endpoint, {"cmd": "stop"}))["ok"]
+        assert not (tmp_path / "recordings" / "calibrations").exists()
+        said = [c["args"][0] for c in robot.log.named("say")]
+        assert daemon.config.calibration.face_say not in said
+
+
+async def test_the_robot_going_away_ends_the_check_with_one_error(tmp_path: Path) -> None:
+    url = f"tcp://127.0.0.1:{free_port()}"
+    mock = MockRobot(grey_frames(FACE_GREY), fps=FPS)
+    mock.start(url)
+    config = live_config(tmp_path, url, 2, "calibration.collect_s=3.0")
+    daemon = Daemon(config)
+    try:
+        async with running(daemon) as subscriber:
+            check = asyncio.create_task(calibrate(daemon.control.endpoint))
+            await until(lambda: bool(mock.log.named("say")), 10)
+            mock.close()  # during the look at the eyes
+            reply = await check
+            status = await request(daemon.control.endpoint, {"cmd": "status"})
+            await until(lambda: len(subscriber.of("calibration")) == 2)
+    finally:
+        mock.close()
+    assert not reply["ok"]
+    assert reply["error"].startswith("calibration check ")
+    assert "failed: the robot did not answer: " in reply["error"]
+    assert "\n" not in reply["error"]
+    assert status["ok"]
+    assert status["calibration"] is None
+    failed = subscriber.of("calibration")[-1]
+    assert (failed["event"], failed["error"]) == ("failed", reply["error"])
+    (folder,) = (tmp_path / "recordings" / "calibrations").iterdir()
+    written = records(folder)
+    assert written[-1]["reason"] == "failed"
+    assert written[-2]["type"] == "calibration"
+    assert written[-2]["error"] == reply["error"]
+    assert written[-2]["tablet_us"] is None
+    assert "improves" not in written[-2]
+
+
+async def test_a_stop_during_the_check_closes_its_recording(tmp_path: Path, robot: Any) -> None:
+    daemon = Daemon(live_config(tmp_path, robot.url, 1, "calibration.collect_s=30"))
+    async with running(daemon):
+        check = asyncio.create_task(calibrate(daemon.control.endpoint))
+        await until(lambda: bool(robot.log.named("say")), 10)
+        asked = time.monotonic()
+        daemon.request_stop()
+    took = time.monotonic() - asked
+    check.cancel()
+    assert took < SHUTDOWN_S
+    (folder,) = (tmp_path / "recordings" / "calibrations").iterdir()
+    written = records(folder)
+    assert written[-1] == {**written[-1], "type": "end", "reason": "shutdown"}
+    assert of_type(written, "frame")
+
+
+async def test_a_later_session_of_the_participant_starts_from_the_check(
+    tmp_path: Path, robot: Any
+) -> None:
+    from gazed.cli.options import recording_folders
+
+    config = live_config(tmp_path, robot.url, 2, *CHECK, kind="adaptive")
+    daemon = Daemon(config)
+    async with running(daemon):
+        looker = asyncio.create_task(looks_as_asked(robot, config))
+        try:
+            reply = await calibrate(daemon.control.endpoint, "p1")
+        finally:
+            looker.cancel()
+        assert reply["ok"], reply
+        await whole_session(daemon, robot, participant="p1")
+        await whole_session(daemon, robot, participant="p1", calibration=False)
+        await whole_session(daemon, robot, participant="p2")
+    seeded, unseeded, other = daemon.finished_sessions
+    assert seeded.anchors is not None
+    assert seeded.anchors.check_id == reply["calibration"]
+    assert unseeded.anchors is None
+    assert other.anchors is None
+    assert seeded.recorder is not None
+    written = records(seeded.recorder.folder)
+    anchors = written[1]  # before any frame or page
+    assert anchors["type"] == "anchors"
+    assert anchors["source"] == reply["calibration"]
+    assert len(anchors["face"]) == reply["face"]["gaze_frames"]
+    assert len(anchors["tablet"]) == reply["tablet"]["gaze_frames"]
+    assert all(len(row) == 3 for row in anchors["face"] + anchors["tablet"])
+    replays_like_live(seeded.recorder.folder)
+    for session in (unseeded, other):
+        assert session.recorder is not None
+        assert not of_type(records(session.recorder.folder), "anchors")
+    # The check's folder is none of the sessions: report, tune and the rest skip it.
+    assert recording_folders([tmp_path / "recordings"]) == sorted(
+        s.recorder.folder for s in daemon.finished_sessions if s.recorder is not None
+    )
+
+
+async def test_a_paper_session_does_not_use_the_check(tmp_path: Path, robot: Any) -> None:
+    config = live_config(tmp_path, robot.url, 1, *CHECK)
+    daemon = Daemon(config)
+    async with running(daemon):
+        looker = asyncio.create_task(looks_as_asked(robot, config))
+        try:
+            assert (await calibrate(daemon.control.endpoint, "p1"))["ok"]
+        finally:
+            looker.cancel()
+        await whole_session(daemon, robot, participant="p1")
+    (session,) = daemon.finished_sessions
+    assert session.anchors is None
+    assert session.recorder is not None
+    assert not of_type(records(session.recorder.folder), "anchors")
+
+
+async def test_gazed_calibrate_prints_the_summary_or_one_line(tmp_path: Path, robot: Any) -> None:
+    port = free_port()
+    config = live_config(tmp_path, robot.url, 1, *CHECK, f'events.control="tcp://127.0.0.1:{port}"')
+    path = tmp_path / "gazed.toml"
+    path.write_text(to_toml(config))
+    daemon = Daemon(config)
+    async with running(daemon):
+        looker = asyncio.create_task(looks_as_asked(robot, config))
+        try:
+            shown = await asyncio.to_thread(
+                run_cli, "calibrate", "--config", path, "--participant", "p9"
+            )
+            as_json = await asyncio.to_thread(run_cli, "calibrate", "--config", path, "--json")
+        finally:
+            looker.cancel()
+        # A session running: the daemon refuses, in one line.
+        assert (await request(daemon.control.endpoint, {"cmd": "start"}))["ok"]
+        refused = await asyncio.to_thread(run_cli, "calibrate", "--config", path)
+    assert shown.code == 0, shown.err
+    lines = shown.out.splitlines()
+    assert lines[0].startswith("calibration check ")
+    assert lines[0].endswith("of participant 'p9'")
+    assert lines[1].startswith("  face ")
+    assert "hit rate 100 % (paper's AOIs)" in lines[1]
+    assert lines[2].startswith("  tablet ")
+    assert "the adaptive detector's correction" in lines[3]
+    assert lines[-1].startswith("  recording: ")
+    assert as_json.code == 0
+    (reply,) = as_json.json_lines()
+    assert reply["ok"]
+    assert reply["participant"] == ""
+    assert refused.code == 1
+    assert refused.err.startswith("gazed calibrate: session ")
+    assert refused.err.count("\n") == 1
+    away = f'events.control="tcp://127.0.0.1:{free_port()}"'
+    nobody = await asyncio.to_thread(run_cli, "calibrate", "--set", away)
+    assert nobody.code == 1
+    assert nobody.err.startswith("gazed calibrate: no gazed run answers on tcp://127.0.0.1:")
+    assert nobody.err.count("\n") == 1
