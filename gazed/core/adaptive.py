@@ -127,7 +127,7 @@ class OffsetCalibrator:
         self.params = params
         self._targets = targets
         # With a fixed eye position the targets' directions never change.
-        self._fixed = None if eye_m is None else _target_angles(targets, eye_m)
+        self._fixed = None if eye_m is None else target_angles(targets, eye_m)
         self._face: deque[Residual] = deque(maxlen=params.pool)
         self._tablet: deque[Residual] = deque(maxlen=params.pool)
         self._pending: deque[tuple[int, Residual]] = deque(maxlen=PENDING)
@@ -183,7 +183,7 @@ class OffsetCalibrator:
     # --- the estimate ---------------------------------------------------------------------
 
     def _residual(self, yaw_deg: float, pitch_deg: float, eye_m: Vec3) -> Residual:
-        fy, fp, ty, tp = self._fixed or _target_angles(self._targets, eye_m)
+        fy, fp, ty, tp = self._fixed or target_angles(self._targets, eye_m)
         return (yaw_deg - fy, pitch_deg - fp, yaw_deg - ty, pitch_deg - tp)
 
     def _classify(self, shown_us: int) -> None:
@@ -229,8 +229,9 @@ class OffsetCalibrator:
         self.updates += 1
 
 
-def _target_angles(targets: Targets, eye_m: Vec3) -> Residual:
-    """The signed (yaw, pitch) degrees of a look at the face and at the tablet from ``eye_m``."""
+def target_angles(targets: Targets, eye_m: Vec3) -> tuple[float, float, float, float]:
+    """The signed (yaw, pitch) degrees of a look at the face and then at the tablet from
+    ``eye_m``."""
     angles: list[float] = []
     for point in (targets.face_m, targets.tablet_m):
         yaw, pitch = gaze_angles((point[0] - eye_m[0], point[1] - eye_m[1], point[2] - eye_m[2]))

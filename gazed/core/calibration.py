@@ -21,7 +21,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from gazed.core.adaptive import AnchorKind, OffsetCalibrator, Targets, _target_angles
+from gazed.core.adaptive import AnchorKind, OffsetCalibrator, Targets, target_angles
 from gazed.core.aoi import Aoi
 from gazed.core.geometry import Vec3
 from gazed.core.labels import GazeMapper
@@ -69,7 +69,7 @@ class CheckGeometry:
     def offset_deg(self, target: AnchorKind, frame: CheckFrame) -> tuple[float, float]:
         """The frame's signed gaze minus the target's direction, (yaw, pitch) degrees."""
         yaw, pitch, eye = self.signed(frame)
-        face_yaw, face_pitch, tablet_yaw, tablet_pitch = _target_angles(self.targets, eye)
+        face_yaw, face_pitch, tablet_yaw, tablet_pitch = target_angles(self.targets, eye)
         if target is AnchorKind.FACE:
             return yaw - face_yaw, pitch - face_pitch
         return yaw - tablet_yaw, pitch - tablet_pitch
