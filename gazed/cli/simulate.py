@@ -23,6 +23,7 @@ from gazed.record.trace import format_angle_rows
 from gazed.study.participant import Profile
 from gazed.study.population import (
     MAX_PARTICIPANTS,
+    MAX_SEEDS,
     POPULATION_SPEECH_S,
     format_report,
     population_report,
@@ -48,6 +49,20 @@ def register(commands: Subparsers) -> None:
         metavar="N",
         help="report on N simulated participants, biased and without bias, with both "
         "detector kinds (docs/simulation.md)",
+    )
+    simulate.add_argument(
+        "--seeds",
+        type=count(1, MAX_SEEDS),
+        metavar="K",
+        help="--population: K draws of N, from --seed, --seed + 1, ...: the report pools "
+        "them and gives each target figure's range over the draws (default 1)",
+    )
+    simulate.add_argument(
+        "--bias-scale",
+        type=non_negative,
+        metavar="X",
+        help="--population: multiply every drawn bias by X (default 1; 0: no bias at all; "
+        "larger: a population the bias costs more)",
     )
     simulate.add_argument(
         "--json", action="store_true", help="--population: the report as one JSON object"
@@ -119,8 +134,10 @@ def _simulate(args: argparse.Namespace) -> int:
     config = load_config(args.config, args.overrides)
     if args.population is not None:
         return _population(args, config)
-    if args.json:
-        raise UsageError("--json goes with --population N")
+    alone = {"--json": args.json or None, "--seeds": args.seeds, "--bias-scale": args.bias_scale}
+    for flag, value in alone.items():
+        if value is not None:
+            raise UsageError(f"{flag} goes with --population N")
     if args.out is None and args.recording is None:
         raise UsageError("gazed simulate needs --out FILE, --recording DIR, or both")
     condition = Mode(args.condition or Mode.GAZE.value)
@@ -191,13 +208,19 @@ def _population(args: argparse.Namespace, config: Config) -> int:
     if given:
         raise UsageError(
             f"--population draws its participants and reports on stdout: {', '.join(given)} "
-            "describe one participant's session (allowed: --seed, --pages, --speech-s, "
-            "--json, --config, --set)"
+            "describe one participant's session (allowed: --seed, --seeds, --bias-scale, "
+            "--pages, --speech-s, --json, --config, --set)"
         )
     speech_s = POPULATION_SPEECH_S if args.speech_s is None else args.speech_s
     try:
         report = population_report(
-            config, args.population, seed=args.seed, pages=args.pages, speech_s=speech_s
+            config,
+            args.population,
+            seed=args.seed,
+            seeds=args.seeds or 1,
+            bias_scale=1.0 if args.bias_scale is None else args.bias_scale,
+            pages=args.pages,
+            speech_s=speech_s,
         )
     except ValueError as why:
         raise UsageError(str(why)) from None

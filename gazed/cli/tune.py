@@ -33,6 +33,7 @@ _LABELS = {
     "tablet_span_s": "span",
     "face_lag_s": "lag",
     "tablet_from_s": "from",
+    "min_offset_deg": "dead",
 }
 """Column headers of the adaptive parameters in the ranked table."""
 

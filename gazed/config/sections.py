@@ -195,7 +195,9 @@ class AdaptiveConfig:
     tablet_from_s: float = key(
         0.5, checks.number_in(0.0, 10.0), "page frames are tablet anchors from this after the show"
     )
-    tablet_span_s: float = key(2.5, checks.duration, "... for this long, seconds")
+    tablet_span_s: float = key(
+        10.0, checks.duration, "... for this long, seconds, and never after the reading ended"
+    )
     sigma_deg: float = key(
         8.0, checks.number_in(0.5, 45.0), "how far one person's gaze at a target scatters"
     )
@@ -208,6 +210,11 @@ class AdaptiveConfig:
     max_offset_deg: float = key(
         25.0, checks.number_in(0.0, 90.0), "the largest correction per angle, degrees"
     )
+    min_offset_deg: float = key(
+        2.0,
+        checks.number_in(0.0, 20.0),
+        "corrections are this much smaller, and none below it (the AOIs' margins), degrees",
+    )
 
     def params(self) -> AdaptiveParams:
         """The calibrator's parameters in integer microseconds."""
@@ -219,6 +226,7 @@ class AdaptiveConfig:
             bias_sd_deg=self.bias_sd_deg,
             pool=self.pool,
             max_offset_deg=self.max_offset_deg,
+            min_offset_deg=self.min_offset_deg,
         )
 
 

@@ -63,9 +63,10 @@ class AdaptiveParams:
     """A frame during speech is a face anchor from this long after the speech starts."""
     tablet_from_us: int = 500_000
     """A page frame is a tablet anchor from this long after the page is shown..."""
-    tablet_span_us: int = 2_500_000
+    tablet_span_us: int = 10_000_000
     """...for this long, and never after the page's reading ended (its completion or
-    advance)."""
+    advance): by default the whole reading, whose centre is the text's (its first seconds
+    are the top lines)."""
     sigma_deg: float = 8.0
     """How far one person's gaze at a target scatters around it, degrees."""
     bias_sd_deg: float = 8.0
@@ -75,6 +76,10 @@ class AdaptiveParams:
     pool: int = 150
     """Anchors kept of each kind, the most recent."""
     max_offset_deg: float = 25.0
+    min_offset_deg: float = 2.0
+    """Each angle's correction is the estimate moved this much towards zero (none when it is
+    smaller): below it the AOIs' margins absorb the bias, and a zero-bias participant's
+    estimation noise would only cost them turns."""
     """The largest correction, per angle, degrees."""
 
     def __post_init__(self) -> None:
@@ -82,6 +87,8 @@ class AdaptiveParams:
             raise ValueError("adaptive lags must be >= 0 and the tablet span > 0")
         if not (self.sigma_deg > 0 and self.bias_sd_deg > 0 and self.max_offset_deg >= 0):
             raise ValueError("adaptive sigma_deg and bias_sd_deg must be > 0, max_offset >= 0")
+        if self.min_offset_deg < 0:
+            raise ValueError("adaptive min_offset_deg must be >= 0")
         if self.pool < 1:
             raise ValueError("adaptive pool must be >= 1")
 
@@ -118,6 +125,7 @@ class OffsetCalibrator:
         "_says",
         "_tablet",
         "_targets",
+        "estimate_deg",
         "offset_deg",
         "params",
         "updates",
@@ -135,8 +143,11 @@ class OffsetCalibrator:
         self._pages: list[tuple[int, int | None]] = []
         """The pages shown since the last estimate: (shown, reading ended or None)."""
         self._due_us: int | None = None
+        self.estimate_deg = (0.0, 0.0)
+        """The latest estimate of the participant's offset, (yaw, pitch) degrees."""
         self.offset_deg = (0.0, 0.0)
-        """(yaw, pitch) degrees, in the signed gaze's frame."""
+        """The correction in force, (yaw, pitch) degrees in the signed gaze's frame: the
+        estimate less ``min_offset_deg`` towards zero."""
         self.updates = 0
         """How many estimates were made (one per page show with anchors)."""
 
@@ -217,15 +228,19 @@ class OffsetCalibrator:
             for anchors, kind in ((face, "face"), (tablet, "tablet"))
             if anchors
         ]
-        starts = [(0.0, 0.0), self.offset_deg]
+        starts = [(0.0, 0.0), self.estimate_deg]
         if face:
             starts.append(_median(pools[0][0][:, 0:2]))
         if tablet:
             starts.append(_median(pools[-1][0][:, 2:4]))
         mixture = _Mixture(pools, p.sigma_deg, p.bias_sd_deg, p.max_offset_deg)
         offsets, scores = mixture.fit(np.array(starts, dtype=np.float64))
-        best = int(np.argmax(scores))  # the first of equal scores
-        self.offset_deg = (float(offsets[best, 0]), float(offsets[best, 1]))
+        estimate = offsets[int(np.argmax(scores))]  # the first of equal scores
+        self.estimate_deg = (float(estimate[0]), float(estimate[1]))
+        # Each angle moved min_offset_deg towards zero: a zero-bias participant's estimation
+        # noise is not corrected, and a real offset keeps all but what the margins absorb.
+        kept = np.sign(estimate) * np.maximum(0.0, np.abs(estimate) - p.min_offset_deg)
+        self.offset_deg = (float(kept[0]), float(kept[1]))
         self.updates += 1
 
 
@@ -283,12 +298,16 @@ class _Mixture:
             # Held within the largest correction at every step: a far cluster (a steady
             # look elsewhere) is never taken for a target seen through a huge offset.
             offset = np.clip(moved / (mass + self._shrink)[:, None], -self._limit, self._limit)
-        score = -(offset**2).sum(axis=1) / (2.0 * self._bias_sd**2)
+        return offset, self._score(offset, weights)
+
+    def _score(self, offset: Floats, weights: list[Floats]) -> Floats:
+        """The log posterior of each row's offset with its pools' weights."""
+        score: Floats = -(offset**2).sum(axis=1) / (2.0 * self._bias_sd**2)
         for i, (residuals, nominal) in enumerate(self._pools):
             total = self._explain(residuals, offset, weights[i])[3]
             score += np.log(total).sum(axis=1)
             score += WEIGHT_PSEUDO * (nominal * np.log(weights[i])).sum(axis=1)
-        return offset, score
+        return score
 
     def _explain(
         self, residuals: Floats, offset: Floats, weights: Floats

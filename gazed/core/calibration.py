@@ -21,7 +21,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from gazed.core.adaptive import AnchorKind, OffsetCalibrator, Targets, target_angles
+from gazed.core.adaptive import MIN_TABLET, AnchorKind, OffsetCalibrator, Targets, target_angles
 from gazed.core.aoi import Aoi
 from gazed.core.geometry import Vec3
 from gazed.core.labels import GazeMapper
@@ -110,14 +110,19 @@ class CalibrationSummary:
     tablet: TargetResult
     correction_deg: tuple[float, float]
     """The adaptive detector's offset from these frames, (yaw, pitch) degrees: what a
-    session seeded with them subtracts from the gaze on its first page."""
+    session seeded with them subtracts from the gaze on its first page; (0, 0) when it
+    made no estimate."""
     gain: float | None
     """The mean corrected hit rate minus the mean hit rate, over the targets with gaze."""
+    estimated: bool
+    """Whether the adaptive detector estimated an offset at all: it needs
+    :data:`~gazed.core.adaptive.MIN_TABLET` frames with gaze at the tablet, and with fewer
+    the corrected rates are the paper's own, which says nothing about the correction."""
 
     @property
     def improves(self) -> bool:
         """Whether the correction brings the hit rates up by at least :data:`MIN_GAIN`."""
-        return self.gain is not None and self.gain >= MIN_GAIN
+        return self.estimated and self.gain is not None and self.gain >= MIN_GAIN
 
     def fields(self) -> dict[str, Any]:
         """As the control reply, the event and the recording carry it (see :func:`describe`)."""
@@ -125,6 +130,7 @@ class CalibrationSummary:
             "face": self.face.fields(),
             "tablet": self.tablet.fields(),
             "correction_deg": list(self.correction_deg),
+            "estimated": self.estimated,
             "gain": self.gain,
             "improves": self.improves,
         }
@@ -153,8 +159,10 @@ def summarize(
     for kind, frames in anchors.items():
         for frame in frames:
             calibrator.anchor(kind, *geometry.signed(frame))
-    # The estimate a session seeded with these anchors makes at its first page's show.
+    # The estimate a session seeded with these anchors, and nothing else yet, makes when
+    # its first page is shown.
     first_us = min((f.t_us for f in [*face, *tablet]), default=0)
+    updates = calibrator.updates
     calibrator.shown(first_us)
     calibrator.before(first_us)
     correction = calibrator.offset_deg
@@ -168,7 +176,8 @@ def summarize(
         if r.hit_rate is not None and r.corrected_hit_rate is not None
     ]
     gain = statistics.fmean(gains) if gains else None
-    return CalibrationSummary(results[0], results[1], correction, gain)
+    estimated = calibrator.updates > updates
+    return CalibrationSummary(results[0], results[1], correction, gain, estimated)
 
 
 def _target(
@@ -223,24 +232,31 @@ def describe(fields: Mapping[str, Any]) -> list[str]:
         lines.append(
             f"{head}: hit rate {_percent(target['hit_rate'])} (paper's AOIs), "
             f"corrected {_percent(target['corrected_hit_rate'])}; median offset "
-            f"yaw {yaw:+.1f} pitch {pitch:+.1f} deg"
+            f"yaw {_signed(yaw)} pitch {_signed(pitch)} deg"
         )
     yaw, pitch = fields["correction_deg"]
     gain = fields["gain"]
+    if gain is not None and not fields["estimated"]:
+        lines.append(
+            f"the adaptive detector's correction: none, fewer than {MIN_TABLET} frames with "
+            "gaze at the tablet are too few to estimate an offset"
+        )
+        return lines
     if gain is None:
         verdict = "no gaze at either target: check the camera and the participant's place"
     elif fields["improves"]:
         verdict = (
-            f"it brings the hit rates up ({100 * gain:+.1f} points): "
+            f"it brings the hit rates up ({_signed(100 * gain)} points): "
             'detector.kind = "adaptive" helps this participant'
         )
     else:
         verdict = (
-            f"it does not bring the hit rates up ({100 * gain:+.1f} points): "
-            "the paper's detector sees this participant as well"
+            f"it does not bring the hit rates up ({_signed(100 * gain)} points): "
+            "the paper's detector does as well for this participant"
         )
     lines.append(
-        f"the adaptive detector's correction: yaw {yaw:+.1f} pitch {pitch:+.1f} deg; {verdict}"
+        f"the adaptive detector's correction: yaw {_signed(yaw)} pitch {_signed(pitch)} deg; "
+        f"{verdict}"
     )
     lines.append("(corrected rates are measured on the frames the correction was learnt from)")
     return lines
@@ -248,3 +264,8 @@ def describe(fields: Mapping[str, Any]) -> list[str]:
 
 def _percent(rate: float | None) -> str:
     return "-" if rate is None else f"{100 * rate:3.0f} %"
+
+
+def _signed(value: float) -> str:
+    """A signed number to one decimal, with no "-0.0" for what rounds to zero."""
+    return f"{round(value, 1) + 0.0:+.1f}"

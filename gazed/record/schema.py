@@ -10,6 +10,7 @@ frame's fields in the one order of docs/recording.md.
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
@@ -288,9 +289,7 @@ def check(record: Mapping[str, Any]) -> None:
         _integer(record, "start_us", kind)
         _integer(record, "end_us", kind)
     if kind is Kind.ANCHORS:
-        for target in ("face", "tablet"):
-            if not isinstance(record.get(target), list):
-                raise ValueError(f"the {kind} record has no list {target}")
+        _anchor_rows(record)
     if kind is Kind.ADVANCE:
         _one_of(record, "reason", Reason, kind)
     if kind is Kind.STATE:
@@ -302,6 +301,49 @@ def _integer(record: Mapping[str, Any], name: str, kind: Kind) -> None:
     value = record.get(name)
     if not isinstance(value, int) or isinstance(value, bool):
         raise ValueError(f"the {kind} record has no integer {name}")
+
+
+ANCHOR_ROW = (
+    "[yaw, pitch, eye]: yaw and pitch raw degrees, finite numbers within [-180, 180]; "
+    "eye null or [x, y, z], three finite numbers"
+)
+"""What each row of an ``anchors`` record is, as the reader's error says it."""
+_LARGEST = sys.float_info.max
+
+
+def _anchor_rows(record: Mapping[str, Any]) -> None:
+    """An ``anchors`` record is read into the calibrator as numbers: every row is checked
+    here, so a damaged one is the reader's one error line, not a failure in a replay."""
+    if not isinstance(record.get("source"), str):
+        raise ValueError("the anchors record has no string source (the calibration check)")
+    for target in ("face", "tablet"):
+        rows = record.get(target)
+        if not isinstance(rows, list):
+            raise ValueError(f"the anchors record has no list {target}: rows of {ANCHOR_ROW}")
+        for number, row in enumerate(rows, start=1):
+            if not (
+                isinstance(row, list)
+                and len(row) == 3
+                and all(_finite(angle, 180.0) for angle in row[:2])
+                and (
+                    row[2] is None
+                    or (
+                        isinstance(row[2], list)
+                        and len(row[2]) == 3
+                        and all(_finite(v, _LARGEST) for v in row[2])
+                    )
+                )
+            ):
+                raise ValueError(f"the anchors record's {target} row {number} must be {ANCHOR_ROW}")
+
+
+def _finite(value: Any, limit: float) -> bool:
+    """Whether ``value`` is a number (not a boolean) within ``[-limit, limit]``: never NaN
+    nor infinite, and compared before any conversion (an integer of JSON may be too large
+    for a float)."""
+    return (
+        isinstance(value, int | float) and not isinstance(value, bool) and -limit <= value <= limit
+    )
 
 
 def _one_of(record: Mapping[str, Any], name: str, values: type[StrEnum], kind: Kind) -> None:

@@ -18,10 +18,10 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import time
-from collections.abc import Awaitable, Callable
+from collections.abc import Awaitable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import structlog
 
@@ -35,19 +35,15 @@ from gazed.core.calibration import (
     gaze_frames,
     summarize,
 )
-from gazed.core.clock import FrameClock
 from gazed.core.geometry import Vec3
 from gazed.core.labels import GazeMapper, LabelledSample
 from gazed.core.timebase import to_s, to_us
 from gazed.errors import RequestError
 from gazed.record import schema
 from gazed.record.writer import Recorder
-from gazed.service.events import EventPublisher, Topic
-from gazed.service.pages import PageServer
-from robot_adapters.base import AdapterError, RobotAdapter
-
-if TYPE_CHECKING:
-    from gazed.service.session import FrameResult
+from gazed.service.events import Topic
+from gazed.service.session import FrameResult, Stage
+from robot_adapters.base import AdapterError
 
 log = structlog.get_logger("gazed.calibration")
 
@@ -115,21 +111,13 @@ class CalibrationCheck:
         check_id: str,
         participant: str,
         config: Config,
-        robot: RobotAdapter,
-        clock: FrameClock,
-        host_us: Callable[[], int],
-        publisher: EventPublisher,
-        pages: PageServer,
+        stage: Stage,
         recorder: Recorder | None,
     ) -> None:
         self.check_id = check_id
         self.participant = participant
         self._config = config
-        self._robot = robot
-        self._clock = clock
-        self._host_us = host_us
-        self._publisher = publisher
-        self._pages = pages
+        self._stage = stage
         self.recorder = recorder
         """Where the check is written, None when recording is off."""
         self.target_shown = False
@@ -141,27 +129,13 @@ class CalibrationCheck:
     def on_frame(self, frame: FrameResult, sample: LabelledSample, *, latency_ms: float) -> None:
         """A frame from the pipeline, with the paper's label of it (as published)."""
         estimate = frame.estimate
-        self._frames.append(
-            CheckFrame(
-                frame.t_us,
-                estimate.yaw_deg,
-                estimate.pitch_deg,
-                estimate.eye_m,
-                estimate.spread_deg,
-            )
-        )
-        self._record(
-            schema.frame(
-                sample,
-                yaw_raw=estimate.yaw_deg,
-                pitch_raw=estimate.pitch_deg,
-                eye=estimate.eye_m,
-                page=None,
-                measured=schema.Measured.of(frame.seq, estimate, estimate.timings_ms),
-                received_us=frame.received_us,
-                latency_ms=latency_ms,
-            )
-        )
+        yaw, pitch = estimate.yaw_deg, estimate.pitch_deg
+        if not (_angle(yaw) and _angle(pitch)):
+            # No direction at all: a frame without gaze, so that the anchors a session
+            # starts from are always what a recording's anchors record may hold.
+            yaw = pitch = None
+        self._frames.append(CheckFrame(frame.t_us, yaw, pitch, estimate.eye_m, estimate.spread_deg))
+        self._record(frame.record(sample, page=None, latency_ms=latency_ms))
         self._progress.set()
 
     # --- the check ------------------------------------------------------------------------
@@ -204,14 +178,15 @@ class CalibrationCheck:
         await self._say(check.face_say)
         await self._collect(AnchorKind.FACE)
         self.target_shown = True
-        await self._call(self._robot.show_page(self._pages.target_url()), CALL_S)
+        stage = self._stage
+        await self._call(stage.robot.show_page(stage.pages.target_url()), CALL_S)
         await self._say(check.tablet_say)
         await self._collect(AnchorKind.TABLET)
         await self._say(check.done_say)
 
     async def _first_frame(self) -> None:
         deadline = time.monotonic() + FIRST_FRAME_S
-        while self._clock.offset_us is None:
+        while self._stage.clock.offset_us is None:
             if time.monotonic() > deadline:
                 raise RequestError(f"no camera frame within {FIRST_FRAME_S:g} s: {ADVICE}")
             await asyncio.sleep(WAIT_STEP_S)
@@ -220,7 +195,7 @@ class CalibrationCheck:
         if not text:
             return
         start_us = self._now_us()
-        await self._call(self._robot.say(text), _say_bound_s(text))
+        await self._call(self._stage.robot.say(text), _say_bound_s(text))
         self._record(schema.say(0, text, start_us=start_us, end_us=self._now_us()))
 
     async def _call(self, call: Awaitable[None], bound_s: float) -> None:
@@ -303,20 +278,19 @@ class CalibrationCheck:
             flusher.cancel()
             await asyncio.gather(flusher, return_exceptions=True)
         if recorder is not None:
-            recorder.write(schema.end(reason, host_us=self._host_us()))
+            recorder.write(schema.end(reason, host_us=self._stage.host_us()))
             await recorder.close()
 
     def _now_us(self) -> int:
-        return self._clock.to_frame_time(self._host_us())
+        return self._stage.frame_now_us()
 
     def _record(self, record: schema.Record) -> None:
         if self.recorder is not None:
             self.recorder.write(record)
 
     def _publish(self, **fields: Any) -> None:
-        t_us = self._clock.frame_time_or_none(self._host_us())
         fields.setdefault("calibration", self.check_id)
-        self._publisher.publish(Topic.CALIBRATION, None if t_us is None else to_s(t_us), **fields)
+        self._stage.publish(Topic.CALIBRATION, None, **fields)
 
 
 def config_with_adaptive(config: Config) -> Config:
@@ -325,6 +299,11 @@ def config_with_adaptive(config: Config) -> Config:
     return dataclasses.replace(
         config, detector=dataclasses.replace(config.detector, kind="adaptive")
     )
+
+
+def _angle(value: float | None) -> bool:
+    """Whether a model angle is a direction (finite, within +-180 degrees)."""
+    return value is not None and -180.0 <= value <= 180.0
 
 
 def _anchors(frames: list[CheckFrame]) -> tuple[Anchor, ...]:

@@ -8,7 +8,10 @@ replies are ``{"ok": true, ...}`` or ``{"ok": false, "error": "..."}``. A ROUTER
 serves REQ and DEALER clients alike, and every request, however malformed, gets exactly one
 reply: no client can leave the socket stuck. Each request is answered in its own task, so a
 check that takes seconds holds up no other request (a DEALER client that sends several gets
-the replies in the order they are ready).
+the replies in the order they are ready, each on its own envelope). At most
+:data:`MAX_ANSWERING` are in hand at once: past that the socket is not read until one is
+answered, so a client that floods requests is held back by ZeroMQ's queues instead of
+making the daemon hold a task per request.
 """
 
 from __future__ import annotations
@@ -31,6 +34,12 @@ log = structlog.get_logger("gazed.control")
 
 Handler = Callable[[dict[str, Any]], Awaitable[dict[str, Any]]]
 MAX_PARTICIPANT = 64
+MAX_ANSWERING = 32
+"""The most requests answered at once. Every command but ``calibrate`` is answered without
+waiting, and only one check runs at a time, so this is never reached but by a flood."""
+MAX_REQUEST_BYTES = 65_536
+"""The largest request read: ZeroMQ drops the connection of a peer that sends a longer one,
+so no client can make the daemon take in more than this at a time."""
 
 
 class Command(StrEnum):
@@ -49,6 +58,7 @@ class ControlServer:
     def __init__(self, context: zmq.asyncio.Context, endpoint: str, handler: Handler) -> None:
         # A client that vanished cannot make sends block: ROUTER drops what it cannot route.
         socket = context.socket(zmq.ROUTER)
+        socket.setsockopt(zmq.MAXMSGSIZE, MAX_REQUEST_BYTES)
         self.endpoint = bind(socket, endpoint, "events.control")
         self._socket = socket
         self._handler = handler
@@ -56,16 +66,28 @@ class ControlServer:
     async def serve(self) -> None:
         """Answer requests until cancelled, each in its own task; cancelling this cancels
         the requests still being answered, and waits for them."""
+        slots = asyncio.Semaphore(MAX_ANSWERING)
         async with asyncio.TaskGroup() as answering:
             while True:
-                answering.create_task(self._reply(await self._socket.recv_multipart()))
+                await slots.acquire()  # no slot, no read: the flood waits in ZeroMQ
+                try:
+                    frames = await self._socket.recv_multipart()
+                except BaseException:
+                    slots.release()
+                    raise
+                answering.create_task(self._reply(frames, slots))
 
-    async def _reply(self, frames: list[bytes]) -> None:
-        # [identity, (empty delimiter from REQ), body...]
-        split = frames.index(b"", 1) + 1 if b"" in frames[1:] else 1
-        envelope, body = frames[:split], frames[split:]
-        reply = await self._answer(body)
-        await self._socket.send_multipart([*envelope, msgpack.packb(reply, use_bin_type=True)])
+    async def _reply(self, frames: list[bytes], slots: asyncio.Semaphore) -> None:
+        """Answer one request on its own envelope (the peer's identity, and REQ's empty
+        delimiter), and free its slot."""
+        try:
+            # [identity, (empty delimiter from REQ), body...]
+            split = frames.index(b"", 1) + 1 if b"" in frames[1:] else 1
+            envelope, body = frames[:split], frames[split:]
+            reply = _packed(await self._answer(body))
+            await self._socket.send_multipart([*envelope, reply])
+        finally:
+            slots.release()
 
     async def _answer(self, body: list[bytes]) -> dict[str, Any]:
         try:
@@ -82,6 +104,16 @@ class ControlServer:
     def close(self) -> None:
         """Close the socket."""
         self._socket.close()
+
+
+def _packed(reply: dict[str, Any]) -> bytes:
+    """The reply as msgpack; a handler's reply that msgpack cannot carry is answered as the
+    internal error it is, not left unanswered (nor allowed to end the server's tasks)."""
+    try:
+        return bytes(msgpack.packb(reply, use_bin_type=True))
+    except (TypeError, ValueError, OverflowError) as why:
+        log.error("control reply cannot be packed", why=str(why))
+        return bytes(msgpack.packb({"ok": False, "error": f"internal error: {why}"}))
 
 
 def parse_request(body: list[bytes]) -> dict[str, Any]:
@@ -101,7 +133,7 @@ def command_of(request: Mapping[str, Any]) -> Command:
     """The request's command, or :class:`RequestError` naming the commands there are."""
     cmd = request.get("cmd")
     if not isinstance(cmd, str) or cmd not in set(Command):
-        raise RequestError(f"cmd = {cmd!r}: must be one of {', '.join(Command)}")
+        raise RequestError(f"cmd = {_shown(cmd)}: must be one of {', '.join(Command)}")
     return Command(cmd)
 
 
@@ -113,15 +145,27 @@ def start_fields(request: Mapping[str, Any], condition: str) -> tuple[str, Mode]
     try:
         return participant, Mode(condition)
     except ValueError:
-        raise RequestError(f"condition = {condition!r}: must be {' or '.join(Mode)}") from None
+        raise RequestError(
+            f"condition = {_shown(condition)}: must be {' or '.join(Mode)}"
+        ) from None
 
 
 def participant_field(request: Mapping[str, Any]) -> str:
     """A request's participant (``""`` when it names none), or :class:`RequestError`."""
     participant = request.get("participant", "")
     if not isinstance(participant, str) or len(participant) > MAX_PARTICIPANT:
-        raise RequestError(f"participant must be a string of at most {MAX_PARTICIPANT} characters")
+        raise RequestError(
+            f"participant = {_shown(participant)}: must be a string of at most "
+            f"{MAX_PARTICIPANT} characters"
+        )
     return participant
+
+
+def _shown(value: object) -> str:
+    """A bad value as an error quotes it: its repr, at most 40 characters of it (a request
+    may carry up to :data:`MAX_REQUEST_BYTES` of it)."""
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
 
 
 def calibration_field(request: Mapping[str, Any]) -> bool:
@@ -130,7 +174,7 @@ def calibration_field(request: Mapping[str, Any]) -> bool:
     :class:`RequestError`."""
     wanted = request.get("calibration", True)
     if not isinstance(wanted, bool):
-        raise RequestError(f"calibration = {wanted!r}: must be true or false")
+        raise RequestError(f"calibration = {_shown(wanted)}: must be true or false")
     return wanted
 
 

@@ -138,4 +138,6 @@ def _calibration(payload: Mapping[str, Any]) -> str:
             rates.append(f"{target} no gaze")
         else:
             rates.append(f"{target} {100 * before:.0f} % -> {100 * after:.0f} %")
+    if payload.get("estimated") is False:  # too few looks at the tablet for an offset
+        rates.append("no correction estimated")
     return f"{what}: " + ", ".join(rates) + f", improves={payload.get('improves')}"

@@ -17,7 +17,7 @@ import contextlib
 import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import structlog
 
@@ -33,12 +33,14 @@ from gazed.core.watchdog import PageWatchdog
 from gazed.record import schema
 from gazed.record.schema import Record
 from gazed.record.writer import Recorder
-from gazed.service.calibration import Calibration
 from gazed.service.events import EventPublisher, Topic
 from gazed.service.pages import PageServer
 from gazed.service.scenario_folder import ScenarioFolder
 from gazed.vision.estimator import GazeEstimate
 from robot_adapters.base import RobotAdapter, retried
+
+if TYPE_CHECKING:  # the check builds on this module's Stage and FrameResult
+    from gazed.service.calibration import Calibration
 
 log = structlog.get_logger("gazed.session")
 
@@ -58,6 +60,54 @@ class FrameResult:
     received_us: int
     """Host time when the frame arrived (``time.monotonic`` microseconds)."""
 
+    def record(
+        self,
+        sample: LabelledSample,
+        *,
+        page: int | None,
+        latency_ms: float,
+        timings_ms: dict[str, float] | None = None,
+        late: bool = False,
+    ) -> Record:
+        """The frame's record, labelled ``sample``: its raw angles, what the vision path
+        measured (``timings_ms``, the estimator's own by default) and its latency."""
+        estimate = self.estimate
+        timings = estimate.timings_ms if timings_ms is None else timings_ms
+        return schema.frame(
+            sample,
+            yaw_raw=estimate.yaw_deg,
+            pitch_raw=estimate.pitch_deg,
+            eye=estimate.eye_m,
+            page=page,
+            late=late,
+            measured=schema.Measured.of(self.seq, estimate, timings),
+            received_us=self.received_us,
+            latency_ms=latency_ms,
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class Stage:
+    """What a session and a calibration check act through, the daemon's one of each: the
+    robot, the frame clock and the host clock under it, the events, the tablet's pages."""
+
+    robot: RobotAdapter
+    clock: FrameClock
+    host_us: Callable[[], int]
+    publisher: EventPublisher
+    pages: PageServer
+
+    def frame_now_us(self) -> int:
+        """Now, on the frame clock."""
+        return self.clock.to_frame_time(self.host_us())
+
+    def publish(self, topic: Topic, t_us: int | None, **fields: Any) -> None:
+        """Publish an event at ``t_us`` on the frame clock; None: now, as far as the clock
+        knows it (no time before the first frame)."""
+        if t_us is None:
+            t_us = self.clock.frame_time_or_none(self.host_us())
+        self.publisher.publish(topic, None if t_us is None else to_s(t_us), **fields)
+
 
 class LiveSession:
     """Runs one scenario; feed frames with :meth:`on_frame`, presses with :meth:`press`."""
@@ -70,11 +120,7 @@ class LiveSession:
         mode: Mode,
         config: Config,
         scenario: ScenarioFolder,
-        robot: RobotAdapter,
-        clock: FrameClock,
-        host_us: Callable[[], int],
-        publisher: EventPublisher,
-        pages: PageServer,
+        stage: Stage,
         recorder: Recorder | None,
         anchors: Calibration | None = None,
     ) -> None:
@@ -83,11 +129,9 @@ class LiveSession:
         self.mode = mode
         self._config = config
         self._scenario = scenario
-        self._robot = robot
-        self._clock = clock
-        self._host_us = host_us
-        self._publisher = publisher
-        self._pages = pages
+        self._stage = stage
+        self._robot = stage.robot
+        self._clock = stage.clock
         self.recorder = recorder
         """Where the session is written, None when recording is off."""
         self.calibrator = calibrator(config)
@@ -127,7 +171,7 @@ class LiveSession:
 
     def frame_now_us(self) -> int:
         """Now, on the frame clock."""
-        return self._clock.to_frame_time(self._host_us())
+        return self._stage.frame_now_us()
 
     # --- the page loop ----------------------------------------------------------------
 
@@ -152,7 +196,7 @@ class LiveSession:
                 self._record(schema.say(page.number, page.say, start_us=start_us, end_us=end_us))
                 if self.calibrator is not None:  # known before the page, as in a replay
                     self.calibrator.say(start_us, end_us)
-            url = self._pages.page_url(page, button=self.mode is Mode.BUTTON)
+            url = self._stage.pages.page_url(page, button=self.mode is Mode.BUTTON)
             await self._robot_call("show_page", self._robot.show_page, url)
             shown = self.sequence.show(self._show_time_us())
             watchdog = self.sequence.watchdog
@@ -277,20 +321,8 @@ class LiveSession:
         timings_ms: dict[str, float],
         latency_ms: float,
     ) -> None:
-        estimate = frame.estimate
-        measured = schema.Measured.of(frame.seq, estimate, timings_ms)
         self._record(
-            schema.frame(
-                sample,
-                yaw_raw=estimate.yaw_deg,
-                pitch_raw=estimate.pitch_deg,
-                eye=estimate.eye_m,
-                page=page,
-                late=late,
-                measured=measured,
-                received_us=frame.received_us,
-                latency_ms=latency_ms,
-            )
+            frame.record(sample, page=page, latency_ms=latency_ms, timings_ms=timings_ms, late=late)
         )
         self._publish(Topic.GAZE, frame.t_us, **sample.fields(), latency_ms=latency_ms)
 
@@ -347,6 +379,4 @@ class LiveSession:
             self.recorder.write(record)
 
     def _publish(self, topic: Topic, t_us: int | None, **fields: Any) -> None:
-        if t_us is None:
-            t_us = self._clock.frame_time_or_none(self._host_us())
-        self._publisher.publish(topic, None if t_us is None else to_s(t_us), **fields)
+        self._stage.publish(topic, t_us, **fields)

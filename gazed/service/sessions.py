@@ -37,7 +37,7 @@ from gazed.service.events import EventPublisher, Topic
 from gazed.service.pages import PageServer, TabletState
 from gazed.service.pipeline import frame_now_s, host_us
 from gazed.service.scenario_folder import ScenarioFolder
-from gazed.service.session import FrameResult, LiveSession
+from gazed.service.session import FrameResult, LiveSession, Stage
 from robot_adapters.base import Image, RobotAdapter
 
 # The daemon's logger: these lines have always been the daemon's.
@@ -86,6 +86,7 @@ class SessionManager:
         self._on_end = on_end
         self.pages = PageServer(scenario, state=self.tablet_state, press=self.press)
         """The tablet's pages (not yet serving: the daemon starts and closes it)."""
+        self._stage = Stage(robot, clock, host_us, publisher, self.pages)
         self._monitor = gaze_mapper(config)
         self._current: tuple[_Running, asyncio.Task[None]] | None = None
         self._finished: deque[LiveSession] = deque(maxlen=FINISHED_KEPT)
@@ -140,25 +141,8 @@ class SessionManager:
             raise RequestError(f"calibration check {self._check.check_id} is running; wait for it")
         config = self._config
         session_id = f"{_stamp()}-{_name(participant)}-{mode.value}"
-        recorder = None
-        if config.recording.dir:
-            recorder = Recorder.create(
-                Path(config.recording.dir),
-                session_id,
-                config_toml=to_toml(config),
-                meta=self._meta(session_id, participant, mode),
-                frames=config.recording.frames,
-            )
-            recorder.write(
-                schema.start(
-                    config,
-                    session=session_id,
-                    participant=participant,
-                    condition=mode,
-                    timeouts_us=self._scenario.timeouts_us(config.scenario.timeout_s),
-                    host_us=host_us(),
-                )
-            )
+        meta = self._meta(session_id, participant, mode)
+        recorder = self._recorder(Path(config.recording.dir), session_id, participant, mode, meta)
         self._publisher.begin(session_id)
         session = LiveSession(
             session_id=session_id,
@@ -166,11 +150,7 @@ class SessionManager:
             mode=mode,
             config=config,
             scenario=self._scenario,
-            robot=self._robot,
-            clock=self._clock,
-            host_us=host_us,
-            publisher=self._publisher,
-            pages=self.pages,
+            stage=self._stage,
             recorder=recorder,
             anchors=self.calibration(participant) if calibrated else None,
         )
@@ -198,36 +178,20 @@ class SessionManager:
             raise RequestError(f"calibration check {self._check.check_id} is running already")
         config = self._config
         check_id = f"{_stamp()}-{_name(participant)}-calibration"
-        recorder = None
-        if config.recording.dir:
-            meta = self._meta(check_id, participant, config.scenario.mode)
-            del meta["condition"], meta["scenario"]
-            recorder = Recorder.create(
-                Path(config.recording.dir) / calibration.FOLDER,
-                check_id,
-                config_toml=to_toml(config),
-                meta={**meta, "kind": "calibration"},
-                frames=config.recording.frames,
-            )
-            recorder.write(
-                schema.start(
-                    config,
-                    session=check_id,
-                    participant=participant,
-                    condition=config.scenario.mode,
-                    timeouts_us=self._scenario.timeouts_us(config.scenario.timeout_s),
-                    host_us=host_us(),
-                )
-            )
+        meta = self._meta(check_id, participant, config.scenario.mode)
+        del meta["condition"], meta["scenario"]  # a check has neither
+        recorder = self._recorder(
+            Path(config.recording.dir) / calibration.FOLDER,
+            check_id,
+            participant,
+            config.scenario.mode,
+            {**meta, "kind": "calibration"},
+        )
         check = self._check = CalibrationCheck(
             check_id=check_id,
             participant=participant,
             config=config,
-            robot=self._robot,
-            clock=self._clock,
-            host_us=host_us,
-            publisher=self._publisher,
-            pages=self.pages,
+            stage=self._stage,
             recorder=recorder,
         )
         try:
@@ -297,6 +261,29 @@ class SessionManager:
             await recorder.close()
         log.info("session ended", session=session.session_id, reason=reason)
         self._on_end(session)
+
+    def _recorder(
+        self, root: Path, name: str, participant: str, mode: Mode, meta: dict[str, Any]
+    ) -> Recorder | None:
+        """A new recording ``root/name`` with its start record (a session's or a check's:
+        ``meta`` says which), None when recording is off (``recording.dir`` empty)."""
+        config = self._config
+        if not config.recording.dir:
+            return None
+        recorder = Recorder.create(
+            root, name, config_toml=to_toml(config), meta=meta, frames=config.recording.frames
+        )
+        recorder.write(
+            schema.start(
+                config,
+                session=name,
+                participant=participant,
+                condition=mode,
+                timeouts_us=self._scenario.timeouts_us(config.scenario.timeout_s),
+                host_us=host_us(),
+            )
+        )
+        return recorder
 
     def _meta(self, session_id: str, participant: str, mode: Mode) -> dict[str, Any]:
         config = self._config

@@ -19,7 +19,7 @@ Every line is checked in full before anything changes: a malformed line is answe
 from __future__ import annotations
 
 import json
-import math
+import sys
 from collections.abc import Callable
 from typing import Any, Final
 
@@ -41,6 +41,9 @@ MAX_PER_SESSION: Final = 100_000
 detector keeps speech and pages until frames with gaze sort them, so a client that sends
 only those could otherwise grow it without end."""
 MAX_ANGLE_DEG: Final = 180.0
+# The largest finite float: JSON integers are unbounded, and one beyond it (10**400) cannot
+# become a float, so a number is checked against it, never converted first.
+MAX_NUMBER: Final = sys.float_info.max
 # Times are signed 64-bit integers, as every client language has them.
 T_MIN_US: Final = -(2**63)
 T_MAX_US: Final = 2**63 - 1
@@ -106,7 +109,7 @@ def _spread(message: dict[str, Any], key: str) -> float | None:
     if value is None:
         return None
     kind = type(value)
-    if (kind is not float and kind is not int) or not 0.0 <= value < math.inf:
+    if (kind is not float and kind is not int) or not 0.0 <= value <= MAX_NUMBER:
         raise RequestError(
             f"frame {key} = {_shown(value)}: must be a finite number of degrees >= 0, or null"
         )
@@ -120,7 +123,9 @@ def _eye(message: dict[str, Any]) -> Vec3 | None:
     if (
         type(value) is not list
         or len(value) != 3
-        or not all((type(v) is float or type(v) is int) and math.isfinite(v) for v in value)
+        or not all(
+            (type(v) is float or type(v) is int) and -MAX_NUMBER <= v <= MAX_NUMBER for v in value
+        )
     ):
         raise RequestError(
             f"frame eye = {_shown(value)}: must be [x, y, z], three finite numbers "

@@ -5,13 +5,13 @@ Each participant is drawn from the population's seed and their index alone, so t
 N of a larger population are the same people. The population comes twice: as drawn, and
 "without bias" (every bias zero, all else equal); each participant's session runs once
 per detector kind with the same seeds, so the kinds see the same people reading the same
-pages and differ only in their decisions.
+pages and differ only in their decisions. Several draws (seeds) can be pooled into one
+report, which then also gives each target figure's range overthe draws.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 import random
 import statistics
 from collections.abc import Callable, Iterable, Sequence
@@ -20,13 +20,18 @@ from typing import Any
 
 from gazed.config import Config
 from gazed.core.metrics import page_outcomes, success, timing_accuracy
-from gazed.core.pages import PageAdvanced, Reason
+from gazed.core.pages import Reason
 from gazed.core.timebase import to_us
 from gazed.study.participant import Profile
 from gazed.study.simulate import Camera, simulate_session
 
 KINDS = ("paper", "adaptive")
 MAX_PARTICIPANTS = 100_000
+"""The most participants one report runs, over all its draws."""
+MAX_SEEDS = 1000
+"""The most draws (``--seeds``) one report pools."""
+MAX_BIAS_SCALE = 4.0
+"""The largest ``--bias-scale``: biases stay below 90 degrees."""
 POPULATION_SPEECH_S = 2.0
 """How long the robot speaks before each page, unless told: a short transition sentence."""
 
@@ -82,17 +87,20 @@ class Member:
         return tuple(found)
 
 
-def draw_population(n: int, seed: int = 0) -> list[Member]:
-    """``n`` participants drawn from ``seed`` (see docs/simulation.md for every draw)."""
+def draw_population(n: int, seed: int = 0, *, bias_scale: float = 1.0) -> list[Member]:
+    """``n`` participants drawn from ``seed`` (see docs/simulation.md for every draw), each
+    bias multiplied by ``bias_scale`` after it is drawn (so every other draw is the same)."""
     if not 1 <= n <= MAX_PARTICIPANTS:
         raise ValueError(f"a population has 1 to {MAX_PARTICIPANTS} participants, got {n}")
-    return [_member(index, seed) for index in range(n)]
+    if not 0.0 <= bias_scale <= MAX_BIAS_SCALE:  # also rejects nan
+        raise ValueError(f"bias_scale must be in [0, {MAX_BIAS_SCALE:g}], got {bias_scale}")
+    return [_member(index, seed, bias_scale) for index in range(n)]
 
 
-def _member(index: int, seed: int) -> Member:
+def _member(index: int, seed: int, bias_scale: float) -> Member:
     rng = random.Random(f"gazed-population/{seed}/{index}")
     glasses = rng.random() < GLASSES_SHARE
-    scale = GLASSES_BIAS if glasses else 1.0
+    scale = bias_scale * (GLASSES_BIAS if glasses else 1.0)
     bias_pitch = scale * rng.uniform(0.0, BIAS_PITCH_MAX_DEG) * rng.choice((-1.0, 1.0))
     bias_yaw = scale * rng.uniform(0.0, BIAS_YAW_MAX_DEG) * rng.choice((-1.0, 1.0))
     noise = rng.uniform(*NOISE_DEG) + (GLASSES_NOISE_DEG if glasses else 0.0)
@@ -148,7 +156,10 @@ class SessionFigures:
     evaluated: int
     on_time: int
     premature: int
-    """Gaze advances more than :data:`PREMATURE_S` before the true end of reading."""
+    """Turns (advances of a page before the last) more than :data:`PREMATURE_S` before the
+    true end of reading, whatever advanced them."""
+    premature_gaze: int
+    """Of those, the ones the detector made (by gaze); the rest are the watchdog's."""
     latencies_us: tuple[int, ...]
     """Completion minus truth of each turn with a completion."""
 
@@ -174,16 +185,21 @@ def run_member(config: Config, member: Member, *, pages: int, speech_s: float) -
         for o in outcomes
         if o.page < pages and o.advanced_us is not None and o.completion_us is not None
     )
-    premature = sum(
-        1
-        for e in session.events
-        if isinstance(e, PageAdvanced)
-        and e.reason is Reason.GAZE
-        and e.page < pages
-        and e.t_us < truth[e.page] - to_us(PREMATURE_S)
-    )
+    early = [
+        o
+        for o in outcomes
+        if o.page < pages
+        and o.advanced_us is not None
+        and o.advanced_us < truth[o.page] - to_us(PREMATURE_S)
+    ]
     return SessionFigures(
-        turns.turns, turns.successful, timing.evaluated, timing.on_time, premature, latencies
+        turns.turns,
+        turns.successful,
+        timing.evaluated,
+        timing.on_time,
+        len(early),
+        sum(o.reason is Reason.GAZE for o in early),
+        latencies,
     )
 
 
@@ -195,6 +211,7 @@ def kind_figures(sessions: Sequence[SessionFigures]) -> dict[str, Any]:
     evaluated = sum(s.evaluated for s in sessions)
     on_time = sum(s.on_time for s in sessions)
     premature = sum(s.premature for s in sessions)
+    premature_gaze = sum(s.premature_gaze for s in sessions)
     latencies = [lat for s in sessions for lat in s.latencies_us]
     rates = [s.successful / s.turns for s in sessions if s.turns]
     return {
@@ -206,22 +223,32 @@ def kind_figures(sessions: Sequence[SessionFigures]) -> dict[str, Any]:
         "timing_accuracy": _ratio(on_time, evaluated),
         "premature": premature,
         "premature_rate": _ratio(premature, turns),
+        "premature_gaze": premature_gaze,
+        "premature_gaze_rate": _ratio(premature_gaze, turns),
         "mean_latency_s": sum(latencies) / len(latencies) / 1e6 if latencies else None,
     }
 
 
-def population_report(
-    config: Config,
-    n: int,
-    *,
-    seed: int = 0,
-    pages: int = 7,
-    speech_s: float = POPULATION_SPEECH_S,
-) -> dict[str, Any]:
-    """The side-by-side report of ``gazed simulate --population N``: per population
-    (``biased`` as drawn, ``unbiased`` its twin) and detector kind the pooled figures, the
-    issue's target figures, and the biased population's figures by participant group."""
-    members = draw_population(n, seed)
+Runs = dict[str, dict[str, list[SessionFigures]]]
+"""Population (``biased``, ``unbiased``) -> detector kind -> one session per member."""
+
+
+@dataclass(frozen=True, slots=True)
+class Draw:
+    """One population drawn from one seed, every member run with both kinds, as drawn and
+    without bias."""
+
+    seed: int
+    members: list[Member]
+    runs: Runs
+
+
+def run_draw(
+    config: Config, n: int, seed: int, *, pages: int, speech_s: float, bias_scale: float = 1.0
+) -> Draw:
+    """Draw ``n`` participants from ``seed`` and run each twin with each kind; every
+    session of one member has the member's seed, so the kinds see the same people."""
+    members = draw_population(n, seed, bias_scale=bias_scale)
     configs = {kind: _with_kind(config, kind) for kind in KINDS}
     twins = {"biased": members, "unbiased": without_bias(members)}
     runs = {
@@ -231,6 +258,12 @@ def population_report(
         }
         for name, people in twins.items()
     }
+    return Draw(seed, members, runs)
+
+
+def summary(members: Sequence[Member], runs: Runs) -> dict[str, Any]:
+    """The figures of a set of members (one draw, or several pooled): per population and
+    kind, the issue's targets, who does worse under adaptive, and success by group."""
     populations = {
         name: {kind: kind_figures(sessions) for kind, sessions in by_kind.items()}
         for name, by_kind in runs.items()
@@ -253,16 +286,60 @@ def population_report(
         for name, by_kind in runs.items()
     }
     return {
-        "participants": n,
-        "seed": seed,
-        "pages": pages,
-        "speech_s": speech_s,
-        "accept_s": [-EARLY_S, LATE_S],
-        "premature_s": PREMATURE_S,
         "populations": populations,
         "targets": _targets(populations),
         "adaptive_worse": worse,
         "groups": groups,
+    }
+
+
+def population_report(
+    config: Config,
+    n: int,
+    *,
+    seed: int = 0,
+    seeds: int = 1,
+    pages: int = 7,
+    speech_s: float = POPULATION_SPEECH_S,
+    bias_scale: float = 1.0,
+) -> dict[str, Any]:
+    """The side-by-side report of ``gazed simulate --population N``: ``seeds`` populations
+    of ``n`` drawn from the seeds ``seed``, ``seed + 1``, ... Its figures pool every draw's
+    participants; ``draws`` holds each draw's own, and ``spread`` each target figure's
+    smallest and largest value over the draws, so a reader sees how much one draw of
+    ``n`` people can differ from another. ``bias_scale`` multiplies every drawn bias."""
+    if not 1 <= seeds <= MAX_SEEDS:
+        raise ValueError(f"seeds: 1 to {MAX_SEEDS} draws, got {seeds}")
+    if n * seeds > MAX_PARTICIPANTS:
+        raise ValueError(
+            f"a report runs at most {MAX_PARTICIPANTS} participants, got {n} x {seeds} seeds"
+        )
+    draws = [
+        run_draw(config, n, s, pages=pages, speech_s=speech_s, bias_scale=bias_scale)
+        for s in range(seed, seed + seeds)
+    ]
+    members = [m for d in draws for m in d.members]
+    runs = {
+        name: {kind: [f for d in draws for f in d.runs[name][kind]] for kind in KINDS}
+        for name in draws[0].runs
+    }
+    each = [{"seed": d.seed, **summary(d.members, d.runs)} for d in draws]
+    spread: dict[str, list[float] | None] = {}
+    for key in each[0]["targets"]:
+        values = [d["targets"][key] for d in each if d["targets"][key] is not None]
+        spread[key] = [min(values), max(values)] if values else None
+    return {
+        "participants": n,
+        "seed": seed,
+        "seeds": seeds,
+        "pages": pages,
+        "speech_s": speech_s,
+        "bias_scale": bias_scale,
+        "accept_s": [-EARLY_S, LATE_S],
+        "premature_s": PREMATURE_S,
+        **summary(members, runs),
+        "spread": spread,
+        "draws": each,
     }
 
 
@@ -305,14 +382,19 @@ def _ratio(a: int, b: int) -> float | None:
 
 
 def format_report(report: dict[str, Any]) -> str:
-    """The report as a readable table."""
-    pops = report["populations"]
+    """The report as a readable table; over several draws, each target figure with its
+    range overthe draws."""
+    pops, seeds, first = report["populations"], report["seeds"], report["seed"]
+    drawn = f"seed {first}"
+    if seeds > 1:
+        drawn = f"{seeds} draws of {report['participants']}, seeds {first} to {first + seeds - 1}"
     lines = [
-        f"{report['participants']} simulated participants (seed {report['seed']}), "
-        f"{report['pages']} pages, robot speech {report['speech_s']:g} s before each page",
+        f"{report['participants'] * seeds} simulated participants ({drawn}), "
+        f"{report['pages']} pages, robot speech {report['speech_s']:g} s before each page"
+        + ("" if report["bias_scale"] == 1 else f", biases x {report['bias_scale']:g}"),
         "",
-        f"{'':28}{'biased':>20}{'without bias':>20}",
-        f"{'':28}{'paper':>10}{'adaptive':>10}{'paper':>10}{'adaptive':>10}",
+        f"{'':30}{'biased':>20}{'without bias':>20}",
+        f"{'':30}{'paper':>10}{'adaptive':>10}{'paper':>10}{'adaptive':>10}",
     ]
     early, late = report["accept_s"]
     rows: list[tuple[str, str, Callable[[Any], str]]] = [
@@ -320,22 +402,40 @@ def format_report(report: dict[str, Any]) -> str:
         ("  median participant", "success_median", _percent),
         (f"timing accuracy [{early:+g}, {late:+g}] s", "timing_accuracy", _percent),
         (f"premature (> {report['premature_s']:g} s early)", "premature_rate", _percent),
+        ("  of which by gaze", "premature_gaze_rate", _percent),
         ("mean latency", "mean_latency_s", _seconds),
         ("turns", "turns", str),
     ]
     for label, key, show in rows:
         cells = [show(pops[name][kind][key]) for name in ("biased", "unbiased") for kind in KINDS]
-        lines.append(f"{label:28}" + "".join(f"{c:>10}" for c in cells))
-    t = report["targets"]
+        lines.append(f"{label:30}" + "".join(f"{c:>10}" for c in cells))
+    t, spread = report["targets"], report["spread"]
+
+    def target(key: str, percent: bool) -> str:
+        """A target figure, and over several draws its smallest and largest."""
+
+        def number(value: float) -> str:
+            return f"{100 * value:.1f}" if percent else f"{value:+.1f}"
+
+        unit = " %" if percent else " points"
+        value = t[key]
+        text = "-" if value is None else number(value) + unit
+        if seeds > 1 and spread[key] is not None:
+            low, high = spread[key]
+            text += f" (draws {number(low)} to {number(high)}{unit})"
+        return text
+
     lines += [
         "",
-        f"bias costs the paper {_percent(t['bias_costs_paper'])} of its successful turns",
-        f"adaptive on the biased population reaches {_percent(t['adaptive_recovers'])} of "
-        "the paper's success without bias",
-        f"without bias, adaptive minus paper: {_points(t['unbiased_adaptive_minus_paper_points'])}",
-        "premature advances, adaptive minus paper: "
-        f"{_points(t['premature_biased_adaptive_minus_paper_points'])} biased, "
-        f"{_points(t['premature_unbiased_adaptive_minus_paper_points'])} without bias",
+        f"bias costs the paper {target('bias_costs_paper', True)} of its successful turns",
+        f"adaptive on the biased population reaches {target('adaptive_recovers', True)} "
+        "of the paper's success without bias",
+        "without bias, adaptive minus paper: "
+        f"{target('unbiased_adaptive_minus_paper_points', False)}",
+        "premature advances, adaptive minus paper, biased: "
+        f"{target('premature_biased_adaptive_minus_paper_points', False)}",
+        "premature advances, adaptive minus paper, without bias: "
+        f"{target('premature_unbiased_adaptive_minus_paper_points', False)}",
         "participants with fewer gaze turns under adaptive than paper: "
         f"{report['adaptive_worse']['biased']} biased, "
         f"{report['adaptive_worse']['unbiased']} without bias",
@@ -354,9 +454,5 @@ def _percent(value: float | None) -> str:
     return "-" if value is None else f"{100 * value:.1f} %"
 
 
-def _points(value: float | None) -> str:
-    return "-" if value is None else f"{value:+.1f} points"
-
-
 def _seconds(value: float | None) -> str:
-    return "-" if value is None or math.isnan(value) else f"{value:+.2f} s"
+    return "-" if value is None else f"{value:+.2f} s"

@@ -63,9 +63,10 @@ class Knob:
 ADAPTIVE = (
     Knob("sigma_deg", 2.0, 20.0, 0.1),
     Knob("bias_sd_deg", 1.0, 20.0, 0.1),
-    Knob("tablet_span_s", 0.5, 6.0, 0.05),
+    Knob("tablet_span_s", 0.5, 15.0, 0.05),
     Knob("face_lag_s", 0.0, 1.5, 0.05),
     Knob("tablet_from_s", 0.0, 2.0, 0.05),
+    Knob("min_offset_deg", 0.0, 6.0, 0.1),
 )
 """The adaptive parameters in the search: the mixture's spread and its prior on the offset,
 and the anchor windows. ``pool`` and ``max_offset_deg`` are safety bounds, not tuned."""

@@ -19,11 +19,12 @@ WAIT_S = 60.0
 
 
 class Detect:
-    """``python -m gazed.cli detect ARGS`` with its stdin and stdout as pipes."""
+    """``python -m MODULE detect ARGS`` (``gazed.cli``, or ``gazed``) with its stdin and
+    stdout as pipes."""
 
-    def __init__(self, *args: str) -> None:
+    def __init__(self, *args: str, module: str = "gazed.cli") -> None:
         self.process = subprocess.Popen(
-            [sys.executable, "-m", "gazed.cli", "detect", *args],
+            [sys.executable, "-m", module, "detect", *args],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
@@ -106,6 +107,16 @@ def test_it_answers_each_line_in_lockstep_and_ends_at_end_of_input() -> None:
     assert rest == b'{"ok": true}\n'  # that last reply, and nothing more
     events = [r["event"] for r in _logs_only(err)]
     assert events == ["detect ready", "session", "detect done"]
+
+
+def test_python_m_gazed_detect_is_the_same_command() -> None:
+    # Where the console script is not on the PATH (a robot stack's own Python).
+    with Detect(module="gazed") as detect:
+        assert detect.ask({"kind": "page", "page": 1, "t_us": 0}) == {"ok": True}
+        reply = detect.ask({"kind": "frame", "t_us": 0, "yaw": 0.0, "pitch": -23.0})
+        assert reply == {"t_us": 0, "page": 1, "state": "idle", "label": "tablet", "advance": None}
+        code, rest, _ = detect.close()
+    assert (code, rest) == (0, b"")
 
 
 def test_a_line_too_long_gets_one_error_and_the_stream_goes_on() -> None:

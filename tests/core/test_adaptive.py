@@ -54,10 +54,11 @@ class Session:
         self.calibrator.finished(self.t_us)
 
     def offset(self) -> tuple[float, float]:
-        """The estimate made at the next page show."""
+        """The estimate made at the next page show (the correction is this less its dead
+        zone)."""
         self.calibrator.shown(self.t_us)
         self.calibrator.before(self.t_us)
-        return self.calibrator.offset_deg
+        return self.calibrator.estimate_deg
 
 
 def test_without_anchors_it_knows_nothing_and_corrects_nothing() -> None:
@@ -127,6 +128,25 @@ def test_the_correction_is_held_within_its_limit() -> None:
     assert session.offset()[1] == -10.0
 
 
+def test_the_correction_leaves_out_what_the_margins_absorb() -> None:
+    session = Session((1.5, -9.0), min_offset_deg=2.0)
+    for _ in range(3):
+        session.speech(2.5)
+        session.page()
+    _, pitch = session.offset()
+    corrected = session.calibrator.offset_deg
+    assert corrected[0] == 0.0  # |yaw| < 2: not corrected
+    assert corrected[1] == pytest.approx(pitch + 2.0)
+    assert pitch == pytest.approx(-9.0, abs=1.5)
+
+
+def test_speech_alone_before_the_first_page_corrects_nothing() -> None:
+    session = Session((0.0, -12.0))
+    session.speech(5.0)
+    assert session.offset() == (0.0, 0.0)
+    assert session.calibrator.updates == 0
+
+
 def test_frames_anchor_by_their_capture_time_whatever_the_order_of_the_news() -> None:
     """A speech told before its frames or after them, and a frame captured before a page
     show but processed after it, give the same estimate (live and replay agree)."""
@@ -159,7 +179,7 @@ def test_frames_anchor_by_their_capture_time_whatever_the_order_of_the_news() ->
             cal.observe(last, *face[-1], EYE)
         cal.before(6_600_000)
         assert cal.updates == 1  # the first show had no anchors yet
-        return cal.offset_deg
+        return cal.estimate_deg
 
     results = {run(a, b) for a in (True, False) for b in (True, False)}
     assert len(results) == 1
@@ -177,7 +197,8 @@ def test_explicit_anchors_start_the_first_page_corrected() -> None:
         mapper.anchor(AnchorKind.TABLET, TABLET[0] + 5.0, TABLET[1] - 10.0, None)
     offsets.shown(0)
     sample = mapper(0, FACE[0] + 5.0, FACE[1] - 10.0)
-    assert offsets.offset_deg == pytest.approx((5.0, -10.0), abs=0.5)
+    assert offsets.estimate_deg == pytest.approx((5.0, -10.0), abs=0.5)
+    assert offsets.offset_deg == pytest.approx((3.0, -8.0), abs=0.5)  # less the dead zone
     assert sample.aoi.value == "face"
     assert calibrator(load_config()) is None  # the paper's detector has none
 

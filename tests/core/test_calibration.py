@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from gazed.config import Config, load_config
 from gazed.config.builders import anchor_targets, calibrator, gaze_mapper
-from gazed.core.adaptive import AnchorKind
+from gazed.core.adaptive import MIN_TABLET, AnchorKind
 from gazed.core.calibration import (
     MIN_GAIN,
     CalibrationSummary,
@@ -86,7 +88,10 @@ def test_a_known_bias_is_recovered_and_its_correction_brings_the_hit_rates_up(
         assert result.corrected_hit_rate > result.hit_rate
     assert summary.face.hit_rate is not None
     assert summary.face.hit_rate < 0.4  # the paper's AOIs see most looks at the eyes elsewhere
-    assert summary.correction_deg == pytest.approx(bias, abs=3.0)
+    # What a session subtracts: the estimate, less the AOIs' margin that absorbs a bias.
+    dead = load_config().adaptive.min_offset_deg
+    shrunk = tuple(math.copysign(max(0.0, abs(b) - dead), b) for b in bias)
+    assert summary.correction_deg == pytest.approx(shrunk, abs=3.0)
     assert summary.gain is not None
     assert summary.gain > 0.3
     assert summary.improves
@@ -169,3 +174,25 @@ def test_the_readable_summary_says_what_the_numbers_are() -> None:
     assert "it brings the hit rates up" in lines[2]
     assert 'detector.kind = "adaptive" helps' in lines[2]
     assert "measured on the frames the correction was learnt from" in lines[3]
+
+
+def test_too_few_tablet_frames_with_gaze_are_no_estimate_and_say_so() -> None:
+    config = load_config()
+    face, tablet = _check(config, Profile(bias_pitch_deg=12.0), seed=3)
+    # The face lost at the tablet but for MIN_TABLET - 1 frames: no estimate is made.
+    few = [
+        f if i < MIN_TABLET - 1 else CheckFrame(f.t_us, None, None) for i, f in enumerate(tablet)
+    ]
+    summary = _summary(config, face, few)
+    assert summary.tablet.gaze_frames == MIN_TABLET - 1
+    assert not summary.estimated
+    assert summary.correction_deg == (0.0, 0.0)
+    assert summary.gain == 0.0
+    assert not summary.improves
+    fields = summary.fields()
+    assert fields["estimated"] is False
+    lines = describe(fields)
+    assert len(lines) == 3
+    assert f"none, fewer than {MIN_TABLET} frames with gaze at the tablet" in lines[2]
+    assert "does not bring" not in lines[2]
+    assert _summary(config, face, tablet).estimated

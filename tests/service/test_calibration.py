@@ -4,11 +4,10 @@ check's reply, event and recording, its refusals, and the session that starts fr
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import json
+import math
 import time
 import urllib.request
-from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
 
@@ -27,11 +26,11 @@ from tests.support.cli import run_cli
 from tests.support.live import (
     FPS,
     LOOK_AT_TABLET_S,
-    Subscriber,
     live_config,
     of_type,
     records,
     replays_like_live,
+    running,
     start_session,
 )
 from tests.support.models import FACE_GREY, TABLET_GREY, grey_frames
@@ -40,26 +39,6 @@ from tests.support.streams import free_port, until
 CHECK = ("calibration.settle_s=0.2", "calibration.collect_s=1.0")
 """A short check: a second of frames at each target."""
 TARGET = "/calibration/target"
-
-
-@contextlib.asynccontextmanager
-async def running(daemon: Daemon) -> AsyncIterator[Subscriber]:
-    """The daemon serving, a subscriber connected (and past ZeroMQ's slow join)."""
-    task = asyncio.create_task(daemon.run())
-    try:
-        await until(lambda: daemon.ready.is_set() or task.done(), 20)
-        if task.done():
-            task.result()
-        subscriber = Subscriber(daemon.publisher.endpoint)
-        listening = asyncio.create_task(subscriber.run())
-        await until(lambda: bool(subscriber.of("health")), 20)
-        try:
-            yield subscriber
-        finally:
-            listening.cancel()
-    finally:
-        daemon.request_stop()
-        await asyncio.wait_for(task, 10)
 
 
 async def looks_as_asked(robot: MockRobot, config: Config) -> None:
@@ -238,7 +217,11 @@ async def test_a_known_bias_is_recovered_live(tmp_path: Path) -> None:
         assert numbers["gaze_frames"] >= FPS
         assert numbers["offset_deg"] == pytest.approx(list(bias), abs=2.0)
         assert numbers["corrected_hit_rate"] > numbers["hit_rate"]
-    assert reply["correction_deg"] == pytest.approx(list(bias), abs=2.5)
+    # What a session subtracts: the estimate, less the AOIs' margin that absorbs a bias.
+    dead = config.adaptive.min_offset_deg
+    shrunk = [math.copysign(max(0.0, abs(b) - dead), b) for b in bias]
+    assert reply["correction_deg"] == pytest.approx(shrunk, abs=2.5)
+    assert reply["estimated"] is True
     assert reply["improves"] is True
 
 

@@ -6,7 +6,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import itertools
-from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
 
@@ -19,37 +18,17 @@ from robot_adapters.mock_robot import MockRobot
 from tests.support.live import (
     FPS,
     KINDS,
-    Subscriber,
     live_config,
     of_type,
     participant,
     records,
     replays_like_live,
+    running,
     start_session,
     whole_session,
 )
 from tests.support.models import FACE_GREY, grey_frames
 from tests.support.streams import free_port, until
-
-
-@contextlib.asynccontextmanager
-async def running(daemon: Daemon) -> AsyncIterator[Subscriber]:
-    """The daemon serving, a subscriber connected (and past ZeroMQ's slow join)."""
-    task = asyncio.create_task(daemon.run())
-    try:
-        await until(lambda: daemon.ready.is_set() or task.done(), 20)
-        if task.done():
-            task.result()
-        subscriber = Subscriber(daemon.publisher.endpoint)
-        listening = asyncio.create_task(subscriber.run())
-        await until(lambda: bool(subscriber.of("health")), 20)
-        try:
-            yield subscriber
-        finally:
-            listening.cancel()
-    finally:
-        daemon.request_stop()
-        await asyncio.wait_for(task, 10)
 
 
 @pytest.mark.parametrize("kind", KINDS)

@@ -256,6 +256,10 @@ BAD_LINES = [
     ('{"kind": "frame", "t_us": 1, "yaw": 1, "pitch": Infinity}', "Infinity"),
     ('{"kind": "frame", "t_us": 1, "yaw": 1, "pitch": 1, "spread_yaw": -1}', ">= 0"),
     ('{"kind": "frame", "t_us": 1, "yaw": 1, "pitch": 1, "spread_pitch": 1e999}', "finite"),
+    # An integer no float holds (JSON's are unbounded) is refused, never converted.
+    (f'{{"kind": "frame", "t_us": 1, "yaw": 1, "pitch": 1, "spread_yaw": 1{"0" * 400}}}', "finite"),
+    (f'{{"kind": "frame", "t_us": 1, "yaw": 1, "pitch": 1, "eye": [0, 0, 1{"0" * 400}]}}', "x, y"),
+    (f'{{"kind": "frame", "t_us": 1, "yaw": -1{"0" * 400}, "pitch": 1}}', "within [-180, 180]"),
     ('{"kind": "frame", "t_us": 1, "yaw": 1, "pitch": 1, "eye": [0, 0]}', "[x, y, z]"),
     ('{"kind": "frame", "t_us": 1, "yaw": 1, "pitch": 1, "eye": [0, 0, "1"]}', "[x, y, z]"),
     ('{"kind": "frame", "t_us": 1, "yaw": 1, "pitch": 1, "eye": {"x": 0}}', "an object"),

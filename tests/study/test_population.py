@@ -240,6 +240,18 @@ def test_the_unbiased_twin_differs_in_the_biases_alone() -> None:
         assert dataclasses.replace(twin, profile=biased) == person
 
 
+def test_the_bias_scale_multiplies_the_biases_alone() -> None:
+    people = draw_population(20, seed=6)
+    assert draw_population(20, seed=6, bias_scale=0.0) == without_bias(people)
+    doubled = draw_population(20, seed=6, bias_scale=2.0)
+    for person, twice in zip(people, doubled, strict=True):
+        assert twice.profile.bias_pitch_deg == pytest.approx(2 * person.profile.bias_pitch_deg)
+        assert twice.profile.bias_yaw_deg == pytest.approx(2 * person.profile.bias_yaw_deg)
+        assert without_bias([twice]) == without_bias([person])
+    with pytest.raises(ValueError, match="bias_scale must be in"):
+        draw_population(3, bias_scale=float("nan"))
+
+
 def test_the_figures_of_one_session_follow_its_events() -> None:
     member = draw_population(1, seed=9)[0]
     config = _kind("paper")
@@ -255,7 +267,17 @@ def test_the_figures_of_one_session_follow_its_events() -> None:
     assert figures.turns == 6
     assert figures.successful == sum(o.reason is Reason.GAZE for o in outcomes[:-1])
     assert len(figures.latencies_us) == figures.successful
-    assert 0 <= figures.premature <= figures.successful
+    # Premature: a turn (an advance of a page before the last) more than 1 s before the
+    # participant finished reading it, whatever advanced it.
+    early = [
+        e
+        for e in session.events
+        if isinstance(e, PageAdvanced)
+        and e.page < 7
+        and e.t_us < session.truth_us[e.page] - 1_000_000
+    ]
+    assert figures.premature == len(early)
+    assert figures.premature_gaze == sum(e.reason is Reason.GAZE for e in early)
     pooled = kind_figures([figures, figures])
     assert pooled["turns"] == 12
     assert pooled["success"] == figures.successful / 6
@@ -276,6 +298,8 @@ def test_the_report_has_both_populations_and_kinds_and_consistent_targets() -> N
         "timing_accuracy",
         "premature",
         "premature_rate",
+        "premature_gaze",
+        "premature_gaze_rate",
         "mean_latency_s",
     }
     for by_kind in pops.values():
@@ -303,6 +327,74 @@ def test_the_report_has_both_populations_and_kinds_and_consistent_targets() -> N
     assert "success (turns by gaze)" in table
     assert "bias costs the paper" in table
     assert json.loads(json.dumps(report)) == report
+
+
+def test_premature_counts_every_early_turn_and_which_were_by_gaze() -> None:
+    # A slow reader who never looks back: every page times out at 10 s, long before the
+    # 14 s or so the participant reads it; none of it is the detector's doing.
+    slow = Member(
+        0,
+        3,
+        Profile(
+            reading_s=14.0, reading_sd_s=0.0, noise_deg=1.0, glance_rate_hz=0.0, lookback_share=0.0
+        ),
+        Camera(),
+        False,
+    )
+    figures = run_member(_kind("paper"), slow, pages=4, speech_s=1.0)
+    assert figures.turns == figures.premature == 3
+    assert figures.premature_gaze == figures.successful == 0
+    pooled = kind_figures([figures])
+    assert pooled["premature_rate"] == 1.0
+    assert pooled["premature_gaze_rate"] == 0.0
+
+
+def test_both_kinds_see_the_same_people_reading_the_same_pages() -> None:
+    member = draw_population(1, seed=3)[0]
+    shown, frames = {}, {}
+    for kind in KINDS:
+        session = simulate_session(
+            _kind(kind),
+            profile=member.profile,
+            camera=member.camera,
+            seed=member.seed,
+            speech_s=2.0,
+        )
+        show = {e.page: e.t_us for e in session.events if isinstance(e, PageShown)}
+        # How long each page takes to read, from its show: the participant's, not the kind's.
+        shown[kind] = {page: session.truth_us[page] - t for page, t in show.items()}
+        frames[kind] = [r.t_us for r in session.rows]
+    assert shown["paper"] == shown["adaptive"]
+    common = min(len(f) for f in frames.values())
+    assert common > 100
+    assert frames["paper"][:common] == frames["adaptive"][:common]
+
+
+def test_several_seeds_pool_their_draws_and_give_each_target_its_range() -> None:
+    config = load_config()
+    report = population_report(config, 3, seed=7, seeds=3, pages=3, speech_s=1.0)
+    singles = [population_report(config, 3, seed=s, pages=3, speech_s=1.0) for s in (7, 8, 9)]
+    assert report["seeds"] == 3
+    assert [d["seed"] for d in report["draws"]] == [7, 8, 9]
+    for draw, single in zip(report["draws"], singles, strict=True):
+        for key in ("populations", "targets", "adaptive_worse", "groups"):
+            assert draw[key] == single[key]
+    for name in ("biased", "unbiased"):
+        for kind in KINDS:
+            pooled = report["populations"][name][kind]
+            assert pooled["turns"] == 3 * 3 * 2
+            assert pooled["successful"] == sum(
+                s["populations"][name][kind]["successful"] for s in singles
+            )
+    for key, value in report["spread"].items():
+        values = [s["targets"][key] for s in singles if s["targets"][key] is not None]
+        assert value == ([min(values), max(values)] if values else None)
+    assert "(draws " in format_report(report)
+    assert "9 simulated participants (3 draws of 3, seeds 7 to 9)" in format_report(report)
+    with pytest.raises(ValueError, match="seeds: 1 to"):
+        population_report(config, 3, seeds=0)
+    with pytest.raises(ValueError, match="at most 100000 participants"):
+        population_report(config, 60_000, seeds=2)
 
 
 def test_adaptive_beats_paper_on_a_strongly_biased_small_population() -> None:
@@ -346,6 +438,15 @@ def test_simulate_population_json_is_the_report() -> None:
     assert result.code == 0, result.err
     [report] = result.json_lines()
     assert report == population_report(load_config(), 3, seed=5, pages=3)
+    pooled = run_cli(
+        "simulate", "--population", "2", "--seed", "5", "--seeds", "2", "--pages", "3", "--json"
+    )
+    assert pooled.code == 0, pooled.err
+    [report] = pooled.json_lines()
+    assert report == population_report(load_config(), 2, seed=5, seeds=2, pages=3)
+    scaled = run_cli("simulate", "--population", "2", "--pages", "2", "--bias-scale", "2")
+    assert scaled.code == 0, scaled.err
+    assert "biases x 2" in scaled.out
 
 
 def test_simulate_population_prints_a_table_and_takes_set() -> None:
@@ -362,6 +463,7 @@ def test_simulate_population_prints_a_table_and_takes_set() -> None:
     )
     assert result.code == 0, result.err
     assert "robot speech 1 s before each page" in result.out
+    assert "biases x" not in result.out
     assert "without bias" in result.out
     assert "adaptive" in result.out
 
@@ -373,6 +475,10 @@ def test_simulate_population_prints_a_table_and_takes_set() -> None:
         (["--population", "2", "--noise-deg", "3"], "--noise-deg"),
         (["--population", "2", "--condition", "button"], "--condition"),
         (["--json", "--out", "-"], "--json goes with --population"),
+        (["--seeds", "2", "--out", "-"], "--seeds goes with --population"),
+        (["--bias-scale", "0", "--out", "-"], "--bias-scale goes with --population"),
+        (["--population", "2", "--bias-scale", "5"], "bias_scale must be in [0, 4]"),
+        (["--population", "2", "--seeds", "0"], "must be from 1 to"),
         (["--out", "-", "--speech-s", "100"], "speech_s must be in"),
         (["--population", "0"], "must be from 1 to"),
     ],

@@ -33,7 +33,7 @@ from gazed.study.tuning import (
     tally_table,
 )
 from tests.support.cli import run_cli
-from tests.support.recordings import simulated_recordings
+from tests.support.recordings import as_overrides, simulated_recordings
 
 EARLY, LATE = to_us(1.0), to_us(2.0)
 
@@ -73,18 +73,6 @@ def adaptive_set(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
     return adaptive_recordings(tmp_path_factory.mktemp("adaptive"))
 
 
-def point_overrides(params: Params) -> list[str]:
-    """The point as ``--set`` overrides, written out here, not by the module under test."""
-    return [
-        f"smoothing.window={params.n}",
-        f"detector.w_e={params.w_e_s}",
-        f"detector.w_d={params.w_d_s}",
-        f"detector.tau_e={params.tau_e}",
-        f"detector.tau_d={params.tau_d}",
-        *(f"adaptive.{key}={value}" for key, value in params.adaptive),
-    ]
-
-
 def reference(outcomes: Iterable[PageOutcome], truth_us: dict[int, int], pages: int) -> Tally:
     """The score of a session's outcomes from its definition: the denominator is every turn
     with a truth (the last page is no turn); a completion counts if its page advanced."""
@@ -104,7 +92,7 @@ def reference(outcomes: Iterable[PageOutcome], truth_us: dict[int, int], pages: 
 
 
 def replayed(recording: Recording, params: Params, *extra: str) -> list[PageOutcome]:
-    config = recording.config([*extra, *point_overrides(params)])
+    config = recording.config([*extra, *as_overrides(params)])
     return replay_recording(recording, config).outcomes
 
 

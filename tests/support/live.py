@@ -4,8 +4,9 @@ a participant who changes what the camera sees, and a real ZeroMQ subscriber."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
-from collections.abc import Iterable
+from collections.abc import AsyncIterator, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -26,6 +27,7 @@ from tests.support.models import (
 
 if TYPE_CHECKING:
     from gazed.record.reader import Recording
+    from gazed.service.daemon import Daemon
 
 FPS = 20
 LOOK_AT_TABLET_S = 0.6
@@ -72,6 +74,9 @@ def live_config(
             'pages.listen="127.0.0.1:0"',
             f"recording.dir={json.dumps(str(tmp_path / 'recordings'))}",
             f"detector.kind={json.dumps(kind)}",
+            # The rig's participant is off by about a degree: below the dead zone, which
+            # would leave nothing for a replay of the correction to redo.
+            "adaptive.min_offset_deg=0",
             *extra,
         ]
     )
@@ -121,6 +126,30 @@ class Subscriber:
             for t, p in self.events
             if t == topic and (session is None or p.get("session") == session)
         ]
+
+
+@contextlib.asynccontextmanager
+async def running(daemon: Daemon) -> AsyncIterator[Subscriber]:
+    """The daemon serving, a subscriber connected (and past ZeroMQ's slow join); on the
+    way out the daemon is stopped and must have ended within 10 s."""
+    from tests.support.streams import until
+
+    task = asyncio.create_task(daemon.run())
+    try:
+        await until(lambda: daemon.ready.is_set() or task.done(), 20)
+        if task.done():
+            task.result()
+        subscriber = Subscriber(daemon.publisher.endpoint)
+        listening = asyncio.create_task(subscriber.run())
+        await until(lambda: bool(subscriber.of("health")), 20)
+        try:
+            yield subscriber
+        finally:
+            listening.cancel()
+            await asyncio.gather(listening, return_exceptions=True)
+    finally:
+        daemon.request_stop()
+        await asyncio.wait_for(task, 10)
 
 
 async def start_session(endpoint: str, **fields: Any) -> str:

@@ -20,13 +20,15 @@ PROFILES = [
 
 
 def as_overrides(params: Params) -> list[str]:
-    """The point as ``--set`` overrides."""
+    """The point as ``--set`` overrides, its adaptive keys included: written out here, not
+    by the module under test (:meth:`Params.overrides`), so that the tests check it."""
     return [
         f"smoothing.window={params.n}",
         f"detector.w_e={params.w_e_s!r}",
         f"detector.w_d={params.w_d_s!r}",
         f"detector.tau_e={params.tau_e!r}",
         f"detector.tau_d={params.tau_d!r}",
+        *(f"adaptive.{key}={value!r}" for key, value in params.adaptive),
     ]
 
 
