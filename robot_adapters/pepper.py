@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import os
 import threading
 import time
 from collections.abc import AsyncIterator
@@ -74,7 +75,11 @@ class PepperAdapter:
         head: tuple[float, float] = (0.0, -0.1),
         user: str = "",
         password: str = "",
+        password_file: str = "",
     ) -> None:
+        """``password`` empty: ``GAZED_ROBOT_PASSWORD``, else the first line of
+        ``password_file``, read when connecting (a file it cannot read is a failed
+        connection that says so)."""
         self._url = url
         self._fps = fps
         self._space = SPACES[color_space]
@@ -82,6 +87,7 @@ class PepperAdapter:
         self._keep_still = keep_still
         self._head = head
         self._credentials = (user, password)
+        self._password_file = password_file
         self._session: Any = None
         self._handle: str | None = None
         self._restore: list[tuple[str, str, tuple[Any, ...]]] = []
@@ -108,7 +114,21 @@ class PepperAdapter:
             head=(settings.head_yaw_rad, settings.head_pitch_rad),
             user=settings.user,
             password=settings.password,
+            password_file=settings.password_file,
         )
+
+    def _password(self) -> str:
+        """The password: given, else :data:`PASSWORD_VARIABLE`, else the file's first line."""
+        given = self._credentials[1] or os.environ.get(PASSWORD_VARIABLE, "")
+        if given or not self._password_file:
+            return given
+        try:
+            with open(self._password_file, encoding="utf-8") as file:
+                return file.readline().rstrip("\r\n")
+        except OSError as why:
+            raise AdapterError(
+                f"robot.password_file {self._password_file!r}: cannot read it ({why.strerror})"
+            ) from None
 
     # --- blocking qi work, always in worker threads -------------------------------
 
@@ -117,7 +137,8 @@ class PepperAdapter:
 
         session = qi.Session()
         if self._url.startswith("tcps://") and self._credentials[0]:
-            user, password = self._credentials
+            user = self._credentials[0]
+            password = self._password()
             session.setClientAuthenticatorFactory(_Authenticators(user, password))
         future = session.connect(self._url, _async=True)
         try:
@@ -347,6 +368,11 @@ class PepperAdapter:
         with self._lock:
             connected = self._connected
         return Health(connected, self._gate.received, self._gate.rejected)
+
+
+# bandit B105: the variable's name, not a password.
+PASSWORD_VARIABLE = "GAZED_ROBOT_PASSWORD"  # nosec B105
+"""The environment variable that may hold the robot's password (not in any file)."""
 
 
 def _first_line(why: BaseException) -> str:

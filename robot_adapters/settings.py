@@ -50,7 +50,14 @@ class RobotSettings:
     resize: bool = setting(False, "file: resize every frame to 640x480")
     camera: str = setting("0", "webcam: a device index or a video device path")
     user: str = setting("", "pepper, NAOqi 2.9 (tcps://): the user name")
-    password: str = setting("", "pepper, NAOqi 2.9 (tcps://): the password")
+    password: str = setting(
+        "",
+        "pepper, NAOqi 2.9 (tcps://): the password (else GAZED_ROBOT_PASSWORD, else "
+        "robot.password_file); never written into a recording",
+    )
+    password_file: str = setting(
+        "", "pepper, NAOqi 2.9 (tcps://): a file holding the password (its first line)"
+    )
     connect_timeout_s: float = setting(5.0, "pepper: give up connecting after this", above=0.0)
     color_space: str = setting(
         "bgr",

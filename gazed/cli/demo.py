@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -98,7 +98,13 @@ def _demo(args: argparse.Namespace) -> int:
             else f"the vision path runs {args.model} on the mock robot's camera"
         )
         print(f"mock robot at {url}; {who}")
-        daemon = Daemon(config, once=True, estimator=estimator, listeners=[Timeline(sys.stdout)])
+        timeline = Timeline(sys.stdout)
+        daemon = Daemon(config, once=True, estimator=estimator, listeners=[timeline])
+
+        def tablet_url() -> str:  # asked once the daemon runs: its page server is up then
+            return daemon.pages.tablet_url()
+
+        timeline.tablet_url = tablet_url
         code = serve(daemon)
         for session in daemon.finished_sessions:
             turns = session.advances[:-1]
@@ -130,6 +136,8 @@ class Timeline:
     def __init__(self, out: TextIO) -> None:
         self._out = out
         self._start: float | None = None
+        self.tablet_url: Callable[[], str] | None = None
+        """Where a browser can watch the tablet (its URL carries the page server's key)."""
 
     def __call__(self, topic: str, payload: Mapping[str, Any]) -> None:
         """An event listener (see :meth:`gazed.service.events.EventPublisher.listen`)."""
@@ -165,6 +173,8 @@ class Timeline:
         event = payload.get("event")
         if event == "started":
             lines = ["calibration check: the robot asks for a look at its eyes, then at its tablet"]
+            if self.tablet_url is not None:  # the first event: the page server is up
+                lines.insert(0, f"watch the tablet in a browser: {self.tablet_url()}")
         elif event == "finished":
             lines = ["calibration check:", *(f"  {line}" for line in describe(payload))]
         else:

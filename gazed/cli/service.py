@@ -71,7 +71,8 @@ def register(commands: Subparsers) -> None:
     check = commands.add_parser(
         "check",
         help="validate a config, the model files and that the robot answers",
-        description="Load the configuration, the scenario, the model and face detector, and "
+        description="Load the configuration, the scenario, the model and face detector, check "
+        "that recording.dir is writable with recording.min_free_mb free, and "
         "connect to the robot once; start no session. Exit 0 when all is well, 1 when the "
         "robot does not answer, 2 for a bad configuration or model.",
     )
@@ -129,6 +130,7 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _check(args: argparse.Namespace) -> int:
+    from gazed.record.writer import check_room
     from gazed.service.robot import adapter_from_config
     from gazed.service.scenario_folder import load_scenario
     from gazed.vision.estimator import estimator_from_config
@@ -137,6 +139,9 @@ def _check(args: argparse.Namespace) -> int:
     config = load_config(args.config, args.overrides)
     scenario = load_scenario(config.scenario.path)
     print(f"ok    scenario: {scenario.title!r}, {len(scenario.pages)} pages in {scenario.root}")
+    if config.recording.dir:
+        check_room(Path(config.recording.dir), config.recording.min_free_mb)
+        print(f"ok    recording: {config.recording.dir} writable, room enough")
     if config.robot.adapter == "file" and not config.robot.video:
         raise ConfigError('robot.adapter = "file" needs robot.video (a video file or folder)')
     estimator = estimator_from_config(config)

@@ -55,8 +55,15 @@ def register(commands: Subparsers) -> None:
 
 
 def _analyze(args: argparse.Namespace) -> int:
+    from gazed.record.paths import inside
     from gazed.record.reader import is_recording, read_recording
-    from gazed.study.analyze import analyze, recorded_frames, start_of, video_frames
+    from gazed.study.analyze import (
+        analysed_name,
+        analyze,
+        recorded_frames,
+        start_of,
+        video_frames,
+    )
     from gazed.vision.estimator import estimator_from_config
 
     source_is_recording = is_recording(args.source)
@@ -77,8 +84,8 @@ def _analyze(args: argparse.Namespace) -> int:
     else:
         kind = RecordingError if args.source.exists() else MissingFileError
         raise kind(f"{args.source}: neither a video file nor a recording")
-    name = f"{pages_from.session}-analysed"
-    if (args.out / name).exists():
+    name = analysed_name(pages_from)
+    if inside(args.out, name).exists():
         raise OverwriteError(f"--out {args.out}: {name} exists already")
     folder = analyze(
         frames, pages_from, config=config, estimator=estimator, out=args.out, name=name
@@ -88,13 +95,19 @@ def _analyze(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
+    from gazed.record.paths import inside, safe_name
     from gazed.record.reader import read_recording
     from gazed.study.report import build_report
 
     recordings = [read_recording(f) for f in recording_folders(args.recordings)]
     truth = {}
     for r in recordings:
-        own = None if args.annotations is None else args.annotations / f"{r.session}.csv"
+        # The session's name is recorded text: it names a file of --annotations only.
+        own = (
+            None
+            if args.annotations is None
+            else inside(args.annotations, f"{safe_name(r.session)}.csv")
+        )
         truth[r.session] = r.ground_truth(own if own is not None and own.is_file() else None)
     report = build_report(
         recordings,

@@ -15,6 +15,7 @@ from typing import Any
 
 from gazed.config.checks import Invalid, check_of
 from gazed.config.sections import SECTIONS, Config, section_keys
+from gazed.config.toml import MAX_TOML_BYTES, TomlLimit, parse_toml
 from gazed.errors import ConfigError
 
 
@@ -58,6 +59,10 @@ def _check_value(source: str, section: str, key: str, value: Any) -> Any:
         raise ConfigError(f"{source}: {section}.{key} = {_show(value)}: {why}") from None
 
 
+MAX_SET_CHARS = 8192
+"""The longest ``--set`` value read (a path may be 4096 bytes long)."""
+
+
 def parse_override(text: str) -> tuple[str, str, Any]:
     """Split ``section.key=value`` into its parts, the value read as a TOML literal."""
     name, sep, raw = text.partition("=")
@@ -65,8 +70,15 @@ def parse_override(text: str) -> tuple[str, str, Any]:
     if not sep or not dot or not section or not key:
         raise ConfigError(f"--set {text}: expected section.key=value, e.g. detector.tau_e=0.4")
     raw = raw.strip()
+    if len(raw) > MAX_SET_CHARS:
+        raise ConfigError(
+            f"--set {name.strip()}=: the value is {len(raw)} characters long; at most "
+            f"{MAX_SET_CHARS} are read"
+        )
     try:
-        value = tomllib.loads(f"v = {raw}")["v"]
+        value = parse_toml(f"v = {raw}")["v"]
+    except TomlLimit as why:
+        raise ConfigError(f"--set {name.strip()}=: the value is {why}") from None
     except tomllib.TOMLDecodeError:
         # A bare word, path or address such as `face`, `models/m.onnx` or
         # `tcp://127.0.0.1:5570` is meant as a string;
@@ -84,11 +96,15 @@ def load_config(path: Path | None = None, overrides: Sequence[str] = ()) -> Conf
     if path is not None:
         source = str(path)
         try:
-            data = tomllib.loads(path.read_text(encoding="utf-8"))
+            # One byte past the limit is enough to know it is too large.
+            with path.open("rb") as stream:
+                data = parse_toml(stream.read(MAX_TOML_BYTES + 1).decode("utf-8"))
         except OSError as why:
             raise ConfigError(f"{source}: cannot read the config: {why.strerror}") from None
         except UnicodeDecodeError:
             raise ConfigError(f"{source}: not a UTF-8 text file") from None
+        except TomlLimit as why:
+            raise ConfigError(f"{source}: {why}") from None
         except tomllib.TOMLDecodeError as why:
             raise ConfigError(f"{source}: not valid TOML: {why}") from None
         for section, table in data.items():

@@ -9,6 +9,7 @@ limits, and checked here like every other key.
 from __future__ import annotations
 
 import dataclasses
+import ipaddress
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -293,6 +294,13 @@ class ScenarioConfig:
     participant: str = key("", checks.text, "the participant id of a session started at start-up")
 
 
+def _socket_int(value: Any) -> int:
+    """An integer ZeroMQ's socket options take: 1 to 2**31 - 1 (a C ``int``)."""
+    if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 2**31 - 1:
+        raise checks.Invalid(f"must be an integer from 1 to {2**31 - 1}")
+    return value
+
+
 @dataclass(frozen=True, slots=True)
 class EventsConfig:
     """``[events]``: the ZeroMQ sockets for subscribers and for control."""
@@ -305,10 +313,21 @@ class EventsConfig:
     )
     hwm: int = key(
         1000,
-        checks.integer(1),
+        _socket_int,
         "messages kept for a slow subscriber; beyond them its messages are dropped",
     )
     health_s: float = key(1.0, checks.duration, "how often the health event is published, seconds")
+
+
+def _client_addresses(value: Any) -> tuple[str, ...]:
+    """``pages.allow``: IP addresses or networks, each as :mod:`ipaddress` writes it."""
+    allowed = 'must be a list of IP addresses or networks, e.g. ["192.168.1.20", "10.0.0.0/24"]'
+    if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+        raise checks.Invalid(allowed)
+    try:
+        return tuple(str(ipaddress.ip_network(v.strip(), strict=False)) for v in value)
+    except ValueError:
+        raise checks.Invalid(allowed) from None
 
 
 @dataclass(frozen=True, slots=True)
@@ -326,6 +345,20 @@ class PagesConfig:
         "the base URL the tablet loads pages from; empty: http://pages.listen (needed when "
         "binding 0.0.0.0)",
     )
+    allow: tuple[str, ...] = key(
+        (),
+        _client_addresses,
+        "the client addresses (IPs or networks such as 192.168.1.0/24) served; others get "
+        '403. Empty: the host of robot.url when robot.adapter = "pepper", loopback otherwise',
+    )
+    max_connections: int = key(
+        64, checks.integer(1), "open connections at most; more are closed at once (503)"
+    )
+    idle_timeout_s: float = key(
+        15.0,
+        checks.number_above(0.0),
+        "a connection idle this long, or still sending its request, is closed, seconds",
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -339,6 +372,11 @@ class RecordingConfig:
         False,
         checks.boolean,
         "also keep the camera frames as JPEG (biometric data: ask for consent)",
+    )
+    min_free_mb: int = key(
+        500,
+        checks.integer(0),
+        "MB that must be free in recording.dir when gazed starts and at each session's start",
     )
 
 

@@ -66,7 +66,8 @@ Opener = Callable[[str], BinaryIO]
 
 
 def _open(url: str) -> BinaryIO:
-    response: BinaryIO = urllib.request.urlopen(url, timeout=60)
+    # The URLs are the registry's own https addresses, never user text.
+    response: BinaryIO = urllib.request.urlopen(url, timeout=60)  # nosec B310
     return response
 
 

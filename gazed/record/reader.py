@@ -2,7 +2,9 @@
 
 A recording is read back whatever happened to the process that wrote it: a torn last
 record (a ``kill -9`` in the middle of a write) is skipped with a warning; anything else
-that is not a record, or a format newer than this gazed reads, is one clear error.
+that is not a record, a record whose fields a reader cannot use (checked deeply, as the
+file may have been edited: :func:`gazed.record.schema.check`), or a format newer than this
+gazed reads, is one clear error naming the file, the line and the field.
 """
 
 from __future__ import annotations
@@ -218,6 +220,7 @@ def read_recording(path: Path) -> Recording:
     _check_version(folder / "meta.json", meta.get("format"))
     records: list[dict[str, Any]] = []
     torn = False
+    shown = 0
     for number, line in enumerate(lines, start=1):
         try:
             record = json.loads(line)
@@ -233,13 +236,19 @@ def read_recording(path: Path) -> Recording:
             schema.check(record)
         except ValueError as why:
             raise RecordingError(f"{stream}:{number}: {why}") from None
+        if record["type"] == Kind.PAGE:
+            shown += 1
+            if shown > 1 and record.get("transition_us") is None:
+                # The transition before page 2 on is what a replay waits (gaps_us).
+                raise RecordingError(
+                    f"{stream}:{number}: the page record of a page after the first has no "
+                    "integer transition_us"
+                )
         records.append(record)
     if not records or records[0]["type"] != Kind.START:
         raise RecordingError(f"{stream}:1: the first record must be the session's start")
     start = records[0]
     _check_version(stream, start.get("format"))
-    if not isinstance(start.get("timeouts_us"), list) or not start["timeouts_us"]:
-        raise RecordingError(f"{stream}:1: the start record has no page timeouts")
     condition = start.get("condition", Mode.GAZE)
     if condition not in tuple(Mode):
         allowed = " or ".join(Mode)

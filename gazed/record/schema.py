@@ -295,12 +295,72 @@ def check(record: Mapping[str, Any]) -> None:
     if kind is Kind.STATE:
         _one_of(record, "from", State, kind)
         _one_of(record, "to", State, kind)
+    if kind is Kind.START:
+        _timeouts(record)
+    if kind is Kind.FRAME:
+        _frame_fields(record)
+    if kind is Kind.PAGE:
+        for name in ("transition_us", "deadline_us"):
+            if record.get(name) is not None:
+                _integer(record, name, kind)
 
 
 def _integer(record: Mapping[str, Any], name: str, kind: Kind) -> None:
     value = record.get(name)
     if not isinstance(value, int) or isinstance(value, bool):
         raise ValueError(f"the {kind} record has no integer {name}")
+
+
+def _timeouts(record: Mapping[str, Any]) -> None:
+    timeouts = record.get("timeouts_us")
+    if not (
+        isinstance(timeouts, list)
+        and timeouts
+        and all(isinstance(t, int) and not isinstance(t, bool) and t > 0 for t in timeouts)
+    ):
+        raise ValueError(
+            "the start record's timeouts_us must be the page timeouts: a non-empty list of "
+            "positive integers (microseconds)"
+        )
+
+
+_FRAME_NUMBERS = {
+    "yaw_raw": 180.0,
+    "pitch_raw": 180.0,
+    "yaw": 180.0,
+    "pitch": 180.0,
+    "yaw_spread": 360.0,
+    "pitch_spread": 360.0,
+    "x": sys.float_info.max,
+    "y": sys.float_info.max,
+}
+"""A frame's numbers that replay and report read, with their largest magnitude (angles
+in degrees, spreads in degrees, the plane's coordinates in metres)."""
+
+
+def _frame_fields(record: Mapping[str, Any]) -> None:
+    """A frame's fields that are read as numbers, checked deeply: each null (no gaze, or a
+    writer that did not know it) or a finite number within its range. A field absent is
+    null, as older recordings may leave it out."""
+    for name, limit in _FRAME_NUMBERS.items():
+        value = record.get(name)
+        if value is not None and not _finite(value, limit):
+            raise ValueError(
+                f"the frame record's {name} must be null or a finite number within "
+                f"[-{limit:g}, {limit:g}]"
+            )
+    eye = record.get("eye")
+    if eye is not None and not (
+        isinstance(eye, list) and len(eye) == 3 and all(_finite(v, _LARGEST) for v in eye)
+    ):
+        raise ValueError("the frame record's eye must be null or [x, y, z], three finite numbers")
+    for name in ("seq", "page"):
+        if record.get(name) is not None:
+            _integer(record, name, Kind.FRAME)
+    if not isinstance(record.get("aoi"), str | None):
+        raise ValueError("the frame record's aoi must be null or a string")
+    if not isinstance(record.get("late", False), bool):
+        raise ValueError("the frame record's late must be true or false")
 
 
 ANCHOR_ROW = (

@@ -1,25 +1,35 @@
 """Every session written as it happens: one folder, append-only, flushed twice a second.
 
-The folder holds ``config.toml`` (the configuration as run), ``meta.json`` (who, what,
-with which model) and ``session.jsonl``, one JSON record per line in the order things
-happened. Times are integer microseconds on the frame clock (``*_us``), as the core
-compares them, so a replay can reproduce the live decisions exactly. The first record
-(``start``) carries the format version and the parameters. Records are buffered in memory
-and written by a worker thread at least every :data:`FLUSH_S`; a ``kill -9`` loses at
-most that much, a clean shutdown nothing. With ``recording.frames`` the camera frames
-are kept as JPEG under ``frames/``.
+The folder holds ``config.toml`` (the configuration as run, secrets left out),
+``meta.json`` (who, what, with which model) and ``session.jsonl``, one JSON record per line
+in the order things happened. Times are integer microseconds on the frame clock (``*_us``),
+as the core compares them, so a replay can reproduce the live decisions exactly. The first
+record (``start``) carries the format version and the parameters. Records are buffered in
+memory and written by a worker thread at least every :data:`FLUSH_S`, and synced to the disk
+at every page boundary (:meth:`Recorder.checkpoint`) and at the end; a ``kill -9`` loses at
+most that much, a clean shutdown nothing. With ``recording.frames`` the camera frames are
+kept as JPEG under ``frames/``, at most :data:`IMAGES_QUEUED` waiting (more are dropped and
+counted: a slow disk never holds back or drops a record).
+
+Recordings are biometric data: folders are made ``0700`` and files ``0600`` whatever the
+umask. A write that fails (disk full, file too large, I/O error, read-only) ends the
+recording: the stream is cut back to its last complete record, :attr:`Recorder.error` says
+why, and :meth:`Recorder.run` returns, so that the session can stop.
 """
 
 from __future__ import annotations
 
 import asyncio
+import errno
 import json
+import os
+import shutil
 import threading
 from collections import deque
 from collections.abc import Mapping
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import cv2
 import numpy as np
@@ -33,6 +43,68 @@ log = structlog.get_logger("gazed.recorder")
 
 FLUSH_S = 0.5
 STREAM = "session.jsonl"
+IMAGES_QUEUED = 64
+"""The most camera frames waiting to be written (``recording.frames``); more are dropped."""
+FOLDER_MODE = 0o700
+FILE_MODE = 0o600
+
+
+def private_folder(folder: Path, *, exist_ok: bool) -> None:
+    """Make ``folder`` (and its missing parents) readable by its owner only."""
+    missing = [p for p in (folder, *folder.parents) if not p.exists()]
+    folder.mkdir(mode=FOLDER_MODE, parents=True, exist_ok=exist_ok)
+    for made in missing:  # mkdir's mode passes through the umask; parents get none
+        os.chmod(made, FOLDER_MODE)
+
+
+def private_file(path: Path) -> int:
+    """A new file, readable and writable by its owner only: its descriptor, for writing."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, FILE_MODE)
+    os.fchmod(fd, FILE_MODE)  # the umask may have taken bits off; never added any
+    return fd
+
+
+def _write_file(path: Path, data: bytes) -> None:
+    fd = private_file(path)
+    try:
+        _write_all(fd, data)
+    finally:
+        os.close(fd)
+
+
+def _write_all(fd: int, data: bytes) -> int:
+    """Write all of ``data``; an :class:`OSError` carries how much went out (``written``)."""
+    view = memoryview(data)
+    done = 0
+    while done < len(view):
+        try:
+            done += os.write(fd, view[done:])
+        except OSError as why:
+            why.written = done  # type: ignore[attr-defined]
+            raise
+    return done
+
+
+def check_room(root: Path, min_free_mb: int) -> None:
+    """Check the recording folder ``root`` (or, not made yet, the folder it will be made
+    in) is writable with at least ``min_free_mb`` free; :class:`OutputError` in one line
+    otherwise."""
+    what = f"recording.dir {str(root)!r}"
+    base = next(p for p in (root, *root.absolute().parents) if p.exists())
+    try:
+        if not base.is_dir():
+            raise NotADirectoryError(errno.ENOTDIR, f"{base} is not a folder")
+        probe = base / f".gazed-probe-{os.getpid()}"
+        os.close(private_file(probe))
+        probe.unlink()
+        free_mb = shutil.disk_usage(base).free // 2**20
+    except OSError as why:
+        why_text = why.strerror or str(why)
+        raise OutputError(f"{what}: cannot write the recording there: {why_text}") from None
+    if free_mb < min_free_mb:
+        raise OutputError(
+            f"{what}: {free_mb} MB free, recording.min_free_mb asks for {min_free_mb} MB"
+        )
 
 
 class Recorder:
@@ -52,10 +124,15 @@ class Recorder:
         self._io = threading.Lock()
         # Its own thread: a busy default executor (robot calls) must not delay a flush.
         self._writer = ThreadPoolExecutor(1, thread_name_prefix="gazed-recorder")
-        self._stream: IO[str] | None = None
-        self._failed = False
+        self._fd: int | None = None
+        self._size = 0
+        """Bytes of the stream written, every one of them a complete record."""
+        self.error: str | None = None
+        """Why the recording stopped being written, None while it writes."""
         self.records = 0
         """Records so far; each carries its number ``n``, so a gap would show."""
+        self.images_dropped = 0
+        """Camera frames not kept because :data:`IMAGES_QUEUED` were waiting already."""
 
     @classmethod
     def create(
@@ -70,20 +147,24 @@ class Recorder:
         """Make the session's folder (it must not exist) and write the config and metadata."""
         folder = root / session
         try:
-            folder.mkdir(parents=True, exist_ok=False)
-            (folder / "config.toml").write_text(config_toml, encoding="utf-8")
-            (folder / "meta.json").write_text(
-                json.dumps({"format": FORMAT_VERSION, **meta}, indent=2) + "\n", encoding="utf-8"
-            )
+            private_folder(folder, exist_ok=False)
+            _write_file(folder / "config.toml", config_toml.encode())
+            meta_json = json.dumps({"format": FORMAT_VERSION, **meta}, indent=2) + "\n"
+            _write_file(folder / "meta.json", meta_json.encode())
             recorder = cls(folder, frames=frames)
-            recorder._stream = (folder / STREAM).open("a", encoding="utf-8")
+            recorder._fd = private_file(folder / STREAM)
             if frames:
-                (folder / "frames").mkdir()
+                private_folder(folder / "frames", exist_ok=False)
         except FileExistsError:
             raise OverwriteError(f"{folder}: exists already") from None
         except OSError as why:
             raise OutputError(f"{folder}: cannot write the recording: {why.strerror}") from None
         return recorder
+
+    @property
+    def ok(self) -> bool:
+        """Whether everything so far was written."""
+        return self.error is None
 
     def write(self, record: Record) -> None:
         """Append one record, made by :mod:`gazed.record.schema` (written at the next flush)."""
@@ -92,43 +173,85 @@ class Recorder:
         self.records += 1
 
     def frame_image(self, seq: int, image: npt.NDArray[np.uint8]) -> None:
-        """Keep a camera frame, when ``recording.frames`` asks for it."""
-        if self._keep_frames:
-            self._images.append((f"{seq:08d}.jpg", image))
+        """Keep a camera frame, when ``recording.frames`` asks for it (dropped and counted
+        while :data:`IMAGES_QUEUED` wait)."""
+        if not self._keep_frames:
+            return
+        if len(self._images) >= IMAGES_QUEUED:
+            self.images_dropped += 1
+            return
+        self._images.append((f"{seq:08d}.jpg", image))
+
+    def checkpoint(self) -> None:
+        """Write what is buffered and sync it to the disk, soon (a page boundary): returns
+        at once, the writer thread does it in order."""
+        if self.error is None and self._fd is not None:
+            self._writer.submit(self._flush, sync=True)
 
     async def run(self) -> None:
-        """Flush every :data:`FLUSH_S` until cancelled."""
+        """Flush every :data:`FLUSH_S` until cancelled; returns when a write failed."""
         loop = asyncio.get_running_loop()
-        while True:
+        while self.error is None:
             await asyncio.sleep(FLUSH_S)
             await loop.run_in_executor(self._writer, self._flush)
 
     async def close(self) -> None:
-        """Write everything still buffered and close the stream."""
+        """Write everything still buffered, sync it and close the stream."""
         await asyncio.get_running_loop().run_in_executor(self._writer, self.finish)
 
     def finish(self) -> None:
-        """Write everything and close, at once (offline writers: simulated sessions)."""
-        self._flush()
+        """Write everything, sync and close, at once (offline writers: simulated sessions)."""
+        self._flush(sync=True)
         with self._io:
-            stream, self._stream = self._stream, None
-            if stream is not None:
-                stream.close()
+            fd, self._fd = self._fd, None
+            if fd is not None:
+                os.close(fd)
         self._writer.shutdown(wait=False)
 
-    def _flush(self) -> None:
+    def _flush(self, *, sync: bool = False) -> None:
         with self._io:
             lines = [self._lines.popleft() for _ in range(len(self._lines))]
             images = [self._images.popleft() for _ in range(len(self._images))]
+            if self.error is not None or self._fd is None:
+                return  # nothing more is written after a failure: the stream ends whole
             try:
                 for name, image in images:
                     ok, jpeg = cv2.imencode(".jpg", image)
                     if ok:
-                        (self.folder / "frames" / name).write_bytes(jpeg.tobytes())
-                if self._stream is not None and lines:
-                    self._stream.write("".join(lines))
-                    self._stream.flush()
-            except (OSError, ValueError) as why:  # disk full, or closed under us
-                if not self._failed:
-                    log.error("recording write failed", folder=str(self.folder), why=str(why))
-                self._failed = True
+                        _write_file(self.folder / "frames" / name, jpeg.tobytes())
+                self._append("".join(lines).encode())
+                if sync:
+                    os.fsync(self._fd)
+                    _sync_folder(self.folder)
+            except OSError as why:  # disk full, file too large, I/O error, read-only
+                self._failed(why)
+
+    def _append(self, data: bytes) -> None:
+        """Append whole records; one cut short by a failing write is taken back, so the
+        stream ends with its last complete record."""
+        assert self._fd is not None
+        try:
+            self._size += _write_all(self._fd, data)
+        except OSError as why:
+            written = getattr(why, "written", 0)
+            whole = data.rfind(b"\n", 0, written) + 1
+            self._size += whole
+            if whole < written:
+                try:
+                    os.ftruncate(self._fd, self._size)
+                except OSError as truncating:
+                    log.error("recording cut mid-record", why=str(truncating))
+            raise
+
+    def _failed(self, why: OSError) -> None:
+        self.error = f"{self.folder}: {why.strerror or why}"
+        log.error("recording write failed", folder=str(self.folder), why=self.error)
+
+
+def _sync_folder(folder: Path) -> None:
+    """Sync a folder's entries (the files made in it) to the disk."""
+    fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)

@@ -12,12 +12,20 @@ the replies in the order they are ready, each on its own envelope). At most
 :data:`MAX_ANSWERING` are in hand at once: past that the socket is not read until one is
 answered, so a client that floods requests is held back by ZeroMQ's queues instead of
 making the daemon hold a task per request.
+
+A request is at most :data:`MAX_REQUEST_BYTES` and unpacked within :data:`UNPACK_LIMITS`
+(a request is a small flat map), so decoding one is bounded in memory and time and is done
+on the loop. ``start``, ``stop`` and ``mark`` are paced (:data:`PACES`): one past its pace
+is refused with ``ok = false`` and the reason, and the handler never sees it, so no script
+can write marks faster than an experimenter presses a key, nor start sessions in a loop.
 """
 
 from __future__ import annotations
 
 import asyncio
+import time
 from collections.abc import Awaitable, Callable, Mapping
+from dataclasses import dataclass
 from enum import StrEnum
 from typing import Any
 
@@ -28,7 +36,7 @@ import zmq.asyncio
 
 from gazed.core.pages import Mode
 from gazed.errors import GazedError, RequestError
-from gazed.service.events import bind
+from gazed.service.events import bind, set_option
 
 log = structlog.get_logger("gazed.control")
 
@@ -40,6 +48,16 @@ waiting, and only one check runs at a time, so this is never reached but by a fl
 MAX_REQUEST_BYTES = 65_536
 """The largest request read: ZeroMQ drops the connection of a peer that sends a longer one,
 so no client can make the daemon take in more than this at a time."""
+UNPACK_LIMITS: dict[str, int] = {
+    "max_str_len": 4096,
+    "max_bin_len": 4096,
+    "max_array_len": 64,
+    "max_map_len": 32,
+    "max_ext_len": 0,
+}
+"""msgpack's limits on what one request may hold: its requests are maps of a few short
+fields, so a hostile one within :data:`MAX_REQUEST_BYTES` cannot make thousands of
+objects."""
 
 
 class Command(StrEnum):
@@ -52,16 +70,58 @@ class Command(StrEnum):
     CALIBRATE = "calibrate"
 
 
-class ControlServer:
-    """Serves requests with ``handler`` until cancelled."""
+@dataclass(slots=True)
+class Pace:
+    """A token bucket: ``burst`` requests at once, then one every ``every_s`` seconds."""
 
-    def __init__(self, context: zmq.asyncio.Context, endpoint: str, handler: Handler) -> None:
+    burst: int
+    every_s: float
+    _tokens: float = 0.0
+    _at: float | None = None
+
+    def take(self, now: float) -> bool:
+        """Whether a request at ``now`` (monotonic seconds) is within the pace; if so it
+        takes its token."""
+        if self._at is None:
+            self._tokens = float(self.burst)
+        else:
+            self._tokens = min(float(self.burst), self._tokens + (now - self._at) / self.every_s)
+        self._at = now
+        if self._tokens < 1.0:
+            return False
+        self._tokens -= 1.0
+        return True
+
+    def give_back(self) -> None:
+        """Return the token of a request the handler refused: only what was done counts."""
+        self._tokens = min(float(self.burst), self._tokens + 1.0)
+
+
+PACES: dict[str, tuple[int, float]] = {"mark": (1, 0.5), "start": (3, 1.0), "stop": (3, 1.0)}
+"""Per paced command, its burst and its interval: a ``mark`` within 0.5 s of the previous
+one is refused; ``start`` and ``stop`` allow three in a row, then one a second."""
+
+
+class ControlServer:
+    """Serves requests with ``handler`` until cancelled; ``clock`` (monotonic seconds)
+    paces ``start``, ``stop`` and ``mark``."""
+
+    def __init__(
+        self,
+        context: zmq.asyncio.Context,
+        endpoint: str,
+        handler: Handler,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         # A client that vanished cannot make sends block: ROUTER drops what it cannot route.
         socket = context.socket(zmq.ROUTER)
-        socket.setsockopt(zmq.MAXMSGSIZE, MAX_REQUEST_BYTES)
+        set_option(socket, zmq.MAXMSGSIZE, MAX_REQUEST_BYTES, "events.control")
         self.endpoint = bind(socket, endpoint, "events.control")
         self._socket = socket
         self._handler = handler
+        self._clock = clock
+        self._paces = {cmd: Pace(burst, every_s) for cmd, (burst, every_s) in PACES.items()}
 
     async def serve(self) -> None:
         """Answer requests until cancelled, each in its own task; cancelling this cancels
@@ -90,14 +150,30 @@ class ControlServer:
             slots.release()
 
     async def _answer(self, body: list[bytes]) -> dict[str, Any]:
+        pace: Pace | None = None
         try:
             request = parse_request(body)
-            return await self._handler(request)
-        except GazedError as why:  # a refusal, or a request the service cannot carry out
+            pace = self._paces.get(str(request.get("cmd")))
+            if pace is not None and not pace.take(self._clock()):
+                burst, every_s = PACES[request["cmd"]]
+                pace = None  # refused here: no token was taken
+                raise RequestError(
+                    f"{request['cmd']}: too soon after the previous one; at most {burst} in a "
+                    f"row, then one every {every_s:g} s"
+                )
+            reply = await self._handler(request)
+            if pace is not None and not reply.get("ok"):
+                pace.give_back()
+            return reply
+        except GazedError as why:
+            if pace is not None:
+                pace.give_back()  # a refusal, or a request the service cannot carry out
             return {"ok": False, "error": str(why)}
         except asyncio.CancelledError:
             raise
         except Exception as why:  # a handler bug must not leave the client without a reply
+            if pace is not None:
+                pace.give_back()
             log.exception("control request failed")
             return {"ok": False, "error": f"internal error: {why}"}
 
@@ -121,8 +197,15 @@ def parse_request(body: list[bytes]) -> dict[str, Any]:
     if len(body) != 1:
         raise RequestError(f"a request is one msgpack map, got {len(body)} message parts")
     try:
-        request = msgpack.unpackb(body[0], raw=False)
-    except (ValueError, msgpack.UnpackException):
+        request = msgpack.unpackb(body[0], raw=False, **UNPACK_LIMITS)
+    except (ValueError, msgpack.UnpackException) as why:
+        if "exceeds" in str(why):  # msgpack names the limit: "N exceeds max_map_len(32)"
+            raise RequestError(
+                "a request is a small msgpack map: at most "
+                f"{UNPACK_LIMITS['max_map_len']} keys, lists of at most "
+                f"{UNPACK_LIMITS['max_array_len']} items, strings of at most "
+                f"{UNPACK_LIMITS['max_str_len']} bytes"
+            ) from None
         raise RequestError("a request is one msgpack map; this is not msgpack") from None
     if not isinstance(request, dict):
         raise RequestError(f"a request is a msgpack map, got {type(request).__name__}")

@@ -23,13 +23,15 @@ from __future__ import annotations
 import asyncio
 import contextlib
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import structlog
 
 from gazed.config import Config
 from gazed.core.pages import Mode
-from gazed.errors import GazedError, RequestError
+from gazed.errors import GazedError, OutputError, RequestError
+from gazed.record.writer import check_room
 from gazed.service.control import (
     Command,
     ControlServer,
@@ -81,7 +83,7 @@ class Daemon:
             Command.CALIBRATE: self._calibrate_request,
         }
         self.exit_code = 1 if once else 0
-        """``--once``: 0 only when the session's last page advanced."""
+        """``--once``: 0 only when the session's last page advanced and it was all recorded."""
         self.ready = asyncio.Event()
         """Set once the model is loaded and the sockets are bound."""
 
@@ -123,7 +125,14 @@ class Daemon:
         self._stop.set()
 
     async def run(self) -> int:
-        """Serve until stopped; returns the exit code (0: clean)."""
+        """Serve until stopped; returns the exit code (0: clean). A ``recording.dir`` that
+        is not writable or lacks room is said at once in one line; the service serves on,
+        and each start checks again (the disk may have room by then)."""
+        if self.config.recording.dir:
+            try:
+                check_room(Path(self.config.recording.dir), self.config.recording.min_free_mb)
+            except OutputError as why:
+                log.error("sessions cannot be recorded", why=str(why))
         async with contextlib.AsyncExitStack() as stack:
             live = self._live = await open_resources(
                 stack,
@@ -180,7 +189,8 @@ class Daemon:
 
     def _session_ended(self, session: LiveSession) -> None:
         if self.once:
-            self.exit_code = 0 if session.finished else 1
+            recorded = session.recorder is None or session.recorder.ok
+            self.exit_code = 0 if session.finished and recorded else 1
             self.request_stop()
 
     # --- health -----------------------------------------------------------------------
@@ -202,8 +212,8 @@ class Daemon:
         return self._parts.pipeline.stages_answer()
 
     def health(self) -> dict[str, Any]:
-        """The health event's fields."""
-        return self._parts.pipeline.health()
+        """The health event's fields: the pipeline's, and whether the recording writes."""
+        return {**self._parts.pipeline.health(), **self._parts.sessions.recording()}
 
     # --- control ----------------------------------------------------------------------
 

@@ -42,7 +42,7 @@ class EventPublisher:
 
     def __init__(self, context: zmq.Context[Any], endpoint: str, hwm: int = 1000) -> None:
         socket = context.socket(zmq.PUB)
-        socket.setsockopt(zmq.SNDHWM, hwm)
+        set_option(socket, zmq.SNDHWM, hwm, "events.hwm")
         self.endpoint = bind(socket, endpoint, "events.pub")
         self._socket = socket
         self.session = ""
@@ -77,16 +77,43 @@ class EventPublisher:
         self._socket.close()
 
 
+INT32_MAX = 2**31 - 1
+"""The largest value of ZeroMQ's integer socket options (a C ``int``)."""
+LOOPBACK = ("tcp://127.", "tcp://localhost:", "tcp://[::1]:", "ipc://", "inproc://")
+"""Endpoints only this machine can reach."""
+
+
+def set_option(socket: zmq.Socket[Any], option: int, value: int, key: str) -> None:
+    """Set an integer socket option; a value ZeroMQ cannot take closes the socket (an open
+    one would hold ``context.term()`` for ever) and is one ConfigError line naming ``key``."""
+    try:
+        if isinstance(value, bool) or not 0 <= value <= INT32_MAX:
+            raise ValueError(f"must be an integer from 0 to {INT32_MAX}")
+        socket.setsockopt(option, value)
+    except (ValueError, OverflowError, zmq.ZMQError) as why:
+        socket.close()
+        raise ConfigError(f"{key} = {value!r}: {why}") from None
+
+
 def bind(socket: zmq.Socket[Any], endpoint: str, key: str) -> str:
     """Bind with LINGER 0 (closing never waits for unsent messages); returns the address
     bound (``tcp://127.0.0.1:0`` resolves to its real port). A failure closes the socket
-    and is one ConfigError line naming the configuration ``key``."""
-    socket.setsockopt(zmq.LINGER, 0)
+    and is one ConfigError line naming the configuration ``key``. An address other
+    machines can reach is logged as the risk it is: these sockets authenticate no one."""
+    set_option(socket, zmq.LINGER, 0, key)
     try:
         socket.bind(endpoint)
     except zmq.ZMQError as why:
         socket.close()
         raise ConfigError(f"{key} = {endpoint!r}: cannot bind ({why})") from None
+    if not endpoint.startswith(LOOPBACK):
+        log.warning(
+            "socket reachable from the network without authentication: anyone who can "
+            "reach it can read the live events or start, stop and mark sessions; bind "
+            "127.0.0.1 and tunnel it (ssh -L), or firewall it to the lab's machines",
+            key=key,
+            endpoint=endpoint,
+        )
     last = socket.getsockopt(zmq.LAST_ENDPOINT)
     return last.decode() if isinstance(last, bytes) and last else endpoint
 

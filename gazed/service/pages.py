@@ -1,14 +1,30 @@
-"""The tablet's pages over HTTP (aiohttp): the scenario's files, ``/tablet``, the button.
+"""The tablet's pages over HTTP (aiohttp): the scenario's pages, ``/tablet``, the button.
 
-- ``/scenario/<file>``: files inside the scenario folder, nothing outside it. An HTML page
-  asked for with ``?page=K`` in ``button`` mode gets the button (a ``<div id=
-  "gazed-button">`` before ``</body>``) that posts ``page=K`` to ``/button``.
-- ``/wrap/<K>``: page K when it is a URL, in a frame, with the button in ``button`` mode.
-- ``/tablet``: follows the current page live (webcam mode: a browser window under the
-  camera); ``/state`` is what it polls.
-- ``/calibration/target``: the calibration check's target, a dot in the middle of the
+Every URL carries a key, a random token (:func:`secrets.token_urlsafe`, 192 bits) in its
+first path segment: the session's key, made anew as each session starts (:meth:`PageServer.
+new_token`), or the screen's key, made once at start-up, which opens only ``/tablet`` and
+``/state`` (the browser window under the camera in webcam mode follows sessions with it).
+A request without a valid key gets 403 and changes nothing (docs/security.md).
+
+- ``/<key>/scenario/<file>``: the pages and their assets (by suffix) inside the scenario
+  folder, never ``scenario.toml`` nor anything outside. An HTML page asked for with
+  ``?page=K`` in ``button`` mode gets the button (a ``<div id="gazed-button">`` before
+  ``</body>``) that posts ``page=K`` to ``/<key>/button``.
+- ``/<key>/wrap/<K>``: page K when it is a URL, in a frame, with the button in ``button``
+  mode.
+- ``/<key>/tablet``: follows the current page live (webcam mode); ``/<key>/state`` is what
+  it polls.
+- ``/<key>/calibration/target``: the calibration check's target, a dot in the middle of the
   tablet (docs/calibration.md).
-- ``POST /button``: the one button mechanism, on Pepper and in webcam mode alike.
+- ``POST /<key>/button``: the one button mechanism, on Pepper and in webcam mode alike. A
+  press counts once, in ``button`` mode, for the page on screen; any other is answered 409
+  and counted (:attr:`PageServer.refused_presses`), never handed on.
+
+Only clients in ``pages.allow`` are served, a request from a foreign ``Origin`` is refused,
+and connections are capped (``pages.max_connections``) and closed when idle or slow to send
+their request (``pages.idle_timeout_s``). When the process runs out of file descriptors,
+asyncio's ``accept`` backs off and retries by itself; the cap keeps the page server's share
+bounded.
 
 The pages' JavaScript is plain ES5 with XMLHttpRequest: Pepper 1.8's tablet runs an old
 Android WebView.
@@ -16,15 +32,22 @@ Android WebView.
 
 from __future__ import annotations
 
+import asyncio
 import html
+import ipaddress
 import json
-from collections.abc import Callable
+import math
+import secrets
+import time
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from urllib.parse import quote
+from typing import Any, Final
+from urllib.parse import quote, urlsplit
 
 import structlog
 from aiohttp import web
 
+from gazed.config import Config
 from gazed.errors import ConfigError
 from gazed.service.scenario_folder import ScenarioFolder, ScenarioPage
 
@@ -32,6 +55,23 @@ log = structlog.get_logger("gazed.pages")
 
 STATE_POLL_MS = 250
 TARGET_PATH = "/calibration/target"
+LOOPBACK: Final = ("127.0.0.0/8", "::1/128")
+"""The clients served when nothing else is said: this machine only."""
+TOKEN_BYTES = 24
+"""The keys' randomness: 192 bits."""
+PRESS_BODY_MAX = 1024
+"""The most bytes a request's body may have (a press is ``page=K``)."""
+REFUSE_HOLD_S = 1.0
+"""How long a refused connection is held for its request, to answer it, at most."""
+RESOLVE_RETRY_S = 5.0
+"""How often a name in the allowed clients is looked up again while it does not resolve."""
+ASSET_SUFFIXES: Final = frozenset(
+    {".html", ".htm", ".css", ".js", ".png", ".jpg", ".jpeg", ".gif", ".svg", ".webp", ".ico"}
+    | {".woff", ".woff2", ".ttf", ".otf", ".mp3", ".mp4", ".webm", ".ogg", ".wav"}
+)
+"""What a scenario's folder serves: its pages and their assets, nothing else."""
+_ADDRESS = ipaddress.IPv4Address | ipaddress.IPv6Address
+_NETWORK = ipaddress.IPv4Network | ipaddress.IPv6Network
 
 
 @dataclass(frozen=True, slots=True)
@@ -48,8 +88,68 @@ class TabletState:
     """Whether the calibration check's target is on screen (between sessions)."""
 
 
+def allowed_clients(config: Config) -> tuple[str, ...]:
+    """``pages.allow``, or when empty its default: the robot's host for Pepper (an address
+    or a name, looked up when serving starts), loopback otherwise."""
+    if config.pages.allow:
+        return config.pages.allow
+    if config.robot.adapter == "pepper":
+        host = urlsplit(config.robot.url).hostname
+        if host:
+            return (host,)
+    return LOOPBACK
+
+
+class _Clients:
+    """The clients served: networks, and names looked up (again, while they fail)."""
+
+    def __init__(self, entries: Iterable[str]) -> None:
+        self.networks: list[_NETWORK] = []
+        self.names: list[str] = []
+        for entry in entries:
+            try:
+                self.networks.append(ipaddress.ip_network(entry, strict=False))
+            except ValueError:
+                self.names.append(entry)
+        self.resolved: set[_ADDRESS] = set()
+        self._tried = -math.inf
+        self._lookup: asyncio.Task[None] | None = None
+
+    def allows(self, host: object) -> bool:
+        """Whether a peer's address is served; a refusal looks the names up again."""
+        try:
+            address = ipaddress.ip_address(str(host))
+        except ValueError:
+            return False
+        if isinstance(address, ipaddress.IPv6Address) and address.ipv4_mapped is not None:
+            address = address.ipv4_mapped
+        if address in self.resolved or any(address in n for n in self.networks):
+            return True
+        idle = self._lookup is None or self._lookup.done()
+        if self.names and idle and time.monotonic() - self._tried >= RESOLVE_RETRY_S:
+            self._lookup = asyncio.get_running_loop().create_task(self.resolve())
+        return False
+
+    async def resolve(self) -> None:
+        """Look the names up; one that does not resolve is logged and tried again later."""
+        self._tried = time.monotonic()
+        loop = asyncio.get_running_loop()
+        for name in self.names:
+            try:
+                found = await loop.getaddrinfo(name, None)
+            except OSError as why:
+                log.warning("an allowed client's name does not resolve", name=name, error=str(why))
+                continue
+            self.resolved.update(ipaddress.ip_address(info[4][0]) for info in found)
+
+    def close(self) -> None:
+        if self._lookup is not None:
+            self._lookup.cancel()
+
+
 class PageServer:
-    """Serves one scenario; ``state()`` says what is on screen, ``press(page)`` is the button."""
+    """Serves one scenario; ``state()`` says what is on screen, ``press(page)`` is the button
+    (it returns whether the press advanced the page)."""
 
     def __init__(
         self,
@@ -57,43 +157,100 @@ class PageServer:
         *,
         state: Callable[[], TabletState],
         press: Callable[[int], bool],
+        allow: Iterable[str] = LOOPBACK,
+        max_connections: int = 64,
+        idle_timeout_s: float = 15.0,
     ) -> None:
         self.scenario = scenario
         self._state = state
         self._press = press
+        self._clients = _Clients(allow)
+        self.max_connections = max_connections
+        """Connections served at once, at most."""
+        self._idle_timeout_s = idle_timeout_s
         self._runner: web.AppRunner | None = None
+        self._listener: asyncio.Server | None = None
         self.base_url = ""
-        app = web.Application()
+        self._origin = ""
+        self._token = secrets.token_urlsafe(TOKEN_BYTES)
+        self._screen_token = secrets.token_urlsafe(TOKEN_BYTES)
+        self._pressed: set[tuple[str, int]] = set()
+        """(session, page) of every press that counted."""
+        self.refused_presses = 0
+        """Presses answered 409: not in button mode, not the page on screen, or again."""
+        self.refused_requests = 0
+        """Requests and connections answered 403: no valid key, a foreign origin, or a
+        client not in ``pages.allow``."""
+        self.refusals_held = 0
+        """Refused connections held open until their answer goes out (at most
+        ``max_connections`` of them: beyond, they are dropped unanswered)."""
+        self.refused_connections = 0
+        """Connections closed at once (503) because ``max_connections`` were open."""
+        app = web.Application(client_max_size=PRESS_BODY_MAX)
         app.add_routes(
             [
-                web.get("/", self._index),
-                web.get("/tablet", self._tablet),
-                web.get("/state", self._state_json),
-                web.get("/scenario/{path:.+}", self._file),
-                web.get("/wrap/{page:\\d+}", self._wrap),
-                web.get(TARGET_PATH, self._target),
-                web.post("/button", self._button),
+                web.get("/{key}/tablet", self._tablet),
+                web.get("/{key}/state", self._state_json),
+                web.get("/{key}/scenario/{path:.+}", self._file),
+                web.get("/{key}/wrap/{page:\\d+}", self._wrap),
+                web.get("/{key}" + TARGET_PATH, self._target),
+                web.post("/{key}/button", self._button),
+                # Anything else, a keyless /state or /button included: refused alike.
+                web.route("*", "/{tail:.*}", self._unknown),
             ]
         )
         self._app = app
 
+    @classmethod
+    def from_config(
+        cls,
+        config: Config,
+        scenario: ScenarioFolder,
+        *,
+        state: Callable[[], TabletState],
+        press: Callable[[int], bool],
+    ) -> PageServer:
+        """A page server with the ``[pages]`` settings (and the robot's address)."""
+        pages = config.pages
+        return cls(
+            scenario,
+            state=state,
+            press=press,
+            allow=allowed_clients(config),
+            max_connections=pages.max_connections,
+            idle_timeout_s=pages.idle_timeout_s,
+        )
+
     async def start(self, listen: str, public_url: str = "") -> str:
         """Bind ``host:port``; returns the base URL the tablet loads pages from."""
         host, _, port = listen.rpartition(":")
-        runner = web.AppRunner(self._app, access_log=None, handle_signals=False)
+        # aiohttp's keep-alive timeout also runs from a connection's start until its first
+        # request is whole: it is the idle and the header timeout in one.
+        runner = web.AppRunner(
+            self._app,
+            access_log=None,
+            handle_signals=False,
+            keepalive_timeout=self._idle_timeout_s,
+        )
         await runner.setup()
-        site = web.TCPSite(runner, host.strip("[]"), int(port), reuse_address=True)
+        server = runner.server
+        assert server is not None  # set up
+        await self._clients.resolve()
         try:
-            await site.start()
+            # Not a TCPSite: every connection goes through the gate (clients, the cap).
+            listener = await asyncio.get_running_loop().create_server(
+                lambda: _Gate(self, server), host.strip("[]"), int(port), reuse_address=True
+            )
         except OSError as why:
             await runner.cleanup()
             raise ConfigError(f"pages.listen = {listen!r}: cannot bind ({why.strerror})") from None
-        self._runner = runner
-        bound_host, bound_port = runner.addresses[0][:2]
+        self._runner, self._listener = runner, listener
+        bound_host, bound_port = listener.sockets[0].getsockname()[:2]
         if public_url:
             self.base_url = public_url
         else:
-            if bound_host in {"0.0.0.0", "::"}:
+            # bandit B104: it detects a wildcard bind, it binds none.
+            if bound_host in {"0.0.0.0", "::"}:  # nosec B104
                 log.warning(
                     "pages.listen binds every address: set pages.public_url to the address "
                     "the robot's tablet reaches",
@@ -103,67 +260,145 @@ class PageServer:
             if ":" in bound_host:  # IPv6
                 bound_host = f"[{bound_host}]"
             self.base_url = f"http://{bound_host}:{bound_port}"
+        parts = urlsplit(self.base_url)
+        self._origin = f"{parts.scheme}://{parts.netloc}"
+        log.info("tablet pages", tablet=self.tablet_url(), allow=self.allowed)
         return self.base_url
 
     async def close(self) -> None:
         """Stop serving."""
+        listener, self._listener = self._listener, None
         runner, self._runner = self._runner, None
+        self._clients.close()
+        if listener is not None:
+            listener.close()
         if runner is not None:
             await runner.cleanup()
+
+    @property
+    def allowed(self) -> list[str]:
+        """The clients served, as configured (names as written)."""
+        return [str(n) for n in self._clients.networks] + self._clients.names
+
+    @property
+    def open_connections(self) -> int:
+        """The connections open now."""
+        server = None if self._runner is None else self._runner.server
+        return 0 if server is None else len(server.connections)
+
+    def new_token(self) -> None:
+        """A new session's key: the URLs given before stop working."""
+        self._token = secrets.token_urlsafe(TOKEN_BYTES)
 
     def page_url(self, page: ScenarioPage, *, button: bool) -> str:
         """The URL the robot's tablet is sent to for ``page``."""
         if page.file is not None:
-            return f"{self.base_url}/scenario/{quote(page.file)}?page={page.number}"
+            return f"{self._keyed}/scenario/{quote(page.file)}?page={page.number}"
         assert page.url is not None
-        return f"{self.base_url}/wrap/{page.number}" if button else page.url
+        return f"{self._keyed}/wrap/{page.number}" if button else page.url
 
     def target_url(self) -> str:
         """The URL of the calibration check's target."""
-        return f"{self.base_url}{TARGET_PATH}"
+        return f"{self._keyed}{TARGET_PATH}"
 
-    # --- handlers ---------------------------------------------------------------
+    def tablet_url(self) -> str:
+        """The URL of ``/tablet``, with the screen's key (for the daemon's life)."""
+        return f"{self.base_url}/{self._screen_token}/tablet"
 
-    async def _index(self, request: web.Request) -> web.StreamResponse:
-        raise web.HTTPFound("/tablet")
+    @property
+    def _keyed(self) -> str:
+        return f"{self.base_url}/{self._token}"
+
+    # --- the gate ---------------------------------------------------------------------
+
+    def _admit(self, peer: object) -> tuple[int, str] | None:
+        """Why a new connection from ``peer`` is refused (status, reason), None to serve it."""
+        if not self._clients.allows(peer):
+            self._refused("a client not in pages.allow", client=str(peer))
+            return 403, "not an allowed client"
+        if self.open_connections >= self.max_connections:
+            self.refused_connections += 1
+            if _worth_logging(self.refused_connections):
+                log.warning(
+                    "page server connections at their cap: one refused",
+                    max_connections=self.max_connections,
+                    refused=self.refused_connections,
+                )
+            return 503, "too many connections"
+        return None
+
+    def _refused(self, why: str, **fields: Any) -> None:
+        self.refused_requests += 1
+        if _worth_logging(self.refused_requests):
+            log.warning("page request refused", why=why, refused=self.refused_requests, **fields)
+
+    def _guard(self, request: web.Request, *, screen: bool = False) -> None:
+        """403 unless the request has a valid key and comes from no foreign origin."""
+        key = request.match_info["key"]
+        valid = secrets.compare_digest(key, self._token) or (
+            screen and secrets.compare_digest(key, self._screen_token)
+        )
+        if not valid:
+            self._refused("no valid key", path=request.path[:80])
+            raise web.HTTPForbidden(text="forbidden\n")
+        origin = request.headers.get("Origin")
+        fetch_site = request.headers.get("Sec-Fetch-Site", "same-origin")
+        own = {self._origin, f"{request.scheme}://{request.host}"}
+        if (origin is not None and origin not in own) or fetch_site not in {
+            "same-origin",
+            "none",
+        }:
+            self._refused("a foreign origin", origin=str(origin)[:80])
+            raise web.HTTPForbidden(text="foreign origin\n")
+
+    # --- handlers ---------------------------------------------------------------------
+
+    async def _unknown(self, request: web.Request) -> web.Response:
+        self._refused("no valid key", path=request.path[:80])
+        raise web.HTTPForbidden(text="forbidden\n")
 
     async def _state_json(self, request: web.Request) -> web.Response:
+        self._guard(request, screen=True)
         state = self._state()
         url = ""
         if state.target:
-            url = TARGET_PATH
+            url = self.target_url()
         elif 1 <= state.page <= len(self.scenario.pages):
             url = self.page_url(self.scenario.pages[state.page - 1], button=state.button)
-            url = url.removeprefix(self.base_url)
-        body = {"session": state.session, "page": state.page, "url": url, "button": state.button}
+        body = {"page": state.page, "url": url.removeprefix(self.base_url), "button": state.button}
         return web.json_response(body, headers={"Cache-Control": "no-store"})
 
     async def _tablet(self, request: web.Request) -> web.Response:
-        return web.Response(text=_TABLET, content_type="text/html", charset="utf-8")
+        self._guard(request, screen=True)
+        key = json.dumps(request.match_info["key"])
+        text = _TABLET.replace("__KEY__", key)
+        return web.Response(text=text, content_type="text/html", charset="utf-8", headers=_NO_STORE)
 
     async def _file(self, request: web.Request) -> web.StreamResponse:
+        self._guard(request)
         root = self.scenario.root
         try:
             target = (root / request.match_info["path"]).resolve()
-            inside = target.is_relative_to(root) and target.is_file()
+            inside = (
+                target.is_relative_to(root)
+                and target.suffix.lower() in ASSET_SUFFIXES
+                and not any(part.startswith(".") for part in target.relative_to(root).parts)
+                and target.is_file()
+            )
         except (OSError, ValueError):  # a NUL byte, a name too long
             inside = False
         if not inside:
-            raise web.HTTPNotFound(text="not a file of this scenario\n")
+            raise web.HTTPNotFound(text="not a page or asset of this scenario\n")
         if target.suffix.lower() not in {".html", ".htm"}:
-            return web.FileResponse(target, headers={"Cache-Control": "no-store"})
+            return web.FileResponse(target, headers=_NO_STORE)
         text = target.read_text(encoding="utf-8", errors="replace")
         page = request.query.get("page", "")
         if _is_number(page) and self._state().button:
-            text = _with_button(text, int(page))
-        return web.Response(
-            text=text,
-            content_type="text/html",
-            charset="utf-8",
-            headers={"Cache-Control": "no-store"},
-        )
+            text = _with_button(text, int(page), self._token)
+        return web.Response(text=text, content_type="text/html", charset="utf-8", headers=_NO_STORE)
 
     async def _wrap(self, request: web.Request) -> web.Response:
+        self._guard(request)
         number = int(request.match_info["page"])
         pages = self.scenario.pages
         if not 1 <= number <= len(pages) or pages[number - 1].url is None:
@@ -177,24 +412,116 @@ class PageServer:
             f'<body><iframe src="{url}"></iframe></body></html>'
         )
         if self._state().button:
-            body = _with_button(body, number)
-        return web.Response(text=body, content_type="text/html", charset="utf-8")
+            body = _with_button(body, number, self._token)
+        return web.Response(text=body, content_type="text/html", charset="utf-8", headers=_NO_STORE)
 
     async def _target(self, request: web.Request) -> web.Response:
+        self._guard(request)
         return web.Response(
-            text=_TARGET,
-            content_type="text/html",
-            charset="utf-8",
-            headers={"Cache-Control": "no-store"},
+            text=_TARGET, content_type="text/html", charset="utf-8", headers=_NO_STORE
         )
 
     async def _button(self, request: web.Request) -> web.Response:
-        form = await request.post()
+        self._guard(request)
+        try:
+            async with asyncio.timeout(self._idle_timeout_s):  # a body sent byte by byte
+                form = await request.post()
+        except TimeoutError:
+            raise web.HTTPRequestTimeout(text="the request's body came too slowly\n") from None
         page = str(form.get("page", ""))
         if not _is_number(page):
             return web.json_response({"ok": False, "error": "page=K expected"}, status=400)
-        accepted = self._press(int(page))
-        return web.json_response({"ok": accepted})
+        number = int(page)
+        state = self._state()
+        why = None
+        if not state.button:
+            why = "not in button mode"
+        elif number != state.page:
+            why = f"page {number} is not on screen"
+        elif (state.session, number) in self._pressed:
+            why = f"page {number} was pressed already"
+        elif not self._press(number):
+            why = f"page {number} is not waiting for its press"
+        if why is not None:
+            self.refused_presses += 1
+            log.warning(
+                "press refused", why=why, session=state.session, refused=self.refused_presses
+            )
+            return web.json_response({"ok": False, "error": why}, status=409)
+        self._pressed = {p for p in self._pressed if p[0] == state.session}
+        self._pressed.add((state.session, number))
+        return web.json_response({"ok": True})
+
+
+_NO_STORE: Final = {"Cache-Control": "no-store"}
+
+
+def _worth_logging(count: int) -> bool:
+    """Whether the ``count``-th refusal is logged: the 1st, 2nd, 4th, 8th..., so that a
+    flood cannot flood the journal too."""
+    return count & (count - 1) == 0
+
+
+class _Gate(asyncio.Protocol):
+    """A connection as the page server sees it first: served by aiohttp's handler, or
+    answered at once (403, 503) and closed, holding no slot."""
+
+    __slots__ = ("_factory", "_handler", "_pages", "_refusal", "_timer", "_transport")
+
+    def __init__(self, pages: PageServer, factory: Callable[[], asyncio.Protocol]) -> None:
+        self._pages = pages
+        self._factory = factory
+        self._handler: asyncio.Protocol | None = None
+        self._transport: asyncio.Transport | None = None
+        self._refusal = b""
+        self._timer: asyncio.TimerHandle | None = None
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        assert isinstance(transport, asyncio.Transport)
+        peer = transport.get_extra_info("peername")
+        refused = self._pages._admit(peer[0] if peer else None)
+        if refused is None:
+            self._handler = self._factory()
+            self._handler.connection_made(transport)
+            return
+        if self._pages.refusals_held >= self._pages.max_connections:
+            transport.abort()  # a flood: no answer, no descriptor held
+            return
+        self._pages.refusals_held += 1
+        status, reason = refused
+        text = f"{reason}\n".encode()
+        self._refusal = (
+            f"HTTP/1.1 {status} {reason}\r\nContent-Type: text/plain\r\n"
+            f"Content-Length: {len(text)}\r\nConnection: close\r\n\r\n"
+        ).encode() + text
+        self._transport = transport
+        # Answered once its request arrives (closing before would reset it unread).
+        self._timer = asyncio.get_running_loop().call_later(REFUSE_HOLD_S, transport.abort)
+
+    def data_received(self, data: bytes) -> None:
+        if self._handler is not None:
+            self._handler.data_received(data)
+        elif self._transport is not None and not self._transport.is_closing():
+            self._transport.write(self._refusal)
+            self._transport.close()
+
+    def eof_received(self) -> bool | None:
+        return None if self._handler is None else self._handler.eof_received()
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+            self._pages.refusals_held -= 1
+        if self._handler is not None:
+            self._handler.connection_lost(exc)
+
+    def pause_writing(self) -> None:
+        if self._handler is not None:
+            self._handler.pause_writing()
+
+    def resume_writing(self) -> None:
+        if self._handler is not None:
+            self._handler.resume_writing()
 
 
 def _is_number(text: str) -> bool:
@@ -210,7 +537,7 @@ function gazedPress() {
   var box = document.getElementById("gazed-button");
   box.style.visibility = "hidden";
   var r = new XMLHttpRequest();
-  r.open("POST", "/button", true);
+  r.open("POST", "/__KEY__/button", true);
   r.setRequestHeader("Content-Type", "application/x-www-form-urlencoded");
   r.send("page=__PAGE__");
 }
@@ -218,8 +545,8 @@ function gazedPress() {
 """
 
 
-def _with_button(text: str, page: int) -> str:
-    snippet = _BUTTON.replace("__PAGE__", str(page))
+def _with_button(text: str, page: int, token: str) -> str:
+    snippet = _BUTTON.replace("__PAGE__", str(page)).replace("__KEY__", token)
     at = text.lower().rfind("</body>")
     return text + snippet if at < 0 else text[:at] + snippet + text[at:]
 
@@ -244,10 +571,11 @@ _TABLET = (
 iframe{border:0;width:100%;height:100%;display:block}</style></head>
 <body><iframe id="page" src="about:blank"></iframe>
 <script>
+var key = __KEY__;
 var shown = "";
 function poll() {
   var r = new XMLHttpRequest();
-  r.open("GET", "/state", true);
+  r.open("GET", "/" + key + "/state", true);
   r.onreadystatechange = function () {
     if (r.readyState !== 4) { return; }
     if (r.status === 200) {

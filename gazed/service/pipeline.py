@@ -11,6 +11,7 @@ recording.
 from __future__ import annotations
 
 import asyncio
+import errno
 import statistics
 import time
 from collections import deque
@@ -35,6 +36,8 @@ STALL_S = 10.0
 """An inference call running longer than this means the stage no longer answers."""
 TAKE_TIMEOUT_S = 1.0
 CONNECT_RETRY_S = (0.5, 1.0, 2.0, 5.0)
+DESCRIPTORS_RETRY_S = (0.1, 0.5, 1.0, 2.0)
+"""The waits before a frame read that ran out of file descriptors is tried again."""
 TIMING_WINDOW = 50
 
 
@@ -93,20 +96,44 @@ class Pipeline:
             await retried(robot.connect, CONNECT_RETRY_S, "connect")
         else:  # a video file or a webcam does not come back by waiting
             await robot.connect()
-        async for frame in robot.frames():
-            received = host_us()
-            stamp = self._times.stamp(received, to_us(frame.t_capture_s))
-            if stamp.t_us is None:  # a possible step in the robot's clock: held back
-                continue
-            if stamp.step_us:
+        failures = 0
+        while True:
+            try:
+                async for frame in robot.frames():
+                    failures = 0
+                    self._take(frame)
+            except OSError as why:
+                # Out of file descriptors (a flood of connections): a passing shortage,
+                # waited out, never the end of the service.
+                if why.errno not in {errno.EMFILE, errno.ENFILE}:
+                    raise
+                delay_s = DESCRIPTORS_RETRY_S[min(failures, len(DESCRIPTORS_RETRY_S) - 1)]
+                failures += 1
                 log.warning(
-                    "the robot's clock stepped: capture times corrected", step_s=to_s(stamp.step_us)
+                    "a frame read ran out of file descriptors: retrying",
+                    error=why.strerror,
+                    retry_s=delay_s,
+                    failures=failures,
                 )
-                recorder = self._sink.recorder
-                if recorder is not None:
-                    recorder.write(schema.clock_step(self._times.correction_us, host_us=received))
-            self._slot.put((frame, received, stamp.t_us))
+                await asyncio.sleep(delay_s)
+                continue
+            break
         log.warning("the camera stream ended; pages now advance by their watchdog")
+
+    def _take(self, frame: Frame) -> None:
+        """Stamp a frame on the frame clock and offer it to the slot."""
+        received = host_us()
+        stamp = self._times.stamp(received, to_us(frame.t_capture_s))
+        if stamp.t_us is None:  # a possible step in the robot's clock: held back
+            return
+        if stamp.step_us:
+            log.warning(
+                "the robot's clock stepped: capture times corrected", step_s=to_s(stamp.step_us)
+            )
+            recorder = self._sink.recorder
+            if recorder is not None:
+                recorder.write(schema.clock_step(self._times.correction_us, host_us=received))
+        self._slot.put((frame, received, stamp.t_us))
 
     async def inference(self) -> None:
         """Take the newest frame, estimate its gaze on the worker thread, hand it on."""

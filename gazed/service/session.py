@@ -208,6 +208,7 @@ class LiveSession:
                 )
             )
             self._publish(Topic.PAGE, shown.t_us, page=shown.page, event="shown")
+            self._checkpoint()
             self._advanced.clear()
             await self._until_advanced(shown.page, watchdog)
             previous_us = self.advances[-1].t_us
@@ -372,11 +373,17 @@ class LiveSession:
             Topic.PAGE, event.t_us, page=event.page, event="advanced", reason=event.reason.value
         )
         log.info("page advanced", page=event.page, reason=event.reason.value, t=to_s(event.t_us))
+        self._checkpoint()
         self._advanced.set()
 
     def _record(self, record: Record) -> None:
         if self.recorder is not None:
             self.recorder.write(record)
+
+    def _checkpoint(self) -> None:
+        """A page boundary: the recording so far goes to the disk (fsync)."""
+        if self.recorder is not None:
+            self.recorder.checkpoint()
 
     def _publish(self, topic: Topic, t_us: int | None, **fields: Any) -> None:
         self._stage.publish(topic, t_us, **fields)

@@ -7,6 +7,13 @@ sessions the gaze is still published, to place a participant in front of the rob
 calibration check may run (:mod:`gazed.service.calibration`, one at a time, never during a
 session); the latest check of each participant is kept, and a session of theirs with
 ``detector.kind = "adaptive"`` starts from it.
+
+A recording that can no longer be written (disk full, file too large, I/O error, read-only)
+stops its session: the robot says :data:`RECORDING_FAILED_SAY` and shows a blank page, the
+session ends with ``reason = "recording_failed"``, and :meth:`SessionManager.recording`
+says so (the health event and the status reply) until a recording writes again; the
+daemon goes on serving, and the next start checks the folder has room
+(``recording.min_free_mb``).
 """
 
 from __future__ import annotations
@@ -28,9 +35,9 @@ from gazed.config.builders import gaze_mapper
 from gazed.core.clock import FrameClock
 from gazed.core.pages import Mode
 from gazed.core.timebase import to_s
-from gazed.errors import RequestError
+from gazed.errors import OutputError, RequestError
 from gazed.record import schema
-from gazed.record.writer import Recorder
+from gazed.record.writer import Recorder, check_room
 from gazed.service import calibration
 from gazed.service.calibration import Calibration, CalibrationCheck
 from gazed.service.events import EventPublisher, Topic
@@ -47,6 +54,13 @@ FINISHED_KEPT = 16
 """How many finished sessions are kept (for the demo's summary and the tests)."""
 CALIBRATIONS_KEPT = 256
 """How many participants' latest calibration checks are kept, the most recent."""
+RECORDING_FAILED = "recording_failed"
+"""The end reason of a session whose recording could not be written."""
+RECORDING_FAILED_SAY = "I am sorry, we have to stop here. Thank you very much."
+"""What the robot says to the participant when a session stops for its recording."""
+BLANK_PAGE = "about:blank"
+TELL_S = 10.0
+"""The longest the robot's sentence and blank page may take after a failed recording."""
 
 
 @dataclass(eq=False, slots=True)
@@ -84,7 +98,9 @@ class SessionManager:
         self._provider = provider
         self._model_sha256 = model_sha256
         self._on_end = on_end
-        self.pages = PageServer(scenario, state=self.tablet_state, press=self.press)
+        self.pages = PageServer.from_config(
+            config, scenario, state=self.tablet_state, press=self.press
+        )
         """The tablet's pages (not yet serving: the daemon starts and closes it)."""
         self._stage = Stage(robot, clock, host_us, publisher, self.pages)
         self._monitor = gaze_mapper(config)
@@ -92,6 +108,7 @@ class SessionManager:
         self._finished: deque[LiveSession] = deque(maxlen=FINISHED_KEPT)
         self._check: CalibrationCheck | None = None
         self._calibrations: OrderedDict[str, Calibration] = OrderedDict()
+        self._recording_error: str | None = None
 
     @property
     def session(self) -> LiveSession | None:
@@ -115,6 +132,13 @@ class SessionManager:
     def calibration(self, participant: str) -> Calibration | None:
         """The participant's latest calibration check, None without one."""
         return self._calibrations.get(participant)
+
+    def recording(self) -> dict[str, Any]:
+        """``recording_ok`` and ``recording_error`` (None, or why the latest recording
+        stopped being written, or could not be made), for the health event and status."""
+        recorder = self.recorder
+        error = self._recording_error if recorder is None else recorder.error
+        return {"recording_ok": error is None, "recording_error": error}
 
     def status(self) -> dict[str, Any]:
         """The session running now, as the control socket's status tells it."""
@@ -144,6 +168,7 @@ class SessionManager:
         meta = self._meta(session_id, participant, mode)
         recorder = self._recorder(Path(config.recording.dir), session_id, participant, mode, meta)
         self._publisher.begin(session_id)
+        self.pages.new_token()
         session = LiveSession(
             session_id=session_id,
             participant=participant,
@@ -224,16 +249,40 @@ class SessionManager:
 
     async def _run(self, running: _Running) -> None:
         session = running.session
+        pages = asyncio.create_task(session.run())
+        waits: set[asyncio.Task[None]] = {pages}
         if session.recorder is not None:
             running.flusher = asyncio.create_task(session.recorder.run())
+            waits.add(running.flusher)
         try:
-            await session.run()
+            # The flusher returns only when the recording failed: the session stops then.
+            done, _ = await asyncio.wait(waits, return_when=asyncio.FIRST_COMPLETED)
+            if pages in done:
+                pages.result()
+            else:
+                session.stop(RECORDING_FAILED)
+                pages.cancel()
+                await asyncio.gather(pages, return_exceptions=True)
+                running.flusher = None  # it has ended; what it raised is raised here
+                done.pop().result()
+                await self._tell_stopped()
         except asyncio.CancelledError:
             session.stop("stopped")
             raise
         finally:
+            pages.cancel()
             # Shielded: a stop that arrives now must not cut the recording's last flush.
             await asyncio.shield(self._finish(running))
+
+    async def _tell_stopped(self) -> None:
+        """The participant is told the session stops, and the tablet goes blank (a robot
+        that does not answer must not keep the session from closing)."""
+        try:
+            async with asyncio.timeout(TELL_S):
+                await self._robot.say(RECORDING_FAILED_SAY)
+                await self._robot.show_page(BLANK_PAGE)
+        except (TimeoutError, OSError, ValueError) as why:  # AdapterError is a ValueError
+            log.warning("the robot was not told the session stopped", why=str(why))
 
     def _finish(self, running: _Running) -> asyncio.Task[None]:
         """The one closing of a session (whoever asks first starts it, all wait for it)."""
@@ -259,6 +308,7 @@ class SessionManager:
         if recorder is not None:
             recorder.write(schema.end(reason, host_us=host_us()))
             await recorder.close()
+            self._recording_error = recorder.error
         log.info("session ended", session=session.session_id, reason=reason)
         self._on_end(session)
 
@@ -270,9 +320,15 @@ class SessionManager:
         config = self._config
         if not config.recording.dir:
             return None
-        recorder = Recorder.create(
-            root, name, config_toml=to_toml(config), meta=meta, frames=config.recording.frames
-        )
+        try:
+            check_room(root, config.recording.min_free_mb)
+            recorder = Recorder.create(
+                root, name, config_toml=to_toml(config), meta=meta, frames=config.recording.frames
+            )
+        except OutputError as why:
+            self._recording_error = str(why)
+            raise
+        self._recording_error = None
         recorder.write(
             schema.start(
                 config,

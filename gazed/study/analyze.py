@@ -23,6 +23,7 @@ from gazed.config import Config
 from gazed.errors import RecordingError, VideoError
 from gazed.record.annotations import write_annotations
 from gazed.record.offline import OfflineSession, write_recording
+from gazed.record.paths import inside, safe_name
 from gazed.record.reader import RecordedFrame, Recording
 from gazed.record.schema import Kind, Measured
 from gazed.record.trace import AngleRow
@@ -80,7 +81,10 @@ def analyze(
     name: str,
     progress: Callable[[int], None] | None = None,
 ) -> Path:
-    """Estimate every frame, run the core with the session's pages, write a recording."""
+    """Estimate every frame, run the core with the session's pages, write the recording
+    ``out/name`` (``name`` made safe: it comes from a recording, see :func:`analysed_name`)."""
+    name = safe_name(name)
+    inside(out, name)
     rows: list[AngleRow] = []
     measured: list[Measured] = []
     previous = -1
@@ -120,6 +124,12 @@ def analyze(
     if truth:
         write_annotations(folder / "annotations.csv", truth)
     return folder
+
+
+def analysed_name(recording: Recording) -> str:
+    """The name of the recording analysed from ``recording``: its session's, made safe (a
+    recording's text never names a file outside ``--out``), and ``-analysed``."""
+    return f"{safe_name(recording.session)}-analysed"
 
 
 def _model_meta(config: Config) -> dict[str, str] | None:

@@ -1,7 +1,8 @@
 """The report's figures (matplotlib, the ``report`` extra, imported only when drawing).
 
 ``success_per_participant.png``, ``page_durations.png``, ``gaze_allocation.png``,
-``gaze_heatmap.png`` and one ``timeline_<session>.png`` per session.
+``gaze_heatmap.png`` and one ``timeline_<session>.png`` per session (the session's name made
+safe, :func:`timeline_name`).
 """
 
 from __future__ import annotations
@@ -15,12 +16,19 @@ from typing import Any
 from gazed.core.pages import Mode
 from gazed.core.timebase import to_s
 from gazed.errors import DependencyError
+from gazed.record.paths import inside, safe_name
 from gazed.record.reader import Recording
 from gazed.record.schema import Kind
 from gazed.study.tables import Excluded, PageRow
 
 CONDITIONS = tuple(Mode)
 AOI_COLOURS = {"tablet": "#1f77b4", "face": "#d62728", "elsewhere": "#7f7f7f"}
+
+
+def timeline_name(session: str) -> str:
+    """The file of a session's timeline: its name is recorded text, made safe here for the
+    figure and for ``index.html``'s link to it."""
+    return f"timeline_{safe_name(session)}.png"
 
 
 def load_matplotlib() -> None:
@@ -265,7 +273,7 @@ def _timeline_figure(out: Path, recording: Recording) -> Path:
     axes.set_ylabel("degrees")
     axes.set_title(f"{recording.session} ({recording.participant}, {recording.condition})")
     axes.legend(loc="upper right", fontsize=8)
-    return _save(figure, out / f"timeline_{recording.session}.png")
+    return _save(figure, inside(out, timeline_name(recording.session)))
 
 
 def _save(figure: Any, path: Path) -> Path:

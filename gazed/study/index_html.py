@@ -7,6 +7,7 @@ import statistics
 from pathlib import Path
 
 from gazed.core.pages import Mode
+from gazed.study.figures import timeline_name
 from gazed.study.tables import PageRow, SessionSummary
 
 
@@ -73,7 +74,7 @@ def write_index(
         )
     parts.append("</table><h2>Timelines</h2>")
     for s in sessions:
-        name = f"timeline_{s.session}.png"
+        name = timeline_name(s.session)
         parts.append(f"<h3>{e(s.session)}</h3><img src='{e(name)}' alt='timeline'>")
     parts.append(
         "<p>Data: <a href='samples.csv'>samples.csv</a> (one row per frame), "

@@ -147,7 +147,8 @@ class Participant:
     def page_shown(self, page: int, t_us: int) -> None:
         """A new page appeared at ``t_us``: draw how this page will be read."""
         p = self.profile
-        rng = random.Random(f"gazed-participant/{self.seed}/page/{page}")
+        # bandit B311: a seeded simulation's draws, not a secret.
+        rng = random.Random(f"gazed-participant/{self.seed}/page/{page}")  # nosec B311
         reading_s = max(1.0, rng.gauss(p.reading_s, p.reading_sd_s))
         # Glances are planned over the longest a page can stay on screen in practice.
         horizon_s = reading_s + 60.0
@@ -161,7 +162,8 @@ class Participant:
         side = 1.0 if rng.random() < 0.5 else -1.0
         # A stream of its own, so that the default profile draws exactly what it always did.
         looks_back = (
-            random.Random(f"gazed-participant/{self.seed}/lookback/{page}").random()
+            # bandit B311: a seeded simulation's draws, not a secret.
+            random.Random(f"gazed-participant/{self.seed}/lookback/{page}").random()  # nosec B311
             < p.lookback_share
         )
         self._plan = _PagePlan(
@@ -177,7 +179,8 @@ class Participant:
         """The robot speaks during ``[start_us, end_us)`` (between pages, in time order):
         draw where this participant looks meanwhile, and return it."""
         p = self.profile
-        rng = random.Random(f"gazed-participant/{self.seed}/speech/{len(self._speeches)}")
+        # bandit B311: a seeded simulation's draws, not a secret.
+        rng = random.Random(f"gazed-participant/{self.seed}/speech/{len(self._speeches)}")  # nosec B311
         draw = rng.random()
         listening = Listening.FACE
         if draw < p.speech_tablet:
@@ -242,7 +245,8 @@ class Participant:
         point = scene.pose.to_camera(x, y)
         eye = scene.eye_m
         yaw, pitch = gaze_angles((point[0] - eye[0], point[1] - eye[1], point[2] - eye[2]))
-        rng = random.Random(f"gazed-participant/{self.seed}/frame/{t_us}")
+        # bandit B311: a seeded simulation's draws, not a secret.
+        rng = random.Random(f"gazed-participant/{self.seed}/frame/{t_us}")  # nosec B311
         yaw_deg = math.degrees(yaw) + p.bias_yaw_deg + rng.gauss(0.0, p.noise_deg)
         pitch_deg = math.degrees(pitch) + p.bias_pitch_deg + rng.gauss(0.0, p.noise_deg)
         return _wrap(yaw_deg) * scene.yaw_sign, _wrap(pitch_deg) * scene.pitch_sign

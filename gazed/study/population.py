@@ -98,7 +98,8 @@ def draw_population(n: int, seed: int = 0, *, bias_scale: float = 1.0) -> list[M
 
 
 def _member(index: int, seed: int, bias_scale: float) -> Member:
-    rng = random.Random(f"gazed-population/{seed}/{index}")
+    # bandit B311: a seeded simulation's draws, not a secret.
+    rng = random.Random(f"gazed-population/{seed}/{index}")  # nosec B311
     glasses = rng.random() < GLASSES_SHARE
     scale = bias_scale * (GLASSES_BIAS if glasses else 1.0)
     bias_pitch = scale * rng.uniform(0.0, BIAS_PITCH_MAX_DEG) * rng.choice((-1.0, 1.0))

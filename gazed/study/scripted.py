@@ -64,13 +64,15 @@ class ParticipantEstimator:
 
 
 def page_of(url: str) -> int | None:
-    """The page number of a URL the daemon showed (``...?page=K`` or ``/wrap/K``)."""
+    """The page number of a URL the daemon showed (``/<key>/scenario/...?page=K`` or
+    ``/<key>/wrap/K``)."""
     parts = urlsplit(url)
     numbers = parse_qs(parts.query).get("page", [])
     if numbers and numbers[0].isdigit():
         return int(numbers[0])
-    tail = parts.path.rstrip("/").rsplit("/", 1)[-1]
-    return int(tail) if parts.path.startswith("/wrap/") and tail.isdigit() else None
+    segments = parts.path.strip("/").split("/")
+    wrapped = len(segments) == 3 and segments[1] == "wrap" and segments[2].isdigit()
+    return int(segments[2]) if wrapped else None
 
 
 def participant_for(config: Config, *, seed: int, reading_s: float) -> ParticipantEstimator:

@@ -89,7 +89,8 @@ def simulate_session(
     timeout_us = to_us(config.scenario.timeout_s)
     speech_us = to_us(speech_s)
     transition_us = speech_us if speech_us else to_us(config.scenario.transition_s)
-    rng = random.Random(f"gazed-camera/{seed}")
+    # bandit B311: a seeded simulation's draws, not a secret.
+    rng = random.Random(f"gazed-camera/{seed}")  # nosec B311
     period_us = to_us(1.0 / camera.rate_hz)
     press_us = to_us(press_delay_s)
     button = condition is Mode.BUTTON

@@ -51,8 +51,10 @@ def test_a_look_at_a_plane_point_projects_back_onto_it(
     yaw, pitch = gaze_angles(tuple(target[i] - eye[i] for i in range(3)))
     hit = PlaneProjector(pose)(eye, gaze_direction(yaw, pitch))
     assert hit is not None
-    assert math.isclose(hit[0], point[0], abs_tol=1e-9)
-    assert math.isclose(hit[1], point[1], abs_tol=1e-9)
+    # Angles and back lose a few ulps of the direction; at a grazing look over a metre that
+    # is some nanometres on the plane (hypothesis found 4e-9).
+    assert math.isclose(hit[0], point[0], abs_tol=1e-7)
+    assert math.isclose(hit[1], point[1], abs_tol=1e-7)
 
 
 @settings(max_examples=200)

@@ -97,9 +97,10 @@ async def http_get(url: str) -> str:
     return await asyncio.to_thread(get)
 
 
-async def tablet_url(base_url: str) -> str:
-    """What the tablet's ``/state`` says to show."""
-    url: str = json.loads(await http_get(f"{base_url}/state"))["url"]
+async def tablet_url(screen_url: str) -> str:
+    """What the tablet's ``/state`` says to show (``screen_url``: the /tablet URL)."""
+    state = screen_url.removesuffix("/tablet") + "/state"
+    url: str = json.loads(await http_get(state))["url"]
     return url
 
 
@@ -121,15 +122,17 @@ async def test_the_check_asks_measures_replies_publishes_and_records(
             start = await request(endpoint, {"cmd": "start", "participant": "p1"})
             assert not start["ok"]
             assert "calibration check" in start["error"]
-            base = daemon.pages.base_url
-            while await tablet_url(base) != TARGET:  # the dot, once the robot shows it
+            screen = daemon.pages.tablet_url()
+            while not (await tablet_url(screen)).endswith(
+                TARGET
+            ):  # the dot, once the robot shows it
                 assert not check.done()
                 await asyncio.sleep(0.05)
-            assert 'id="dot"' in await http_get(f"{base}{TARGET}")
+            assert 'id="dot"' in await http_get(daemon.pages.target_url())
             reply = await check
         finally:
             looker.cancel()
-        assert await tablet_url(daemon.pages.base_url) == ""  # the check is over
+        assert await tablet_url(daemon.pages.tablet_url()) == ""  # the check is over
         assert daemon.status()["calibration"] is None
         await until(lambda: len(subscriber.of("calibration")) == 2)
     assert reply["ok"], reply
@@ -148,7 +151,7 @@ async def test_the_check_asks_measures_replies_publishes_and_records(
     sentences = config.calibration
     assert [c["args"][0] for c in calls] == [
         sentences.face_say,
-        f"{daemon.pages.base_url}{TARGET}",
+        daemon.pages.target_url(),
         sentences.tablet_say,
         sentences.done_say,
     ]

@@ -294,7 +294,7 @@ async def test_button_mode_advances_by_the_tablet_button_only(
             await asyncio.sleep(2.0)
             assert len(live.advances) == page - 1
             press = urllib.request.Request(
-                f"{daemon.pages.base_url}/button", data=b"page=%d" % page
+                url.rsplit("/scenario/", 1)[0] + "/button", data=b"page=%d" % page
             )
             body = await asyncio.to_thread(fetch, press)
             assert body == b'{"ok": true}'

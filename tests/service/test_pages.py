@@ -27,6 +27,7 @@ def _get(url: str, data: bytes | None = None) -> tuple[int, str]:
 async def _serve(tmp_path: Path, state: TabletState, pressed: list[int]) -> PageServer:
     scenario = load_scenario(write_scenario(tmp_path / "scenario", 2))
     (tmp_path / "secret.txt").write_text("outside the scenario")
+    (scenario.root / "style.css").write_text("body { margin: 0 }")
 
     def press(page: int) -> bool:
         pressed.append(page)
@@ -40,16 +41,20 @@ async def _serve(tmp_path: Path, state: TabletState, pressed: list[int]) -> Page
 async def test_only_the_scenarios_files_are_served(tmp_path: Path) -> None:
     server = await _serve(tmp_path, TabletState("s", 1, button=False), [])
     try:
-        base = server.base_url
-        status, body = await asyncio.to_thread(_get, f"{base}/scenario/p1.html?page=1")
+        url = server.page_url(server.scenario.pages[0], button=False)
+        base = url.removesuffix("/p1.html?page=1")
+        status, body = await asyncio.to_thread(_get, url)
         assert status == 200
         assert "page 1" in body
         assert "gazed-button" not in body  # gaze mode: no button
+        status, _ = await asyncio.to_thread(_get, f"{base}/style.css")
+        assert status == 200  # an asset of the pages
         for escape in (
-            "/scenario/../secret.txt",
-            "/scenario/%2e%2e/secret.txt",
-            "/scenario/..%2fsecret.txt",
-            "/scenario/missing.html",
+            "/../secret.txt",
+            "/%2e%2e/secret.txt",
+            "/..%2fsecret.txt",
+            "/missing.html",
+            "/scenario.toml",
         ):
             status, body = await asyncio.to_thread(_get, base + escape)
             assert status == 404, escape
@@ -62,23 +67,26 @@ async def test_button_mode_pages_post_back(tmp_path: Path) -> None:
     pressed: list[int] = []
     server = await _serve(tmp_path, TabletState("s", 2, button=True), pressed)
     try:
-        base = server.base_url
         url = server.page_url(server.scenario.pages[1], button=True)
-        assert url == f"{base}/scenario/p2.html?page=2"
+        keyed = url.removesuffix("/scenario/p2.html?page=2")
+        key = keyed.removeprefix(server.base_url + "/")
+        assert len(key) >= 22  # at least 128 bits
+        assert "/" not in key
         status, body = await asyncio.to_thread(_get, url)
         assert status == 200
         assert body.index('id="gazed-button"') < body.index("</body>")
         assert 'r.send("page=2")' in body
+        assert f'"/{key}/button"' in body
         button_script = body[body.index("<script>") :]
         assert not re.search(r"=>|\blet\b|\bconst\b|\bfetch\(|`", button_script)
-        status, reply = await asyncio.to_thread(_get, f"{base}/button", b"page=2")
+        status, _ = await asyncio.to_thread(_get, f"{keyed}/button", b"page=two")
+        assert status == 400
+        status, reply = await asyncio.to_thread(_get, f"{keyed}/button", b"page=2")
         assert (status, reply) == (200, '{"ok": true}')
         assert pressed == [2]
-        status, _ = await asyncio.to_thread(_get, f"{base}/button", b"page=two")
-        assert status == 400
-        status, state = await asyncio.to_thread(_get, f"{base}/state")
+        status, state = await asyncio.to_thread(_get, f"{keyed}/state")
         assert '"page": 2' in state
-        assert '"url": "/scenario/p2.html?page=2"' in state
+        assert f'"url": "/{key}/scenario/p2.html?page=2"' in state
     finally:
         await server.close()
 
@@ -86,7 +94,7 @@ async def test_button_mode_pages_post_back(tmp_path: Path) -> None:
 async def test_the_tablet_page_is_plain_es5(tmp_path: Path) -> None:
     server = await _serve(tmp_path, TabletState("", 0, button=False), [])
     try:
-        status, body = await asyncio.to_thread(_get, f"{server.base_url}/tablet")
+        status, body = await asyncio.to_thread(_get, server.tablet_url())
     finally:
         await server.close()
     assert status == 200
