@@ -20,6 +20,7 @@ from gazed.cli import (
     config,
     demo,
     detect,
+    keys,
     models,
     replay,
     service,
@@ -33,7 +34,20 @@ from gazed.logs import configure_logging
 from robot_adapters.base import AdapterError
 
 # The order of `gazed --help`.
-GROUPS = (replay, models, service, demo, client, calibrate, tune, study, config, simulate, detect)
+GROUPS = (
+    replay,
+    models,
+    service,
+    demo,
+    client,
+    calibrate,
+    keys,
+    tune,
+    study,
+    config,
+    simulate,
+    detect,
+)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

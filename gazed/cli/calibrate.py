@@ -5,11 +5,15 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
+from gazed.cli.client import curve_options
 from gazed.cli.options import Subparsers, config_options
 from gazed.config import load_config
 from gazed.errors import EXIT_OK, RequestError
+
+if TYPE_CHECKING:
+    from gazed.service.curve import ClientCurve
 
 ANSWER_S = 3.0
 """How long the daemon has to answer ``status`` before it is taken not to be running."""
@@ -32,16 +36,20 @@ def register(commands: Subparsers) -> None:
     config_options(calibrate)
     calibrate.add_argument("--participant", default="", help="the participant id")
     calibrate.add_argument("--json", action="store_true", help="the reply as one JSON object")
+    curve_options(calibrate)
     calibrate.set_defaults(handler=_calibrate)
 
 
 def _calibrate(args: argparse.Namespace) -> int:
     from gazed.core.calibration import describe
     from gazed.service.calibration import time_bound_s
+    from gazed.service.curve import client_curve
 
     config = load_config(args.config, args.overrides)
+    curve = client_curve(args.key, args.server_key)
     endpoint = config.events.control
-    reply = asyncio.run(_ask(endpoint, args.participant, time_bound_s(config) + SLACK_S))
+    wait_s = time_bound_s(config) + SLACK_S
+    reply = asyncio.run(_ask(endpoint, args.participant, wait_s, curve))
     if args.json:
         print(json.dumps(reply))
         return EXIT_OK
@@ -53,22 +61,25 @@ def _calibrate(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-async def _ask(endpoint: str, participant: str, wait_s: float) -> dict[str, Any]:
+async def _ask(
+    endpoint: str, participant: str, wait_s: float, curve: ClientCurve | None
+) -> dict[str, Any]:
     """The check's reply; :class:`RequestError` when nobody answers or the daemon refuses."""
     from gazed.service.control import Command, request
+    from gazed.service.curve import no_reply_hint
 
     # A status first: a daemon that is not there is told in seconds, not after the check's
     # whole bound.
     try:
-        await request(endpoint, {"cmd": Command.STATUS.value}, ANSWER_S)
+        await request(endpoint, {"cmd": Command.STATUS.value}, ANSWER_S, curve=curve)
     except TimeoutError:
         raise RequestError(
             f"no gazed run answers on {endpoint} (events.control): start it with this "
-            "configuration first"
+            f"configuration first{no_reply_hint(curve)}"
         ) from None
     message = {"cmd": Command.CALIBRATE.value, "participant": participant}
     try:
-        reply = await request(endpoint, message, wait_s)
+        reply = await request(endpoint, message, wait_s, curve=curve)
     except TimeoutError as why:
         raise RequestError(str(why)) from None
     if not reply.get("ok"):

@@ -145,10 +145,13 @@ _PATH_KEYS = (
     ("robot", "video"),
     ("scenario", "path"),
     ("recording", "dir"),
+    ("events", "curve_server_secret"),
+    ("events", "curve_allowed_clients"),
 )
 
 
 def _check_whole(config: Config, sources: Mapping[str, str]) -> None:
+    _check_curve(config, sources)
     geometry = config.geometry
     if geometry.eye == "face" and config.face.detector == "none":
         source = sources.get("geometry.eye", sources.get("face.detector", "defaults"))
@@ -168,4 +171,43 @@ def _check_whole(config: Config, sources: Mapping[str, str]) -> None:
         raise ConfigError(
             f"{source}: geometry.eye_position_m = {_show(list(eye))}: lies on the robot plane "
             "(geometry.plane_origin_m, plane_rotation); the eyes must be in front of it"
+        )
+
+
+def _check_curve(config: Config, sources: Mapping[str, str]) -> None:
+    """``events.curve_*``: both or neither; the secret a readable file, the clients a
+    readable folder holding at least one public ``.key`` file (else nobody gets in)."""
+    secret, allowed = config.events.curve_server_secret, config.events.curve_allowed_clients
+    if not secret and not allowed:
+        return
+    if not secret or not allowed:
+        given = "events.curve_server_secret" if secret else "events.curve_allowed_clients"
+        raise ConfigError(
+            f"{sources.get(given, 'defaults')}: {given} is set but not its partner: CURVE "
+            "needs both events.curve_server_secret (the server's .key_secret file) and "
+            "events.curve_allowed_clients (the folder of allowed clients' .key files); "
+            "gazed keys new DIR makes them"
+        )
+    where = sources.get("events.curve_server_secret", "defaults")
+    try:
+        with Path(secret).open("rb") as stream:
+            stream.read(1)
+    except OSError as why:
+        raise ConfigError(
+            f"{where}: events.curve_server_secret = {_show(secret)}: cannot read it "
+            f"({why.strerror}); give the server.key_secret file of gazed keys new"
+        ) from None
+    where = sources.get("events.curve_allowed_clients", "defaults")
+    folder = Path(allowed)
+    try:
+        keys = [p for p in folder.iterdir() if p.suffix == ".key"]
+    except OSError as why:
+        raise ConfigError(
+            f"{where}: events.curve_allowed_clients = {_show(allowed)}: cannot read the "
+            f"folder ({why.strerror}); give the clients folder of gazed keys new"
+        ) from None
+    if not keys:
+        raise ConfigError(
+            f"{where}: events.curve_allowed_clients = {_show(allowed)}: holds no public .key "
+            "file, so no client could connect; put each allowed client's .key file there"
         )

@@ -317,6 +317,16 @@ class EventsConfig:
         "messages kept for a slow subscriber; beyond them its messages are dropped",
     )
     health_s: float = key(1.0, checks.duration, "how often the health event is published, seconds")
+    curve_server_secret: str = key(
+        "",
+        checks.text,
+        "the server's .key_secret file (gazed keys new): both sockets then use CURVE; empty: off",
+    )
+    curve_allowed_clients: str = key(
+        "",
+        checks.text,
+        "with CURVE, the folder of the public .key files of the clients allowed in",
+    )
 
 
 def _client_addresses(value: Any) -> tuple[str, ...]:

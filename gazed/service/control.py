@@ -36,6 +36,7 @@ import zmq.asyncio
 
 from gazed.core.pages import Mode
 from gazed.errors import GazedError, RequestError
+from gazed.service.curve import ClientCurve, ServerCurve, make_client, make_server, no_reply_hint
 from gazed.service.events import bind, set_option
 
 log = structlog.get_logger("gazed.control")
@@ -104,7 +105,8 @@ one is refused; ``start`` and ``stop`` allow three in a row, then one a second."
 
 class ControlServer:
     """Serves requests with ``handler`` until cancelled; ``clock`` (monotonic seconds)
-    paces ``start``, ``stop`` and ``mark``."""
+    paces ``start``, ``stop`` and ``mark``. With ``curve`` the socket is a CURVE server
+    (its context's authenticator decides who may send requests)."""
 
     def __init__(
         self,
@@ -113,11 +115,14 @@ class ControlServer:
         handler: Handler,
         *,
         clock: Callable[[], float] = time.monotonic,
+        curve: ServerCurve | None = None,
     ) -> None:
         # A client that vanished cannot make sends block: ROUTER drops what it cannot route.
         socket = context.socket(zmq.ROUTER)
         set_option(socket, zmq.MAXMSGSIZE, MAX_REQUEST_BYTES, "events.control")
-        self.endpoint = bind(socket, endpoint, "events.control")
+        if curve is not None:
+            make_server(socket, curve)
+        self.endpoint = bind(socket, endpoint, "events.control", secured=curve is not None)
         self._socket = socket
         self._handler = handler
         self._clock = clock
@@ -261,16 +266,26 @@ def calibration_field(request: Mapping[str, Any]) -> bool:
     return wanted
 
 
-async def request(endpoint: str, message: dict[str, Any], timeout_s: float = 5.0) -> dict[str, Any]:
-    """Send one request and wait for its reply (for ``gazed`` clients and tests)."""
+async def request(
+    endpoint: str,
+    message: dict[str, Any],
+    timeout_s: float = 5.0,
+    *,
+    curve: ClientCurve | None = None,
+) -> dict[str, Any]:
+    """Send one request and wait for its reply (for ``gazed`` clients and tests); with
+    ``curve`` over CURVE. No reply within ``timeout_s`` is a TimeoutError whose line says
+    that CURVE may be why (a refused key gets no answer at all)."""
     context = zmq.asyncio.Context.instance()
     socket = context.socket(zmq.REQ)
     socket.setsockopt(zmq.LINGER, 0)
     try:
+        if curve is not None:
+            make_client(socket, curve)
         socket.connect(endpoint)
         await socket.send(msgpack.packb(message, use_bin_type=True))
         if not await socket.poll(int(timeout_s * 1000)):
-            raise TimeoutError(f"{endpoint}: no reply within {timeout_s:g} s")
+            raise TimeoutError(f"{endpoint}: no reply within {timeout_s:g} s{no_reply_hint(curve)}")
         reply = msgpack.unpackb(await socket.recv(), raw=False)
     finally:
         socket.close()

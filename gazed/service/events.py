@@ -17,6 +17,7 @@ import structlog
 import zmq
 
 from gazed.errors import ConfigError
+from gazed.service.curve import ServerCurve, make_server
 
 log = structlog.get_logger("gazed.events")
 
@@ -38,12 +39,23 @@ Listener = Callable[[str, Mapping[str, Any]], None]
 
 
 class EventPublisher:
-    """Numbers, stamps and publishes events; also hands each one to in-process listeners."""
+    """Numbers, stamps and publishes events; also hands each one to in-process listeners.
+    With ``curve`` the socket is a CURVE server (its context's authenticator decides who
+    may subscribe)."""
 
-    def __init__(self, context: zmq.Context[Any], endpoint: str, hwm: int = 1000) -> None:
+    def __init__(
+        self,
+        context: zmq.Context[Any],
+        endpoint: str,
+        hwm: int = 1000,
+        *,
+        curve: ServerCurve | None = None,
+    ) -> None:
         socket = context.socket(zmq.PUB)
         set_option(socket, zmq.SNDHWM, hwm, "events.hwm")
-        self.endpoint = bind(socket, endpoint, "events.pub")
+        if curve is not None:
+            make_server(socket, curve)
+        self.endpoint = bind(socket, endpoint, "events.pub", secured=curve is not None)
         self._socket = socket
         self.session = ""
         self._seq = 0
@@ -95,22 +107,24 @@ def set_option(socket: zmq.Socket[Any], option: int, value: int, key: str) -> No
         raise ConfigError(f"{key} = {value!r}: {why}") from None
 
 
-def bind(socket: zmq.Socket[Any], endpoint: str, key: str) -> str:
+def bind(socket: zmq.Socket[Any], endpoint: str, key: str, *, secured: bool = False) -> str:
     """Bind with LINGER 0 (closing never waits for unsent messages); returns the address
     bound (``tcp://127.0.0.1:0`` resolves to its real port). A failure closes the socket
     and is one ConfigError line naming the configuration ``key``. An address other
-    machines can reach is logged as the risk it is: these sockets authenticate no one."""
+    machines can reach is logged as the risk it is unless the socket is ``secured`` (a
+    CURVE server): without CURVE these sockets authenticate no one."""
     set_option(socket, zmq.LINGER, 0, key)
     try:
         socket.bind(endpoint)
     except zmq.ZMQError as why:
         socket.close()
         raise ConfigError(f"{key} = {endpoint!r}: cannot bind ({why})") from None
-    if not endpoint.startswith(LOOPBACK):
+    if not secured and not endpoint.startswith(LOOPBACK):
         log.warning(
             "socket reachable from the network without authentication: anyone who can "
             "reach it can read the live events or start, stop and mark sessions; bind "
-            "127.0.0.1 and tunnel it (ssh -L), or firewall it to the lab's machines",
+            "127.0.0.1 and tunnel it (ssh -L), firewall it to the lab's machines, or set "
+            "events.curve_server_secret (docs/security.md)",
             key=key,
             endpoint=endpoint,
         )

@@ -4,7 +4,8 @@
 control, pages) and builds the pipeline and the session manager over them; the stack
 releases everything in reverse, each step bounded so that the whole stays within the
 daemon's ``SHUTDOWN_S``: the robot first (3.5 s), the page server (1 s), the sockets, the
-ZeroMQ contexts, the inference executor, the systemd notifier.
+CURVE authenticators (1 s each), the ZeroMQ contexts, the inference executor, the systemd
+notifier.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from gazed.config import Config
 from gazed.core.clock import FrameClock
 from gazed.core.timebase import to_us
 from gazed.service.control import ControlServer, Handler
+from gazed.service.curve import server_curve, start_authenticator, stop_authenticator
 from gazed.service.events import EventPublisher, Listener
 from gazed.service.pages import PageServer
 from gazed.service.pipeline import Pipeline
@@ -87,13 +89,23 @@ async def open_resources(
     stack.callback(async_context.term)
     context: zmq.Context[Any] = zmq.Context()
     stack.callback(context.term)
+    curve = server_curve(config.events.curve_server_secret, config.events.curve_allowed_clients)
+    if curve is not None:
+        # One ZAP handler per context: each context's handshakes ask their own. Closed
+        # after the sockets, before the contexts end.
+        for each in (async_context, context):
+            stack.push_async_callback(stop_authenticator, start_authenticator(each, curve))
     publisher = stack.enter_context(
-        contextlib.closing(EventPublisher(context, config.events.pub, config.events.hwm))
+        contextlib.closing(
+            EventPublisher(context, config.events.pub, config.events.hwm, curve=curve)
+        )
     )
     for listener in listeners:
         publisher.listen(listener)
     control = stack.enter_context(
-        contextlib.closing(ControlServer(async_context, config.events.control, on_request))
+        contextlib.closing(
+            ControlServer(async_context, config.events.control, on_request, curve=curve)
+        )
     )
     clock = FrameClock(to_us(CLOCK_HORIZON_S))
     tasks = asyncio.TaskGroup()

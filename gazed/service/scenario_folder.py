@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from gazed.config import duration
+from gazed.config.toml import MAX_TOML_BYTES, TomlLimit, parse_toml
 from gazed.core.timebase import to_us
 from gazed.errors import ConfigError
 
@@ -64,7 +65,8 @@ def load_scenario(path: str | Path) -> ScenarioFolder:
     toml_path = given if given.suffix == ".toml" else given / SCENARIO_FILE
     source = str(toml_path)
     try:
-        data = tomllib.loads(toml_path.read_text(encoding="utf-8"))
+        with toml_path.open("rb") as stream:  # the size cap holds before anything is read
+            data = parse_toml(stream.read(MAX_TOML_BYTES + 1).decode("utf-8"))
     except OSError as why:
         raise ConfigError(
             f"scenario.path = {str(given)!r}: cannot read {source} ({why.strerror}); a scenario "
@@ -72,6 +74,8 @@ def load_scenario(path: str | Path) -> ScenarioFolder:
         ) from None
     except (UnicodeDecodeError, tomllib.TOMLDecodeError) as why:
         raise ConfigError(f"{source}: not valid TOML: {why}") from None
+    except TomlLimit as why:
+        raise ConfigError(f"{source}: {why}") from None
     root = toml_path.parent.resolve()
     entries = data.get("pages")
     if not isinstance(entries, list) or not entries:

@@ -135,10 +135,13 @@ class SessionManager:
 
     def recording(self) -> dict[str, Any]:
         """``recording_ok`` and ``recording_error`` (None, or why the latest recording
-        stopped being written, or could not be made), for the health event and status."""
+        stopped being written, or could not be made), and ``images_dropped`` (camera images
+        of ``recording.frames`` a slow disk could not take), for the health event and
+        status."""
         recorder = self.recorder
         error = self._recording_error if recorder is None else recorder.error
-        return {"recording_ok": error is None, "recording_error": error}
+        dropped = 0 if recorder is None else recorder.images_dropped
+        return {"recording_ok": error is None, "recording_error": error, "images_dropped": dropped}
 
     def status(self) -> dict[str, Any]:
         """The session running now, as the control socket's status tells it."""

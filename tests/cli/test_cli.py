@@ -138,7 +138,7 @@ def test_the_commands_in_their_order() -> None:
     result = run_cli("--help")
     assert result.code == 0
     commands = (
-        "replay,export-l2cs,bench,models,mock-robot,run,check,demo,events,control,calibrate,tune,"
+        "replay,export-l2cs,bench,models,mock-robot,run,check,demo,events,control,calibrate,keys,tune,"
         "analyze,report,config,simulate,detect"
     )
     assert "{" + commands + "}" in result.out

@@ -255,6 +255,7 @@ def test_a_full_disk_mid_session_stops_it_cleanly_and_the_next_one_starts(
     assert out["status_after"]["session"] == out["second"]
     assert out["status_after"]["recording_ok"] is True
     assert out["status_after"]["recording_error"] is None
+    assert out["status_after"]["images_dropped"] == 0  # recording.frames is off
     # told once, before the second session's first sentence; then the tablet went blank
     told = out["said"].index(out["told"])
     assert out["said"][told + 1 :] == ["This is 1."]

@@ -132,6 +132,8 @@ def test_the_shipped_scenario_keeps_text_off_the_top_band() -> None:
         ('[[pages]]\nurl = "http://x"\ntimeout_s = nan\n', "timeout_s = nan"),
         ('[[pages]]\nurl = "http://x"\nwait = 1\n', "unknown key wait"),
         ("[[pages]\n", "not valid TOML"),
+        ('title = "' + "x" * 1_100_000 + '"\n', "larger than 1024 KiB"),
+        ("a = " + "[" * 50 + "]" * 50 + "\n", "nested deeper than"),
     ],
 )
 def test_a_bad_scenario_is_one_clear_line(tmp_path: Path, toml: str, message: str) -> None:
