@@ -25,9 +25,9 @@ from gazed.study.population import (
     MAX_PARTICIPANTS,
     MAX_SEEDS,
     POPULATION_SPEECH_S,
-    format_report,
     population_report,
 )
+from gazed.study.population_table import format_report
 from gazed.study.simulate import Camera, simulate_session
 
 log = structlog.get_logger("gazed")

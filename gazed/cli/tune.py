@@ -99,14 +99,8 @@ def register(commands: Subparsers) -> None:
 def _tune(args: argparse.Namespace) -> int:
     from gazed.record.annotations import read_annotations
     from gazed.record.reader import read_recording
-    from gazed.study.tuning import (
-        detector_kind,
-        grid,
-        leave_one_participant_out,
-        rank,
-        session_of,
-        tally_table,
-    )
+    from gazed.study.search import grid, leave_one_participant_out, rank
+    from gazed.study.tuning import detector_kind, session_of, tally_table
 
     folders = recording_folders(args.recordings)
     sessions = []
@@ -149,7 +143,7 @@ def _tune(args: argparse.Namespace) -> int:
     # participant in view, so choosing among them would flatter the held-out scores.
     folds = leave_one_participant_out(dict(table), sessions)
     if args.trials:
-        from gazed.study.tuning import bayesian
+        from gazed.study.search import bayesian
 
         bar = _progress(args.trials, sessions, exact)
         table.update(bayesian(sessions, args.trials, progress=bar, **window))

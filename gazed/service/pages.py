@@ -34,11 +34,8 @@ from __future__ import annotations
 
 import asyncio
 import html
-import ipaddress
 import json
-import math
 import secrets
-import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any, Final
@@ -49,29 +46,22 @@ from aiohttp import web
 
 from gazed.config import Config
 from gazed.errors import ConfigError
+from gazed.service.page_clients import LOOPBACK, Clients, Gate, allowed_clients, worth_logging
+from gazed.service.page_html import TABLET_HTML, TARGET_HTML, with_button
 from gazed.service.scenario_folder import ScenarioFolder, ScenarioPage
 
 log = structlog.get_logger("gazed.pages")
 
-STATE_POLL_MS = 250
 TARGET_PATH = "/calibration/target"
-LOOPBACK: Final = ("127.0.0.0/8", "::1/128")
-"""The clients served when nothing else is said: this machine only."""
 TOKEN_BYTES = 24
 """The keys' randomness: 192 bits."""
 PRESS_BODY_MAX = 1024
 """The most bytes a request's body may have (a press is ``page=K``)."""
-REFUSE_HOLD_S = 1.0
-"""How long a refused connection is held for its request, to answer it, at most."""
-RESOLVE_RETRY_S = 5.0
-"""How often a name in the allowed clients is looked up again while it does not resolve."""
 ASSET_SUFFIXES: Final = frozenset(
     {".html", ".htm", ".css", ".js", ".png", ".jpg", ".jpeg", ".gif", ".svg", ".webp", ".ico"}
     | {".woff", ".woff2", ".ttf", ".otf", ".mp3", ".mp4", ".webm", ".ogg", ".wav"}
 )
 """What a scenario's folder serves: its pages and their assets, nothing else."""
-_ADDRESS = ipaddress.IPv4Address | ipaddress.IPv6Address
-_NETWORK = ipaddress.IPv4Network | ipaddress.IPv6Network
 
 
 @dataclass(frozen=True, slots=True)
@@ -86,65 +76,6 @@ class TabletState:
     """Whether the page has the button (``button`` mode)."""
     target: bool = False
     """Whether the calibration check's target is on screen (between sessions)."""
-
-
-def allowed_clients(config: Config) -> tuple[str, ...]:
-    """``pages.allow``, or when empty its default: the robot's host for Pepper (an address
-    or a name, looked up when serving starts), loopback otherwise."""
-    if config.pages.allow:
-        return config.pages.allow
-    if config.robot.adapter == "pepper":
-        host = urlsplit(config.robot.url).hostname
-        if host:
-            return (host,)
-    return LOOPBACK
-
-
-class _Clients:
-    """The clients served: networks, and names looked up (again, while they fail)."""
-
-    def __init__(self, entries: Iterable[str]) -> None:
-        self.networks: list[_NETWORK] = []
-        self.names: list[str] = []
-        for entry in entries:
-            try:
-                self.networks.append(ipaddress.ip_network(entry, strict=False))
-            except ValueError:
-                self.names.append(entry)
-        self.resolved: set[_ADDRESS] = set()
-        self._tried = -math.inf
-        self._lookup: asyncio.Task[None] | None = None
-
-    def allows(self, host: object) -> bool:
-        """Whether a peer's address is served; a refusal looks the names up again."""
-        try:
-            address = ipaddress.ip_address(str(host))
-        except ValueError:
-            return False
-        if isinstance(address, ipaddress.IPv6Address) and address.ipv4_mapped is not None:
-            address = address.ipv4_mapped
-        if address in self.resolved or any(address in n for n in self.networks):
-            return True
-        idle = self._lookup is None or self._lookup.done()
-        if self.names and idle and time.monotonic() - self._tried >= RESOLVE_RETRY_S:
-            self._lookup = asyncio.get_running_loop().create_task(self.resolve())
-        return False
-
-    async def resolve(self) -> None:
-        """Look the names up; one that does not resolve is logged and tried again later."""
-        self._tried = time.monotonic()
-        loop = asyncio.get_running_loop()
-        for name in self.names:
-            try:
-                found = await loop.getaddrinfo(name, None)
-            except OSError as why:
-                log.warning("an allowed client's name does not resolve", name=name, error=str(why))
-                continue
-            self.resolved.update(ipaddress.ip_address(info[4][0]) for info in found)
-
-    def close(self) -> None:
-        if self._lookup is not None:
-            self._lookup.cancel()
 
 
 class PageServer:
@@ -164,7 +95,7 @@ class PageServer:
         self.scenario = scenario
         self._state = state
         self._press = press
-        self._clients = _Clients(allow)
+        self._clients = Clients(allow)
         self.max_connections = max_connections
         """Connections served at once, at most."""
         self._idle_timeout_s = idle_timeout_s
@@ -239,7 +170,7 @@ class PageServer:
         try:
             # Not a TCPSite: every connection goes through the gate (clients, the cap).
             listener = await asyncio.get_running_loop().create_server(
-                lambda: _Gate(self, server), host.strip("[]"), int(port), reuse_address=True
+                lambda: Gate(self, server), host.strip("[]"), int(port), reuse_address=True
             )
         except OSError as why:
             await runner.cleanup()
@@ -318,7 +249,7 @@ class PageServer:
             return 403, "not an allowed client"
         if self.open_connections >= self.max_connections:
             self.refused_connections += 1
-            if _worth_logging(self.refused_connections):
+            if worth_logging(self.refused_connections):
                 log.warning(
                     "page server connections at their cap: one refused",
                     max_connections=self.max_connections,
@@ -329,7 +260,7 @@ class PageServer:
 
     def _refused(self, why: str, **fields: Any) -> None:
         self.refused_requests += 1
-        if _worth_logging(self.refused_requests):
+        if worth_logging(self.refused_requests):
             log.warning("page request refused", why=why, refused=self.refused_requests, **fields)
 
     def _guard(self, request: web.Request, *, screen: bool = False) -> None:
@@ -371,7 +302,7 @@ class PageServer:
     async def _tablet(self, request: web.Request) -> web.Response:
         self._guard(request, screen=True)
         key = json.dumps(request.match_info["key"])
-        text = _TABLET.replace("__KEY__", key)
+        text = TABLET_HTML.replace("__KEY__", key)
         return web.Response(text=text, content_type="text/html", charset="utf-8", headers=_NO_STORE)
 
     async def _file(self, request: web.Request) -> web.StreamResponse:
@@ -394,7 +325,7 @@ class PageServer:
         text = target.read_text(encoding="utf-8", errors="replace")
         page = request.query.get("page", "")
         if _is_number(page) and self._state().button:
-            text = _with_button(text, int(page), self._token)
+            text = with_button(text, int(page), self._token)
         return web.Response(text=text, content_type="text/html", charset="utf-8", headers=_NO_STORE)
 
     async def _wrap(self, request: web.Request) -> web.Response:
@@ -412,13 +343,13 @@ class PageServer:
             f'<body><iframe src="{url}"></iframe></body></html>'
         )
         if self._state().button:
-            body = _with_button(body, number, self._token)
+            body = with_button(body, number, self._token)
         return web.Response(text=body, content_type="text/html", charset="utf-8", headers=_NO_STORE)
 
     async def _target(self, request: web.Request) -> web.Response:
         self._guard(request)
         return web.Response(
-            text=_TARGET, content_type="text/html", charset="utf-8", headers=_NO_STORE
+            text=TARGET_HTML, content_type="text/html", charset="utf-8", headers=_NO_STORE
         )
 
     async def _button(self, request: web.Request) -> web.Response:
@@ -456,141 +387,5 @@ class PageServer:
 _NO_STORE: Final = {"Cache-Control": "no-store"}
 
 
-def _worth_logging(count: int) -> bool:
-    """Whether the ``count``-th refusal is logged: the 1st, 2nd, 4th, 8th..., so that a
-    flood cannot flood the journal too."""
-    return count & (count - 1) == 0
-
-
-class _Gate(asyncio.Protocol):
-    """A connection as the page server sees it first: served by aiohttp's handler, or
-    answered at once (403, 503) and closed, holding no slot."""
-
-    __slots__ = ("_factory", "_handler", "_pages", "_refusal", "_timer", "_transport")
-
-    def __init__(self, pages: PageServer, factory: Callable[[], asyncio.Protocol]) -> None:
-        self._pages = pages
-        self._factory = factory
-        self._handler: asyncio.Protocol | None = None
-        self._transport: asyncio.Transport | None = None
-        self._refusal = b""
-        self._timer: asyncio.TimerHandle | None = None
-
-    def connection_made(self, transport: asyncio.BaseTransport) -> None:
-        assert isinstance(transport, asyncio.Transport)
-        peer = transport.get_extra_info("peername")
-        refused = self._pages._admit(peer[0] if peer else None)
-        if refused is None:
-            self._handler = self._factory()
-            self._handler.connection_made(transport)
-            return
-        if self._pages.refusals_held >= self._pages.max_connections:
-            transport.abort()  # a flood: no answer, no descriptor held
-            return
-        self._pages.refusals_held += 1
-        status, reason = refused
-        text = f"{reason}\n".encode()
-        self._refusal = (
-            f"HTTP/1.1 {status} {reason}\r\nContent-Type: text/plain\r\n"
-            f"Content-Length: {len(text)}\r\nConnection: close\r\n\r\n"
-        ).encode() + text
-        self._transport = transport
-        # Answered once its request arrives (closing before would reset it unread).
-        self._timer = asyncio.get_running_loop().call_later(REFUSE_HOLD_S, transport.abort)
-
-    def data_received(self, data: bytes) -> None:
-        if self._handler is not None:
-            self._handler.data_received(data)
-        elif self._transport is not None and not self._transport.is_closing():
-            self._transport.write(self._refusal)
-            self._transport.close()
-
-    def eof_received(self) -> bool | None:
-        return None if self._handler is None else self._handler.eof_received()
-
-    def connection_lost(self, exc: Exception | None) -> None:
-        if self._timer is not None:
-            self._timer.cancel()
-            self._pages.refusals_held -= 1
-        if self._handler is not None:
-            self._handler.connection_lost(exc)
-
-    def pause_writing(self) -> None:
-        if self._handler is not None:
-            self._handler.pause_writing()
-
-    def resume_writing(self) -> None:
-        if self._handler is not None:
-            self._handler.resume_writing()
-
-
 def _is_number(text: str) -> bool:
     return text.isascii() and text.isdigit() and len(text) < 10
-
-
-_BUTTON = """<div id="gazed-button" style="position:fixed;left:0;right:0;bottom:0;height:110px;\
-text-align:center;z-index:1000">\
-<button type="button" onclick="gazedPress()" style="font-size:40px;padding:14px 80px;\
-border-radius:12px;border:0;background:#1f6feb;color:#fff">Done</button></div>
-<script>
-function gazedPress() {
-  var box = document.getElementById("gazed-button");
-  box.style.visibility = "hidden";
-  var r = new XMLHttpRequest();
-  r.open("POST", "/__KEY__/button", true);
-  r.setRequestHeader("Content-Type", "application/x-www-form-urlencoded");
-  r.send("page=__PAGE__");
-}
-</script>
-"""
-
-
-def _with_button(text: str, page: int, token: str) -> str:
-    snippet = _BUTTON.replace("__PAGE__", str(page)).replace("__KEY__", token)
-    at = text.lower().rfind("</body>")
-    return text + snippet if at < 0 else text[:at] + snippet + text[at:]
-
-
-# The dot sits in the middle of the screen, where the tablet AOI's centre is meant to be.
-_TARGET = """<!DOCTYPE html>
-<html lang="en"><head><meta charset="utf-8"><title>gazed calibration target</title>
-<meta name="viewport" content="width=1280, height=800">
-<style>html,body{margin:0;height:100%;overflow:hidden;background:#fff}
-#dot{position:absolute;left:50%;top:50%;width:64px;height:64px;margin:-32px 0 0 -32px;
-border-radius:50%;background:#d1242f}
-#dot div{position:absolute;left:24px;top:24px;width:16px;height:16px;border-radius:50%;
-background:#fff}</style></head>
-<body><div id="dot"><div></div></div></body></html>
-"""
-
-_TABLET = (
-    """<!DOCTYPE html>
-<html lang="en"><head><meta charset="utf-8"><title>gazed tablet</title>
-<meta name="viewport" content="width=1280, height=800">
-<style>html,body{margin:0;height:100%;overflow:hidden;background:#fff}
-iframe{border:0;width:100%;height:100%;display:block}</style></head>
-<body><iframe id="page" src="about:blank"></iframe>
-<script>
-var key = __KEY__;
-var shown = "";
-function poll() {
-  var r = new XMLHttpRequest();
-  r.open("GET", "/" + key + "/state", true);
-  r.onreadystatechange = function () {
-    if (r.readyState !== 4) { return; }
-    if (r.status === 200) {
-      var state = JSON.parse(r.responseText);
-      var want = state.url ? state.url : "about:blank";
-      if (want !== shown) {
-        document.getElementById("page").src = want;
-        shown = want;
-      }
-    }
-    setTimeout(poll, __POLL__);
-  };
-  r.send();
-}
-poll();
-</script></body></html>
-"""
-).replace("__POLL__", json.dumps(STATE_POLL_MS))

@@ -25,7 +25,8 @@ from gazed.config import load_config
 from gazed.core.clock import FrameClock
 from gazed.errors import ConfigError
 from gazed.record.writer import Recorder
-from gazed.service.pages import LOOPBACK, PageServer, TabletState, allowed_clients
+from gazed.service.page_clients import LOOPBACK, allowed_clients
+from gazed.service.pages import PageServer, TabletState
 from gazed.service.pipeline import Pipeline
 from gazed.service.scenario_folder import load_scenario
 from gazed.service.session import FrameResult

@@ -21,12 +21,12 @@ from gazed.study.population import (
     KINDS,
     Member,
     draw_population,
-    format_report,
     kind_figures,
     population_report,
     run_member,
     without_bias,
 )
+from gazed.study.population_table import format_report
 from gazed.study.replay import replay_recording
 from gazed.study.simulate import Camera, simulate_session
 from tests.support.cli import run_cli

@@ -15,16 +15,15 @@ from gazed.core.timebase import to_us
 from gazed.record.offline import write_recording
 from gazed.record.reader import read_recording
 from gazed.study.replay import replay_recording
+from gazed.study.search import grid, rank
 from gazed.study.simulate import simulate_session
 from gazed.study.tuning import (
     Params,
     Score,
     Session,
     evaluate,
-    grid,
     labels,
     pooled,
-    rank,
     session_of,
     tally_table,
 )
@@ -102,7 +101,7 @@ def test_tune_prints_a_ranking_a_cross_validation_and_a_snippet(tmp_path: Path) 
 
 def test_the_bayesian_search_explores_and_finds_good_points(tmp_path: Path) -> None:
     pytest.importorskip("optuna", reason="--trials needs optuna (pip install 'gazed[tune]')")
-    from gazed.study.tuning import bayesian
+    from gazed.study.search import bayesian
 
     sessions = [
         session_of(read_recording(f)) for f in simulated_recordings(tmp_path / "recs", count=4)

@@ -18,13 +18,13 @@ from gazed.record.offline import write_recording
 from gazed.record.reader import Recording, read_recording
 from gazed.study.participant import Profile
 from gazed.study.replay import replay_recording
+from gazed.study.search import grid
 from gazed.study.simulate import Camera, simulate_session
 from gazed.study.tuning import (
     ADAPTIVE,
     Params,
     Session,
     Tally,
-    grid,
     labels,
     pooled,
     session_of,
@@ -195,7 +195,7 @@ def test_the_grid_covers_the_adaptive_keys() -> None:
 
 def test_the_bayesian_search_covers_the_adaptive_keys(adaptive_set: list[Path]) -> None:
     pytest.importorskip("optuna", reason="--trials needs optuna (pip install 'gazed[tune]')")
-    from gazed.study.tuning import bayesian
+    from gazed.study.search import bayesian
 
     sessions = sessions_of(adaptive_set[:2])
     table = bayesian(sessions, 12, early_us=EARLY, late_us=LATE, seed=2)
