@@ -162,6 +162,7 @@ class Daemon:
                 tasks.create_task(live.pipeline.inference()),
                 tasks.create_task(self._health(live)),
                 tasks.create_task(live.control.serve()),
+                tasks.create_task(live.publisher.guard()),
             ]
             if not self._stop.is_set():
                 stages.append(tasks.create_task(self._begin(live)))
@@ -212,8 +213,13 @@ class Daemon:
         return self._parts.pipeline.stages_answer()
 
     def health(self) -> dict[str, Any]:
-        """The health event's fields: the pipeline's, and whether the recording writes."""
-        return {**self._parts.pipeline.health(), **self._parts.sessions.recording()}
+        """The health event's fields: the pipeline's, whether the recording writes, and the
+        events socket's resets for subscription floods."""
+        return {
+            **self._parts.pipeline.health(),
+            **self._parts.sessions.recording(),
+            "subscription_floods": self._parts.publisher.floods,
+        }
 
     # --- control ----------------------------------------------------------------------
 

@@ -1,4 +1,4 @@
-"""Live events on a ZeroMQ PUB socket: multipart ``[topic, msgpack map]`` (docs/events.md).
+"""Live events on a ZeroMQ XPUB socket: multipart ``[topic, msgpack map]`` (docs/events.md).
 
 Every payload carries ``v`` (the schema version), ``seq`` (one counter per session, across
 topics), ``t`` (seconds on the frame clock) and ``session``. Sending never waits: a
@@ -8,6 +8,10 @@ never slows down for it.
 
 from __future__ import annotations
 
+import asyncio
+import socket
+import subprocess  # nosec B404
+import sys
 from collections.abc import Callable, Mapping
 from enum import StrEnum
 from typing import Any
@@ -16,8 +20,8 @@ import msgpack
 import structlog
 import zmq
 
-from gazed.errors import ConfigError
-from gazed.service.curve import ServerCurve, make_server
+from gazed.errors import ConfigError, GazedError
+from gazed.service.curve import ServerCurve
 
 log = structlog.get_logger("gazed.events")
 
@@ -38,28 +42,46 @@ class Topic(StrEnum):
 Listener = Callable[[str, Mapping[str, Any]], None]
 
 
+RELAY_START_S = 10.0
+"""How long the events relay has to bind and say so (it starts in well under a second)."""
+RELAY_CHECK_S = 0.1
+"""How often :meth:`EventPublisher.guard` checks that the relay runs."""
+RELAY_STOP_S = 2.0
+"""How long the relay has to exit once its channel is closed, before it is killed."""
+
+
 class EventPublisher:
     """Numbers, stamps and publishes events; also hands each one to in-process listeners.
-    With ``curve`` the socket is a CURVE server (its context's authenticator decides who
-    may subscribe)."""
 
-    def __init__(
-        self,
-        context: zmq.Context[Any],
-        endpoint: str,
-        hwm: int = 1000,
-        *,
-        curve: ServerCurve | None = None,
-    ) -> None:
-        socket = context.socket(zmq.PUB)
-        set_option(socket, zmq.SNDHWM, hwm, "events.hwm")
-        if curve is not None:
-            make_server(socket, curve)
-        self.endpoint = bind(socket, endpoint, "events.pub", secured=curve is not None)
-        self._socket = socket
+    The socket itself is held by the events relay, a process of its own
+    (:mod:`gazed.service.relay`: what subscribers do grows the relay, never the daemon);
+    this side (the one use of :mod:`subprocess` in gazed: bandit B404) sends it each
+    event over a Unix socket pair without waiting, and
+    :meth:`guard` starts a new relay at the same address when one ends. With ``curve``
+    the socket is a CURVE server allowing only ``curve.allowed_clients``. ``floods``
+    counts the socket's resets and the relay's restarts; ``dropped`` the events the relay
+    could not take in time."""
+
+    def __init__(self, endpoint: str, hwm: int = 1000, *, curve: ServerCurve | None = None) -> None:
+        check_option(hwm, "events.hwm")
+        secrets = None if curve is None else curve_fields(curve)
+        self._settings = {"endpoint": endpoint, "hwm": hwm, "curve": secrets}
         self.session = ""
+        self.floods = 0
+        self.dropped = 0
         self._seq = 0
         self._listeners: list[Listener] = []
+        self._closed = False
+        self._unbound = False
+        self._relay: subprocess.Popen[bytes] | None = None
+        self._channel: socket.socket | None = None
+        self.endpoint = self._start(endpoint)
+        warn_if_exposed(endpoint, "events.pub", secured=curve is not None)
+
+    @property
+    def relay_pid(self) -> int | None:
+        """The events relay's process id (None while it is started again, or closed)."""
+        return None if self._relay is None else self._relay.pid
 
     def listen(self, listener: Listener) -> None:
         """Call ``listener(topic, payload)`` for every event, in order (the demo's timeline)."""
@@ -76,17 +98,126 @@ class EventPublisher:
         payload = {"v": SCHEMA_VERSION, "seq": self._seq, "t": t_s, "session": self.session}
         payload.update(fields)
         self._seq += 1
-        # A PUB socket drops what a subscriber's queue cannot hold; it never waits.
-        self._socket.send_multipart(
-            [topic.encode(), msgpack.packb(payload, use_bin_type=True)], flags=zmq.NOBLOCK
-        )
+        self._send(topic.encode(), msgpack.packb(payload, use_bin_type=True))
         for listener in self._listeners:
             listener(topic.value, payload)
         return payload
 
+    def _send(self, topic: bytes, packed: bytes) -> None:
+        channel = self._channel
+        if channel is None:  # the relay is being started again
+            self.dropped += 1
+            return
+        self._reports(channel)
+        try:
+            channel.send(bytes([len(topic)]) + topic + packed)
+        except BlockingIOError:  # the relay is behind: like a full PUB queue, drop it
+            self.dropped += 1
+        except OSError:  # the relay has ended; guard() starts another
+            self.dropped += 1
+
+    def _reports(self, channel: socket.socket) -> None:
+        """Read what the relay has said since (floods)."""
+        while True:
+            try:
+                packet = channel.recv(4096)
+            except (BlockingIOError, OSError):
+                return
+            if not packet:
+                return
+            said = msgpack.unpackb(packet)
+            if "flood" in said:
+                self.floods += 1
+                log.warning(
+                    "subscription flood on the events socket: it was reset, and "
+                    "subscribers reconnect; set events.curve_server_secret to keep unknown "
+                    "clients out (docs/security.md)",
+                    endpoint=self.endpoint,
+                    floods=self.floods,
+                )
+
+    async def guard(self) -> None:
+        """Start the relay again, at the same address, whenever it has ended (a task of the
+        daemon's TaskGroup, cancelled at the end)."""
+        while True:
+            await asyncio.sleep(RELAY_CHECK_S)
+            relay, channel = self._relay, self._channel
+            if channel is not None:
+                self._reports(channel)
+            if relay is not None and relay.poll() is None:
+                continue
+            if relay is not None:  # it has ended (None: a start that failed is retried)
+                self.floods += 1
+                log.warning(
+                    "the events relay ended (a subscription flood faster than its reset, "
+                    "or a crash) and is started again: subscribers reconnect",
+                    exit_code=relay.returncode,
+                    floods=self.floods,
+                )
+            self._stop_relay()
+            try:
+                await asyncio.to_thread(self._start, self.endpoint)
+            except GazedError as why:  # the port was taken meanwhile: try again
+                if not self._unbound:
+                    log.error("the events relay cannot start again", why=str(why))
+                self._unbound = True
+                continue
+            self._unbound = False
+
+    def _start(self, endpoint: str) -> str:
+        """Start a relay, hand it its settings and wait until it has bound; returns the
+        address bound. A bind it cannot do is one ConfigError line."""
+        ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        try:
+            # bandit B603: this interpreter and this package's module, no shell, no input.
+            relay = subprocess.Popen(  # nosec B603
+                [sys.executable, "-m", "gazed.service.relay", str(theirs.fileno())],
+                pass_fds=[theirs.fileno()],
+                stdin=subprocess.DEVNULL,
+            )
+        finally:
+            theirs.close()
+        ours.settimeout(RELAY_START_S)
+        try:
+            ours.send(msgpack.packb({**self._settings, "endpoint": endpoint}))
+            said = msgpack.unpackb(ours.recv(65536) or msgpack.packb({}))
+        except (OSError, ValueError) as why:
+            said = {"error": f"the events relay did not start ({why})"}
+        if "bound" not in said or self._closed:  # closed meanwhile, in guard()'s thread
+            ours.close()
+            stop(relay, RELAY_STOP_S)
+            raise ConfigError(str(said.get("error", "the events relay was stopped at start")))
+        ours.setblocking(False)
+        self._relay, self._channel = relay, ours
+        return str(said["bound"])
+
+    def _stop_relay(self) -> None:
+        channel, relay = self._channel, self._relay
+        self._channel = self._relay = None
+        if channel is not None:
+            channel.close()  # the relay exits when it reads the end
+        if relay is not None:
+            stop(relay, RELAY_STOP_S)
+
     def close(self) -> None:
-        """Close the socket (unsent messages are dropped: LINGER 0)."""
-        self._socket.close()
+        """Stop the relay (unsent events are dropped), within :data:`RELAY_STOP_S`."""
+        self._closed = True
+        self._stop_relay()
+
+
+def curve_fields(curve: ServerCurve) -> list[Any]:
+    """The CURVE settings as the relay takes them: the keys and the allowed clients'
+    folder (its absolute path: the relay may resolve it after a restart)."""
+    return [curve.keys.public, curve.keys.secret, str(curve.allowed_clients.absolute())]
+
+
+def stop(process: subprocess.Popen[bytes], timeout_s: float) -> None:
+    """Wait up to ``timeout_s`` for ``process`` to exit, then kill it."""
+    try:
+        process.wait(timeout_s)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        process.wait()
 
 
 INT32_MAX = 2**31 - 1
@@ -95,30 +226,51 @@ LOOPBACK = ("tcp://127.", "tcp://localhost:", "tcp://[::1]:", "ipc://", "inproc:
 """Endpoints only this machine can reach."""
 
 
+def check_option(value: int, key: str) -> None:
+    """A value for an integer socket option; one ConfigError line naming ``key`` if
+    ZeroMQ cannot take it."""
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= INT32_MAX:
+        raise ConfigError(f"{key} = {value!r}: must be an integer from 0 to {INT32_MAX}")
+
+
 def set_option(socket: zmq.Socket[Any], option: int, value: int, key: str) -> None:
     """Set an integer socket option; a value ZeroMQ cannot take closes the socket (an open
     one would hold ``context.term()`` for ever) and is one ConfigError line naming ``key``."""
     try:
-        if isinstance(value, bool) or not 0 <= value <= INT32_MAX:
-            raise ValueError(f"must be an integer from 0 to {INT32_MAX}")
+        check_option(value, key)
         socket.setsockopt(option, value)
-    except (ValueError, OverflowError, zmq.ZMQError) as why:
+    except ConfigError:
+        socket.close()
+        raise
+    except zmq.ZMQError as why:
         socket.close()
         raise ConfigError(f"{key} = {value!r}: {why}") from None
 
 
 def bind(socket: zmq.Socket[Any], endpoint: str, key: str, *, secured: bool = False) -> str:
+    """:func:`bind_quietly`, and :func:`warn_if_exposed`."""
+    bound = bind_quietly(socket, endpoint, key)
+    warn_if_exposed(endpoint, key, secured=secured)
+    return bound
+
+
+def bind_quietly(socket: zmq.Socket[Any], endpoint: str, key: str) -> str:
     """Bind with LINGER 0 (closing never waits for unsent messages); returns the address
     bound (``tcp://127.0.0.1:0`` resolves to its real port). A failure closes the socket
-    and is one ConfigError line naming the configuration ``key``. An address other
-    machines can reach is logged as the risk it is unless the socket is ``secured`` (a
-    CURVE server): without CURVE these sockets authenticate no one."""
+    and is one ConfigError line naming the configuration ``key``."""
     set_option(socket, zmq.LINGER, 0, key)
     try:
         socket.bind(endpoint)
     except zmq.ZMQError as why:
         socket.close()
         raise ConfigError(f"{key} = {endpoint!r}: cannot bind ({why})") from None
+    last = socket.getsockopt(zmq.LAST_ENDPOINT)
+    return last.decode() if isinstance(last, bytes) and last else endpoint
+
+
+def warn_if_exposed(endpoint: str, key: str, *, secured: bool) -> None:
+    """Log an address other machines can reach as the risk it is unless the socket is
+    ``secured`` (a CURVE server): without CURVE these sockets authenticate no one."""
     if not secured and not endpoint.startswith(LOOPBACK):
         log.warning(
             "socket reachable from the network without authentication: anyone who can "
@@ -128,8 +280,6 @@ def bind(socket: zmq.Socket[Any], endpoint: str, key: str, *, secured: bool = Fa
             key=key,
             endpoint=endpoint,
         )
-    last = socket.getsockopt(zmq.LAST_ENDPOINT)
-    return last.decode() if isinstance(last, bytes) and last else endpoint
 
 
 def decode(frames: list[bytes]) -> tuple[str, dict[str, Any]]:

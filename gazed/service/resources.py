@@ -16,7 +16,6 @@ from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import structlog
 import zmq
@@ -87,17 +86,17 @@ async def open_resources(
     stack.callback(executor.shutdown, wait=False, cancel_futures=True)
     async_context = zmq.asyncio.Context()
     stack.callback(async_context.term)
-    context: zmq.Context[Any] = zmq.Context()
-    stack.callback(context.term)
     curve = server_curve(config.events.curve_server_secret, config.events.curve_allowed_clients)
     if curve is not None:
-        # One ZAP handler per context: each context's handshakes ask their own. Closed
-        # after the sockets, before the contexts end.
-        for each in (async_context, context):
-            stack.push_async_callback(stop_authenticator, start_authenticator(each, curve))
+        # The control socket's handshakes ask its context's ZAP handler (the events
+        # relay runs its own). Closed after the socket, before the context ends.
+        stack.push_async_callback(stop_authenticator, start_authenticator(async_context, curve))
+    # Starting the events relay waits for its process to bind: not on the loop.
     publisher = stack.enter_context(
         contextlib.closing(
-            EventPublisher(context, config.events.pub, config.events.hwm, curve=curve)
+            await asyncio.to_thread(
+                EventPublisher, config.events.pub, config.events.hwm, curve=curve
+            )
         )
     )
     for listener in listeners:

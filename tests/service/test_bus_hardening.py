@@ -18,7 +18,7 @@ import zmq.asyncio
 from gazed.config import load_config
 from gazed.errors import ConfigError
 from gazed.service.control import MAX_REQUEST_BYTES, PACES, ControlServer, request
-from gazed.service.events import EventPublisher
+from gazed.service.events import EventPublisher, set_option
 
 
 class Clock:
@@ -135,9 +135,13 @@ def test_an_hwm_beyond_int32_is_one_config_error() -> None:
 
 
 def test_a_socket_whose_option_fails_is_closed_and_the_context_terminates() -> None:
-    context: zmq.Context[Any] = zmq.Context()
     with pytest.raises(ConfigError, match=r"events\.hwm = 1099511627776"):
-        EventPublisher(context, "tcp://127.0.0.1:0", hwm=2**40)
+        EventPublisher("tcp://127.0.0.1:0", hwm=2**40)
+    context: zmq.Context[Any] = zmq.Context()
+    socket = context.socket(zmq.PUB)
+    with pytest.raises(ConfigError, match=r"events\.hwm = -1"):
+        set_option(socket, zmq.SNDHWM, -1, "events.hwm")
+    assert socket.closed
     done = threading.Thread(target=context.term, daemon=True)
     done.start()
     done.join(30)
@@ -145,13 +149,10 @@ def test_a_socket_whose_option_fails_is_closed_and_the_context_terminates() -> N
 
 
 def test_a_non_loopback_bind_warns_of_the_risk(capsys: pytest.CaptureFixture[str]) -> None:
-    context: zmq.Context[Any] = zmq.Context()
-    publisher = EventPublisher(context, "tcp://0.0.0.0:0")
+    publisher = EventPublisher("tcp://0.0.0.0:0")
     publisher.close()
-    context.term()
-    quiet = EventPublisher(context := zmq.Context(), "tcp://127.0.0.1:0")
+    quiet = EventPublisher("tcp://127.0.0.1:0")
     quiet.close()
-    context.term()
     err = capsys.readouterr()
     text = err.out + err.err
     assert text.count("without authentication") == 1

@@ -135,9 +135,7 @@ def handshake(monitor: zmq.Socket[Any]) -> int:
 
 def test_only_an_allowed_subscriber_gets_events(keys: Path, intruder: Path) -> None:
     curve = server_of(keys)
-    context: zmq.Context[Any] = zmq.Context()
-    authenticator = start_authenticator(context, curve)
-    publisher = EventPublisher(context, "tcp://127.0.0.1:0", curve=curve)
+    publisher = EventPublisher("tcp://127.0.0.1:0", curve=curve)
     clients: zmq.Context[Any] = zmq.Context()
     sockets: list[zmq.Socket[Any]] = []
     try:
@@ -170,8 +168,6 @@ def test_only_an_allowed_subscriber_gets_events(keys: Path, intruder: Path) -> N
             socket.close()
         clients.term()
         publisher.close()
-        asyncio.run(stop_authenticator(authenticator))
-        context.term()
 
 
 @contextlib.contextmanager
@@ -185,10 +181,9 @@ def serving_in_a_thread(keys: Path) -> Iterator[tuple[str, str]]:
 
     async def serve() -> None:
         async_context = zmq.asyncio.Context()
-        context: zmq.Context[Any] = zmq.Context()
-        authenticators = [start_authenticator(c, curve) for c in (async_context, context)]
+        authenticator = start_authenticator(async_context, curve)
         server = ControlServer(async_context, "tcp://127.0.0.1:0", Handler(), curve=curve)
-        publisher = EventPublisher(context, "tcp://127.0.0.1:0", curve=curve)
+        publisher = EventPublisher("tcp://127.0.0.1:0", curve=curve)
         task = asyncio.create_task(server.serve())
         endpoints.extend([server.endpoint, publisher.endpoint])
         ready.set()
@@ -199,10 +194,8 @@ def serving_in_a_thread(keys: Path) -> Iterator[tuple[str, str]]:
         await asyncio.gather(task, return_exceptions=True)
         server.close()
         publisher.close()
-        for authenticator in authenticators:
-            await stop_authenticator(authenticator)
+        await stop_authenticator(authenticator)
         async_context.term()
-        context.term()
 
     thread = threading.Thread(target=asyncio.run, args=(serve(),), daemon=True)
     thread.start()

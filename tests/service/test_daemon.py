@@ -215,6 +215,7 @@ async def test_the_control_socket_answers_everything(tmp_path: Path, robot: Any)
         assert status["ok"]
         assert status["session"] is None
         assert status["provider"] == "CPUExecutionProvider"
+        assert status["subscription_floods"] == 0
         socket = zmq.asyncio.Context.instance().socket(zmq.DEALER)
         socket.setsockopt(zmq.LINGER, 0)
         socket.connect(endpoint)

@@ -1,0 +1,235 @@
+"""The events relay: the process that holds the events socket, so that what subscribers do
+cannot grow the daemon (docs/events.md, docs/security.md).
+
+ZeroMQ takes in every subscription message a subscriber sends, without bound and in its own
+I/O thread (libzmq keeps them in the socket's subscription table, even with
+``XPUB_MANUAL``): one subscriber sending a million distinct subscriptions raised a daemon
+by 117 MB here, and the issue's by 3 GB, for good. So the daemon never binds the events
+socket itself: it starts this process (``python -m gazed.service.relay FD``), hands it the
+socket's settings and then every event over a Unix socket pair, and the relay publishes
+them on an XPUB. Here:
+
+- only subscriptions that can match a topic are applied, and more than
+  :data:`FLOOD_PER_S` subscription messages in a second is a flood: the socket is closed,
+  which frees all ZeroMQ had taken in, and bound again at the same address (subscribers
+  reconnect and subscribe again by themselves);
+- the process's data is capped at :data:`DATA_LIMIT_MB` (``RLIMIT_DATA``), so a flood
+  faster than that reset ends the relay, not the daemon, and the daemon starts a new one.
+
+The relay reports to the daemon on the same socket pair (:func:`report`): that it is bound,
+that it could not bind, or that it reset the socket; it exits when the daemon closes its
+end.
+"""
+
+from __future__ import annotations
+
+import resource
+import socket as sockets
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import msgpack
+import zmq
+
+from gazed.errors import ConfigError
+from gazed.service.curve import KeyPair, ServerCurve, make_server, start_authenticator
+from gazed.service.events import INT32_MAX, Topic, bind_quietly, set_option
+
+SUBSCRIPTION_MAX_BYTES = 1024
+"""The largest message a subscriber may send, its handshake's included (CURVE's INITIATE is
+about 300 bytes; a subscription is a flag byte or a short command name and a topic prefix,
+and the longest topic is 11 bytes): a larger one disconnects the subscriber."""
+FLOOD_PER_S = 1000
+"""Subscription messages the relay takes in one second before it treats them as a flood:
+a real subscriber sends one per topic when it connects, and again when it reconnects."""
+DRAIN_S = 0.05
+"""How long the relay waits for an event before it reads pending subscriptions anyway."""
+DATA_LIMIT_MB = 256
+"""The relay's data segment cap (``RLIMIT_DATA``): it needs about 40 MB, the rest is room
+for one burst of subscriptions before the flood reset."""
+EVENTS_PER_WAKE = 256
+"""Events forwarded at most between two reads of the subscriptions."""
+
+
+def admitted(subscription: bytes) -> bool:
+    """Whether a subscription can match a topic: the empty prefix or a prefix of one.
+    Others match nothing, so refusing them changes nothing a subscriber sees."""
+    return any(topic.encode().startswith(subscription) for topic in Topic)
+
+
+def report(channel: sockets.socket, **fields: Any) -> None:
+    """Tell the daemon something (one msgpack map per packet)."""
+    channel.send(msgpack.packb(fields))
+
+
+class GuardedPublisher:
+    """The XPUB that applies only subscriptions that can match a topic, and is reset on a
+    flood (see the module). ``clock`` (seconds, monotonic) times the flood window;
+    ``on_flood`` is told of each reset."""
+
+    def __init__(
+        self,
+        context: zmq.Context[Any],
+        endpoint: str,
+        hwm: int,
+        curve: ServerCurve | None,
+        *,
+        on_flood: Callable[[int], None],
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self._context, self._hwm, self._curve = context, hwm, curve
+        self._on_flood, self._clock = on_flood, clock
+        self._socket: zmq.Socket[Any] | None = self._open()
+        self.endpoint = bind_quietly(self._socket, endpoint, "events.pub")
+        self.floods = 0
+        self.unbound: str | None = None
+        self._window_start, self._window_count = clock(), 0
+
+    def _open(self) -> zmq.Socket[Any]:
+        socket: zmq.Socket[Any] = self._context.socket(zmq.XPUB)
+        set_option(socket, zmq.SNDHWM, self._hwm, "events.hwm")
+        set_option(socket, zmq.XPUB_MANUAL, 1, "events.pub")
+        set_option(socket, zmq.MAXMSGSIZE, SUBSCRIPTION_MAX_BYTES, "events.pub")
+        if self._curve is not None:
+            make_server(socket, self._curve)
+        return socket
+
+    @property
+    def socket(self) -> zmq.Socket[Any] | None:
+        """The XPUB, or None between a reset and the bind that follows it."""
+        return self._socket
+
+    def send(self, topic: bytes, payload: bytes) -> None:
+        """Publish one event, never waiting (a subscriber's full queue loses it)."""
+        self.admit()
+        if self._socket is not None:
+            self._socket.send_multipart([topic, payload], flags=zmq.NOBLOCK)
+
+    def admit(self) -> None:
+        """Read the subscriptions waiting on the socket: apply those that can match a
+        topic; on a flood, close the socket (it is bound again on the next call)."""
+        if self._socket is None:
+            self._rebind()
+            return
+        now = self._clock()
+        if now - self._window_start >= 1.0:
+            self._window_start, self._window_count = now, 0
+        while self._window_count <= FLOOD_PER_S:
+            try:
+                message = self._socket.recv(zmq.NOBLOCK)
+            except zmq.Again:
+                return
+            self._window_count += 1
+            flag, prefix = message[:1], message[1:]
+            if flag in (b"\x00", b"\x01") and admitted(prefix):
+                option = zmq.SUBSCRIBE if flag == b"\x01" else zmq.UNSUBSCRIBE
+                try:  # XPUB_MANUAL: applies to the subscriber whose message was read last
+                    self._socket.setsockopt(option, prefix)
+                except zmq.ZMQError:  # who sent it has gone meanwhile
+                    continue
+        self.floods += 1
+        self._on_flood(self.floods)
+        # ZeroMQ frees the port in its own thread: the next call binds it again.
+        self._socket.close()
+        self._socket = None
+
+    def _rebind(self) -> None:
+        try:
+            socket = self._open()
+            bind_quietly(socket, self.endpoint, "events.pub")
+        except ConfigError as why:  # another program took the port meanwhile: try again
+            self.unbound = str(why)
+            return
+        self._socket, self.unbound = socket, None
+        self._window_start, self._window_count = self._clock(), 0
+
+    def close(self) -> None:
+        """Close the socket (LINGER 0: unsent events are dropped)."""
+        if self._socket is not None:
+            self._socket.close()
+            self._socket = None
+
+
+def settings(packet: bytes) -> tuple[str, int, ServerCurve | None]:
+    """The daemon's first packet: the endpoint, the high-water mark and the CURVE keys
+    (sent here rather than on the command line, which every local user can read)."""
+    fields = msgpack.unpackb(packet)
+    curve = None
+    if fields["curve"] is not None:
+        public, secret, allowed = fields["curve"]
+        curve = ServerCurve(KeyPair(public, secret), Path(allowed))
+    hwm = fields["hwm"]
+    if not isinstance(hwm, int) or not 0 <= hwm <= INT32_MAX:
+        raise ConfigError(f"events.hwm = {hwm!r}: must be an integer from 0 to {INT32_MAX}")
+    return str(fields["endpoint"]), hwm, curve
+
+
+def serve(channel: sockets.socket) -> None:
+    """Bind, report, then forward events until the daemon closes its end."""
+    endpoint, hwm, curve = settings(channel.recv(65536))
+    context: zmq.Context[Any] = zmq.Context()
+    authenticator = None if curve is None else start_authenticator(context, curve)
+    try:
+        publisher = GuardedPublisher(
+            context, endpoint, hwm, curve, on_flood=lambda n: report(channel, flood=n)
+        )
+    except ConfigError as why:
+        report(channel, error=str(why))
+        return
+    report(channel, bound=publisher.endpoint)
+    channel.setblocking(False)
+    poller = zmq.Poller()
+    poller.register(channel, zmq.POLLIN)
+    try:
+        while True:
+            socket = publisher.socket
+            if socket is not None:
+                poller.register(socket, zmq.POLLIN)
+            ready = dict(poller.poll(round(DRAIN_S * 1000)))
+            if socket is not None:
+                poller.unregister(socket)
+            if channel.fileno() in ready and not forward(channel, publisher):
+                return
+            publisher.admit()
+    finally:
+        publisher.close()
+        if authenticator is not None:
+            authenticator.stop()
+        context.term()
+
+
+def forward(channel: sockets.socket, publisher: GuardedPublisher) -> bool:
+    """Publish the events waiting on the channel; False once the daemon has closed it."""
+    for _ in range(EVENTS_PER_WAKE):
+        try:
+            packet = channel.recv(1 << 20)
+        except BlockingIOError:
+            return True
+        except ConnectionError:
+            return False
+        if not packet:
+            return False
+        length = packet[0]
+        publisher.send(packet[1 : 1 + length], packet[1 + length :])
+    return True
+
+
+def main(argv: list[str]) -> int:
+    """``python -m gazed.service.relay FD``: FD is the relay's end of the socket pair."""
+    limit = DATA_LIMIT_MB << 20
+    resource.setrlimit(resource.RLIMIT_DATA, (limit, limit))
+    channel = sockets.socket(fileno=int(argv[1]))
+    try:
+        serve(channel)
+    except KeyboardInterrupt:  # the terminal's Ctrl-C reaches the whole process group
+        pass
+    finally:
+        channel.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv))

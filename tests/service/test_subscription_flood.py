@@ -1,0 +1,213 @@
+"""Issue 13's subscription flood, over real ZeroMQ on loopback: a subscriber that sends
+hundreds of thousands of subscriptions, from its own process, must neither grow the
+daemon's memory nor keep real subscribers from their events for long."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import signal
+import subprocess
+import sys
+import time
+from typing import Any
+
+import msgpack
+import pytest
+import zmq
+
+from gazed.errors import ConfigError
+from gazed.service.events import EventPublisher, Topic
+from gazed.service.relay import (
+    FLOOD_PER_S,
+    SUBSCRIPTION_MAX_BYTES,
+    GuardedPublisher,
+    admitted,
+)
+
+FLOOD = 300_000
+"""Distinct subscriptions the flooder sends: 50 MB taken in by a plain PUB, for good."""
+
+
+def rss_mb(pid: int | str = "self") -> float:
+    with open(f"/proc/{pid}/status", encoding="ascii") as status:
+        for line in status:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    raise AssertionError("no VmRSS in /proc/.../status")
+
+
+def flooder(endpoint: str, count: int) -> subprocess.Popen[bytes]:
+    """A subscriber in its own process (its queue is not in this one's memory) that sends
+    ``count`` distinct subscriptions without a send limit, then stays connected (and
+    sends them all again at each reconnect, as a SUB socket does)."""
+    code = (
+        "import sys, time, zmq\n"
+        "s = zmq.Context().socket(zmq.SUB)\n"
+        "s.setsockopt(zmq.SNDHWM, 0)\n"
+        f"s.connect({endpoint!r})\n"
+        f"for i in range({count}):\n"
+        "    s.setsockopt(zmq.SUBSCRIBE, b'x%08d' % i)\n"
+        "print('sent', flush=True)\n"
+        "time.sleep(60)\n"
+    )
+    return subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE)
+
+
+def received(socket: zmq.Socket[Any]) -> list[str]:
+    topics: list[str] = []
+    while True:
+        try:
+            topic, payload = socket.recv_multipart(zmq.NOBLOCK)
+        except zmq.Again:
+            return topics
+        msgpack.unpackb(payload)
+        topics.append(topic.decode())
+
+
+async def publish_for(publisher: EventPublisher, seconds: float) -> None:
+    """Events at 20 Hz, as a session's gaze stream, with the daemon's guard task running."""
+    guard = asyncio.create_task(publisher.guard())
+    try:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            publisher.publish(Topic.PAGE, 0.0, page=1, event="shown")
+            await asyncio.sleep(0.05)
+    finally:
+        guard.cancel()
+        await asyncio.gather(guard, return_exceptions=True)
+
+
+async def reaches(publisher: EventPublisher, reader: zmq.Socket[Any], within_s: float) -> bool:
+    """Whether events published now reach ``reader`` within ``within_s`` (it may have to
+    reconnect and subscribe again first)."""
+    deadline = time.monotonic() + within_s
+    while time.monotonic() < deadline:
+        await publish_for(publisher, 0.25)
+        if "page" in received(reader):
+            return True
+    return False
+
+
+def test_only_prefixes_of_a_topic_are_admitted() -> None:
+    assert all(admitted(s) for s in (b"", b"g", b"page", b"health"))
+    assert not any(admitted(s) for s in (b"pages", b"x", b"gaze\x00"))
+
+
+async def test_a_subscription_flood_grows_neither_the_daemon_nor_the_relay() -> None:
+    publisher = EventPublisher("tcp://127.0.0.1:0")
+    context: zmq.Context[Any] = zmq.Context()
+    reader = context.socket(zmq.SUB)
+    reader.setsockopt(zmq.SUBSCRIBE, b"page")
+    reader.setsockopt(zmq.SUBSCRIBE, b"pages-that-match-nothing")
+    reader.connect(publisher.endpoint)
+    try:
+        await publish_for(publisher, 0.5)
+        assert "page" in received(reader)
+        daemon_before = rss_mb()
+        flood = flooder(publisher.endpoint, FLOOD)
+        try:
+            assert flood.stdout is not None
+            assert await asyncio.to_thread(flood.stdout.readline) == b"sent\n"
+            await publish_for(publisher, 3.0)
+            daemon_grown = rss_mb() - daemon_before
+        finally:
+            flood.kill()
+            flood.wait()
+            assert flood.stdout is not None
+            flood.stdout.close()
+        assert publisher.floods >= 1
+        assert daemon_grown < 5, f"the daemon grew {daemon_grown:.1f} MB under the flood"
+        received(reader)
+        # The real subscriber reconnected by itself and gets its events again.
+        assert await reaches(publisher, reader, 10.0)
+    finally:
+        reader.close()
+        publisher.close()
+        context.term()
+
+
+async def test_a_relay_that_dies_is_started_again_at_the_same_address() -> None:
+    publisher = EventPublisher("tcp://127.0.0.1:0")
+    context: zmq.Context[Any] = zmq.Context()
+    reader = context.socket(zmq.SUB)
+    reader.setsockopt(zmq.SUBSCRIBE, b"")
+    reader.connect(publisher.endpoint)
+    try:
+        await publish_for(publisher, 0.5)
+        assert "page" in received(reader)
+        relay = publisher.relay_pid
+        assert relay is not None
+        os.kill(relay, signal.SIGKILL)  # as the kernel does at RLIMIT_DATA
+        assert await reaches(publisher, reader, 10.0)
+        assert publisher.relay_pid not in (None, relay)
+        assert publisher.floods == 1
+    finally:
+        reader.close()
+        publisher.close()
+        context.term()
+    assert publisher.relay_pid is None
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def test_subscriptions_within_the_pace_are_all_applied() -> None:
+    """Many real subscribers connecting at once stay under the flood limit: none is reset."""
+    context: zmq.Context[Any] = zmq.Context()
+    floods: list[int] = []
+    publisher = GuardedPublisher(
+        context, "tcp://127.0.0.1:0", 1000, None, on_flood=floods.append, clock=Clock()
+    )
+    readers = []
+    try:
+        for _ in range(FLOOD_PER_S // len(Topic) // 2):
+            reader = context.socket(zmq.SUB)
+            for topic in Topic:
+                reader.setsockopt(zmq.SUBSCRIBE, topic.encode())
+            reader.connect(publisher.endpoint)
+            readers.append(reader)
+        for _ in range(40):
+            publisher.admit()
+            time.sleep(0.05)
+        publisher.send(b"health", msgpack.packb({}))
+        time.sleep(0.2)
+        assert floods == []
+        assert all(received(reader) == ["health"] for reader in readers)
+    finally:
+        for reader in readers:
+            reader.close()
+        publisher.close()
+        context.term()
+
+
+@pytest.mark.parametrize("size", [1000, 1100])
+def test_a_subscription_longer_than_the_cap_disconnects_its_sender(size: int) -> None:
+    context: zmq.Context[Any] = zmq.Context()
+    publisher = GuardedPublisher(context, "tcp://127.0.0.1:0", 1000, None, on_flood=print)
+    reader = context.socket(zmq.SUB)
+    reader.setsockopt(zmq.SUBSCRIBE, b"p" * size)
+    reader.setsockopt(zmq.SUBSCRIBE, b"page")
+    reader.connect(publisher.endpoint)
+    try:
+        for _ in range(20):
+            publisher.admit()
+            time.sleep(0.02)
+        publisher.send(b"page", msgpack.packb({}))
+        time.sleep(0.2)
+        # Within the cap the long subscription is dropped and "page" applies.
+        assert received(reader) == (["page"] if size < SUBSCRIPTION_MAX_BYTES else [])
+    finally:
+        reader.close()
+        publisher.close()
+        context.term()
+
+
+def test_an_address_the_relay_cannot_bind_is_one_config_error() -> None:
+    with pytest.raises(ConfigError, match=r"events\.pub = 'tcp://10\.255\.255\.1:5570'"):
+        EventPublisher("tcp://10.255.255.1:5570")
