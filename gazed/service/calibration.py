@@ -150,7 +150,7 @@ class CalibrationCheck:
         try:
             try:
                 async with asyncio.timeout(bound_s):
-                    await self._steps()
+                    await self._steps_while_recorded(flusher)
             except AdapterError as why:
                 raise RequestError(f"the robot did not answer: {why}") from None
             except TimeoutError:
@@ -171,6 +171,26 @@ class CalibrationCheck:
         log.info("calibration check finished", **calibration.fields())
         await asyncio.shield(self._close(flusher, "finished"))
         return calibration
+
+    async def _steps_while_recorded(self, flusher: asyncio.Task[None] | None) -> None:
+        """The steps, ended as a failure as soon as the recording cannot be written: a
+        check that cannot be recorded is not kept for later sessions to start from."""
+        if flusher is None:
+            await self._steps()
+            return
+        steps = asyncio.ensure_future(self._steps())
+        try:
+            await asyncio.wait({steps, flusher}, return_when=asyncio.FIRST_COMPLETED)
+        finally:  # a cancellation, or the recording's failure, ends the steps
+            if not steps.done():
+                steps.cancel()
+                await asyncio.gather(steps, return_exceptions=True)
+        recorder = self.recorder
+        if recorder is not None and recorder.error is not None:
+            raise RequestError(f"its recording could not be written ({recorder.error})")
+        if flusher.done():  # it ended otherwise than by a write failure: its exception
+            flusher.result()
+        steps.result()
 
     async def _steps(self) -> None:
         check = self._config.calibration

@@ -228,6 +228,11 @@ class PageServer:
         assert page.url is not None
         return f"{self._keyed}/wrap/{page.number}" if button else page.url
 
+    def recorded_url(self, url: str) -> str:
+        """``url`` as a recording keeps it: the session's key, of no use once the session
+        ends and of no one's business, is written as ``{key}``."""
+        return url.replace(f"/{self._token}/", "/{key}/", 1)
+
     def target_url(self) -> str:
         """The URL of the calibration check's target."""
         return f"{self._keyed}{TARGET_PATH}"

@@ -204,7 +204,10 @@ class LiveSession:
             transition_us = None if previous_us is None else shown.t_us - previous_us
             self._record(
                 schema.page_shown(
-                    shown, transition_us=transition_us, deadline_us=watchdog.deadline_us, url=url
+                    shown,
+                    transition_us=transition_us,
+                    deadline_us=watchdog.deadline_us,
+                    url=self._stage.pages.recorded_url(url),
                 )
             )
             self._publish(Topic.PAGE, shown.t_us, page=shown.page, event="shown")

@@ -226,6 +226,8 @@ class SessionManager:
             result = await check.run()
         finally:
             self._check = None
+            if recorder is not None:  # health and status tell of it until the next one
+                self._recording_error = recorder.error
         self._calibrations[participant] = result
         self._calibrations.move_to_end(participant)
         while len(self._calibrations) > CALIBRATIONS_KEPT:

@@ -4,6 +4,7 @@ under ``RLIMIT_FSIZE``, in a subprocess), the recording folder's room, the image
 
 from __future__ import annotations
 
+import ctypes
 import json
 import os
 import resource
@@ -308,3 +309,56 @@ def test_gazed_run_once_exits_non_zero_when_the_recording_fails(tmp_path: Path) 
     assert done.returncode != 0
     assert "recording_failed" in done.stderr
     assert "Traceback" not in done.stderr
+
+
+def _without_root_override() -> None:
+    """Run as root but bound by file modes, as the service's own user is: drop the
+    capabilities that let root write anywhere (CAP_DAC_OVERRIDE, CAP_DAC_READ_SEARCH) from
+    the bounding set, which the exec that follows makes effective."""
+    if os.geteuid() != 0:
+        return
+    libc = ctypes.CDLL(None, use_errno=True)
+    pr_capbset_drop, cap_dac_override, cap_dac_read_search = 24, 1, 2
+    for capability in (cap_dac_override, cap_dac_read_search):
+        if libc.prctl(pr_capbset_drop, capability, 0, 0, 0) != 0:
+            raise OSError(ctypes.get_errno(), "prctl(PR_CAPBSET_DROP)")
+
+
+def test_a_read_only_recording_folder_is_one_line_at_start_and_no_session_runs(
+    tmp_path: Path,
+) -> None:
+    from tests.support.live import live_config
+
+    read_only = tmp_path / "recordings"
+    read_only.mkdir(mode=0o500)
+    config = live_config(tmp_path, "tcp://127.0.0.1:1", 3, "recording.min_free_mb=0")
+    toml = tmp_path / "gazed.toml"
+    toml.write_text(to_toml(config))
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    cv2.imwrite(str(frames / "0.png"), np.full((48, 64, 3), 60, dtype=np.uint8))
+    file_robot = [
+        "robot.adapter=file",
+        f"robot.video={json.dumps(str(frames))}",
+        "robot.pace=fixed",
+        "robot.rate_hz=20",
+        "robot.loop=true",
+    ]
+    done = subprocess.run(
+        [sys.executable, "-m", "gazed", "run", "--once", "--config", str(toml)]
+        + [arg for setting in file_robot for arg in ("--set", setting)],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=120,
+        preexec_fn=_without_root_override,
+        check=False,
+    )
+    # said when it starts, and again when --once's session is refused
+    assert done.returncode != 0
+    said = [line for line in done.stderr.splitlines() if "cannot write the recording" in line]
+    assert said, done.stderr[-3000:]
+    assert all(str(read_only) in line and "Permission denied" in line for line in said)
+    assert "Traceback" not in done.stderr
+    assert "internal error" not in done.stderr
+    assert list(read_only.iterdir()) == []

@@ -6,6 +6,8 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import subprocess
+import sys
 import time
 import urllib.request
 from pathlib import Path
@@ -390,3 +392,60 @@ async def test_gazed_calibrate_prints_the_summary_or_one_line(tmp_path: Path, ro
     assert nobody.code == 1
     assert nobody.err.startswith("gazed calibrate: no gazed run answers on tcp://127.0.0.1:")
     assert nobody.err.count("\n") == 1
+
+
+_FULL_CHECK = """
+import asyncio, json, resource, signal, sys
+from pathlib import Path
+from gazed.service.control import request
+from gazed.service.daemon import Daemon
+from robot_adapters.mock_robot import MockRobot
+from tests.service.test_calibration import CHECK, calibrate, looks_as_asked
+from tests.support.live import FPS, live_config, running
+from tests.support.models import FACE_GREY, grey_frames
+
+tmp = Path(sys.argv[1])
+robot = MockRobot(grey_frames(FACE_GREY), fps=FPS, seconds_per_word=0.05)
+url = robot.start("tcp://127.0.0.1:0")
+config = live_config(tmp, url, 2, "recording.min_free_mb=0", *CHECK)
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # EFBIG, not a killed process
+resource.setrlimit(resource.RLIMIT_FSIZE, (int(sys.argv[2]), int(sys.argv[2])))
+
+async def main():
+    daemon = Daemon(config)
+    async with running(daemon) as events:
+        asker = asyncio.create_task(looks_as_asked(robot, config))
+        reply = await calibrate(daemon.control.endpoint)
+        status = await request(daemon.control.endpoint, {"cmd": "status"})
+        asker.cancel()
+        kept = daemon._parts.sessions.calibration("p1")
+    out = {"reply": reply, "status": status, "kept": kept is not None,
+           "events": [e["event"] for e in events.of("calibration")]}
+    print("RESULT", json.dumps(out), flush=True)
+
+asyncio.run(main())
+robot.close()
+sys.stdout.flush()
+import os; os._exit(0)
+"""
+
+
+def test_a_check_whose_recording_fails_ends_failed_and_is_not_kept(tmp_path: Path) -> None:
+    root = Path(__file__).resolve().parents[2]
+    done = subprocess.run(
+        [sys.executable, "-c", _FULL_CHECK, str(tmp_path), "8000"],
+        capture_output=True,
+        text=True,
+        cwd=root,
+        timeout=120,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    (line,) = [line for line in done.stdout.splitlines() if line.startswith("RESULT ")]
+    out = json.loads(line.removeprefix("RESULT "))
+    assert not out["reply"]["ok"]
+    assert "its recording could not be written" in out["reply"]["error"]
+    assert "File too large" in out["reply"]["error"]
+    assert out["events"] == ["started", "failed"]
+    assert out["status"]["recording_ok"] is False
+    assert not out["kept"]

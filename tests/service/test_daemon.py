@@ -80,6 +80,10 @@ async def test_pages_advance_in_order_by_gaze_or_timeout(
     assert advances[1]["t_us"] == shown[1]["deadline_us"]
     assert [r["transition_us"] is None for r in shown] == [True, False, False]
     for record, call in zip(shown, calls[1::2], strict=True):
+        # The recording keeps the URL without the session's key (dead, and no one's business).
+        parts = call["args"][0].split("/")  # http:, "", host:port, the key, scenario, ...
+        assert record["url"] == "/".join([*parts[:3], "{key}", *parts[4:]])
+        assert parts[3] not in record["url"]
         # The page counts from when the robot had it: the mock logs on the camera's clock,
         # and the frame clock knows it within a frame period (stamps are a frame's start).
         assert abs(record["t_us"] / 1e6 - call["t"]) < 0.3 + 1 / FPS
