@@ -2,7 +2,9 @@
 
 It hosts ``ALVideoDevice`` (frames from a video file or an image folder at a chosen rate,
 with the real ``getImageRemote`` layout and colour spaces, stamped on its own clock),
-``ALTabletService`` (records URLs and JavaScript), ``ALTextToSpeech`` (records text, takes
+``ALTabletService`` (records URLs and JavaScript; with ``tablet_loads``, as ``gazed
+mock-robot`` runs it, it also fetches each URL shown as the tablet's browser would, and
+logs the answer as a ``tablet`` ``loaded`` call), ``ALTextToSpeech`` (records text, takes
 a configurable time per word), ``ALMemory`` (``getData``, ``insertData``, ``raiseEvent``),
 and the calls that keep a robot still (``ALAutonomousLife``, ``ALBasicAwareness``,
 ``ALMotion``). Every call it receives is
@@ -16,6 +18,8 @@ import contextlib
 import json
 import threading
 import time
+import urllib.error
+import urllib.request
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -195,7 +199,21 @@ def _bind_video(device: _VideoDevice) -> Any:
     return ALVideoDevice()
 
 
-def _services(log: CallLog, seconds_per_word: float) -> dict[str, Any]:
+def _load(log: CallLog, url: str) -> None:
+    """Fetch ``url`` as the tablet's browser would, and log what came back."""
+    try:
+        # bandit B310: only http(s) URLs get here, those gazed gave the tablet.
+        with urllib.request.urlopen(url, timeout=5) as answer:  # nosec B310
+            status = int(answer.status)
+    except urllib.error.HTTPError as why:
+        status = why.code
+    except OSError as why:
+        log("tablet", "failed", url, str(why))
+        return
+    log("tablet", "loaded", url, status)
+
+
+def _services(log: CallLog, seconds_per_word: float, tablet_loads: bool) -> dict[str, Any]:
     import qi
 
     class ALTabletService:
@@ -205,6 +223,8 @@ def _services(log: CallLog, seconds_per_word: float) -> dict[str, Any]:
         @qi.bind(qi.Bool, [qi.String])
         def showWebview(self, url: str) -> bool:
             log("ALTabletService", "showWebview", url)
+            if tablet_loads and url.startswith(("http://", "https://")):
+                threading.Thread(target=_load, args=(log, url), daemon=True).start()
             return True
 
         @qi.bind(qi.Bool, [qi.String])
@@ -316,7 +336,9 @@ def _services(log: CallLog, seconds_per_word: float) -> dict[str, Any]:
 
 
 class MockRobot:
-    """The fake Pepper; :meth:`start` listens, :meth:`close` stops (safe twice)."""
+    """The fake Pepper; :meth:`start` listens, :meth:`close` stops (safe twice).
+    ``tablet_loads``: the tablet fetches every page it is shown (``gazed check``'s tablet
+    check sees the request arrive, as from a real tablet)."""
 
     def __init__(
         self,
@@ -326,8 +348,10 @@ class MockRobot:
         log: CallLog | None = None,
         faults: Faults | None = None,
         seconds_per_word: float = 0.0,
+        tablet_loads: bool = False,
     ) -> None:
         self.log = log or CallLog()
+        self._tablet_loads = tablet_loads
         self._frames = frames
         self._fps = fps
         self._faults = faults or Faults()
@@ -349,7 +373,7 @@ class MockRobot:
         self._device = device
         self.services = {
             "ALVideoDevice": _bind_video(device),
-            **_services(self.log, self._seconds_per_word),
+            **_services(self.log, self._seconds_per_word, self._tablet_loads),
         }
         for name, service in self.services.items():
             self._ids[name] = session.registerService(name, service)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import os
 import shutil
 import threading
 import time
@@ -29,9 +30,43 @@ log = structlog.get_logger("gazed.robot.webcam")
 JOIN_TIMEOUT_S = 2.0
 
 
+FIND_A_CAMERA = (
+    "list the cameras with `ls /dev/video*` or `v4l2-ctl --list-devices` and set "
+    "robot.camera to one's index or path; to be allowed to open it, join the video group "
+    "(`sudo usermod -aG video $USER`, then log in again); in Docker, pass the device "
+    "(`docker run --device /dev/video0 ...`)"
+)
+"""How to find a video device and be allowed to open it: the end of every open error."""
+
+
 def _open(camera: str) -> cv2.VideoCapture:
-    """A device index (``"0"``) or a path."""
-    return cv2.VideoCapture(int(camera)) if camera.isdigit() else cv2.VideoCapture(camera)
+    """A device index (``"0"``) or a path, opened; one AdapterError line that says why not
+    and how to find and permit a camera. OpenCV's own warnings on the way are kept quiet:
+    the error says it better."""
+    level = cv2.utils.logging.getLogLevel()
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)
+    try:
+        capture = cv2.VideoCapture(int(camera)) if camera.isdigit() else cv2.VideoCapture(camera)
+    finally:
+        cv2.utils.logging.setLogLevel(level)
+    if not capture.isOpened():
+        capture.release()
+        raise AdapterError(f"robot.camera = {camera!r} cannot be opened: {_why_not(camera)}")
+    return capture
+
+
+def _why_not(camera: str) -> str:
+    """Why ``camera`` did not open, as far as the file system tells, and what to do."""
+    device = Path(f"/dev/video{camera}" if camera.isdigit() else camera)
+    if not camera.isdigit() and not camera.startswith("/dev/"):
+        if not device.exists():
+            return 'no such file (a device index such as "0", a device path or a video file)'
+        return "not a video OpenCV can read"
+    if not device.exists():
+        return f"no camera at {device}: {FIND_A_CAMERA}"
+    if not os.access(device, os.R_OK | os.W_OK):
+        return f"{device} is there, but this user may not use it: {FIND_A_CAMERA}"
+    return f"{device} did not open (another program may hold it): {FIND_A_CAMERA}"
 
 
 class WebcamAdapter:
@@ -58,17 +93,18 @@ class WebcamAdapter:
 
     @classmethod
     def from_settings(cls, settings: RobotSettings) -> WebcamAdapter:
-        """The adapter the settings describe."""
-        return cls(settings.camera)
+        """The adapter the settings describe, its camera already open: the daemon builds it
+        before it says "ready", and connects it only afterwards, so a camera that cannot be
+        opened stops the start instead of failing a service that said it was ready."""
+        adapter = cls(settings.camera)
+        adapter._capture = _open(settings.camera)
+        return adapter
 
     async def connect(self) -> None:
-        """Open the camera and start grabbing."""
-        capture = await asyncio.to_thread(_open, self._camera)
-        if not capture.isOpened():
-            raise AdapterError(
-                f"robot.camera = {self._camera!r}: cannot be opened (a device index such as "
-                '"0", or a video device path such as "/dev/video0")'
-            )
+        """Open the camera (unless :meth:`from_settings` has) and start grabbing."""
+        capture = self._capture
+        if capture is None:
+            capture = await asyncio.to_thread(_open, self._camera)
         # A file stands in for a camera at the file's rate; a device paces itself.
         is_file = Path(self._camera).is_file()
         period = 1.0 / (capture.get(cv2.CAP_PROP_FPS) or 10.0) if is_file else 0.0

@@ -16,6 +16,7 @@ from typing import NoReturn
 from gazed import __version__
 from gazed.cli import (
     calibrate,
+    check,
     client,
     config,
     demo,
@@ -38,6 +39,7 @@ GROUPS = (
     replay,
     models,
     service,
+    check,
     demo,
     client,
     calibrate,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import sys
 import time
 from typing import Any
 
@@ -16,10 +17,13 @@ from gazed.core.pages import Mode
 from gazed.errors import EXIT_FAILED, EXIT_OK, RequestError, UsageError
 from gazed.service.control import Command, request
 from gazed.service.curve import HANDSHAKE_S, ClientCurve, client_curve, make_client
-from gazed.service.events import Topic, decode, format_event
+from gazed.service.events import TABLE_HEADER, Topic, decode, format_event
 
 log = structlog.get_logger("gazed")
 
+HINT_AFTER_S = 3.0
+"""How long ``gazed events`` waits, with nothing heard (no handshake, no event), before it
+says where gazed may be."""
 CALIBRATE_WAIT_S = 120.0
 """How long ``gazed control calibrate`` waits for the check (``gazed calibrate`` knows the
 configuration's own bound)."""
@@ -30,19 +34,27 @@ def register(commands: Subparsers) -> None:
     events = commands.add_parser(
         "events",
         help="print a running daemon's live events",
-        description="Subscribe to the daemon's ZeroMQ events and print one line per event.",
+        description="Subscribe to the daemon's ZeroMQ events and print them as a table, one "
+        "row per event: seconds since the session started, the topic, the session's event "
+        "counter, what happened. gaze (ten a second) only with --topic gaze or --all.",
     )
     events.add_argument(
         "--endpoint", default="tcp://127.0.0.1:5570", help="the PUB socket (events.pub)"
     )
-    events.add_argument(
+    which = events.add_mutually_exclusive_group()
+    which.add_argument(
         "--topic",
         action="append",
         default=[],
         choices=[t.value for t in Topic],
-        help="only these topics (repeatable; default all)",
+        help="only these topics (repeatable; default all but gaze, and all with --json)",
     )
-    events.add_argument("--json", action="store_true", help="one JSON object per line")
+    which.add_argument("--all", action="store_true", help="every topic, gaze included")
+    events.add_argument(
+        "--json",
+        action="store_true",
+        help="one JSON object per event, as sent (times on the frame clock)",
+    )
     events.add_argument("--count", type=count(1, 10**9), help="exit after N events")
     curve_options(events)
     events.set_defaults(handler=_events)
@@ -84,7 +96,9 @@ def _events(args: argparse.Namespace) -> int:
     context = zmq.Context()
     socket = context.socket(zmq.SUB)
     socket.setsockopt(zmq.LINGER, 0)
-    for topic in args.topic or [""]:
+    # The table needs every session event for its times: it takes everything and shows
+    # what was asked; --json subscribes to just what it prints.
+    for topic in args.topic if args.json and args.topic else [""]:
         socket.setsockopt(zmq.SUBSCRIBE, topic.encode())
     if curve is not None:
         make_client(socket, curve)
@@ -124,30 +138,42 @@ def _print_events(
     monitor: zmq.Socket[Any],
     curve: ClientCurve | None,
 ) -> None:
-    """Print events until ``--count``; with CURVE, the handshake must succeed within
-    :data:`HANDSHAKE_S`, and a handshake that fails is one RequestError line."""
+    """Print events until ``--count``, having said on stderr what it listens on; with
+    nothing heard for :data:`HINT_AFTER_S`, where gazed may be. With CURVE, the handshake
+    must succeed within :data:`HANDSHAKE_S`, and one that fails is one RequestError line."""
     from zmq.utils.monitor import recv_monitor_message
 
     poller = zmq.Poller()
     poller.register(socket, zmq.POLLIN)
     poller.register(monitor, zmq.POLLIN)
-    deadline = time.monotonic() + HANDSHAKE_S if curve is not None else None
+    started = time.monotonic()
+    deadline = started + HANDSHAKE_S if curve is not None else None
+    hint_at = started + HINT_AFTER_S if curve is None else None
+    table = None if args.json else SessionTimes()
+    _say(f"listening on {args.endpoint} ({_shown(args)}); waiting for gazed run to publish")
     seen = 0
     while args.count is None or seen < args.count:
-        wait_ms = None if deadline is None else max(0, int(1000 * (deadline - time.monotonic())))
+        wakes = [at for at in (deadline, hint_at) if at is not None]
+        wait_ms = max(0, int(1000 * (min(wakes) - time.monotonic()))) if wakes else None
         ready = dict(poller.poll(wait_ms))
         if monitor in ready:
             event = recv_monitor_message(monitor)["event"]
-            if event == zmq.EVENT_HANDSHAKE_SUCCEEDED:
-                deadline = None
-            else:
+            if event != zmq.EVENT_HANDSHAKE_SUCCEEDED:
                 raise RequestError(
                     f"{args.endpoint}: the daemon refused the connection{_why(curve)}"
                 )
-        if not ready and deadline is not None:
+            deadline = hint_at = None  # something that speaks ZeroMQ answered
+        if deadline is not None and time.monotonic() >= deadline:
             raise RequestError(
                 f"{args.endpoint}: no CURVE handshake within {HANDSHAKE_S:g} s: gazed run "
                 "may not be there, or may require CURVE and not answer this --key"
+            )
+        if hint_at is not None and time.monotonic() >= hint_at:
+            hint_at = None
+            _say(
+                f"nothing from {args.endpoint} after {HINT_AFTER_S:g} s: is gazed run running "
+                "(gazed control status), and is this its events.pub (gazed config --config "
+                "FILE shows it; give it with --endpoint)?"
             )
         if socket not in ready:
             continue
@@ -156,11 +182,80 @@ def _print_events(
         except ValueError as why:
             log.warning("not a gazed event", why=str(why))
             continue
-        line = (
-            json.dumps({"topic": topic, **payload}) if args.json else format_event(topic, payload)
-        )
-        print(line, flush=True)
+        # Every event goes by the table's clock, shown or not: a session's start may be hidden.
+        when = "" if table is None else table.time_of(topic, payload)
+        if not _shows(args, topic):
+            continue
+        if table is None:
+            print(json.dumps({"topic": topic, **payload}), flush=True)
+        else:
+            if not seen:  # with the first row: stdout holds nothing but a table
+                print(TABLE_HEADER)
+            print(format_event(topic, payload, when), flush=True)
         seen += 1
+
+
+def _shows(args: argparse.Namespace, topic: str) -> bool:
+    """Whether ``topic`` is printed: those of ``--topic``; else all with --all or --json,
+    and all but gaze in the table."""
+    if args.topic:
+        return topic in args.topic
+    return bool(args.all or args.json) or topic != Topic.GAZE
+
+
+def _shown(args: argparse.Namespace) -> str:
+    """What will be printed, in words, for the first line."""
+    if args.topic:
+        return "topics " + ", ".join(args.topic)
+    if args.all or args.json:
+        return "every topic"
+    return "every topic but gaze: --topic gaze or --all for it"
+
+
+def _say(line: str) -> None:
+    """One line on stderr: the table on stdout stays a table."""
+    print(f"gazed events: {line}", file=sys.stderr, flush=True)
+
+
+NO_SESSION = "no session"
+"""The time column between sessions."""
+
+
+class SessionTimes:
+    """The table's time column: seconds since the event's session started.
+
+    The origin is the ``t`` of the session's ``started`` event; gazed run sends that one
+    before it has a frame of the session (``t`` null), and then the session's first event
+    with a ``t`` is the origin. A session already running when ``gazed events`` started
+    counts from its first event seen, which is said once on stderr."""
+
+    def __init__(self) -> None:
+        self._session = ""
+        self._origin: float | None = None
+
+    def time_of(self, topic: str, payload: dict[str, Any]) -> str:
+        """The time column for this event (every event received, shown or not)."""
+        session, t = str(payload.get("session") or ""), _seconds(payload.get("t"))
+        if not session:
+            return NO_SESSION
+        starts = topic == Topic.SESSION and payload.get("event") == "started"
+        if session != self._session:
+            self._session, self._origin = session, None
+            if not starts:
+                _say(
+                    f"session {session} was running already: its times count from its first "
+                    "event seen here, not from its start"
+                )
+        if self._origin is None:
+            self._origin = t
+        if self._origin is None or t is None:
+            return "0.000" if starts else "-"
+        return f"{t - self._origin:.3f}"
+
+
+def _seconds(t: Any) -> float | None:
+    """An event's ``t``, when it is a number (null before the first frame)."""
+    return float(t) if isinstance(t, int | float) and not isinstance(t, bool) else None
 
 
 def _why(curve: ClientCurve | None) -> str:

@@ -10,8 +10,11 @@ real vision path runs instead, on the mock robot's video. The calibration check 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
+import threading
+import urllib.request
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any, TextIO
@@ -24,7 +27,7 @@ from gazed.config import load_config
 from gazed.core.pages import Reason
 from gazed.errors import DependencyError, VideoError
 from gazed.logs import configure_logging
-from gazed.study.scripted import participant_for
+from gazed.study.scripted import page_of, participant_for
 from gazed.vision.estimator import Image
 
 SYNTHETIC_FRAMES = 10
@@ -51,6 +54,12 @@ def register(commands: Subparsers) -> None:
     demo.add_argument(
         "--seconds-per-word", type=non_negative, default=0.08, help="robot speech (0.08)"
     )
+    demo.add_argument(
+        "--condition",
+        choices=["gaze", "button"],
+        help="the session's condition (scenario.mode); in button, the participant presses "
+        "the tablet's button once they have read each page",
+    )
     demo.set_defaults(handler=_demo)
 
 
@@ -63,21 +72,33 @@ def _demo(args: argparse.Namespace) -> int:
         raise DependencyError("gazed demo needs qi: pip install 'gazed[pepper]'") from None
     import qi
 
-    qi.logging.setLevel(qi.logging.WARNING)  # the timeline, not qi's service registrations
+    # qi's start-up warnings (no Application) and service registrations are not the demo's.
+    qi.logging.setLevel(qi.logging.ERROR)
     if args.log_level is None:
-        configure_logging("warning")
-    base = load_config(args.config, args.overrides)
+        # Rejected and skipped frames are summed up at the end, not logged mid-timeline.
+        configure_logging("error")
+    overrides = list(args.overrides)
+    if args.condition is not None:
+        overrides.append(f"scenario.mode={json.dumps(args.condition)}")
+    base = load_config(args.config, overrides)
     estimator = None
     if args.model is None:
         estimator = participant_for(base, seed=args.seed, reading_s=args.reading_s)
+    presser = Presser(estimator, args.reading_s) if base.scenario.mode == "button" else None
     try:
         frames = load_frames(args.video) if args.video else synthetic_frames()
     except ValueError as why:
         raise VideoError(f"--video {why}") from None
+    listeners = [each.robot_did for each in (estimator, presser) if each is not None]
+
+    def robot_did(call: dict[str, Any]) -> None:
+        for listener in listeners:
+            listener(call)
+
     robot = MockRobot(
         frames,
         fps=10.0,
-        log=CallLog(listener=None if estimator is None else estimator.robot_did),
+        log=CallLog(listener=robot_did),
         seconds_per_word=args.seconds_per_word,
     )
     url = robot.start("tcp://127.0.0.1:0")
@@ -91,29 +112,92 @@ def _demo(args: argparse.Namespace) -> int:
             demo_keys.append(f"model.path={json.dumps(str(args.model))}")
         else:
             demo_keys.append("face.detector=none")  # the scripted estimator needs no face
-        config = load_config(args.config, [*args.overrides, *demo_keys])
+        config = load_config(args.config, [*overrides, *demo_keys])
         who = (
             "the participant reads each page, then looks at the robot"
             if estimator is not None
             else f"the vision path runs {args.model} on the mock robot's camera"
         )
+        if presser is not None:
+            who += ", and presses the tablet's button once a page is read"
         print(f"mock robot at {url}; {who}")
-        timeline = Timeline(sys.stdout)
+        timeline = Timeline(sys.stdout, shadow=config.scenario.mode == "button")
         daemon = Daemon(config, once=True, estimator=estimator, listeners=[timeline])
 
-        def tablet_url() -> str:  # asked once the daemon runs: its page server is up then
-            return daemon.pages.tablet_url()
+        def where_to_look() -> list[str]:  # asked once the daemon runs: its sockets are up
+            events, control = daemon.publisher.endpoint, daemon.control.endpoint
+            return [
+                f"the tablet, in a browser: {daemon.pages.tablet_url()}",
+                f"the live events:  gazed events --endpoint {events}",
+                f"the daemon:       gazed control status --endpoint {control}",
+            ]
 
-        timeline.tablet_url = tablet_url
+        timeline.where_to_look = where_to_look
         code = serve(daemon)
+        health = daemon.health()
         for session in daemon.finished_sessions:
-            turns = session.advances[:-1]
-            by_gaze = sum(a.reason == Reason.GAZE for a in turns)
-            where = "" if session.recorder is None else f"; recording: {session.recorder.folder}"
-            print(f"{by_gaze} of {len(turns)} turns by gaze{where}")
+            print(summary(session, config.scenario.mode))
+        print(
+            f"frames: {health['frames_in']} from the robot's camera, "
+            f"{health['frames_rejected']} rejected (a repeated capture time: the mock's "
+            f"camera under load), {health['frames_skipped']} skipped (inference was busy "
+            "with the one before)"
+        )
         return code
     finally:
         robot.close()
+
+
+def summary(session: Any, mode: str) -> str:
+    """The session's turns in a line: a turn is a page left for the next one, so the last
+    page, which ends the session, is none."""
+    turns = session.advances[:-1]
+    pages = len(session.advances)
+    if mode == "button":
+        pressed = sum(a.reason == Reason.BUTTON for a in turns)
+        what = f"{pressed} of {len(turns)} turns by the participant's button"
+    else:
+        by_gaze = sum(a.reason == Reason.GAZE for a in turns)
+        what = f"{by_gaze} of {len(turns)} turns by gaze"
+    where = "" if session.recorder is None else f"; recording: {session.recorder.folder}"
+    return f"{what} (of {pages} pages; page {pages}, the last, ends the session){where}"
+
+
+class Presser:
+    """The participant's finger in the button condition: presses the button of each page
+    shown, as the tablet's own page does (``POST /<key>/button``), once the scripted
+    participant has read it (or ``reading_s`` after it appeared, without one)."""
+
+    REACH_S = 0.5
+    """From the end of reading to the press."""
+
+    def __init__(self, reader: Any, reading_s: float) -> None:
+        self._reader = reader
+        self._reading_s = reading_s
+
+    def robot_did(self, call: Mapping[str, Any]) -> None:
+        """The mock robot's call log: a page with a button was shown."""
+        if call.get("method") != "showWebview":
+            return
+        url = str(call["args"][0])
+        page = page_of(url)
+        if page is None:
+            return
+        finished = None if self._reader is None else self._reader.finished_s(page)
+        delay = self._reading_s if finished is None else max(0.0, finished - float(call["t"]))
+        timer = threading.Timer(delay + self.REACH_S, self._press, (url, page))
+        timer.daemon = True
+        timer.start()
+
+    @staticmethod
+    def _press(url: str, page: int) -> None:
+        keyed = "/".join(url.split("/")[:4])  # http:, "", host:port, the session's key
+        request = urllib.request.Request(
+            f"{keyed}/button", data=f"page={page}".encode(), method="POST"
+        )
+        # bandit B310: the page server's own http URL, which the daemon gave the tablet.
+        with contextlib.suppress(OSError), urllib.request.urlopen(request, timeout=5):  # nosec B310
+            pass
 
 
 def synthetic_frames(width: int = 640, height: int = 480) -> list[Image]:
@@ -133,14 +217,21 @@ class Timeline:
     """Prints the session as it happens: the calibration check's summary, pages shown,
     state changes, advances."""
 
-    def __init__(self, out: TextIO) -> None:
+    def __init__(self, out: TextIO, *, shadow: bool = False) -> None:
         self._out = out
+        self._shadow = shadow
+        """A button session: the detector's states are the shadow detector's."""
         self._start: float | None = None
-        self.tablet_url: Callable[[], str] | None = None
-        """Where a browser can watch the tablet (its URL carries the page server's key)."""
+        self.where_to_look: Callable[[], list[str]] | None = None
+        """The tablet's URL (with the page server's key) and the sockets, with the
+        commands that watch them: printed at the first event, when they are all up."""
 
     def __call__(self, topic: str, payload: Mapping[str, Any]) -> None:
         """An event listener (see :meth:`gazed.service.events.EventPublisher.listen`)."""
+        if self.where_to_look is not None:  # the first event: everything is up by now
+            lines = ["where to look:", *(f"  {line}" for line in self.where_to_look())]
+            self.where_to_look = None
+            self._out.write("".join(f"{line}\n" for line in lines))
         t = payload.get("t")
         if topic == "calibration":
             self._calibration(payload)
@@ -162,6 +253,8 @@ class Timeline:
                 what += f" by {payload['reason']}"
         elif topic == "state":
             what = f"page {payload['page']}: {payload['from']} -> {payload['to']}"
+            if self._shadow:
+                what += " (shadow detector)"
         else:
             what = f"session {payload.get('event')} ({payload.get('reason')})"
         self._out.write(f"{at}  {what}\n")
@@ -173,8 +266,6 @@ class Timeline:
         event = payload.get("event")
         if event == "started":
             lines = ["calibration check: the robot asks for a look at its eyes, then at its tablet"]
-            if self.tablet_url is not None:  # the first event: the page server is up
-                lines.insert(0, f"watch the tablet in a browser: {self.tablet_url()}")
         elif event == "finished":
             lines = ["calibration check:", *(f"  {line}" for line in describe(payload))]
         else:

@@ -103,6 +103,7 @@ def _replay_recording(args: argparse.Namespace, out: TextIO) -> int:
         samples=args.samples,
         out=out,
         origin_s=to_s(result.events[0].t_us),
+        mode=recording.condition,
     )
     live = live_events(recording)
     if not args.overrides:
@@ -119,7 +120,11 @@ def _replay_recording(args: argparse.Namespace, out: TextIO) -> int:
         print(f"replayed with the recorded parameters: {same}", file=out)
     if recording.condition == Mode.BUTTON:
         presses = recording.presses()
-        print("\nbutton condition: the gaze detector's would-be completion per page", file=out)
+        print(
+            "\nbutton condition: the shadow detector's would-be completion per page, "
+            "against the press",
+            file=out,
+        )
         for outcome in result.outcomes:
             press = presses.get(outcome.page)
             if outcome.completion_us is None or press is None:
@@ -138,8 +143,10 @@ def _replay_recording(args: argparse.Namespace, out: TextIO) -> int:
         )
         accuracy = "n/a" if score.accuracy is None else f"{100 * score.accuracy:.1f} %"
         latency = "n/a" if score.mean_latency_s is None else f"{score.mean_latency_s:+.3f} s"
+        whose = " of the shadow detector" if recording.condition == Mode.BUTTON else ""
         print(
-            f"timing-aware accuracy [-{args.early_s:g} s, +{args.late_s:g} s]: {accuracy} of "
+            f"timing-aware accuracy{whose} [-{args.early_s:g} s, +{args.late_s:g} s]: "
+            f"{accuracy} of "
             f"{score.evaluated} turns with ground truth; mean latency {latency}",
             file=out,
         )
@@ -161,8 +168,12 @@ def _print_timeline(
     samples: bool,
     out: TextIO,
     origin_s: float = 0.0,
+    mode: Mode = Mode.GAZE,
 ) -> None:
     d = config.detector
+    # In a button session the detector only runs in shadow: its states and completions are
+    # what it would have done, never what turned the page.
+    shadow = "shadow detector " if mode is Mode.BUTTON else ""
     frames = sum(1 for e in result.timeline if e["event"] == "sample")
     print(f"replay of {path}: {frames} frames, {result.pages} pages", file=out)
     print(
@@ -179,7 +190,7 @@ def _print_timeline(
             shown[page] = e["t"]
             text = "shown"
         elif kind == "state":
-            text = f"{e['from']} -> {e['to']}"
+            text = f"{shadow}{e['from']} -> {e['to']}"
         elif kind == "advance":
             text = f"advanced by {e['reason']} after {e['t'] - shown[page]:.3f} s"
         elif samples:
@@ -190,7 +201,8 @@ def _print_timeline(
         print(f"{e['t'] - origin_s:9.3f}  {'-' if page is None else page:>4}  {text}", file=out)
     summary = success(result.outcomes, result.pages)
     rate = "n/a" if summary.rate is None else f"{100 * summary.rate:.1f} %"
-    print(f"\nturns: {summary.turns}, by gaze: {summary.successful} ({rate})", end="", file=out)
+    counted = "completed by the shadow detector" if shadow else "by gaze"
+    print(f"\nturns: {summary.turns}, {counted}: {summary.successful} ({rate})", end="", file=out)
     last = summary.last_page
     if last is None:
         print(f"; page {result.pages} was not shown", file=out)

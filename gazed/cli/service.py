@@ -1,4 +1,4 @@
-"""``gazed mock-robot``, ``gazed run`` and ``gazed check``; process-level signal handling lives
+"""``gazed mock-robot`` and ``gazed run``; process-level signal handling lives
 with the run command (:func:`serve`)."""
 
 from __future__ import annotations
@@ -17,9 +17,7 @@ import structlog
 from gazed.cli.options import Subparsers, config_options, non_negative, positive
 from gazed.config import load_config
 from gazed.errors import (
-    EXIT_FAILED,
     EXIT_OK,
-    ConfigError,
     DependencyError,
     OutputError,
     UsageError,
@@ -38,7 +36,7 @@ daemon_log = structlog.get_logger("gazed.daemon")
 
 
 def register(commands: Subparsers) -> None:
-    """Add ``gazed mock-robot``, ``gazed run`` and ``gazed check``."""
+    """Add ``gazed mock-robot`` and ``gazed run``."""
     mock = commands.add_parser(
         "mock-robot",
         help="a NAOqi-speaking fake Pepper (a real qi server)",
@@ -67,17 +65,6 @@ def register(commands: Subparsers) -> None:
         "--once", action="store_true", help="run one session at start-up and exit when it ends"
     )
     run.set_defaults(handler=_run)
-
-    check = commands.add_parser(
-        "check",
-        help="validate a config, the model files and that the robot answers",
-        description="Load the configuration, the scenario, the model and face detector, check "
-        "that recording.dir is writable with recording.min_free_mb free, and "
-        "connect to the robot once; start no session. Exit 0 when all is well, 1 when the "
-        "robot does not answer, 2 for a bad configuration or model.",
-    )
-    config_options(check)
-    check.set_defaults(handler=_check)
 
 
 def serve(daemon: Daemon) -> int:
@@ -129,44 +116,6 @@ def _run(args: argparse.Namespace) -> int:
     return serve(Daemon(config, once=args.once))
 
 
-def _check(args: argparse.Namespace) -> int:
-    from gazed.record.writer import check_room
-    from gazed.service.robot import adapter_from_config
-    from gazed.service.scenario_folder import load_scenario
-    from gazed.vision.estimator import estimator_from_config
-    from robot_adapters.base import AdapterError
-
-    config = load_config(args.config, args.overrides)
-    scenario = load_scenario(config.scenario.path)
-    print(f"ok    scenario: {scenario.title!r}, {len(scenario.pages)} pages in {scenario.root}")
-    if config.recording.dir:
-        check_room(Path(config.recording.dir), config.recording.min_free_mb)
-        print(f"ok    recording: {config.recording.dir} writable, room enough")
-    if config.robot.adapter == "file" and not config.robot.video:
-        raise ConfigError('robot.adapter = "file" needs robot.video (a video file or folder)')
-    estimator = estimator_from_config(config)
-    print(f"ok    model: {config.model.path} on {estimator.provider}")
-    robot = adapter_from_config(config)
-
-    async def reach() -> str | None:
-        try:
-            await asyncio.wait_for(robot.connect(), config.robot.connect_timeout_s + 1.0)
-        except AdapterError as why:
-            return str(why)
-        except TimeoutError:
-            return f"no answer within {config.robot.connect_timeout_s:g} s"
-        finally:
-            await robot.close()
-        return None
-
-    problem = asyncio.run(reach())
-    if problem is not None:
-        print(f"FAIL  robot ({config.robot.adapter}): {problem}")
-        return EXIT_FAILED
-    print(f"ok    robot: {config.robot.adapter} answers")
-    return EXIT_OK
-
-
 def _mock_robot(args: argparse.Namespace) -> int:
     try:
         from robot_adapters.mock_robot import CallLog, Faults, MockRobot, load_frames
@@ -190,6 +139,7 @@ def _mock_robot(args: argparse.Namespace) -> int:
         log=CallLog(log_file),
         faults=faults,
         seconds_per_word=args.seconds_per_word,
+        tablet_loads=True,
     )
     try:
         try:

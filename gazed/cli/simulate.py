@@ -19,6 +19,7 @@ from gazed.config import Config, load_config
 from gazed.core.pages import Mode
 from gazed.core.timebase import to_s
 from gazed.errors import EXIT_OK, OutputError, OverwriteError, UsageError
+from gazed.record.paths import inside, safe_name
 from gazed.record.trace import format_angle_rows
 from gazed.study.participant import Profile
 from gazed.study.population import (
@@ -72,9 +73,12 @@ def register(commands: Subparsers) -> None:
         "--recording",
         type=Path,
         help="also (or instead) write the session as a recording in this folder, with its "
-        "ground truth (annotations.csv), for replay and tune",
+        "ground truth (annotations.csv), for replay, tune and report; it is named "
+        "simulated-<participant>-<condition>-seed<seed>",
     )
-    simulate.add_argument("--participant", help="--recording: the participant id")
+    simulate.add_argument(
+        "--participant", help="--recording: the participant id (default: the session's name)"
+    )
     simulate.add_argument(
         "--condition",
         choices=[m.value for m in Mode],
@@ -158,9 +162,12 @@ def _simulate(args: argparse.Namespace) -> int:
     if args.recording is not None:
         from gazed.record.offline import write_recording
 
-        name = f"simulated-{condition.value}-seed{args.seed}"
-        if (args.recording / name).exists():
-            raise OverwriteError(f"--recording {args.recording}: {name} exists already")
+        name = _session_name(args.participant, condition, args.seed)
+        if inside(args.recording, name).exists():
+            raise OverwriteError(
+                f"--recording {args.recording}: {name} exists already (a session is named "
+                "by --participant, --condition and --seed: change one of them)"
+            )
         folder = write_recording(
             args.recording,
             name,
@@ -183,6 +190,15 @@ def _simulate(args: argparse.Namespace) -> int:
         raise OutputError(f"--out {args.out}: cannot write the trace: {why.strerror}") from None
     log.info("trace written", path=args.out, frames=len(rows), seconds=to_s(rows[-1].t_us))
     return EXIT_OK
+
+
+def _session_name(participant: str | None, condition: Mode, seed: int) -> str:
+    """The recording's name: ``simulated-<participant>-<condition>-seed<seed>``, so that a
+    study's participants, conditions and seeds go into one folder side by side; without a
+    participant ``simulated-<condition>-seed<seed>`` (the name is then the participant's
+    id). The participant's id is made safe for a folder name."""
+    who = "" if participant is None else f"{safe_name(participant)}-"
+    return f"simulated-{who}{condition.value}-seed{seed}"
 
 
 def _participant(args: argparse.Namespace) -> tuple[Profile, Camera]:

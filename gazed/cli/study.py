@@ -8,6 +8,7 @@ from pathlib import Path
 
 from gazed.cli.options import Subparsers, config_options, positive, recording_folders
 from gazed.config import load_config
+from gazed.core.pages import Mode
 from gazed.core.timebase import to_us
 from gazed.errors import EXIT_OK, MissingFileError, OverwriteError, RecordingError, UsageError
 
@@ -118,8 +119,9 @@ def _report(args: argparse.Namespace) -> int:
     )
     for condition, rates in report.per_participant.items():
         values = list(rates.values())
+        whose = "the shadow detector's " if condition is Mode.BUTTON else ""
         print(
-            f"{condition}: {len(values)} participants, success rate mean "
+            f"{condition}: {len(values)} participants, {whose}success rate mean "
             f"{100 * sum(values) / len(values):.1f} %"
         )
     print(f"{len(report.files)} files in {report.folder}; open {report.folder / 'index.html'}")

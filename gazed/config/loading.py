@@ -125,15 +125,16 @@ def load_config(path: Path | None = None, overrides: Sequence[str] = ()) -> Conf
         section, key, value = parse_override(text)
         values.setdefault(section, {})[key] = _check_value("--set", section, key, value)
         sources[f"{section}.{key}"] = "--set"
-    # Paths become absolute: a file's own relative to its folder (wherever the service
-    # starts), defaults and --set relative to the working directory.
+    # Paths become absolute: "~" is the home of the user gazed runs as, a file's own
+    # relative paths are relative to its folder (wherever the service starts), defaults'
+    # and --set's to the working directory.
     for section, key in _PATH_KEYS:
         given = values.get(section, {}).get(key, section_keys(section)[key].default)
         if not given:  # an optional path left empty
             continue
         from_file = path is not None and sources.get(f"{section}.{key}") == str(path)
         base = path.parent if from_file and path is not None else Path.cwd()
-        values.setdefault(section, {})[key] = str((base / given).absolute())
+        values.setdefault(section, {})[key] = str((base / Path(given).expanduser()).absolute())
     config = Config(**{name: cls(**values.get(name, {})) for name, cls in SECTIONS.items()})
     _check_whole(config, sources)
     return config

@@ -16,6 +16,8 @@ A request without a valid key gets 403 and changes nothing (docs/security.md).
   it polls.
 - ``/<key>/calibration/target``: the calibration check's target, a dot in the middle of the
   tablet (docs/calibration.md).
+- ``/<key>/check``: ``gazed check`` has the tablet load it, to see that the tablet reaches
+  the page server.
 - ``POST /<key>/button``: the one button mechanism, on Pepper and in webcam mode alike. A
   press counts once, in ``button`` mode, for the page on screen; any other is answered 409
   and counted (:attr:`PageServer.refused_presses`), never handed on.
@@ -53,6 +55,8 @@ from gazed.service.scenario_folder import ScenarioFolder, ScenarioPage
 log = structlog.get_logger("gazed.pages")
 
 TARGET_PATH = "/calibration/target"
+CHECK_PATH = "/check"
+"""``gazed check`` asks the tablet to load this, and waits for the request to arrive."""
 TOKEN_BYTES = 24
 """The keys' randomness: 192 bits."""
 PRESS_BODY_MAX = 1024
@@ -117,6 +121,9 @@ class PageServer:
         ``max_connections`` of them: beyond, they are dropped unanswered)."""
         self.refused_connections = 0
         """Connections closed at once (503) because ``max_connections`` were open."""
+        self.checked_by: list[str] = []
+        """The addresses :data:`CHECK_PATH` was loaded from (``gazed check``)."""
+        self._checked = asyncio.Event()
         app = web.Application(client_max_size=PRESS_BODY_MAX)
         app.add_routes(
             [
@@ -125,6 +132,7 @@ class PageServer:
                 web.get("/{key}/scenario/{path:.+}", self._file),
                 web.get("/{key}/wrap/{page:\\d+}", self._wrap),
                 web.get("/{key}" + TARGET_PATH, self._target),
+                web.get("/{key}" + CHECK_PATH, self._check),
                 web.post("/{key}/button", self._button),
                 # Anything else, a keyless /state or /button included: refused alike.
                 web.route("*", "/{tail:.*}", self._unknown),
@@ -233,6 +241,20 @@ class PageServer:
         ends and of no one's business, is written as ``{key}``."""
         return url.replace(f"/{self._token}/", "/{key}/", 1)
 
+    def check_url(self) -> str:
+        """The URL of ``gazed check``'s page (:meth:`wait_checked` sees it loaded)."""
+        return f"{self._keyed}{CHECK_PATH}"
+
+    async def wait_checked(self, timeout_s: float) -> bool:
+        """Whether :meth:`check_url` was loaded, from an allowed client, within
+        ``timeout_s``."""
+        try:
+            async with asyncio.timeout(timeout_s):
+                await self._checked.wait()
+        except TimeoutError:
+            return False
+        return True
+
     def target_url(self) -> str:
         """The URL of the calibration check's target."""
         return f"{self._keyed}{TARGET_PATH}"
@@ -303,6 +325,13 @@ class PageServer:
             url = self.page_url(self.scenario.pages[state.page - 1], button=state.button)
         body = {"page": state.page, "url": url.removeprefix(self.base_url), "button": state.button}
         return web.json_response(body, headers={"Cache-Control": "no-store"})
+
+    async def _check(self, request: web.Request) -> web.Response:
+        self._guard(request)
+        self.checked_by.append(str(request.remote))
+        self._checked.set()
+        text = "<html><body><p>gazed check: this tablet reaches gazed.</p></body></html>"
+        return web.Response(text=text, content_type="text/html", charset="utf-8", headers=_NO_STORE)
 
     async def _tablet(self, request: web.Request) -> web.Response:
         self._guard(request, screen=True)

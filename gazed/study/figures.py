@@ -1,8 +1,10 @@
 """The report's figures (matplotlib, the ``report`` extra, imported only when drawing).
 
 ``success_per_participant.png``, ``page_durations.png``, ``gaze_allocation.png``,
-``gaze_heatmap.png`` and one ``timeline_<session>.png`` per session (the session's name made
-safe, :func:`timeline_name`).
+``gaze_heatmap.png`` and one ``timeline_<session>.png`` per session (drawn by
+:mod:`gazed.study.timelines`, the session's name made safe by its ``timeline_name``).
+In ``button`` sessions the detector's completions are the shadow detector's, and the
+figures say so.
 """
 
 from __future__ import annotations
@@ -11,24 +13,21 @@ import statistics
 from collections import defaultdict
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from gazed.core.pages import Mode
-from gazed.core.timebase import to_s
 from gazed.errors import DependencyError
-from gazed.record.paths import inside, safe_name
 from gazed.record.reader import Recording
 from gazed.record.schema import Kind
-from gazed.study.tables import Excluded, PageRow
+from gazed.study.tables import Excluded, PageRow, condition_label
+from gazed.study.timelines import AOI_COLOURS, degree_range, save_figure, timeline_figure
 
 CONDITIONS = tuple(Mode)
-AOI_COLOURS = {"tablet": "#1f77b4", "face": "#d62728", "elsewhere": "#7f7f7f"}
-
-
-def timeline_name(session: str) -> str:
-    """The file of a session's timeline: its name is recorded text, made safe here for the
-    figure and for ``index.html``'s link to it."""
-    return f"timeline_{safe_name(session)}.png"
+# The success figure's dots: a dot's height as a share of the axis span (closer ones share
+# a row), the step between neighbours in a row and the widest a row may be, in x units.
+DOT_SHARE, DOT_STEP, SWARM_HALF_WIDTH = 0.035, 0.05, 0.3
+# Around the success rates shown: at least this many points, or this share of their span.
+RATE_MARGIN, RATE_MARGIN_SHARE = 5.0, 0.1
 
 
 def load_matplotlib() -> None:
@@ -49,51 +48,101 @@ def write_figures(
     pages: list[PageRow],
     per_participant: dict[Mode, dict[str, float]],
     excluded: Excluded,
+    *,
+    truth_us: dict[str, dict[int, int]],
 ) -> list[Path]:
-    """Draw every figure into ``out``: the four over all sessions, then one timeline each."""
+    """Draw every figure into ``out``: the four over all sessions, then one timeline each,
+    with ``truth_us`` (session -> page -> end of reading) marked on it."""
     files = [
         _success_figure(out / "success_per_participant.png", per_participant),
         _durations_figure(out / "page_durations.png", pages),
         _allocation_figure(out / "gaze_allocation.png", recordings, excluded),
         _heatmap_figure(out / "gaze_heatmap.png", recordings, excluded),
     ]
-    return files + [_timeline_figure(out, r) for r in recordings]
+    degrees = degree_range(recordings)
+    return files + [
+        timeline_figure(out, r, truth_us.get(r.session, {}), degrees) for r in recordings
+    ]
 
 
 def _success_figure(path: Path, per_participant: dict[Mode, dict[str, float]]) -> Path:
     import matplotlib.pyplot as plt
 
     conditions = [c for c in CONDITIONS if c in per_participant]
-    figure, axes = plt.subplots(figsize=(6, 4.5))
+    low, high = rate_limits([100 * v for c in conditions for v in per_participant[c].values()])
+    figure, axes = plt.subplots(figsize=(6.8, 4.5))
     for x, condition in enumerate(conditions, start=1):
-        rates = [100 * v for v in per_participant[condition].values()]
-        if len(rates) > 1:
+        rates = sorted(100 * v for v in per_participant[condition].values())
+        if len(set(rates)) > 1:  # a violin of one value is no distribution
             parts = axes.violinplot([rates], positions=[x], showextrema=False)
             for body in parts["bodies"]:  # type: ignore[attr-defined]
-                body.set_alpha(0.35)
-        jitter = [x + 0.06 * ((i % 5) - 2) for i in range(len(rates))]
-        axes.scatter(jitter, rates, s=18, color="black", zorder=3)
+                body.set_alpha(0.3)
+        slots = swarm_slots(rates, DOT_SHARE * (high - low))
+        step = min(DOT_STEP, SWARM_HALF_WIDTH / max(1, *map(abs, slots)))
+        # Lines, not markers, for the median and the mean: they never hide a dot; the mean
+        # dashed over the median, so that both show where they are equal.
+        lines: tuple[tuple[float, Literal["solid", "dashed"], str, str], ...] = (
+            (statistics.median(rates), "solid", "C2", "median"),
+            (statistics.mean(rates), "dashed", "C3", "mean"),
+        )
+        for value, style, colour, label in lines:
+            axes.hlines(
+                value,
+                x - 0.35,
+                x + 0.35,
+                color=colour,
+                linestyles=style,
+                linewidth=1.6,
+                zorder=3,
+                clip_on=False,
+                label=label if x == 1 else "_nolegend_",
+            )
+        # Dots and lines on the axis's edge (a rate of 100 %) are drawn whole.
         axes.scatter(
-            [x],
-            [statistics.mean(rates)],
-            marker="D",
-            color="C3",
+            [x + step * slot for slot in slots],
+            rates,
+            s=22,
+            color="black",
+            edgecolors="white",
+            linewidths=0.6,
             zorder=4,
-            label="mean" if x == 1 else "_nolegend_",
+            clip_on=False,
+            label="participant" if x == 1 else "_nolegend_",
         )
-        axes.hlines(
-            statistics.median(rates),
-            x - 0.25,
-            x + 0.25,
-            color="C2",
-            label="median" if x == 1 else "_nolegend_",
-        )
-    axes.set_xticks(range(1, len(conditions) + 1), [f"{c}" for c in conditions])
-    axes.set_ylabel("success rate per participant (%)")
-    axes.set_ylim(-5, 105)
-    axes.set_title("Turns advanced by gaze (button: the shadow detector)")
-    axes.legend(loc="lower right")
-    return _save(figure, path)
+    axes.set_xticks(
+        range(1, len(conditions) + 1),
+        [condition_label(c).replace(" (", "\n(") for c in conditions],
+    )
+    axes.set_xlim(0.4, len(conditions) + 0.6)
+    axes.set_ylim(low, high)
+    # No frame line at the top, where a rate of 100 % often lies.
+    axes.spines[["top", "right"]].set_visible(False)
+    axes.set_ylabel("turns completed per participant (%)")
+    axes.set_title("Success per participant (button: the shadow detector's)", pad=12)
+    axes.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    return save_figure(figure, path)
+
+
+def rate_limits(rates: Sequence[float]) -> tuple[float, float]:
+    """The success figure's range of percent: the rates with a margin, within 0 to 100."""
+    low, high = (min(rates), max(rates)) if rates else (0.0, 100.0)
+    margin = max(RATE_MARGIN, RATE_MARGIN_SHARE * (high - low))
+    return max(0.0, low - margin), min(100.0, high + margin)
+
+
+def swarm_slots(values: Sequence[float], close: float) -> list[int]:
+    """A deterministic beeswarm: for each value, in order, the slot (0, 1, -1, 2, -2, ...:
+    steps to the right or left of the centre) nearest the centre that no value closer than
+    ``close`` already holds. Equal rates, common when a session has six turns, sit side by
+    side instead of on top of each other."""
+    taken: list[tuple[float, int]] = []
+    slots = []
+    for value in values:
+        near = {slot for other, slot in taken if abs(other - value) < close}
+        slot = next(s for k in range(len(values) + 1) for s in (k, -k) if s not in near)
+        taken.append((value, slot))
+        slots.append(slot)
+    return slots
 
 
 def _durations_figure(path: Path, pages: list[PageRow]) -> Path:
@@ -132,7 +181,7 @@ def _durations_figure(path: Path, pages: list[PageRow]) -> Path:
     axes.set_ylabel("time on page (s)")
     axes.set_title("Page durations by condition")
     axes.legend()
-    return _save(figure, path)
+    return save_figure(figure, path)
 
 
 def _allocation_figure(path: Path, recordings: Sequence[Recording], excluded: Excluded) -> Path:
@@ -163,11 +212,12 @@ def _allocation_figure(path: Path, recordings: Sequence[Recording], excluded: Ex
     axes.set_ylabel("share of page samples (%)")
     axes.set_title("Gaze allocation by condition")
     axes.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0))
-    return _save(figure, path)
+    return save_figure(figure, path)
 
 
 def _heatmap_figure(path: Path, recordings: Sequence[Recording], excluded: Excluded) -> Path:
     import matplotlib.pyplot as plt
+    from matplotlib import patheffects
     from matplotlib.patches import Rectangle
 
     xs, ys = [], []
@@ -177,7 +227,6 @@ def _heatmap_figure(path: Path, recordings: Sequence[Recording], excluded: Exclu
                 xs.append(float(f["x"]))
                 ys.append(float(f["y"]))
     aoi = recordings[0].config().aoi
-    figure, axes = plt.subplots(figsize=(6, 6))
     # The AOIs and the middle 98 % of the points, with a margin: far strays do not squash it.
     xs_in = sorted(xs)[len(xs) // 100 : len(xs) - len(xs) // 100] or [0.0]
     ys_in = sorted(ys)[len(ys) // 100 : len(ys) - len(ys) // 100] or [0.0]
@@ -188,6 +237,9 @@ def _heatmap_figure(path: Path, recordings: Sequence[Recording], excluded: Exclu
     inside = [
         (x, y) for x, y in zip(xs, ys, strict=True) if x_lo <= x <= x_hi and y_lo <= y <= y_hi
     ]
+    # The figure takes the plane's shape (equal axes), with room for the colour bar.
+    aspect = (y_hi - y_lo) / (x_hi - x_lo)
+    figure, axes = plt.subplots(figsize=(7, min(8.0, max(3.5, 5.2 * aspect + 1.2))))
     if inside:
         from matplotlib.colors import LogNorm
 
@@ -201,7 +253,10 @@ def _heatmap_figure(path: Path, recordings: Sequence[Recording], excluded: Exclu
             cmin=1,
         )
         figure.colorbar(image, ax=axes, shrink=0.7, label="samples per cell")
-    for name, rect in (("tablet", aoi.tablet), ("face", aoi.face)):
+    # White lines on a dark edge: visible on every colour of viridis and on the blank
+    # background; the face's dashed, so that the two are told apart where they touch.
+    edge = [patheffects.withStroke(linewidth=4, foreground="black")]
+    for name, rect, style in (("tablet", aoi.tablet, "solid"), ("face", aoi.face, "dashed")):
         axes.add_patch(
             Rectangle(
                 (rect.x_min, rect.y_min),
@@ -209,16 +264,22 @@ def _heatmap_figure(path: Path, recordings: Sequence[Recording], excluded: Exclu
                 rect.y_max - rect.y_min,
                 fill=False,
                 linewidth=2,
-                edgecolor=AOI_COLOURS[name],
+                linestyle=style,
+                edgecolor="white",
+                path_effects=edge,
+                zorder=3,
             )
         )
+        # Beside the rectangle, left of it: on the sparse side, never on the other AOI.
         axes.text(
-            rect.x_min,
-            rect.y_min - 0.01,
+            rect.x_min - 0.01,
+            (rect.y_min + rect.y_max) / 2,
             name,
-            color=AOI_COLOURS[name],
-            va="bottom",
-            bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": "none", "pad": 1},
+            color="black",
+            ha="right",
+            va="center",
+            zorder=4,
+            bbox={"facecolor": "white", "alpha": 0.85, "edgecolor": "black", "pad": 2},
         )
     axes.set_xlim(x_lo, x_hi)
     axes.set_ylim(y_hi, y_lo)  # y grows downwards on the robot plane
@@ -226,63 +287,7 @@ def _heatmap_figure(path: Path, recordings: Sequence[Recording], excluded: Exclu
     axes.set_xlabel("x on the robot plane (m; camera's right)")
     axes.set_ylabel("y on the robot plane (m; down)")
     axes.set_title(f"Gaze density on the robot plane ({len(xs)} samples)")
-    return _save(figure, path)
-
-
-def _timeline_figure(out: Path, recording: Recording) -> Path:
-    import matplotlib.pyplot as plt
-
-    frames = recording.of(Kind.FRAME)
-    shown = recording.of(Kind.PAGE)
-    origin = recording.first_shown_us
-    if origin is None:
-        origin = int(frames[0]["t_us"]) if frames else 0
-    figure, axes = plt.subplots(figsize=(12, 4))
-    t = [to_s(int(f["t_us"]) - origin) for f in frames]
-    for key, label in (("yaw", "yaw"), ("pitch", "pitch")):
-        values = [float("nan") if f.get(key) is None else float(f[key]) for f in frames]
-        axes.plot(t, values, linewidth=1, label=f"smoothed {label}")
-    advances = {int(r["page"]): int(r["t_us"]) for r in recording.of(Kind.ADVANCE)}
-    for i, page in enumerate(shown):
-        start = to_s(int(page["t_us"]) - origin)
-        end_us = advances.get(int(page["page"]))
-        end = to_s(end_us - origin) if end_us is not None else (t[-1] if t else start)
-        axes.axvspan(start, end, color="0.85" if i % 2 == 0 else "0.93", zorder=0)
-        axes.text(
-            start,
-            0.98,
-            f"p{page['page']}",
-            transform=axes.get_xaxis_transform(),
-            va="top",
-            fontsize=8,
-        )
-    for state in recording.of(Kind.STATE):
-        colour = "C2" if state["to"] == "engaged" else "C3"
-        axes.axvline(to_s(int(state["t_us"]) - origin), color=colour, linewidth=1, alpha=0.8)
-    for r in recording.of(Kind.ADVANCE):
-        axes.annotate(
-            r["reason"],
-            (to_s(int(r["t_us"]) - origin), 0.02),
-            xycoords=("data", "axes fraction"),
-            fontsize=7,
-            rotation=90,
-        )
-    axes.plot([], [], color="C2", label="engaged")
-    axes.plot([], [], color="C3", label="disengaged")
-    axes.set_xlabel("time from page 1 (s)")
-    axes.set_ylabel("degrees")
-    axes.set_title(f"{recording.session} ({recording.participant}, {recording.condition})")
-    axes.legend(loc="upper right", fontsize=8)
-    return _save(figure, inside(out, timeline_name(recording.session)))
-
-
-def _save(figure: Any, path: Path) -> Path:
-    import matplotlib.pyplot as plt
-
-    figure.tight_layout()
-    figure.savefig(path, dpi=110)
-    plt.close(figure)
-    return path
+    return save_figure(figure, path)
 
 
 def _in_pages(recording: Recording, excluded: Excluded) -> list[dict[str, Any]]:

@@ -7,8 +7,15 @@ import statistics
 from pathlib import Path
 
 from gazed.core.pages import Mode
-from gazed.study.figures import timeline_name
-from gazed.study.tables import PageRow, SessionSummary
+from gazed.study.tables import PageRow, SessionSummary, condition_label
+from gazed.study.timelines import timeline_name
+
+COMPLETED = "completed by gaze (button: by the shadow detector)"
+"""The column of the turns the detector completed."""
+SHADOW_NOTE = (
+    "<p>In button sessions the tablet button turned every page; the detector ran in shadow, "
+    "and the turns counted as completed are the shadow detector's would-be completions.</p>"
+)
 
 
 def write_index(
@@ -36,7 +43,7 @@ def write_index(
         )
         + "</p>",
         "<h2>Success rate by condition</h2><table><tr><th>condition</th><th>participants"
-        "</th><th>turns</th><th>by gaze</th><th>mean per participant</th><th>median</th>"
+        f"</th><th>turns</th><th>{COMPLETED}</th><th>mean per participant</th><th>median</th>"
         "<th>mean page duration</th></tr>",
     ]
     for condition, rates in per_participant.items():
@@ -49,12 +56,14 @@ def write_index(
         values = list(rates.values())
         mean_duration = f"{statistics.mean(durations):.2f} s" if durations else "n/a"
         parts.append(
-            f"<tr><td>{e(condition)}</td><td>{len(rates)}</td>"
+            f"<tr><td>{e(condition_label(condition))}</td><td>{len(rates)}</td>"
             f"<td>{sum(s.turns for s in chosen)}</td><td>{sum(s.successful for s in chosen)}</td>"
             f"<td>{100 * statistics.mean(values):.1f} %</td>"
             f"<td>{100 * statistics.median(values):.1f} %</td><td>{mean_duration}</td></tr>"
         )
     parts.append("</table>")
+    if any(s.condition is Mode.BUTTON for s in sessions):
+        parts.append(SHADOW_NOTE)
     for title, name in (
         ("Success rate per participant", "success_per_participant.png"),
         ("Page durations", "page_durations.png"),
@@ -64,12 +73,13 @@ def write_index(
         parts.append(f"<h2>{title}</h2><img src='{name}' alt='{title}'>")
     parts.append(
         "<h2>Sessions</h2><table><tr><th>session</th><th>participant</th>"
-        "<th>condition</th><th>turns</th><th>by gaze</th><th>rate</th></tr>"
+        f"<th>condition</th><th>turns</th><th>{COMPLETED}</th><th>rate</th></tr>"
     )
     for s in sessions:
         rate = "n/a" if s.rate is None else f"{100 * s.rate:.1f} %"
         parts.append(
-            f"<tr><td>{e(s.session)}</td><td>{e(s.participant)}</td><td>{e(s.condition)}</td>"
+            f"<tr><td>{e(s.session)}</td><td>{e(s.participant)}</td>"
+            f"<td>{e(condition_label(s.condition))}</td>"
             f"<td>{s.turns}</td><td>{s.successful}</td><td>{rate}</td></tr>"
         )
     parts.append("</table><h2>Timelines</h2>")

@@ -2,12 +2,16 @@
 
 From recordings (live, analysed or simulated) it writes, into one folder:
 
-- ``success_per_participant.png``: success rate per participant by condition (violin,
-  points, mean and median); in ``button`` sessions the rate is the shadow detector's;
+- ``success_per_participant.png``: success rate per participant by condition (violin, one
+  dot per participant side by side where rates are equal, mean and median as lines, the
+  axis fitted to the rates); in ``button`` sessions the rate is the shadow detector's;
 - ``page_durations.png``: how long each page stayed, by condition and page;
 - ``gaze_allocation.png``: the share of page samples on the tablet, the face and elsewhere;
-- ``gaze_heatmap.png``: where the gaze met the robot plane, with the AOI rectangles;
-- ``timeline_<session>.png``: smoothed yaw and pitch, pages shaded, state changes marked;
+- ``gaze_heatmap.png``: where the gaze met the robot plane, with the AOI rectangles drawn
+  white on a black edge;
+- ``timeline_<session>.png``: smoothed yaw and pitch on one range of degrees for all
+  sessions, pages shaded, state changes and the ground truth marked, and a strip with the
+  AOI of every frame (:mod:`gazed.study.timelines`);
 - ``index.html`` showing them with the numbers, and tidy CSV files for R or SPSS:
   ``samples.csv`` (one row per frame) and ``pages.csv`` (one row per page).
 
@@ -66,7 +70,11 @@ def build_report(
     if not recordings:
         raise UsageError("gazed report: no recordings given")
     outcomes = {r.session: page_outcomes(live_events(r)) for r in recordings}
-    pages = page_rows(recordings, outcomes, truth or {})
+    # The ground truth given, else each recording's own: the pages' table and the
+    # timelines' marks are of the same truth.
+    given = truth or {}
+    truth_us = {r.session: given.get(r.session) or r.ground_truth() for r in recordings}
+    pages = page_rows(recordings, outcomes, truth_us)
     if exclude_slow_button:
         pages = exclude_slow_trials(pages, slow_s)
     excluded = {(p.session, p.page) for p in pages if p.excluded}
@@ -77,7 +85,7 @@ def build_report(
         files = [
             write_samples(out / "samples.csv", recordings, excluded),
             write_pages(out / "pages.csv", pages),
-            *write_figures(out, recordings, pages, rates, excluded),
+            *write_figures(out, recordings, pages, rates, excluded, truth_us=truth_us),
         ]
         files.append(
             write_index(

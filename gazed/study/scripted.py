@@ -35,6 +35,13 @@ class ParticipantEstimator:
         self._tablet_say = tablet_say
         self._lock = threading.Lock()  # the tablet's news arrive on qi's threads
 
+    def finished_s(self, page: int) -> float | None:
+        """When the participant finished reading ``page`` (seconds, the mock robot's
+        clock), None before it was shown."""
+        with self._lock:
+            finished = self._participant.finished_us.get(page)
+        return None if finished is None else finished / 1e6
+
     def estimate(self, image_bgr: Image, t_capture_s: float) -> GazeEstimate:
         """Where the participant looks at ``t_capture_s``."""
         with self._lock:

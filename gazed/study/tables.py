@@ -47,11 +47,20 @@ class SessionSummary:
     condition: Mode
     turns: int
     successful: int
+    """Turns the detector completed: by gaze, or in a button session the shadow detector's
+    would-be completions."""
 
     @property
     def rate(self) -> float | None:
-        """The share of turns advanced by gaze; None without turns."""
+        """The share of turns the detector completed (by gaze; in a button session the
+        shadow detector's would-be completions); None without turns."""
         return self.successful / self.turns if self.turns else None
+
+
+def condition_label(condition: Mode) -> str:
+    """A condition as the report names it: in ``button`` the detector's completions are the
+    shadow detector's (the button turned the pages), and every count of them says so."""
+    return "button (shadow detector)" if condition is Mode.BUTTON else condition.value
 
 
 def page_rows(
@@ -103,7 +112,8 @@ def exclude_slow_trials(pages: list[PageRow], slow_s: float) -> list[PageRow]:
 def session_summaries(
     recordings: Sequence[Recording], outcomes: dict[str, list[PageOutcome]], excluded: Excluded
 ) -> list[SessionSummary]:
-    """Each session's turns and those advanced by gaze, excluded pages left out."""
+    """Each session's turns and those the detector completed (button: the shadow
+    detector), excluded pages left out."""
     summaries = []
     for recording in recordings:
         kept = [
@@ -123,7 +133,8 @@ def session_summaries(
 
 
 def per_participant(sessions: list[SessionSummary]) -> dict[Mode, dict[str, float]]:
-    """Condition -> participant -> success rate, pooled over their sessions."""
+    """Condition -> participant -> success rate, pooled over their sessions (button: the
+    shadow detector's)."""
     turns: dict[tuple[Mode, str], list[int]] = defaultdict(lambda: [0, 0])
     for s in sessions:
         entry = turns[(s.condition, s.participant)]

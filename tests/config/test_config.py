@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -61,6 +62,24 @@ def test_config_is_frozen() -> None:
 def test_shipped_configs_load(name: str) -> None:
     config = load_config(REPO / "configs" / name)
     assert config.aoi.tablet.y_min > config.aoi.face.y_max  # a gap between face and tablet
+    # Participants' data is never written into the repository.
+    recordings = Path(config.recording.dir)
+    assert recordings == Path.home() / "gazed-recordings"
+    assert not recordings.is_relative_to(REPO)
+
+
+def test_recordings_are_ignored_by_git() -> None:
+    ignored = subprocess.run(
+        ["git", "check-ignore", "-q", "recordings/20261221T101500Z-p01-gaze/session.jsonl"],
+        cwd=REPO,
+        check=False,
+    )
+    assert ignored.returncode == 0, "recordings/ (the demo's default) is not in .gitignore"
+
+
+def test_a_path_may_start_at_the_home_folder(tmp_path: Path) -> None:
+    path = _write(tmp_path, '[recording]\ndir = "~/study"\n')
+    assert load_config(path).recording.dir == str(Path.home() / "study")
 
 
 def test_every_key_is_documented() -> None:

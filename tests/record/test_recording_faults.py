@@ -115,8 +115,9 @@ def test_gazed_check_refuses_a_folder_without_room(tmp_path: Path) -> None:
         "--set",
         f"recording.min_free_mb={2**40}",
     )
-    assert result.code != 0
-    assert "recording.min_free_mb asks for" in result.err
+    assert result.code == 1
+    assert "FAIL  recording folder: " in result.out
+    assert "recording.min_free_mb asks for" in result.out
     assert "Traceback" not in result.err
 
 

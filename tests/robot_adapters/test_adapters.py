@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import itertools
+import json
 import subprocess
 import sys
 from collections.abc import Callable, Iterator
@@ -197,9 +198,12 @@ def test_the_frame_gate_rejects_bad_sizes_and_repeats() -> None:
     assert reasons.count("size 320x240, expected 640x480") == 1  # once per burst
 
 
-def test_adapters_are_chosen_by_name(tmp_path: Path) -> None:
-    config = load_config(overrides=["robot.adapter=webcam", "robot.camera=/dev/video9"])
-    assert isinstance(adapter_from_config(config), WebcamAdapter)
+async def test_adapters_are_chosen_by_name(tmp_path: Path) -> None:
+    # The webcam opens its camera when it is built: a video stands in for one.
+    camera = f"robot.camera={json.dumps(str(_video(tmp_path)))}"
+    webcam = adapter_from_config(load_config(overrides=["robot.adapter=webcam", camera]))
+    assert isinstance(webcam, WebcamAdapter)
+    await webcam.close()
     from robot_adapters.pepper import PepperAdapter  # qi itself loads only on connect
 
     pepper = adapter_from_config(load_config(overrides=["robot.adapter=pepper"]))

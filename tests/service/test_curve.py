@@ -235,8 +235,11 @@ def test_the_clients_take_the_keys_and_say_why_when_refused(keys: Path, intruder
         ):
             assert result.code != 0
             assert not result.out
-            assert result.err.count("\n") == 1, result.err
-            assert "CURVE" in result.err, result.err
+            # One line says why (gazed events has said what it listens on before it).
+            *before, why = result.err.splitlines()
+            assert all(line.startswith("gazed events: listening on ") for line in before)
+            assert len(before) <= 1, result.err
+            assert "CURVE" in why, result.err
         again = run_cli("control", "status", "--endpoint", control, *right)
         assert again.code == 0
         assert json.loads(again.out)["ok"]

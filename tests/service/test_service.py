@@ -97,9 +97,9 @@ async def test_kill_9_loses_at_most_the_last_second(tmp_path: Path, robot: Any) 
     assert killed_at - frames[-1]["t_us"] / 1e6 < 1.0 + 1 / FPS + 0.5
 
 
-def test_demo_runs_the_whole_loop_without_robot_or_weights(tmp_path: Path) -> None:
+def demo_command(tmp_path: Path, *extra: str) -> list[str]:
     scenario = write_scenario(tmp_path / "scenario", 2)
-    command = [
+    return [
         sys.executable,
         "-m",
         "gazed.cli",
@@ -118,12 +118,26 @@ def test_demo_runs_the_whole_loop_without_robot_or_weights(tmp_path: Path) -> No
         'pages.listen="127.0.0.1:0"',
         "--set",
         f"recording.dir={json.dumps(str(tmp_path / 'rec'))}",
+        *extra,
     ]
+
+
+def test_demo_runs_the_whole_loop_without_robot_or_weights(tmp_path: Path) -> None:
     done = subprocess.run(
-        command, check=False, cwd=REPO, capture_output=True, text=True, timeout=120
+        demo_command(tmp_path), check=False, cwd=REPO, capture_output=True, text=True, timeout=120
     )
     assert done.returncode == 0, done.stderr[-2000:]
     out = done.stdout
+    # Where to look comes first, each with what to run; nothing of qi's or the logs' own.
+    head = out.splitlines()[1:5]
+    assert head[0] == "where to look:"
+    assert head[1].startswith("  the tablet, in a browser: http://127.0.0.1:")
+    assert head[1].endswith("/tablet")
+    assert head[2].startswith("  the live events:  gazed events --endpoint tcp://127.0.0.1:")
+    assert head[3].startswith("  the daemon:       gazed control status --endpoint tcp://")
+    assert "[W]" not in done.stderr
+    assert "frame rejected" not in out + done.stderr
+    assert out.splitlines()[-1].startswith("frames: ")
     for line in (
         "calibration check: the robot asks for a look at its eyes, then at its tablet",
         "  face ",
@@ -132,7 +146,7 @@ def test_demo_runs_the_whole_loop_without_robot_or_weights(tmp_path: Path) -> No
         "page 1: idle -> engaged",
         "page 1 advanced by gaze",
         "page 2 advanced",
-        "1 of 1 turns by gaze",
+        "1 of 1 turns by gaze (of 2 pages; page 2, the last, ends the session)",
     ):
         assert line in out, out
     # The check first, with the scripted participant looking where the robot asks.
@@ -147,24 +161,20 @@ def test_demo_runs_the_whole_loop_without_robot_or_weights(tmp_path: Path) -> No
     assert "Traceback" not in done.stderr
 
 
-async def test_check_reports_the_robot_and_the_model(tmp_path: Path, robot: Any) -> None:
-    config = live_config(tmp_path, robot.url, 1)
-    path = tmp_path / "gazed.toml"
-    path.write_text(to_toml(config))
-    good = await asyncio.to_thread(run_cli, "check", "--config", path)
-    assert good.code == 0, good.err
-    assert "ok    robot: pepper answers" in good.out
-    assert "ok    scenario: 'test', 1 pages" in good.out
-    nobody = f'robot.url="tcp://127.0.0.1:{free_port()}"'
-    away = await asyncio.to_thread(run_cli, "check", "--config", path, "--set", nobody)
-    assert away.code == 1
-    assert "FAIL  robot (pepper)" in away.out
-    (tmp_path / "bad.onnx").write_bytes(b"not a model")
-    bad_model = f"model.path={json.dumps(str(tmp_path / 'bad.onnx'))}"
-    broken = await asyncio.to_thread(run_cli, "check", "--config", path, "--set", bad_model)
-    assert broken.code == 2
-    assert "bad.onnx" in broken.err
-    assert broken.err.count("\n") == 1
+def test_the_demo_button_condition_has_a_participant_who_presses(tmp_path: Path) -> None:
+    done = subprocess.run(
+        demo_command(tmp_path, "--condition", "button"),
+        check=False,
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    out = done.stdout
+    assert "page 1 advanced by button" in out
+    assert "page 1: idle -> engaged (shadow detector)" in out
+    assert "1 of 1 turns by the participant's button (of 2 pages" in out
 
 
 async def test_events_and_control_commands(tmp_path: Path, robot: Any) -> None:

@@ -171,3 +171,44 @@ def test_a_simulated_recording_has_the_documented_fields_it_knows(
         "n": len(recording.records) - 1,
         "reason": "finished",
     }
+
+
+def test_simulated_sessions_are_named_by_participant_condition_and_seed(tmp_path: Path) -> None:
+    study = tmp_path / "study"
+    sessions = [("p01", "gaze", 1), ("p02", "gaze", 1), ("p01", "button", 1), ("p01", "gaze", 2)]
+    for participant, condition, seed in sessions:
+        result = run_cli(
+            "simulate",
+            "--recording",
+            study,
+            "--participant",
+            participant,
+            "--condition",
+            condition,
+            "--seed",
+            str(seed),
+            "--pages",
+            "2",
+        )
+        assert result.code == 0, result.err
+    assert sorted(p.name for p in study.iterdir()) == [
+        "simulated-p01-button-seed1",
+        "simulated-p01-gaze-seed1",
+        "simulated-p01-gaze-seed2",
+        "simulated-p02-gaze-seed1",
+    ]
+    recording = read_recording(study / "simulated-p02-gaze-seed1")
+    assert (recording.participant, recording.condition) == ("p02", Mode.GAZE)
+    again = run_cli("simulate", "--recording", study, "--participant", "p02", "--seed", "1")
+    assert again.code == 2
+    assert "simulated-p02-gaze-seed1 exists already" in again.err
+    assert "--participant, --condition and --seed" in again.err
+
+
+def test_a_participant_id_is_made_safe_for_the_sessions_name(tmp_path: Path) -> None:
+    result = run_cli("simulate", "--recording", tmp_path, "--participant", "../p 3", "--pages", "1")
+    assert result.code == 0, result.err
+    (folder,) = tmp_path.iterdir()
+    assert folder.name.startswith("simulated-_p_3-")
+    assert folder.name.endswith("-gaze-seed0")
+    assert read_recording(folder).participant == "../p 3"

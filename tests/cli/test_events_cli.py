@@ -1,0 +1,241 @@
+"""``gazed events`` against a real publisher on loopback (the daemon's own, relay and all),
+and against nothing: what it says while it waits, its table, its topics, its JSON."""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import subprocess
+import sys
+import threading
+from collections.abc import Iterator
+
+import pytest
+
+from gazed.cli.client import SessionTimes
+from gazed.service.events import TABLE_HEADER, EventPublisher, Topic, format_event
+from tests.support.cli import run_cli
+from tests.support.paths import REPO
+from tests.support.streams import free_port
+
+SESSION = "20261214T101500.123456Z-p07-gaze"
+
+
+def one_session(publisher: EventPublisher, k: int) -> None:
+    """A health event between sessions, then a short session, as gazed run sends them:
+    ``started`` before the session has a frame (no ``t``), then frames from t = 100.5."""
+    publisher.begin("")
+    publisher.publish(Topic.HEALTH, 99.0, frames_in=k, robot_connected=True)
+    publisher.begin(f"{SESSION}{k}")
+    publisher.publish(
+        Topic.SESSION, None, event="started", participant="p07", condition="gaze", pages=1
+    )
+    publisher.publish(Topic.GAZE, 100.5, yaw=1.0, pitch=2.0, aoi="tablet", latency_ms=30.0)
+    publisher.publish(Topic.PAGE, 101.25, page=1, event="shown")
+    publisher.publish(Topic.GAZE, 102.0, yaw=None, pitch=None, aoi="none", latency_ms=31.0)
+    publisher.publish(Topic.STATE, 102.5, page=1, **{"from": "idle", "to": "engaged"})
+    publisher.publish(Topic.PAGE, 104.0, page=1, event="advanced", reason="gaze")
+    publisher.publish(Topic.SESSION, 104.5, event="ended", reason="finished")
+
+
+@contextlib.contextmanager
+def publishing() -> Iterator[str]:
+    """A real EventPublisher sending :func:`one_session` over and over from a thread (a
+    subscriber joins at any moment); yields its endpoint."""
+    publisher = EventPublisher("tcp://127.0.0.1:0")
+    stop = threading.Event()
+
+    def run() -> None:
+        k = 0
+        while not stop.wait(0.01):
+            one_session(publisher, k)
+            k += 1
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    try:
+        yield publisher.endpoint
+    finally:
+        stop.set()
+        thread.join(10)
+        publisher.close()
+
+
+def rows(out: str) -> list[tuple[str, str, str]]:
+    """(time, topic, what) of each table row after the header."""
+    lines = out.splitlines()
+    assert lines[0] == TABLE_HEADER
+    assert lines[0].split() == ["time", "topic", "seq", "what"]
+    parsed = []
+    for line in lines[1:]:
+        time, rest = line[:10].strip(), line[12:]
+        topic, _seq, what = rest.split(maxsplit=2)
+        parsed.append((time, topic, what))
+    return parsed
+
+
+def full_session(table: list[tuple[str, str, str]]) -> list[tuple[str, str, str]]:
+    """The rows of the first session seen from its start to its end."""
+    begin = next(i for i, row in enumerate(table) if row[2].startswith("started "))
+    end = next(i for i, row in enumerate(table) if i > begin and row[2].startswith("ended "))
+    return table[begin : end + 1]
+
+
+def test_the_table_counts_from_the_session_start_and_leaves_gaze_out() -> None:
+    with publishing() as endpoint:
+        result = run_cli("events", "--endpoint", endpoint, "--count", "20")
+    assert result.code == 0, result.err
+    assert f"listening on {endpoint}" in result.err
+    table = rows(result.out)
+    assert len(table) == 20
+    assert all(topic != "gaze" for _, topic, _ in table)
+    assert ("no session", "health") in {(time, topic) for time, topic, _ in table}
+    session = full_session(table)
+    # The origin is the session's first frame (t = 100.5): its gaze is not shown, its time is.
+    assert [(time, topic) for time, topic, _ in session] == [
+        ("0.000", "session"),
+        ("0.750", "page"),
+        ("2.000", "state"),
+        ("3.500", "page"),
+        ("4.000", "session"),
+    ]
+    assert session[0][2].endswith(": participant 'p07', condition gaze, 1 pages")
+    assert [what for _, _, what in session[1:4]] == [
+        "page 1 shown",
+        "page 1 idle -> engaged",
+        "page 1 advanced (gaze)",
+    ]
+    assert session[4][2].endswith("(finished)")
+
+
+def test_all_shows_the_gaze_lines_labelled() -> None:
+    with publishing() as endpoint:
+        result = run_cli("events", "--endpoint", endpoint, "--count", "30", "--all")
+    assert result.code == 0, result.err
+    session = full_session(rows(result.out))
+    gaze = [(time, what) for time, topic, what in session if topic == "gaze"]
+    assert gaze == [
+        ("0.000", "yaw    1.0 pitch    2.0 deg, aoi tablet, latency 30.0 ms"),
+        ("1.500", "no gaze, aoi none, latency 31.0 ms"),
+    ]
+
+
+def test_a_topic_alone_still_counts_from_the_session_start() -> None:
+    with publishing() as endpoint:
+        result = run_cli("events", "--endpoint", endpoint, "--count", "6", "--topic", "page")
+    assert result.code == 0, result.err
+    table = rows(result.out)
+    assert {topic for _, topic, _ in table} == {"page"}
+    # Whatever session it joined in the middle of, the later ones count from their start.
+    assert ("0.750", "page", "page 1 shown") in table
+    assert ("3.500", "page", "page 1 advanced (gaze)") in table
+
+
+def test_json_is_every_event_as_sent() -> None:
+    with publishing() as endpoint:
+        result = run_cli("events", "--endpoint", endpoint, "--count", "30", "--json")
+        gaze_only = run_cli(
+            "events", "--endpoint", endpoint, "--count", "5", "--json", "--topic", "gaze"
+        )
+    assert result.code == 0, result.err
+    events = result.json_lines()  # no header: only JSON on stdout
+    assert len(events) == 30
+    assert "gaze" in {e["topic"] for e in events}
+    page = next(e for e in events if e["topic"] == "page" and e["event"] == "shown")
+    assert page["t"] == 101.25  # the frame clock, untouched
+    assert set(page) == {"topic", "v", "seq", "t", "session", "page", "event"}
+    assert {e["topic"] for e in gaze_only.json_lines()} == {"gaze"}
+
+
+def test_topic_and_all_do_not_go_together() -> None:
+    result = run_cli("events", "--topic", "page", "--all")
+    assert result.code == 2
+    assert "not allowed with argument" in result.err
+
+
+def test_without_a_daemon_it_says_what_it_waits_for_and_stops_on_ctrl_c() -> None:
+    endpoint = f"tcp://127.0.0.1:{free_port()}"
+    process = subprocess.Popen(
+        [sys.executable, "-m", "gazed.cli", "events", "--endpoint", endpoint],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    lines: list[str] = []
+    two = threading.Event()
+
+    def read() -> None:
+        assert process.stderr is not None
+        for line in process.stderr:
+            lines.append(line)
+            if len(lines) == 2:
+                two.set()
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    try:
+        assert two.wait(60), lines
+        process.send_signal(signal.SIGINT)
+        code = process.wait(30)
+    finally:
+        process.kill()
+        out, _ = process.communicate()
+        reader.join(10)
+    assert code == 0
+    assert lines[0] == (
+        f"gazed events: listening on {endpoint} (every topic but gaze: --topic gaze or --all "
+        "for it); waiting for gazed run to publish\n"
+    )
+    assert lines[1].startswith(f"gazed events: nothing from {endpoint} after ")
+    assert "is gazed run running" in lines[1]
+    assert "events.pub" in lines[1]
+    assert "Traceback" not in "".join(lines)
+    assert not out  # no header without a row
+
+
+def test_a_session_joined_midway_counts_from_its_first_event_seen(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    times = SessionTimes()
+    assert times.time_of("health", {"session": "", "t": 5.0}) == "no session"
+    assert times.time_of("page", {"session": "s1", "t": 10.0}) == "0.000"
+    assert "session s1 was running already" in capsys.readouterr().err
+    assert times.time_of("state", {"session": "s1", "t": 12.5}) == "2.500"
+    # The next session starts from its own start, without a word.
+    assert times.time_of("session", {"session": "s2", "t": None, "event": "started"}) == "0.000"
+    assert times.time_of("page", {"session": "s2", "t": 20.0}) == "0.000"
+    assert times.time_of("page", {"session": "s2", "t": 21.0}) == "1.000"
+    assert times.time_of("session", {"session": "s3", "t": 30.0, "event": "started"}) == "0.000"
+    assert times.time_of("page", {"session": "s3", "t": 30.5}) == "0.500"
+    assert not capsys.readouterr().err
+
+
+def test_format_event_without_a_subscriber_clock_shows_the_frame_clock() -> None:
+    payload = {"v": 1, "seq": 3, "t": 1234.5, "session": "", "page": 2, "event": "shown"}
+    assert format_event("page", payload).split() == ["1234.500", "page", "3", "page", "2", "shown"]
+
+
+def test_health_is_worded_and_keeps_fields_it_does_not_know() -> None:
+    health = {
+        "v": 1,
+        "seq": 0,
+        "t": 5.0,
+        "session": "",
+        "frames_in": 120,
+        "frames_rejected": 1,
+        "frames_skipped": 4,
+        "inference_ms": 31.04,
+        "provider": "CPUExecutionProvider",
+        "robot_connected": False,
+        "recording_ok": False,
+        "recording_error": "disk full",
+        "images_dropped": 0,
+        "subscription_floods": 2,
+        "new_field": 7,
+    }
+    assert format_event("health", health, "no session").endswith(
+        "  health          0  frames 120 in, 1 rejected, 4 skipped, inference 31.0 ms on "
+        "CPUExecutionProvider, robot away, recording failing (disk full), "
+        "subscription floods 2, new_field=7"
+    )
