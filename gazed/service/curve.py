@@ -128,10 +128,11 @@ def make_client(socket: zmq.Socket[Any], curve: ClientCurve) -> None:
 
 
 def start_authenticator(
-    context: zmq.Context[Any], curve: ServerCurve
+    context: zmq.Context[Any], curve: ServerCurve | None
 ) -> zmq.auth.thread.ThreadAuthenticator | zmq.auth.asyncio.AsyncioAuthenticator:
     """Start the ZAP handler of ``context``, allowing only the clients' public keys in
-    ``curve.allowed_clients``: on the running loop for an asyncio context, in a thread for a
+    ``curve.allowed_clients`` (without ``curve``: every NULL handshake, but the addresses
+    it is told to deny): on the running loop for an asyncio context, in a thread for a
     plain one (the PUB socket's handshakes must not wait for the loop)."""
     authenticator: zmq.auth.thread.ThreadAuthenticator | zmq.auth.asyncio.AsyncioAuthenticator
     if isinstance(context, zmq.asyncio.Context):
@@ -139,6 +140,8 @@ def start_authenticator(
     else:
         authenticator = zmq.auth.thread.ThreadAuthenticator(context)
     authenticator.start()
+    if curve is None:
+        return authenticator
     # Read once, at start: a key added later counts from the next start.
     authenticator.configure_curve(domain="*", location=str(curve.allowed_clients))
     log.info(

@@ -129,11 +129,14 @@ class EventPublisher:
             if "flood" in said:
                 self.floods += 1
                 log.warning(
-                    "subscription flood on the events socket: it was reset, and "
-                    "subscribers reconnect; set events.curve_server_secret to keep unknown "
-                    "clients out (docs/security.md)",
+                    "subscription flood on the events socket: it was reset, subscribers "
+                    "reconnect, and the address that sent most of it is refused for a "
+                    "while; set events.curve_server_secret to keep unknown clients out "
+                    "(docs/security.md)",
                     endpoint=self.endpoint,
                     floods=self.floods,
+                    banned=said.get("banned"),
+                    ban_s=said.get("ban_s"),
                 )
 
     async def guard(self) -> None:

@@ -23,10 +23,12 @@ end.
 
 from __future__ import annotations
 
+import contextlib
 import resource
 import socket as sockets
 import sys
 import time
+from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -45,11 +47,16 @@ and the longest topic is 11 bytes): a larger one disconnects the subscriber."""
 FLOOD_PER_S = 1000
 """Subscription messages the relay takes in one second before it treats them as a flood:
 a real subscriber sends one per topic when it connects, and again when it reconnects."""
+ZAP_DOMAIN = b"gazed"
+"""Set on a socket without CURVE, so that the ZAP handler (which refuses banned addresses)
+is asked at its NULL handshakes too."""
 DRAIN_S = 0.05
 """How long the relay waits for an event before it reads pending subscriptions anyway."""
 DATA_LIMIT_MB = 256
 """The relay's data segment cap (``RLIMIT_DATA``): it needs about 40 MB, the rest is room
 for one burst of subscriptions before the flood reset."""
+BAN_S = 60.0
+"""How long the address that sent most of a flood is refused at the handshake."""
 EVENTS_PER_WAKE = 256
 """Events forwarded at most between two reads of the subscriptions."""
 
@@ -68,7 +75,8 @@ def report(channel: sockets.socket, **fields: Any) -> None:
 class GuardedPublisher:
     """The XPUB that applies only subscriptions that can match a topic, and is reset on a
     flood (see the module). ``clock`` (seconds, monotonic) times the flood window;
-    ``on_flood`` is told of each reset."""
+    ``on_flood(floods, address)`` is told of each reset, with the address that sent most of
+    the flood (None when unknown)."""
 
     def __init__(
         self,
@@ -77,7 +85,7 @@ class GuardedPublisher:
         hwm: int,
         curve: ServerCurve | None,
         *,
-        on_flood: Callable[[int], None],
+        on_flood: Callable[[int, str | None], None],
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self._context, self._hwm, self._curve = context, hwm, curve
@@ -87,6 +95,7 @@ class GuardedPublisher:
         self.floods = 0
         self.unbound: str | None = None
         self._window_start, self._window_count = clock(), 0
+        self._senders: Counter[str] = Counter()
 
     def _open(self) -> zmq.Socket[Any]:
         socket: zmq.Socket[Any] = self._context.socket(zmq.XPUB)
@@ -95,6 +104,8 @@ class GuardedPublisher:
         set_option(socket, zmq.MAXMSGSIZE, SUBSCRIPTION_MAX_BYTES, "events.pub")
         if self._curve is not None:
             make_server(socket, self._curve)
+        else:  # a CURVE handshake always asks the ZAP handler; a NULL one only with a domain
+            socket.zap_domain = ZAP_DOMAIN
         return socket
 
     @property
@@ -117,12 +128,16 @@ class GuardedPublisher:
         now = self._clock()
         if now - self._window_start >= 1.0:
             self._window_start, self._window_count = now, 0
+            self._senders.clear()
         while self._window_count <= FLOOD_PER_S:
             try:
-                message = self._socket.recv(zmq.NOBLOCK)
+                frame = self._socket.recv(zmq.NOBLOCK, copy=False)
             except zmq.Again:
                 return
             self._window_count += 1
+            with contextlib.suppress(zmq.ZMQError):  # a transport without addresses
+                self._senders[str(frame.get("Peer-Address"))] += 1
+            message = frame.bytes
             flag, prefix = message[:1], message[1:]
             if flag in (b"\x00", b"\x01") and admitted(prefix):
                 option = zmq.SUBSCRIBE if flag == b"\x01" else zmq.UNSUBSCRIBE
@@ -131,7 +146,9 @@ class GuardedPublisher:
                 except zmq.ZMQError:  # who sent it has gone meanwhile
                     continue
         self.floods += 1
-        self._on_flood(self.floods)
+        most = self._senders.most_common(1)
+        self._on_flood(self.floods, most[0][0] if most else None)
+        self._senders.clear()
         # ZeroMQ frees the port in its own thread: the next call binds it again.
         self._socket.close()
         self._socket = None
@@ -145,12 +162,36 @@ class GuardedPublisher:
             return
         self._socket, self.unbound = socket, None
         self._window_start, self._window_count = self._clock(), 0
+        self._senders.clear()
 
     def close(self) -> None:
         """Close the socket (LINGER 0: unsent events are dropped)."""
         if self._socket is not None:
             self._socket.close()
             self._socket = None
+
+
+class Bans:
+    """Addresses refused at the handshake (the ZAP handler's deny list) for
+    :data:`BAN_S` after they flooded; then let in again (an address may change hands)."""
+
+    def __init__(self, authenticator: Any, clock: Callable[[], float] = time.monotonic) -> None:
+        self._authenticator = authenticator
+        self._clock = clock
+        self._until: dict[str, float] = {}
+
+    def ban(self, address: str) -> None:
+        """Refuse ``address`` from now on, for :data:`BAN_S`."""
+        self._authenticator.deny(address)
+        self._until[address] = self._clock() + BAN_S
+
+    def lift_expired(self) -> None:
+        """Let in again the addresses whose ban has run out."""
+        now = self._clock()
+        for address, until in list(self._until.items()):
+            if now >= until:
+                self._authenticator.denylist.discard(address)
+                del self._until[address]
 
 
 def settings(packet: bytes) -> tuple[str, int, ServerCurve | None]:
@@ -171,11 +212,16 @@ def serve(channel: sockets.socket) -> None:
     """Bind, report, then forward events until the daemon closes its end."""
     endpoint, hwm, curve = settings(channel.recv(65536))
     context: zmq.Context[Any] = zmq.Context()
-    authenticator = None if curve is None else start_authenticator(context, curve)
+    authenticator = start_authenticator(context, curve)
+    bans = Bans(authenticator)
+
+    def on_flood(floods: int, address: str | None) -> None:
+        if address is not None:
+            bans.ban(address)
+        report(channel, flood=floods, banned=address, ban_s=BAN_S)
+
     try:
-        publisher = GuardedPublisher(
-            context, endpoint, hwm, curve, on_flood=lambda n: report(channel, flood=n)
-        )
+        publisher = GuardedPublisher(context, endpoint, hwm, curve, on_flood=on_flood)
     except ConfigError as why:
         report(channel, error=str(why))
         return
@@ -194,10 +240,10 @@ def serve(channel: sockets.socket) -> None:
             if channel.fileno() in ready and not forward(channel, publisher):
                 return
             publisher.admit()
+            bans.lift_expired()
     finally:
         publisher.close()
-        if authenticator is not None:
-            authenticator.stop()
+        authenticator.stop()
         context.term()
 
 

@@ -97,7 +97,11 @@ async def test_the_adapter_contract(name: str, tmp_path: Path, stack: contextlib
         health = adapter.health()
         assert health.connected
         assert health.frames_received >= 3
-        assert health.frames_rejected == 0
+        # A polled camera can be asked again before it has a new frame (a loaded machine):
+        # that repeat is rejected, never handed on (naoqi.md, "Frames that repeat"); the
+        # other adapters never reject.
+        if not name.startswith("pepper"):
+            assert health.frames_rejected == 0
         await adapter.show_page("http://127.0.0.1:8080/pages/1.html")
         await adapter.say("Here are their names and photos.")
     finally:

@@ -37,15 +37,35 @@ def rss_mb(pid: int | str = "self") -> float:
     raise AssertionError("no VmRSS in /proc/.../status")
 
 
+def active_flooder(endpoint: str, count: int) -> subprocess.Popen[bytes]:
+    """A flooder from another address of its own (127.0.0.2) whose socket stays in use,
+    so that it sends all its subscriptions again at every reconnect."""
+    source = endpoint.replace("tcp://", "tcp://127.0.0.2:0;")
+    code = (
+        "import time, zmq\n"
+        "s = zmq.Context().socket(zmq.SUB)\n"
+        "s.setsockopt(zmq.SNDHWM, 0)\n"
+        f"s.connect({source!r})\n"
+        f"for i in range({count}):\n"
+        "    s.setsockopt(zmq.SUBSCRIBE, b'x%08d' % i)\n"
+        "print('sent', flush=True)\n"
+        "while True:\n"
+        "    s.poll(20)\n"
+    )
+    return subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE)
+
+
 def flooder(endpoint: str, count: int) -> subprocess.Popen[bytes]:
     """A subscriber in its own process (its queue is not in this one's memory) that sends
-    ``count`` distinct subscriptions without a send limit, then stays connected (and
-    sends them all again at each reconnect, as a SUB socket does)."""
+    ``count`` distinct subscriptions without a send limit, then stays connected, idle;
+    from an address of its own (127.0.0.2), as from another machine: the flood's sender is
+    refused for a while, and the real subscribers here must not be."""
+    source = endpoint.replace("tcp://", "tcp://127.0.0.2:0;")
     code = (
         "import sys, time, zmq\n"
         "s = zmq.Context().socket(zmq.SUB)\n"
         "s.setsockopt(zmq.SNDHWM, 0)\n"
-        f"s.connect({endpoint!r})\n"
+        f"s.connect({source!r})\n"
         f"for i in range({count}):\n"
         "    s.setsockopt(zmq.SUBSCRIBE, b'x%08d' % i)\n"
         "print('sent', flush=True)\n"
@@ -127,6 +147,38 @@ async def test_a_subscription_flood_grows_neither_the_daemon_nor_the_relay() -> 
         context.term()
 
 
+async def test_a_flooder_that_goes_on_is_refused_and_the_others_are_served() -> None:
+    publisher = EventPublisher("tcp://127.0.0.1:0")
+    context: zmq.Context[Any] = zmq.Context()
+    reader = context.socket(zmq.SUB)
+    reader.setsockopt(zmq.SUBSCRIBE, b"page")
+    reader.connect(publisher.endpoint)
+    try:
+        assert await reaches(publisher, reader, 10.0)
+        flood = active_flooder(publisher.endpoint, 20_000)
+        try:
+            assert flood.stdout is not None
+            assert await asyncio.to_thread(flood.stdout.readline) == b"sent\n"
+            await publish_for(publisher, 2.0)
+            assert publisher.floods >= 1
+            after_ban = publisher.floods
+            # Refused at the handshake from now on: no more resets, and the real
+            # subscriber (another address) gets its events.
+            assert await reaches(publisher, reader, 10.0)
+            await publish_for(publisher, 2.0)
+            assert publisher.floods == after_ban
+            assert "page" in received(reader)
+        finally:
+            flood.kill()
+            flood.wait()
+            assert flood.stdout is not None
+            flood.stdout.close()
+    finally:
+        reader.close()
+        publisher.close()
+        context.term()
+
+
 async def test_a_relay_that_dies_is_started_again_at_the_same_address() -> None:
     publisher = EventPublisher("tcp://127.0.0.1:0")
     context: zmq.Context[Any] = zmq.Context()
@@ -160,9 +212,14 @@ class Clock:
 def test_subscriptions_within_the_pace_are_all_applied() -> None:
     """Many real subscribers connecting at once stay under the flood limit: none is reset."""
     context: zmq.Context[Any] = zmq.Context()
-    floods: list[int] = []
+    floods: list[tuple[int, str | None]] = []
     publisher = GuardedPublisher(
-        context, "tcp://127.0.0.1:0", 1000, None, on_flood=floods.append, clock=Clock()
+        context,
+        "tcp://127.0.0.1:0",
+        1000,
+        None,
+        on_flood=lambda n, who: floods.append((n, who)),
+        clock=Clock(),
     )
     readers = []
     try:
@@ -189,7 +246,9 @@ def test_subscriptions_within_the_pace_are_all_applied() -> None:
 @pytest.mark.parametrize("size", [1000, 1100])
 def test_a_subscription_longer_than_the_cap_disconnects_its_sender(size: int) -> None:
     context: zmq.Context[Any] = zmq.Context()
-    publisher = GuardedPublisher(context, "tcp://127.0.0.1:0", 1000, None, on_flood=print)
+    publisher = GuardedPublisher(
+        context, "tcp://127.0.0.1:0", 1000, None, on_flood=lambda n, who: None
+    )
     reader = context.socket(zmq.SUB)
     reader.setsockopt(zmq.SUBSCRIBE, b"p" * size)
     reader.setsockopt(zmq.SUBSCRIBE, b"page")
