@@ -58,6 +58,11 @@ def decode_image(reply: Any) -> tuple[Image, float]:
     return np.ascontiguousarray(image), int(reply[4]) + int(reply[5]) / 1e6
 
 
+def _close_quietly(session: Any) -> None:
+    with contextlib.suppress(Exception):
+        session.close()
+
+
 class PepperAdapter:
     """The robot over a ``qi`` session."""
 
@@ -144,8 +149,11 @@ class PepperAdapter:
         try:
             future.value(int(self._timeout * 1000))
         except Exception as why:  # qi raises RuntimeError for timeouts and refusals alike
-            with contextlib.suppress(Exception):
-                session.close()
+            # Closing a session whose connect is still pending (something that is not
+            # NAOqi answered) can block for ever: in a thread of its own that nobody joins.
+            threading.Thread(
+                target=_close_quietly, args=(session,), name="gazed-qi-close", daemon=True
+            ).start()
             raise AdapterError(
                 f"robot.url = {self._url!r}: no NAOqi answered within {self._timeout:g} s ({why})"
             ) from None
