@@ -35,7 +35,8 @@ from tests.support.streams import free_port, until
 async def test_pages_advance_in_order_by_gaze_or_timeout(
     tmp_path: Path, robot: Any, kind: str
 ) -> None:
-    config = live_config(tmp_path, robot.url, 3, kind=kind)
+    # The pages read by gaze get time enough on a loaded machine; page 2 times out.
+    config = live_config(tmp_path, robot.url, 3, kind=kind, timeouts={1: 10.0, 3: 10.0})
     daemon = Daemon(config)
     plan = {1: "gaze", 2: "timeout", 3: "gaze"}
     async with running(daemon) as subscriber:

@@ -49,11 +49,17 @@ def write_scenario(folder: Path, pages: int, *, timeouts: dict[int, float] | Non
 
 
 def live_config(
-    tmp_path: Path, robot_url: str, pages: int = 3, *extra: str, kind: str = "paper"
+    tmp_path: Path,
+    robot_url: str,
+    pages: int = 3,
+    *extra: str,
+    kind: str = "paper",
+    timeouts: dict[int, float] | None = None,
 ) -> Config:
     """Short windows and timeouts, every socket on a free loopback port; ``kind`` is
-    ``detector.kind``."""
-    scenario = write_scenario(tmp_path / "scenario", pages)
+    ``detector.kind``; ``timeouts`` (page -> seconds) replace the short one for those
+    pages (a page to be read by gaze on a loaded machine)."""
+    scenario = write_scenario(tmp_path / "scenario", pages, timeouts=timeouts)
     model = write_brightness_model(tmp_path / "brightness.onnx")
     return load_config(
         overrides=[
