@@ -75,8 +75,10 @@ async def test_the_camera_is_opened_when_the_adapter_is_built(tmp_path: Path) ->
     video.unlink()
     try:
         await adapter.connect()
-        frames = await take(adapter.frames(), 2)
+        # One frame: on a loaded machine the capture thread may reach the file's end
+        # before a second is taken, and the newest frame wins.
+        frames = await take(adapter.frames(), 1)
     finally:
         await adapter.close()
-    assert len(frames) == 2
+    assert len(frames) == 1
     assert frames[0].image.shape == (48, 64, 3)
