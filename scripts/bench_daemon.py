@@ -77,6 +77,7 @@ async def _session(model: Path, video: Path, face_model: Path, reading_s: float)
             'events.pub="tcp://127.0.0.1:0"',
             'events.control="tcp://127.0.0.1:0"',
             'pages.listen="127.0.0.1:0"',
+            'console.listen="127.0.0.1:0"',
             f"recording.dir={json.dumps(folder)}",
             "robot.adapter=pepper",
             f"robot.fps={CAMERA_HZ}",

@@ -75,6 +75,7 @@ SETTINGS = [
     "robot.adapter=pepper", f"robot.fps={FPS}", "robot.connect_timeout_s=1.0", "face.detector=none",
     "detector.w_e=0.3", "detector.w_d=0.3", "scenario.timeout_s=1.9",
     "scenario.watchdog_grace_s=0.15", "events.health_s=0.5", 'pages.listen="127.0.0.1:0"',
+    'console.listen="127.0.0.1:0"',
     'events.pub="tcp://127.0.0.1:0"', 'events.control="tcp://127.0.0.1:0"',
 ]  # fmt: skip
 FORM = {"Content-Type": "application/x-www-form-urlencoded"}

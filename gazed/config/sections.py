@@ -267,6 +267,39 @@ class PagesConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class ConsoleConfig:
+    """``[console]``: the experimenter's live web page (docs/console.md)."""
+
+    enabled: bool = key(True, checks.boolean, "serve the console at http://console.listen/console")
+    listen: str = key(
+        "127.0.0.1:8081",
+        checks.listen_address,
+        "host:port to bind; it shows biometric data and controls the study: keep it on "
+        "loopback, or set console.token_file",
+    )
+    token_file: str = key(
+        "",
+        checks.text,
+        "a file holding the token every request must carry (?token=...); required to bind "
+        "an address other than loopback; empty: none",
+    )
+    preview: bool = key(
+        True,
+        checks.boolean,
+        "show the camera at up to 5 frames a second, with the face and the gaze drawn",
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class LslConfig:
+    """``[lsl]``: Lab Streaming Layer outlets (docs/events.md; the ``lsl`` extra)."""
+
+    enabled: bool = key(
+        False, checks.boolean, "open the outlets gazed-gaze and gazed-markers (needs pylsl)"
+    )
+
+
+@dataclass(frozen=True, slots=True)
 class RecordingConfig:
     """``[recording]``: where every session is written as it happens."""
 
@@ -317,6 +350,8 @@ class Config:
     scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
     events: EventsConfig = field(default_factory=EventsConfig)
     pages: PagesConfig = field(default_factory=PagesConfig)
+    console: ConsoleConfig = field(default_factory=ConsoleConfig)
+    lsl: LslConfig = field(default_factory=LslConfig)
     recording: RecordingConfig = field(default_factory=RecordingConfig)
     logging: LoggingConfig = field(default_factory=LoggingConfig)
 

@@ -52,6 +52,18 @@ class Transition:
     to_state: State
 
 
+@dataclass(frozen=True, slots=True)
+class Evidence:
+    """What the detector's next decision rests on: the share of ``target`` samples in the
+    window of the current state, against its threshold (``tau_e`` while idle, ``tau_d``
+    while engaged)."""
+
+    target: Aoi
+    share: float | None
+    """None while the window holds no sample."""
+    threshold: float
+
+
 class _Window:
     """The samples of the last ``length_us`` microseconds with a running count of one AOI."""
 
@@ -105,6 +117,18 @@ class StateDetector:
         """Whether a frame with this label is a sample (frames without gaze are, only with
         ``count_missing``)."""
         return aoi is not Aoi.NONE or self.params.count_missing
+
+    def evidence(self) -> Evidence | None:
+        """The share the next decision compares with its threshold; None once disengaged
+        (the page has no decision left)."""
+        if self.state is State.DISENGAGED:
+            return None
+        if self.state is State.IDLE:
+            window, tau = self._engage, self.params.tau_e
+        else:
+            window, tau = self._disengage, self.params.tau_d
+        total = len(window.samples)
+        return Evidence(window.target, window.hits / total if total else None, tau)
 
     def __call__(self, t_us: int, aoi: Aoi) -> Transition | None:
         """Process one frame of the page; return the transition it caused, if any."""

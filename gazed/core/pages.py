@@ -12,7 +12,7 @@ from enum import StrEnum
 from typing import Protocol
 
 from gazed.core.aoi import Aoi
-from gazed.core.detector import State, StateDetector
+from gazed.core.detector import Evidence, State, StateDetector
 from gazed.core.watchdog import PageWatchdog
 
 
@@ -119,6 +119,10 @@ class PageSequence:
     def state(self) -> State:
         """The detector's state on the current page."""
         return self._detector.state
+
+    def evidence(self) -> Evidence | None:
+        """The detector's evidence on the page on screen; None between pages."""
+        return None if self.watchdog is None else self._detector.evidence()
 
     def show(self, t_us: int) -> PageShown:
         """Show the next page at ``t_us``: reset the detector, arm the watchdog."""

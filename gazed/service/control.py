@@ -103,6 +103,44 @@ PACES: dict[str, tuple[int, float]] = {"mark": (1, 0.5), "start": (3, 1.0), "sto
 one is refused; ``start`` and ``stop`` allow three in a row, then one a second."""
 
 
+class Answerer:
+    """Answers parsed requests with ``handler``, paced by ``clock`` (monotonic seconds):
+    the control socket and the console share one, so their ``mark``, ``start`` and ``stop``
+    share one pace. Every request gets a reply, never an exception."""
+
+    def __init__(self, handler: Handler, clock: Callable[[], float] = time.monotonic) -> None:
+        self._handler = handler
+        self._clock = clock
+        self._paces = {cmd: Pace(burst, every_s) for cmd, (burst, every_s) in PACES.items()}
+
+    async def answer(self, request: dict[str, Any]) -> dict[str, Any]:
+        """``{"ok": true, ...}`` or ``{"ok": false, "error": ...}``."""
+        pace = self._paces.get(str(request.get("cmd")))
+        try:
+            if pace is not None and not pace.take(self._clock()):
+                burst, every_s = PACES[request["cmd"]]
+                pace = None  # refused here: no token was taken
+                raise RequestError(
+                    f"{request['cmd']}: too soon after the previous one; at most {burst} in a "
+                    f"row, then one every {every_s:g} s"
+                )
+            reply = await self._handler(request)
+            if pace is not None and not reply.get("ok"):
+                pace.give_back()
+            return reply
+        except GazedError as why:
+            if pace is not None:
+                pace.give_back()  # a refusal, or a request the service cannot carry out
+            return {"ok": False, "error": str(why)}
+        except asyncio.CancelledError:
+            raise
+        except Exception as why:  # a handler bug must not leave the client without a reply
+            if pace is not None:
+                pace.give_back()
+            log.exception("control request failed")
+            return {"ok": False, "error": f"internal error: {why}"}
+
+
 class ControlServer:
     """Serves requests with ``handler`` until cancelled; ``clock`` (monotonic seconds)
     paces ``start``, ``stop`` and ``mark``. With ``curve`` the socket is a CURVE server
@@ -124,9 +162,8 @@ class ControlServer:
             make_server(socket, curve)
         self.endpoint = bind(socket, endpoint, "events.control", secured=curve is not None)
         self._socket = socket
-        self._handler = handler
-        self._clock = clock
-        self._paces = {cmd: Pace(burst, every_s) for cmd, (burst, every_s) in PACES.items()}
+        self.answerer = Answerer(handler, clock)
+        """Also the console's: one pace for both."""
 
     async def serve(self) -> None:
         """Answer requests until cancelled, each in its own task; cancelling this cancels
@@ -155,32 +192,11 @@ class ControlServer:
             slots.release()
 
     async def _answer(self, body: list[bytes]) -> dict[str, Any]:
-        pace: Pace | None = None
         try:
             request = parse_request(body)
-            pace = self._paces.get(str(request.get("cmd")))
-            if pace is not None and not pace.take(self._clock()):
-                burst, every_s = PACES[request["cmd"]]
-                pace = None  # refused here: no token was taken
-                raise RequestError(
-                    f"{request['cmd']}: too soon after the previous one; at most {burst} in a "
-                    f"row, then one every {every_s:g} s"
-                )
-            reply = await self._handler(request)
-            if pace is not None and not reply.get("ok"):
-                pace.give_back()
-            return reply
         except GazedError as why:
-            if pace is not None:
-                pace.give_back()  # a refusal, or a request the service cannot carry out
             return {"ok": False, "error": str(why)}
-        except asyncio.CancelledError:
-            raise
-        except Exception as why:  # a handler bug must not leave the client without a reply
-            if pace is not None:
-                pace.give_back()
-            log.exception("control request failed")
-            return {"ok": False, "error": f"internal error: {why}"}
+        return await self.answerer.answer(request)
 
     def close(self) -> None:
         """Close the socket."""

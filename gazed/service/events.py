@@ -37,6 +37,7 @@ class Topic(StrEnum):
     GAZE = "gaze"
     HEALTH = "health"
     CALIBRATION = "calibration"
+    MARK = "mark"
 
 
 Listener = Callable[[str, Mapping[str, Any]], None]
@@ -334,6 +335,8 @@ def _what(topic: str, payload: Mapping[str, Any]) -> str:
         return _health(payload)
     if topic == Topic.CALIBRATION:
         return _calibration(payload)
+    if topic == Topic.MARK:
+        return f"page {payload.get('page')} marked read by the experimenter"
     return _rest(payload, set())
 
 

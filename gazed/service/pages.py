@@ -61,11 +61,6 @@ TOKEN_BYTES = 24
 """The keys' randomness: 192 bits."""
 PRESS_BODY_MAX = 1024
 """The most bytes a request's body may have (a press is ``page=K``)."""
-ASSET_SUFFIXES: Final = frozenset(
-    {".html", ".htm", ".css", ".js", ".png", ".jpg", ".jpeg", ".gif", ".svg", ".webp", ".ico"}
-    | {".woff", ".woff2", ".ttf", ".otf", ".mp3", ".mp4", ".webm", ".ogg", ".wav"}
-)
-"""What a scenario's folder serves: its pages and their assets, nothing else."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -341,18 +336,8 @@ class PageServer:
 
     async def _file(self, request: web.Request) -> web.StreamResponse:
         self._guard(request)
-        root = self.scenario.root
-        try:
-            target = (root / request.match_info["path"]).resolve()
-            inside = (
-                target.is_relative_to(root)
-                and target.suffix.lower() in ASSET_SUFFIXES
-                and not any(part.startswith(".") for part in target.relative_to(root).parts)
-                and target.is_file()
-            )
-        except (OSError, ValueError):  # a NUL byte, a name too long
-            inside = False
-        if not inside:
+        target = self.scenario.asset(request.match_info["path"])
+        if target is None:
             raise web.HTTPNotFound(text="not a page or asset of this scenario\n")
         if target.suffix.lower() not in {".html", ".htm"}:
             return web.FileResponse(target, headers=_NO_STORE)

@@ -12,7 +12,7 @@ import tomllib
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 from gazed.config import duration
 from gazed.config.toml import MAX_TOML_BYTES, TomlLimit, parse_toml
@@ -22,6 +22,11 @@ from gazed.errors import ConfigError
 SCENARIO_FILE = "scenario.toml"
 SHIPPED = "first-day-at-work"
 PAGE_KEYS = {"file", "url", "say", "timeout_s"}
+ASSET_SUFFIXES: Final = frozenset(
+    {".html", ".htm", ".css", ".js", ".png", ".jpg", ".jpeg", ".gif", ".svg", ".webp", ".ico"}
+    | {".woff", ".woff2", ".ttf", ".otf", ".mp3", ".mp4", ".webm", ".ogg", ".wav"}
+)
+"""What a scenario's folder serves: its pages and their assets, nothing else."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -52,6 +57,23 @@ class ScenarioFolder:
     def timeouts_us(self, default_s: float) -> list[int]:
         """Each page's timeout in microseconds, ``default_s`` where a page has none."""
         return [to_us(default_s if p.timeout_s is None else p.timeout_s) for p in self.pages]
+
+    def asset(self, relative: str) -> Path | None:
+        """The file a request's path names inside the folder, when it may be served: a page
+        or an asset by its suffix, never ``scenario.toml``, a hidden file, or anything
+        outside (``..``, links out); None otherwise."""
+        root = self.root
+        try:
+            target = (root / relative).resolve()
+            inside = (
+                target.is_relative_to(root)
+                and target.suffix.lower() in ASSET_SUFFIXES
+                and not any(part.startswith(".") for part in target.relative_to(root).parts)
+                and target.is_file()
+            )
+        except (OSError, ValueError):  # a NUL byte, a name too long
+            inside = False
+        return target if inside else None
 
 
 def shipped_scenario() -> Path:

@@ -210,7 +210,14 @@ class LiveSession:
                     url=self._stage.pages.recorded_url(url),
                 )
             )
-            self._publish(Topic.PAGE, shown.t_us, page=shown.page, event="shown")
+            deadline_us = watchdog.deadline_us
+            self._publish(
+                Topic.PAGE,
+                shown.t_us,
+                page=shown.page,
+                event="shown",
+                deadline=None if deadline_us is None else to_s(deadline_us),
+            )
             self._checkpoint()
             self._advanced.clear()
             await self._until_advanced(shown.page, watchdog)
@@ -328,7 +335,22 @@ class LiveSession:
         self._record(
             frame.record(sample, page=page, latency_ms=latency_ms, timings_ms=timings_ms, late=late)
         )
-        self._publish(Topic.GAZE, frame.t_us, **sample.fields(), latency_ms=latency_ms)
+        evidence = self.sequence.evidence()
+        window = None
+        if evidence is not None:
+            window = {
+                "aoi": evidence.target.value,
+                "share": evidence.share,
+                "threshold": evidence.threshold,
+            }
+        self._publish(
+            Topic.GAZE,
+            frame.t_us,
+            **sample.fields(),
+            spread=frame.estimate.spread_deg,
+            latency_ms=latency_ms,
+            window=window,
+        )
 
     def press(self, page: int) -> bool:
         """The tablet button on ``page``; True when it advanced the page."""
@@ -347,7 +369,9 @@ class LiveSession:
         if self._clock.offset_us is None or not self.sequence.active:
             return None
         page = self.sequence.page
-        self._record(schema.mark(page, self.frame_now_us()))
+        t_us = self.frame_now_us()
+        self._record(schema.mark(page, t_us))
+        self._publish(Topic.MARK, t_us, page=page)
         return page
 
     def stop(self, reason: str) -> None:

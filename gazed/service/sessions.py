@@ -390,7 +390,12 @@ class SessionManager:
             if check.recorder is not None:
                 check.recorder.frame_image(result.seq, image)
         self._publisher.publish(
-            Topic.GAZE, to_s(result.t_us), **sample.fields(), latency_ms=latency_ms
+            Topic.GAZE,
+            to_s(result.t_us),
+            **sample.fields(),
+            spread=result.estimate.spread_deg,
+            latency_ms=latency_ms,
+            window=None,
         )
 
     def mark(self) -> tuple[str, int]:

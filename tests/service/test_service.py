@@ -116,6 +116,7 @@ def demo_command(tmp_path: Path, *extra: str) -> list[str]:
         'events.control="tcp://127.0.0.1:0"',
         "--set",
         'pages.listen="127.0.0.1:0"',
+        'console.listen="127.0.0.1:0"',
         "--set",
         f"recording.dir={json.dumps(str(tmp_path / 'rec'))}",
         *extra,

@@ -78,6 +78,7 @@ def live_config(
             'events.control="tcp://127.0.0.1:0"',
             "events.health_s=0.2",
             'pages.listen="127.0.0.1:0"',
+            'console.listen="127.0.0.1:0"',
             f"recording.dir={json.dumps(str(tmp_path / 'recordings'))}",
             f"detector.kind={json.dumps(kind)}",
             # The rig's participant is off by about a degree: below the dead zone, which
