@@ -22,6 +22,17 @@ def robot() -> Iterator[Any]:
     mock.close()
 
 
+@pytest.fixture
+def browser(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
+    """A headless chromium (a Selenium WebDriver, window 1400x1000) with a fresh profile;
+    skips, saying what to install, without chromium, chromedriver or Selenium
+    (tests/support/browser.py has the helpers)."""
+    from tests.support.browser import chromium
+
+    with chromium(tmp_path_factory.mktemp("chromium-profile")) as driver:
+        yield driver
+
+
 @pytest.fixture(autouse=True)
 def _reset_structlog() -> Iterator[None]:
     yield

@@ -126,8 +126,10 @@ def _demo(args: argparse.Namespace) -> int:
 
         def where_to_look() -> list[str]:  # asked once the daemon runs: its sockets are up
             events, control = daemon.publisher.endpoint, daemon.control.endpoint
+            console = daemon.console
             return [
                 f"the tablet, in a browser: {daemon.pages.tablet_url()}",
+                *([f"the console, in a browser: {console.url}"] if console else []),
                 f"the live events:  gazed events --endpoint {events}",
                 f"the daemon:       gazed control status --endpoint {control}",
             ]

@@ -32,6 +32,7 @@ from gazed.config import Config
 from gazed.core.pages import Mode
 from gazed.errors import GazedError, OutputError, RequestError
 from gazed.record.writer import check_room
+from gazed.service.console import ConsoleServer
 from gazed.service.control import (
     Command,
     ControlServer,
@@ -109,6 +110,11 @@ class Daemon:
         return self._parts.sessions.pages
 
     @property
+    def console(self) -> ConsoleServer | None:
+        """The experimenter's console (once :attr:`ready` is set); None when it is off."""
+        return self._parts.console
+
+    @property
     def session(self) -> LiveSession | None:
         """The session running now."""
         return None if self._live is None else self._live.sessions.session
@@ -164,6 +170,8 @@ class Daemon:
                 tasks.create_task(live.control.serve()),
                 tasks.create_task(live.publisher.guard()),
             ]
+            if live.console is not None:
+                stages.append(tasks.create_task(live.console.serve()))
             if not self._stop.is_set():
                 stages.append(tasks.create_task(self._begin(live)))
             await self._stop.wait()

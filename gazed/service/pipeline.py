@@ -15,6 +15,7 @@ import errno
 import statistics
 import time
 from collections import deque
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any, Protocol
 
@@ -75,8 +76,12 @@ class Pipeline:
         executor: ThreadPoolExecutor,
         clock: FrameClock,
         sink: FrameSink,
+        *,
+        taps: Sequence[Callable[[FrameResult, Image], None]] = (),
     ) -> None:
         self._robot = robot
+        self._taps = tuple(taps)
+        """Who else sees each processed frame after the sink (the console's preview)."""
         self._estimator = estimator
         self._executor = executor
         self._sink = sink
@@ -157,9 +162,10 @@ class Pipeline:
                 self._busy_since = None
             estimate = finite(estimate)
             self._inference_ms.append(sum(estimate.timings_ms.values()))
-            self._sink.on_frame(
-                FrameResult(t_capture_us, frame.seq, estimate, received), frame.image
-            )
+            result = FrameResult(t_capture_us, frame.seq, estimate, received)
+            self._sink.on_frame(result, frame.image)
+            for tap in self._taps:
+                tap(result, frame.image)
 
     def stages_answer(self) -> bool:
         """Whether the inference stage is alive (waiting for frames counts, as while the

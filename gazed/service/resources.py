@@ -3,15 +3,16 @@
 :func:`open_resources` loads the scenario and the model, binds the sockets (events,
 control, pages) and builds the pipeline and the session manager over them; the stack
 releases everything in reverse, each step bounded so that the whole stays within the
-daemon's ``SHUTDOWN_S``: the robot first (3.5 s), the page server (1 s), the sockets, the
-CURVE authenticators (1 s each), the ZeroMQ contexts, the inference executor, the systemd
-notifier.
+daemon's ``SHUTDOWN_S``: the robot first (3.5 s), the page server (1 s), the Lab Streaming
+Layer outlets (``lsl.enabled``), the sockets, the CURVE authenticators (1 s each), the
+ZeroMQ contexts, the inference executor, the systemd notifier.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import time
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -25,11 +26,14 @@ from gazed.checksum import sha256_of
 from gazed.config import Config
 from gazed.core.clock import FrameClock
 from gazed.core.timebase import to_us
+from gazed.service.console import ConsoleServer
+from gazed.service.console_view import ConsoleView
 from gazed.service.control import ControlServer, Handler
 from gazed.service.curve import server_curve, start_authenticator, stop_authenticator
 from gazed.service.events import EventPublisher, Listener
+from gazed.service.lsl import LslOutlets
 from gazed.service.pages import PageServer
-from gazed.service.pipeline import Pipeline
+from gazed.service.pipeline import Pipeline, frame_now_s
 from gazed.service.robot import adapter_from_config
 from gazed.service.scenario_folder import load_scenario
 from gazed.service.session import LiveSession
@@ -43,6 +47,7 @@ log = structlog.get_logger("gazed.daemon")
 
 CLOSE_ROBOT_S = 3.5
 CLOSE_PAGES_S = 1.0
+CLOSE_CONSOLE_S = 1.0
 CLOCK_HORIZON_S = 10.0
 
 
@@ -56,6 +61,8 @@ class Resources:
     clock: FrameClock
     pipeline: Pipeline
     sessions: SessionManager
+    console: ConsoleServer | None
+    """None with ``console.enabled = false``."""
     tasks: asyncio.TaskGroup
     """Not entered yet: the daemon runs the stages in it, the sessions theirs."""
 
@@ -107,6 +114,10 @@ async def open_resources(
         )
     )
     clock = FrameClock(to_us(CLOCK_HORIZON_S))
+    if config.lsl.enabled:
+        outlets = LslOutlets(clock, config.robot.fps, events=publisher.endpoint)
+        stack.enter_context(contextlib.closing(outlets))
+        publisher.listen(outlets.on_event)
     tasks = asyncio.TaskGroup()
     sessions = SessionManager(
         config,
@@ -123,15 +134,26 @@ async def open_resources(
     # The robot goes first: it is connected only once the stages run.
     stack.push_async_callback(_close_robot, robot)
     base = await sessions.pages.start(config.pages.listen, config.pages.public_url)
+    console = None
+    if config.console.enabled:
+        view = ConsoleView(
+            config, scenario, now_s=lambda: frame_now_s(clock), host_s=time.monotonic
+        )
+        publisher.listen(view.on_event)
+        console = ConsoleServer.from_config(config, view, control.answerer, scenario)
+        stack.push_async_callback(_close_console, console)
+        await console.start(config.console.listen)
     log.info(
         "ready",
         events=publisher.endpoint,
         control=control.endpoint,
         pages=base,
+        console=None if console is None else console.url,
         provider=estimator.provider,
     )
-    pipeline = Pipeline(robot, estimator, executor, clock, sessions)
-    return Resources(notifier, publisher, control, clock, pipeline, sessions, tasks)
+    taps = () if console is None else (console.on_frame,)
+    pipeline = Pipeline(robot, estimator, executor, clock, sessions, taps=taps)
+    return Resources(notifier, publisher, control, clock, pipeline, sessions, console, tasks)
 
 
 async def _close_robot(robot: RobotAdapter) -> None:
@@ -139,6 +161,11 @@ async def _close_robot(robot: RobotAdapter) -> None:
         await asyncio.wait_for(robot.close(), CLOSE_ROBOT_S)
     except TimeoutError:
         log.warning("the robot did not close in time", timeout_s=CLOSE_ROBOT_S)
+
+
+async def _close_console(console: ConsoleServer) -> None:
+    with contextlib.suppress(TimeoutError):
+        await asyncio.wait_for(console.close(), CLOSE_CONSOLE_S)
 
 
 async def _close_pages(pages: PageServer) -> None:

@@ -116,6 +116,7 @@ def demo_command(tmp_path: Path, *extra: str) -> list[str]:
         'events.control="tcp://127.0.0.1:0"',
         "--set",
         'pages.listen="127.0.0.1:0"',
+        "--set",
         'console.listen="127.0.0.1:0"',
         "--set",
         f"recording.dir={json.dumps(str(tmp_path / 'rec'))}",
@@ -130,12 +131,14 @@ def test_demo_runs_the_whole_loop_without_robot_or_weights(tmp_path: Path) -> No
     assert done.returncode == 0, done.stderr[-2000:]
     out = done.stdout
     # Where to look comes first, each with what to run; nothing of qi's or the logs' own.
-    head = out.splitlines()[1:5]
+    head = out.splitlines()[1:6]
     assert head[0] == "where to look:"
     assert head[1].startswith("  the tablet, in a browser: http://127.0.0.1:")
     assert head[1].endswith("/tablet")
-    assert head[2].startswith("  the live events:  gazed events --endpoint tcp://127.0.0.1:")
-    assert head[3].startswith("  the daemon:       gazed control status --endpoint tcp://")
+    assert head[2].startswith("  the console, in a browser: http://127.0.0.1:")
+    assert head[2].endswith("/console")
+    assert head[3].startswith("  the live events:  gazed events --endpoint tcp://127.0.0.1:")
+    assert head[4].startswith("  the daemon:       gazed control status --endpoint tcp://")
     assert "[W]" not in done.stderr
     assert "frame rejected" not in out + done.stderr
     assert out.splitlines()[-1].startswith("frames: ")

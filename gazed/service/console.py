@@ -1,0 +1,360 @@
+"""The experimenter's console: a live web page on its own listener (``console.listen``).
+
+- ``GET /console``: the page (plain HTML, CSS and JavaScript from ``console_static/``,
+  served by gazed itself: no CDN, no build step, it works offline);
+- ``GET /console/ws``: a WebSocket that sends the whole picture (:mod:`gazed.service.
+  console_view`) as JSON :data:`VIEW_HZ` times a second, and the camera preview as binary
+  JPEG messages (:mod:`gazed.service.console_preview`);
+- ``POST /console/api``: a control request as JSON (``start``, ``stop``, ``mark``,
+  ``calibrate``, ``status``), answered by the control socket's own :class:`gazed.service.
+  control.Answerer` (the same replies, the same pace);
+- ``GET /console/scenario/<file>``: the scenario's pages, for the thumbnail.
+
+A console that stops reading (a frozen tab) never slows the pipeline: each console has one
+slot for the newest picture and one for the newest preview, overwritten until its own writer
+task can send; a send that waits more than :data:`SEND_TIMEOUT_S` drops the connection (the
+page reconnects by itself).
+
+Who may use it: the console shows biometric data and controls the study. On loopback
+(the default), a request must name this listener as its ``Host`` (no DNS rebinding) and come
+from no foreign ``Origin`` (no other site open in the experimenter's browser can read the
+socket or post requests); a POST must be ``application/json``. Binding any other address
+needs ``console.token_file``: then every request carries its token, as ``?token=`` once
+(kept as a ``SameSite=Strict`` cookie, the address bar is cleared) or the
+``X-Gazed-Token`` header (docs/console.md).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import secrets
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any, Final
+
+import structlog
+from aiohttp import WSCloseCode, web
+
+from gazed.config import Config
+from gazed.errors import ConfigError
+from gazed.service.console_preview import PREVIEW_FPS, Preview, render
+from gazed.service.console_view import ConsoleView
+from gazed.service.control import Answerer
+from gazed.service.scenario_folder import ScenarioFolder
+from gazed.service.session import FrameResult
+from robot_adapters.base import Image
+
+log = structlog.get_logger("gazed.console")
+
+VIEW_HZ = 10.0
+SEND_TIMEOUT_S = 5.0
+MAX_CONSOLES = 8
+"""Consoles open at once, at most; one more is answered 503."""
+BODY_MAX = 4096
+COOKIE = "gazed_console"
+COMMANDS: Final = frozenset({"status", "start", "stop", "mark", "calibrate"})
+STATIC: Final = {
+    "console.js": "application/javascript",
+    "console.css": "text/css",
+}
+LOOPBACK_HOSTS: Final = frozenset({"127.0.0.1", "localhost", "::1", "[::1]"})
+_NO_STORE: Final = {"Cache-Control": "no-store"}
+
+
+@dataclass(eq=False, slots=True)
+class _Console:
+    """One open console: the newest picture and preview not sent yet."""
+
+    view: str | None = None
+    image: bytes | None = None
+    ready: asyncio.Event = field(default_factory=asyncio.Event)
+
+
+class ConsoleServer:
+    """Serves the console; :meth:`serve` (a task of the daemon's TaskGroup) sends the
+    pictures, :meth:`on_frame` is the pipeline's preview tap."""
+
+    def __init__(
+        self,
+        view: ConsoleView,
+        answerer: Answerer,
+        scenario: ScenarioFolder,
+        *,
+        token: str | None = None,
+        preview: bool = True,
+        signs: tuple[int, int] = (1, 1),
+        hello: dict[str, Any] | None = None,
+    ) -> None:
+        self.view = view
+        self._answerer = answerer
+        self._scenario = scenario
+        self._token = token
+        self._preview = Preview() if preview else None
+        self._signs = signs
+        self._hello = {"kind": "hello", "geometry": view.geometry, "preview": preview}
+        self._hello.update(hello or {})
+        self._consoles: set[_Console] = set()
+        self._sockets: set[web.WebSocketResponse] = set()
+        self._hosts: set[str] = set()
+        self._runner: web.AppRunner | None = None
+        self.url = ""
+        static = resources.files("gazed.service") / "console_static"
+        self._page = (static / "console.html").read_text(encoding="utf-8")
+        self._static = {name: (static / name).read_bytes() for name in STATIC}
+        app = web.Application(client_max_size=BODY_MAX, middlewares=[self._guard])
+        app.add_routes(
+            [
+                web.get("/", self._root),
+                web.get("/console", self._console),
+                web.get("/console/ws", self._socket),
+                web.post("/console/api", self._api),
+                web.get("/console/static/{name}", self._file),
+                web.get("/console/scenario/{path:.+}", self._scenario_file),
+            ]
+        )
+        app.on_shutdown.append(self._close_sockets)
+        self._app = app
+
+    @classmethod
+    def from_config(
+        cls, config: Config, view: ConsoleView, answerer: Answerer, scenario: ScenarioFolder
+    ) -> ConsoleServer:
+        """The console of ``[console]``; a listen address other than loopback without a
+        token file, or a token file that cannot be read, is one ConfigError line."""
+        console = config.console
+        host = console.listen.rpartition(":")[0]
+        token = read_token(console.token_file) if console.token_file else None
+        if token is None and not is_loopback(host):
+            raise ConfigError(
+                f"console.listen = {console.listen!r}: the console shows biometric data and "
+                "controls the study; an address other than loopback needs console.token_file "
+                "(docs/console.md)"
+            )
+        return cls(
+            view,
+            answerer,
+            scenario,
+            token=token,
+            preview=console.preview,
+            signs=(config.gaze.yaw_sign, config.gaze.pitch_sign),
+            hello={
+                "participant": config.scenario.participant,
+                "condition": config.scenario.mode,
+                "calibration": True,
+            },
+        )
+
+    @property
+    def consoles(self) -> int:
+        """How many consoles are open."""
+        return len(self._consoles)
+
+    # --- life -------------------------------------------------------------------------
+
+    async def start(self, listen: str) -> str:
+        """Bind ``host:port``; returns the console's URL."""
+        host, _, port = listen.rpartition(":")
+        runner = web.AppRunner(self._app, access_log=None, handle_signals=False)
+        await runner.setup()
+        site = web.TCPSite(runner, host.strip("[]"), int(port))
+        try:
+            await site.start()
+        except OSError as why:
+            await runner.cleanup()
+            raise ConfigError(
+                f"console.listen = {listen!r}: cannot bind ({why.strerror}); set another "
+                "port, or console.enabled = false"
+            ) from None
+        self._runner = runner
+        bound = runner.addresses[0][1] if runner.addresses else int(port)
+        self._hosts = {f"{name}:{bound}" for name in {*LOOPBACK_HOSTS, host}}
+        shown = "127.0.0.1" if host in {"0.0.0.0", "::", ""} else host  # nosec B104
+        self.url = f"http://{shown}:{bound}/console"
+        return self.url
+
+    async def close(self) -> None:
+        """Close the open consoles and the listener."""
+        if self._runner is not None:
+            await self._runner.cleanup()
+            self._runner = None
+
+    async def _close_sockets(self, app: web.Application) -> None:
+        for socket in list(self._sockets):
+            await socket.close(code=WSCloseCode.GOING_AWAY, message=b"gazed stops")
+
+    async def serve(self) -> None:
+        """Send every open console the picture :data:`VIEW_HZ` times a second and the
+        preview at most :data:`PREVIEW_FPS` times; nothing is built while none is open."""
+        ticks_per_preview = max(1, round(VIEW_HZ / PREVIEW_FPS))
+        tick = 0
+        while True:
+            await asyncio.sleep(1.0 / VIEW_HZ)
+            if not self._consoles:
+                continue
+            tick += 1
+            text = json.dumps({"kind": "view", **self.view.view(len(self._consoles))})
+            for console in self._consoles:
+                console.view = text
+                console.ready.set()
+            if self._preview is not None and tick % ticks_per_preview == 0:
+                await self._send_preview(self._preview)
+
+    async def _send_preview(self, preview: Preview) -> None:
+        newest = preview.take()
+        if newest is None:
+            return
+        jpeg = await asyncio.to_thread(render, *newest, self._signs)
+        for console in self._consoles:
+            console.image = jpeg
+            console.ready.set()
+
+    def on_frame(self, result: FrameResult, image: Image) -> None:
+        """The pipeline's tap: the newest frame, for the preview (only while one is open)."""
+        if self._preview is not None and self._consoles:
+            self._preview.offer(image, result.estimate)
+
+    # --- who may ----------------------------------------------------------------------
+
+    @web.middleware
+    async def _guard(
+        self, request: web.Request, handler: Callable[[web.Request], Any]
+    ) -> web.StreamResponse:
+        """403 unless the request is this console's own (see the module's docstring)."""
+        token = self._token
+        if token is None:
+            if request.host not in self._hosts:
+                raise web.HTTPForbidden(text="the console answers on its loopback address only\n")
+        else:
+            given = (
+                request.query.get("token")
+                or request.headers.get("X-Gazed-Token")
+                or request.cookies.get(COOKIE)
+                or ""
+            )
+            if not secrets.compare_digest(given.encode(), token.encode()):
+                raise web.HTTPForbidden(
+                    text="this console needs its token: open /console?token=... with the "
+                    "token of console.token_file\n"
+                )
+        origin = request.headers.get("Origin")
+        if origin is not None and origin != f"{request.scheme}://{request.host}":
+            raise web.HTTPForbidden(text="a foreign origin\n")
+        response: web.StreamResponse = await handler(request)
+        return response
+
+    # --- handlers ---------------------------------------------------------------------
+
+    async def _root(self, request: web.Request) -> web.Response:
+        raise web.HTTPFound("/console")
+
+    async def _console(self, request: web.Request) -> web.Response:
+        if self._token is not None and "token" in request.query:
+            # Kept as a cookie, the token leaves the address bar (and the history).
+            found = web.HTTPSeeOther("/console")
+            found.set_cookie(COOKIE, self._token, httponly=True, samesite="Strict", path="/")
+            raise found
+        return web.Response(
+            text=self._page, content_type="text/html", charset="utf-8", headers=_NO_STORE
+        )
+
+    async def _file(self, request: web.Request) -> web.Response:
+        name = request.match_info["name"]
+        if name not in self._static:
+            raise web.HTTPNotFound(text="no such file\n")
+        return web.Response(
+            body=self._static[name], content_type=STATIC[name], charset="utf-8", headers=_NO_STORE
+        )
+
+    async def _scenario_file(self, request: web.Request) -> web.FileResponse:
+        target = self._scenario.asset(request.match_info["path"])
+        if target is None:
+            raise web.HTTPNotFound(text="not a page or asset of this scenario\n")
+        return web.FileResponse(target, headers=_NO_STORE)
+
+    async def _api(self, request: web.Request) -> web.Response:
+        if request.content_type != "application/json":
+            raise web.HTTPUnsupportedMediaType(text="a request is JSON (application/json)\n")
+        try:
+            async with asyncio.timeout(SEND_TIMEOUT_S):  # a body sent byte by byte
+                body = await request.json()
+        except TimeoutError:
+            raise web.HTTPRequestTimeout(text="the request's body came too slowly\n") from None
+        except ValueError:
+            return web.json_response(
+                {"ok": False, "error": "a request is a JSON object"}, status=400
+            )
+        if not isinstance(body, dict) or body.get("cmd") not in COMMANDS:
+            allowed = ", ".join(sorted(COMMANDS))
+            return web.json_response(
+                {"ok": False, "error": f"a request is a JSON object with cmd: {allowed}"},
+                status=400,
+            )
+        return web.json_response(await self._answerer.answer(body), headers=_NO_STORE)
+
+    async def _socket(self, request: web.Request) -> web.WebSocketResponse:
+        if len(self._consoles) >= MAX_CONSOLES:
+            raise web.HTTPServiceUnavailable(text=f"{MAX_CONSOLES} consoles are open already\n")
+        socket = web.WebSocketResponse(heartbeat=10.0, max_msg_size=BODY_MAX)
+        await socket.prepare(request)
+        console = _Console(view=json.dumps(self._hello))
+        console.ready.set()
+        self._consoles.add(console)
+        self._sockets.add(socket)
+        try:
+            async with asyncio.TaskGroup() as tasks:
+                writer = tasks.create_task(self._write(socket, console, request))
+                async for _ in socket:  # the page sends nothing; aiohttp answers pings
+                    pass
+                writer.cancel()
+        finally:
+            self._consoles.discard(console)
+            self._sockets.discard(socket)
+        return socket
+
+    async def _write(
+        self, socket: web.WebSocketResponse, console: _Console, request: web.Request
+    ) -> None:
+        """Send the console what is newest whenever there is something; a console that
+        takes more than :data:`SEND_TIMEOUT_S` to take it is cut off."""
+        while not socket.closed:
+            await console.ready.wait()
+            console.ready.clear()
+            view, image = console.view, console.image
+            console.view = console.image = None
+            try:
+                async with asyncio.timeout(SEND_TIMEOUT_S):
+                    if view is not None:
+                        await socket.send_str(view)
+                    if image is not None:
+                        await socket.send_bytes(image)
+            except TimeoutError:
+                log.warning("a console stopped reading: its connection is closed")
+                if request.transport is not None:
+                    request.transport.abort()
+                return
+            except (ConnectionError, RuntimeError):  # it went away meanwhile
+                return
+
+
+def is_loopback(host: str) -> bool:
+    """Whether a listen host is reachable from this machine only."""
+    return host in LOOPBACK_HOSTS or host.startswith("127.")
+
+
+def read_token(path: str) -> str:
+    """The token in ``console.token_file`` (its first line); one ConfigError line when it
+    cannot be read or is shorter than 16 characters."""
+    try:
+        text = Path(path).expanduser().read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as why:
+        raise ConfigError(f"console.token_file = {path!r}: cannot be read ({why})") from None
+    token = text.strip().splitlines()[0].strip() if text.strip() else ""
+    if len(token) < 16:
+        raise ConfigError(
+            f"console.token_file = {path!r}: the token must be at least 16 characters "
+            "(make one with: python3 -c 'import secrets; print(secrets.token_urlsafe(24))')"
+        )
+    return token

@@ -1,0 +1,265 @@
+"""What the experimenter's console shows, kept up to date from the daemon's events.
+
+:class:`ConsoleView` listens to every event as it is published (an in-process listener of
+:class:`gazed.service.events.EventPublisher`), from the daemon's start, whether a console is
+open or not: a console opened mid-session starts from the current state. :meth:`ConsoleView.
+view` is the whole picture as one JSON-ready map; the console server sends it, whole, a few
+times a second, so a browser never has to rebuild state from a stream it may have missed
+part of.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+from urllib.parse import quote
+
+from gazed.config import Config
+from gazed.service.events import Topic
+from gazed.service.scenario_folder import ScenarioFolder
+
+TRAIL_S = 3.0
+"""How much of the smoothed gaze the plane shows."""
+EVIDENCE_S = 20.0
+"""How much of the detector's window share the strip chart shows (the current page's)."""
+RATE_S = 2.0
+"""The span the frame rates are measured over (host seconds)."""
+TRAIL_MAX = 600
+"""The most gaze points or shares kept: a minute at 10 Hz; a faster camera keeps less time."""
+
+
+@dataclass(slots=True)
+class _Page:
+    """One page of the session as the timeline shows it."""
+
+    page: int
+    shown: float | None
+    deadline: float | None
+    advanced: float | None = None
+    reason: str | None = None
+    states: list[tuple[float | None, str]] = field(default_factory=list)
+    marks: list[float | None] = field(default_factory=list)
+
+    def fields(self) -> dict[str, Any]:
+        return {
+            "page": self.page,
+            "shown": self.shown,
+            "deadline": self.deadline,
+            "advanced": self.advanced,
+            "reason": self.reason,
+            "states": [list(s) for s in self.states],
+            "marks": list(self.marks),
+        }
+
+
+@dataclass(slots=True)
+class _Session:
+    """The session running, or the one that ended last."""
+
+    session: str
+    participant: str
+    condition: str
+    pages: int
+    started: float | None
+    ended: float | None = None
+    reason: str | None = None
+    timeline: list[_Page] = field(default_factory=list)
+
+
+class ConsoleView:
+    """The console's picture of the daemon. ``now_s`` is the frame clock's now (None before
+    the first frame), ``host_s`` a monotonic host clock for the frame rates."""
+
+    def __init__(
+        self,
+        config: Config,
+        scenario: ScenarioFolder,
+        *,
+        now_s: Callable[[], float | None],
+        host_s: Callable[[], float],
+    ) -> None:
+        self._scenario = scenario
+        self._now_s = now_s
+        self._host_s = host_s
+        aoi = config.aoi
+        self.geometry = {
+            "tablet": [aoi.tablet.x_min, aoi.tablet.y_min, aoi.tablet.x_max, aoi.tablet.y_max],
+            "face": [aoi.face.x_min, aoi.face.y_min, aoi.face.x_max, aoi.face.y_max],
+        }
+        """The AOIs on the robot plane, metres (x right, y down), as the plane draws them."""
+        self._session: _Session | None = None
+        self._state: str | None = None
+        self._gaze: deque[tuple[float, float | None, float | None, str]] = deque(maxlen=TRAIL_MAX)
+        self._last_gaze: dict[str, Any] = {}
+        self._evidence: deque[tuple[float, float | None, float, str]] = deque(maxlen=TRAIL_MAX)
+        self._health: dict[str, Any] = {}
+        self._calibration: dict[str, Any] | None = None
+        self._frames_in: deque[tuple[float, int]] = deque()
+        self._processed: deque[float] = deque()
+
+    # --- the events -----------------------------------------------------------------
+
+    def on_event(self, topic: str, payload: Mapping[str, Any]) -> None:
+        """Take one event in (a listener of the event publisher)."""
+        t = _number(payload.get("t"))
+        if topic == Topic.GAZE:
+            self._on_gaze(t, payload)
+        elif topic == Topic.HEALTH:
+            self._health = dict(payload)
+            frames_in = payload.get("frames_in")
+            if isinstance(frames_in, int):
+                self._frames_in.append((self._host_s(), frames_in))
+                self._trim(self._host_s())
+        elif topic == Topic.SESSION:
+            self._on_session(t, payload)
+        elif topic == Topic.CALIBRATION:
+            self._calibration = {k: v for k, v in payload.items() if k not in {"v", "seq"}}
+        else:
+            self._on_page_event(topic, t, payload)
+
+    def _on_gaze(self, t: float | None, payload: Mapping[str, Any]) -> None:
+        self._processed.append(self._host_s())
+        self._trim(self._host_s())
+        aoi = str(payload.get("aoi"))
+        self._last_gaze = {"aoi": aoi, "yaw": payload.get("yaw"), "pitch": payload.get("pitch")}
+        if t is None:
+            return
+        self._gaze.append((t, _number(payload.get("x")), _number(payload.get("y")), aoi))
+        window = payload.get("window")
+        if isinstance(window, Mapping) and self._session is not None:
+            threshold = _number(window.get("threshold"))
+            if threshold is not None:
+                share = _number(window.get("share"))
+                self._evidence.append((t, share, threshold, str(window.get("aoi"))))
+
+    def _on_session(self, t: float | None, payload: Mapping[str, Any]) -> None:
+        if payload.get("event") == "started":
+            pages = payload.get("pages")
+            self._session = _Session(
+                session=str(payload.get("session")),
+                participant=str(payload.get("participant")),
+                condition=str(payload.get("condition")),
+                pages=pages if isinstance(pages, int) else 0,
+                started=t,
+            )
+            self._state = None
+            self._evidence.clear()
+        elif payload.get("event") == "ended" and self._session is not None:
+            self._session.ended = t
+            self._session.reason = str(payload.get("reason"))
+            self._state = None
+
+    def _on_page_event(self, topic: str, t: float | None, payload: Mapping[str, Any]) -> None:
+        session = self._session
+        if session is None or session.ended is not None:
+            return
+        page = payload.get("page")
+        if topic == Topic.PAGE and payload.get("event") == "shown" and isinstance(page, int):
+            session.timeline.append(_Page(page, t, _number(payload.get("deadline"))))
+            self._state = "idle"
+            self._evidence.clear()
+            return
+        current = session.timeline[-1] if session.timeline else None
+        if current is None or current.page != page:
+            return
+        if topic == Topic.PAGE and payload.get("event") == "advanced":
+            current.advanced, current.reason = t, str(payload.get("reason"))
+        elif topic == Topic.STATE:
+            self._state = str(payload.get("to"))
+            current.states.append((t, self._state))
+        elif topic == Topic.MARK:
+            current.marks.append(t)
+
+    # --- the picture ----------------------------------------------------------------
+
+    def view(self, consoles: int) -> dict[str, Any]:
+        """Everything the console shows now, as plain JSON values; ``consoles`` is how
+        many are open."""
+        now = self._now_s()
+        return {
+            "now": now,
+            "session": self._session_fields(now),
+            "page": self._page_fields(now),
+            "state": self._state,
+            "aoi": self._last_gaze.get("aoi"),
+            "gaze": [list(g) for g in self._gaze if now is None or g[0] > now - TRAIL_S],
+            "evidence": self._evidence_fields(),
+            "health": {**self._health, **self._rates(), "consoles": consoles},
+            "calibration": self._calibration,
+        }
+
+    def _session_fields(self, now: float | None) -> dict[str, Any] | None:
+        session = self._session
+        if session is None:
+            return None
+        end = session.ended if session.ended is not None else now
+        elapsed = None if end is None or session.started is None else end - session.started
+        return {
+            "session": session.session,
+            "participant": session.participant,
+            "condition": session.condition,
+            "pages": session.pages,
+            "elapsed_s": elapsed,
+            "running": session.ended is None,
+            "reason": session.reason,
+            "timeline": [p.fields() for p in session.timeline],
+        }
+
+    def _page_fields(self, now: float | None) -> dict[str, Any] | None:
+        """The page on the tablet: its number, the thumbnail's source, the watchdog."""
+        session = self._session
+        if session is None or not session.timeline:
+            return None
+        current = session.timeline[-1]
+        pages = self._scenario.pages
+        source = ""
+        if 1 <= current.page <= len(pages):
+            shown = pages[current.page - 1]
+            source = shown.url or "/console/scenario/" + quote(shown.file or "")
+        waiting = session.ended is None and current.advanced is None
+        watchdog = None
+        if waiting and current.deadline is not None and now is not None:
+            watchdog = max(0.0, current.deadline - now)
+        return {
+            "page": current.page,
+            "of": session.pages,
+            "source": source,
+            "watchdog_s": watchdog,
+        }
+
+    def _evidence_fields(self) -> list[list[Any]]:
+        newest = self._evidence[-1][0] if self._evidence else 0.0
+        return [list(e) for e in self._evidence if e[0] > newest - EVIDENCE_S]
+
+    def _rates(self) -> dict[str, float | None]:
+        """Frames per second in (from the robot) and processed (through the core), over
+        the last :data:`RATE_S` host seconds."""
+        now = self._host_s()
+        self._trim(now)
+        processed, frames_in = self._processed, self._frames_in
+        fps_in = None
+        if len(frames_in) >= 2 and frames_in[-1][0] > frames_in[0][0]:
+            (t0, n0), (t1, n1) = frames_in[0], frames_in[-1]
+            fps_in = max(0.0, (n1 - n0) / (t1 - t0))
+        if frames_in and frames_in[-1][0] < now - 2 * RATE_S:  # no health for a while
+            fps_in = None
+        return {"fps_in": fps_in, "fps_processed": len(processed) / RATE_S}
+
+    def _trim(self, now: float) -> None:
+        """Forget the arrivals older than the rates' span (one health event before it is
+        kept, the start of the count)."""
+        processed, frames_in = self._processed, self._frames_in
+        while processed and processed[0] < now - RATE_S:
+            processed.popleft()
+        while len(frames_in) > 2 and frames_in[1][0] < now - RATE_S:
+            frames_in.popleft()
+
+
+def _number(value: Any) -> float | None:
+    """A finite number from the events (a bool is not one), else None."""
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        return None
+    return float(value)
