@@ -1,0 +1,342 @@
+"""The console's server over real HTTP and WebSockets on loopback: who may use it, the
+requests, the pictures, the preview, and consoles that stop reading."""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+import contextlib
+import json
+import os
+import socket
+from collections.abc import AsyncIterator
+from pathlib import Path
+from typing import Any
+
+import aiohttp
+import cv2
+import numpy as np
+import pytest
+
+from gazed.config import load_config
+from gazed.errors import ConfigError, RequestError
+from gazed.service.console import ConsoleServer
+from gazed.service.console_view import ConsoleView
+from gazed.service.control import Answerer
+from gazed.service.scenario_folder import load_scenario
+from gazed.service.session import FrameResult
+from gazed.vision.estimator import GazeEstimate
+from gazed.vision.faces import Face
+from tests.support.live import write_scenario
+from tests.support.streams import until
+
+
+class Handler:
+    """The daemon's side of the requests: keeps them, answers ok (stop: no session)."""
+
+    def __init__(self) -> None:
+        self.requests: list[dict[str, Any]] = []
+
+    async def __call__(self, request: dict[str, Any]) -> dict[str, Any]:
+        self.requests.append(request)
+        if request["cmd"] == "stop":
+            raise RequestError("no session is running")
+        return {"ok": True, "cmd": request["cmd"]}
+
+
+class Clock:
+    """A frame clock the test moves."""
+
+    def __init__(self) -> None:
+        self.now: float | None = 10.0
+
+    def __call__(self) -> float | None:
+        return self.now
+
+
+@contextlib.asynccontextmanager
+async def console(tmp_path: Path, *settings: str, **options: Any) -> AsyncIterator[Any]:
+    scenario = load_scenario(write_scenario(tmp_path / "scenario", 3))
+    config = load_config(overrides=list(settings))
+    view = ConsoleView(config, scenario, now_s=Clock(), host_s=asyncio.get_running_loop().time)
+    handler = Handler()
+    server = (
+        ConsoleServer(view, Answerer(handler), scenario, **options)
+        if options
+        else ConsoleServer.from_config(config, view, Answerer(handler), scenario)
+    )
+    url = await server.start("127.0.0.1:0")
+    serving = asyncio.create_task(server.serve())
+    try:
+        yield server, url.removesuffix("/console"), handler
+    finally:
+        serving.cancel()
+        await asyncio.gather(serving, return_exceptions=True)
+        await server.close()
+
+
+def session_events(view: ConsoleView) -> None:
+    """A session two pages in: page 1 read by gaze, page 2 on screen, a mark on it."""
+    events: list[tuple[str, dict[str, Any]]] = [
+        ("session", {"t": 1.0, "event": "started", "session": "s1", "participant": "p07",
+                     "condition": "gaze", "pages": 3}),
+        ("page", {"t": 1.0, "page": 1, "event": "shown", "deadline": 11.0}),
+        ("gaze", {"t": 1.1, "x": 0.0, "y": 0.3, "aoi": "tablet",
+                  "window": {"aoi": "tablet", "share": 1.0, "threshold": 0.4}}),
+        ("state", {"t": 2.0, "page": 1, "from": "idle", "to": "engaged"}),
+        ("state", {"t": 4.0, "page": 1, "from": "engaged", "to": "disengaged"}),
+        ("page", {"t": 4.0, "page": 1, "event": "advanced", "reason": "gaze"}),
+        ("page", {"t": 5.0, "page": 2, "event": "shown", "deadline": 15.0}),
+        ("mark", {"t": 8.0, "page": 2}),
+        ("gaze", {"t": 9.5, "x": 0.01, "y": -0.02, "aoi": "face",
+                  "window": {"aoi": "tablet", "share": 0.25, "threshold": 0.4}}),
+        ("gaze", {"t": 9.9, "x": float("nan"), "y": None, "aoi": "none", "window": None}),
+    ]  # fmt: skip
+    for topic, payload in events:
+        view.on_event(topic, {"v": 1, "seq": 0, **payload})
+
+
+async def test_the_picture_is_the_state_now_for_a_console_opened_mid_session(
+    tmp_path: Path,
+) -> None:
+    async with console(tmp_path) as (server, base, _):
+        session_events(server.view)
+        async with aiohttp.ClientSession() as http, http.ws_connect(f"{base}/console/ws") as ws:
+            hello = json.loads((await ws.receive(5)).data)
+            picture = json.loads((await ws.receive(5)).data)
+    assert hello["kind"] == "hello"
+    assert hello["geometry"]["tablet"] == [-0.15, 0.15, 0.15, 0.40]
+    assert picture["kind"] == "view"
+    session = picture["session"]
+    assert (session["session"], session["participant"], session["running"]) == ("s1", "p07", True)
+    assert session["elapsed_s"] == pytest.approx(9.0)
+    assert [(p["page"], p["reason"]) for p in session["timeline"]] == [(1, "gaze"), (2, None)]
+    assert session["timeline"][0]["states"] == [[2.0, "engaged"], [4.0, "disengaged"]]
+    assert session["timeline"][1]["marks"] == [8.0]
+    assert picture["page"] == {
+        "page": 2, "of": 3, "source": "/console/scenario/p2.html", "watchdog_s": 5.0
+    }  # fmt: skip
+    assert picture["state"] == "idle"
+    assert picture["aoi"] == "none"
+    # The last 3 s of gaze (the frame clock's now is 10 s), a NaN sent as nothing.
+    assert picture["gaze"] == [[9.5, 0.01, -0.02, "face"], [9.9, None, None, "none"]]
+    # The evidence of the page on screen only: page 1's went with its advance.
+    assert picture["evidence"] == [[9.5, 0.25, 0.4, "tablet"]]
+    assert picture["health"]["consoles"] == 1
+
+
+async def test_a_session_that_ends_keeps_its_timeline_until_the_next_starts(
+    tmp_path: Path,
+) -> None:
+    async with console(tmp_path) as (server, _, _):
+        view = server.view
+        session_events(view)
+        view.on_event("session", {"t": 12.0, "event": "ended", "reason": "stopped"})
+        ended = view.view(0)
+        view.on_event("session", {"t": 20.0, "event": "started", "session": "s2", "pages": 3})
+        started = view.view(0)
+    assert ended["session"]["running"] is False
+    assert ended["session"]["reason"] == "stopped"
+    assert ended["session"]["elapsed_s"] == pytest.approx(11.0)
+    assert ended["page"]["watchdog_s"] is None  # no page waits once the session ended
+    assert started["session"]["session"] == "s2"
+    assert started["session"]["timeline"] == []
+    assert started["page"] is None
+
+
+async def test_requests_go_to_the_answerer_and_every_reply_comes_back(tmp_path: Path) -> None:
+    async with console(tmp_path) as (_, base, handler), aiohttp.ClientSession() as http:
+
+        async def post(body: Any, **kwargs: Any) -> tuple[int, Any]:
+            async with http.post(f"{base}/console/api", json=body, **kwargs) as response:
+                kind = response.content_type
+                return response.status, await (
+                    response.json() if "json" in kind else response.text()
+                )
+
+        assert await post({"cmd": "start", "participant": "p07", "condition": "button"}) == (
+            200, {"ok": True, "cmd": "start"},
+        )  # fmt: skip
+        assert await post({"cmd": "stop"}) == (200, {"ok": False, "error": "no session is running"})
+        assert (await post({"cmd": "mark"}))[1]["ok"] is True
+        # The control socket's pace: a second mark within 0.5 s is refused before the daemon.
+        status, reply = await post({"cmd": "mark"})
+        assert (status, reply["ok"]) == (200, False)
+        assert "too soon" in reply["error"]
+        status, reply = await post({"cmd": "shutdown"})
+        assert (status, reply["ok"]) == (400, False)
+        assert "calibrate, mark, start, status, stop" in reply["error"]
+        assert (await post(["start"]))[0] == 400
+        async with http.post(f"{base}/console/api", data=b"{") as response:
+            assert response.status == 415  # not application/json: no form can post here
+        headers = {"Content-Type": "application/json"}
+        async with http.post(f"{base}/console/api", data=b"{", headers=headers) as response:
+            assert response.status == 400
+        async with http.post(f"{base}/console/api", data=b"x" * 10_000, headers=headers) as r:
+            assert r.status == 413
+    assert [r["cmd"] for r in handler.requests] == ["start", "stop", "mark"]
+
+
+async def test_only_this_machine_and_this_page_may_use_a_loopback_console(tmp_path: Path) -> None:
+    async with console(tmp_path) as (_, base, handler), aiohttp.ClientSession() as http:
+        async with http.get(f"{base}/console") as response:
+            assert response.status == 200
+            assert 'id="watchdog-s"' in await response.text()
+        for name in ("console.js", "console.css"):
+            async with http.get(f"{base}/console/static/{name}") as response:
+                assert response.status == 200
+        async with http.get(f"{base}/console/scenario/p1.html") as response:
+            assert "page 1" in await response.text()
+        for path in ("/console/scenario/scenario.toml", "/console/scenario/../x.html"):
+            async with http.get(base + path) as response:
+                assert response.status == 404
+        # DNS rebinding: a name that resolves here but is not this listener's.
+        async with http.get(f"{base}/console", headers={"Host": "evil.example:80"}) as response:
+            assert response.status == 403
+        # Another site open in the experimenter's browser.
+        foreign = {"Origin": "http://evil.example"}
+        async with http.post(f"{base}/console/api", json={"cmd": "mark"}, headers=foreign) as r:
+            assert r.status == 403
+        with pytest.raises(aiohttp.WSServerHandshakeError) as refused:
+            await http.ws_connect(f"{base}/console/ws", headers=foreign)
+        assert refused.value.status == 403
+    assert handler.requests == []
+
+
+async def test_a_token_guards_a_console_on_another_address(tmp_path: Path) -> None:
+    token = base64.urlsafe_b64encode(os.urandom(18)).decode()
+    file = tmp_path / "token"
+    file.write_text(token + "\n")
+    settings = ['console.listen="0.0.0.0:8081"', f"console.token_file={json.dumps(str(file))}"]
+    async with console(tmp_path, *settings) as (_, base, handler):
+        async with aiohttp.ClientSession() as http:
+            for path in ("/console", "/console/ws", "/console/static/console.js"):
+                async with http.get(base + path) as response:
+                    assert response.status == 403, path
+            async with http.get(f"{base}/console", params={"token": "x" * len(token)}) as r:
+                assert r.status == 403
+            async with http.post(f"{base}/console/api", json={"cmd": "mark"}) as response:
+                assert response.status == 403
+            headers = {"X-Gazed-Token": token}
+            async with http.post(f"{base}/console/api", json={"cmd": "mark"}, headers=headers) as r:
+                assert (await r.json())["ok"] is True
+        # The browser's way: ?token= once, then a cookie, and the address bar without it
+        # (aiohttp's client keeps a cookie of an IP address only when told to; browsers do).
+        async with aiohttp.ClientSession(cookie_jar=aiohttp.CookieJar(unsafe=True)) as http:
+            async with http.get(f"{base}/console", params={"token": token}) as response:
+                assert response.status == 200
+                assert response.url.query == {}
+                assert len(response.history) == 1
+            async with http.ws_connect(f"{base}/console/ws") as ws:
+                assert json.loads((await ws.receive(5)).data)["kind"] == "hello"
+    assert len(handler.requests) == 1
+
+
+@pytest.mark.parametrize(
+    ("settings", "says"),
+    [
+        (['console.listen="0.0.0.0:8081"'], "other than loopback needs console.token_file"),
+        (['console.token_file="/nonexistent/token"'], "cannot be read"),
+    ],
+)  # fmt: skip
+async def test_an_unguarded_or_unreadable_token_setting_is_one_line(
+    tmp_path: Path, settings: list[str], says: str
+) -> None:
+    with pytest.raises(ConfigError, match=says):
+        async with console(tmp_path, *settings):
+            pass
+
+
+async def test_a_short_token_is_refused_with_how_to_make_one(tmp_path: Path) -> None:
+    (tmp_path / "token").write_text("short\n")
+    with pytest.raises(ConfigError, match=r"at least 16 characters.*secrets\.token_urlsafe"):
+        async with console(tmp_path, f"console.token_file={json.dumps(str(tmp_path / 'token'))}"):
+            pass
+
+
+async def test_the_preview_is_a_jpeg_of_the_newest_frame_only_while_a_console_is_open(
+    tmp_path: Path,
+) -> None:
+    image = np.full((480, 640, 3), 128, dtype=np.uint8)
+    face = Face(box=(200.0, 100.0, 360.0, 300.0), score=0.9)
+    estimate = GazeEstimate(10.0, -5.0, face=face)
+    result = FrameResult(1_000_000, 1, estimate, 0)
+    async with console(tmp_path) as (server, base, _):
+        server.on_frame(result, image)  # none open: not even kept
+        async with aiohttp.ClientSession() as http, http.ws_connect(f"{base}/console/ws") as ws:
+            await until(lambda: server.consoles == 1, 5)
+            server.on_frame(result, image)
+            jpeg = None
+            while jpeg is None:
+                message = await ws.receive(5)
+                if message.type is aiohttp.WSMsgType.BINARY:
+                    jpeg = message.data
+    assert jpeg[:2] == b"\xff\xd8"
+    decoded = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
+    assert decoded.shape == (240, 320, 3)
+    # The face box is drawn (green), where the face is, at half size.
+    assert decoded[50:150, 100, 1].mean() > 150 > decoded[50:150, 100, 2].mean()
+
+
+async def test_no_preview_is_sent_with_the_preview_off(tmp_path: Path) -> None:
+    image = np.zeros((480, 640, 3), dtype=np.uint8)
+    result = FrameResult(1_000_000, 1, GazeEstimate(None, None), 0)
+    async with (
+        console(tmp_path, "console.preview=false") as (server, base, _),
+        aiohttp.ClientSession() as http,
+        http.ws_connect(f"{base}/console/ws") as ws,
+    ):
+        hello = json.loads((await ws.receive(5)).data)
+        kinds = set()
+        for _ in range(5):
+            server.on_frame(result, image)
+            kinds.add((await ws.receive(5)).type)
+    assert hello["preview"] is False
+    assert kinds == {aiohttp.WSMsgType.TEXT}
+
+
+def frozen_console(port: int) -> socket.socket:
+    """A WebSocket client that shakes hands and then never reads, with a tiny buffer."""
+    raw = socket.socket()
+    raw.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    raw.connect(("127.0.0.1", port))
+    key = base64.b64encode(os.urandom(16)).decode()
+    raw.sendall(
+        (
+            f"GET /console/ws HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\n"
+            f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n\r\n"
+        ).encode()
+    )
+    assert raw.recv(1024).startswith(b"HTTP/1.1 101")
+    return raw
+
+
+async def test_a_console_that_stops_reading_is_cut_off_and_holds_up_no_other(
+    tmp_path: Path,
+) -> None:
+    big = np.random.default_rng(1).integers(0, 255, (480, 640, 3), dtype=np.uint8)
+    result = FrameResult(1_000_000, 1, GazeEstimate(1.0, 1.0), 0)
+    async with console(tmp_path) as (server, base, _):
+        session_events(server.view)
+        port = int(base.rsplit(":", 1)[1])
+        frozen = await asyncio.to_thread(frozen_console, port)  # blocking: not on the loop
+        try:
+            async with aiohttp.ClientSession() as http, http.ws_connect(f"{base}/console/ws") as ws:
+                await until(lambda: server.consoles == 2, 5)
+                loop = asyncio.get_running_loop()
+                start = loop.time()
+                pictures = 0
+                # Noise previews fill the frozen console's buffers within a second or two,
+                # then its sends wait until it is cut off.
+                while server.consoles == 2 and loop.time() - start < 30:
+                    server.on_frame(result, big)
+                    message = await ws.receive(5)
+                    pictures += message.type is aiohttp.WSMsgType.TEXT
+                assert server.consoles == 1  # the frozen one was cut off
+                # The other went on getting its pictures meanwhile.
+                assert json.loads((await ws.receive(5)).data)["kind"] == "view"
+        finally:
+            frozen.close()
+    # It was cut off after SEND_TIMEOUT_S of not reading: the other had its ten pictures a
+    # second all along (50 in those 5 s; a held-up one would have had a handful).
+    assert pictures >= 10
