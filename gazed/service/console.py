@@ -12,8 +12,8 @@
 
 A console that stops reading (a frozen tab) never slows the pipeline: each console has one
 slot for the newest picture and one for the newest preview, overwritten until its own writer
-task can send; a send that waits more than :data:`SEND_TIMEOUT_S` drops the connection (the
-page reconnects by itself).
+task can send; a send that waits more than :data:`SEND_TIMEOUT_S`, or a ping unanswered
+for :data:`HEARTBEAT_S`, drops the connection (the page reconnects by itself).
 
 Who may use it: the console shows biometric data and controls the study. On loopback
 (the default), a request must name this listener as its ``Host`` (no DNS rebinding) and come
@@ -51,6 +51,9 @@ log = structlog.get_logger("gazed.console")
 
 VIEW_HZ = 10.0
 SEND_TIMEOUT_S = 5.0
+HEARTBEAT_S = 5.0
+"""A console that does not answer a ping within half of this is cut off: a frozen tab whose
+messages still fit in the socket's buffers leaves the send timeout nothing to time."""
 MAX_CONSOLES = 8
 """Consoles open at once, at most; one more is answered 503."""
 BODY_MAX = 4096
@@ -239,8 +242,12 @@ class ConsoleServer:
                     text="this console needs its token: open /console?token=... with the "
                     "token of console.token_file\n"
                 )
+        # What another site's page could use: a request that acts, or the live socket. A
+        # GET of the page or its files gives that page nothing it could read (the same-origin
+        # rule), and the thumbnail's sandboxed frame fetches its page's files as "null".
+        acts = request.method != "GET" or request.path == "/console/ws"
         origin = request.headers.get("Origin")
-        if origin is not None and origin != f"{request.scheme}://{request.host}":
+        if acts and origin is not None and origin != f"{request.scheme}://{request.host}":
             raise web.HTTPForbidden(text="a foreign origin\n")
         response: web.StreamResponse = await handler(request)
         return response
@@ -297,7 +304,9 @@ class ConsoleServer:
     async def _socket(self, request: web.Request) -> web.WebSocketResponse:
         if len(self._consoles) >= MAX_CONSOLES:
             raise web.HTTPServiceUnavailable(text=f"{MAX_CONSOLES} consoles are open already\n")
-        socket = web.WebSocketResponse(heartbeat=10.0, max_msg_size=BODY_MAX)
+        # No compression: the previews are JPEG already, and deflating every picture costs
+        # the daemon more than the bytes it saves on loopback.
+        socket = web.WebSocketResponse(heartbeat=HEARTBEAT_S, max_msg_size=BODY_MAX, compress=False)
         await socket.prepare(request)
         console = _Console(view=json.dumps(self._hello))
         console.ready.set()
@@ -312,6 +321,8 @@ class ConsoleServer:
         finally:
             self._consoles.discard(console)
             self._sockets.discard(socket)
+        if socket.close_code == WSCloseCode.ABNORMAL_CLOSURE:  # no answer to the heartbeat
+            log.warning("a console stopped answering: its connection is closed")
         return socket
 
     async def _write(

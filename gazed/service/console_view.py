@@ -127,13 +127,14 @@ class ConsoleView:
         self._last_gaze = {"aoi": aoi, "yaw": payload.get("yaw"), "pitch": payload.get("pitch")}
         if t is None:
             return
-        self._gaze.append((t, _number(payload.get("x")), _number(payload.get("y")), aoi))
+        x, y = _number(payload.get("x"), 4), _number(payload.get("y"), 4)
+        self._gaze.append((round(t, 3), x, y, aoi))
         window = payload.get("window")
         if isinstance(window, Mapping) and self._session is not None:
             threshold = _number(window.get("threshold"))
             if threshold is not None:
-                share = _number(window.get("share"))
-                self._evidence.append((t, share, threshold, str(window.get("aoi"))))
+                share = _number(window.get("share"), 3)
+                self._evidence.append((round(t, 3), share, threshold, str(window.get("aoi"))))
 
     def _on_session(self, t: float | None, payload: Mapping[str, Any]) -> None:
         if payload.get("event") == "started":
@@ -258,8 +259,9 @@ class ConsoleView:
             frames_in.popleft()
 
 
-def _number(value: Any) -> float | None:
-    """A finite number from the events (a bool is not one), else None."""
+def _number(value: Any, digits: int | None = None) -> float | None:
+    """A finite number from the events (a bool is not one), else None; rounded to
+    ``digits`` (the console draws millimetres and milliseconds, no finer)."""
     if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
         return None
-    return float(value)
+    return float(value) if digits is None else round(float(value), digits)

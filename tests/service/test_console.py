@@ -273,6 +273,7 @@ async def test_the_preview_is_a_jpeg_of_the_newest_frame_only_while_a_console_is
                     jpeg = message.data
     assert jpeg[:2] == b"\xff\xd8"
     decoded = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
+    assert decoded is not None
     assert decoded.shape == (240, 320, 3)
     # The face box is drawn (green), where the face is, at half size.
     assert decoded[50:150, 100, 1].mean() > 150 > decoded[50:150, 100, 2].mean()

@@ -84,7 +84,7 @@ def test_the_console_opened_mid_session_follows_it_through_a_robot_drop(
             assert [s.get_attribute("data-reason") for s in segments] == ["gaze", ""]
             thumb = element(browser, "#page-thumb")
             assert thumb.get_attribute("data-page") == "2"
-            assert thumb.get_attribute("src").endswith("/console/scenario/p2.html")
+            assert str(thumb.get_attribute("src")).endswith("/console/scenario/p2.html")
             browser.switch_to.frame(thumb)
             assert browser.find_element(By.TAG_NAME, "body").text == "page 2"
             browser.switch_to.default_content()

@@ -78,6 +78,15 @@
     drawChart(view.evidence, running ? view.state : null);
   }
 
+  function fitThumb() {
+    // Pepper's tablet is 1280x800: the page is laid out at that size, then scaled down.
+    var box = document.querySelector(".thumb");
+    var scale = box.clientWidth / 1280;
+    box.style.height = Math.round(800 * scale) + "px";
+    $("page-thumb").style.transform = "scale(" + scale + ")";
+  }
+  window.addEventListener("resize", fitThumb);
+
   function showThumb(page) {
     var source = page ? page.source : "about:blank";
     if (source !== thumbSource) {
@@ -117,7 +126,7 @@
       if (seg.innerHTML !== html) { seg.innerHTML = html; }
       words.push("p" + p.page + " " + (p.reason || "on screen") + (length !== null ? " " + length.toFixed(1) + " s" : ""));
     });
-    show("timeline-text", words.join(" · "));
+    show("timeline-text", words.length ? words.join(" · ") + "  (bars: a tick at each state change, ▼ a mark)" : "");
   }
 
   function showHealth(health, calibration) {
@@ -135,9 +144,11 @@
     show("subscribers", health.consoles + " console" + (health.consoles === 1 ? "" : "s") +
       (typeof health.subscribers === "number" ? ", " + health.subscribers + " on the events socket" : ""));
     if (!calibration) { show("calibration", "none yet"); } else {
-      var what = (calibration.participant || "(no participant id)") + ": " + calibration.event;
+      var what = (calibration.participant || "anonymous") + ": " + calibration.event;
       if (calibration.event === "failed") { what += " (" + calibration.error + ")"; }
-      if (calibration.event === "finished") { what += calibration.improves ? ", improves" : ", does not improve"; }
+      if (calibration.event === "finished") {
+        what += calibration.improves ? ", its correction raises the hit rates" : ", no correction needed";
+      }
       show("calibration", what);
     }
   }
@@ -150,7 +161,7 @@
     context.clearRect(0, 0, canvas.width, canvas.height);
     if (!hello) { return; }
     var tablet = hello.geometry.tablet, face = hello.geometry.face;
-    var margin = 0.25;
+    var margin = 0.12;
     var x0 = Math.min(tablet[0], face[0]) - margin, x1 = Math.max(tablet[2], face[2]) + margin;
     var y0 = Math.min(tablet[1], face[1]) - margin, y1 = Math.max(tablet[3], face[3]) + margin;
     // One scale for both axes: the areas are drawn to scale.
@@ -167,7 +178,8 @@
       context.strokeRect(px(r[0]), py(r[1]), (r[2] - r[0]) * scale, (r[3] - r[1]) * scale);
       context.fillStyle = COLOURS[area[0]];
       context.font = "12px sans-serif";
-      context.fillText(area[0], px(r[0]) + 4, py(r[1]) + 14);
+      // Beside the area, where the gaze points do not cover it.
+      context.fillText(area[0], px(r[2]) + 6, py(r[1]) + 12);
     });
     context.fillStyle = "#999";
     context.fillText("0.1 m", 8, canvas.height - 8);
@@ -191,13 +203,14 @@
   function drawChart(evidence, state) {
     var canvas = $("chart");
     var context = canvas.getContext("2d");
-    var w = canvas.width, h = canvas.height, left = 30, bottom = 18;
+    var w = canvas.width, h = canvas.height, left = 30, bottom = 18, top = 8;
     context.clearRect(0, 0, w, h);
+    function py(v) { return top + (h - bottom - top) * (1 - v); }
     context.strokeStyle = "#ccc";
     context.fillStyle = "#777";
     context.font = "11px sans-serif";
     [0, 0.5, 1].forEach(function (v) {
-      var y = (h - bottom) * (1 - v);
+      var y = py(v);
       context.beginPath(); context.moveTo(left, y + 0.5); context.lineTo(w, y + 0.5); context.stroke();
       context.fillText(v.toFixed(1), 2, y + 4);
     });
@@ -206,9 +219,9 @@
       show("why-text", state === "disengaged" ? "disengaged: the page is done" : "no page is waiting for a decision");
       return;
     }
-    var span = 20;
+    // The page's samples so far, up to the last 20 s (the daemon keeps no more).
+    var span = Math.max(5, Math.min(20, Math.ceil(newest[0] - evidence[0][0])));
     function px(t) { return left + (w - left) * (1 - (newest[0] - t) / span); }
-    function py(v) { return (h - bottom) * (1 - v); }
     context.fillText("−" + span + " s", left, h - 4);
     context.fillText("now", w - 24, h - 4);
     context.setLineDash([5, 4]);
@@ -269,5 +282,6 @@
   });
 
   window.gazedConsole = { lastView: function () { return lastView; } };
+  fitThumb();
   connect();
 }());
