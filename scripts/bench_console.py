@@ -17,7 +17,8 @@ a noisy shared machine hits them alike:
 - ``frozen``: no browser, but a client of ``/console/ws`` with a small receive buffer (the
   handshake by hand, on a raw socket) that never reads: the processed frame rate (``gaze``
   events on the events socket) against ``none``; whether the daemon closed it (its side in
-  ``/proc/net/tcp``), and whether by its own send timeout (its "a console stopped reading").
+  ``/proc/net/tcp``), and whether by its own cut-off (its send timeout or its heartbeat:
+  "a console stopped reading" or "... answering").
 
 The added CPU is each round's ``console`` minus the same round's ``none``: the median and
 the spread (min to max) over the rounds, in points of one core and as a share of the
@@ -68,7 +69,8 @@ if TYPE_CHECKING:
 
 RATE_HZ = 10
 KINDS = ("none", "console", "frozen")
-CUT_OFF = "a console stopped reading"
+CUT_OFF = ("a console stopped reading", "a console stopped answering")
+"""The daemon's log lines when it cuts a console off: its send timeout, its heartbeat."""
 START_S = 60.0  # the daemon's start: the model, the relay, the sockets
 FROZEN_RCVBUF = 4096
 TCP_ESTABLISHED = "01"  # the state column of /proc/net/tcp
@@ -125,7 +127,7 @@ class GazedRun:
             command, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
         )
         self.ready: dict[str, Any] = {}
-        self.cut_offs: list[float] = []  # time.monotonic() of each "stopped reading"
+        self.cut_offs: list[float] = []  # time.monotonic() of each cut-off line
         self.tail: list[str] = []
         self._up = threading.Event()
         self._reader = threading.Thread(target=self._read, name="gazed-log", daemon=True)
@@ -390,7 +392,7 @@ def table(report: dict[str, Any]) -> str:
             line += f"  {w['queued_max_bytes']} bytes queued at most, " + (
                 "still open" if closed is None else f"closed by the daemon after {closed} s"
             )
-            line += "" if cut is None else f" (its 'stopped reading' line after {cut} s)"
+            line += "" if cut is None else f" (its cut-off line after {cut} s)"
         lines.append(line)
     lines.append(f"median (min to max) of {report['window_s']} s windows, % of one core:")
     for kind in KINDS:
@@ -414,7 +416,7 @@ def verdict(s: dict[str, Any]) -> str:
     frozen_part = (
         f"a frozen tab: {frozen['fps_processed']['median']:.1f} fps processed against "
         f"{none['median']:.1f} without, closed by the daemon in {frozen['closed']} of "
-        f"{frozen['windows']} windows, by its send timeout in {frozen['cut_off']}"
+        f"{frozen['windows']} windows, by its own cut-off in {frozen['cut_off']}"
     )
     if s["added_points"] is None:
         return f"verdict: no console measured; {frozen_part}"

@@ -174,7 +174,7 @@ class ConsoleServer:
         self._runner = runner
         bound = runner.addresses[0][1] if runner.addresses else int(port)
         self._hosts = {f"{name}:{bound}" for name in {*LOOPBACK_HOSTS, host}}
-        shown = "127.0.0.1" if host in {"0.0.0.0", "::", ""} else host  # nosec B104
+        shown = "127.0.0.1" if host in {"0.0.0.0", "::", ""} else host
         self.url = f"http://{shown}:{bound}/console"
         return self.url
 

@@ -221,12 +221,13 @@ class Daemon:
         return self._parts.pipeline.stages_answer()
 
     def health(self) -> dict[str, Any]:
-        """The health event's fields: the pipeline's, whether the recording writes, and the
-        events socket's resets for subscription floods."""
+        """The health event's fields: the pipeline's, whether the recording writes, the
+        events socket's resets for subscription floods and its connections."""
         return {
             **self._parts.pipeline.health(),
             **self._parts.sessions.recording(),
             "subscription_floods": self._parts.publisher.floods,
+            "subscribers": self._parts.publisher.subscribers,
         }
 
     # --- control ----------------------------------------------------------------------

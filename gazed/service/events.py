@@ -69,6 +69,8 @@ class EventPublisher:
         self._settings = {"endpoint": endpoint, "hwm": hwm, "curve": secrets}
         self.session = ""
         self.floods = 0
+        self.subscribers = 0
+        """The connections on the events socket, as the relay last said."""
         self.dropped = 0
         self._seq = 0
         self._listeners: list[Listener] = []
@@ -127,6 +129,8 @@ class EventPublisher:
             if not packet:
                 return
             said = msgpack.unpackb(packet)
+            if "subscribers" in said:
+                self.subscribers = int(said["subscribers"])
             if "flood" in said:
                 self.floods += 1
                 log.warning(
@@ -198,6 +202,7 @@ class EventPublisher:
     def _stop_relay(self) -> None:
         channel, relay = self._channel, self._relay
         self._channel = self._relay = None
+        self.subscribers = 0
         if channel is not None:
             channel.close()  # the relay exits when it reads the end
         if relay is not None:
@@ -376,8 +381,9 @@ HEALTH_SHOWN = {
     "recording_error",
     "images_dropped",
     "subscription_floods",
+    "subscribers",
 }
-"""The health fields :func:`_health` words itself (the last two only when not 0); any other
+"""The health fields :func:`_health` words itself (the last three only when not 0); any other
 follows as ``key=value``."""
 
 
@@ -398,7 +404,7 @@ def _health(payload: Mapping[str, Any]) -> str:
     if "recording_ok" in payload:
         failing = f"failing ({payload.get('recording_error')})"
         parts.append("recording " + ("ok" if payload.get("recording_ok") else failing))
-    for key in ("images_dropped", "subscription_floods"):
+    for key in ("images_dropped", "subscription_floods", "subscribers"):
         if payload.get(key):
             parts.append(f"{key.replace('_', ' ')} {payload[key]}")
     rest = _rest(payload, HEALTH_SHOWN)

@@ -17,7 +17,8 @@ them on an XPUB. Here:
   faster than that reset ends the relay, not the daemon, and the daemon starts a new one.
 
 The relay reports to the daemon on the same socket pair (:func:`report`): that it is bound,
-that it could not bind, or that it reset the socket; it exits when the daemon closes its
+that it could not bind, that it reset the socket, or how many connections the socket has
+now (its monitor's events); it exits when the daemon closes its
 end.
 """
 
@@ -35,6 +36,7 @@ from typing import Any
 
 import msgpack
 import zmq
+from zmq.utils.monitor import parse_monitor_message
 
 from gazed.errors import ConfigError
 from gazed.service.curve import KeyPair, ServerCurve, make_server, start_authenticator
@@ -92,6 +94,10 @@ class GuardedPublisher:
         self._on_flood, self._clock = on_flood, clock
         self._socket: zmq.Socket[Any] | None = self._open()
         self.endpoint = bind_quietly(self._socket, endpoint, "events.pub")
+        self._monitor: zmq.Socket[Any] | None = self._watch(self._socket)
+        self._peers: set[int] = set()
+        """The connections open on the socket, by their file descriptors (the monitor's
+        accepted and disconnected events)."""
         self.floods = 0
         self.unbound: str | None = None
         self._window_start, self._window_count = clock(), 0
@@ -108,10 +114,49 @@ class GuardedPublisher:
             socket.zap_domain = ZAP_DOMAIN
         return socket
 
+    @staticmethod
+    def _watch(socket: zmq.Socket[Any]) -> zmq.Socket[Any]:
+        return socket.get_monitor_socket(zmq.EVENT_ACCEPTED | zmq.EVENT_DISCONNECTED)
+
     @property
     def socket(self) -> zmq.Socket[Any] | None:
         """The XPUB, or None between a reset and the bind that follows it."""
         return self._socket
+
+    @property
+    def monitor(self) -> zmq.Socket[Any] | None:
+        """The XPUB's monitor (its connections come and go), None with no XPUB."""
+        return self._monitor
+
+    @property
+    def peers(self) -> int:
+        """How many connections the events socket has (subscribers, and any client that
+        connected and has not gone yet)."""
+        return len(self._peers)
+
+    def count_peers(self) -> None:
+        """Read the monitor's events: connections accepted and gone."""
+        monitor = self._monitor
+        while monitor is not None:
+            try:
+                event = parse_monitor_message(monitor.recv_multipart(zmq.NOBLOCK))
+            except zmq.Again:
+                return
+            if event["event"] == zmq.EVENT_ACCEPTED:
+                self._peers.add(event["value"])
+            elif event["event"] == zmq.EVENT_DISCONNECTED:
+                self._peers.discard(event["value"])
+
+    def _close_socket(self) -> None:
+        """Close the XPUB and its monitor: every connection goes with them."""
+        if self._socket is not None:
+            self._socket.disable_monitor()
+            self._socket.close()
+            self._socket = None
+        if self._monitor is not None:
+            self._monitor.close()
+            self._monitor = None
+        self._peers.clear()
 
     def send(self, topic: bytes, payload: bytes) -> None:
         """Publish one event, never waiting (a subscriber's full queue loses it)."""
@@ -150,8 +195,7 @@ class GuardedPublisher:
         self._on_flood(self.floods, most[0][0] if most else None)
         self._senders.clear()
         # ZeroMQ frees the port in its own thread: the next call binds it again.
-        self._socket.close()
-        self._socket = None
+        self._close_socket()
 
     def _rebind(self) -> None:
         try:
@@ -161,14 +205,13 @@ class GuardedPublisher:
             self.unbound = str(why)
             return
         self._socket, self.unbound = socket, None
+        self._monitor = self._watch(socket)
         self._window_start, self._window_count = self._clock(), 0
         self._senders.clear()
 
     def close(self) -> None:
         """Close the socket (LINGER 0: unsent events are dropped)."""
-        if self._socket is not None:
-            self._socket.close()
-            self._socket = None
+        self._close_socket()
 
 
 class Bans:
@@ -229,17 +272,23 @@ def serve(channel: sockets.socket) -> None:
     channel.setblocking(False)
     poller = zmq.Poller()
     poller.register(channel, zmq.POLLIN)
+    peers = 0
     try:
         while True:
-            socket = publisher.socket
-            if socket is not None:
+            watched = [s for s in (publisher.socket, publisher.monitor) if s is not None]
+            for socket in watched:
                 poller.register(socket, zmq.POLLIN)
             ready = dict(poller.poll(round(DRAIN_S * 1000)))
-            if socket is not None:
+            for socket in watched:
                 poller.unregister(socket)
             if channel.fileno() in ready and not forward(channel, publisher):
                 return
             publisher.admit()
+            publisher.count_peers()
+            if publisher.peers != peers:
+                peers = publisher.peers
+                with contextlib.suppress(BlockingIOError):  # the next change says it again
+                    report(channel, subscribers=peers)
             bans.lift_expired()
     finally:
         publisher.close()

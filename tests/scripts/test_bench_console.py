@@ -90,5 +90,5 @@ def test_the_table_ends_with_the_verdict(monkeypatch: pytest.MonkeyPatch) -> Non
     assert lines[-1] == (
         "verdict: one console adds 0.75 points of one core (0.50 to 1.00), 7 % of the "
         "daemon's own CPU (4 to 10 %); a frozen tab: 9.9 fps processed against 10.0 "
-        "without, closed by the daemon in 1 of 2 windows, by its send timeout in 0"
+        "without, closed by the daemon in 1 of 2 windows, by its own cut-off in 0"
     )

@@ -432,8 +432,10 @@ import os; os._exit(0)
 
 def test_a_check_whose_recording_fails_ends_failed_and_is_not_kept(tmp_path: Path) -> None:
     root = Path(__file__).resolve().parents[2]
+    # A file limit above the start record (it holds the whole configuration) and below what
+    # the check's frames add to it: the recording fails during the check, not at its start.
     done = subprocess.run(
-        [sys.executable, "-c", _FULL_CHECK, str(tmp_path), "8000"],
+        [sys.executable, "-c", _FULL_CHECK, str(tmp_path), "9000"],
         capture_output=True,
         text=True,
         cwd=root,

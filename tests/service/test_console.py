@@ -334,10 +334,13 @@ async def test_a_console_that_stops_reading_is_cut_off_and_holds_up_no_other(
                     message = await ws.receive(5)
                     pictures += message.type is aiohttp.WSMsgType.TEXT
                 assert server.consoles == 1  # the frozen one was cut off
-                # The other went on getting its pictures meanwhile.
-                assert json.loads((await ws.receive(5)).data)["kind"] == "view"
+                # The other goes on getting its pictures.
+                message = await ws.receive(5)
+                while message.type is aiohttp.WSMsgType.BINARY:  # a preview
+                    message = await ws.receive(5)
+                assert json.loads(message.data)["kind"] == "view"
         finally:
             frozen.close()
-    # It was cut off after SEND_TIMEOUT_S of not reading: the other had its ten pictures a
-    # second all along (50 in those 5 s; a held-up one would have had a handful).
+    # It was cut off by its unanswered heartbeat or its send timeout (5 s each): the other
+    # had its ten pictures a second all along (about 50 in 5 s; held up, a handful).
     assert pictures >= 10

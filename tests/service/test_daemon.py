@@ -142,6 +142,29 @@ async def test_the_robot_lost_and_back_mid_session(tmp_path: Path, kind: str) ->
     replays_like_live(live.recorder.folder)
 
 
+async def test_health_counts_the_connections_on_the_events_socket(
+    tmp_path: Path, robot: Any
+) -> None:
+    import zmq
+
+    daemon = Daemon(live_config(tmp_path, robot.url, 1))
+    context = zmq.Context()
+    try:
+        async with running(daemon):  # its subscriber is one
+            await until(lambda: daemon.health()["subscribers"] == 1, 10)
+            others = [context.socket(zmq.SUB) for _ in range(2)]
+            for other in others:
+                other.setsockopt(zmq.LINGER, 0)
+                other.connect(daemon.publisher.endpoint)
+            await until(lambda: daemon.health()["subscribers"] == 3, 10)
+            others[0].close()
+            await until(lambda: daemon.health()["subscribers"] == 2, 10)
+            others[1].close()
+            await until(lambda: daemon.health()["subscribers"] == 1, 10)
+    finally:
+        context.destroy(linger=0)
+
+
 async def test_a_subscriber_that_never_reads_does_not_slow_the_pipeline(
     tmp_path: Path, robot: Any
 ) -> None:
