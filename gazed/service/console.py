@@ -174,7 +174,8 @@ class ConsoleServer:
         self._runner = runner
         bound = runner.addresses[0][1] if runner.addresses else int(port)
         self._hosts = {f"{name}:{bound}" for name in {*LOOPBACK_HOSTS, host}}
-        shown = "127.0.0.1" if host in {"0.0.0.0", "::", ""} else host
+        # bandit B104: this names the wildcard to print a reachable URL; it binds nothing.
+        shown = "127.0.0.1" if host in {"0.0.0.0", "::", ""} else host  # nosec B104
         self.url = f"http://{shown}:{bound}/console"
         return self.url
 
