@@ -43,6 +43,7 @@ from gazed.errors import ConfigError
 from gazed.service.console_preview import PREVIEW_FPS, Preview, render
 from gazed.service.console_view import ConsoleView
 from gazed.service.control import Answerer
+from gazed.service.page_clients import worth_logging
 from gazed.service.scenario_folder import ScenarioFolder
 from gazed.service.session import FrameResult
 from robot_adapters.base import Image
@@ -193,18 +194,23 @@ class ConsoleServer:
         """Send every open console the picture :data:`VIEW_HZ` times a second and the
         preview at most :data:`PREVIEW_FPS` times; nothing is built while none is open."""
         ticks_per_preview = max(1, round(VIEW_HZ / PREVIEW_FPS))
-        tick = 0
+        tick = failures = 0
         while True:
             await asyncio.sleep(1.0 / VIEW_HZ)
             if not self._consoles:
                 continue
             tick += 1
-            text = json.dumps({"kind": "view", **self.view.view(len(self._consoles))})
-            for console in self._consoles:
-                console.view = text
-                console.ready.set()
-            if self._preview is not None and tick % ticks_per_preview == 0:
-                await self._send_preview(self._preview)
+            try:
+                text = json.dumps({"kind": "view", **self.view.view(len(self._consoles))})
+                for console in self._consoles:
+                    console.view = text
+                    console.ready.set()
+                if self._preview is not None and tick % ticks_per_preview == 0:
+                    await self._send_preview(self._preview)
+            except Exception:  # the console must never end the service: a stage's rule
+                failures += 1
+                if worth_logging(failures):  # the 1st, 2nd, 4th...: not ten lines a second
+                    log.exception("the console's picture could not be made", failures=failures)
 
     async def _send_preview(self, preview: Preview) -> None:
         newest = preview.take()

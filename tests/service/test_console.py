@@ -344,3 +344,22 @@ async def test_a_console_that_stops_reading_is_cut_off_and_holds_up_no_other(
     # It was cut off by its unanswered heartbeat or its send timeout (5 s each): the other
     # had its ten pictures a second all along (about 50 in 5 s; held up, a handful).
     assert pictures >= 10
+
+
+async def test_a_picture_that_cannot_be_made_does_not_end_the_service(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    async with console(tmp_path) as (server, base, _):
+        calls = 0
+
+        def broken(consoles: int) -> dict[str, Any]:
+            nonlocal calls
+            calls += 1
+            raise KeyError("a bug in the picture")
+
+        monkeypatch.setattr(server.view, "view", broken)
+        async with aiohttp.ClientSession() as http, http.ws_connect(f"{base}/console/ws") as ws:
+            assert json.loads((await ws.receive(5)).data)["kind"] == "hello"
+            await until(lambda: calls >= 3, 5)  # tick after tick: serve() went on
+            monkeypatch.undo()
+            assert json.loads((await ws.receive(5)).data)["kind"] == "view"
