@@ -144,11 +144,7 @@ class ConsoleServer:
             token=token,
             preview=console.preview,
             signs=(config.gaze.yaw_sign, config.gaze.pitch_sign),
-            hello={
-                "participant": config.scenario.participant,
-                "condition": config.scenario.mode,
-                "calibration": True,
-            },
+            hello={"participant": config.scenario.participant, "condition": config.scenario.mode},
         )
 
     @property

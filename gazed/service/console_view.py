@@ -111,8 +111,9 @@ class ConsoleView:
             self._health = dict(payload)
             frames_in = payload.get("frames_in")
             if isinstance(frames_in, int):
-                self._frames_in.append((self._host_s(), frames_in))
-                self._trim(self._host_s())
+                now = self._host_s()
+                self._frames_in.append((now, frames_in))
+                self._trim(now)
         elif topic == Topic.SESSION:
             self._on_session(t, payload)
         elif topic == Topic.CALIBRATION:
@@ -121,8 +122,9 @@ class ConsoleView:
             self._on_page_event(topic, t, payload)
 
     def _on_gaze(self, t: float | None, payload: Mapping[str, Any]) -> None:
-        self._processed.append(self._host_s())
-        self._trim(self._host_s())
+        now = self._host_s()
+        self._processed.append(now)
+        self._trim(now)
         aoi = str(payload.get("aoi"))
         self._last_gaze = {"aoi": aoi, "yaw": payload.get("yaw"), "pitch": payload.get("pitch")}
         if t is None:

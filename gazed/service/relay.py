@@ -284,7 +284,8 @@ def serve(channel: sockets.socket) -> None:
             if channel.fileno() in ready and not forward(channel, publisher):
                 return
             publisher.admit()
-            publisher.count_peers()
+            if publisher.monitor is not None and publisher.monitor in ready:
+                publisher.count_peers()
             if publisher.peers != peers:
                 peers = publisher.peers
                 with contextlib.suppress(BlockingIOError):  # the next change says it again

@@ -15,6 +15,7 @@ from typing import Any
 
 import cv2
 import numpy as np
+import pytest
 
 from gazed.config import Config
 from gazed.service.daemon import Daemon
@@ -190,11 +191,15 @@ def test_start_mark_stop_and_the_calibration_check_by_clicks_across_sessions(
 
 
 async def test_console_off_serves_nothing(tmp_path: Path) -> None:
-    daemon = Daemon(live_config(tmp_path, "tcp://127.0.0.1:1", 1, "console.enabled=false"))
+    port = free_port()
+    settings = ("console.enabled=false", f'console.listen="127.0.0.1:{port}"')
+    daemon = Daemon(live_config(tmp_path, "tcp://127.0.0.1:1", 1, *settings))
     task = asyncio.create_task(daemon.run())
     try:
         await until(lambda: daemon.ready.is_set() or task.done(), 20)
         assert daemon.console is None
+        with pytest.raises(ConnectionRefusedError):
+            await asyncio.open_connection("127.0.0.1", port)
     finally:
         daemon.request_stop()
         await asyncio.wait_for(task, 10)

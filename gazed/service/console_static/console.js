@@ -45,7 +45,6 @@
     hello = data;
     if (!$("start-participant").value && data.participant) { $("start-participant").value = data.participant; }
     if (data.condition) { $("start-condition").value = data.condition; }
-    $("calibrate-button").hidden = !data.calibration;
     $("preview-note").textContent = data.preview ? "" : "preview off (console.preview = false)";
   }
 
