@@ -147,13 +147,7 @@ def _gaze_model(config: Config, report: Report) -> Any:
         )
         return None
     try:
-        model = GazeModel(
-            path,
-            providers=m.providers,
-            intra_op_threads=m.intra_op_threads,
-            spin_wait_us=m.spin_wait_us,
-            graph_optimization=m.graph_optimization,
-        )
+        model = GazeModel.from_config(m, verify=False)  # its sha256 was checked above
         angles = model.angles(to_tensor([np.full((448, 448, 3), 128, dtype=np.uint8)]))
     except GazedError as why:
         report.fail("gaze model", str(why), "export it again with gazed export-l2cs")

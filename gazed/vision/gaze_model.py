@@ -18,7 +18,7 @@ import numpy.typing as npt
 import structlog
 
 from gazed.checksum import sha256_of
-from gazed.config import SPIN_WAIT_US
+from gazed.config import SPIN_WAIT_US, ModelConfig
 from gazed.errors import ModelError
 from gazed.vision.decoding import BINS, decode
 from gazed.vision.preprocess import INPUT_SIZE
@@ -107,6 +107,19 @@ def session_options(
 
 class GazeModel:
     """An opened gaze model; :meth:`angles` runs it on preprocessed face tensors."""
+
+    @classmethod
+    def from_config(cls, model: ModelConfig, *, verify: bool = True) -> GazeModel:
+        """The model ``[model]`` names, with its settings; ``verify = False`` leaves out
+        the sha256 check (for a caller that hashed the file itself)."""
+        return cls(
+            Path(model.path),
+            providers=model.providers,
+            intra_op_threads=model.intra_op_threads,
+            spin_wait_us=model.spin_wait_us,
+            graph_optimization=model.graph_optimization,
+            sha256=model.sha256 if verify else "",
+        )
 
     def __init__(
         self,

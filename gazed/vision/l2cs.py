@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
@@ -39,15 +38,7 @@ class L2csEstimator:
     @classmethod
     def from_config(cls, config: Config) -> L2csEstimator:
         """The estimator the configuration describes."""
-        m = config.model
-        model = GazeModel(
-            Path(m.path),
-            providers=m.providers,
-            intra_op_threads=m.intra_op_threads,
-            spin_wait_us=m.spin_wait_us,
-            graph_optimization=m.graph_optimization,
-            sha256=m.sha256,
-        )
+        model = GazeModel.from_config(config.model)
         camera = config.camera if config.geometry.eye == "face" else None
         return cls(
             model,
