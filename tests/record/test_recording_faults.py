@@ -8,7 +8,6 @@ import ctypes
 import json
 import os
 import resource
-import signal
 import stat
 import subprocess
 import sys
@@ -24,6 +23,7 @@ from gazed.errors import OutputError
 from gazed.record import schema
 from gazed.record.writer import IMAGES_QUEUED, Recorder, check_room
 from robot_adapters.pepper import PASSWORD_VARIABLE, PepperAdapter
+from tests.support.scripts import ignore_file_size_signal, run_result
 
 ROOT = Path(__file__).resolve().parents[2]
 SECRET = "hunter2-not-for-recordings"
@@ -158,30 +158,19 @@ async def main():
         await asyncio.sleep(0.001)
     await recorder.close()  # a close after the failure raises nothing
 asyncio.run(main())
-print(json.dumps({"error": recorder.error, "records": recorder.records}))
+print("RESULT", json.dumps({"error": recorder.error, "records": recorder.records}))
 """
 
 
-def _limited(limit: int | None = None) -> None:
-    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # EFBIG, not a killed process
-    if limit is not None:
-        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+def _limited(limit: int) -> None:
+    ignore_file_size_signal()
+    resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
 
 
 def test_a_file_too_large_stops_the_recording_at_its_last_complete_record(
     tmp_path: Path,
 ) -> None:
-    done = subprocess.run(
-        [sys.executable, "-c", _FULL_RECORDER, str(tmp_path)],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-        timeout=60,
-        preexec_fn=_limited,
-        check=False,
-    )
-    assert done.returncode == 0, done.stderr
-    result = json.loads(done.stdout.strip().splitlines()[-1])
+    result = run_result(_FULL_RECORDER, str(tmp_path), timeout_s=60)
     assert "File too large" in result["error"]
     data = (tmp_path / "s1" / "session.jsonl").read_bytes()
     assert data.endswith(b"\n")
@@ -238,18 +227,7 @@ import os; os._exit(0)
 def test_a_full_disk_mid_session_stops_it_cleanly_and_the_next_one_starts(
     tmp_path: Path,
 ) -> None:
-    done = subprocess.run(
-        [sys.executable, "-c", _FULL_DAEMON, str(tmp_path), "40000"],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-        timeout=120,
-        preexec_fn=_limited,
-        check=False,
-    )
-    assert done.returncode == 0, done.stderr[-3000:]
-    (line,) = [line for line in done.stdout.splitlines() if line.startswith("RESULT ")]
-    out = json.loads(line.removeprefix("RESULT "))
+    out = run_result(_FULL_DAEMON, str(tmp_path), "40000")
     assert out["ended"] == ["recording_failed"]
     assert 0 < out["pages"] < 40  # stopped mid-session
     assert out["status"]["recording_ok"] is False

@@ -6,8 +6,6 @@ from __future__ import annotations
 import asyncio
 import json
 import math
-import subprocess
-import sys
 import time
 import urllib.request
 from pathlib import Path
@@ -36,6 +34,7 @@ from tests.support.live import (
     start_session,
 )
 from tests.support.models import FACE_GREY, TABLET_GREY, grey_frames
+from tests.support.scripts import run_result
 from tests.support.streams import free_port, until
 
 CHECK = ("calibration.settle_s=0.2", "calibration.collect_s=1.0")
@@ -395,7 +394,7 @@ async def test_gazed_calibrate_prints_the_summary_or_one_line(tmp_path: Path, ro
 
 
 _FULL_CHECK = """
-import asyncio, json, resource, signal, sys
+import asyncio, json, resource, sys
 from pathlib import Path
 from gazed.service.control import request
 from gazed.service.daemon import Daemon
@@ -408,7 +407,6 @@ tmp = Path(sys.argv[1])
 robot = MockRobot(grey_frames(FACE_GREY), fps=FPS, seconds_per_word=0.05)
 url = robot.start("tcp://127.0.0.1:0")
 config = live_config(tmp, url, 2, "recording.min_free_mb=0", *CHECK)
-signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # EFBIG, not a killed process
 resource.setrlimit(resource.RLIMIT_FSIZE, (int(sys.argv[2]), int(sys.argv[2])))
 
 async def main():
@@ -431,20 +429,9 @@ import os; os._exit(0)
 
 
 def test_a_check_whose_recording_fails_ends_failed_and_is_not_kept(tmp_path: Path) -> None:
-    root = Path(__file__).resolve().parents[2]
     # A file limit above the start record (it holds the whole configuration) and below what
     # the check's frames add to it: the recording fails during the check, not at its start.
-    done = subprocess.run(
-        [sys.executable, "-c", _FULL_CHECK, str(tmp_path), "9000"],
-        capture_output=True,
-        text=True,
-        cwd=root,
-        timeout=120,
-        check=False,
-    )
-    assert done.returncode == 0, done.stderr[-3000:]
-    (line,) = [line for line in done.stdout.splitlines() if line.startswith("RESULT ")]
-    out = json.loads(line.removeprefix("RESULT "))
+    out = run_result(_FULL_CHECK, str(tmp_path), "9000")
     assert not out["reply"]["ok"]
     assert "its recording could not be written" in out["reply"]["error"]
     assert "File too large" in out["reply"]["error"]

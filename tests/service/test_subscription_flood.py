@@ -5,11 +5,13 @@ daemon's memory nor keep real subscribers from their events for long."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import os
 import signal
 import subprocess
 import sys
 import time
+from collections.abc import AsyncIterator, Iterator
 from typing import Any
 
 import msgpack
@@ -37,10 +39,16 @@ def rss_mb(pid: int | str = "self") -> float:
     raise AssertionError("no VmRSS in /proc/.../status")
 
 
-def active_flooder(endpoint: str, count: int) -> subprocess.Popen[bytes]:
-    """A flooder from another address of its own (127.0.0.2) whose socket stays in use,
-    so that it sends all its subscriptions again at every reconnect."""
+@contextlib.asynccontextmanager
+async def flooding(endpoint: str, count: int, *, goes_on: bool = False) -> AsyncIterator[None]:
+    """A subscriber in its own process (its queue is not in this one's memory) that has
+    sent ``count`` distinct subscriptions without a send limit, from an address of its own
+    (127.0.0.2), as from another machine: the flood's sender is refused for a while, and
+    the real subscribers here must not be. It then stays connected, idle, or with
+    ``goes_on`` keeps its socket in use, so that it sends all its subscriptions again at
+    every reconnect. Killed on the way out."""
     source = endpoint.replace("tcp://", "tcp://127.0.0.2:0;")
+    stay = "while True:\n    s.poll(20)\n" if goes_on else "time.sleep(60)\n"
     code = (
         "import time, zmq\n"
         "s = zmq.Context().socket(zmq.SUB)\n"
@@ -49,29 +57,34 @@ def active_flooder(endpoint: str, count: int) -> subprocess.Popen[bytes]:
         f"for i in range({count}):\n"
         "    s.setsockopt(zmq.SUBSCRIBE, b'x%08d' % i)\n"
         "print('sent', flush=True)\n"
-        "while True:\n"
-        "    s.poll(20)\n"
-    )
-    return subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE)
+    ) + stay
+    flood = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE)
+    assert flood.stdout is not None
+    try:
+        assert await asyncio.to_thread(flood.stdout.readline) == b"sent\n"
+        yield
+    finally:
+        flood.kill()
+        flood.wait()
+        flood.stdout.close()
 
 
-def flooder(endpoint: str, count: int) -> subprocess.Popen[bytes]:
-    """A subscriber in its own process (its queue is not in this one's memory) that sends
-    ``count`` distinct subscriptions without a send limit, then stays connected, idle;
-    from an address of its own (127.0.0.2), as from another machine: the flood's sender is
-    refused for a while, and the real subscribers here must not be."""
-    source = endpoint.replace("tcp://", "tcp://127.0.0.2:0;")
-    code = (
-        "import sys, time, zmq\n"
-        "s = zmq.Context().socket(zmq.SUB)\n"
-        "s.setsockopt(zmq.SNDHWM, 0)\n"
-        f"s.connect({source!r})\n"
-        f"for i in range({count}):\n"
-        "    s.setsockopt(zmq.SUBSCRIBE, b'x%08d' % i)\n"
-        "print('sent', flush=True)\n"
-        "time.sleep(60)\n"
-    )
-    return subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE)
+@contextlib.contextmanager
+def relay_and_reader(*prefixes: bytes) -> Iterator[tuple[EventPublisher, zmq.Socket[Any]]]:
+    """An events relay on a free port and a real subscriber of ``prefixes``; both closed
+    on the way out."""
+    publisher = EventPublisher("tcp://127.0.0.1:0")
+    context: zmq.Context[Any] = zmq.Context()
+    reader = context.socket(zmq.SUB)
+    for prefix in prefixes:
+        reader.setsockopt(zmq.SUBSCRIBE, prefix)
+    reader.connect(publisher.endpoint)
+    try:
+        yield publisher, reader
+    finally:
+        reader.close()
+        publisher.close()
+        context.term()
 
 
 def received(socket: zmq.Socket[Any]) -> list[str]:
@@ -115,50 +128,24 @@ def test_only_prefixes_of_a_topic_are_admitted() -> None:
 
 
 async def test_a_subscription_flood_grows_neither_the_daemon_nor_the_relay() -> None:
-    publisher = EventPublisher("tcp://127.0.0.1:0")
-    context: zmq.Context[Any] = zmq.Context()
-    reader = context.socket(zmq.SUB)
-    reader.setsockopt(zmq.SUBSCRIBE, b"page")
-    reader.setsockopt(zmq.SUBSCRIBE, b"pages-that-match-nothing")
-    reader.connect(publisher.endpoint)
-    try:
+    with relay_and_reader(b"page", b"pages-that-match-nothing") as (publisher, reader):
         await publish_for(publisher, 0.5)
         assert "page" in received(reader)
         daemon_before = rss_mb()
-        flood = flooder(publisher.endpoint, FLOOD)
-        try:
-            assert flood.stdout is not None
-            assert await asyncio.to_thread(flood.stdout.readline) == b"sent\n"
+        async with flooding(publisher.endpoint, FLOOD):
             await publish_for(publisher, 3.0)
             daemon_grown = rss_mb() - daemon_before
-        finally:
-            flood.kill()
-            flood.wait()
-            assert flood.stdout is not None
-            flood.stdout.close()
         assert publisher.floods >= 1
         assert daemon_grown < 5, f"the daemon grew {daemon_grown:.1f} MB under the flood"
         received(reader)
         # The real subscriber reconnected by itself and gets its events again.
         assert await reaches(publisher, reader, 10.0)
-    finally:
-        reader.close()
-        publisher.close()
-        context.term()
 
 
 async def test_a_flooder_that_goes_on_is_refused_and_the_others_are_served() -> None:
-    publisher = EventPublisher("tcp://127.0.0.1:0")
-    context: zmq.Context[Any] = zmq.Context()
-    reader = context.socket(zmq.SUB)
-    reader.setsockopt(zmq.SUBSCRIBE, b"page")
-    reader.connect(publisher.endpoint)
-    try:
+    with relay_and_reader(b"page") as (publisher, reader):
         assert await reaches(publisher, reader, 10.0)
-        flood = active_flooder(publisher.endpoint, 20_000)
-        try:
-            assert flood.stdout is not None
-            assert await asyncio.to_thread(flood.stdout.readline) == b"sent\n"
+        async with flooding(publisher.endpoint, 20_000, goes_on=True):
             await publish_for(publisher, 2.0)
             assert publisher.floods >= 1
             after_ban = publisher.floods
@@ -168,24 +155,10 @@ async def test_a_flooder_that_goes_on_is_refused_and_the_others_are_served() -> 
             await publish_for(publisher, 2.0)
             assert publisher.floods == after_ban
             assert "page" in received(reader)
-        finally:
-            flood.kill()
-            flood.wait()
-            assert flood.stdout is not None
-            flood.stdout.close()
-    finally:
-        reader.close()
-        publisher.close()
-        context.term()
 
 
 async def test_a_relay_that_dies_is_started_again_at_the_same_address() -> None:
-    publisher = EventPublisher("tcp://127.0.0.1:0")
-    context: zmq.Context[Any] = zmq.Context()
-    reader = context.socket(zmq.SUB)
-    reader.setsockopt(zmq.SUBSCRIBE, b"")
-    reader.connect(publisher.endpoint)
-    try:
+    with relay_and_reader(b"") as (publisher, reader):
         await publish_for(publisher, 0.5)
         assert "page" in received(reader)
         relay = publisher.relay_pid
@@ -194,10 +167,6 @@ async def test_a_relay_that_dies_is_started_again_at_the_same_address() -> None:
         assert await reaches(publisher, reader, 10.0)
         assert publisher.relay_pid not in (None, relay)
         assert publisher.floods == 1
-    finally:
-        reader.close()
-        publisher.close()
-        context.term()
     assert publisher.relay_pid is None
 
 

@@ -23,6 +23,7 @@ from gazed.study import figures, timelines
 from gazed.study.figures import rate_limits, swarm_slots
 from gazed.study.timelines import STRIP_COLOURS, aoi_runs
 from tests.support.cli import run_cli
+from tests.support.recordings import simulated_by_cli
 
 WHITE = to_rgba("white")
 
@@ -47,21 +48,7 @@ def _study(root: Path) -> Path:
     study = root / "study"
     for participant, seed, knobs in (("p01", 1, []), ("p02", 2, ["--bias-pitch-deg", "9"])):
         for condition in ("gaze", "button"):
-            result = run_cli(
-                "simulate",
-                "--recording",
-                study,
-                "--participant",
-                participant,
-                "--condition",
-                condition,
-                "--seed",
-                str(seed),
-                "--pages",
-                "4",
-                *knobs,
-            )
-            assert result.code == 0, result.err
+            simulated_by_cli(study, participant, condition, seed, 4, *knobs)
     return study
 
 

@@ -9,24 +9,11 @@ from pathlib import Path
 import pytest
 
 from tests.support.cli import run_cli
+from tests.support.recordings import simulated_by_cli
 
 
 def _simulated(study: Path, condition: str) -> Path:
-    result = run_cli(
-        "simulate",
-        "--recording",
-        study,
-        "--participant",
-        "p01",
-        "--condition",
-        condition,
-        "--seed",
-        "3",
-        "--pages",
-        "3",
-    )
-    assert result.code == 0, result.err
-    return study / f"simulated-p01-{condition}-seed3"
+    return simulated_by_cli(study, "p01", condition, 3, 3)
 
 
 def test_replay_of_a_button_session_names_the_shadow_detector(tmp_path: Path) -> None:

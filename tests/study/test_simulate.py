@@ -23,6 +23,7 @@ from gazed.study.replay import replay_trace
 from gazed.study.simulate import Camera, simulate_session
 from tests.support.cli import run_cli
 from tests.support.paths import REPO
+from tests.support.recordings import simulated_by_cli
 
 
 def test_the_shipped_example_is_what_the_documented_command_makes(tmp_path: Path) -> None:
@@ -177,20 +178,7 @@ def test_simulated_sessions_are_named_by_participant_condition_and_seed(tmp_path
     study = tmp_path / "study"
     sessions = [("p01", "gaze", 1), ("p02", "gaze", 1), ("p01", "button", 1), ("p01", "gaze", 2)]
     for participant, condition, seed in sessions:
-        result = run_cli(
-            "simulate",
-            "--recording",
-            study,
-            "--participant",
-            participant,
-            "--condition",
-            condition,
-            "--seed",
-            str(seed),
-            "--pages",
-            "2",
-        )
-        assert result.code == 0, result.err
+        simulated_by_cli(study, participant, condition, seed, 2)
     assert sorted(p.name for p in study.iterdir()) == [
         "simulated-p01-button-seed1",
         "simulated-p01-gaze-seed1",

@@ -9,6 +9,7 @@ from gazed.record.offline import write_recording
 from gazed.study.participant import Profile
 from gazed.study.simulate import Camera, simulate_session
 from gazed.study.tuning import Params
+from tests.support.cli import run_cli
 
 PROFILES = [
     (Profile(reading_s=4.0), Camera(jitter_ms=8, drop=0.05, face_loss=0.02)),
@@ -41,3 +42,26 @@ def simulated_recordings(root: Path, *overrides: str, count: int = len(PROFILES)
         simulated = simulate_session(config, profile=profile, camera=camera, seed=i)
         folders.append(write_recording(root, f"s{i:03d}", config, simulated, participant=f"p{i}"))
     return folders
+
+
+def simulated_by_cli(
+    study: Path, participant: str, condition: str, seed: int, pages: int, *knobs: str
+) -> Path:
+    """One session written by ``gazed simulate --recording`` into ``study`` (``knobs``: more
+    of its options); its folder, named as the command names it."""
+    result = run_cli(
+        "simulate",
+        "--recording",
+        study,
+        "--participant",
+        participant,
+        "--condition",
+        condition,
+        "--seed",
+        str(seed),
+        "--pages",
+        str(pages),
+        *knobs,
+    )
+    assert result.code == 0, result.err
+    return study / f"simulated-{participant}-{condition}-seed{seed}"
