@@ -39,10 +39,10 @@ import structlog
 from aiohttp import WSCloseCode, web
 
 from gazed.config import Config
-from gazed.errors import ConfigError
+from gazed.errors import ConfigError, RequestError
 from gazed.service.console_preview import PREVIEW_FPS, Preview, render
 from gazed.service.console_view import ConsoleView
-from gazed.service.control import Answerer
+from gazed.service.control import Answerer, command_of
 from gazed.service.page_clients import worth_logging
 from gazed.service.scenario_folder import ScenarioFolder
 from gazed.service.session import FrameResult
@@ -59,7 +59,6 @@ MAX_CONSOLES = 8
 """Consoles open at once, at most; one more is answered 503."""
 BODY_MAX = 4096
 COOKIE = "gazed_console"
-COMMANDS: Final = frozenset({"status", "start", "stop", "mark", "calibrate"})
 STATIC: Final = {
     "console.js": "application/javascript",
     "console.css": "text/css",
@@ -72,6 +71,7 @@ _NO_STORE: Final = {"Cache-Control": "no-store"}
 class _Console:
     """One open console: the newest picture and preview not sent yet."""
 
+    socket: web.WebSocketResponse
     view: str | None = None
     image: bytes | None = None
     ready: asyncio.Event = field(default_factory=asyncio.Event)
@@ -101,7 +101,6 @@ class ConsoleServer:
         self._hello = {"kind": "hello", "geometry": view.geometry, "preview": preview}
         self._hello.update(hello or {})
         self._consoles: set[_Console] = set()
-        self._sockets: set[web.WebSocketResponse] = set()
         self._hosts: set[str] = set()
         self._runner: web.AppRunner | None = None
         self.url = ""
@@ -183,8 +182,8 @@ class ConsoleServer:
             self._runner = None
 
     async def _close_sockets(self, app: web.Application) -> None:
-        for socket in list(self._sockets):
-            await socket.close(code=WSCloseCode.GOING_AWAY, message=b"gazed stops")
+        for console in list(self._consoles):
+            await console.socket.close(code=WSCloseCode.GOING_AWAY, message=b"gazed stops")
 
     async def serve(self) -> None:
         """Send every open console the picture :data:`VIEW_HZ` times a second and the
@@ -296,12 +295,12 @@ class ConsoleServer:
             return web.json_response(
                 {"ok": False, "error": "a request is a JSON object"}, status=400
             )
-        if not isinstance(body, dict) or body.get("cmd") not in COMMANDS:
-            allowed = ", ".join(sorted(COMMANDS))
-            return web.json_response(
-                {"ok": False, "error": f"a request is a JSON object with cmd: {allowed}"},
-                status=400,
-            )
+        try:
+            if not isinstance(body, dict):
+                raise RequestError("a request is a JSON object with its cmd")
+            command_of(body)  # an unknown command is the client's error: 400
+        except RequestError as why:
+            return web.json_response({"ok": False, "error": str(why)}, status=400)
         return web.json_response(await self._answerer.answer(body), headers=_NO_STORE)
 
     async def _socket(self, request: web.Request) -> web.WebSocketResponse:
@@ -311,10 +310,9 @@ class ConsoleServer:
         # the daemon more than the bytes it saves on loopback.
         socket = web.WebSocketResponse(heartbeat=HEARTBEAT_S, max_msg_size=BODY_MAX, compress=False)
         await socket.prepare(request)
-        console = _Console(view=json.dumps(self._hello))
+        console = _Console(socket, view=json.dumps(self._hello))
         console.ready.set()
         self._consoles.add(console)
-        self._sockets.add(socket)
         try:
             async with asyncio.TaskGroup() as tasks:
                 writer = tasks.create_task(self._write(socket, console, request))
@@ -323,7 +321,6 @@ class ConsoleServer:
                 writer.cancel()
         finally:
             self._consoles.discard(console)
-            self._sockets.discard(socket)
         if socket.close_code == WSCloseCode.ABNORMAL_CLOSURE:  # no answer to the heartbeat
             log.warning("a console stopped answering: its connection is closed")
         return socket

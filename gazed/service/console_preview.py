@@ -11,7 +11,6 @@ from __future__ import annotations
 import math
 
 import cv2
-import numpy as np
 
 from gazed.core.geometry import gaze_direction
 from gazed.vision.estimator import GazeEstimate
@@ -69,9 +68,7 @@ def render(image: Image, estimate: GazeEstimate, signs: tuple[int, int] = (1, 1)
         start = (round(centre[0]), round(centre[1]))
         end = (round(centre[0] + dx), round(centre[1] + dy))
         cv2.arrowedLine(small, start, end, GAZE_COLOUR, 2, tipLength=0.2)
-    ok, jpeg = cv2.imencode(
-        ".jpg", np.ascontiguousarray(small), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY]
-    )
+    ok, jpeg = cv2.imencode(".jpg", small, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
     if not ok:
         raise ValueError("the preview could not be encoded as JPEG")
     return bytes(jpeg)

@@ -165,7 +165,7 @@ async def test_requests_go_to_the_answerer_and_every_reply_comes_back(tmp_path: 
         assert "too soon" in reply["error"]
         status, reply = await post({"cmd": "shutdown"})
         assert (status, reply["ok"]) == (400, False)
-        assert "calibrate, mark, start, status, stop" in reply["error"]
+        assert "must be one of status, start, stop, mark, calibrate" in reply["error"]
         assert (await post(["start"]))[0] == 400
         async with http.post(f"{base}/console/api", data=b"{") as response:
             assert response.status == 415  # not application/json: no form can post here
