@@ -97,7 +97,7 @@ async def test_kill_9_loses_at_most_the_last_second(tmp_path: Path, robot: Any) 
     assert killed_at - frames[-1]["t_us"] / 1e6 < 1.0 + 1 / FPS + 0.5
 
 
-def demo_command(tmp_path: Path, *extra: str) -> list[str]:
+def demo_command(tmp_path: Path, *extra: str, reading_s: float = 1.0) -> list[str]:
     scenario = write_scenario(tmp_path / "scenario", 2)
     return [
         sys.executable,
@@ -105,7 +105,7 @@ def demo_command(tmp_path: Path, *extra: str) -> list[str]:
         "gazed.cli",
         "demo",
         "--reading-s",
-        "1",
+        str(reading_s),
         "--seconds-per-word",
         "0",
         "--set",
@@ -167,7 +167,9 @@ def test_demo_runs_the_whole_loop_without_robot_or_weights(tmp_path: Path) -> No
 
 def test_the_demo_button_condition_has_a_participant_who_presses(tmp_path: Path) -> None:
     done = subprocess.run(
-        demo_command(tmp_path, "--condition", "button"),
+        # Two seconds of reading: the shadow detector's window fills well before the press,
+        # also with frames lost to a loaded machine.
+        demo_command(tmp_path, "--condition", "button", reading_s=2.0),
         check=False,
         cwd=REPO,
         capture_output=True,
@@ -194,7 +196,10 @@ async def test_events_and_control_commands(tmp_path: Path, robot: Any) -> None:
             command, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
         )
         await until(lambda: bool(daemon.health()["frames_in"]), 20)
-        await asyncio.sleep(1.0)  # the subscriber process starts and joins
+        # The printer's start (an interpreter and its imports) takes seconds on a loaded
+        # machine: wait until its connection is counted, then for its subscription to pass.
+        await until(lambda: daemon.health()["subscribers"] >= 1, 30)
+        await asyncio.sleep(0.5)
         control = daemon.control.endpoint
         status = await asyncio.to_thread(run_cli, "control", "status", "--endpoint", control)
         assert status.code == 0
@@ -207,8 +212,9 @@ async def test_events_and_control_commands(tmp_path: Path, robot: Any) -> None:
         assert printer.returncode == 0, err
         reader.cancel()
     finally:
-        if printer is not None:
+        if printer is not None and printer.poll() is None:
             printer.kill()
+            printer.communicate()  # reaped and its pipes closed, not left to a later test
         daemon.request_stop()
         await asyncio.wait_for(task, 10)
     events = [json.loads(line) for line in out.splitlines()]

@@ -84,6 +84,12 @@ def live_config(
             # The rig's participant is off by about a degree: below the dead zone, which
             # would leave nothing for a replay of the correction to redo.
             "adaptive.min_offset_deg=0",
+            # The rig's time is compressed (0.3 s windows, 0.6 s of reading), so its tablet
+            # anchors start 0.1 s after a show rather than 0.5 s. With 0.5 s a page read by
+            # gaze gave about 2 of them against some 20 of a timeout page's steady look
+            # elsewhere, and the estimate sat on the edge of explaining that look as the
+            # face seen through a 25 deg offset (algorithm.md, 11.5).
+            "adaptive.tablet_from_s=0.1",
             *extra,
         ]
     )
