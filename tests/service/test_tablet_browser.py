@@ -26,9 +26,13 @@ class Tablet:
 
     state: TabletState = field(default_factory=lambda: TabletState("s", 0, button=False))
     pressed: list[int] = field(default_factory=list)
+    failing: bool = False
+    """Whether a press fails in the server (answered 500)."""
     server: PageServer = field(init=False)
 
     def press(self, page: int) -> bool:
+        if self.failing:
+            raise RuntimeError("the test's press fails")
         self.pressed.append(page)
         return True
 
@@ -133,3 +137,19 @@ def test_the_calibration_target_is_a_dot_in_the_middle(browser: WebDriver, table
         assert abs(rect["y"] + rect["height"] / 2 - height / 2) <= 1
     assert (dot.rect["width"], dot.rect["height"]) == (64, 64)
     assert js_errors(browser) == []
+
+
+def test_a_press_that_fails_in_the_server_brings_the_button_back(
+    browser: WebDriver, tablet: Tablet
+) -> None:
+    tablet.state = TabletState("s", 1, button=True)
+    tablet.failing = True
+    browser.get(tablet.server.page_url(tablet.server.scenario.pages[0], button=True))
+    button = element(browser, "#gazed-button button")
+    button.click()
+    wait_for(browser, button.is_displayed, what="the button back after a 500")
+    tablet.failing = False
+    button.click()
+    wait_for(browser, lambda: tablet.pressed, what="the second press to reach the page server")
+    assert tablet.pressed == [1]
+    assert not button.is_displayed()
