@@ -1,10 +1,11 @@
 # gazed against its mock robot: `docker run` shows the whole loop without a robot or weights.
 #
 #   docker build --platform linux/amd64 -t gazed .
-#   docker run --rm -p 8080:8080 -p 5570:5570 -p 5571:5571 gazed
+#   docker run --rm -p 8080:8080 -p 8081:8081 -p 5570:5570 -p 5571:5571 gazed
 #
 # Ports, bound on every address inside the container so that -p reaches them:
 #   8080  the tablet pages over HTTP (the demo prints the /<key>/tablet URL that follows the session)
+#   8081  the experimenter's console (the demo makes it a token and prints /console?token=...)
 #   5570  ZeroMQ PUB, the live events (`gazed events --endpoint tcp://localhost:5570`)
 #   5571  ZeroMQ control socket (`gazed control status --endpoint tcp://localhost:5571`)
 # linux/amd64 only: qi (the NAOqi bindings) publishes wheels for Linux x86-64 alone.
@@ -28,10 +29,11 @@ ENV PATH=/opt/venv/bin:$PATH
 RUN useradd --create-home gazed
 USER gazed
 WORKDIR /home/gazed
-EXPOSE 8080 5570 5571
+EXPOSE 8080 8081 5570 5571
 CMD ["gazed", "demo", \
      "--set", "pages.listen=0.0.0.0:8080", \
      "--set", "pages.public_url=http://localhost:8080", \
      "--set", "pages.allow=[\"0.0.0.0/0\"]", \
+     "--set", "console.listen=0.0.0.0:8081", \
      "--set", "events.pub=tcp://0.0.0.0:5570", \
      "--set", "events.control=tcp://0.0.0.0:5571"]

@@ -12,7 +12,11 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import os
+import secrets
+import shutil
 import sys
+import tempfile
 import threading
 import urllib.request
 from collections.abc import Callable, Mapping
@@ -23,7 +27,7 @@ import numpy as np
 
 from gazed.cli.options import Subparsers, config_options, non_negative, positive
 from gazed.cli.service import serve
-from gazed.config import load_config
+from gazed.config import Config, load_config
 from gazed.core.pages import Reason
 from gazed.errors import DependencyError, VideoError
 from gazed.logs import configure_logging
@@ -102,11 +106,14 @@ def _demo(args: argparse.Namespace) -> int:
         seconds_per_word=args.seconds_per_word,
     )
     url = robot.start("tcp://127.0.0.1:0")
+    scratch = Path(tempfile.mkdtemp(prefix="gazed-demo-"))
     try:
+        token_keys, token = console_token(base, scratch)
         demo_keys = [
             "robot.adapter=pepper",
             f"robot.url={json.dumps(url)}",
             "calibration.at_start=true",
+            *token_keys,
         ]
         if args.model is not None:
             demo_keys.append(f"model.path={json.dumps(str(args.model))}")
@@ -127,9 +134,10 @@ def _demo(args: argparse.Namespace) -> int:
         def where_to_look() -> list[str]:  # asked once the daemon runs: its sockets are up
             events, control = daemon.publisher.endpoint, daemon.control.endpoint
             console = daemon.console
+            keyed = "" if token is None else f"?token={token}"
             return [
                 f"the tablet, in a browser: {daemon.pages.tablet_url()}",
-                *([f"the console, in a browser: {console.url}"] if console else []),
+                *([f"the console, in a browser: {console.url}{keyed}"] if console else []),
                 f"the live events:  gazed events --endpoint {events}",
                 f"the daemon:       gazed control status --endpoint {control}",
             ]
@@ -148,6 +156,26 @@ def _demo(args: argparse.Namespace) -> int:
         return code
     finally:
         robot.close()
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
+def console_token(config: Config, folder: Path) -> tuple[list[str], str | None]:
+    """A console the demo binds beyond loopback without a token file (the Docker image's,
+    reached through ``docker run -p``) gets a fresh token, in a file of the demo's own that
+    only this user can read: the override naming that file, and the token for the URL the
+    demo prints (as Jupyter prints its own). Otherwise nothing."""
+    from gazed.service.console import is_loopback
+
+    console = config.console
+    host = console.listen.rpartition(":")[0].strip("[]")
+    if not console.enabled or console.token_file or is_loopback(host):
+        return [], None
+    token = secrets.token_urlsafe(24)
+    path = folder / "console-token"
+    descriptor = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(descriptor, "w", encoding="utf-8") as file:
+        file.write(token + "\n")
+    return [f"console.token_file={json.dumps(str(path))}"], token
 
 
 def summary(session: Any, mode: str) -> str:

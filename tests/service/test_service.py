@@ -9,6 +9,8 @@ import signal
 import subprocess
 import sys
 import time
+import urllib.error
+import urllib.request
 from pathlib import Path
 from typing import Any
 
@@ -181,6 +183,39 @@ def test_the_demo_button_condition_has_a_participant_who_presses(tmp_path: Path)
     assert "page 1 advanced by button" in out
     assert "page 1: idle -> engaged (shadow detector)" in out
     assert "1 of 1 turns by the participant's button (of 2 pages" in out
+
+
+def test_the_demo_makes_a_console_beyond_loopback_a_token_of_its_own(tmp_path: Path) -> None:
+    # As in the Docker image, whose console `docker run -p` reaches on every address.
+    command = demo_command(tmp_path, "--set", 'console.listen="0.0.0.0:0"', reading_s=2.0)
+    demo = subprocess.Popen(
+        command, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    try:
+        assert demo.stdout is not None
+        said = next(
+            (line for line in demo.stdout if line.startswith("  the console, in a browser: ")),
+            "",
+        )
+        url = said.split(": ", 1)[-1].strip()
+        keyless, _, token = url.partition("?token=")
+        assert keyless.startswith("http://127.0.0.1:"), said
+        assert keyless.endswith("/console"), said
+        assert len(token) >= 32
+        with pytest.raises(urllib.error.HTTPError) as refused:
+            urllib.request.urlopen(keyless, timeout=5)
+        assert refused.value.code == 403
+        # A browser's way: the token once, then its cookie.
+        browser = urllib.request.build_opener(urllib.request.HTTPCookieProcessor())
+        with browser.open(url, timeout=5) as page:
+            assert (page.status, page.url) == (200, keyless)
+        out, err = demo.communicate(timeout=120)
+    finally:
+        if demo.poll() is None:
+            demo.kill()
+            demo.communicate()
+    assert demo.returncode == 0, err[-2000:]
+    assert "session ended (finished)" in out
 
 
 async def test_events_and_control_commands(tmp_path: Path, robot: Any) -> None:
