@@ -76,16 +76,22 @@ def open_inlet(name: str, source_id: str, events: str = "") -> Any:
     raise AssertionError(f"no stream {name} from {source_id} {events} within 20 s")
 
 
-def drain(inlet: Any) -> tuple[list[Any], list[float]]:
-    """Everything the inlet holds now, without waiting."""
-    samples: list[Any] = []
-    stamps: list[float] = []
-    while True:
-        chunk, times = inlet.pull_chunk(timeout=0.0, max_samples=4096)
-        if not chunk:
-            return samples, stamps
-        samples += chunk
-        stamps += times
+@dataclass
+class Pulled:
+    """What an inlet has delivered so far: its samples and their timestamps."""
+
+    inlet: Any
+    samples: list[Any] = field(default_factory=list)
+    stamps: list[float] = field(default_factory=list)
+
+    def pull(self) -> Pulled:
+        """Take everything the inlet holds now, without waiting."""
+        while True:
+            chunk, times = self.inlet.pull_chunk(timeout=0.0, max_samples=4096)
+            if not chunk:
+                return self
+            self.samples += chunk
+            self.stamps += times
 
 
 def same(a: list[float], b: list[float]) -> bool:
@@ -157,31 +163,21 @@ async def test_gaze_with_nan_for_what_is_missing_and_markers_as_json() -> None:
         outlets.on_event("calibration", {"t": None, "event": "started"})
         mapped = outlets.time.of(0.0)
         assert mapped is not None
-        samples: list[Any] = []
-        stamps: list[float] = []
-
-        def arrived() -> bool:
-            got = drain(gaze)
-            samples.extend(got[0])
-            stamps.extend(got[1])
-            return len(samples) >= 2
-
-        await until(arrived)
-        assert same(samples[0], [3.5, -1.25, 0.1, -0.2, 2.0, math.nan])
-        assert same(samples[1], [math.nan] * 4 + [0.0, math.nan])
-        assert stamps == pytest.approx([mapped + 2.0, mapped + 2.1], abs=1e-6)
-        strings, times = markers.pull_chunk(timeout=5.0, max_samples=2)
-        while len(strings) < 2:
-            more, later = markers.pull_chunk(timeout=5.0, max_samples=1)
-            assert more, "a marker did not arrive"
-            strings, times = strings + more, times + later
-        assert [json.loads(s[0]) for s in strings] == [
+        samples = Pulled(gaze)
+        await until(lambda: len(samples.pull().samples) >= 2)
+        assert same(samples.samples[0], [3.5, -1.25, 0.1, -0.2, 2.0, math.nan])
+        assert same(samples.samples[1], [math.nan] * 4 + [0.0, math.nan])
+        assert samples.stamps == pytest.approx([mapped + 2.0, mapped + 2.1], abs=1e-6)
+        strings = Pulled(markers)
+        await until(lambda: len(strings.pull().samples) >= 2)
+        assert [json.loads(s[0]) for s in strings.samples] == [
             {"topic": "page", "t": 2.2, "page": 1, "event": "shown", "deadline": None},
             {"topic": "session", "t": None, "event": "started", "session": "s"},
         ]
-        assert times[0] == pytest.approx(mapped + 2.2, abs=1e-6)
-        assert before <= times[1] <= after
-        assert drain(markers) == ([], [])  # neither health nor calibration are markers
+        assert strings.stamps[0] == pytest.approx(mapped + 2.2, abs=1e-6)
+        assert before <= strings.stamps[1] <= after
+        await asyncio.sleep(0.2)
+        assert len(strings.pull().samples) == 2  # neither health nor calibration are markers
     finally:
         outlets.close()
     outlets.on_event("gaze", looked)  # closed: nothing, and no error
@@ -252,22 +248,19 @@ async def test_a_session_reaches_real_inlets_in_order_and_on_time(
             await until(lambda: bool(daemon.finished_sessions), 20)
         finally:
             reader.cancel()
-        strings: list[Any] = []
-        marker_times: list[float] = []
+        strings = Pulled(marker_inlet)
 
         def all_markers() -> bool:
-            got = drain(marker_inlet)
-            strings.extend(got[0])
-            marker_times.extend(got[1])
-            last = json.loads(strings[-1][0]) if strings else {}
+            last = json.loads(s[-1][0]) if (s := strings.pull().samples) else {}
             return (last.get("topic"), last.get("event")) == ("session", "ended")
 
         await until(all_markers, 10)
         await asyncio.sleep(2 * FRAME_S)  # the last gaze samples are on their way
-        samples, gaze_times = drain(gaze_inlet)
+        pulled = Pulled(gaze_inlet).pull()
+        samples, gaze_times, marker_times = pulled.samples, pulled.stamps, strings.stamps
     gaze, gaze_at, markers, markers_at = heard.expected_stamps(session)
     # Every marker, in order, as the ZeroMQ subscriber saw the events.
-    received = [json.loads(s[0]) for s in strings]
+    received = [json.loads(s[0]) for s in strings.samples]
     seen = [{"topic": t, **p} for t, p in subscriber.events if t in MARKER_TOPICS]
     assert received == [m for m in seen if m["session"] == session] == markers
     kinds = [(m["topic"], m.get("event") or m.get("to")) for m in received]
