@@ -148,6 +148,7 @@ _PATH_KEYS = (
     ("recording", "dir"),
     ("events", "curve_server_secret"),
     ("events", "curve_allowed_clients"),
+    ("console", "token_file"),
 )
 
 

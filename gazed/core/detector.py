@@ -123,12 +123,15 @@ class StateDetector:
         (the page has no decision left)."""
         if self.state is State.DISENGAGED:
             return None
-        if self.state is State.IDLE:
-            window, tau = self._engage, self.params.tau_e
-        else:
-            window, tau = self._disengage, self.params.tau_d
+        window, tau, _ = self._deciding()
         total = len(window.samples)
         return Evidence(window.target, window.hits / total if total else None, tau)
+
+    def _deciding(self) -> tuple[_Window, float, State]:
+        """The window the current state decides on, its threshold and the state it leads to."""
+        if self.state is State.IDLE:
+            return self._engage, self.params.tau_e, State.ENGAGED
+        return self._disengage, self.params.tau_d, State.DISENGAGED
 
     def __call__(self, t_us: int, aoi: Aoi) -> Transition | None:
         """Process one frame of the page; return the transition it caused, if any."""
@@ -139,10 +142,7 @@ class StateDetector:
             return None
         self._engage.push(t_us, aoi)
         self._disengage.push(t_us, aoi)
-        if self.state is State.IDLE:
-            window, tau, target = self._engage, self.params.tau_e, State.ENGAGED
-        else:
-            window, tau, target = self._disengage, self.params.tau_d, State.DISENGAGED
+        window, tau, target = self._deciding()
         total = len(window.samples)
         if t_us - t0 < window.length_us or total < self.params.min_samples:
             return None

@@ -122,7 +122,7 @@ class PageSequence:
 
     def evidence(self) -> Evidence | None:
         """The detector's evidence on the page on screen; None between pages."""
-        return None if self.watchdog is None else self._detector.evidence()
+        return self._detector.evidence() if self.active else None
 
     def show(self, t_us: int) -> PageShown:
         """Show the next page at ``t_us``: reset the detector, arm the watchdog."""

@@ -171,7 +171,10 @@ class ConsoleServer:
         bound = runner.addresses[0][1] if runner.addresses else int(port)
         self._hosts = {f"{name}:{bound}" for name in {*LOOPBACK_HOSTS, host}}
         # bandit B104: this names the wildcard to print a reachable URL; it binds nothing.
-        shown = "127.0.0.1" if host in {"0.0.0.0", "::", ""} else host  # nosec B104
+        shown = host.strip("[]")
+        shown = "127.0.0.1" if shown in {"0.0.0.0", "::", ""} else shown  # nosec B104
+        if ":" in shown:  # IPv6
+            shown = f"[{shown}]"
         self.url = f"http://{shown}:{bound}/console"
         return self.url
 
@@ -291,7 +294,7 @@ class ConsoleServer:
                 body = await request.json()
         except TimeoutError:
             raise web.HTTPRequestTimeout(text="the request's body came too slowly\n") from None
-        except ValueError:
+        except (ValueError, RecursionError):  # RecursionError: nested past the parser's depth
             return web.json_response(
                 {"ok": False, "error": "a request is a JSON object"}, status=400
             )
@@ -359,7 +362,7 @@ def read_token(path: str) -> str:
     """The token in ``console.token_file`` (its first line); one ConfigError line when it
     cannot be read or is shorter than 16 characters."""
     try:
-        text = Path(path).expanduser().read_text(encoding="utf-8")
+        text = Path(path).read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as why:
         raise ConfigError(f"console.token_file = {path!r}: cannot be read ({why})") from None
     token = text.strip().splitlines()[0].strip() if text.strip() else ""

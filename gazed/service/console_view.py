@@ -82,6 +82,8 @@ class ConsoleView:
         host_s: Callable[[], float],
     ) -> None:
         self._scenario = scenario
+        # Health comes every events.health_s: only a longer silence makes fps in unknown.
+        self._health_silence_s = 2 * max(RATE_S, config.events.health_s)
         self._now_s = now_s
         self._host_s = host_s
         aoi = config.aoi
@@ -93,7 +95,8 @@ class ConsoleView:
         self._session: _Session | None = None
         self._state: str | None = None
         self._gaze: deque[tuple[float, float | None, float | None, str]] = deque(maxlen=TRAIL_MAX)
-        self._last_gaze: dict[str, Any] = {}
+        self._aoi: str | None = None
+        """The newest gaze sample's AOI."""
         self._evidence: deque[tuple[float, float | None, float, str]] = deque(maxlen=TRAIL_MAX)
         self._health: dict[str, Any] = {}
         self._calibration: dict[str, Any] | None = None
@@ -125,8 +128,7 @@ class ConsoleView:
         now = self._host_s()
         self._processed.append(now)
         self._trim(now)
-        aoi = str(payload.get("aoi"))
-        self._last_gaze = {"aoi": aoi, "yaw": payload.get("yaw"), "pitch": payload.get("pitch")}
+        self._aoi = aoi = str(payload.get("aoi"))
         if t is None:
             return
         x, y = _number(payload.get("x"), 4), _number(payload.get("y"), 4)
@@ -187,7 +189,7 @@ class ConsoleView:
             "session": self._session_fields(now),
             "page": self._page_fields(now),
             "state": self._state,
-            "aoi": self._last_gaze.get("aoi"),
+            "aoi": self._aoi,
             "gaze": [list(g) for g in self._gaze if now is None or g[0] > now - TRAIL_S],
             "evidence": self._evidence_fields(),
             "health": {**self._health, **self._rates(), "consoles": consoles},
@@ -247,7 +249,7 @@ class ConsoleView:
         if len(frames_in) >= 2 and frames_in[-1][0] > frames_in[0][0]:
             (t0, n0), (t1, n1) = frames_in[0], frames_in[-1]
             fps_in = max(0.0, (n1 - n0) / (t1 - t0))
-        if frames_in and frames_in[-1][0] < now - 2 * RATE_S:  # no health for a while
+        if frames_in and frames_in[-1][0] < now - self._health_silence_s:
             fps_in = None
         return {"fps_in": fps_in, "fps_processed": len(processed) / RATE_S}
 

@@ -22,6 +22,7 @@ import zmq
 
 from gazed.errors import ConfigError, GazedError
 from gazed.service.curve import ServerCurve
+from gazed.service.page_clients import worth_logging
 
 log = structlog.get_logger("gazed.events")
 
@@ -72,6 +73,8 @@ class EventPublisher:
         self.subscribers = 0
         """The connections on the events socket, as the relay last said."""
         self.dropped = 0
+        self.listener_failures = 0
+        """Events a listener (the console's view, the LSL outlets, a caller's) failed on."""
         self._seq = 0
         self._listeners: list[Listener] = []
         self._closed = False
@@ -103,7 +106,16 @@ class EventPublisher:
         self._seq += 1
         self._send(topic.encode(), msgpack.packb(payload, use_bin_type=True))
         for listener in self._listeners:
-            listener(topic.value, payload)
+            try:
+                listener(topic.value, payload)
+            except Exception:  # publish runs per frame, in the pipeline: it must go on
+                self.listener_failures += 1
+                if worth_logging(self.listener_failures):
+                    log.exception(
+                        "an event listener failed",
+                        topic=topic.value,
+                        failures=self.listener_failures,
+                    )
         return payload
 
     def _send(self, topic: bytes, packed: bytes) -> None:

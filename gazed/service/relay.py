@@ -287,9 +287,9 @@ def serve(channel: sockets.socket) -> None:
             if publisher.monitor is not None and publisher.monitor in ready:
                 publisher.count_peers()
             if publisher.peers != peers:
-                peers = publisher.peers
-                with contextlib.suppress(BlockingIOError):  # the next change says it again
-                    report(channel, subscribers=peers)
+                with contextlib.suppress(BlockingIOError):  # said again at the next poll
+                    report(channel, subscribers=publisher.peers)
+                    peers = publisher.peers
             bans.lift_expired()
     finally:
         publisher.close()

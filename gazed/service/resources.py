@@ -13,7 +13,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Awaitable, Callable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,7 +32,6 @@ from gazed.service.control import ControlServer, Handler
 from gazed.service.curve import server_curve, start_authenticator, stop_authenticator
 from gazed.service.events import EventPublisher, Listener
 from gazed.service.lsl import LslOutlets
-from gazed.service.pages import PageServer
 from gazed.service.pipeline import Pipeline, frame_now_s
 from gazed.service.robot import adapter_from_config
 from gazed.service.scenario_folder import load_scenario
@@ -130,7 +129,7 @@ async def open_resources(
         model_sha256=model_sha256,
         on_end=on_end,
     )
-    stack.push_async_callback(_close_pages, sessions.pages)
+    stack.push_async_callback(_close_within, sessions.pages.close, CLOSE_PAGES_S)
     # The robot goes first: it is connected only once the stages run.
     stack.push_async_callback(_close_robot, robot)
     base = await sessions.pages.start(config.pages.listen, config.pages.public_url)
@@ -141,7 +140,7 @@ async def open_resources(
         )
         publisher.listen(view.on_event)
         console = ConsoleServer.from_config(config, view, control.answerer, scenario)
-        stack.push_async_callback(_close_console, console)
+        stack.push_async_callback(_close_within, console.close, CLOSE_CONSOLE_S)
         await console.start(config.console.listen)
     log.info(
         "ready",
@@ -151,7 +150,7 @@ async def open_resources(
         console=None if console is None else console.url,
         provider=estimator.provider,
     )
-    taps = () if console is None else (console.on_frame,)
+    taps = (console.on_frame,) if console is not None and config.console.preview else ()
     pipeline = Pipeline(robot, estimator, executor, clock, sessions, taps=taps)
     return Resources(notifier, publisher, control, clock, pipeline, sessions, console, tasks)
 
@@ -163,11 +162,7 @@ async def _close_robot(robot: RobotAdapter) -> None:
         log.warning("the robot did not close in time", timeout_s=CLOSE_ROBOT_S)
 
 
-async def _close_console(console: ConsoleServer) -> None:
+async def _close_within(close: Callable[[], Awaitable[None]], timeout_s: float) -> None:
+    """A listener's close, given up after ``timeout_s`` (the service stops in bounded time)."""
     with contextlib.suppress(TimeoutError):
-        await asyncio.wait_for(console.close(), CLOSE_CONSOLE_S)
-
-
-async def _close_pages(pages: PageServer) -> None:
-    with contextlib.suppress(TimeoutError):
-        await asyncio.wait_for(pages.close(), CLOSE_PAGES_S)
+        await asyncio.wait_for(close(), timeout_s)

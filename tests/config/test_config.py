@@ -45,6 +45,9 @@ def test_paths_are_absolute_and_a_files_own_are_relative_to_it(tmp_path: Path) -
     assert config.face.model_path == "/abs/y.onnx"
     overridden = load_config(path, ["model.path=other.onnx"])
     assert overridden.model.path == str(Path.cwd() / "other.onnx")
+    # The console's token too: a service's working directory is not its config's.
+    guarded = load_config(_write(tmp_path, '[console]\ntoken_file = "console.token"\n'))
+    assert guarded.console.token_file == str(tmp_path / "console.token")
 
 
 def test_the_mode_is_a_condition() -> None:

@@ -7,7 +7,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import threading
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Mapping
 from typing import Any
 
 import msgpack
@@ -18,7 +18,7 @@ import zmq.asyncio
 from gazed.config import load_config
 from gazed.errors import ConfigError
 from gazed.service.control import MAX_REQUEST_BYTES, PACES, ControlServer, request
-from gazed.service.events import EventPublisher, set_option
+from gazed.service.events import EventPublisher, Topic, set_option
 
 
 class Clock:
@@ -156,3 +156,23 @@ def test_a_non_loopback_bind_warns_of_the_risk(capsys: pytest.CaptureFixture[str
     err = capsys.readouterr()
     text = err.out + err.err
     assert text.count("without authentication") == 1
+
+
+def test_a_listener_that_fails_neither_stops_the_event_nor_the_listeners_after_it() -> None:
+    # publish() runs per frame inside the pipeline: the console's view or the LSL outlets
+    # failing must not end it.
+    heard: list[str] = []
+
+    def failing(topic: str, payload: Mapping[str, Any]) -> None:
+        raise RuntimeError("a listener's bug")
+
+    publisher = EventPublisher("tcp://127.0.0.1:0")
+    try:
+        publisher.listen(failing)
+        publisher.listen(lambda topic, payload: heard.append(topic))
+        for _ in range(3):
+            assert publisher.publish(Topic.HEALTH, 1.0)["seq"] >= 0
+    finally:
+        publisher.close()
+    assert heard == ["health"] * 3
+    assert publisher.listener_failures == 3

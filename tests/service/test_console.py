@@ -172,6 +172,9 @@ async def test_requests_go_to_the_answerer_and_every_reply_comes_back(tmp_path: 
         headers = {"Content-Type": "application/json"}
         async with http.post(f"{base}/console/api", data=b"{", headers=headers) as response:
             assert response.status == 400
+        # Nested past the parser's depth, yet within the body's size: bad input too.
+        async with http.post(f"{base}/console/api", data=b"[" * 4000, headers=headers) as r:
+            assert r.status == 400
         async with http.post(f"{base}/console/api", data=b"x" * 10_000, headers=headers) as r:
             assert r.status == 413
     assert [r["cmd"] for r in handler.requests] == ["start", "stop", "mark"]
@@ -363,3 +366,17 @@ async def test_a_picture_that_cannot_be_made_does_not_end_the_service(
             await until(lambda: calls >= 3, 5)  # tick after tick: serve() went on
             monkeypatch.undo()
             assert json.loads((await ws.receive(5)).data)["kind"] == "view"
+
+
+def test_frames_in_stays_known_between_health_events_far_apart(tmp_path: Path) -> None:
+    scenario = load_scenario(write_scenario(tmp_path / "scenario", 1))
+    host = [0.0]
+    config = load_config(overrides=["events.health_s=5"])
+    view = ConsoleView(config, scenario, now_s=lambda: None, host_s=lambda: host[0])
+    for at, frames in ((0.0, 0), (5.0, 50)):
+        host[0] = at
+        view.on_event("health", {"t": None, "frames_in": frames})
+    host[0] = 9.5  # 4.5 s after the last: the next is due, not lost
+    assert view.view(1)["health"]["fps_in"] == 10.0
+    host[0] = 16.0  # two health periods without one
+    assert view.view(1)["health"]["fps_in"] is None

@@ -8,7 +8,6 @@
   var hello = null;
   var previewUrl = null;
   var thumbSource = null;
-  var lastView = null;
 
   function $(id) { return document.getElementById(id); }
 
@@ -58,7 +57,6 @@
   // --- the picture ---------------------------------------------------------------------
 
   function onView(view) {
-    lastView = view;
     var session = view.session;
     var running = session && session.running;
     show("session", session ? session.session + (running ? "" : " (ended: " + session.reason + ")") : "no session yet");
@@ -280,7 +278,6 @@
     }
   });
 
-  window.gazedConsole = { lastView: function () { return lastView; } };
   fitThumb();
   connect();
 }());
