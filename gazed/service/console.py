@@ -8,7 +8,9 @@
 - ``POST /console/api``: a control request as JSON (``start``, ``stop``, ``mark``,
   ``calibrate``, ``status``), answered by the control socket's own :class:`gazed.service.
   control.Answerer` (the same replies, the same pace);
-- ``GET /console/scenario/<file>``: the scenario's pages, for the thumbnail.
+- ``GET /console/scenario/<key>/<file>``: the scenario's pages and their files, for the
+  thumbnail, under the view's :attr:`~gazed.service.console_view.ConsoleView.scenario_key`
+  (its sandboxed frame sends no cookie: the key, not the token, lets its requests in).
 
 A console that stops reading (a frozen tab) never slows the pipeline: each console has one
 slot for the newest picture and one for the newest preview, overwritten until its own writer
@@ -115,7 +117,7 @@ class ConsoleServer:
                 web.get("/console/ws", self._socket),
                 web.post("/console/api", self._api),
                 web.get("/console/static/{name}", self._file),
-                web.get("/console/scenario/{path:.+}", self._scenario_file),
+                web.get("/console/scenario/{key}/{path:.+}", self._scenario_file),
             ]
         )
         app.on_shutdown.append(self._close_sockets)
@@ -235,7 +237,7 @@ class ConsoleServer:
         if token is None:
             if request.host not in self._hosts:
                 raise web.HTTPForbidden(text="the console answers on its loopback address only\n")
-        else:
+        elif not self._scenario_keyed(request):  # the thumbnail's frame has its key
             given = (
                 request.query.get("token")
                 or request.headers.get("X-Gazed-Token")
@@ -256,6 +258,13 @@ class ConsoleServer:
             raise web.HTTPForbidden(text="a foreign origin\n")
         response: web.StreamResponse = await handler(request)
         return response
+
+    def _scenario_keyed(self, request: web.Request) -> bool:
+        """Whether the request is under ``/console/scenario/<the scenario key>/``."""
+        key = request.match_info.get("key")
+        return key is not None and secrets.compare_digest(
+            key.encode(), self.view.scenario_key.encode()
+        )
 
     # --- handlers ---------------------------------------------------------------------
 
@@ -282,7 +291,7 @@ class ConsoleServer:
 
     async def _scenario_file(self, request: web.Request) -> web.FileResponse:
         target = self._scenario.asset(request.match_info["path"])
-        if target is None:
+        if target is None or not self._scenario_keyed(request):
             raise web.HTTPNotFound(text="not a page or asset of this scenario\n")
         return web.FileResponse(target, headers=_NO_STORE)
 

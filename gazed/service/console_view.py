@@ -11,6 +11,7 @@ part of.
 from __future__ import annotations
 
 import math
+import secrets
 from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -82,6 +83,11 @@ class ConsoleView:
         host_s: Callable[[], float],
     ) -> None:
         self._scenario = scenario
+        self.scenario_key = secrets.token_urlsafe(18)
+        """The key of the scenario's files for the thumbnail (``/console/scenario/<key>/``):
+        its frame is sandboxed, so it sends no cookie, and in token mode its page's images
+        would be refused. The key reads the scenario's files only, and only the picture,
+        which needs the console's own access, gives it."""
         # Health comes every events.health_s: only a longer silence makes fps in unknown.
         self._health_silence_s = 2 * max(RATE_S, config.events.health_s)
         self._now_s = now_s
@@ -223,7 +229,8 @@ class ConsoleView:
         source = ""
         if 1 <= current.page <= len(pages):
             shown = pages[current.page - 1]
-            source = shown.url or "/console/scenario/" + quote(shown.file or "")
+            keyed = f"/console/scenario/{self.scenario_key}/"
+            source = shown.url or keyed + quote(shown.file or "")
         waiting = session.ended is None and current.advanced is None
         watchdog = None
         if waiting and current.deadline is not None and now is not None:

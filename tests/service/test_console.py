@@ -113,8 +113,10 @@ async def test_the_picture_is_the_state_now_for_a_console_opened_mid_session(
     assert [(p["page"], p["reason"]) for p in session["timeline"]] == [(1, "gaze"), (2, None)]
     assert session["timeline"][0]["states"] == [[2.0, "engaged"], [4.0, "disengaged"]]
     assert session["timeline"][1]["marks"] == [8.0]
+    keyed = f"/console/scenario/{server.view.scenario_key}/"
+    assert len(server.view.scenario_key) >= 24
     assert picture["page"] == {
-        "page": 2, "of": 3, "source": "/console/scenario/p2.html", "watchdog_s": 5.0
+        "page": 2, "of": 3, "source": keyed + "p2.html", "watchdog_s": 5.0
     }  # fmt: skip
     assert picture["state"] == "idle"
     assert picture["aoi"] == "none"
@@ -181,18 +183,24 @@ async def test_requests_go_to_the_answerer_and_every_reply_comes_back(tmp_path: 
 
 
 async def test_only_this_machine_and_this_page_may_use_a_loopback_console(tmp_path: Path) -> None:
-    async with console(tmp_path) as (_, base, handler), aiohttp.ClientSession() as http:
+    async with console(tmp_path) as (server, base, handler), aiohttp.ClientSession() as http:
         async with http.get(f"{base}/console") as response:
             assert response.status == 200
             assert 'id="watchdog-s"' in await response.text()
+        keyed = f"/console/scenario/{server.view.scenario_key}/"
         for name in ("console.js", "console.css"):
             async with http.get(f"{base}/console/static/{name}") as response:
                 assert response.status == 200
-        async with http.get(f"{base}/console/scenario/p1.html") as response:
+        async with http.get(f"{base}{keyed}p1.html") as response:
             assert "page 1" in await response.text()
-        for path in ("/console/scenario/scenario.toml", "/console/scenario/../x.html"):
+        for path in (
+            f"{keyed}scenario.toml",
+            f"{keyed}../x.html",
+            "/console/scenario/p1.html",  # no key
+            "/console/scenario/not-the-key/p1.html",
+        ):
             async with http.get(base + path) as response:
-                assert response.status == 404
+                assert response.status == 404, path
         # DNS rebinding: a name that resolves here but is not this listener's.
         async with http.get(f"{base}/console", headers={"Host": "evil.example:80"}) as response:
             assert response.status == 403
@@ -211,11 +219,24 @@ async def test_a_token_guards_a_console_on_another_address(tmp_path: Path) -> No
     file = tmp_path / "token"
     file.write_text(token + "\n")
     settings = ['console.listen="0.0.0.0:8081"', f"console.token_file={json.dumps(str(file))}"]
-    async with console(tmp_path, *settings) as (_, base, handler):
+    async with console(tmp_path, *settings) as (server, base, handler):
         async with aiohttp.ClientSession() as http:
-            for path in ("/console", "/console/ws", "/console/static/console.js"):
+            for path in (
+                "/console",
+                "/console/ws",
+                "/console/static/console.js",
+                "/console/scenario/not-the-key/p1.html",
+            ):
                 async with http.get(base + path) as response:
                     assert response.status == 403, path
+            # The thumbnail's sandboxed frame sends no cookie: the scenario's key lets its
+            # page and the page's files in, and reads nothing else.
+            keyed = f"{base}/console/scenario/{server.view.scenario_key}/"
+            async with http.get(keyed + "p1.html") as response:
+                assert response.status == 200
+                assert "page 1" in await response.text()
+            async with http.get(keyed + "scenario.toml") as response:
+                assert response.status == 404
             async with http.get(f"{base}/console", params={"token": "x" * len(token)}) as r:
                 assert r.status == 403
             async with http.post(f"{base}/console/api", json={"cmd": "mark"}) as response:

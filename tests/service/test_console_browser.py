@@ -85,7 +85,9 @@ def test_the_console_opened_mid_session_follows_it_through_a_robot_drop(
             assert [s.get_attribute("data-reason") for s in segments] == ["gaze", ""]
             thumb = element(browser, "#page-thumb")
             assert thumb.get_attribute("data-page") == "2"
-            assert str(thumb.get_attribute("src")).endswith("/console/scenario/p2.html")
+            assert str(thumb.get_attribute("src")).endswith(
+                f"/console/scenario/{daemon.console.view.scenario_key}/p2.html"
+            )
             browser.switch_to.frame(thumb)
             assert browser.find_element(By.TAG_NAME, "body").text == "page 2"
             browser.switch_to.default_content()
@@ -203,3 +205,47 @@ async def test_console_off_serves_nothing(tmp_path: Path) -> None:
     finally:
         daemon.request_stop()
         await asyncio.wait_for(task, 10)
+
+
+def test_a_console_beyond_loopback_takes_its_token_and_its_thumbnail_shows_images(
+    tmp_path: Path, browser: Any
+) -> None:
+    robot = MockRobot(grey_frames(FACE_GREY), fps=FPS)
+    robot.start("tcp://127.0.0.1:0")
+    token = "a-token-of-the-test-0123456789"
+    (tmp_path / "token").write_text(token + "\n")
+    guarded = [
+        'console.listen="0.0.0.0:0"',
+        f"console.token_file={json.dumps(str(tmp_path / 'token'))}",
+    ]
+    config = live_config(tmp_path, robot.url, 2, *guarded, timeouts={1: 30.0})
+    # Page 1 with an image: the thumbnail's sandboxed frame sends no cookie for it.
+    scenario = tmp_path / "scenario"
+    (scenario / "dot.svg").write_text(
+        '<svg xmlns="http://www.w3.org/2000/svg" width="40" height="30"><rect width="40" '
+        'height="30"/></svg>'
+    )
+    (scenario / "p1.html").write_text('<html><body><p>page 1</p><img id="dot" src="dot.svg">')
+    try:
+        with serving(config) as (daemon, loop):
+            loop.run(start_session(daemon.control.endpoint, participant="p07"))
+            assert daemon.console is not None
+            browser.get(daemon.console.url)
+            assert "needs its token" in element(browser, "body").text
+            browser.get(f"{daemon.console.url}?token={token}")
+            wait_text(browser, "page", "1 of 2")
+            assert "token" not in browser.current_url  # kept as a cookie instead
+            browser.switch_to.frame(element(browser, "#page-thumb"))
+            width = wait_for(
+                browser,
+                lambda: browser.execute_script(
+                    "var i = document.getElementById('dot');"
+                    "return i && i.complete ? i.naturalWidth : null"
+                ),
+                what="the page's image loaded in the thumbnail",
+            )
+            assert width == 40
+            browser.switch_to.default_content()
+            assert js_errors(browser) == []
+    finally:
+        robot.close()
