@@ -1,9 +1,13 @@
 """Make a static QDQ int8 gaze model calibrated on real face crops, and report its cost.
 
 U8 activations and S8 per-channel weights (dynamic quantisation is several times slower on
-this kind of CPU). Calibration crops are the faces YuNet finds in a video, preprocessed
-exactly as at run time; a held-out set of crops (other frames) measures the deviation of
-the int8 angles from the fp32 ones, in degrees, and the speed of both, side by side:
+this kind of CPU). By default (``--target any``) the weights have 7 bits, [-64, 64], so the
+int8 sums are exact on every x86-64 CPU; ``--target vnni`` keeps 8 bits, exact only on CPUs
+with VNNI or AMX, where gazed alone will run the file (gazed/vision/int8.py says why). The
+target is written in the model's metadata. Calibration crops are the faces YuNet finds in
+a video, preprocessed exactly as at run time; a held-out set of crops (other frames)
+measures the deviation of the int8 angles from the fp32 ones, in degrees, and the speed of
+both, side by side:
 
     python scripts/quantize_int8.py --model l2cs.onnx --video faces.mp4 \\
         --face-model face_detection_yunet.onnx --out l2cs_int8.onnx [--json]
@@ -48,6 +52,7 @@ from gazed.modeltools.space_to_depth import rewrite_stem
 from gazed.study.analyze import video_frames
 from gazed.vision.faces import YunetDetector
 from gazed.vision.gaze_model import GazeModel, session_options
+from gazed.vision.int8 import TARGET_ANY, TARGETS, WEIGHTS_KEY, metadata, this_cpu
 from gazed.vision.preprocess import crop, to_tensor
 
 Tensor = npt.NDArray[np.float32]
@@ -73,8 +78,10 @@ class _Reader:
         return next(self._items, None)
 
 
-def quantize(model: Path, out: Path, calibration: list[Tensor], input_name: str) -> None:
-    """Static QDQ quantisation of ``model`` into ``out``."""
+def quantize(
+    model: Path, out: Path, calibration: list[Tensor], input_name: str, target: str = TARGET_ANY
+) -> None:
+    """Static QDQ quantisation of ``model`` into ``out``, exact on the CPUs of ``target``."""
     from onnxruntime.quantization import (
         CalibrationMethod,
         QuantFormat,
@@ -94,6 +101,9 @@ def quantize(model: Path, out: Path, calibration: list[Tensor], input_name: str)
             activation_type=QuantType.QUInt8,
             weight_type=QuantType.QInt8,
             per_channel=True,
+            # ONNX Runtime's reduced range is [-64, 64] for S8 weights, and leaves activations
+            # at 8 bits: exactly the weights whose pairs of products fit 16 bits.
+            reduce_range=target == TARGET_ANY,
             calibrate_method=CalibrationMethod.MinMax,
         )
 
@@ -237,6 +247,15 @@ def choose_kernels(qdq: Path, out: Path, tensors: list[Tensor], mode: str) -> di
     return report
 
 
+def mark(path: Path, target: str) -> None:
+    """Write into the model at ``path`` which CPUs it is exact on (gazed/vision/int8.py)."""
+    model = onnx.load(str(path))
+    onnx.helper.set_model_props(
+        model, {**{p.key: p.value for p in model.metadata_props}, **metadata(target)}
+    )
+    onnx.save(model, str(path))
+
+
 def compare(fp32: GazeModel, int8: GazeModel, held_out: list[Tensor]) -> dict[str, float]:
     """How far the int8 angles are from the fp32 ones, and how fast each model runs."""
     diffs = []
@@ -273,12 +292,29 @@ def main(argv: list[str] | None = None) -> int:
         help="ONNX Runtime kernel per convolution: measured here (default), all direct "
         "(VNNI), or all im2col + QGEMM (AMX where the CPU has it)",
     )
+    parser.add_argument(
+        "--target",
+        choices=TARGETS,
+        default=TARGET_ANY,
+        help="the CPUs the file is exact on: every x86-64 CPU, with 7-bit weights (default), "
+        "or only CPUs with VNNI or AMX, with 8-bit weights",
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     try:
         fp32 = GazeModel(args.model)  # the signature is checked before any work
         if not args.out.parent.is_dir():
             print(f"quantize_int8: --out {args.out}: its folder does not exist", file=sys.stderr)
+            return 2
+        cpu = this_cpu()
+        if args.target != TARGET_ANY and (cpu is None or not cpu.vnni):
+            print(
+                f"quantize_int8: --target {args.target}: "
+                f"{'this CPU' if cpu is None else cpu.name} has no VNNI, so the file could "
+                "not be checked here; make it on the machine that will run it, or use "
+                f"--target {TARGET_ANY}",
+                file=sys.stderr,
+            )
             return 2
         # Even frames calibrate, odd frames measure: the two sets never share a crop.
         calibration: list[Tensor] = []
@@ -294,7 +330,13 @@ def main(argv: list[str] | None = None) -> int:
         if not calibration or not held_out:
             print(f"{args.video}: no faces found to calibrate on", file=sys.stderr)
             return 2
-        report: dict[str, object] = {"calibration_crops": len(calibration), "out": str(args.out)}
+        report: dict[str, object] = {
+            "calibration_crops": len(calibration),
+            "out": str(args.out),
+            "target": args.target,
+            "cpu": cpu.name if cpu is not None else "unknown",
+            "int8_path": cpu.int8_path if cpu is not None else "unknown",
+        }
         with tempfile.TemporaryDirectory(prefix="gazed-int8-") as scratch:
             source, qdq = args.model, Path(scratch) / "qdq.onnx"
             stem = rewrite_stem(onnx.load(str(args.model)))
@@ -302,9 +344,10 @@ def main(argv: list[str] | None = None) -> int:
                 source = Path(scratch) / "stem.onnx"
                 onnx.save(stem, str(source))
             report["stem"] = "space-to-depth" if stem is not None else "as exported"
-            quantize(source, qdq, calibration, fp32.input_name)
+            quantize(source, qdq, calibration, fp32.input_name, args.target)
             timed = held_out[:10]
             report.update(choose_kernels(qdq, args.out, timed, args.conv_kernels))
+            mark(args.out, args.target)
         report.update(compare(fp32, GazeModel(args.out), held_out))
     except GazedError as why:
         print(f"quantize_int8: {why}", file=sys.stderr)
@@ -323,6 +366,10 @@ def main(argv: list[str] | None = None) -> int:
             f"{report['fp32_ms']} ms fp32 vs {report['int8_ms']} ms int8 "
             f"({report['speedup']}x); convolutions on the {report['conv_kernels']} choice: "
             f"{report['gemm_convs']} on QGEMM, {report['direct_convs']} direct"
+        )
+        print(
+            f"target: {report['target']}, {metadata(args.target)[WEIGHTS_KEY]}; "
+            f"this CPU ({report['cpu']}): {report['int8_path']}"
         )
         print(f"stem: {report['stem']}")
         if "whole_model_ms" in report:

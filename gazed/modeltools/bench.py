@@ -28,6 +28,7 @@ from gazed.config.builders import gaze_mapper
 from gazed.core.detector import StateDetector
 from gazed.errors import BenchError
 from gazed.vision.decoding import decode
+from gazed.vision.int8 import this_cpu
 from gazed.vision.l2cs import L2csEstimator
 from gazed.vision.preprocess import FIRST_SIZE, INPUT_SIZE, MEAN_RGB, STD_RGB, crop, to_tensor
 
@@ -235,9 +236,20 @@ def run_bench(
             "model": str(model),
             "provider": estimator.provider,
             "notes": notes,
+            **_int8_report(estimator.model.int8_target),
         }
     )
     return report
+
+
+def _int8_report(target: str | None) -> dict[str, str]:
+    """This CPU and the int8 kernels it runs, and which CPUs the model is exact on."""
+    cpu = this_cpu()
+    return {
+        "cpu": cpu.name if cpu is not None else "unknown",
+        "int8_path": cpu.int8_path if cpu is not None else "unknown: no x86 flags to read",
+        "int8_target": target or "none (not an int8 model of gazed's)",
+    }
 
 
 def _measure(
@@ -332,7 +344,8 @@ def format_report(report: dict[str, Any]) -> str:
     lines = [
         f"gazed bench: {report['frames']} frames of {report['video']}, face {report['face']}, "
         f"provider {report['provider']}",
-        f"model {report['model']}",
+        f"model {report['model']}, int8 target {report['int8_target']}",
+        f"CPU {report['cpu']}, int8 path {report['int8_path']}",
         *(f"note: {n}" for n in report["notes"]),
         "",
     ]

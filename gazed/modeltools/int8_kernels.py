@@ -9,8 +9,10 @@ convolution, by measurement (``scripts/quantize_int8.py``, figures in models/REA
 
 A convolution is moved to the QGEMM kernel exactly: one output channel's zero point becomes
 -1 and its weights are lowered by one, so every ``(w - zero_point) * scale``, and with it
-every output, is unchanged (symmetric S8 quantisation uses [-127, 127], so -128 is free in
-every channel whose weights it made).
+every output, is unchanged. The lowered weights must stay where the kernels are exact
+(gazed/vision/int8.py): a convolution whose weights are all within 7 bits ([-64, 64]) moves
+only a channel whose weights stay within them ([-63, 64] before), one with 8-bit weights
+([-127, 127]) a channel without -128.
 
 Everything here is pure: models in, models out.
 """
@@ -26,6 +28,7 @@ import onnx
 from onnx import TensorProto, helper, numpy_helper
 
 from gazed.errors import KernelError
+from gazed.vision.int8 import SAFE_WEIGHT
 
 _MS_DOMAIN = "com.microsoft"
 
@@ -117,11 +120,10 @@ def on_gemm(model: onnx.ModelProto, conv: QuantConv) -> bool:
 
 def movable(model: onnx.ModelProto, conv: QuantConv) -> bool:
     """Whether ``conv`` is on the direct kernel and can be moved exactly (one of its output
-    channels has no -128 weight)."""
+    channels can be lowered by one within the range its weights keep)."""
     if on_gemm(model, conv):
         return False
-    weight = numpy_helper.to_array(_initializer(model, conv.weight))
-    return bool((weight.reshape(weight.shape[0], -1).min(axis=1) > -128).any())
+    return bool(_free_channels(numpy_helper.to_array(_initializer(model, conv.weight))))
 
 
 def route_to_gemm(model: onnx.ModelProto, names: Iterable[str]) -> onnx.ModelProto:
@@ -206,18 +208,32 @@ def _shifted(
     name: str, weight: onnx.TensorProto, zero_point: onnx.TensorProto
 ) -> tuple[onnx.TensorProto, onnx.TensorProto]:
     """The weights and zero points re-encoded for the QGEMM kernel, values unchanged: the
-    first channel without a -128 weight is lowered by one."""
+    first channel that can be lowered by one (:func:`_free_channels`) is."""
     w = numpy_helper.to_array(weight).copy()
     z = numpy_helper.to_array(zero_point).copy()
-    free = [c for c in range(w.shape[0]) if int(w[c].min()) > -128]
+    free = _free_channels(w)
     if not free:
+        floor = _floor(w)
         raise KernelError(
-            f"{name}: every output channel uses the weight value -128, so it cannot be moved "
-            "exactly (expected symmetric S8 weights, in [-127, 127])"
+            f"{name}: every output channel uses the weight value {floor}, so it cannot be "
+            f"moved exactly (expected symmetric S8 weights, in [{floor + 1}, {-floor - 1}])"
         )
     w[free[0]] -= 1
     z[free[0]] = -1
     return numpy_helper.from_array(w, weight.name), numpy_helper.from_array(z, zero_point.name)
+
+
+def _floor(weight: np.ndarray) -> int:
+    """The lowest value a weight of this tensor may take after it is lowered: -64 where all
+    of them fit 7 bits (exact on every x86-64 kernel), and -128 where they do not."""
+    return -SAFE_WEIGHT if int(np.abs(weight.astype(np.int16)).max()) <= SAFE_WEIGHT else -128
+
+
+def _free_channels(weight: np.ndarray) -> list[int]:
+    """The output channels of ``weight`` that can be lowered by one without leaving its range."""
+    floor = _floor(weight)
+    lowest = weight.reshape(weight.shape[0], -1).min(axis=1)
+    return [int(c) for c in np.flatnonzero(lowest > floor)]
 
 
 def _initializer(model: onnx.ModelProto, name: str) -> onnx.TensorProto:

@@ -21,6 +21,7 @@ from gazed.checksum import sha256_of
 from gazed.config import SPIN_WAIT_US, ModelConfig
 from gazed.errors import ModelError
 from gazed.vision.decoding import BINS, decode
+from gazed.vision.int8 import TARGET_KEY, check_target, this_cpu
 from gazed.vision.preprocess import INPUT_SIZE
 
 log = structlog.get_logger("gazed.model")
@@ -163,7 +164,18 @@ class GazeModel:
             # onnxruntime falls back silently when a listed provider fails to start.
             log.warning("provider fell back", wanted=chosen[0], using=self.provider)
         self.decoded, self.input_name, self._fixed_batch = _check_signature(self._session, path)
-        log.info("gaze model loaded", path=str(path), provider=self.provider, decoded=self.decoded)
+        metadata: dict[str, str] = self._session.get_modelmeta().custom_metadata_map
+        self.int8_target: str | None = metadata.get(TARGET_KEY)
+        """Which CPUs this int8 file is exact on (gazed/vision/int8.py); None for fp32."""
+        # Whatever the first provider, nodes it lacks run on the CPU provider's kernels.
+        check_target(path, self.int8_target, this_cpu())
+        log.info(
+            "gaze model loaded",
+            path=str(path),
+            provider=self.provider,
+            decoded=self.decoded,
+            int8_target=self.int8_target,
+        )
 
     def run(self, batch: npt.NDArray[np.float32]) -> list[npt.NDArray[np.float32]]:
         """The model's raw outputs for a [N, 3, 448, 448] batch (logits, or decoded angles)."""

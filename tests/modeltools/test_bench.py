@@ -10,6 +10,7 @@ import pytest
 from gazed.config import load_config
 from gazed.errors import BenchError
 from gazed.modeltools.bench import run_bench
+from gazed.vision.int8 import this_cpu
 from tests.support.cli import run_cli
 from tests.support.models import write_model
 from tests.support.paths import asset
@@ -28,6 +29,9 @@ def test_bench_reports_every_stage(tmp_path: Path) -> None:
     assert report["peak_rss_mb"] > 0
     assert report["provider"] == "CPUExecutionProvider"
     assert "reference_fps" not in report
+    cpu = this_cpu()
+    assert report["int8_path"] == (cpu.int8_path if cpu else "unknown: no x86 flags to read")
+    assert report["int8_target"] == "none (not an int8 model of gazed's)"
 
 
 def test_bench_text_table(tmp_path: Path) -> None:
@@ -36,6 +40,7 @@ def test_bench_text_table(tmp_path: Path) -> None:
     assert result.code == 0, result.err
     assert "median ms" in result.out
     assert "fps" in result.out
+    assert "int8 path " in result.out.splitlines()[2]
 
 
 def test_bench_on_the_real_clip_with_yunet(tmp_path: Path) -> None:

@@ -20,6 +20,7 @@ from gazed.modeltools.int8_kernels import (
     route_to_gemm,
     single_conv,
 )
+from gazed.vision.int8 import SAFE_WEIGHT, this_cpu
 from tests.support.models import run_model, write_conv_model
 from tests.support.paths import REPO
 
@@ -29,10 +30,10 @@ import quantize_int8
 CONVS = ["stem", "wide", "point"]
 
 
-def quantised(fp32: Path, folder: Path) -> onnx.ModelProto:
+def quantised(fp32: Path, folder: Path, target: str = "any") -> onnx.ModelProto:
     rng = np.random.default_rng(1)
     calibration = [rng.standard_normal((1, 3, 448, 448)).astype(np.float32) for _ in range(2)]
-    quantize_int8.quantize(fp32, folder / "qdq.onnx", calibration, "image")
+    quantize_int8.quantize(fp32, folder / "qdq.onnx", calibration, "image", target)
     return onnx.load(str(folder / "qdq.onnx"))
 
 
@@ -81,6 +82,20 @@ def test_moving_convolutions_keeps_every_output_bit_for_bit(
     assert twice.SerializeToString() == route_to_gemm(qdq, ["wide"]).SerializeToString()
 
 
+def test_8_bit_weights_move_bit_for_bit_where_the_cpu_has_vnni(tmp_path: Path) -> None:
+    cpu = this_cpu()
+    if cpu is None or not cpu.vnni:
+        pytest.skip(
+            f"{cpu.name if cpu else 'this CPU'} has no VNNI: 8-bit weights (--target vnni) "
+            "are not exact here, by design (tests/vision/test_int8.py shows it)"
+        )
+    eight = quantised(write_conv_model(tmp_path / "fp32.onnx"), tmp_path, "vnni")
+    assert max(int(np.abs(w.astype(np.int16)).max()) for w in s8_weights(eight)) > SAFE_WEIGHT
+    x = {"image": images()}
+    for a, b in zip(run_model(eight, x), run_model(route_to_gemm(eight, CONVS), x), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
 @pytest.mark.parametrize("name", CONVS)
 def test_a_convolution_alone_computes_what_it_computes_in_the_model(
     qdq: onnx.ModelProto, name: str
@@ -112,18 +127,47 @@ def with_weight(qdq: onnx.ModelProto, name: str, value: int, channels: slice) ->
     return changed
 
 
-def test_a_channel_with_minus_128_is_passed_over_and_all_of_them_is_an_error(
+def s8_weights(model: onnx.ModelProto) -> list[np.ndarray]:
+    return [numpy_helper.to_array(t) for t in model.graph.initializer if t.data_type == 3]
+
+
+def test_moved_weights_stay_within_7_bits(qdq: onnx.ModelProto) -> None:
+    """Where every x86-64 kernel is exact (gazed/vision/int8.py), before and after a move."""
+    for model in (qdq, route_to_gemm(qdq, CONVS)):
+        weights = s8_weights(model)
+        assert weights
+        assert all(int(np.abs(w.astype(np.int16)).max()) <= SAFE_WEIGHT for w in weights)
+    assert any(int(w.min()) == -SAFE_WEIGHT for w in s8_weights(qdq))  # the range is used
+
+
+def test_a_channel_at_the_floor_is_passed_over_and_all_of_them_is_an_error(
     qdq: onnx.ModelProto, tmp_path: Path
 ) -> None:
-    first = with_weight(qdq, "wide", -128, slice(0, 1))
+    first = with_weight(qdq, "wide", -SAFE_WEIGHT, slice(0, 1))
     routed = route_to_gemm(first, ["wide"])
     x = {"image": images()}
     for a, b in zip(run_model(first, x), run_model(routed, x), strict=True):
         np.testing.assert_array_equal(a, b)
-    every = with_weight(qdq, "wide", -128, slice(None))
+    wide = next(c for c in quantized_convs(routed) if c.name == "wide")
+    zero_points = numpy_helper.to_array(
+        next(t for t in routed.graph.initializer if t.name == wide.w_zero_point)
+    )
+    assert zero_points[0] == 0
+    assert -1 in zero_points
+    every = with_weight(qdq, "wide", -SAFE_WEIGHT, slice(None))
     assert [movable(every, c) for c in quantized_convs(every)] == [True, False, True]
-    with pytest.raises(KernelError, match=r"^wide: every output channel uses the weight value"):
+    with pytest.raises(
+        KernelError, match=r"^wide: every output channel uses the weight value -64, so it"
+    ):
         route_to_gemm(every, ["wide"])
+    # 8-bit weights (--target vnni) have -128 free, and only that.
+    eight = with_weight(qdq, "wide", -127, slice(None))
+    assert movable(eight, next(c for c in quantized_convs(eight) if c.name == "wide"))
+    full = with_weight(qdq, "wide", -128, slice(None))
+    with pytest.raises(
+        KernelError, match=r"^wide: every output channel uses the weight value -128"
+    ):
+        route_to_gemm(full, ["wide"])
     # The script moves the others and leaves it where it is.
     onnx.save(every, str(tmp_path / "every.onnx"))
     report = quantize_int8.choose_kernels(

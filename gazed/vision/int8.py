@@ -1,0 +1,125 @@
+"""Whether an int8 gaze model computes exactly on this CPU, and which int8 path the CPU takes.
+
+ONNX Runtime's x86-64 int8 kernels (MLAS) multiply uint8 activations by int8 weights. On a
+CPU without VNNI (AVX2, or AVX-512 without VNNI) they use ``vpmaddubsw``, which adds each
+pair of products into a signed 16-bit sum and saturates it: with weights anywhere in
+[-127, 127] a pair reaches 2 * 255 * 127 = 64770 and is clipped to 32767, silently, when the
+data line up. With 7-bit weights, in [-64, 64], a pair stays within 2 * 255 * 64 = 32640, so
+every sum is exact on every x86-64 CPU. VNNI (``vpdpbusd``) and AMX add the products in
+32 bits: exact with any int8 weight.
+
+``scripts/quantize_int8.py`` writes, in the model's metadata, which CPUs its file is exact
+on (:data:`TARGET_KEY`): ``any`` (7-bit weights, the default) or ``vnni`` (8-bit weights, an
+explicit choice), and gazed refuses a ``vnni`` model on the CPU provider of a CPU that has
+no VNNI rather than give wrong gaze there.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from gazed.errors import ModelError
+
+TARGET_KEY = "gazed.int8.target"
+"""The metadata key that names the CPUs an int8 file is exact on (one of :data:`TARGETS`)."""
+WEIGHTS_KEY = "gazed.int8.weights"
+"""The metadata key that says how the weights were quantised, for a reader of the file."""
+TARGET_ANY = "any"
+TARGET_VNNI = "vnni"
+TARGETS = (TARGET_ANY, TARGET_VNNI)
+WEIGHT_LIMIT = {TARGET_ANY: 64, TARGET_VNNI: 127}
+"""The largest weight magnitude of each target: 7 bits for ``any``, 8 for ``vnni``."""
+SAFE_WEIGHT = WEIGHT_LIMIT[TARGET_ANY]
+"""Weights within +-this are exact on every x86-64 int8 kernel (2 * 255 * 64 <= 32767)."""
+
+_VNNI_FLAGS = ("avx512_vnni", "avx_vnni")
+CPUINFO = Path("/proc/cpuinfo")
+
+
+def metadata(target: str) -> dict[str, str]:
+    """The metadata ``scripts/quantize_int8.py`` writes into an int8 file made for ``target``."""
+    limit = WEIGHT_LIMIT[target]
+    return {
+        TARGET_KEY: target,
+        WEIGHTS_KEY: (
+            f"static QDQ: uint8 activations, int8 per-channel symmetric weights in "
+            f"[-{limit}, {limit}]; exact on "
+            + ("every x86-64 CPU" if target == TARGET_ANY else "CPUs with VNNI or AMX only")
+        ),
+    }
+
+
+@dataclass(frozen=True, slots=True)
+class Cpu:
+    """What gazed needs to know of this CPU: its name and its feature flags."""
+
+    name: str
+    flags: frozenset[str]
+
+    @property
+    def vnni(self) -> bool:
+        """Whether the int8 kernels add products in 32 bits (AVX-512 VNNI or AVX-VNNI)."""
+        return any(flag in self.flags for flag in _VNNI_FLAGS)
+
+    @property
+    def int8_path(self) -> str:
+        """The int8 kernels ONNX Runtime's CPU provider takes on this CPU, in words."""
+        if "amx_int8" in self.flags and "avx512_vnni" in self.flags:
+            return "AMX (QGEMM) and AVX-512 VNNI (direct convolutions): 32-bit sums"
+        if "avx512_vnni" in self.flags:
+            return "AVX-512 VNNI: 32-bit sums"
+        if "avx_vnni" in self.flags:
+            return "AVX-VNNI: 32-bit sums"
+        saturating = "16-bit pair sums (exact with 7-bit weights only)"
+        if {"avx512bw", "avx512dq", "avx512vl"} <= self.flags:
+            return f"AVX-512 without VNNI: {saturating}"
+        if "avx2" in self.flags:
+            return f"AVX2 without VNNI: {saturating}"
+        return "not AVX2 or later, or not x86-64: ONNX Runtime's generic kernels"
+
+
+def parse_cpuinfo(text: str) -> Cpu | None:
+    """The first processor of a Linux ``/proc/cpuinfo``; None when it lists no x86 flags."""
+    name, flags = "", None
+    for line in text.splitlines():
+        key, _, value = line.partition(":")
+        key = key.strip()
+        if key == "model name" and not name:
+            name = value.strip()
+        elif key == "flags" and flags is None:
+            flags = frozenset(value.split())
+        if name and flags is not None:
+            break
+    return None if flags is None else Cpu(name or "unknown x86-64", flags)
+
+
+def this_cpu(cpuinfo: Path = CPUINFO) -> Cpu | None:
+    """This machine's CPU, or None where its features cannot be read (not Linux x86-64)."""
+    try:
+        return parse_cpuinfo(cpuinfo.read_text(encoding="utf-8", errors="replace"))
+    except OSError:
+        return None
+
+
+def check_target(path: Path, target: str | None, cpu: Cpu | None) -> None:
+    """Refuse an int8 file (``target`` from its metadata) that is not exact on ``cpu``.
+
+    A file without the key is not gazed's int8 (fp32, or made elsewhere) and is not checked.
+    """
+    if target is None or target == TARGET_ANY:
+        return
+    if target not in TARGETS:
+        raise ModelError(
+            f"model.path = {str(path)!r}: its metadata {TARGET_KEY} = {target!r} is not one "
+            f"of {', '.join(TARGETS)}; make the file again with scripts/quantize_int8.py"
+        )
+    if cpu is not None and cpu.vnni:
+        return
+    which = "this CPU's features cannot be read" if cpu is None else f"{cpu.name} has no VNNI"
+    raise ModelError(
+        f"model.path = {str(path)!r}: an int8 model made with --target vnni, and {which}: "
+        "its 16-bit int8 sums can saturate here and give wrong gaze; make the model again "
+        "with scripts/quantize_int8.py --target any (exact on every x86-64 CPU), or use "
+        "the fp32 model"
+    )
