@@ -1,7 +1,8 @@
 """``gazed check``: every check before a study, one line each (``ok``, ``FAIL`` or ``skip``).
 
 The order is the order of the work: the configuration, the scenario, the gaze model (its
-file, its sha256, one inference), the face model, the recording folder, the robot (telling
+file, its sha256, one inference), its inference rate (a ``warn`` below ``model.min_fps``,
+which does not fail the check), the face model, the recording folder, the robot (telling
 "nothing answers" from "something that is not NAOqi answers"), a camera frame of the size
 asked for, a face in it, and for Pepper that the tablet loads a page from the page server
 (gazed asks it to, and waits for the request). A check that depends on one that failed is a
@@ -39,6 +40,9 @@ CLOSE_S = 3.0
 FRAME_SIZE = (640, 480)
 """The frame size the camera model and the paper's geometry are for (Pepper's top camera,
 VGA)."""
+RATE_RUNS = 5
+RATE_S = 3.0
+"""The inference-rate check times RATE_RUNS inferences, or as many as fit in RATE_S."""
 TABLET_S = 10.0
 """How long the tablet has to load the check page (Pepper's browser is slow to start)."""
 
@@ -60,6 +64,11 @@ class Report:
         print(f"FAIL  {what}: {detail}", file=self._out, flush=True)
         print(f"      next: {step}", file=self._out, flush=True)
 
+    def warn(self, what: str, detail: str, step: str) -> None:
+        """A check that passed, but not as well as a study wants, and what to do about it."""
+        print(f"warn  {what}: {detail}", file=self._out, flush=True)
+        print(f"      next: {step}", file=self._out, flush=True)
+
     def skip(self, what: str, why: str) -> None:
         """A check not run, and why."""
         print(f"skip  {what}: {why}", file=self._out, flush=True)
@@ -73,7 +82,7 @@ def register(commands: Subparsers) -> None:
         description="Check the configuration, the scenario, the gaze model (file, sha256, an "
         "inference), the face model, the recording folder, the robot, a camera frame, a "
         "face in it and, for Pepper, that the tablet reaches the page server; start no "
-        "session. One line each: ok, FAIL (with the next step) or skip. Exit 0 when "
+        "session. One line each: ok, FAIL (with the next step), warn or skip. Exit 0 when "
         "nothing failed, 1 when a check failed, 2 when the configuration cannot be read.",
     )
     config_options(check)
@@ -100,6 +109,7 @@ def run_checks(config: Config, report: Report) -> None:
     """Every check after the configuration's, in order, onto ``report``."""
     _scenario(config, report)
     model = _gaze_model(config, report)
+    _inference_rate(config, model, report)
     faces = _face_model(config, report)
     _recording(config, report)
     # Not asyncio.run: it would wait, without a bound, for a qi call that never returns
@@ -166,6 +176,43 @@ def _gaze_model(config: Config, report: Report) -> Any:
         f"pitch {angles.pitch_deg[0]:+.1f} deg; sha256 {actual} ({pinned})",
     )
     return model
+
+
+def _inference_rate(config: Config, model: Any, report: Report) -> None:
+    """How many inferences a second the model alone runs here, against ``model.min_fps``."""
+    import time
+
+    from gazed.vision.preprocess import to_tensor
+
+    if model is None:
+        report.skip("inference rate", "no gaze model to run")
+        return
+    tensor = to_tensor([np.full((448, 448, 3), 128, dtype=np.uint8)])
+    model.run(tensor)  # the first inference allocates; the daemon pays it once
+    spent: list[float] = []
+    started = time.perf_counter()
+    # Five inferences, or as many as fit in RATE_S when each is slow (at least two).
+    while len(spent) < RATE_RUNS and (len(spent) < 2 or time.perf_counter() - started < RATE_S):
+        t0 = time.perf_counter()
+        model.run(tensor)
+        spent.append(time.perf_counter() - t0)
+    median_s = float(np.median(spent))
+    fps = 1.0 / median_s
+    detail = (
+        f"{fps:.1f} inferences/s of the model alone on {model.provider} "
+        f"({median_s * 1e3:.1f} ms, median of {len(spent)})"
+    )
+    minimum = config.model.min_fps
+    if fps >= minimum:
+        report.ok("inference rate", f"{detail}; model.min_fps is {minimum:g}")
+        return
+    report.warn(
+        "inference rate",
+        f"{detail}, below model.min_fps = {minimum:g}: the detector's windows will hold few "
+        "samples, and the face detector takes its share of each frame too",
+        "an int8 model (scripts/quantize_int8.py, exact on any x86-64 CPU, models/README.md), "
+        "a GPU provider in model.providers (README), or a lighter model",
+    )
 
 
 def _face_model(config: Config, report: Report) -> Any:

@@ -80,6 +80,12 @@ class ModelConfig:
         checks.choice("all", "extended", "basic", "disabled"),
         "ONNX Runtime graph optimisations",
     )
+    min_fps: float = key(
+        5.0,
+        checks.number_above(0.0),
+        "`gazed check` warns when the model alone runs fewer inferences a second than this "
+        "(5: half the camera's 10 Hz, about 5 samples in the paper's 1 s windows)",
+    )
 
 
 @dataclass(frozen=True, slots=True)

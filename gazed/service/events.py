@@ -387,6 +387,7 @@ HEALTH_SHOWN = {
     "frames_rejected",
     "frames_skipped",
     "inference_ms",
+    "fps_processed",
     "provider",
     "robot_connected",
     "recording_ok",
@@ -410,7 +411,9 @@ def _health(payload: Mapping[str, Any]) -> str:
     if "inference_ms" in payload:
         inference = payload.get("inference_ms")
         took = "none yet" if inference is None else f"{_number(inference, '.1f')} ms"
-        parts.append(f"inference {took} on {payload.get('provider')}")
+        rate = payload.get("fps_processed")
+        processed = "" if rate is None else f", {_number(rate, '.1f')} frames/s processed"
+        parts.append(f"inference {took} on {payload.get('provider')}{processed}")
     if "robot_connected" in payload:
         parts.append("robot " + ("connected" if payload.get("robot_connected") else "away"))
     if "recording_ok" in payload:

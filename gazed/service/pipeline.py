@@ -40,6 +40,8 @@ CONNECT_RETRY_S = (0.5, 1.0, 2.0, 5.0)
 DESCRIPTORS_RETRY_S = (0.1, 0.5, 1.0, 2.0)
 """The waits before a frame read that ran out of file descriptors is tried again."""
 TIMING_WINDOW = 50
+RATE_WINDOW_S = 5.0
+"""The span over which health counts the frames processed per second."""
 
 
 def host_us() -> int:
@@ -91,6 +93,8 @@ class Pipeline:
         """(frame, host receive time, capture time on the continuous clock)."""
         self._inference_ms: deque[float] = deque(maxlen=TIMING_WINDOW)
         """The latest frames' inference times, for health."""
+        self._processed_us: deque[int] = deque()
+        """When each frame of the last :data:`RATE_WINDOW_S` was handed on (host clock)."""
         self._busy_since: float | None = None
         self._beat = time.monotonic()
 
@@ -162,10 +166,20 @@ class Pipeline:
                 self._busy_since = None
             estimate = finite(estimate)
             self._inference_ms.append(sum(estimate.timings_ms.values()))
+            self._processed_us.append(host_us())
+            self._forget_processed()
             result = FrameResult(t_capture_us, frame.seq, estimate, received)
             self._sink.on_frame(result, frame.image)
             for tap in self._taps:
                 tap(result, frame.image)
+
+    def _forget_processed(self) -> deque[int]:
+        """The frames handed on in the last :data:`RATE_WINDOW_S`, older ones dropped."""
+        processed = self._processed_us
+        oldest_kept = host_us() - to_us(RATE_WINDOW_S)
+        while processed and processed[0] <= oldest_kept:
+            processed.popleft()
+        return processed
 
     def stages_answer(self) -> bool:
         """Whether the inference stage is alive (waiting for frames counts, as while the
@@ -180,11 +194,13 @@ class Pipeline:
         """The health event's fields."""
         robot = self._robot.health()
         timings = self._inference_ms
+        processed = self._forget_processed()
         return {
             "frames_in": robot.frames_received,
             "frames_rejected": robot.frames_rejected + self._times.held_back,
             "frames_skipped": self._slot.skipped,
             "inference_ms": round(statistics.median(timings), 3) if timings else None,
+            "fps_processed": round(len(processed) / RATE_WINDOW_S, 2),
             "provider": self._estimator.provider,
             "robot_connected": robot.connected,
         }

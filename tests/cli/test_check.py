@@ -30,6 +30,7 @@ CHECKS = (
     "configuration",
     "scenario",
     "gaze model",
+    "inference rate",
     "face model",
     "recording folder",
     "robot",
@@ -40,11 +41,12 @@ CHECKS = (
 
 
 def lines(result: CliResult) -> dict[str, str]:
-    """Each check's status word, by name; every line is one of ok, FAIL, skip or next."""
+    """Each check's status word, by name; every line is one of ok, FAIL, warn, skip or
+    next."""
     found: dict[str, str] = {}
     for line in result.out.splitlines():
         status, _, rest = line.strip().partition(" ")
-        assert status in {"ok", "FAIL", "skip", "next:"}, line
+        assert status in {"ok", "FAIL", "warn", "skip", "next:"}, line
         if status != "next:":
             found[rest.strip().split(":")[0]] = status
     return found
@@ -89,6 +91,22 @@ async def test_everything_passes_with_the_mock_robot(
     assert result.err == ""
 
 
+async def test_a_model_slower_than_model_min_fps_is_a_warning_with_its_remedy(
+    tmp_path: Path, tablet_robot: MockRobot
+) -> None:
+    # No model runs a billion inferences a second: the warning, whatever the machine.
+    result = await check(config_file(tmp_path, tablet_robot.url), "model.min_fps=1e9")
+    assert result.code == 0, result.out + result.err  # a warning fails nothing
+    assert lines(result)["inference rate"] == "warn"
+    warned = result.out.split("warn  inference rate: ")[1].splitlines()
+    assert " inferences/s of the model alone on CPUExecutionProvider (" in warned[0]
+    assert warned[0].endswith(
+        "below model.min_fps = 1e+09: the detector's windows will hold few samples, and the "
+        "face detector takes its share of each frame too"
+    )
+    assert warned[1].startswith("      next: an int8 model (scripts/quantize_int8.py, exact")
+
+
 async def test_a_tablet_that_cannot_reach_the_laptop_fails(tmp_path: Path, robot: Any) -> None:
     result = await check(config_file(tmp_path, robot.url))  # its tablet loads nothing
     assert result.code == 1
@@ -123,6 +141,7 @@ async def test_every_check_runs_past_a_failure_and_the_exit_says_so(
     result = await check(path, missing, full)
     found = lines(result)
     assert (found["gaze model"], found["recording folder"]) == ("FAIL", "FAIL")
+    assert found["inference rate"] == "skip"
     assert (found["robot"], found["camera frame"], found["tablet"]) == ("ok", "ok", "ok")
     assert result.code == 1
     assert result.out.count("      next: ") == 2

@@ -226,6 +226,7 @@ def test_health_is_worded_and_keeps_fields_it_does_not_know() -> None:
         "frames_rejected": 1,
         "frames_skipped": 4,
         "inference_ms": 31.04,
+        "fps_processed": 2.4,
         "provider": "CPUExecutionProvider",
         "robot_connected": False,
         "recording_ok": False,
@@ -236,6 +237,6 @@ def test_health_is_worded_and_keeps_fields_it_does_not_know() -> None:
     }
     assert format_event("health", health, "no session").endswith(
         "  health          0  frames 120 in, 1 rejected, 4 skipped, inference 31.0 ms on "
-        "CPUExecutionProvider, robot away, recording failing (disk full), "
+        "CPUExecutionProvider, 2.4 frames/s processed, robot away, recording failing (disk full), "
         "subscription floods 2, new_field=7"
     )

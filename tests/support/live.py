@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import pytest
 import zmq
 import zmq.asyncio
 
@@ -30,6 +31,13 @@ if TYPE_CHECKING:
     from gazed.service.daemon import Daemon
 
 FPS = 20
+
+
+def need_qi() -> None:
+    """Skip the calling test where qi, which the mock robot serves with, is not installed."""
+    pytest.importorskip("qi", reason="the mock robot needs qi (pip install -e '.[dev]')")
+
+
 LOOK_AT_TABLET_S = 0.6
 KINDS = ("paper", "adaptive")
 """The detector kinds every live test of gaze sessions runs with."""
@@ -95,9 +103,9 @@ def live_config(
     )
 
 
-async def participant(robot: Any, plan: dict[int, str]) -> None:
-    """Reads each page as ``plan`` says: ``gaze`` looks at the tablet and then back at the
-    robot's face; ``timeout`` looks elsewhere until the page goes."""
+async def participant(robot: Any, plan: dict[int, str], look_s: float = LOOK_AT_TABLET_S) -> None:
+    """Reads each page as ``plan`` says: ``gaze`` looks at the tablet for ``look_s`` and
+    then back at the robot's face; ``timeout`` looks elsewhere until the page goes."""
     seen = 0
     robot.set_frames(grey_frames(FACE_GREY))
     while True:
@@ -107,7 +115,7 @@ async def participant(robot: Any, plan: dict[int, str]) -> None:
             page = int(shown[-1]["args"][0].rsplit("page=", 1)[1])
             if plan.get(page, "gaze") == "gaze":
                 robot.set_frames(grey_frames(TABLET_GREY))
-                await asyncio.sleep(LOOK_AT_TABLET_S)
+                await asyncio.sleep(look_s)
                 robot.set_frames(grey_frames(FACE_GREY))
             else:
                 robot.set_frames(grey_frames(ELSEWHERE_GREY))
