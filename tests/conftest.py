@@ -13,9 +13,10 @@ import structlog
 def robot() -> Iterator[Any]:
     """The mock robot on a free loopback port, showing dark frames (a look at its face)."""
     from robot_adapters.mock_robot import MockRobot
-    from tests.support.live import FPS
+    from tests.support.live import FPS, need_qi
     from tests.support.models import FACE_GREY, grey_frames
 
+    need_qi()
     mock = MockRobot(grey_frames(FACE_GREY), fps=FPS)
     mock.start("tcp://127.0.0.1:0")
     yield mock
