@@ -53,19 +53,20 @@ from gazed.study.analyze import video_frames
 from gazed.vision.faces import YunetDetector
 from gazed.vision.gaze_model import GazeModel, session_options
 from gazed.vision.int8 import TARGET_ANY, TARGETS, WEIGHTS_KEY, metadata, this_cpu
-from gazed.vision.preprocess import crop, to_tensor
+from gazed.vision.preprocess import crop
 
 Tensor = npt.NDArray[np.float32]
 
 
-def face_tensors(video: Path, face_model: Path) -> Iterator[tuple[int, Tensor]]:
-    """(frame index, [1, 3, 448, 448] tensor) for every face in every frame of ``video``."""
+def face_tensors(video: Path, face_model: Path, model: GazeModel) -> Iterator[tuple[int, Tensor]]:
+    """(frame index, [1, 3, 448, 448] tensor, preprocessed for ``model``'s layout) for every
+    face in every frame of ``video``."""
     detector = YunetDetector(face_model)
     for _, index, image in video_frames(video, 0):
         for face in detector.detect(image):
             pixels = crop(image, face.box)
             if pixels is not None:
-                yield index, to_tensor([pixels])
+                yield index, model.tensor([pixels])
 
 
 class _Reader:
@@ -319,7 +320,7 @@ def main(argv: list[str] | None = None) -> int:
         # Even frames calibrate, odd frames measure: the two sets never share a crop.
         calibration: list[Tensor] = []
         held_out: list[Tensor] = []
-        for index, tensor in face_tensors(args.video, args.face_model):
+        for index, tensor in face_tensors(args.video, args.face_model, fp32):
             chosen, limit = (
                 (calibration, args.calibration) if index % 2 == 0 else (held_out, args.held_out)
             )
@@ -348,7 +349,7 @@ def main(argv: list[str] | None = None) -> int:
             timed = held_out[:10]
             report.update(choose_kernels(qdq, args.out, timed, args.conv_kernels))
             mark(args.out, args.target)
-        report.update(compare(fp32, GazeModel(args.out), held_out))
+        report.update(compare(fp32, GazeModel(args.out, layout=fp32.layout), held_out))
     except GazedError as why:
         print(f"quantize_int8: {why}", file=sys.stderr)
         return 2

@@ -137,7 +137,6 @@ def _gaze_model(config: Config, report: Report) -> Any:
     """The opened model, None when it failed."""
     from gazed.checksum import sha256_of
     from gazed.vision.gaze_model import GazeModel
-    from gazed.vision.preprocess import to_tensor
 
     m = config.model
     path = Path(m.path)
@@ -158,7 +157,7 @@ def _gaze_model(config: Config, report: Report) -> Any:
         return None
     try:
         model = GazeModel.from_config(m, verify=False)  # its sha256 was checked above
-        angles = model.angles(to_tensor([np.full((448, 448, 3), 128, dtype=np.uint8)]))
+        angles = model.angles(model.tensor([np.full((448, 448, 3), 128, dtype=np.uint8)]))
     except GazedError as why:
         report.fail("gaze model", str(why), "export it again with gazed export-l2cs")
         return None
@@ -182,12 +181,10 @@ def _inference_rate(config: Config, model: Any, report: Report) -> None:
     """How many inferences a second the model alone runs here, against ``model.min_fps``."""
     import time
 
-    from gazed.vision.preprocess import to_tensor
-
     if model is None:
         report.skip("inference rate", "no gaze model to run")
         return
-    tensor = to_tensor([np.full((448, 448, 3), 128, dtype=np.uint8)])
+    tensor = model.tensor([np.full((448, 448, 3), 128, dtype=np.uint8)])
     model.run(tensor)  # the first inference allocates; the daemon pays it once
     spent: list[float] = []
     started = time.perf_counter()

@@ -80,6 +80,13 @@ class ModelConfig:
         checks.choice("all", "extended", "basic", "disabled"),
         "ONNX Runtime graph optimisations",
     )
+    layout: str = key(
+        "auto",
+        checks.choice("auto", "l2cs", "mobilegaze"),
+        "the file's inputs and outputs: L2CS (gazed export-l2cs), MobileGaze "
+        "(yakhyo/gaze-estimation's ONNX files: the crop resized once, the horizontal head "
+        "first whatever its name), or auto: MobileGaze when the input is named 'input'",
+    )
     min_fps: float = key(
         5.0,
         checks.number_above(0.0),

@@ -1,10 +1,16 @@
-"""The gaze model: an ONNX Runtime session over any file with the canonical L2CS signature.
+"""The gaze model: an ONNX Runtime session over a file in one of the layouts gazed knows.
 
-Canonical: one float32 input [batch, 3, 448, 448] (algorithm.md 2.2) and two float32
-outputs ``yaw`` and ``pitch``, each [batch, 90] bin logits. A variant with the decoding in
-the graph is recognised by its outputs ``yaw_deg``, ``pitch_deg``, ``yaw_spread_deg``,
-``pitch_spread_deg`` ([batch] each). onnxruntime is imported when a model is opened, so
-that a GPU build (onnxruntime-gpu) installed in its place is the one used.
+Canonical (``l2cs``): one float32 input [batch, 3, 448, 448] (algorithm.md 2.2) and two
+float32 outputs ``yaw`` and ``pitch``, each [batch, 90] bin logits. A variant with the
+decoding in the graph is recognised by its outputs ``yaw_deg``, ``pitch_deg``,
+``yaw_spread_deg``, ``pitch_spread_deg`` ([batch] each). MobileGaze's files
+(yakhyo/gaze-estimation: ResNet-18/34/50, MobileNetV2, MobileOne-S0; ``mobilegaze``) have
+the same 90 bins of Gaze360, an input named ``input`` and two [batch, 90] outputs, of which
+the first is the horizontal one whatever it is called: its published files name it
+``pitch`` (fixed upstream in February 2026), its training put the horizontal label there.
+Their input is the crop resized once to 448x448. ``model.layout = "auto"`` tells the two
+apart by the input's name. onnxruntime is imported when a model is opened, so that a GPU
+build (onnxruntime-gpu) installed in its place is the one used.
 """
 
 from __future__ import annotations
@@ -22,7 +28,7 @@ from gazed.config import SPIN_WAIT_US, ModelConfig
 from gazed.errors import ModelError
 from gazed.vision.decoding import BINS, decode
 from gazed.vision.int8 import TARGET_KEY, check_target, this_cpu
-from gazed.vision.preprocess import INPUT_SIZE
+from gazed.vision.preprocess import FIRST_SIZE, INPUT_SIZE, Image, Tensor, to_tensor
 
 log = structlog.get_logger("gazed.model")
 
@@ -47,8 +53,13 @@ _LEVELS = {
 }
 EXPECTED = (
     "expected one float32 input [batch, 3, 448, 448] and float32 outputs 'yaw' and 'pitch' "
-    "[batch, 90] (or 'yaw_deg', 'pitch_deg', 'yaw_spread_deg', 'pitch_spread_deg' [batch])"
+    "[batch, 90] (or 'yaw_deg', 'pitch_deg', 'yaw_spread_deg', 'pitch_spread_deg' [batch]; "
+    "or, for model.layout = 'mobilegaze', two outputs [batch, 90], horizontal first)"
 )
+MOBILEGAZE_INPUT = "input"
+"""What MobileGaze's exporter names the input (gazed's own exports name it ``image``)."""
+FIRST_RESIZE = {"l2cs": FIRST_SIZE, "mobilegaze": None}
+"""Each layout's first resize of the crop (algorithm.md 2.2): L2CS's 224, or none."""
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -120,6 +131,7 @@ class GazeModel:
             spin_wait_us=model.spin_wait_us,
             graph_optimization=model.graph_optimization,
             sha256=model.sha256 if verify else "",
+            layout=model.layout,
         )
 
     def __init__(
@@ -131,6 +143,7 @@ class GazeModel:
         spin_wait_us: int = SPIN_WAIT_US,
         graph_optimization: str = "all",
         sha256: str = "",
+        layout: str = "auto",
     ) -> None:
         import onnxruntime as ort
 
@@ -163,7 +176,13 @@ class GazeModel:
         if self.provider != chosen[0]:
             # onnxruntime falls back silently when a listed provider fails to start.
             log.warning("provider fell back", wanted=chosen[0], using=self.provider)
-        self.decoded, self.input_name, self._fixed_batch = _check_signature(self._session, path)
+        signature = _check_signature(self._session, path, layout)
+        self.layout, self.decoded, self._outputs = (
+            signature.layout,
+            signature.decoded,
+            signature.outputs,
+        )
+        self.input_name, self._fixed_batch = signature.input_name, signature.fixed_batch
         metadata: dict[str, str] = self._session.get_modelmeta().custom_metadata_map
         self.int8_target: str | None = metadata.get(TARGET_KEY)
         """Which CPUs this int8 file is exact on (gazed/vision/int8.py); None for fp32."""
@@ -173,13 +192,19 @@ class GazeModel:
             "gaze model loaded",
             path=str(path),
             provider=self.provider,
+            layout=self.layout,
             decoded=self.decoded,
             int8_target=self.int8_target,
         )
 
+    def tensor(self, crops_bgr: list[Image]) -> Tensor:
+        """The input of this model's layout for BGR face crops (algorithm.md 2.2)."""
+        return to_tensor(crops_bgr, first_size=FIRST_RESIZE[self.layout])
+
     def run(self, batch: npt.NDArray[np.float32]) -> list[npt.NDArray[np.float32]]:
-        """The model's raw outputs for a [N, 3, 448, 448] batch (logits, or decoded angles)."""
-        names = list(DECODED_OUTPUTS if self.decoded else LOGIT_OUTPUTS)
+        """The model's raw outputs for a [N, 3, 448, 448] batch (logits yaw then pitch, or
+        the decoded angles)."""
+        names = list(self._outputs)
         if self._fixed_batch == 1 and batch.shape[0] != 1:
             parts = [
                 self._session.run(names, {self.input_name: batch[i : i + 1]})
@@ -202,7 +227,17 @@ class GazeModel:
         return self.postprocess(self.run(batch))
 
 
-def _check_signature(session: Any, path: Path) -> tuple[bool, str, int | None]:
+@dataclass(frozen=True, slots=True)
+class _Signature:
+    layout: str
+    decoded: bool
+    outputs: tuple[str, ...]
+    """The outputs to run, yaw first (or the decoded ones in :data:`DECODED_OUTPUTS`' order)."""
+    input_name: str
+    fixed_batch: int | None
+
+
+def _check_signature(session: Any, path: Path, layout: str) -> _Signature:
     inputs = session.get_inputs()
     if len(inputs) != 1:
         raise ModelError(f"{path}: has {len(inputs)} inputs; {EXPECTED}")
@@ -216,16 +251,35 @@ def _check_signature(session: Any, path: Path) -> tuple[bool, str, int | None]:
             f"{path}: input {image.name!r} has a fixed batch of {fixed_batch}; {EXPECTED}"
         )
     outputs = {o.name: o for o in session.get_outputs()}
+    if layout == "auto":
+        layout = "mobilegaze" if image.name == MOBILEGAZE_INPUT else "l2cs"
+    if layout == "mobilegaze":
+        heads = session.get_outputs()
+        if len(heads) != 2 or any(not _logits(o) for o in heads):
+            shapes = ", ".join(f"{o.name!r} {o.type} {o.shape}" for o in heads)
+            raise ModelError(
+                f"{path}: a MobileGaze model (model.layout, or an input named "
+                f"{MOBILEGAZE_INPUT!r}) has two float32 outputs [batch, {BINS}], not {shapes}; "
+                'set model.layout = "l2cs" for an L2CS export'
+            )
+        names = (heads[0].name, heads[1].name)  # the horizontal head first, whatever its name
+        return _Signature(layout, False, names, image.name, fixed_batch)
     if set(LOGIT_OUTPUTS) <= set(outputs):
         for name in LOGIT_OUTPUTS:
             out = outputs[name]
-            if out.type != "tensor(float)" or len(out.shape) != 2 or out.shape[1] != BINS:
+            if not _logits(out):
                 raise ModelError(f"{path}: output {name!r} is {out.type} {out.shape}; {EXPECTED}")
-        return False, image.name, fixed_batch
+        return _Signature(layout, False, LOGIT_OUTPUTS, image.name, fixed_batch)
     if set(DECODED_OUTPUTS) <= set(outputs):
         for name in DECODED_OUTPUTS:
             out = outputs[name]
             if out.type != "tensor(float)" or len(out.shape) != 1:
                 raise ModelError(f"{path}: output {name!r} is {out.type} {out.shape}; {EXPECTED}")
-        return True, image.name, fixed_batch
+        return _Signature(layout, True, DECODED_OUTPUTS, image.name, fixed_batch)
     raise ModelError(f"{path}: outputs are {sorted(outputs)}; {EXPECTED}")
+
+
+def _logits(output: Any) -> bool:
+    """Whether an output is float32 bin logits, [batch, 90]."""
+    shape = output.shape
+    return bool(output.type == "tensor(float)" and len(shape) == 2 and shape[1] == BINS)

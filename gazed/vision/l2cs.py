@@ -13,7 +13,7 @@ from gazed.vision.estimator import GazeEstimate
 from gazed.vision.eye_position import eye_position
 from gazed.vision.faces import Face, FaceDetector, PrimaryFace, detector_from_config
 from gazed.vision.gaze_model import Angles, GazeModel
-from gazed.vision.preprocess import crop, to_tensor
+from gazed.vision.preprocess import crop
 
 Image = npt.NDArray[np.uint8]
 
@@ -68,7 +68,7 @@ class L2csEstimator:
         pixels = crop(image_bgr, face.box)
         if pixels is None:
             return GazeEstimate(None, None, face=face)
-        tensor = to_tensor([pixels])
+        tensor = self.model.tensor([pixels])
         t1 = time.perf_counter()
         outputs = self.model.run(tensor)
         t2 = time.perf_counter()

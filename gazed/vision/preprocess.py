@@ -2,7 +2,8 @@
 
 Crop the box (clipped to the image, coordinates truncated to integers as the reference
 pipeline does), BGR -> RGB, resize to 224x224 and then to 448x448 (bilinear), scale to
-[0, 1], normalise with the ImageNet mean and std, NCHW float32.
+[0, 1], normalise with the ImageNet mean and std, NCHW float32. MobileGaze's models take
+the crop resized once, to 448x448 (``first_size=None``).
 """
 
 from __future__ import annotations
@@ -34,15 +35,21 @@ def crop(image_bgr: Image, box: Box) -> Image | None:
     return image_bgr[y0:y1, x0:x1]
 
 
-def to_tensor(crops_bgr: Sequence[Image]) -> Tensor:
-    """The model input for BGR face crops, [len(crops), 3, 448, 448].
+def to_tensor(crops_bgr: Sequence[Image], first_size: int | None = FIRST_SIZE) -> Tensor:
+    """The model input for BGR face crops, [len(crops), 3, 448, 448], through a first
+    resize to ``first_size`` (L2CS's 224; None: straight to 448).
 
-    ``cv2.dnn.blobFromImages`` does the second resize, the channel swap, the mean and the
-    scale in one pass (about 5x faster than numpy); only the division by std is left.
+    ``cv2.dnn.blobFromImages`` does the (last) resize, bilinear, the channel swap, the mean
+    and the scale in one pass (about 5x faster than numpy); only the division by std is left.
     """
-    small = [
-        cv2.resize(c, (FIRST_SIZE, FIRST_SIZE), interpolation=cv2.INTER_LINEAR) for c in crops_bgr
-    ]
+    small = (
+        list(crops_bgr)
+        if first_size is None
+        else [
+            cv2.resize(c, (first_size, first_size), interpolation=cv2.INTER_LINEAR)
+            for c in crops_bgr
+        ]
+    )
     blob = cv2.dnn.blobFromImages(
         small,
         scalefactor=1.0 / 255.0,

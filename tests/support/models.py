@@ -44,14 +44,16 @@ def write_model(
     output_names: tuple[str, str] = ("yaw", "pitch"),
     bins: int = 90,
     input_type: int = TensorProto.FLOAT,
+    input_name: str = "image",
 ) -> Path:
-    """A canonical model (or a deliberately wrong one, through the keyword arguments)."""
+    """A canonical model (or a deliberately wrong one, through the keyword arguments; a
+    MobileGaze-like one with ``input_name="input"``)."""
     weights = weights or heads()
-    image = helper.make_tensor_value_info("image", input_type, [batch, 3, size, size])
-    source = "image"
+    image = helper.make_tensor_value_info(input_name, input_type, [batch, 3, size, size])
+    source = input_name
     nodes = []
     if input_type != TensorProto.FLOAT:
-        nodes.append(helper.make_node("Cast", ["image"], ["image_f"], to=TensorProto.FLOAT))
+        nodes.append(helper.make_node("Cast", [input_name], ["image_f"], to=TensorProto.FLOAT))
         source = "image_f"
     nodes.append(helper.make_node("ReduceMean", [source], ["pooled4"], keepdims=1, axes=[2, 3]))
     nodes.append(helper.make_node("Flatten", ["pooled4"], ["pooled"], axis=1))
