@@ -12,6 +12,7 @@ from gazed.checksum import sha256_of
 from gazed.cli.options import Subparsers, config_options, count
 from gazed.config import load_config
 from gazed.errors import EXIT_OK
+from gazed.modeltools.export import ARCHS  # torch is imported only when a model is built
 
 log = structlog.get_logger("gazed")
 
@@ -21,7 +22,8 @@ def register(commands: Subparsers) -> None:
     export = commands.add_parser(
         "export-l2cs",
         help="convert the official L2CS-Net checkpoint to the canonical ONNX model",
-        description="Rebuild L2CS-Net (ResNet-50, 90 bins), load CHECKPOINT strictly, export "
+        description="Rebuild L2CS-Net (90 bins, on the ResNet-18, 34, 50, 101 or 152 "
+        "backbone the checkpoint holds), load CHECKPOINT strictly, export "
         "ONNX opset 17 with outputs yaw and pitch, and check the file against torch. "
         "Needs torch: pip install torch==2.13.0 && pip install 'gazed[export]'.",
     )
@@ -46,6 +48,13 @@ def register(commands: Subparsers) -> None:
     bench.add_argument("--model", type=Path, help="ONNX model (default: model.path if present)")
     bench.add_argument(
         "--checkpoint", type=Path, help="L2CS .pkl: the weights for --reference (and the export)"
+    )
+    bench.add_argument(
+        "--arch",
+        choices=list(ARCHS),
+        default="resnet50",
+        help="the backbone of the random-weight export, without --model or --checkpoint "
+        "(resnet50, the paper's)",
     )
     bench.add_argument("--video", type=Path, help="a video file (default: synthetic frames)")
     bench.add_argument("--frames", type=count(1, 100_000), default=60, help="frames measured (60)")
@@ -77,6 +86,7 @@ def _export(args: argparse.Namespace) -> int:
     log.info(
         "exported",
         out=str(args.out),
+        arch=check.arch,
         sha256=sha256_of(args.out),
         max_logit_diff=check.max_logit_diff,
         max_angle_diff_deg=check.max_angle_diff_deg,
@@ -92,6 +102,7 @@ def _bench(args: argparse.Namespace) -> int:
         config,
         model=args.model,
         checkpoint=args.checkpoint,
+        arch=args.arch,
         video=args.video,
         frames=args.frames,
         warmup=args.warmup,

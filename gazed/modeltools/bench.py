@@ -30,7 +30,7 @@ from gazed.errors import BenchError
 from gazed.vision.decoding import decode
 from gazed.vision.int8 import this_cpu
 from gazed.vision.l2cs import L2csEstimator
-from gazed.vision.preprocess import FIRST_SIZE, INPUT_SIZE, MEAN_RGB, STD_RGB, crop, to_tensor
+from gazed.vision.preprocess import FIRST_SIZE, INPUT_SIZE, MEAN_RGB, STD_RGB, crop
 
 Image = npt.NDArray[np.uint8]
 STAGES = ("decode", "face", "preprocess", "model", "postprocess", "core")
@@ -95,11 +95,12 @@ class _Reference:
     def __init__(self, checkpoint: Path) -> None:
         import torch
 
-        from gazed.modeltools.export import build_l2cs, load_checkpoint
+        from gazed.modeltools.export import arch_of, build_l2cs, load_checkpoint
 
         self.torch = torch
-        self.model = build_l2cs()
-        self.model.load_state_dict(load_checkpoint(checkpoint), strict=True)
+        state = load_checkpoint(checkpoint)
+        self.model = build_l2cs(arch_of(state))
+        self.model.load_state_dict(state, strict=True)
         self.model.eval()
         self.mean = torch.tensor(MEAN_RGB).view(3, 1, 1)
         self.std = torch.tensor(STD_RGB).view(3, 1, 1)
@@ -149,13 +150,13 @@ def _decoded(heads: tuple[Any, Any]) -> tuple[float, float]:
     return float(decode(yaw.numpy())[0][0]), float(decode(pitch.numpy())[0][0])
 
 
-def _random_checkpoint(folder: Path) -> Path:
+def _random_checkpoint(folder: Path, arch: str = "resnet50") -> Path:
     import torch
 
     from gazed.modeltools.export import build_l2cs
 
     torch.manual_seed(0)
-    state = build_l2cs().state_dict()
+    state = build_l2cs(arch).state_dict()
     for head in ("fc_yaw_gaze", "fc_pitch_gaze"):  # peaked bins, like trained weights
         state[f"{head}.weight"] = state[f"{head}.weight"] * 300.0
     path = folder / "random_l2cs.pkl"
@@ -177,6 +178,7 @@ def run_bench(
     *,
     model: Path | None = None,
     checkpoint: Path | None = None,
+    arch: str = "resnet50",
     video: Path | None = None,
     frames: int = 60,
     warmup: int = 5,
@@ -201,8 +203,8 @@ def run_bench(
             from gazed.modeltools.export import export_l2cs
 
             if checkpoint is None:
-                checkpoint = _random_checkpoint(folder)
-                notes.append("random weights: no real L2CS weights were given")
+                checkpoint = _random_checkpoint(folder, arch)
+                notes.append(f"random weights ({arch}): no real L2CS weights were given")
             model = folder / "l2cs.onnx"
             export_l2cs(checkpoint, model)
             sha256 = ""  # made here, so nothing to check it against
@@ -302,7 +304,7 @@ def _measure(
             ref_totals.append(decode_ms + face_ms + core_ms + sum(ref_ms.values()))
             # Outside the timings: our angles without the spread gate, and the reference
             # model on our tensor, which isolates the models from the preprocessing.
-            tensor = to_tensor([pixels])
+            tensor = estimator.model.tensor([pixels])
             ours_angles = estimator.model.angles(tensor)
             yaw, pitch = float(ours_angles.yaw_deg[0]), float(ours_angles.pitch_deg[0])
             angle_diff = max(angle_diff, abs(ref_yaw - yaw), abs(ref_pitch - pitch))

@@ -1,10 +1,12 @@
 """The official L2CS-Net checkpoint to the canonical ONNX model (``gazed export-l2cs``).
 
 The architecture is rebuilt in plain torch (no torchvision) with the official module names,
-so the state dict loads with ``strict=True``. The exported file has one float32 input
-``image`` of shape [batch, 3, 448, 448] (algorithm.md, 2.2) and two float32 outputs, ``yaw``
-and ``pitch``, each [batch, 90] bin logits; ``--decoded`` adds the decoding to the graph and
-outputs ``yaw_deg``, ``pitch_deg``, ``yaw_spread_deg``, ``pitch_spread_deg`` ([batch] each).
+so the state dict loads with ``strict=True``; its backbone (ResNet-18, 34, 50, 101 or 152,
+as L2CS's own ``getArch`` builds them) is read off the checkpoint's keys. The exported
+file has one float32 input ``image`` of shape [batch, 3, 448, 448] (algorithm.md, 2.2) and
+two float32 outputs, ``yaw`` and ``pitch``, each [batch, 90] bin logits; ``--decoded`` adds
+the decoding to the graph and outputs ``yaw_deg``, ``pitch_deg``, ``yaw_spread_deg``,
+``pitch_spread_deg`` ([batch] each).
 
 The L2CS naming trap (algorithm.md, 1) is resolved here, once: the first head,
 ``fc_yaw_gaze``, is the horizontal angle. Its training target is column 0 of Gaze360's
@@ -18,6 +20,7 @@ torch is an optional dependency (the ``export`` extra), imported only by this mo
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -34,8 +37,16 @@ from gazed.vision.preprocess import INPUT_SIZE
 OPSET = 17
 LOGIT_TOLERANCE = 1e-4
 ANGLE_TOLERANCE_DEG = 0.01
-RESNET50_LAYERS = (3, 4, 6, 3)
-FEATURES = 2048
+ARCHS: dict[str, tuple[str, tuple[int, int, int, int]]] = {
+    "resnet18": ("basic", (2, 2, 2, 2)),
+    "resnet34": ("basic", (3, 4, 6, 3)),
+    "resnet50": ("bottleneck", (3, 4, 6, 3)),
+    "resnet101": ("bottleneck", (3, 4, 23, 3)),
+    "resnet152": ("bottleneck", (3, 8, 36, 3)),
+}
+"""L2CS's own ``getArch``: each backbone's block and blocks per stage (ResNet-50 is the
+paper's, and the official weights')."""
+ARCH_NAMES = {arch: arch.replace("resnet", "ResNet-") for arch in ARCHS}
 
 
 def _torch() -> Any:
@@ -48,11 +59,33 @@ def _torch() -> Any:
     return torch
 
 
-def build_l2cs(num_bins: int = BINS) -> Any:
-    """L2CS-Net with a ResNet-50 backbone and the official module names, in plain torch."""
+def build_l2cs(arch: str = "resnet50", num_bins: int = BINS) -> Any:
+    """L2CS-Net on the ResNet backbone ``arch`` (:data:`ARCHS`) with the official module
+    names, in plain torch."""
     torch = _torch()
     nn = torch.nn
     module: Any = nn.Module
+    kind, blocks_per_stage = ARCHS[arch]
+
+    class BasicBlock(module):  # type: ignore[misc]
+        expansion = 1
+
+        def __init__(self, inplanes: int, planes: int, stride: int, downsample: Any) -> None:
+            super().__init__()
+            self.conv1 = nn.Conv2d(
+                inplanes, planes, kernel_size=3, stride=stride, padding=1, bias=False
+            )
+            self.bn1 = nn.BatchNorm2d(planes)
+            self.relu = nn.ReLU(inplace=True)
+            self.conv2 = nn.Conv2d(planes, planes, kernel_size=3, padding=1, bias=False)
+            self.bn2 = nn.BatchNorm2d(planes)
+            self.downsample = downsample
+
+        def forward(self, x: Any) -> Any:
+            identity = x if self.downsample is None else self.downsample(x)
+            out = self.relu(self.bn1(self.conv1(x)))
+            out = self.bn2(self.conv2(out))
+            return self.relu(out + identity)
 
     class Bottleneck(module):  # type: ignore[misc]
         expansion = 4
@@ -77,6 +110,9 @@ def build_l2cs(num_bins: int = BINS) -> Any:
             out = self.bn3(self.conv3(out))
             return self.relu(out + identity)
 
+    block: Any = Bottleneck if kind == "bottleneck" else BasicBlock
+    features = 512 * block.expansion
+
     class L2CS(module):  # type: ignore[misc]
         def __init__(self) -> None:
             super().__init__()
@@ -85,26 +121,27 @@ def build_l2cs(num_bins: int = BINS) -> Any:
             self.bn1 = nn.BatchNorm2d(64)
             self.relu = nn.ReLU(inplace=True)
             self.maxpool = nn.MaxPool2d(kernel_size=3, stride=2, padding=1)
-            self.layer1 = self._layer(64, RESNET50_LAYERS[0], 1)
-            self.layer2 = self._layer(128, RESNET50_LAYERS[1], 2)
-            self.layer3 = self._layer(256, RESNET50_LAYERS[2], 2)
-            self.layer4 = self._layer(512, RESNET50_LAYERS[3], 2)
+            self.layer1 = self._layer(64, blocks_per_stage[0], 1)
+            self.layer2 = self._layer(128, blocks_per_stage[1], 2)
+            self.layer3 = self._layer(256, blocks_per_stage[2], 2)
+            self.layer4 = self._layer(512, blocks_per_stage[3], 2)
             self.avgpool = nn.AdaptiveAvgPool2d((1, 1))
-            self.fc_yaw_gaze = nn.Linear(FEATURES, num_bins)
-            self.fc_pitch_gaze = nn.Linear(FEATURES, num_bins)
+            self.fc_yaw_gaze = nn.Linear(features, num_bins)
+            self.fc_pitch_gaze = nn.Linear(features, num_bins)
             # Unused by the forward pass, but in the official checkpoint.
-            self.fc_finetune = nn.Linear(FEATURES + 3, 3)
+            self.fc_finetune = nn.Linear(features + 3, 3)
 
         def _layer(self, planes: int, blocks: int, stride: int) -> Any:
             downsample = None
-            if stride != 1 or self.inplanes != planes * 4:
+            out = planes * block.expansion
+            if stride != 1 or self.inplanes != out:
                 downsample = nn.Sequential(
-                    nn.Conv2d(self.inplanes, planes * 4, kernel_size=1, stride=stride, bias=False),
-                    nn.BatchNorm2d(planes * 4),
+                    nn.Conv2d(self.inplanes, out, kernel_size=1, stride=stride, bias=False),
+                    nn.BatchNorm2d(out),
                 )
-            layers = [Bottleneck(self.inplanes, planes, stride, downsample)]
-            self.inplanes = planes * 4
-            layers += [Bottleneck(self.inplanes, planes, 1, None) for _ in range(1, blocks)]
+            layers = [block(self.inplanes, planes, stride, downsample)]
+            self.inplanes = out
+            layers += [block(self.inplanes, planes, 1, None) for _ in range(1, blocks)]
             return nn.Sequential(*layers)
 
         def forward(self, x: Any) -> tuple[Any, Any]:
@@ -114,6 +151,19 @@ def build_l2cs(num_bins: int = BINS) -> Any:
             return self.fc_yaw_gaze(x), self.fc_pitch_gaze(x)
 
     return L2CS()
+
+
+def arch_of(state: Mapping[str, Any]) -> str:
+    """The backbone of an L2CS state dict, from its keys: the block (a ``conv3`` in each
+    bottleneck) and the blocks of each stage; ResNet-50 when they match no :data:`ARCHS`,
+    so that the checkpoint's errors are told against the paper's architecture."""
+    kind = "bottleneck" if "layer1.0.conv3.weight" in state else "basic"
+    counts = tuple(
+        len({key.split(".")[1] for key in state if key.startswith(f"layer{stage}.")})
+        for stage in range(1, 5)
+    )
+    found = [arch for arch, known in ARCHS.items() if known == (kind, counts)]
+    return found[0] if found else "resnet50"
 
 
 def _decoded(model: Any) -> Any:
@@ -141,7 +191,8 @@ def _decoded(model: Any) -> Any:
 
 
 def load_checkpoint(path: Path) -> dict[str, Any]:
-    """The state dict of an official L2CS checkpoint, checked against the architecture."""
+    """The state dict of an official L2CS checkpoint, checked against its architecture
+    (:func:`arch_of`)."""
     torch = _torch()
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
@@ -158,7 +209,9 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
         raise ExportError(f"{path}: not a state dict (a mapping of names to tensors)")
     if state and all(k.startswith("module.") for k in state):  # saved from DataParallel
         state = {k.removeprefix("module."): v for k, v in state.items()}
-    expected = build_l2cs().state_dict()
+    arch = arch_of(state)
+    name = ARCH_NAMES[arch]
+    expected = build_l2cs(arch).state_dict()
     missing = sorted(set(expected) - set(state))
     extra = sorted(set(state) - set(expected))
     if missing or extra:
@@ -167,12 +220,12 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
             parts.append(f"{len(missing)} missing (e.g. {', '.join(missing[:3])})")
         if extra:
             parts.append(f"{len(extra)} unexpected (e.g. {', '.join(extra[:3])})")
-        raise ExportError(f"{path}: not an L2CS-Net ResNet-50 checkpoint: keys {'; '.join(parts)}")
+        raise ExportError(f"{path}: not an L2CS-Net {name} checkpoint: keys {'; '.join(parts)}")
     for name, tensor in expected.items():
         if tuple(state[name].shape) != tuple(tensor.shape):
             raise ExportError(
                 f"{path}: {name} has shape {list(state[name].shape)}, "
-                f"L2CS-Net ResNet-50 with 90 bins needs {list(tensor.shape)}"
+                f"L2CS-Net {name} with 90 bins needs {list(tensor.shape)}"
             )
         if state[name].is_floating_point() and not bool(torch.isfinite(state[name]).all()):
             raise ExportError(f"{path}: {name} holds nan or inf values")
@@ -187,6 +240,8 @@ class ExportCheck:
     """Largest logit difference; None for a decoded export, which has no logits."""
     max_angle_diff_deg: float
     """Largest difference of the decoded angles and spreads, degrees."""
+    arch: str = "resnet50"
+    """The backbone the checkpoint holds (:data:`ARCHS`)."""
 
 
 def export_l2cs(
@@ -194,8 +249,10 @@ def export_l2cs(
 ) -> ExportCheck:
     """Export ``checkpoint`` to ``out`` and check the file with ONNX Runtime against torch."""
     torch = _torch()
-    model = build_l2cs()
-    model.load_state_dict(load_checkpoint(checkpoint), strict=True)
+    state = load_checkpoint(checkpoint)
+    arch = arch_of(state)
+    model = build_l2cs(arch)
+    model.load_state_dict(state, strict=True)
     model.eval()
     module = _decoded(model) if decoded else model
     module.eval()  # export restores each module's mode: the wrapper must not be training
@@ -225,7 +282,9 @@ def export_l2cs(
                 do_constant_folding=True,
                 dynamo=False,
             )
-        result = _check(model, tmp, decoded=decoded, batch=check_batch, seed=seed)
+        result = dataclasses.replace(
+            _check(model, tmp, decoded=decoded, batch=check_batch, seed=seed), arch=arch
+        )
         tmp.replace(out)
     except OSError as why:
         raise ExportError(f"{out}: cannot write the model: {why.strerror}") from None

@@ -16,7 +16,12 @@ torch = pytest.importorskip("torch", reason="the exporter needs torch (the expor
 onnx = pytest.importorskip("onnx", reason="the exporter check needs onnx")
 
 from gazed.errors import ExportError  # noqa: E402
-from gazed.modeltools.export import build_l2cs, export_l2cs, load_checkpoint  # noqa: E402
+from gazed.modeltools.export import (  # noqa: E402
+    arch_of,
+    build_l2cs,
+    export_l2cs,
+    load_checkpoint,
+)
 from gazed.vision.gaze_model import GazeModel  # noqa: E402
 from gazed.vision.preprocess import INPUT_SIZE  # noqa: E402
 from tests.support.cli import run_cli  # noqa: E402
@@ -163,3 +168,39 @@ def test_the_command_exits_2_on_a_bad_checkpoint(tmp_path: Path) -> None:
     assert result.code == 2
     assert "not a torch checkpoint" in result.err
     assert not (tmp_path / "out.onnx").exists()
+
+
+@pytest.mark.parametrize(
+    ("arch", "features", "last_block"),
+    [("resnet18", 512, "layer4.1.conv2.weight"), ("resnet34", 512, "layer3.5.conv2.weight")],
+)
+def test_the_lighter_backbones_of_getarch_export_and_run(
+    tmp_path: Path, arch: str, features: int, last_block: str
+) -> None:
+    """ResNet-18 and 34 (L2CS's BasicBlock backbones): read off the checkpoint's keys,
+    exported, and run by gazed as it runs the paper's ResNet-50."""
+    torch.manual_seed(1)
+    state: dict[str, Any] = build_l2cs(arch).state_dict()
+    assert state["fc_yaw_gaze.weight"].shape == (90, features)
+    assert last_block in state
+    assert not any(".conv3." in key for key in state)  # no bottlenecks
+    assert arch_of(state) == arch
+    for head in ("fc_yaw_gaze", "fc_pitch_gaze"):
+        state[f"{head}.weight"] = state[f"{head}.weight"] * 300.0
+    path = tmp_path / f"{arch}.pkl"
+    torch.save(state, path)
+    check = export_l2cs(path, tmp_path / f"{arch}.onnx")
+    assert check.arch == arch
+    assert check.max_logit_diff is not None
+    assert check.max_logit_diff <= 1e-4
+    model = GazeModel(tmp_path / f"{arch}.onnx")
+    x = np.random.default_rng(2).standard_normal((1, 3, INPUT_SIZE, INPUT_SIZE))
+    assert np.isfinite(model.angles(x.astype(np.float32)).yaw_deg).all()
+
+
+def test_a_checkpoint_of_no_known_backbone_is_told_against_resnet_50(tmp_path: Path) -> None:
+    state = build_l2cs("resnet18").state_dict()
+    odd = {k: v for k, v in state.items() if not k.startswith("layer4.1.")}
+    assert arch_of(odd) == "resnet50"
+    with pytest.raises(ExportError, match=r"not an L2CS-Net ResNet-50 checkpoint: keys"):
+        load_checkpoint(_save(tmp_path, odd))
