@@ -59,7 +59,7 @@ EXPECTED = (
 MOBILEGAZE_INPUT = "input"
 """What MobileGaze's exporter names the input (gazed's own exports name it ``image``)."""
 FIRST_RESIZE = {"l2cs": FIRST_SIZE, "mobilegaze": None}
-"""Each layout's first resize of the crop (algorithm.md 2.2): L2CS's 224, or none."""
+"""Each layout's first resize of the crop (algorithm.md 2.2 and 12): L2CS's 224, or none."""
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -198,7 +198,7 @@ class GazeModel:
         )
 
     def tensor(self, crops_bgr: list[Image]) -> Tensor:
-        """The input of this model's layout for BGR face crops (algorithm.md 2.2)."""
+        """The input of this model's layout for BGR face crops (algorithm.md 2.2, 12)."""
         return to_tensor(crops_bgr, first_size=FIRST_RESIZE[self.layout])
 
     def run(self, batch: npt.NDArray[np.float32]) -> list[npt.NDArray[np.float32]]:
