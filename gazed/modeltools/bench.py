@@ -247,10 +247,14 @@ def run_bench(
 def _int8_report(target: str | None) -> dict[str, str]:
     """This CPU and the int8 kernels it runs, and which CPUs the model is exact on."""
     cpu = this_cpu()
+    if target is None:
+        described = "none (not an int8 model of gazed's)"
+    else:  # a model gazed refuses never gets here (gazed/vision/int8.py)
+        described = f"{target} (exact on this CPU)"
     return {
         "cpu": cpu.name if cpu is not None else "unknown",
         "int8_path": cpu.int8_path if cpu is not None else "unknown: no x86 flags to read",
-        "int8_target": target or "none (not an int8 model of gazed's)",
+        "int8_target": described,
     }
 
 

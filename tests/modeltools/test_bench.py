@@ -12,7 +12,7 @@ from gazed.errors import BenchError
 from gazed.modeltools.bench import run_bench
 from gazed.vision.int8 import this_cpu
 from tests.support.cli import run_cli
-from tests.support.models import write_model
+from tests.support.models import marked, write_model
 from tests.support.paths import asset
 
 
@@ -41,6 +41,9 @@ def test_bench_text_table(tmp_path: Path) -> None:
     assert "median ms" in result.out
     assert "fps" in result.out
     assert "int8 path " in result.out.splitlines()[2]
+    int8 = marked(write_model(tmp_path / "int8.onnx"), "any")
+    result = run_cli("bench", "--model", int8, "--face", "none", "--frames", "1", "--warmup", "0")
+    assert result.out.splitlines()[1] == f"model {int8}, int8 target any (exact on this CPU)"
 
 
 def test_bench_on_the_real_clip_with_yunet(tmp_path: Path) -> None:

@@ -131,6 +131,17 @@ def write_conv_model(path: Path, seed: int = 0) -> Path:
     return _saved(helper.make_graph(nodes, "conv_l2cs", [image], outputs, initializers), path)
 
 
+def marked(path: Path, target: str) -> Path:
+    """The model at ``path`` marked as scripts/quantize_int8.py marks an int8 file made for
+    ``target`` (gazed/vision/int8.py)."""
+    from gazed.vision.int8 import metadata
+
+    model = onnx.load(str(path))
+    helper.set_model_props(model, metadata(target))
+    onnx.save(model, str(path))
+    return path
+
+
 def _saved(graph: onnx.GraphProto, path: Path) -> Path:
     """``graph`` as a checked opset-17 model in ``path``."""
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])

@@ -6,7 +6,6 @@ import platform
 from pathlib import Path
 
 import numpy as np
-import onnx
 import pytest
 from onnx import TensorProto, helper, numpy_helper
 
@@ -18,11 +17,10 @@ from gazed.vision.int8 import (
     TARGET_KEY,
     Cpu,
     check_target,
-    metadata,
     parse_cpuinfo,
     this_cpu,
 )
-from tests.support.models import run_model, write_model
+from tests.support.models import marked, run_model, write_model
 
 X86 = platform.machine().lower() in ("x86_64", "amd64")
 
@@ -84,13 +82,6 @@ def test_7_bit_weights_are_exact_here_and_8_bit_ones_only_with_vnni() -> None:
             assert wrong == 0, f"weights in +-{limit} on {cpu}"
         else:  # what --target vnni refuses: the kernel clips the pairs at 16 bits here
             assert wrong > 0, f"weights in +-{limit} on {cpu}"
-
-
-def marked(path: Path, target: str) -> Path:
-    model = onnx.load(str(path))
-    helper.set_model_props(model, metadata(target))
-    onnx.save(model, str(path))
-    return path
 
 
 NO_VNNI = Cpu("AMD EPYC", frozenset({"avx2"}))
