@@ -153,10 +153,18 @@ def test_topic_and_all_do_not_go_together() -> None:
     assert "not allowed with argument" in result.err
 
 
+# Ctrl-C as in a terminal: a suite started in the background of a script (`pytest &`)
+# hands its children SIGINT ignored, and Python then never raises KeyboardInterrupt.
+AS_IN_A_TERMINAL = (
+    "import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+    "sys.argv[0] = 'gazed'; runpy.run_module('gazed.cli', run_name='__main__')"
+)
+
+
 def test_without_a_daemon_it_says_what_it_waits_for_and_stops_on_ctrl_c() -> None:
     endpoint = f"tcp://127.0.0.1:{free_port()}"
     process = subprocess.Popen(
-        [sys.executable, "-m", "gazed.cli", "events", "--endpoint", endpoint],
+        [sys.executable, "-c", AS_IN_A_TERMINAL, "events", "--endpoint", endpoint],
         cwd=REPO,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,

@@ -205,6 +205,8 @@ async def main():
         first = await start_session(daemon.control.endpoint, participant="p1")
         await until(lambda: bool(daemon.finished_sessions), 60)
         await until(lambda: any(not h["recording_ok"] for h in events.of("health")), 10)
+        # Published when the session ended; its subscriber may hear it a moment later.
+        await until(lambda: any(e["event"] == "ended" for e in events.of("session", first)), 10)
         out["status"] = await request(daemon.control.endpoint, {"cmd": "status"})
         out["second"] = await start_session(daemon.control.endpoint, participant="p2")
         out["status_after"] = await request(daemon.control.endpoint, {"cmd": "status"})

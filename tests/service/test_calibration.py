@@ -394,7 +394,7 @@ async def test_gazed_calibrate_prints_the_summary_or_one_line(tmp_path: Path, ro
 
 
 _FULL_CHECK = """
-import asyncio, json, resource, sys
+import asyncio, contextlib, json, resource, sys
 from pathlib import Path
 from gazed.service.control import request
 from gazed.service.daemon import Daemon
@@ -402,6 +402,7 @@ from robot_adapters.mock_robot import MockRobot
 from tests.service.test_calibration import CHECK, calibrate, looks_as_asked
 from tests.support.live import FPS, live_config, running
 from tests.support.models import FACE_GREY, grey_frames
+from tests.support.streams import until
 
 tmp = Path(sys.argv[1])
 robot = MockRobot(grey_frames(FACE_GREY), fps=FPS, seconds_per_word=0.05)
@@ -417,6 +418,10 @@ async def main():
         status = await request(daemon.control.endpoint, {"cmd": "status"})
         asker.cancel()
         kept = daemon._parts.sessions.calibration("p1")
+        # The check's last event is published before its reply, but reaches the subscriber
+        # over its own socket: wait for it, or for the 10 s that say it never came.
+        with contextlib.suppress(AssertionError):
+            await until(lambda: len(events.of("calibration")) >= 2, 10)
     out = {"reply": reply, "status": status, "kept": kept is not None,
            "events": [e["event"] for e in events.of("calibration")]}
     print("RESULT", json.dumps(out), flush=True)
