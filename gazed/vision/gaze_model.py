@@ -27,7 +27,7 @@ from gazed.checksum import sha256_of
 from gazed.config import SPIN_WAIT_US, ModelConfig
 from gazed.errors import ModelError
 from gazed.vision.decoding import BINS, decode
-from gazed.vision.int8 import TARGET_KEY, check_target, this_cpu
+from gazed.vision.int8 import check_target, target_of, this_cpu
 from gazed.vision.preprocess import FIRST_SIZE, INPUT_SIZE, Image, Tensor, to_tensor
 
 log = structlog.get_logger("gazed.model")
@@ -183,8 +183,8 @@ class GazeModel:
             signature.outputs,
         )
         self.input_name, self._fixed_batch = signature.input_name, signature.fixed_batch
-        metadata: dict[str, str] = self._session.get_modelmeta().custom_metadata_map
-        self.int8_target: str | None = metadata.get(TARGET_KEY)
+        meta = self._session.get_modelmeta()
+        self.int8_target: str | None = target_of(meta.custom_metadata_map, meta.producer_name)
         """Which CPUs this int8 file is exact on (gazed/vision/int8.py); None for fp32."""
         # Whatever the first provider, nodes it lacks run on the CPU provider's kernels.
         check_target(path, self.int8_target, this_cpu())
@@ -253,6 +253,12 @@ def _check_signature(session: Any, path: Path, layout: str) -> _Signature:
     outputs = {o.name: o for o in session.get_outputs()}
     if layout == "auto":
         layout = "mobilegaze" if image.name == MOBILEGAZE_INPUT else "l2cs"
+        if layout == "mobilegaze":
+            log.info(
+                "model.layout auto: MobileGaze, by its input's name",
+                input=image.name,
+                hint='an L2CS export whose input is named "input": set model.layout = "l2cs"',
+            )
     if layout == "mobilegaze":
         heads = session.get_outputs()
         if len(heads) != 2 or any(not _logits(o) for o in heads):

@@ -10,12 +10,16 @@ every sum is exact on every x86-64 CPU. VNNI (``vpdpbusd``) and AMX add the prod
 
 ``scripts/quantize_int8.py`` writes, in the model's metadata, which CPUs its file is exact
 on (:data:`TARGET_KEY`): ``any`` (7-bit weights, the default) or ``vnni`` (8-bit weights, an
-explicit choice), and gazed refuses a ``vnni`` model on the CPU provider of a CPU that has
-no VNNI rather than give wrong gaze there.
+explicit choice). gazed refuses a ``vnni`` model on a CPU that has no VNNI, whatever the
+provider (nodes a GPU provider lacks run on the CPU's kernels), rather than give wrong gaze
+there; so it does an int8 file from ONNX Runtime's quantiser that says nothing of its
+target (:data:`UNMARKED`: made by gazed before the targets, or elsewhere), whose weights
+may use all 8 bits.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,6 +32,10 @@ WEIGHTS_KEY = "gazed.int8.weights"
 TARGET_ANY = "any"
 TARGET_VNNI = "vnni"
 TARGETS = (TARGET_ANY, TARGET_VNNI)
+UNMARKED = "unmarked"
+"""The target of an ONNX Runtime int8 file without :data:`TARGET_KEY`: exact only with VNNI."""
+QUANTISER = "onnx.quantize"
+"""The producer name ONNX Runtime's quantiser writes into the files it makes."""
 WEIGHT_LIMIT = {TARGET_ANY: 64, TARGET_VNNI: 127}
 """The largest weight magnitude of each target: 7 bits for ``any``, 8 for ``vnni``."""
 SAFE_WEIGHT = WEIGHT_LIMIT[TARGET_ANY]
@@ -102,14 +110,20 @@ def this_cpu(cpuinfo: Path = CPUINFO) -> Cpu | None:
         return None
 
 
-def check_target(path: Path, target: str | None, cpu: Cpu | None) -> None:
-    """Refuse an int8 file (``target`` from its metadata) that is not exact on ``cpu``.
+def target_of(metadata: Mapping[str, str], producer: str) -> str | None:
+    """The int8 target of a model from its metadata and producer; None for a model that no
+    int8 quantiser made (fp32)."""
+    target = metadata.get(TARGET_KEY)
+    if target is None and producer == QUANTISER:
+        return UNMARKED
+    return target
 
-    A file without the key is not gazed's int8 (fp32, or made elsewhere) and is not checked.
-    """
+
+def check_target(path: Path, target: str | None, cpu: Cpu | None) -> None:
+    """Refuse an int8 file (``target`` from :func:`target_of`) that is not exact on ``cpu``."""
     if target is None or target == TARGET_ANY:
         return
-    if target not in TARGETS:
+    if target not in (*TARGETS, UNMARKED):
         raise ModelError(
             f"model.path = {str(path)!r}: its metadata {TARGET_KEY} = {target!r} is not one "
             f"of {', '.join(TARGETS)}; make the file again with scripts/quantize_int8.py"
@@ -117,8 +131,14 @@ def check_target(path: Path, target: str | None, cpu: Cpu | None) -> None:
     if cpu is not None and cpu.vnni:
         return
     which = "this CPU's features cannot be read" if cpu is None else f"{cpu.name} has no VNNI"
+    made = (
+        "made with --target vnni"
+        if target == TARGET_VNNI
+        else f"that does not say which CPUs it is exact on (no {TARGET_KEY}: made before "
+        "the targets, or elsewhere)"
+    )
     raise ModelError(
-        f"model.path = {str(path)!r}: an int8 model made with --target vnni, and {which}: "
+        f"model.path = {str(path)!r}: an int8 model {made}, and {which}: "
         "its 16-bit int8 sums can saturate here and give wrong gaze; make the model again "
         "with scripts/quantize_int8.py --target any (exact on every x86-64 CPU), or use "
         "the fp32 model"

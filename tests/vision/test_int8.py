@@ -6,6 +6,7 @@ import platform
 from pathlib import Path
 
 import numpy as np
+import onnx
 import pytest
 from onnx import TensorProto, helper, numpy_helper
 
@@ -80,7 +81,8 @@ def test_7_bit_weights_are_exact_here_and_8_bit_ones_only_with_vnni() -> None:
         cpu = this_cpu()
         if limit == SAFE_WEIGHT or (cpu is not None and cpu.vnni):
             assert wrong == 0, f"weights in +-{limit} on {cpu}"
-        else:  # what --target vnni refuses: the kernel clips the pairs at 16 bits here
+        elif cpu is not None and cpu.flags & {"avx2", "avx512bw"}:
+            # What --target vnni refuses: the vpmaddubsw kernels clip the pairs at 16 bits.
             assert wrong > 0, f"weights in +-{limit} on {cpu}"
 
 
@@ -109,6 +111,27 @@ def test_a_vnni_model_is_refused_on_a_cpu_without_vnni(
     monkeypatch.setattr(gaze_model, "this_cpu", lambda: None)
     with pytest.raises(ModelError, match="and this CPU's features cannot be read: its 16-bit"):
         GazeModel(vnni)
+
+
+def test_an_unmarked_int8_file_is_exact_only_with_vnni(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """What scripts/quantize_int8.py made before the targets: ONNX Runtime's quantiser's
+    file, 8-bit weights, nothing in the metadata."""
+    path = write_model(tmp_path / "old.onnx")
+    model = onnx.load(str(path))
+    model.producer_name = "onnx.quantize"
+    onnx.save(model, str(path))
+    monkeypatch.setattr(gaze_model, "this_cpu", lambda: NO_VNNI)
+    with pytest.raises(ModelError) as refused:
+        GazeModel(path)
+    assert str(refused.value).startswith(
+        f"model.path = {str(path)!r}: an int8 model that does not say which CPUs it is exact "
+        f"on (no {TARGET_KEY}: made before the targets, or elsewhere), and AMD EPYC has no "
+        "VNNI: its 16-bit int8 sums can saturate here"
+    )
+    monkeypatch.setattr(gaze_model, "this_cpu", lambda: VNNI)
+    assert GazeModel(path).int8_target == "unmarked"
 
 
 def test_an_unknown_target_is_one_line() -> None:
