@@ -48,6 +48,7 @@ from gazed.modeltools.int8_kernels import (
     route_to_gemm,
     single_conv,
 )
+from gazed.modeltools.int8_marks import mark
 from gazed.modeltools.space_to_depth import rewrite_stem
 from gazed.study.analyze import video_frames
 from gazed.vision.faces import YunetDetector
@@ -199,10 +200,12 @@ def _same_outputs(a: onnx.ModelProto, b: onnx.ModelProto, tensors: list[Tensor])
     return True
 
 
-def choose_kernels(qdq: Path, out: Path, tensors: list[Tensor], mode: str) -> dict[str, object]:
-    """Write ``qdq`` to ``out`` with each convolution on the kernel ``mode`` asks for, after
-    checking that the written model's outputs are bit for bit those of ``qdq`` on
-    ``tensors``.
+def choose_kernels(
+    qdq: Path, out: Path, tensors: list[Tensor], mode: str, target: str = TARGET_ANY
+) -> dict[str, object]:
+    """Write ``qdq`` to ``out`` with each convolution on the kernel ``mode`` asks for,
+    marked for ``target`` (gazed/modeltools/int8_marks.py), after checking that the written
+    model's outputs are bit for bit those of ``qdq`` on ``tensors``.
 
     ``measure`` times every convolution on both kernels, then the whole model three ways
     (all direct, which is ONNX Runtime's own choice, as measured, all QGEMM) and keeps the
@@ -222,6 +225,7 @@ def choose_kernels(qdq: Path, out: Path, tensors: list[Tensor], mode: str) -> di
         paths = {label: Path(scratch) / f"{label}.onnx" for label in candidates}
         routed = {label: route_to_gemm(model, chosen) for label, chosen in candidates.items()}
         for label, candidate in routed.items():
+            mark(candidate, target)
             onnx.save(candidate, str(paths[label]))
         with _runtime_errors("timing the whole model"):
             if len(paths) > 1:
@@ -246,15 +250,6 @@ def choose_kernels(qdq: Path, out: Path, tensors: list[Tensor], mode: str) -> di
     if whole:
         report["whole_model_ms"] = whole
     return report
-
-
-def mark(path: Path, target: str) -> None:
-    """Write into the model at ``path`` which CPUs it is exact on (gazed/vision/int8.py)."""
-    model = onnx.load(str(path))
-    onnx.helper.set_model_props(
-        model, {**{p.key: p.value for p in model.metadata_props}, **metadata(target)}
-    )
-    onnx.save(model, str(path))
 
 
 def compare(fp32: GazeModel, int8: GazeModel, held_out: list[Tensor]) -> dict[str, float]:
@@ -311,9 +306,13 @@ def main(argv: list[str] | None = None) -> int:
         if args.target != TARGET_ANY and (cpu is None or not cpu.vnni):
             print(
                 f"quantize_int8: --target {args.target}: "
-                f"{'this CPU' if cpu is None else cpu.name} has no VNNI, so the file could "
-                "not be checked here; make it on the machine that will run it, or use "
-                f"--target {TARGET_ANY}",
+                + (
+                    "this CPU's features cannot be read"
+                    if cpu is None
+                    else f"{cpu.name} has no VNNI"
+                )
+                + ", so the file could not be checked here; make it on the machine that will "
+                f"run it, or use --target {TARGET_ANY}",
                 file=sys.stderr,
             )
             return 2
@@ -347,8 +346,7 @@ def main(argv: list[str] | None = None) -> int:
             report["stem"] = "space-to-depth" if stem is not None else "as exported"
             quantize(source, qdq, calibration, fp32.input_name, args.target)
             timed = held_out[:10]
-            report.update(choose_kernels(qdq, args.out, timed, args.conv_kernels))
-            mark(args.out, args.target)
+            report.update(choose_kernels(qdq, args.out, timed, args.conv_kernels, args.target))
         report.update(compare(fp32, GazeModel(args.out, layout=fp32.layout), held_out))
     except GazedError as why:
         print(f"quantize_int8: {why}", file=sys.stderr)

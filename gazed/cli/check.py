@@ -24,7 +24,7 @@ import numpy as np
 
 from gazed.cli.options import Subparsers, config_options
 from gazed.config import load_config
-from gazed.errors import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, GazedError
+from gazed.errors import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, GazedError, ModelError
 from gazed.logs import configure_logging
 
 if TYPE_CHECKING:
@@ -157,7 +157,11 @@ def _gaze_model(config: Config, report: Report) -> Any:
         return None
     try:
         model = GazeModel.from_config(m, verify=False)  # its sha256 was checked above
-        angles = model.angles(model.tensor([np.full((448, 448, 3), 128, dtype=np.uint8)]))
+        angles = model.angles(model.tensor([_grey()]))
+    except ModelError as why:
+        # The line says what to do for what it found (a layout, an int8 target, the file).
+        report.fail("gaze model", str(why), "do what the line above says (models/README.md)")
+        return None
     except GazedError as why:
         report.fail("gaze model", str(why), "export it again with gazed export-l2cs")
         return None
@@ -177,6 +181,13 @@ def _gaze_model(config: Config, report: Report) -> Any:
     return model
 
 
+def _grey() -> Any:
+    """A face crop for the model checks: mid-grey, the size the model takes."""
+    from gazed.vision.preprocess import INPUT_SIZE
+
+    return np.full((INPUT_SIZE, INPUT_SIZE, 3), 128, dtype=np.uint8)
+
+
 def _inference_rate(config: Config, model: Any, report: Report) -> None:
     """How many inferences a second the model alone runs here, against ``model.min_fps``."""
     import time
@@ -184,8 +195,7 @@ def _inference_rate(config: Config, model: Any, report: Report) -> None:
     if model is None:
         report.skip("inference rate", "no gaze model to run")
         return
-    tensor = model.tensor([np.full((448, 448, 3), 128, dtype=np.uint8)])
-    model.run(tensor)  # the first inference allocates; the daemon pays it once
+    tensor = model.tensor([_grey()])  # the gaze model's check ran the first, allocating
     spent: list[float] = []
     started = time.perf_counter()
     # Five inferences, or as many as fit in RATE_S when each is slow (at least two).

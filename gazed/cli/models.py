@@ -12,7 +12,7 @@ from gazed.checksum import sha256_of
 from gazed.cli.options import Subparsers, config_options, count
 from gazed.config import load_config
 from gazed.errors import EXIT_OK
-from gazed.modeltools.export import ARCHS  # torch is imported only when a model is built
+from gazed.modeltools.export import ARCHS, DEFAULT_ARCH  # torch: only to build a model
 
 log = structlog.get_logger("gazed")
 
@@ -52,9 +52,8 @@ def register(commands: Subparsers) -> None:
     bench.add_argument(
         "--arch",
         choices=list(ARCHS),
-        default="resnet50",
         help="the backbone of the random-weight export, without --model or --checkpoint "
-        "(resnet50, the paper's)",
+        f"(default {DEFAULT_ARCH}, the paper's)",
     )
     bench.add_argument("--video", type=Path, help="a video file (default: synthetic frames)")
     bench.add_argument("--frames", type=count(1, 100_000), default=60, help="frames measured (60)")

@@ -150,7 +150,7 @@ def _decoded(heads: tuple[Any, Any]) -> tuple[float, float]:
     return float(decode(yaw.numpy())[0][0]), float(decode(pitch.numpy())[0][0])
 
 
-def _random_checkpoint(folder: Path, arch: str = "resnet50") -> Path:
+def _random_checkpoint(folder: Path, arch: str) -> Path:
     import torch
 
     from gazed.modeltools.export import build_l2cs
@@ -178,7 +178,7 @@ def run_bench(
     *,
     model: Path | None = None,
     checkpoint: Path | None = None,
-    arch: str = "resnet50",
+    arch: str | None = None,
     video: Path | None = None,
     frames: int = 60,
     warmup: int = 5,
@@ -187,6 +187,11 @@ def run_bench(
 ) -> dict[str, Any]:
     """Measure the per-frame path (and the reference); returns the report as a dict."""
     notes: list[str] = []
+    if arch is not None and (model is not None or checkpoint is not None):
+        raise BenchError(
+            "--arch is the backbone of a random-weight export: not with --model "
+            "or --checkpoint, whose backbone is theirs"
+        )
     if model is None and checkpoint is None and Path(config.model.path).is_file():
         model = Path(config.model.path)
     if reference and model is not None and checkpoint is None:
@@ -200,11 +205,12 @@ def run_bench(
         folder = Path(scratch)
         sha256 = config.model.sha256
         if model is None:
-            from gazed.modeltools.export import export_l2cs
+            from gazed.modeltools.export import DEFAULT_ARCH, export_l2cs
 
             if checkpoint is None:
-                checkpoint = _random_checkpoint(folder, arch)
-                notes.append(f"random weights ({arch}): no real L2CS weights were given")
+                backbone = arch or DEFAULT_ARCH
+                checkpoint = _random_checkpoint(folder, backbone)
+                notes.append(f"random weights ({backbone}): no real L2CS weights were given")
             model = folder / "l2cs.onnx"
             export_l2cs(checkpoint, model)
             sha256 = ""  # made here, so nothing to check it against

@@ -20,7 +20,6 @@ torch is an optional dependency (the ``export`` extra), imported only by this mo
 
 from __future__ import annotations
 
-import dataclasses
 import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -47,6 +46,7 @@ ARCHS: dict[str, tuple[str, tuple[int, int, int, int]]] = {
 """L2CS's own ``getArch``: each backbone's block and blocks per stage (ResNet-50 is the
 paper's, and the official weights')."""
 ARCH_NAMES = {arch: arch.replace("resnet", "ResNet-") for arch in ARCHS}
+DEFAULT_ARCH = "resnet50"
 
 
 def _torch() -> Any:
@@ -59,7 +59,7 @@ def _torch() -> Any:
     return torch
 
 
-def build_l2cs(arch: str = "resnet50", num_bins: int = BINS) -> Any:
+def build_l2cs(arch: str = DEFAULT_ARCH, num_bins: int = BINS) -> Any:
     """L2CS-Net on the ResNet backbone ``arch`` (:data:`ARCHS`) with the official module
     names, in plain torch."""
     torch = _torch()
@@ -163,7 +163,7 @@ def arch_of(state: Mapping[str, Any]) -> str:
         for stage in range(1, 5)
     )
     found = [arch for arch, known in ARCHS.items() if known == (kind, counts)]
-    return found[0] if found else "resnet50"
+    return found[0] if found else DEFAULT_ARCH
 
 
 def _decoded(model: Any) -> Any:
@@ -221,14 +221,14 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
         if extra:
             parts.append(f"{len(extra)} unexpected (e.g. {', '.join(extra[:3])})")
         raise ExportError(f"{path}: not an L2CS-Net {name} checkpoint: keys {'; '.join(parts)}")
-    for name, tensor in expected.items():
-        if tuple(state[name].shape) != tuple(tensor.shape):
+    for key, tensor in expected.items():
+        if tuple(state[key].shape) != tuple(tensor.shape):
             raise ExportError(
-                f"{path}: {name} has shape {list(state[name].shape)}, "
+                f"{path}: {key} has shape {list(state[key].shape)}, "
                 f"L2CS-Net {name} with 90 bins needs {list(tensor.shape)}"
             )
-        if state[name].is_floating_point() and not bool(torch.isfinite(state[name]).all()):
-            raise ExportError(f"{path}: {name} holds nan or inf values")
+        if state[key].is_floating_point() and not bool(torch.isfinite(state[key]).all()):
+            raise ExportError(f"{path}: {key} holds nan or inf values")
     return dict(state)
 
 
@@ -240,7 +240,7 @@ class ExportCheck:
     """Largest logit difference; None for a decoded export, which has no logits."""
     max_angle_diff_deg: float
     """Largest difference of the decoded angles and spreads, degrees."""
-    arch: str = "resnet50"
+    arch: str
     """The backbone the checkpoint holds (:data:`ARCHS`)."""
 
 
@@ -282,9 +282,7 @@ def export_l2cs(
                 do_constant_folding=True,
                 dynamo=False,
             )
-        result = dataclasses.replace(
-            _check(model, tmp, decoded=decoded, batch=check_batch, seed=seed), arch=arch
-        )
+        result = _check(model, tmp, arch, decoded=decoded, batch=check_batch, seed=seed)
         tmp.replace(out)
     except OSError as why:
         raise ExportError(f"{out}: cannot write the model: {why.strerror}") from None
@@ -293,7 +291,9 @@ def export_l2cs(
     return result
 
 
-def _check(model: Any, path: Path, *, decoded: bool, batch: int, seed: int) -> ExportCheck:
+def _check(
+    model: Any, path: Path, arch: str, *, decoded: bool, batch: int, seed: int
+) -> ExportCheck:
     import onnxruntime as ort
 
     torch = _torch()
@@ -322,4 +322,4 @@ def _check(model: Any, path: Path, *, decoded: bool, batch: int, seed: int) -> E
             f"(allowed {LOGIT_TOLERANCE:g}), angles by {angle_diff:.4f} deg "
             f"(allowed {ANGLE_TOLERANCE_DEG:g})"
         )
-    return ExportCheck(logit_diff, angle_diff)
+    return ExportCheck(logit_diff, angle_diff, arch)

@@ -214,9 +214,11 @@ def _shifted(
     free = _free_channels(w)
     if not free:
         floor = _floor(w)
+        bits = 7 if floor == -SAFE_WEIGHT else 8
         raise KernelError(
-            f"{name}: every output channel uses the weight value {floor}, so it cannot be "
-            f"moved exactly (expected symmetric S8 weights, in [{floor + 1}, {-floor - 1}])"
+            f"{name}: every output channel uses the weight value {floor}, the lowest of its "
+            f"{bits}-bit range, so none can be lowered and it cannot be moved exactly; "
+            "leave it on the direct kernel"
         )
     w[free[0]] -= 1
     z[free[0]] = -1

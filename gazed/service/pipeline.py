@@ -95,6 +95,7 @@ class Pipeline:
         """The latest frames' inference times, for health."""
         self._processed_us: deque[int] = deque()
         """When each frame of the last :data:`RATE_WINDOW_S` was handed on (host clock)."""
+        self._first_processed_us: int | None = None
         self._busy_since: float | None = None
         self._beat = time.monotonic()
 
@@ -166,12 +167,23 @@ class Pipeline:
                 self._busy_since = None
             estimate = finite(estimate)
             self._inference_ms.append(sum(estimate.timings_ms.values()))
-            self._processed_us.append(host_us())
+            now_us = host_us()
+            self._processed_us.append(now_us)
+            if self._first_processed_us is None:
+                self._first_processed_us = now_us
             self._forget_processed()
             result = FrameResult(t_capture_us, frame.seq, estimate, received)
             self._sink.on_frame(result, frame.image)
             for tap in self._taps:
                 tap(result, frame.image)
+
+    def _fps_processed(self, processed: deque[int]) -> float:
+        """Frames handed on per second over the window, or over the time since the first
+        one (at least a second) while that is shorter."""
+        if self._first_processed_us is None:
+            return 0.0
+        since_s = max(to_s(host_us() - self._first_processed_us), 1.0)
+        return round(len(processed) / min(RATE_WINDOW_S, since_s), 2)
 
     def _forget_processed(self) -> deque[int]:
         """The frames handed on in the last :data:`RATE_WINDOW_S`, older ones dropped."""
@@ -200,7 +212,7 @@ class Pipeline:
             "frames_rejected": robot.frames_rejected + self._times.held_back,
             "frames_skipped": self._slot.skipped,
             "inference_ms": round(statistics.median(timings), 3) if timings else None,
-            "fps_processed": round(len(processed) / RATE_WINDOW_S, 2),
+            "fps_processed": self._fps_processed(processed),
             "provider": self._estimator.provider,
             "robot_connected": robot.connected,
         }

@@ -20,6 +20,7 @@ from gazed.modeltools.int8_kernels import (
     route_to_gemm,
     single_conv,
 )
+from gazed.modeltools.int8_marks import mark
 from gazed.vision.int8 import SAFE_WEIGHT, this_cpu
 from tests.support.models import run_model, write_conv_model
 from tests.support.paths import REPO
@@ -157,7 +158,10 @@ def test_a_channel_at_the_floor_is_passed_over_and_all_of_them_is_an_error(
     every = with_weight(qdq, "wide", -SAFE_WEIGHT, slice(None))
     assert [movable(every, c) for c in quantized_convs(every)] == [True, False, True]
     with pytest.raises(
-        KernelError, match=r"^wide: every output channel uses the weight value -64, so it"
+        KernelError,
+        match=r"^wide: every output channel uses the weight value -64, the lowest of its 7-bit "
+        r"range, so none can be lowered and it cannot be moved exactly; leave it on the direct "
+        r"kernel$",
     ):
         route_to_gemm(every, ["wide"])
     # 8-bit weights (--target vnni) have -128 free, and only that.
@@ -165,7 +169,8 @@ def test_a_channel_at_the_floor_is_passed_over_and_all_of_them_is_an_error(
     assert movable(eight, next(c for c in quantized_convs(eight) if c.name == "wide"))
     full = with_weight(qdq, "wide", -128, slice(None))
     with pytest.raises(
-        KernelError, match=r"^wide: every output channel uses the weight value -128"
+        KernelError,
+        match=r"^wide: every output channel uses the weight value -128, the lowest of its 8-bit",
     ):
         route_to_gemm(full, ["wide"])
     # The script moves the others and leaves it where it is.
@@ -212,7 +217,9 @@ def test_the_script_writes_the_chosen_kernels(
     moved = report["moved_to_gemm"]
     assert isinstance(moved, list)
     written = onnx.load(str(out))
-    assert written.SerializeToString() == route_to_gemm(qdq, moved).SerializeToString()
+    expected = route_to_gemm(qdq, moved)
+    mark(expected, "any")  # and marked for every x86-64 CPU, the default
+    assert written.SerializeToString() == expected.SerializeToString()
     assert report["gemm_convs"] == len(moved)
     assert report["direct_convs"] == len(CONVS) - len(moved)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["int8.onnx", "qdq.onnx"]

@@ -133,11 +133,11 @@ def write_conv_model(path: Path, seed: int = 0) -> Path:
 
 def marked(path: Path, target: str) -> Path:
     """The model at ``path`` marked as scripts/quantize_int8.py marks an int8 file made for
-    ``target`` (gazed/vision/int8.py)."""
-    from gazed.vision.int8 import metadata
+    ``target`` (gazed/modeltools/int8_marks.py)."""
+    from gazed.modeltools.int8_marks import mark
 
     model = onnx.load(str(path))
-    helper.set_model_props(model, metadata(target))
+    mark(model, target)
     onnx.save(model, str(path))
     return path
 
