@@ -86,3 +86,12 @@ def test_the_reference_on_a_random_weight_export() -> None:
     assert report["max_angle_diff_deg"] < 5.0  # PIL vs cv2 resize: about one grey level
     assert report["ratio_vs_reference"] > 0
     assert set(report["reference_stages"]) == {"preprocess", "model", "postprocess"}
+
+
+def test_arch_is_for_the_random_weight_export_only(tmp_path: Path) -> None:
+    result = run_cli("bench", "--model", write_model(tmp_path / "m.onnx"), "--arch", "resnet18")
+    assert result.code == 2
+    assert result.err.strip().endswith(
+        "--arch is the backbone of a random-weight export: not with --model or --checkpoint, "
+        "whose backbone is theirs"
+    )
