@@ -74,3 +74,42 @@ def test_a_mobilegaze_file_that_is_not_one_is_one_line(tmp_path: Path) -> None:
         "float32 outputs [batch, 90], not 'yaw' tensor(float) ['batch', 28], 'pitch' "
         "tensor(float) ['batch', 28]; set model.layout = \"l2cs\" for an L2CS export"
     )
+
+
+def test_a_mobilenet_v2_in_the_published_layout_runs_and_quantises_exactly(
+    tmp_path: Path,
+) -> None:
+    """The architecture MobileGaze publishes for CPU-only laptops: its depthwise
+    convolutions through gazed's model, and through the int8 kernels bit for bit."""
+    pytest.importorskip("torch", reason="the MobileNetV2 is built with torch (the dev extra)")
+    import sys
+
+    import onnx
+
+    from gazed.modeltools.int8_kernels import movable, quantized_convs, route_to_gemm
+    from tests.support.mobilenet import export_mobilegaze_like
+    from tests.support.models import run_model
+    from tests.support.paths import REPO
+
+    sys.path.insert(0, str(REPO / "scripts"))
+    import quantize_int8
+
+    path = export_mobilegaze_like(tmp_path / "mobilenetv2.onnx")
+    model = GazeModel(path)
+    assert model.layout == "mobilegaze"
+    crops = np.random.default_rng(6).integers(0, 255, (2, 120, 100, 3), dtype=np.uint8)
+    tensors = [model.tensor([c]) for c in crops]
+    angles = model.angles(np.concatenate(tensors))
+    assert np.isfinite(angles.yaw_deg).all()
+    assert (angles.yaw_spread_deg < 60).all()  # peaked bins: the check below means something
+    quantize_int8.quantize(path, tmp_path / "int8.onnx", tensors, model.input_name)
+    int8 = onnx.load(str(tmp_path / "int8.onnx"))
+    convs = quantized_convs(int8)
+    depthwise = [c for c in convs if any(a.name == "group" and a.i > 1 for a in c.attributes)]
+    assert len(depthwise) == 17  # one in each inverted residual
+    moved = [c.name for c in convs if movable(int8, c)]
+    assert {c.name for c in depthwise} & set(moved)
+    x = {"input": tensors[0]}
+    routed = route_to_gemm(int8, moved)
+    for a, b in zip(run_model(int8, x), run_model(routed, x), strict=True):
+        np.testing.assert_array_equal(a, b)
