@@ -255,10 +255,14 @@ async def test_a_session_reaches_real_inlets_in_order_and_on_time(
             return (last.get("topic"), last.get("event")) == ("session", "ended")
 
         await until(all_markers, 10)
-        await asyncio.sleep(2 * FRAME_S)  # the last gaze samples are on their way
-        pulled = Pulled(gaze_inlet).pull()
+        # The session's last gaze sample is on its way: wait for it (LSL keeps the order).
+        gaze, gaze_at, markers, markers_at = heard.expected_stamps(session)
+        assert gaze
+        pulled = Pulled(gaze_inlet)
+        await until(
+            lambda: bool(pulled.pull().stamps) and pulled.stamps[-1] >= gaze_at[-1] - FRAME_S, 10
+        )
         samples, gaze_times, marker_times = pulled.samples, pulled.stamps, strings.stamps
-    gaze, gaze_at, markers, markers_at = heard.expected_stamps(session)
     # Every marker, in order, as the ZeroMQ subscriber saw the events.
     received = [json.loads(s[0]) for s in strings.samples]
     seen = [{"topic": t, **p} for t, p in subscriber.events if t in MARKER_TOPICS]
@@ -273,7 +277,6 @@ async def test_a_session_reaches_real_inlets_in_order_and_on_time(
         assert abs(stamp - expected) < FRAME_S, (stamp, expected)
     # Every gaze sample of the session, in order, with its values, on time: the session's
     # first one is found by its time, the rest follow it one by one.
-    assert gaze
     first = min(range(len(gaze_times)), key=lambda k: abs(gaze_times[k] - gaze_at[0]))
     assert len(samples) >= first + len(gaze)
     for k, payload in enumerate(gaze):
