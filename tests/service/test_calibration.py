@@ -26,6 +26,7 @@ from tests.support.cli import run_cli
 from tests.support.live import (
     FPS,
     LOOK_AT_TABLET_S,
+    flushed_frames,
     live_config,
     of_type,
     records,
@@ -285,6 +286,8 @@ async def test_a_stop_during_the_check_closes_its_recording(tmp_path: Path, robo
     async with running(daemon):
         check = asyncio.create_task(calibrate(daemon.control.endpoint))
         await until(lambda: bool(robot.log.named("say")), 10)
+        # Mid-check, with frames in its recording (however busy the machine).
+        await until(lambda: flushed_frames(tmp_path / "recordings" / "calibrations") > 0, 20)
         asked = time.monotonic()
         daemon.request_stop()
     took = time.monotonic() - asked

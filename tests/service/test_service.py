@@ -21,7 +21,14 @@ pytest.importorskip("qi", reason="the mock robot needs qi (pip install 'gazed[pe
 from gazed.config import to_toml
 from gazed.service.daemon import SHUTDOWN_S, Daemon
 from tests.support.cli import run_cli
-from tests.support.live import FPS, live_config, of_type, participant, write_scenario
+from tests.support.live import (
+    FPS,
+    flushed_frames,
+    live_config,
+    of_type,
+    participant,
+    write_scenario,
+)
 from tests.support.paths import REPO
 from tests.support.streams import free_port, until
 
@@ -48,21 +55,13 @@ def _lines(folder: Path) -> list[str]:
     return (folder / "session.jsonl").read_text().splitlines()
 
 
-def _frames_on_disk(recordings: Path) -> int:
-    """The frame records flushed so far to the one session's recording (0 before it)."""
-    folders = list(recordings.iterdir()) if recordings.is_dir() else []
-    if len(folders) != 1 or not (folders[0] / "session.jsonl").exists():
-        return 0
-    return sum('"type": "frame"' in line for line in _lines(folders[0])[:-1])
-
-
 async def test_sigterm_mid_page_stops_cleanly_and_loses_nothing(tmp_path: Path, robot: Any) -> None:
     process, recordings = _start(tmp_path, robot.url)
     try:
         await until(lambda: bool(robot.log.named("showWebview")), 60)
         # Page 1 on screen and frames on disk (flushed twice a second), however busy the
         # machine: the stop then comes mid-page, with records to keep.
-        await until(lambda: _frames_on_disk(recordings) >= FPS / 2, 30)
+        await until(lambda: flushed_frames(recordings) >= FPS / 2, 30)
         asked = time.monotonic()
         process.send_signal(signal.SIGTERM)
         code = await asyncio.to_thread(process.wait, SHUTDOWN_S + 5)

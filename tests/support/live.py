@@ -193,6 +193,16 @@ async def whole_session(daemon: Any, robot: Any, plan: dict[int, str], **fields:
     return session
 
 
+def flushed_frames(root: Path) -> int:
+    """The frame records flushed so far to the one recording under ``root`` (0 before it
+    exists; a line being written is not counted)."""
+    folders = [p for p in root.iterdir() if p.is_dir()] if root.is_dir() else []
+    if len(folders) != 1 or not (folders[0] / "session.jsonl").exists():
+        return 0
+    lines = (folders[0] / "session.jsonl").read_text().splitlines()[:-1]
+    return sum('"type": "frame"' in line for line in lines)
+
+
 def records(folder: Path) -> list[dict[str, Any]]:
     """A recording's records, read back as gazed reads them."""
     from gazed.record.reader import read_recording
