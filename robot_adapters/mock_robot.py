@@ -207,6 +207,7 @@ def _load(log: CallLog, url: str) -> None:
             status = int(answer.status)
     except urllib.error.HTTPError as why:
         status = why.code
+        why.close()  # it holds the answer's socket
     except OSError as why:
         log("tablet", "failed", url, str(why))
         return

@@ -213,6 +213,9 @@ def test_the_demo_makes_a_console_beyond_loopback_a_token_of_its_own(tmp_path: P
         assert len(token) >= 32
         with pytest.raises(urllib.error.HTTPError) as refused:
             urllib.request.urlopen(keyless, timeout=5)
+        # The error holds the answer, and through it the socket: closed here, not by the
+        # garbage collector in whichever test runs next (a ResourceWarning there).
+        refused.value.close()
         assert refused.value.code == 403
         # A browser's way: the token once, then its cookie.
         browser = urllib.request.build_opener(urllib.request.HTTPCookieProcessor())
