@@ -171,24 +171,24 @@ class Pipeline:
             self._processed_us.append(now_us)
             if self._first_processed_us is None:
                 self._first_processed_us = now_us
-            self._forget_processed()
+            self._forget_processed(now_us)
             result = FrameResult(t_capture_us, frame.seq, estimate, received)
             self._sink.on_frame(result, frame.image)
             for tap in self._taps:
                 tap(result, frame.image)
 
-    def _fps_processed(self, processed: deque[int]) -> float:
+    def _fps_processed(self, now_us: int) -> float:
         """Frames handed on per second over the window, or over the time since the first
         one (at least a second) while that is shorter."""
         if self._first_processed_us is None:
             return 0.0
-        since_s = max(to_s(host_us() - self._first_processed_us), 1.0)
-        return round(len(processed) / min(RATE_WINDOW_S, since_s), 2)
+        since_s = max(to_s(now_us - self._first_processed_us), 1.0)
+        return round(len(self._forget_processed(now_us)) / min(RATE_WINDOW_S, since_s), 2)
 
-    def _forget_processed(self) -> deque[int]:
+    def _forget_processed(self, now_us: int) -> deque[int]:
         """The frames handed on in the last :data:`RATE_WINDOW_S`, older ones dropped."""
         processed = self._processed_us
-        oldest_kept = host_us() - to_us(RATE_WINDOW_S)
+        oldest_kept = now_us - to_us(RATE_WINDOW_S)
         while processed and processed[0] <= oldest_kept:
             processed.popleft()
         return processed
@@ -206,13 +206,12 @@ class Pipeline:
         """The health event's fields."""
         robot = self._robot.health()
         timings = self._inference_ms
-        processed = self._forget_processed()
         return {
             "frames_in": robot.frames_received,
             "frames_rejected": robot.frames_rejected + self._times.held_back,
             "frames_skipped": self._slot.skipped,
             "inference_ms": round(statistics.median(timings), 3) if timings else None,
-            "fps_processed": self._fps_processed(processed),
+            "fps_processed": self._fps_processed(host_us()),
             "provider": self._estimator.provider,
             "robot_connected": robot.connected,
         }

@@ -177,12 +177,11 @@ class GazeModel:
             # onnxruntime falls back silently when a listed provider fails to start.
             log.warning("provider fell back", wanted=chosen[0], using=self.provider)
         signature = _check_signature(self._session, path, layout)
-        self.layout, self.decoded, self._outputs = (
-            signature.layout,
-            signature.decoded,
-            signature.outputs,
-        )
-        self.input_name, self._fixed_batch = signature.input_name, signature.fixed_batch
+        self.layout = signature.layout
+        self.decoded = signature.decoded
+        self.input_name = signature.input_name
+        self._outputs = signature.outputs
+        self._fixed_batch = signature.fixed_batch
         meta = self._session.get_modelmeta()
         self.int8_target: str | None = target_of(meta.custom_metadata_map, meta.producer_name)
         """Which CPUs this int8 file is exact on (gazed/vision/int8.py); None for fp32."""

@@ -74,11 +74,11 @@ def test_7_bit_weights_are_exact_here_and_8_bit_ones_only_with_vnni() -> None:
     largest weights of each range, against the exact int32 products."""
     rng = np.random.default_rng(0)
     a = np.full((32, 256), 255, dtype=np.uint8)
+    cpu = this_cpu()
     for limit in (SAFE_WEIGHT, 127):
         b = (rng.choice([-1, 1], size=(256, 64)) * limit).astype(np.int8)
         exact = a.astype(np.int64) @ b.astype(np.int64)
         wrong = int((matmul_integer(a, b) != exact).sum())
-        cpu = this_cpu()
         if limit == SAFE_WEIGHT or (cpu is not None and cpu.vnni):
             assert wrong == 0, f"weights in +-{limit} on {cpu}"
         elif cpu is not None and cpu.flags & {"avx2", "avx512bw"}:
