@@ -299,10 +299,17 @@ async def request(
         if curve is not None:
             make_client(socket, curve)
         socket.connect(endpoint)
-        await socket.send(msgpack.packb(message, use_bin_type=True))
-        if not await socket.poll(int(timeout_s * 1000)):
-            raise TimeoutError(f"{endpoint}: no reply within {timeout_s:g} s{no_reply_hint(curve)}")
-        reply = msgpack.unpackb(await socket.recv(), raw=False)
+        # One deadline for both: a REQ socket's send waits for a peer too, and a peer whose
+        # handshake failed (a refused CURVE key) may never come, so it can wait for ever.
+        try:
+            async with asyncio.timeout(timeout_s):
+                await socket.send(msgpack.packb(message, use_bin_type=True))
+                answer = await socket.recv()
+        except TimeoutError:
+            raise TimeoutError(
+                f"{endpoint}: no reply within {timeout_s:g} s{no_reply_hint(curve)}"
+            ) from None
+        reply = msgpack.unpackb(answer, raw=False)
     finally:
         socket.close()
     if not isinstance(reply, dict):
