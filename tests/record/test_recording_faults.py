@@ -197,6 +197,11 @@ url = robot.start("tcp://127.0.0.1:0")
 config = live_config(tmp, url, 40, "recording.min_free_mb=0")
 resource.setrlimit(resource.RLIMIT_FSIZE, (int(sys.argv[2]), int(sys.argv[2])))
 
+def second_began():
+    said = [c["args"][0] for c in robot.log.named("say")]
+    told = said.index(RECORDING_FAILED_SAY) if RECORDING_FAILED_SAY in said else len(said)
+    return said[told + 1 :] == ["This is 1."]
+
 async def main():
     daemon = Daemon(config)
     out = {}
@@ -210,6 +215,9 @@ async def main():
         out["status"] = await request(daemon.control.endpoint, {"cmd": "status"})
         out["second"] = await start_session(daemon.control.endpoint, participant="p2")
         out["status_after"] = await request(daemon.control.endpoint, {"cmd": "status"})
+        # The stop waits for the second session's first sentence: on a loaded machine it
+        # could come before the session got that far.
+        await until(second_began, 20)
         await request(daemon.control.endpoint, {"cmd": "stop"})
         reader.cancel()
         out["ended"] = [e["reason"] for e in events.of("session", first) if e["event"] == "ended"]
