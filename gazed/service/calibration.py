@@ -233,7 +233,7 @@ class CalibrationCheck:
         end_us = start_us + to_us(check.collect_s)
         self._windows[target] = (start_us, end_us)
         while (now_us := self._now_us()) < end_us:
-            await asyncio.sleep(min(WAIT_STEP_S, to_s(end_us - now_us)))
+            await self._stage.host.sleep(min(WAIT_STEP_S, to_s(end_us - now_us)))
         late = time.monotonic() + LATE_FRAME_S
         while not (self._frames and self._frames[-1].t_us >= end_us):
             left = late - time.monotonic()
@@ -298,7 +298,7 @@ class CalibrationCheck:
             flusher.cancel()
             await asyncio.gather(flusher, return_exceptions=True)
         if recorder is not None:
-            recorder.write(schema.end(reason, host_us=self._stage.host_us()))
+            recorder.write(schema.end(reason, host_us=self._stage.host.now_us()))
             await recorder.close()
 
     def _now_us(self) -> int:

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -43,11 +43,13 @@ from gazed.service.control import (
     start_fields,
 )
 from gazed.service.events import EventPublisher, Listener, Topic
+from gazed.service.host_clock import MONOTONIC, HostClock
 from gazed.service.pages import PageServer
 from gazed.service.pipeline import frame_now_s
 from gazed.service.resources import Resources, open_resources
-from gazed.service.session import LiveSession
+from gazed.service.session import FrameResult, LiveSession
 from gazed.vision.estimator import Estimator
+from robot_adapters.base import Image, RobotAdapter
 
 log = structlog.get_logger("gazed.daemon")
 
@@ -56,9 +58,10 @@ SHUTDOWN_S = 5.0
 
 
 class Daemon:
-    """The service. ``estimator`` defaults to the model the configuration names (the robot
-    is always the one it names); ``listeners`` see every event as it is published (the
-    demo's timeline)."""
+    """The service. ``estimator`` and ``robot`` default to the model and the robot the
+    configuration names, ``host`` to the host's monotonic clock (a test rig steps its own
+    with the frames); ``listeners`` see every event as it is published (the demo's
+    timeline), ``taps`` every processed frame with its image."""
 
     def __init__(
         self,
@@ -66,12 +69,18 @@ class Daemon:
         *,
         once: bool = False,
         estimator: Estimator | None = None,
+        robot: RobotAdapter | None = None,
+        host: HostClock = MONOTONIC,
         environ: Mapping[str, str] | None = None,
         listeners: Sequence[Listener] = (),
+        taps: Sequence[Callable[[FrameResult, Image], None]] = (),
     ) -> None:
         self.config = config
         self.once = once
         self._estimator = estimator
+        self._robot = robot
+        self._host = host
+        self._taps = tuple(taps)
         self._environ = environ
         self._listeners = list(listeners)
         self._stop = asyncio.Event()
@@ -144,6 +153,9 @@ class Daemon:
                 stack,
                 self.config,
                 estimator=self._estimator,
+                robot=self._robot,
+                host=self._host,
+                taps=self._taps,
                 environ=self._environ,
                 listeners=self._listeners,
                 on_request=self._on_request,
@@ -210,7 +222,8 @@ class Daemon:
             interval = min(interval, live.notifier.watchdog_s / 2)
         while True:
             await asyncio.sleep(interval)
-            live.publisher.publish(Topic.HEALTH, frame_now_s(live.clock), **self.health())
+            now_s = frame_now_s(live.clock, self._host)
+            live.publisher.publish(Topic.HEALTH, now_s, **self.health())
             if self.stages_answer():
                 live.notifier.send("WATCHDOG=1")
             else:

@@ -14,14 +14,15 @@ from __future__ import annotations
 import json
 import math
 import socket
-import time
 from collections.abc import Mapping
 from typing import Any
 
 from gazed.core.aoi import Aoi
 from gazed.core.clock import FrameClock
+from gazed.core.timebase import to_s
 from gazed.errors import ConfigError
 from gazed.service.events import Topic
+from gazed.service.host_clock import MONOTONIC, HostClock
 
 GAZE_STREAM = "gazed-gaze"
 MARKER_STREAM = "gazed-markers"
@@ -53,7 +54,7 @@ MISSING_PYLSL = "lsl.enabled = true needs pylsl: pip install 'gazed[lsl]'"
 class LslTime:
     """Moves an event's ``t`` (seconds on the frame clock) to LSL's clock.
 
-    The frame clock is the host's monotonic clock less the clock's offset; LSL's
+    The frame clock is the daemon's host clock less the clock's offset; LSL's
     ``local_clock()`` is C++'s ``steady_clock``. Both are CLOCK_MONOTONIC on Linux (their
     difference is the microseconds between the two reads), but neither library promises
     it elsewhere, so the difference is measured once, when the outlets open: the two
@@ -65,7 +66,7 @@ class LslTime:
     def __init__(self, clock: FrameClock, lsl_minus_host_s: float) -> None:
         self._clock = clock
         self.lsl_minus_host_s = lsl_minus_host_s
-        """``local_clock() - time.monotonic()``, seconds."""
+        """``local_clock()`` less the daemon's host clock, seconds."""
 
     def of(self, t_s: float | None) -> float | None:
         """``t_s`` on LSL's clock; None when it is None or the frame clock is not known
@@ -99,7 +100,13 @@ class LslOutlets:
     the outlet's buffer (360 s of gaze, 36,000 markers), never the pipeline's time."""
 
     def __init__(
-        self, clock: FrameClock, fps: float, *, events: str = "", host: str | None = None
+        self,
+        clock: FrameClock,
+        fps: float,
+        *,
+        events: str = "",
+        host: str | None = None,
+        host_clock: HostClock = MONOTONIC,
     ) -> None:
         try:
             import pylsl  # type: ignore[import-untyped]
@@ -107,7 +114,7 @@ class LslOutlets:
             raise ConfigError(MISSING_PYLSL) from None
         self._pylsl = pylsl
         # Sampled once, right here: see LslTime.
-        self.time = LslTime(clock, pylsl.local_clock() - time.monotonic())
+        self.time = LslTime(clock, pylsl.local_clock() - to_s(host_clock.now_us()))
         host = socket.gethostname() if host is None else host
         self.source_ids = (f"gazed-{host}-gaze", f"gazed-{host}-markers")
         gaze = pylsl.StreamInfo(

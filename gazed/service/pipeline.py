@@ -25,6 +25,7 @@ from gazed.core.clock import CaptureTimes, ClockSteps, FrameClock
 from gazed.core.timebase import to_s, to_us
 from gazed.record import schema
 from gazed.record.writer import Recorder
+from gazed.service.host_clock import HostClock
 from gazed.service.latest_slot import LatestSlot
 from gazed.service.session import FrameResult
 from gazed.vision.estimator import Estimator, finite
@@ -44,14 +45,9 @@ RATE_WINDOW_S = 5.0
 """The span over which health counts the frames processed per second."""
 
 
-def host_us() -> int:
-    """The host clock, integer microseconds (monotonic)."""
-    return time.monotonic_ns() // 1000
-
-
-def frame_now_s(clock: FrameClock) -> float | None:
-    """Now on the frame clock, in seconds; None before the first frame."""
-    t_us = clock.frame_time_or_none(host_us())
+def frame_now_s(clock: FrameClock, host: HostClock) -> float | None:
+    """Now on the frame clock (``host`` under it), in seconds; None before the first frame."""
+    t_us = clock.frame_time_or_none(host.now_us())
     return None if t_us is None else to_s(t_us)
 
 
@@ -79,9 +75,12 @@ class Pipeline:
         clock: FrameClock,
         sink: FrameSink,
         *,
+        host: HostClock,
         taps: Sequence[Callable[[FrameResult, Image], None]] = (),
     ) -> None:
         self._robot = robot
+        self._host = host
+        """Stamps each frame's arrival and counts the frame rate."""
         self._taps = tuple(taps)
         """Who else sees each processed frame after the sink (the console's preview)."""
         self._estimator = estimator
@@ -132,7 +131,7 @@ class Pipeline:
 
     def _take(self, frame: Frame) -> None:
         """Stamp a frame on the frame clock and offer it to the slot."""
-        received = host_us()
+        received = self._host.now_us()
         stamp = self._times.stamp(received, to_us(frame.t_capture_s))
         if stamp.t_us is None:  # a possible step in the robot's clock: held back
             return
@@ -167,7 +166,7 @@ class Pipeline:
                 self._busy_since = None
             estimate = finite(estimate)
             self._inference_ms.append(sum(estimate.timings_ms.values()))
-            now_us = host_us()
+            now_us = self._host.now_us()
             self._processed_us.append(now_us)
             if self._first_processed_us is None:
                 self._first_processed_us = now_us
@@ -211,7 +210,7 @@ class Pipeline:
             "frames_rejected": robot.frames_rejected + self._times.held_back,
             "frames_skipped": self._slot.skipped,
             "inference_ms": round(statistics.median(timings), 3) if timings else None,
-            "fps_processed": self._fps_processed(host_us()),
+            "fps_processed": self._fps_processed(self._host.now_us()),
             "provider": self._estimator.provider,
             "robot_connected": robot.connected,
         }

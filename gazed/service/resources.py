@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import time
 from collections.abc import Awaitable, Callable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -25,21 +24,22 @@ import zmq.asyncio
 from gazed.checksum import sha256_of
 from gazed.config import Config
 from gazed.core.clock import FrameClock
-from gazed.core.timebase import to_us
+from gazed.core.timebase import to_s, to_us
 from gazed.service.console import ConsoleServer
 from gazed.service.console_view import ConsoleView
 from gazed.service.control import ControlServer, Handler
 from gazed.service.curve import server_curve, start_authenticator, stop_authenticator
 from gazed.service.events import EventPublisher, Listener
+from gazed.service.host_clock import HostClock
 from gazed.service.lsl import LslOutlets
 from gazed.service.pipeline import Pipeline, frame_now_s
 from gazed.service.robot import adapter_from_config
 from gazed.service.scenario_folder import load_scenario
-from gazed.service.session import LiveSession
+from gazed.service.session import FrameResult, LiveSession
 from gazed.service.sessions import SessionManager
 from gazed.service.systemd import Notifier
 from gazed.vision.estimator import Estimator, estimator_from_config
-from robot_adapters.base import RobotAdapter
+from robot_adapters.base import Image, RobotAdapter
 
 # The daemon's logger: "ready" and "stopped" have always been the daemon's lines.
 log = structlog.get_logger("gazed.daemon")
@@ -71,6 +71,9 @@ async def open_resources(
     config: Config,
     *,
     estimator: Estimator | None,
+    robot: RobotAdapter | None,
+    host: HostClock,
+    taps: Sequence[Callable[[FrameResult, Image], None]],
     environ: Mapping[str, str] | None,
     listeners: Sequence[Listener],
     on_request: Handler,
@@ -85,7 +88,8 @@ async def open_resources(
         model_sha256 = config.model.sha256 or await asyncio.to_thread(
             sha256_of, Path(config.model.path)
         )
-    robot = adapter_from_config(config)
+    if robot is None:
+        robot = adapter_from_config(config)
     stack.callback(log.info, "stopped")
     notifier = stack.enter_context(contextlib.closing(Notifier(environ)))
     executor = ThreadPoolExecutor(1, thread_name_prefix="gazed-inference")
@@ -114,7 +118,7 @@ async def open_resources(
     )
     clock = FrameClock(to_us(CLOCK_HORIZON_S))
     if config.lsl.enabled:
-        outlets = LslOutlets(clock, config.robot.fps, events=publisher.endpoint)
+        outlets = LslOutlets(clock, config.robot.fps, events=publisher.endpoint, host_clock=host)
         stack.enter_context(contextlib.closing(outlets))
         publisher.listen(outlets.on_event)
     tasks = asyncio.TaskGroup()
@@ -123,6 +127,7 @@ async def open_resources(
         scenario=scenario,
         robot=robot,
         clock=clock,
+        host=host,
         publisher=publisher,
         tasks=tasks,
         provider=estimator.provider,
@@ -136,7 +141,10 @@ async def open_resources(
     console = None
     if config.console.enabled:
         view = ConsoleView(
-            config, scenario, now_s=lambda: frame_now_s(clock), host_s=time.monotonic
+            config,
+            scenario,
+            now_s=lambda: frame_now_s(clock, host),
+            host_s=lambda: to_s(host.now_us()),
         )
         publisher.listen(view.on_event)
         console = ConsoleServer.from_config(config, view, control.answerer, scenario)
@@ -150,8 +158,9 @@ async def open_resources(
         console=None if console is None else console.url,
         provider=estimator.provider,
     )
-    taps = (console.on_frame,) if console is not None and config.console.preview else ()
-    pipeline = Pipeline(robot, estimator, executor, clock, sessions, taps=taps)
+    if console is not None and config.console.preview:
+        taps = (console.on_frame, *taps)
+    pipeline = Pipeline(robot, estimator, executor, clock, sessions, host=host, taps=taps)
     return Resources(notifier, publisher, control, clock, pipeline, sessions, console, tasks)
 
 

@@ -13,7 +13,6 @@ time on the host clock with the last known offset.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
@@ -34,6 +33,7 @@ from gazed.record import schema
 from gazed.record.schema import Record
 from gazed.record.writer import Recorder
 from gazed.service.events import EventPublisher, Topic
+from gazed.service.host_clock import HostClock, wait_within
 from gazed.service.pages import PageServer
 from gazed.service.scenario_folder import ScenarioFolder
 from gazed.vision.estimator import GazeEstimate
@@ -58,7 +58,7 @@ class FrameResult:
     seq: int
     estimate: GazeEstimate
     received_us: int
-    """Host time when the frame arrived (``time.monotonic`` microseconds)."""
+    """Host time when the frame arrived (the daemon's host clock, microseconds)."""
 
     def record(
         self,
@@ -93,19 +93,19 @@ class Stage:
 
     robot: RobotAdapter
     clock: FrameClock
-    host_us: Callable[[], int]
+    host: HostClock
     publisher: EventPublisher
     pages: PageServer
 
     def frame_now_us(self) -> int:
         """Now, on the frame clock."""
-        return self.clock.to_frame_time(self.host_us())
+        return self.clock.to_frame_time(self.host.now_us())
 
     def publish(self, topic: Topic, t_us: int | None, **fields: Any) -> None:
         """Publish an event at ``t_us`` on the frame clock; None: now, as far as the clock
         knows it (no time before the first frame)."""
         if t_us is None:
-            t_us = self.clock.frame_time_or_none(self.host_us())
+            t_us = self.clock.frame_time_or_none(self.host.now_us())
         self.publisher.publish(topic, None if t_us is None else to_s(t_us), **fields)
 
 
@@ -186,7 +186,7 @@ class LiveSession:
             pages=len(self._scenario.pages),
         )
         while self._clock.offset_us is None:  # the frame clock starts with the first frame
-            await asyncio.sleep(WAIT_STEP_S)
+            await self._stage.host.sleep(WAIT_STEP_S)
         previous_us: int | None = None
         for page in self._scenario.pages:
             if page.say:
@@ -260,8 +260,9 @@ class LiveSession:
         """The page watchdog with its grace for frames captured before the deadline."""
         deadline_us = watchdog.deadline_us
         assert deadline_us is not None
+        host = self._stage.host
         while not watchdog.expired(now := self.frame_now_us()):
-            await asyncio.sleep(min(WAIT_STEP_S, to_s(deadline_us - now)))
+            await host.sleep(min(WAIT_STEP_S, to_s(deadline_us - now)))
         while self._on(page):
             newest = self.last_frame_us
             now = self.frame_now_us()
@@ -271,9 +272,7 @@ class LiveSession:
                 break
             self._progress.clear()
             grace_left_us = deadline_us + self._grace_us - now
-            with contextlib.suppress(TimeoutError):  # asyncio.timeout: see latest_slot
-                async with asyncio.timeout(min(WAIT_STEP_S, to_s(grace_left_us))):
-                    await self._progress.wait()
+            await wait_within(host, self._progress, min(WAIT_STEP_S, to_s(grace_left_us)))
         if self._on(page):
             fired_us = self.frame_now_us()
             event = self.sequence.timeout()

@@ -41,8 +41,9 @@ from gazed.record.writer import Recorder, check_room
 from gazed.service import calibration
 from gazed.service.calibration import Calibration, CalibrationCheck
 from gazed.service.events import EventPublisher, Topic
+from gazed.service.host_clock import HostClock
 from gazed.service.pages import PageServer, TabletState
-from gazed.service.pipeline import frame_now_s, host_us
+from gazed.service.pipeline import frame_now_s
 from gazed.service.scenario_folder import ScenarioFolder
 from gazed.service.session import FrameResult, LiveSession, Stage
 from robot_adapters.base import Image, RobotAdapter
@@ -83,6 +84,7 @@ class SessionManager:
         scenario: ScenarioFolder,
         robot: RobotAdapter,
         clock: FrameClock,
+        host: HostClock,
         publisher: EventPublisher,
         tasks: asyncio.TaskGroup,
         provider: str,
@@ -93,6 +95,7 @@ class SessionManager:
         self._scenario = scenario
         self._robot = robot
         self._clock = clock
+        self._host = host
         self._publisher = publisher
         self._tasks = tasks
         self._provider = provider
@@ -102,7 +105,7 @@ class SessionManager:
             config, scenario, state=self.tablet_state, press=self.press
         )
         """The tablet's pages (not yet serving: the daemon starts and closes it)."""
-        self._stage = Stage(robot, clock, host_us, publisher, self.pages)
+        self._stage = Stage(robot, clock, host, publisher, self.pages)
         self._monitor = gaze_mapper(config)
         self._current: tuple[_Running, asyncio.Task[None]] | None = None
         self._finished: deque[LiveSession] = deque(maxlen=FINISHED_KEPT)
@@ -306,12 +309,12 @@ class SessionManager:
             await asyncio.gather(running.flusher, return_exceptions=True)
         reason = session.end_reason or "stopped"
         self._publisher.publish(
-            Topic.SESSION, frame_now_s(self._clock), event="ended", reason=reason
+            Topic.SESSION, frame_now_s(self._clock, self._host), event="ended", reason=reason
         )
         self._publisher.begin("")  # between sessions
         recorder = session.recorder
         if recorder is not None:
-            recorder.write(schema.end(reason, host_us=host_us()))
+            recorder.write(schema.end(reason, host_us=self._host.now_us()))
             await recorder.close()
             self._recording_error = recorder.error
         log.info("session ended", session=session.session_id, reason=reason)
@@ -341,7 +344,7 @@ class SessionManager:
                 participant=participant,
                 condition=mode,
                 timeouts_us=self._scenario.timeouts_us(config.scenario.timeout_s),
-                host_us=host_us(),
+                host_us=self._host.now_us(),
             )
         )
         return recorder
@@ -383,7 +386,7 @@ class SessionManager:
                 session.recorder.frame_image(result.seq, image)
             return
         sample = self._monitor.label(result.t_us, result.estimate)
-        latency_ms = (self._clock.to_frame_time(host_us()) - result.t_us) / 1e3
+        latency_ms = (self._clock.to_frame_time(self._host.now_us()) - result.t_us) / 1e3
         check = self._check
         if check is not None:
             check.on_frame(result, sample, latency_ms=latency_ms)

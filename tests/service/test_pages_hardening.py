@@ -25,6 +25,7 @@ from gazed.config import load_config
 from gazed.core.clock import FrameClock
 from gazed.errors import ConfigError
 from gazed.record.writer import Recorder
+from gazed.service.host_clock import MONOTONIC
 from gazed.service.page_clients import LOOPBACK, allowed_clients
 from gazed.service.pages import PageServer, TabletState
 from gazed.service.pipeline import Pipeline
@@ -468,7 +469,9 @@ async def test_a_frame_read_out_of_descriptors_is_retried() -> None:
     robot = _StarvedRobot(6)
     sink = _Sink()
     with ThreadPoolExecutor(1) as executor:
-        pipeline = Pipeline(robot, _Estimator(), executor, FrameClock(10_000_000), sink)
+        pipeline = Pipeline(
+            robot, _Estimator(), executor, FrameClock(10_000_000), sink, host=MONOTONIC
+        )
         inference = asyncio.create_task(pipeline.inference())
         try:
             await asyncio.wait_for(pipeline.capture(), 30)  # ends with the stream, not EMFILE
