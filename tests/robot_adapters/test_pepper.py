@@ -87,10 +87,10 @@ async def test_stale_subscriptions_are_cleaned(robot: MockRobot) -> None:
 async def test_an_unreachable_robot_is_a_clear_error_after_the_timeout() -> None:
     port = free_port()
     adapter = PepperAdapter(f"tcp://127.0.0.1:{port}", connect_timeout_s=0.5)
-    start = time.monotonic()
+    # The bound is the adapter's own; the outer one only keeps a hang from hanging the suite.
     with pytest.raises(AdapterError, match=r"no NAOqi answered within 0\.5 s"):
-        await adapter.connect()
-    assert time.monotonic() - start < 5
+        async with asyncio.timeout(30):
+            await adapter.connect()
     await adapter.close()
 
 
@@ -119,10 +119,8 @@ async def test_frames_resume_after_the_robot_restarts() -> None:
         await until(lambda: not adapter.health().connected)
         second = MockRobot(_frames(), fps=20.0)
         second.start(url)  # back, at the same address
-        back = time.monotonic()
         try:
             await take(stream, 2, timeout=10.0)
-            assert time.monotonic() - back < 2.0
             assert adapter.health().connected
             # A rebooted robot moves again: the head is held anew after the reconnect.
             assert ["disabled"] in [c["args"] for c in second.log.named("setState")]

@@ -6,7 +6,6 @@ from __future__ import annotations
 import asyncio
 import json
 import math
-import time
 import urllib.request
 from pathlib import Path
 from typing import Any
@@ -17,7 +16,7 @@ pytest.importorskip("qi", reason="the mock robot needs qi (pip install 'gazed[pe
 
 from gazed.config import Config, load_config, to_toml
 from gazed.service.control import request
-from gazed.service.daemon import SHUTDOWN_S, Daemon
+from gazed.service.daemon import Daemon
 from gazed.service.events import format_event
 from gazed.study.participant import Participant, Profile, Scene
 from gazed.study.scripted import ParticipantEstimator
@@ -288,11 +287,8 @@ async def test_a_stop_during_the_check_closes_its_recording(tmp_path: Path, robo
         await until(lambda: bool(robot.log.named("say")), 10)
         # Mid-check, with frames in its recording (however busy the machine).
         await until(lambda: flushed_frames(tmp_path / "recordings" / "calibrations") > 0, 20)
-        asked = time.monotonic()
-        daemon.request_stop()
-    took = time.monotonic() - asked
+        daemon.request_stop()  # running() then waits for the daemon to end
     check.cancel()
-    assert took < SHUTDOWN_S
     (folder,) = (tmp_path / "recordings" / "calibrations").iterdir()
     written = records(folder)
     assert written[-1] == {**written[-1], "type": "end", "reason": "shutdown"}

@@ -1,0 +1,148 @@
+"""Sessions on the stepped rig (tests/support/stepped.py): the daemon's host clock moves
+only with the frames, so what these tests check holds however busy the machine is."""
+
+from __future__ import annotations
+
+import itertools
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from gazed.config import Config
+from gazed.service.daemon import Daemon
+from gazed.vision.estimator import GazeEstimate, estimator_from_config
+from robot_adapters.base import Image
+from tests.support.live import (
+    FPS,
+    KINDS,
+    live_config,
+    of_type,
+    records,
+    replays_like_live,
+    start_session,
+)
+from tests.support.stepped import LOOK_FRAMES, stepped
+from tests.support.streams import until
+
+PLAN = {1: "gaze", 2: "timeout", 3: "gaze"}
+
+
+async def _session(daemon: Daemon, **fields: Any) -> str:
+    """Start a session and return its id once it has ended."""
+    session = await start_session(daemon.control.endpoint, **fields)
+    await until(lambda: bool(daemon.finished_sessions), 60)
+    return session
+
+
+class _Slow:
+    """The configured model, ``seconds`` slower a frame: a loaded machine."""
+
+    def __init__(self, config: Config, seconds: float) -> None:
+        self._model = estimator_from_config(config)
+        self.provider = self._model.provider
+        self._seconds = seconds
+
+    def estimate(self, image_bgr: Image, t_capture_s: float) -> GazeEstimate:
+        time.sleep(self._seconds)
+        return self._model.estimate(image_bgr, t_capture_s)
+
+
+def _from_the_first_page(folder: Path) -> list[tuple[int, str, Any]]:
+    """A recording's pages, frames and advances from the first page shown on, each at
+    the index of its frame period counted from that page.
+
+    A page shown while the frame before it is in inference starts at that frame's capture
+    time, and one shown just after it a microsecond later: which comes first is the one
+    thing load can change here (a real robot has the same race), so times are compared
+    by frame period, and records of one period by kind."""
+    recording = records(folder)
+    period_us = round(1e6 / FPS)
+    first = of_type(recording, "page")[0]["t_us"] // period_us
+    keep = {"page": "page", "frame": "aoi", "advance": "reason"}
+    return sorted(
+        (r["t_us"] // period_us - first, r["type"], r[keep[r["type"]]])
+        for r in recording
+        if r["type"] in keep and r["t_us"] // period_us >= first
+    )
+
+
+@pytest.mark.parametrize("kind", KINDS)
+async def test_pages_advance_by_gaze_or_at_their_deadline(tmp_path: Path, kind: str) -> None:
+    config = live_config(tmp_path, "tcp://127.0.0.1:9", 3, kind=kind)
+    async with stepped(config, PLAN) as (daemon, robot, subscriber):
+        session = await _session(daemon, participant="p01")
+        await until(lambda: any(p["event"] == "ended" for p in subscriber.of("session", session)))
+    live = daemon.finished_sessions[0]
+    assert [(a.page, a.reason.value) for a in live.advances] == [
+        (1, "gaze"),
+        (2, "timeout"),
+        (3, "gaze"),
+    ]
+    assert live.recorder is not None
+    recording = records(live.recorder.folder)
+    shown = of_type(recording, "page")
+    advances = of_type(recording, "advance")
+    assert advances[1]["t_us"] == shown[1]["deadline_us"]
+    # In frames after the show: the same for both pages read by gaze, after the look at the
+    # tablet and within one disengagement window of it; the timeout at 1.5 s exactly.
+    delays = [
+        round((a["t_us"] - p["t_us"]) * FPS / 1e6) for a, p in zip(advances, shown, strict=True)
+    ]
+    assert delays[0] == delays[2]
+    assert LOOK_FRAMES < delays[0] <= LOOK_FRAMES + 0.3 * FPS
+    assert delays[1] == 1.5 * FPS
+    # The robot was asked for each page once, in order. Each counts from when the robot
+    # had it: the capture time of the newest frame then (or a microsecond after it, once
+    # the core has seen that frame, so that it does not count for the page).
+    assert [url.rsplit("page=", 1)[1] for _, url in robot.shown] == ["1", "2", "3"]
+    period_us = round(1e6 / FPS)
+    for record, (index, _) in zip(shown, robot.shown, strict=True):
+        assert record["t_us"] - (index - 1) * period_us in {0, 1}
+    replays_like_live(live.recorder.folder)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("step_s", [-30.0, 30.0])
+async def test_a_step_in_the_robots_clock_is_taken_out(
+    tmp_path: Path, step_s: float, kind: str
+) -> None:
+    config = live_config(tmp_path, "tcp://127.0.0.1:9", 3, kind=kind)
+    async with stepped(config, PLAN, own_clock=True, step_s=step_s, step_after=10) as (
+        daemon,
+        _,
+        _,
+    ):
+        await _session(daemon)
+    live = daemon.finished_sessions[0]
+    assert [(a.page, a.reason.value) for a in live.advances] == [
+        (1, "gaze"),
+        (2, "timeout"),
+        (3, "gaze"),
+    ]
+    assert live.recorder is not None
+    recording = records(live.recorder.folder)
+    (step,) = of_type(recording, "clock_step")
+    assert abs(step["correction_us"] / 1e6 + step_s) < 0.2
+    times = [f["t_us"] for f in of_type(recording, "frame")]
+    assert times == sorted(times)
+    assert max(b - a for a, b in itertools.pairwise(times)) < 1.5e6
+    shown = of_type(recording, "page")
+    assert of_type(recording, "advance")[1]["t_us"] == shown[1]["deadline_us"]
+    replays_like_live(live.recorder.folder)
+
+
+async def test_a_slower_machine_records_the_same_session(tmp_path: Path) -> None:
+    sessions = []
+    # 20 ms more a frame: the brightness model alone takes well under one.
+    for name, slow_s in (("fast", 0.0), ("slow", 0.02)):
+        config = live_config(tmp_path / name, "tcp://127.0.0.1:9", 3)
+        async with stepped(config, PLAN, estimator=_Slow(config, slow_s)) as (daemon, _, _):
+            await _session(daemon)
+        recorder = daemon.finished_sessions[0].recorder
+        assert recorder is not None
+        sessions.append(_from_the_first_page(recorder.folder))
+    fast, slow = sessions
+    assert [r[2] for r in fast if r[1] == "advance"] == ["gaze", "timeout", "gaze"]
+    assert slow == fast
