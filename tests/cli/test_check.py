@@ -159,7 +159,10 @@ async def test_a_face_is_found_in_a_real_camera_frame(tmp_path: Path) -> None:
     from robot_adapters.mock_robot import load_frames
 
     yunet = asset("face_detection_yunet.onnx")
-    mock = MockRobot(load_frames(asset("faces_classroom_640x480.mp4"), 3), fps=FPS)
+    # Its tablet loads the check's page: the check does not wait out the tablet's 10 s.
+    mock = MockRobot(
+        load_frames(asset("faces_classroom_640x480.mp4"), 3), fps=FPS, tablet_loads=True
+    )
     url = mock.start("tcp://127.0.0.1:0")
     try:
         result = await check(

@@ -79,8 +79,12 @@ def test_the_reference_needs_the_weights_of_the_model(tmp_path: Path) -> None:
 def test_the_reference_on_a_random_weight_export() -> None:
     pytest.importorskip("torch", reason="the reference pipeline needs torch")
     pytest.importorskip("PIL", reason="the reference pipeline needs pillow")
-    report = run_bench(load_config(), face="none", frames=2, warmup=0, reference=True, model=None)
-    assert "random weights (resnet50): no real L2CS weights were given" in report["notes"]
+    # ResNet-18: the reference's path is the same for every backbone, at a fraction of the
+    # export's time.
+    report = run_bench(
+        load_config(), face="none", frames=2, warmup=0, reference=True, arch="resnet18"
+    )
+    assert "random weights (resnet18): no real L2CS weights were given" in report["notes"]
     assert "peak RSS includes torch, loaded for the export or the reference" in report["notes"]
     assert report["max_model_diff_deg"] <= 0.01  # the same tensor in both models
     assert report["max_angle_diff_deg"] < 5.0  # PIL vs cv2 resize: about one grey level

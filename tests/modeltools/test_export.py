@@ -104,8 +104,9 @@ def test_the_decoded_variant_agrees_with_the_plain_one(
 
 
 def test_the_first_head_is_yaw(tmp_path: Path) -> None:
-    """The L2CS naming trap, pinned: fc_yaw_gaze comes out as `yaw`."""
-    state = build_l2cs().state_dict()
+    """The L2CS naming trap, pinned: fc_yaw_gaze comes out as `yaw` (on ResNet-18: the
+    heads are named alike on every backbone, and it exports in a fraction of the time)."""
+    state = build_l2cs("resnet18").state_dict()
     for head, peak in (("fc_yaw_gaze", 60), ("fc_pitch_gaze", 30)):
         state[f"{head}.weight"] = torch.zeros_like(state[f"{head}.weight"])
         bias = torch.full((90,), -50.0)

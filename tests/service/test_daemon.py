@@ -106,7 +106,9 @@ async def test_the_robot_lost_and_back_mid_session(tmp_path: Path, kind: str) ->
     first = MockRobot(grey_frames(FACE_GREY), fps=FPS)
     first.start(url)
     second = MockRobot(grey_frames(FACE_GREY), fps=FPS)
-    daemon = Daemon(live_config(tmp_path, url, 3, kind=kind))
+    # The pages read by gaze get time enough on a loaded machine (the wall clock runs
+    # here: the robot's going away is what is tested); page 2 times out.
+    daemon = Daemon(live_config(tmp_path, url, 3, kind=kind, timeouts={1: 10.0, 3: 10.0}))
     try:
         async with running(daemon):
             reader = asyncio.create_task(participant(first, {1: "gaze"}))
@@ -287,55 +289,6 @@ async def test_the_control_socket_answers_everything(tmp_path: Path, robot: Any)
 
     recording = read_recording(live.recorder.folder)
     assert list(recording.marks()) == [1]
-
-
-@pytest.mark.parametrize("kind", KINDS)
-async def test_button_mode_advances_by_the_tablet_button_only(
-    tmp_path: Path, robot: Any, kind: str
-) -> None:
-    import urllib.request
-
-    daemon = Daemon(live_config(tmp_path, robot.url, 2, kind=kind))
-    async with running(daemon):
-        reader = asyncio.create_task(participant(robot, {}))
-        await start_session(daemon.control.endpoint, condition="button")
-        live = daemon.session
-        assert live is not None
-
-        def shown() -> int:
-            return len(robot.log.named("showWebview"))
-
-        def fetch(request: str | urllib.request.Request) -> bytes:
-            with urllib.request.urlopen(request, timeout=5) as reply:
-                return bytes(reply.read())
-
-        for page in (1, 2):
-            await until(lambda: shown() == page, 20)  # noqa: B023 (awaited at once)
-            url = robot.log.named("showWebview")[-1]["args"][0]
-            assert url.endswith(f"?page={page}")
-            html = await asyncio.to_thread(fetch, url)
-            assert b'id="gazed-button"' in html
-            # The reader looks back; the shadow detector sees it, the page stays, past its
-            # 1.5 s timeout too (there is none in button mode).
-            await asyncio.sleep(2.0)
-            assert len(live.advances) == page - 1
-            press = urllib.request.Request(
-                url.rsplit("/scenario/", 1)[0] + "/button", data=b"page=%d" % page
-            )
-            body = await asyncio.to_thread(fetch, press)
-            assert body == b'{"ok": true}'
-        await until(lambda: bool(daemon.finished_sessions), 10)
-        reader.cancel()
-    assert [a.reason.value for a in live.advances] == ["button", "button"]
-    assert live.recorder is not None
-    recording = records(live.recorder.folder)
-    completions = of_type(recording, "completion")
-    presses = of_type(recording, "button")
-    assert [c["page"] for c in completions] == [1, 2]
-    assert [p["page"] for p in presses] == [1, 2]
-    assert all(c["t_us"] < p["t_us"] for c, p in zip(completions, presses, strict=True))
-    assert of_type(recording, "watchdog") == []
-    replays_like_live(live.recorder.folder)
 
 
 @pytest.mark.parametrize("step_s", [-30.0, 30.0])

@@ -3,8 +3,10 @@ only with the frames, so what these tests check holds however busy the machine i
 
 from __future__ import annotations
 
+import asyncio
 import itertools
 import time
+import urllib.request
 from pathlib import Path
 from typing import Any
 
@@ -146,3 +148,43 @@ async def test_a_slower_machine_records_the_same_session(tmp_path: Path) -> None
     fast, slow = sessions
     assert [r[2] for r in fast if r[1] == "advance"] == ["gaze", "timeout", "gaze"]
     assert slow == fast
+
+
+@pytest.mark.parametrize("kind", KINDS)
+async def test_button_mode_advances_by_the_tablet_button_only(tmp_path: Path, kind: str) -> None:
+    config = live_config(tmp_path, "tcp://127.0.0.1:9", 2, kind=kind)
+    async with stepped(config) as (daemon, robot, _):
+        await start_session(daemon.control.endpoint, condition="button")
+        live = daemon.session
+        assert live is not None
+
+        def fetch(request: str | urllib.request.Request) -> bytes:
+            with urllib.request.urlopen(request, timeout=5) as reply:
+                return bytes(reply.read())
+
+        for page in (1, 2):
+            await until(lambda: len(robot.shown) == page, 20)  # noqa: B023 (awaited at once)
+            url = robot.shown[-1][1]
+            assert url.endswith(f"?page={page}")
+            html = await asyncio.to_thread(fetch, url)
+            assert b'id="gazed-button"' in html
+            # The reader looks back; the shadow detector sees it, and the page stays past
+            # its 1.5 s timeout too (there is none in button mode): 2 s of frames.
+            shown_us = robot.clock.now_us()
+            await until(lambda: robot.clock.now_us() - shown_us >= 2_000_000, 20)  # noqa: B023
+            assert len(live.advances) == page - 1
+            press = urllib.request.Request(
+                url.rsplit("/scenario/", 1)[0] + "/button", data=b"page=%d" % page
+            )
+            assert await asyncio.to_thread(fetch, press) == b'{"ok": true}'
+        await until(lambda: bool(daemon.finished_sessions), 10)
+    assert [a.reason.value for a in live.advances] == ["button", "button"]
+    assert live.recorder is not None
+    recording = records(live.recorder.folder)
+    completions = of_type(recording, "completion")
+    presses = of_type(recording, "button")
+    assert [c["page"] for c in completions] == [1, 2]
+    assert [p["page"] for p in presses] == [1, 2]
+    assert all(c["t_us"] < p["t_us"] for c, p in zip(completions, presses, strict=True))
+    assert of_type(recording, "watchdog") == []
+    replays_like_live(live.recorder.folder)

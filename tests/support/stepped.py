@@ -91,7 +91,7 @@ class SteppedRobot:
         self.plan = dict(plan or {})
         self.shown: list[tuple[int, str]] = []
         """(the frame index it came before, the URL) for every page asked to be shown."""
-        self._clock = clock
+        self.clock = clock
         self._step_us = to_us(step_s)
         self._step_after = step_after
         self._images = {grey: grey_frames(grey, 1)[0] for grey in (FACE_GREY, TABLET_GREY)}
@@ -127,7 +127,7 @@ class SteppedRobot:
         index = 0
         while not self._closed.is_set():
             capture_us = index * period_us
-            self._clock.advance_to(self._start_us + capture_us + TRANSPORT_US)
+            self.clock.advance_to(self._start_us + capture_us + TRANSPORT_US)
             first = self.shown[0][0] if self.shown else None
             if self.own_clock and first is not None and index >= first + self._step_after:
                 capture_us += self._step_us
