@@ -87,6 +87,12 @@ class ModelConfig:
         "(yakhyo/gaze-estimation's ONNX files: the crop resized once, the horizontal head "
         "first whatever its name), or auto: MobileGaze when the input is named 'input'",
     )
+    fp16: bool = key(
+        False,
+        checks.boolean,
+        "TensorrtExecutionProvider builds its engine in half precision (its engines are kept "
+        "in trt-cache/ beside the model); other providers run the file as it is",
+    )
     min_fps: float = key(
         5.0,
         checks.number_above(0.0),

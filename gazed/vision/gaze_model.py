@@ -29,6 +29,7 @@ from gazed.errors import ModelError
 from gazed.vision.decoding import BINS, decode
 from gazed.vision.int8 import check_target, target_of, this_cpu
 from gazed.vision.preprocess import FIRST_SIZE, INPUT_SIZE, Image, Tensor, to_tensor
+from gazed.vision.providers import bound_input, with_options
 
 log = structlog.get_logger("gazed.model")
 
@@ -132,6 +133,7 @@ class GazeModel:
             graph_optimization=model.graph_optimization,
             sha256=model.sha256 if verify else "",
             layout=model.layout,
+            fp16=model.fp16,
         )
 
     def __init__(
@@ -144,7 +146,12 @@ class GazeModel:
         graph_optimization: str = "all",
         sha256: str = "",
         layout: str = "auto",
+        fp16: bool = False,
+        bind: bool | None = None,
     ) -> None:
+        """``fp16``: TensorRT builds its engine in half precision; ``bind``: the input is
+        bound to a buffer kept between frames (None: on the device providers only,
+        gazed/vision/providers.py)."""
         import onnxruntime as ort
 
         if not path.is_file():
@@ -165,7 +172,9 @@ class GazeModel:
         )
         chosen = choose_providers(providers, ort.get_available_providers())
         try:
-            self._session = ort.InferenceSession(str(path), options, providers=chosen)
+            self._session = ort.InferenceSession(
+                str(path), options, providers=with_options(chosen, path, fp16=fp16)
+            )
         except Exception as why:  # onnxruntime raises its own exception types, unexported
             first = str(why).strip().splitlines()[0] if str(why).strip() else type(why).__name__
             raise ModelError(
@@ -182,6 +191,9 @@ class GazeModel:
         self.input_name = signature.input_name
         self._outputs = signature.outputs
         self._fixed_batch = signature.fixed_batch
+        self._bound = bound_input(
+            self._session, self.provider, self.input_name, self._outputs, bind=bind
+        )
         meta = self._session.get_modelmeta()
         self.int8_target: str | None = target_of(meta.custom_metadata_map, meta.producer_name)
         """Which CPUs this int8 file is exact on (gazed/vision/int8.py); None for fp32."""
@@ -204,6 +216,8 @@ class GazeModel:
         """The model's raw outputs for a [N, 3, 448, 448] batch (logits yaw then pitch, or
         the decoded angles)."""
         names = list(self._outputs)
+        if self._bound is not None and (self._fixed_batch != 1 or batch.shape[0] == 1):
+            return self._bound.run(batch)
         if self._fixed_batch == 1 and batch.shape[0] != 1:
             parts = [
                 self._session.run(names, {self.input_name: batch[i : i + 1]})
