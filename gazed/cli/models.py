@@ -62,6 +62,12 @@ def register(commands: Subparsers) -> None:
     )
     bench.add_argument("--face", choices=["yunet", "none"], help="default: face.detector")
     bench.add_argument("--reference", action="store_true", help="also run the torch reference")
+    bench.add_argument(
+        "--providers",
+        action="store_true",
+        help="also the model alone on every ONNX Runtime provider: CPU, CUDA, TensorRT "
+        "(fp32 and fp16), those this onnxruntime lacks named as such",
+    )
     bench.add_argument("--json", action="store_true", help="one JSON object")
     bench.set_defaults(handler=_bench)
 
@@ -107,6 +113,7 @@ def _bench(args: argparse.Namespace) -> int:
         warmup=args.warmup,
         face=args.face or config.face.detector,
         reference=args.reference,
+        providers=args.providers,
     )
     print(json.dumps(report) if args.json else format_report(report))
     return EXIT_OK

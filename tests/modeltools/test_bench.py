@@ -34,6 +34,35 @@ def test_bench_reports_every_stage(tmp_path: Path) -> None:
     assert report["int8_target"] == "none (not an int8 model of gazed's)"
 
 
+def test_the_providers_side_by_side_with_those_missing_named(tmp_path: Path) -> None:
+    import onnxruntime as ort
+
+    model = write_model(tmp_path / "m.onnx")
+    base: list[str | Path] = ["bench", "--model", model, "--face", "none", "--frames", "3"]
+    base += ["--warmup", "1"]
+    result = run_cli(*base, "--providers", "--json")
+    assert result.code == 0, result.err
+    rows = json.loads(result.out)["providers"]
+    assert [r["provider"] for r in rows] == [
+        "CPUExecutionProvider",
+        "CUDAExecutionProvider",
+        "TensorrtExecutionProvider",
+        "TensorrtExecutionProvider fp16",
+    ]
+    cpu = rows[0]
+    assert cpu["max_diff_vs_cpu_deg"] == 0
+    assert cpu["fps"] > 0
+    assert cpu["open_s"] >= 0
+    available = ort.get_available_providers()
+    for row in rows[1:]:
+        if row["provider"].split()[0] not in available:
+            assert row == {"provider": row["provider"], "missing": "not in this onnxruntime"}
+    table = run_cli(*base, "--providers").out
+    assert "the model alone, one face a run:" in table
+    assert "TensorrtExecutionProvider fp16" in table
+    assert "providers" not in json.loads(run_cli(*base, "--json").out)
+
+
 def test_bench_text_table(tmp_path: Path) -> None:
     model = write_model(tmp_path / "m.onnx")
     result = run_cli("bench", "--model", model, "--face", "none", "--frames", "2", "--warmup", "0")
