@@ -13,7 +13,8 @@ time. Reported per model:
 - frames the robot delivered, frames processed, and stale frames dropped by the slot.
 
     python scripts/bench_daemon.py --model l2cs.onnx --model l2cs_int8.onnx \\
-        --video faces_640x480.mp4 --face-model face_detection_yunet.onnx [--json]
+        --video faces_640x480.mp4 --face-model face_detection_yunet.onnx [--json] \\
+        [--set 'model.providers=["CUDAExecutionProvider","CPUExecutionProvider"]']
 
 Without real weights use a random-weight export (``gazed bench`` makes one) and its int8
 variant (``scripts/quantize_int8.py``): speed does not depend on the weights.
@@ -67,7 +68,9 @@ def _stats(values: list[float]) -> dict[str, float | None]:
     return {"median": statistics.median(ordered), "p95": p95, "max": ordered[-1], "n": len(ordered)}
 
 
-async def _session(model: Path, video: Path, face_model: Path, reading_s: float) -> dict[str, Any]:
+async def _session(
+    model: Path, video: Path, face_model: Path, reading_s: float, sets: list[str]
+) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="gazed-bench-") as folder:
         frames = load_frames(video)
         overrides = [
@@ -81,6 +84,7 @@ async def _session(model: Path, video: Path, face_model: Path, reading_s: float)
             f"recording.dir={json.dumps(folder)}",
             "robot.adapter=pepper",
             f"robot.fps={CAMERA_HZ}",
+            *sets,
         ]
         config = load_config(overrides=overrides)
         participant = participant_for(config, seed=3, reading_s=reading_s)
@@ -172,13 +176,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--face-model", type=Path, required=True, help="YuNet ONNX")
     parser.add_argument("--reading-s", type=float, default=2.5)
     parser.add_argument("--json", action="store_true")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a configuration key for every model's session (model.providers, model.fp16)",
+    )
     args = parser.parse_args(argv)
     import qi
 
     qi.logging.setLevel(qi.logging.WARNING)
     configure_logging("warning")
     reports = [
-        asyncio.run(_session(model, args.video, args.face_model, args.reading_s))
+        asyncio.run(_session(model, args.video, args.face_model, args.reading_s, args.set))
         for model in args.model
     ]
     if args.json:
