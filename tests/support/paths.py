@@ -20,8 +20,8 @@ _CLIP = (
 KNOWN_ASSETS = {
     "face_detection_yunet.onnx": (
         "the YuNet face model, OpenCV Zoo's face_detection_yunet_2023mar.onnx under a shorter "
-        "name: `gazed models fetch` downloads and verifies it into models/, then "
-        "`ln -s $PWD/models/face_detection_yunet_2023mar.onnx {folder}/face_detection_yunet.onnx`"
+        "name: `gazed models fetch yunet` downloads and verifies it into models/, where the "
+        "tests find it too"
     ),
     "faces_classroom_1280x720.mp4": _CLIP.replace("{size}", " (13 s, 1280x720 at 25 fps)"),
     "faces_classroom_640x480.mp4": _CLIP.replace(
@@ -30,12 +30,16 @@ KNOWN_ASSETS = {
 }
 """Each shared asset the tests use: what it is and how to provide it (``{folder}``: where the
 tests look)."""
+FETCHED = {"face_detection_yunet.onnx": "face_detection_yunet_2023mar.onnx"}
+"""The assets that `gazed models fetch` also brings, by the name it gives them in models/."""
 
 
 def asset(name: str) -> Path:
     """A file of the shared test assets; the test is skipped when it is absent, saying what
     the file is, where it was looked for and how to provide it."""
     path = ASSETS / name
+    if not path.is_file() and name in FETCHED:
+        path = REPO / "models" / FETCHED[name]
     if not path.is_file():
         what = KNOWN_ASSETS.get(name, "a shared test asset: copy it into {folder}")
         pytest.skip(
