@@ -42,6 +42,7 @@ from gazed.errors import RequestError
 from gazed.record import schema
 from gazed.record.writer import Recorder
 from gazed.service.events import Topic
+from gazed.service.host_clock import wait_within
 from gazed.service.session import FrameResult, Stage
 from robot_adapters.base import AdapterError
 
@@ -52,7 +53,8 @@ FOLDER = "calibrations"
 FIRST_FRAME_S = 10.0
 """The longest the check waits for the camera's first frame (the frame clock)."""
 LATE_FRAME_S = 0.5
-"""After a window closes, how long frames captured inside it may still arrive."""
+"""After a window closes, how long (on the host clock) frames captured inside it may still
+arrive."""
 CALL_S = 5.0
 """The longest a robot call may take, besides speaking."""
 SPEECH_S_PER_WORD = 1.0
@@ -234,17 +236,15 @@ class CalibrationCheck:
         self._windows[target] = (start_us, end_us)
         while (now_us := self._now_us()) < end_us:
             await self._stage.host.sleep(min(WAIT_STEP_S, to_s(end_us - now_us)))
-        late = time.monotonic() + LATE_FRAME_S
+        # The wait for the window's last frames is on the host clock, as a page's grace is:
+        # how many frames it takes follows the frames, not how busy the machine is.
+        late_us = end_us + to_us(LATE_FRAME_S)
         while not (self._frames and self._frames[-1].t_us >= end_us):
-            left = late - time.monotonic()
-            if left <= 0:
+            left_us = late_us - self._now_us()
+            if left_us <= 0:
                 break
             self._progress.clear()
-            try:
-                async with asyncio.timeout(min(WAIT_STEP_S, left)):
-                    await self._progress.wait()
-            except TimeoutError:
-                continue
+            await wait_within(self._stage.host, self._progress, min(WAIT_STEP_S, to_s(left_us)))
 
     def _summary(self) -> Calibration:
         config = self._config
