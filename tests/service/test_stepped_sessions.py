@@ -1,5 +1,6 @@
-"""Sessions on the stepped rig (tests/support/stepped.py): the daemon's host clock moves
-only with the frames, so what these tests check holds however busy the machine is."""
+"""Sessions and calibration checks on the stepped rig (tests/support/stepped.py): the
+daemon's host clock moves only with the frames, so what these tests check holds however
+busy the machine is."""
 
 from __future__ import annotations
 
@@ -12,10 +13,12 @@ from typing import Any
 
 import pytest
 
-from gazed.config import Config
+from gazed.config import Config, to_toml
+from gazed.service.control import request
 from gazed.service.daemon import Daemon
 from gazed.vision.estimator import GazeEstimate, estimator_from_config
 from robot_adapters.base import Image
+from tests.support.cli import run_cli
 from tests.support.live import (
     FPS,
     KINDS,
@@ -26,7 +29,7 @@ from tests.support.live import (
     start_session,
 )
 from tests.support.stepped import LOOK_FRAMES, stepped
-from tests.support.streams import until
+from tests.support.streams import free_port, until
 
 PLAN = {1: "gaze", 2: "timeout", 3: "gaze"}
 
@@ -188,3 +191,71 @@ async def test_button_mode_advances_by_the_tablet_button_only(tmp_path: Path, ki
     assert all(c["t_us"] < p["t_us"] for c, p in zip(completions, presses, strict=True))
     assert of_type(recording, "watchdog") == []
     replays_like_live(live.recorder.folder)
+
+
+CHECK = ("calibration.settle_s=0.2", "calibration.collect_s=1.0")
+"""A short check: a second of frames at each target."""
+
+
+async def test_the_check_measures_every_frame_of_its_windows(tmp_path: Path) -> None:
+    config = live_config(tmp_path, "tcp://127.0.0.1:9", 2, *CHECK)
+    async with stepped(config) as (daemon, robot, _):
+        reply = await request(daemon.control.endpoint, {"cmd": "calibrate"}, 60)
+    assert reply["ok"], reply
+    # The brightness model: a dark frame looks at the face (pitch -8), a bright one at the
+    # tablet (-24), yaw 0; the default AOIs' centres are at -7.7 and -23.0 degrees. Each
+    # window holds a second of frames at 20 fps, every one at its target.
+    for target, pitch in (("face", -0.3), ("tablet", -1.0)):
+        numbers = reply[target]
+        assert numbers["frames"] == numbers["gaze_frames"] == FPS
+        assert numbers["hit_rate"] == numbers["corrected_hit_rate"] == 1.0
+        assert numbers["offset_deg"] == pytest.approx([0.0, pitch], abs=0.2)
+    assert (reply["improves"], reply["gain"]) == (False, 0.0)
+    sentences = config.calibration
+    assert robot.said == [sentences.face_say, sentences.tablet_say, sentences.done_say]
+    assert [url for _, url in robot.shown] == [daemon.pages.target_url()]
+    written = records(Path(reply["recording"]))
+    (result,) = of_type(written, "calibration")
+    frames = of_type(written, "frame")
+    for target in ("face", "tablet"):
+        start_us, end_us = result[f"{target}_us"]
+        taken = [f for f in frames if start_us <= f["t_us"] < end_us]
+        assert len(taken) == FPS
+        assert {f["aoi"] for f in taken} == {target}
+
+
+async def test_gazed_calibrate_prints_the_summary_or_one_line(tmp_path: Path) -> None:
+    port = free_port()
+    control = f'events.control="tcp://127.0.0.1:{port}"'
+    config = live_config(tmp_path, "tcp://127.0.0.1:9", 1, *CHECK, control)
+    path = tmp_path / "gazed.toml"
+    path.write_text(to_toml(config))
+    async with stepped(config) as (daemon, _, _):
+        shown = await asyncio.to_thread(
+            run_cli, "calibrate", "--config", path, "--participant", "p9"
+        )
+        as_json = await asyncio.to_thread(run_cli, "calibrate", "--config", path, "--json")
+        # A session running (in button mode it waits for a press): the daemon refuses.
+        await start_session(daemon.control.endpoint, condition="button")
+        refused = await asyncio.to_thread(run_cli, "calibrate", "--config", path)
+    assert shown.code == 0, shown.err
+    lines = shown.out.splitlines()
+    assert lines[0].startswith("calibration check ")
+    assert lines[0].endswith("of participant 'p9'")
+    assert lines[1].startswith("  face ")
+    assert "hit rate 100 % (paper's AOIs)" in lines[1]
+    assert lines[2].startswith("  tablet ")
+    assert "the adaptive detector's correction" in lines[3]
+    assert lines[-1].startswith("  recording: ")
+    assert as_json.code == 0
+    (reply,) = as_json.json_lines()
+    assert reply["ok"]
+    assert reply["participant"] == ""
+    assert refused.code == 1
+    assert refused.err.startswith("gazed calibrate: session ")
+    assert refused.err.count("\n") == 1
+    away = f'events.control="tcp://127.0.0.1:{free_port()}"'
+    nobody = await asyncio.to_thread(run_cli, "calibrate", "--set", away)
+    assert nobody.code == 1
+    assert nobody.err.startswith("gazed calibrate: no gazed run answers on tcp://127.0.0.1:")
+    assert nobody.err.count("\n") == 1

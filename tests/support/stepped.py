@@ -38,6 +38,30 @@ LOOK_FRAMES = round(LOOK_AT_TABLET_S * FPS)
 """How many frames a participant reads a page for (at the tablet)."""
 SAY_FRAMES = 6
 """How many frames a sentence takes (0.3 s)."""
+CHECK_TARGET = "/calibration/target"
+"""The end of the calibration check's dot's URL."""
+
+
+SETTLE_ROUNDS = 1000
+"""The most turns of the event loop :func:`settled` takes (a daemon that never settles)."""
+
+
+async def settled() -> None:
+    """Once the daemon has done all it can do before the next frame: no task of the loop
+    is ready to run. What a frame set off (a page's timeout, the advance, the next page
+    shown, its events and records) then happens before the clock moves again, however busy
+    the machine is; frame k+1 would otherwise move the clock under a page being shown.
+
+    asyncio has no public "every task is blocked" (trio has
+    ``trio.testing.wait_all_tasks_blocked``): the loop's queue of ready callbacks is read.
+    A task waiting on a thread or a socket is blocked here, which is what is wanted: the
+    rig's robot never makes the daemon wait on either."""
+    loop = asyncio.get_running_loop()
+    assert isinstance(loop, asyncio.BaseEventLoop), "the stepped rig needs asyncio's own loop"
+    for _ in range(SETTLE_ROUNDS):
+        await asyncio.sleep(0)
+        if not loop._ready:  # type: ignore[attr-defined]
+            return
 
 
 class SteppedClock:
@@ -67,7 +91,8 @@ class SteppedRobot:
     """The robot's camera is a participant who reads each page as ``plan`` says (``gaze``:
     at the tablet for :data:`LOOK_FRAMES` frames after the page is shown, then at the
     robot's face; ``timeout``: elsewhere until the page goes; unplanned pages are read by
-    gaze). Every page shown is kept in :attr:`shown`.
+    gaze), looks at the calibration check's dot while it is shown, and at the robot's face
+    otherwise. Every page shown is kept in :attr:`shown`, every sentence in :attr:`said`.
 
     ``own_clock`` with ``step_s`` and ``step_after``: capture times jump by ``step_s``
     from the ``step_after``-th frame after the first page on, as a robot's NTP can make
@@ -91,6 +116,7 @@ class SteppedRobot:
         self.plan = dict(plan or {})
         self.shown: list[tuple[int, str]] = []
         """(the frame index it came before, the URL) for every page asked to be shown."""
+        self.said: list[str] = []
         self.clock = clock
         self._step_us = to_us(step_s)
         self._step_after = step_after
@@ -134,13 +160,11 @@ class SteppedRobot:
             self._delivered += 1
             yield Frame(self._images[self._grey(index)], capture_us / 1e6, index)
             await self._until_taken()
+            await settled()
             if self._speaking and self._speaking[0][0] <= self._delivered:
                 _, spoken = self._speaking.pop(0)
                 spoken.set_result(None)
-                # What the session does after a sentence (show the page) runs before the
-                # next frame: its ready task goes first; a show never suspends.
-                for _ in range(3):
-                    await asyncio.sleep(0)
+                await settled()  # what the session does after a sentence (show the page)
             if not self.in_session():
                 await asyncio.sleep(1 / FPS)
             index += 1
@@ -158,6 +182,10 @@ class SteppedRobot:
         if not self.shown or self.shown[-1][1] == "about:blank":
             return FACE_GREY
         since, url = self.shown[-1]
+        if url.endswith(CHECK_TARGET):
+            return TABLET_GREY
+        if "page=" not in url:
+            return FACE_GREY
         page = int(url.rsplit("page=", 1)[1])
         if self.plan.get(page, "gaze") == "timeout":
             return ELSEWHERE_GREY
@@ -169,6 +197,7 @@ class SteppedRobot:
     async def say(self, text: str) -> None:
         """Speaking takes :data:`SAY_FRAMES` frames (a sentence's time on the camera's
         clock), as on a robot; it ends between two frames (see :meth:`frames`)."""
+        self.said.append(text)
         spoken = asyncio.get_running_loop().create_future()
         self._speaking.append((self._delivered + SAY_FRAMES, spoken))
         await spoken
