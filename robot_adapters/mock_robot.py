@@ -47,7 +47,8 @@ class Faults:
     wrong_size: bool = False
     """Serve images at half the subscribed resolution (with the header saying so)."""
     clock_step_after_s: float | None = None
-    """From then on, stamp frames on a clock stepped by ``clock_step_s`` (an NTP step)."""
+    """This long after the first page is shown (in a session, however long the daemon took
+    to start), stamp frames on a clock stepped by ``clock_step_s`` (an NTP step)."""
     clock_step_s: float = 0.0
 
 
@@ -112,6 +113,7 @@ class _VideoDevice:
         self._faults = faults
         self._start = time.monotonic()
         self._epoch = time.time()
+        self._first_page: float | None = None
         self._subs: dict[str, tuple[int, int, int]] = {}  # handle -> (camera, resolution, space)
         self._counter = 0
         self._lock = threading.Lock()
@@ -125,6 +127,11 @@ class _VideoDevice:
             self._counter += 1
             self._subs[handle] = (camera, resolution, space)
         return handle
+
+    def page_shown(self) -> None:
+        """The tablet was asked to show a page: the clock step's time runs from the first."""
+        if self._first_page is None:
+            self._first_page = time.monotonic()
 
     def unsubscribe(self, handle: str) -> bool:
         self._log("ALVideoDevice", "unsubscribe", handle)
@@ -160,8 +167,9 @@ class _VideoDevice:
         if COLOR_SPACES.get(space) == "RGB":
             image = np.asarray(cv2.cvtColor(image, cv2.COLOR_BGR2RGB), dtype=np.uint8)
         stamp = self._epoch + index / self._fps  # the camera's clock: one stamp per frame
-        step_after = self._faults.clock_step_after_s
-        if step_after is not None and elapsed >= step_after:
+        step_after, first_page = self._faults.clock_step_after_s, self._first_page
+        shown_s = None if first_page is None else time.monotonic() - first_page
+        if step_after is not None and shown_s is not None and shown_s >= step_after:
             stamp += self._faults.clock_step_s
         seconds = int(stamp)
         micros = round((stamp - seconds) * 1e6)
@@ -214,7 +222,9 @@ def _load(log: CallLog, url: str) -> None:
     log("tablet", "loaded", url, status)
 
 
-def _services(log: CallLog, seconds_per_word: float, tablet_loads: bool) -> dict[str, Any]:
+def _services(
+    log: CallLog, seconds_per_word: float, tablet_loads: bool, page_shown: Callable[[], None]
+) -> dict[str, Any]:
     import qi
 
     class ALTabletService:
@@ -224,6 +234,7 @@ def _services(log: CallLog, seconds_per_word: float, tablet_loads: bool) -> dict
         @qi.bind(qi.Bool, [qi.String])
         def showWebview(self, url: str) -> bool:
             log("ALTabletService", "showWebview", url)
+            page_shown()
             if tablet_loads and url.startswith(("http://", "https://")):
                 threading.Thread(target=_load, args=(log, url), daemon=True).start()
             return True
@@ -374,7 +385,7 @@ class MockRobot:
         self._device = device
         self.services = {
             "ALVideoDevice": _bind_video(device),
-            **_services(self.log, self._seconds_per_word, self._tablet_loads),
+            **_services(self.log, self._seconds_per_word, self._tablet_loads, device.page_shown),
         }
         for name, service in self.services.items():
             self._ids[name] = session.registerService(name, service)
