@@ -31,3 +31,9 @@ def configure_logging(
         logger_factory=structlog.PrintLoggerFactory(file=out),
         cache_logger_on_first_use=False,
     )
+
+
+def worth_logging(count: int) -> bool:
+    """Whether the ``count``-th of a repeated event (a refusal, a failed write) is logged:
+    the 1st, 2nd, 4th, 8th..., so that a flood cannot flood the journal too."""
+    return count & (count - 1) == 0

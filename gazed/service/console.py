@@ -42,12 +42,13 @@ from aiohttp import WSCloseCode, web
 
 from gazed.config import Config
 from gazed.errors import ConfigError, RequestError
+from gazed.logs import worth_logging
 from gazed.service.console_preview import PREVIEW_FPS, Preview, render
 from gazed.service.console_view import ConsoleView
 from gazed.service.control import Answerer, command_of
-from gazed.service.page_clients import worth_logging
 from gazed.service.scenario_folder import ScenarioFolder
 from gazed.service.session import FrameResult
+from gazed.text import refusal, unencodable
 from robot_adapters.base import Image
 
 log = structlog.get_logger("gazed.console")
@@ -310,6 +311,8 @@ class ConsoleServer:
         try:
             if not isinstance(body, dict):
                 raise RequestError("a request is a JSON object with its cmd")
+            if (where := unencodable(body)) is not None:  # JSON can carry "\ud800"
+                raise RequestError(refusal(where))
             command_of(body)  # an unknown command is the client's error: 400
         except RequestError as why:
             return web.json_response({"ok": False, "error": str(why)}, status=400)

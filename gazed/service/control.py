@@ -38,6 +38,7 @@ from gazed.core.pages import Mode
 from gazed.errors import GazedError, RequestError
 from gazed.service.curve import ClientCurve, ServerCurve, make_client, make_server, no_reply_hint
 from gazed.service.events import bind, set_option
+from gazed.text import refusal, unencodable
 
 log = structlog.get_logger("gazed.control")
 
@@ -115,6 +116,10 @@ class Answerer:
 
     async def answer(self, request: dict[str, Any]) -> dict[str, Any]:
         """``{"ok": true, ...}`` or ``{"ok": false, "error": ...}``."""
+        # Text that cannot be encoded would fail later, where it is published or names a
+        # file: refused before anything is done with it, whatever the field.
+        if (where := unencodable(request)) is not None:
+            return {"ok": False, "error": refusal(where)}
         pace = self._paces.get(str(request.get("cmd")))
         try:
             if pace is not None and not pace.take(self._clock()):
@@ -291,7 +296,10 @@ async def request(
 ) -> dict[str, Any]:
     """Send one request and wait for its reply (for ``gazed`` clients and tests); with
     ``curve`` over CURVE. No reply within ``timeout_s`` is a TimeoutError whose line says
-    that CURVE may be why (a refused key gets no answer at all)."""
+    that CURVE may be why (a refused key gets no answer at all); text that is not UTF-8
+    (a command line's ``$'\xff'``) is a :class:`RequestError`, before anything is sent."""
+    if (where := unencodable(message)) is not None:
+        raise RequestError(refusal(where))
     context = zmq.asyncio.Context.instance()
     socket = context.socket(zmq.REQ)
     socket.setsockopt(zmq.LINGER, 0)

@@ -235,12 +235,14 @@ class Daemon:
 
     def health(self) -> dict[str, Any]:
         """The health event's fields: the pipeline's, whether the recording writes, the
-        events socket's resets for subscription floods and its connections."""
+        events socket's resets for subscription floods and its connections, the events
+        that could not be packed."""
         return {
             **self._parts.pipeline.health(),
             **self._parts.sessions.recording(),
             "subscription_floods": self._parts.publisher.floods,
             "subscribers": self._parts.publisher.subscribers,
+            "events_unpublishable": self._parts.publisher.unpublishable,
         }
 
     # --- control ----------------------------------------------------------------------

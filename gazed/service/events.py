@@ -21,8 +21,8 @@ import structlog
 import zmq
 
 from gazed.errors import ConfigError, GazedError
+from gazed.logs import worth_logging
 from gazed.service.curve import ServerCurve
-from gazed.service.page_clients import worth_logging
 
 log = structlog.get_logger("gazed.events")
 
@@ -75,6 +75,8 @@ class EventPublisher:
         self.dropped = 0
         self.listener_failures = 0
         """Events a listener (the console's view, the LSL outlets, a caller's) failed on."""
+        self.unpublishable = 0
+        """Events msgpack could not pack, sent to no one (health's ``events_unpublishable``)."""
         self._seq = 0
         self._listeners: list[Listener] = []
         self._closed = False
@@ -104,7 +106,22 @@ class EventPublisher:
         payload = {"v": SCHEMA_VERSION, "seq": self._seq, "t": t_s, "session": self.session}
         payload.update(fields)
         self._seq += 1
-        self._send(topic.encode(), msgpack.packb(payload, use_bin_type=True))
+        try:
+            packed = msgpack.packb(payload, use_bin_type=True)
+        except (TypeError, ValueError, OverflowError) as why:
+            # A value msgpack cannot carry got past the checks of what comes in: the event
+            # is not sent, to anyone (its seq stays taken: a gap subscribers can see), and
+            # the service goes on; nothing a client sends may end the daemon.
+            self.unpublishable += 1
+            if worth_logging(self.unpublishable):
+                log.error(
+                    "an event could not be packed: not sent",
+                    topic=topic.value,
+                    why=str(why),
+                    unpublishable=self.unpublishable,
+                )
+            return payload
+        self._send(topic.encode(), packed)
         for listener in self._listeners:
             try:
                 listener(topic.value, payload)
@@ -382,6 +399,13 @@ def _session(payload: Mapping[str, Any]) -> str:
     return f"{event} {session} " + _rest(payload, {"event"})
 
 
+HEALTH_COUNTS = (
+    "images_dropped",
+    "subscription_floods",
+    "subscribers",
+    "events_unpublishable",
+)
+"""The health counts :func:`_health` words only when they are not 0."""
 HEALTH_SHOWN = {
     "frames_in",
     "frames_rejected",
@@ -392,12 +416,9 @@ HEALTH_SHOWN = {
     "robot_connected",
     "recording_ok",
     "recording_error",
-    "images_dropped",
-    "subscription_floods",
-    "subscribers",
+    *HEALTH_COUNTS,
 }
-"""The health fields :func:`_health` words itself (the last three only when not 0); any other
-follows as ``key=value``."""
+"""The health fields :func:`_health` words itself; any other follows as ``key=value``."""
 
 
 def _health(payload: Mapping[str, Any]) -> str:
@@ -419,7 +440,7 @@ def _health(payload: Mapping[str, Any]) -> str:
     if "recording_ok" in payload:
         failing = f"failing ({payload.get('recording_error')})"
         parts.append("recording " + ("ok" if payload.get("recording_ok") else failing))
-    for key in ("images_dropped", "subscription_floods", "subscribers"):
+    for key in HEALTH_COUNTS:
         if payload.get(key):
             parts.append(f"{key.replace('_', ' ')} {payload[key]}")
     rest = _rest(payload, HEALTH_SHOWN)

@@ -92,12 +92,6 @@ class Clients:
             self._lookup.cancel()
 
 
-def worth_logging(count: int) -> bool:
-    """Whether the ``count``-th refusal is logged: the 1st, 2nd, 4th, 8th..., so that a
-    flood cannot flood the journal too."""
-    return count & (count - 1) == 0
-
-
 class Gate(asyncio.Protocol):
     """A connection as the page server sees it first: served by aiohttp's handler, or
     answered at once (403, 503) and closed, holding no slot."""

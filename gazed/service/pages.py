@@ -48,7 +48,8 @@ from aiohttp import web
 
 from gazed.config import Config
 from gazed.errors import ConfigError
-from gazed.service.page_clients import LOOPBACK, Clients, Gate, allowed_clients, worth_logging
+from gazed.logs import worth_logging
+from gazed.service.page_clients import LOOPBACK, Clients, Gate, allowed_clients
 from gazed.service.page_html import TABLET_HTML, TARGET_HTML, with_button
 from gazed.service.scenario_folder import ScenarioFolder, ScenarioPage
 

@@ -58,7 +58,10 @@ CALIBRATIONS_KEPT = 256
 RECORDING_FAILED = "recording_failed"
 """The end reason of a session whose recording could not be written."""
 RECORDING_FAILED_SAY = "I am sorry, we have to stop here. Thank you very much."
-"""What the robot says to the participant when a session stops for its recording."""
+"""What the robot says to the participant when a session stops for its recording, or for
+an internal error."""
+INTERNAL_ERROR = "internal_error"
+"""The end reason of a session that failed inside gazed (a bug): the service goes on."""
 BLANK_PAGE = "about:blank"
 TELL_S = 10.0
 """The longest the robot's sentence and blank page may take after a failed recording."""
@@ -66,9 +69,11 @@ TELL_S = 10.0
 
 @dataclass(eq=False, slots=True)
 class _Running:
-    """A session with its recording's flusher, and its closing once one has begun."""
+    """A session with its pages' task, its recording's flusher, and its closing once one
+    has begun."""
 
     session: LiveSession
+    pages: asyncio.Task[None] | None = None
     flusher: asyncio.Task[None] | None = None
     closing: asyncio.Task[None] | None = None
 
@@ -115,8 +120,9 @@ class SessionManager:
 
     @property
     def session(self) -> LiveSession | None:
-        """The session running now."""
-        return None if self._current is None else self._current[0].session
+        """The session running now (None once its closing has begun)."""
+        running = None if self._current is None else self._current[0]
+        return None if running is None or running.closing is not None else running.session
 
     @property
     def finished(self) -> tuple[LiveSession, ...]:
@@ -166,6 +172,8 @@ class SessionManager:
         calibration check, unless ``calibrated`` is false."""
         if self._current is not None:
             busy = self._current[0].session.session_id
+            if self._current[0].closing is not None:
+                raise RequestError(f"session {busy} is ending; start again once it has ended")
             raise RequestError(f"session {busy} is running; stop it first")
         if self._check is not None:
             raise RequestError(f"calibration check {self._check.check_id} is running; wait for it")
@@ -257,22 +265,30 @@ class SessionManager:
 
     async def _run(self, running: _Running) -> None:
         session = running.session
-        pages = asyncio.create_task(session.run())
+        pages = running.pages = asyncio.create_task(session.run())
         waits: set[asyncio.Task[None]] = {pages}
         if session.recorder is not None:
             running.flusher = asyncio.create_task(session.recorder.run())
             waits.add(running.flusher)
         try:
-            # The flusher returns only when the recording failed: the session stops then.
+            # The flusher returns only when the recording failed (and raises only for a bug):
+            # the session stops then.
             done, _ = await asyncio.wait(waits, return_when=asyncio.FIRST_COMPLETED)
             if pages in done:
-                pages.result()
+                # Cancelled here only by on_frame, for a frame the session failed on.
+                if not pages.cancelled() and (failure := pages.exception()) is not None:
+                    self._failed(session, failure)
+                if session.end_reason == INTERNAL_ERROR:
+                    await self._tell_stopped()
             else:
-                session.stop(RECORDING_FAILED)
+                running.flusher = None  # it has ended
+                failure = done.pop().exception()
+                if failure is None:
+                    session.stop(RECORDING_FAILED)
+                else:
+                    self._failed(session, failure)
                 pages.cancel()
                 await asyncio.gather(pages, return_exceptions=True)
-                running.flusher = None  # it has ended; what it raised is raised here
-                done.pop().result()
                 await self._tell_stopped()
         except asyncio.CancelledError:
             session.stop("stopped")
@@ -281,6 +297,16 @@ class SessionManager:
             pages.cancel()
             # Shielded: a stop that arrives now must not cut the recording's last flush.
             await asyncio.shield(self._finish(running))
+
+    def _failed(self, session: LiveSession, failure: BaseException) -> None:
+        """A session that failed inside gazed ends as ``internal_error``; the service, and
+        the next session, go on."""
+        session.stop(INTERNAL_ERROR)
+        log.error(
+            "the session failed: it ends, gazed goes on",
+            session=session.session_id,
+            exc_info=failure,
+        )
 
     async def _tell_stopped(self) -> None:
         """The participant is told the session stops, and the tablet goes blank (a robot
@@ -301,22 +327,25 @@ class SessionManager:
     async def _close(self, running: _Running) -> None:
         """Close a session: its recording flushed, the end announced, the slot freed."""
         session = running.session
-        self._finished.append(session)
-        if self._current is not None and self._current[0] is running:
-            self._current = None
         if running.flusher is not None:
             running.flusher.cancel()
             await asyncio.gather(running.flusher, return_exceptions=True)
         reason = session.end_reason or "stopped"
-        self._publisher.publish(
-            Topic.SESSION, frame_now_s(self._clock, self._host), event="ended", reason=reason
-        )
-        self._publisher.begin("")  # between sessions
+        # The recording is whole and closed before anyone is told the session ended (a
+        # listener may open it then), and the slot stays taken until then: a start that
+        # comes meanwhile is refused, never given this session's events.
         recorder = session.recorder
         if recorder is not None:
             recorder.write(schema.end(reason, host_us=self._host.now_us()))
             await recorder.close()
             self._recording_error = recorder.error
+        self._publisher.publish(
+            Topic.SESSION, frame_now_s(self._clock, self._host), event="ended", reason=reason
+        )
+        self._publisher.begin("")  # between sessions
+        self._finished.append(session)
+        if self._current is not None and self._current[0] is running:
+            self._current = None
         log.info("session ended", session=session.session_id, reason=reason)
         self._on_end(session)
 
@@ -380,8 +409,18 @@ class SessionManager:
     def on_frame(self, result: FrameResult, image: Image) -> None:
         """A frame through the session running now; between sessions, its gaze only."""
         session = self.session
-        if session is not None and not session.finished:
-            session.on_frame(result)
+        # A session that failed takes no more frames: they could fail it again, and what it
+        # recorded ends with the frame before the one it failed on.
+        if session is not None and not session.finished and session.end_reason != INTERNAL_ERROR:
+            try:
+                session.on_frame(result)
+            except Exception as failure:  # that session ends, never the pipeline
+                self._failed(session, failure)
+                assert self._current is not None  # session is the running one
+                pages = self._current[0].pages
+                if pages is not None:
+                    pages.cancel()
+                return
             if session.recorder is not None:
                 session.recorder.frame_image(result.seq, image)
             return

@@ -32,6 +32,7 @@ from gazed.core.labels import larger_spread
 from gazed.core.pages import Mode, PageAdvanced, PageSequence
 from gazed.core.timebase import to_us
 from gazed.errors import RequestError
+from gazed.text import refusal, unencodable
 
 MAX_LINE_BYTES: Final = 65_536
 """The longest line answered, its newline included: a client cannot make the sidecar hold
@@ -206,6 +207,10 @@ class Sidecar:
         if type(message) is not dict:
             return _error(f'a line must be a JSON object with a "kind", got {_shown(message)}')
         kind = message.get("kind")
+        # A frame line holds numbers only (a string anywhere in it is refused by its checks):
+        # the one kind sent at the camera's rate is not walked.
+        if kind != "frame" and (where := unencodable(message)) is not None:
+            return _error(refusal(where))
         try:
             if kind == "frame":  # nearly every line: first
                 return self._frame(message)

@@ -176,3 +176,19 @@ def test_a_listener_that_fails_neither_stops_the_event_nor_the_listeners_after_i
         publisher.close()
     assert heard == ["health"] * 3
     assert publisher.listener_failures == 3
+
+
+def test_an_event_msgpack_cannot_pack_is_counted_and_the_next_one_is_sent() -> None:
+    # A value that got past the checks of what comes in (a lone surrogate, an integer
+    # beyond 64 bits) must not end the daemon in publish().
+    heard: list[int] = []
+    publisher = EventPublisher("tcp://127.0.0.1:0")
+    try:
+        publisher.listen(lambda topic, payload: heard.append(payload["seq"]))
+        publisher.publish(Topic.MARK, 1.0, note="\ud800")
+        publisher.publish(Topic.MARK, 1.0, count=2**64)
+        publisher.publish(Topic.MARK, 1.0, note="fine")
+    finally:
+        publisher.close()
+    assert publisher.unpublishable == 2
+    assert heard == [2]  # the seq of the unpublishable ones stays taken: a visible gap

@@ -98,6 +98,9 @@ class SteppedRobot:
     from the ``step_after``-th frame after the first page on, as a robot's NTP can make
     them, while the frames keep arriving at their pace.
 
+    ``broken_url``: a show of a URL that ends with it raises :class:`RuntimeError`, once,
+    as a bug in a robot adapter would.
+
     Between sessions nobody reads, and the frames come at the camera's pace on the wall
     clock: an idle daemon does not spin the machine's cores."""
 
@@ -111,8 +114,10 @@ class SteppedRobot:
         own_clock: bool = False,
         step_s: float = 0.0,
         step_after: int = 0,
+        broken_url: str | None = None,
     ) -> None:
         self.own_clock = own_clock
+        self._broken_url = broken_url
         self.plan = dict(plan or {})
         self.shown: list[tuple[int, str]] = []
         """(the frame index it came before, the URL) for every page asked to be shown."""
@@ -192,6 +197,9 @@ class SteppedRobot:
         return TABLET_GREY if index - since < LOOK_FRAMES else FACE_GREY
 
     async def show_page(self, url: str) -> None:
+        if self._broken_url is not None and url.endswith(self._broken_url):
+            self._broken_url = None
+            raise RuntimeError(f"a bug in the robot adapter, showing {url}")
         self.shown.append((self._delivered, url))
 
     async def say(self, text: str) -> None:
