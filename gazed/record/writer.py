@@ -9,11 +9,13 @@ memory and written by a worker thread at least every :data:`FLUSH_S`, and synced
 at every page boundary (:meth:`Recorder.checkpoint`) and at the end; a ``kill -9`` loses at
 most that much, a clean shutdown nothing. With ``recording.frames`` the camera frames are
 kept as JPEG under ``frames/``, at most :data:`IMAGES_QUEUED` waiting (more are dropped and
-counted: a slow disk never holds back or drops a record).
+counted: a slow disk never holds back or drops a record), written after the records they
+go with (one that cannot be written is dropped and counted, its records are kept).
 
 Recordings are biometric data: folders are made ``0700`` and files ``0600`` whatever the
 umask. A write that fails (disk full, file too large, I/O error, read-only) ends the
-recording: the stream is cut back to its last complete record, :attr:`Recorder.error` says
+recording (running out of file descriptors does not: it passes, and what needed one is
+tried again): the stream is cut back to its last complete record, :attr:`Recorder.error` says
 why, and :meth:`Recorder.run` returns, so that the session can stop.
 """
 
@@ -37,6 +39,7 @@ import numpy.typing as npt
 import structlog
 
 from gazed.errors import OutputError, OverwriteError
+from gazed.logs import worth_logging
 from gazed.record.schema import FORMAT_VERSION, Record
 
 log = structlog.get_logger("gazed.recorder")
@@ -47,6 +50,8 @@ IMAGES_QUEUED = 64
 """The most camera frames waiting to be written (``recording.frames``); more are dropped."""
 FOLDER_MODE = 0o700
 FILE_MODE = 0o600
+TRANSIENT = frozenset({errno.EMFILE, errno.ENFILE})
+"""Errors that pass (no descriptor free now): never taken for a failed recording."""
 
 
 def private_folder(folder: Path, *, exist_ok: bool) -> None:
@@ -132,7 +137,11 @@ class Recorder:
         self.records = 0
         """Records so far; each carries its number ``n``, so a gap would show."""
         self.images_dropped = 0
-        """Camera frames not kept because :data:`IMAGES_QUEUED` were waiting already."""
+        """Camera frames not kept: :data:`IMAGES_QUEUED` were waiting already, or one could
+        not be written."""
+        self._sync_again = False
+        """Whether the last folder sync found no descriptor free: the next flush syncs."""
+        self._unsynced = 0
 
     @classmethod
     def create(
@@ -214,17 +223,55 @@ class Recorder:
             images = [self._images.popleft() for _ in range(len(self._images))]
             if self.error is not None or self._fd is None:
                 return  # nothing more is written after a failure: the stream ends whole
+            sync = sync or self._sync_again
             try:
-                for name, image in images:
-                    ok, jpeg = cv2.imencode(".jpg", image)
-                    if ok:
-                        _write_file(self.folder / "frames" / name, jpeg.tobytes())
+                # The records first: an image that cannot be written must not cost a line.
                 self._append("".join(lines).encode())
                 if sync:
                     os.fsync(self._fd)
-                    _sync_folder(self.folder)
+                    self._sync_folder()
             except OSError as why:  # disk full, file too large, I/O error, read-only
                 self._failed(why)
+                return
+            for name, image in images:
+                self._write_image(name, image)
+
+    def _write_image(self, name: str, image: npt.NDArray[np.uint8]) -> None:
+        """Keep one camera frame; one that cannot be written is counted in
+        :attr:`images_dropped` (the records it goes with are written already)."""
+        ok, jpeg = cv2.imencode(".jpg", image)
+        try:
+            if not ok:
+                raise OSError(errno.EINVAL, "the image could not be encoded")
+            _write_file(self.folder / "frames" / name, jpeg.tobytes())
+        except OSError as why:
+            self.images_dropped += 1
+            if worth_logging(self.images_dropped):
+                log.warning(
+                    "a camera frame could not be kept",
+                    why=why.strerror or str(why),
+                    images_dropped=self.images_dropped,
+                )
+
+    def _sync_folder(self) -> None:
+        """Sync the folder's entries; out of descriptors (a passing state: ``EMFILE``,
+        ``ENFILE``), the sync is tried again at the next flush instead of failing the
+        recording (the stream itself is synced already)."""
+        try:
+            _sync_folder(self.folder)
+        except OSError as why:
+            if why.errno not in TRANSIENT:
+                raise
+            self._unsynced += 1
+            if worth_logging(self._unsynced):
+                log.warning(
+                    "out of file descriptors: the recording's folder is synced later",
+                    why=why.strerror,
+                    times=self._unsynced,
+                )
+            self._sync_again = True
+        else:
+            self._sync_again = False
 
     def _append(self, data: bytes) -> None:
         """Append whole records; one cut short by a failing write is taken back, so the

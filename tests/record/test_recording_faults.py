@@ -353,3 +353,58 @@ def test_a_read_only_recording_folder_is_one_line_at_start_and_no_session_runs(
     assert "Traceback" not in done.stderr
     assert "internal error" not in done.stderr
     assert list(read_only.iterdir()) == []
+
+
+def test_an_image_that_cannot_be_written_costs_no_record(tmp_path: Path) -> None:
+    # The frames' folder gone (a full or failing second disk behaves alike): the records
+    # buffered with the images are still written, every one, and the images are counted.
+    recorder = _recorder(tmp_path, frames=True)
+    (tmp_path / "s1" / "frames").rmdir()
+    (tmp_path / "s1" / "frames").write_bytes(b"")  # not a folder: every image write fails
+    image = np.zeros((8, 8, 3), dtype=np.uint8)
+    for seq in range(6):
+        recorder.frame_image(seq, image)
+        recorder.write(schema.mark(1, seq))
+    recorder.checkpoint()
+    recorder.finish()
+    assert recorder.ok
+    assert recorder.images_dropped == 6
+    lines = (tmp_path / "s1" / "session.jsonl").read_text().splitlines()
+    assert [json.loads(line)["n"] for line in lines] == list(range(6))
+
+
+_NO_DESCRIPTORS = """
+import json, os, resource, sys
+from pathlib import Path
+from gazed.record import schema
+from gazed.record.writer import Recorder
+recorder = Recorder.create(Path(sys.argv[1]), "s1", config_toml="", meta={})
+soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+resource.setrlimit(resource.RLIMIT_NOFILE, (256, hard))
+held = []
+try:
+    while True:  # every descriptor taken, as a flood of connections would take them
+        held.append(os.open(os.devnull, os.O_RDONLY))
+except OSError as why:
+    full = why.strerror
+recorder.write(schema.mark(1, 0))
+recorder.checkpoint()  # its folder sync finds no descriptor free
+recorder._writer.submit(lambda: None).result()
+during = recorder.error
+for fd in held:
+    os.close(fd)
+recorder.write(schema.mark(1, 1))
+recorder.finish()
+print("RESULT", json.dumps({"full": full, "during": during, "after": recorder.error}))
+"""
+
+
+def test_running_out_of_descriptors_passes_and_never_fails_the_recording(
+    tmp_path: Path,
+) -> None:
+    result = run_result(_NO_DESCRIPTORS, str(tmp_path), timeout_s=60)
+    assert result["full"] == "Too many open files"
+    assert result["during"] is None
+    assert result["after"] is None
+    lines = (tmp_path / "s1" / "session.jsonl").read_text().splitlines()
+    assert [json.loads(line)["n"] for line in lines] == [0, 1]
