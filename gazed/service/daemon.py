@@ -44,6 +44,7 @@ from gazed.service.control import (
 )
 from gazed.service.events import EventPublisher, Listener, Topic
 from gazed.service.host_clock import MONOTONIC, HostClock
+from gazed.service.loop_errors import LoopErrors
 from gazed.service.pages import PageServer
 from gazed.service.pipeline import frame_now_s
 from gazed.service.resources import Resources, open_resources
@@ -85,6 +86,7 @@ class Daemon:
         self._listeners = list(listeners)
         self._stop = asyncio.Event()
         self._live: Resources | None = None
+        self._loop_errors = LoopErrors()
         self._handlers: dict[Command, Handler] = {
             Command.STATUS: self._status_request,
             Command.START: self._start_request,
@@ -149,6 +151,8 @@ class Daemon:
             except OutputError as why:
                 log.error("sessions cannot be recorded", why=str(why))
         async with contextlib.AsyncExitStack() as stack:
+            self._loop_errors.install()
+            stack.callback(self._loop_errors.remove)
             live = self._live = await open_resources(
                 stack,
                 self.config,
@@ -236,13 +240,14 @@ class Daemon:
     def health(self) -> dict[str, Any]:
         """The health event's fields: the pipeline's, whether the recording writes, the
         events socket's resets for subscription floods and its connections, the events
-        that could not be packed."""
+        that could not be packed, the connections that could not be accepted."""
         return {
             **self._parts.pipeline.health(),
             **self._parts.sessions.recording(),
             "subscription_floods": self._parts.publisher.floods,
             "subscribers": self._parts.publisher.subscribers,
             "events_unpublishable": self._parts.publisher.unpublishable,
+            "accept_failures": self._loop_errors.accept_failures,
         }
 
     # --- control ----------------------------------------------------------------------

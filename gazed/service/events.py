@@ -404,6 +404,7 @@ HEALTH_COUNTS = (
     "subscription_floods",
     "subscribers",
     "events_unpublishable",
+    "accept_failures",
 )
 """The health counts :func:`_health` words only when they are not 0."""
 HEALTH_SHOWN = {
