@@ -43,6 +43,7 @@ from aiohttp import WSCloseCode, web
 from gazed.config import Config
 from gazed.errors import ConfigError, RequestError
 from gazed.logs import worth_logging
+from gazed.service.connection_gate import ConnectionGate
 from gazed.service.console_preview import PREVIEW_FPS, Preview, render
 from gazed.service.console_view import ConsoleView
 from gazed.service.control import Answerer, command_of
@@ -60,6 +61,11 @@ HEARTBEAT_S = 5.0
 messages still fit in the socket's buffers leaves the send timeout nothing to time."""
 MAX_CONSOLES = 8
 """Consoles open at once, at most; one more is answered 503."""
+MAX_CONNECTIONS = 32
+"""Connections to the console's listener at once, at most (its consoles among them): one
+more is answered 503 at once (:mod:`gazed.service.connection_gate`)."""
+IDLE_TIMEOUT_S = 15.0
+"""A connection idle this long, or still sending its request's headers then, is closed."""
 BODY_MAX = 4096
 COOKIE = "gazed_console"
 STATIC: Final = {
@@ -105,7 +111,10 @@ class ConsoleServer:
         self._hello.update(hello or {})
         self._consoles: set[_Console] = set()
         self._hosts: set[str] = set()
-        self._runner: web.AppRunner | None = None
+        self.gate = ConnectionGate(
+            "console", max_connections=MAX_CONNECTIONS, idle_timeout_s=IDLE_TIMEOUT_S
+        )
+        """The cap on connections, the idle and header timeout."""
         self.url = ""
         static = resources.files("gazed.service") / "console_static"
         self._page = (static / "console.html").read_text(encoding="utf-8")
@@ -159,19 +168,11 @@ class ConsoleServer:
     async def start(self, listen: str) -> str:
         """Bind ``host:port``; returns the console's URL."""
         host, _, port = listen.rpartition(":")
-        runner = web.AppRunner(self._app, access_log=None, handle_signals=False)
-        await runner.setup()
-        site = web.TCPSite(runner, host.strip("[]"), int(port))
         try:
-            await site.start()
-        except OSError as why:
-            await runner.cleanup()
-            raise ConfigError(
-                f"console.listen = {listen!r}: cannot bind ({why.strerror}); set another "
-                "port, or console.enabled = false"
-            ) from None
-        self._runner = runner
-        bound = runner.addresses[0][1] if runner.addresses else int(port)
+            listener = await self.gate.start(self._app, host, int(port), "console.listen")
+        except ConfigError as why:
+            raise ConfigError(f"{why}; set another port, or console.enabled = false") from None
+        bound = listener.sockets[0].getsockname()[1]
         self._hosts = {f"{name}:{bound}" for name in {*LOOPBACK_HOSTS, host}}
         # bandit B104: this names the wildcard to print a reachable URL; it binds nothing.
         shown = host.strip("[]")
@@ -183,9 +184,7 @@ class ConsoleServer:
 
     async def close(self) -> None:
         """Close the open consoles and the listener."""
-        if self._runner is not None:
-            await self._runner.cleanup()
-            self._runner = None
+        await self.gate.close()
 
     async def _close_sockets(self, app: web.Application) -> None:
         for console in list(self._consoles):

@@ -1,8 +1,7 @@
 """Who gets a connection to the page server (docs/security.md): ``pages.allow`` and its
-default, the clients it names (looked up again while a name fails), and the gate every
-connection passes before aiohttp sees it, which answers a refused one at once and keeps a
-flood from holding descriptors. What is served, and to whom with which key, is
-:mod:`gazed.service.pages`'."""
+default, and the clients it names (looked up again while a name fails), which the page
+server's :class:`~gazed.service.connection_gate.ConnectionGate` asks. What is served, and
+to whom with which key, is :mod:`gazed.service.pages`'."""
 
 from __future__ import annotations
 
@@ -10,23 +9,18 @@ import asyncio
 import ipaddress
 import math
 import time
-from collections.abc import Callable, Iterable
-from typing import TYPE_CHECKING, Final
+from collections.abc import Iterable
+from typing import Final
 from urllib.parse import urlsplit
 
 import structlog
 
 from gazed.config import Config
 
-if TYPE_CHECKING:  # the gate asks the server it guards whether to admit a peer
-    from gazed.service.pages import PageServer
-
 log = structlog.get_logger("gazed.pages")
 
 LOOPBACK: Final = ("127.0.0.0/8", "::1/128")
 """The clients served when nothing else is said: this machine only."""
-REFUSE_HOLD_S = 1.0
-"""How long a refused connection is held for its request, to answer it, at most."""
 RESOLVE_RETRY_S = 5.0
 """How often a name in the allowed clients is looked up again while it does not resolve."""
 _ADDRESS = ipaddress.IPv4Address | ipaddress.IPv6Address
@@ -90,65 +84,3 @@ class Clients:
     def close(self) -> None:
         if self._lookup is not None:
             self._lookup.cancel()
-
-
-class Gate(asyncio.Protocol):
-    """A connection as the page server sees it first: served by aiohttp's handler, or
-    answered at once (403, 503) and closed, holding no slot."""
-
-    __slots__ = ("_factory", "_handler", "_pages", "_refusal", "_timer", "_transport")
-
-    def __init__(self, pages: PageServer, factory: Callable[[], asyncio.Protocol]) -> None:
-        self._pages = pages
-        self._factory = factory
-        self._handler: asyncio.Protocol | None = None
-        self._transport: asyncio.Transport | None = None
-        self._refusal = b""
-        self._timer: asyncio.TimerHandle | None = None
-
-    def connection_made(self, transport: asyncio.BaseTransport) -> None:
-        assert isinstance(transport, asyncio.Transport)
-        peer = transport.get_extra_info("peername")
-        refused = self._pages._admit(peer[0] if peer else None)
-        if refused is None:
-            self._handler = self._factory()
-            self._handler.connection_made(transport)
-            return
-        if self._pages.refusals_held >= self._pages.max_connections:
-            transport.abort()  # a flood: no answer, no descriptor held
-            return
-        self._pages.refusals_held += 1
-        status, reason = refused
-        text = f"{reason}\n".encode()
-        self._refusal = (
-            f"HTTP/1.1 {status} {reason}\r\nContent-Type: text/plain\r\n"
-            f"Content-Length: {len(text)}\r\nConnection: close\r\n\r\n"
-        ).encode() + text
-        self._transport = transport
-        # Answered once its request arrives (closing before would reset it unread).
-        self._timer = asyncio.get_running_loop().call_later(REFUSE_HOLD_S, transport.abort)
-
-    def data_received(self, data: bytes) -> None:
-        if self._handler is not None:
-            self._handler.data_received(data)
-        elif self._transport is not None and not self._transport.is_closing():
-            self._transport.write(self._refusal)
-            self._transport.close()
-
-    def eof_received(self) -> bool | None:
-        return None if self._handler is None else self._handler.eof_received()
-
-    def connection_lost(self, exc: Exception | None) -> None:
-        if self._timer is not None:
-            self._timer.cancel()
-            self._pages.refusals_held -= 1
-        if self._handler is not None:
-            self._handler.connection_lost(exc)
-
-    def pause_writing(self) -> None:
-        if self._handler is not None:
-            self._handler.pause_writing()
-
-    def resume_writing(self) -> None:
-        if self._handler is not None:
-            self._handler.resume_writing()

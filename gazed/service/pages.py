@@ -47,9 +47,9 @@ import structlog
 from aiohttp import web
 
 from gazed.config import Config
-from gazed.errors import ConfigError
 from gazed.logs import worth_logging
-from gazed.service.page_clients import LOOPBACK, Clients, Gate, allowed_clients
+from gazed.service.connection_gate import ConnectionGate
+from gazed.service.page_clients import LOOPBACK, Clients, allowed_clients
 from gazed.service.page_html import TABLET_HTML, TARGET_HTML, with_button
 from gazed.service.scenario_folder import ScenarioFolder, ScenarioPage
 
@@ -96,11 +96,14 @@ class PageServer:
         self._state = state
         self._press = press
         self._clients = Clients(allow)
-        self.max_connections = max_connections
-        """Connections served at once, at most."""
         self._idle_timeout_s = idle_timeout_s
-        self._runner: web.AppRunner | None = None
-        self._listener: asyncio.Server | None = None
+        self.gate = ConnectionGate(
+            "pages",
+            max_connections=max_connections,
+            idle_timeout_s=idle_timeout_s,
+            refuses=self._foreign,
+        )
+        """The cap on connections, the clients served, the idle and header timeout."""
         self.base_url = ""
         self._origin = ""
         self._token = secrets.token_urlsafe(TOKEN_BYTES)
@@ -112,11 +115,6 @@ class PageServer:
         self.refused_requests = 0
         """Requests and connections answered 403: no valid key, a foreign origin, or a
         client not in ``pages.allow``."""
-        self.refusals_held = 0
-        """Refused connections held open until their answer goes out (at most
-        ``max_connections`` of them: beyond, they are dropped unanswered)."""
-        self.refused_connections = 0
-        """Connections closed at once (503) because ``max_connections`` were open."""
         self.checked_by: list[str] = []
         """The addresses :data:`CHECK_PATH` was loaded from (``gazed check``)."""
         self._checked = asyncio.Event()
@@ -159,27 +157,8 @@ class PageServer:
     async def start(self, listen: str, public_url: str = "") -> str:
         """Bind ``host:port``; returns the base URL the tablet loads pages from."""
         host, _, port = listen.rpartition(":")
-        # aiohttp's keep-alive timeout also runs from a connection's start until its first
-        # request is whole: it is the idle and the header timeout in one.
-        runner = web.AppRunner(
-            self._app,
-            access_log=None,
-            handle_signals=False,
-            keepalive_timeout=self._idle_timeout_s,
-        )
-        await runner.setup()
-        server = runner.server
-        assert server is not None  # set up
         await self._clients.resolve()
-        try:
-            # Not a TCPSite: every connection goes through the gate (clients, the cap).
-            listener = await asyncio.get_running_loop().create_server(
-                lambda: Gate(self, server), host.strip("[]"), int(port), reuse_address=True
-            )
-        except OSError as why:
-            await runner.cleanup()
-            raise ConfigError(f"pages.listen = {listen!r}: cannot bind ({why.strerror})") from None
-        self._runner, self._listener = runner, listener
+        listener = await self.gate.start(self._app, host, int(port), "pages.listen")
         bound_host, bound_port = listener.sockets[0].getsockname()[:2]
         if public_url:
             self.base_url = public_url
@@ -202,13 +181,8 @@ class PageServer:
 
     async def close(self) -> None:
         """Stop serving."""
-        listener, self._listener = self._listener, None
-        runner, self._runner = self._runner, None
         self._clients.close()
-        if listener is not None:
-            listener.close()
-        if runner is not None:
-            await runner.cleanup()
+        await self.gate.close()
 
     @property
     def allowed(self) -> list[str]:
@@ -218,8 +192,12 @@ class PageServer:
     @property
     def open_connections(self) -> int:
         """The connections open now."""
-        server = None if self._runner is None else self._runner.server
-        return 0 if server is None else len(server.connections)
+        return self.gate.open_connections
+
+    @property
+    def refused_connections(self) -> int:
+        """Connections closed at once (503) because ``pages.max_connections`` were open."""
+        return self.gate.refused_connections
 
     def new_token(self) -> None:
         """A new session's key: the URLs given before stop working."""
@@ -265,21 +243,12 @@ class PageServer:
 
     # --- the gate ---------------------------------------------------------------------
 
-    def _admit(self, peer: object) -> tuple[int, str] | None:
-        """Why a new connection from ``peer`` is refused (status, reason), None to serve it."""
-        if not self._clients.allows(peer):
-            self._refused("a client not in pages.allow", client=str(peer))
-            return 403, "not an allowed client"
-        if self.open_connections >= self.max_connections:
-            self.refused_connections += 1
-            if worth_logging(self.refused_connections):
-                log.warning(
-                    "page server connections at their cap: one refused",
-                    max_connections=self.max_connections,
-                    refused=self.refused_connections,
-                )
-            return 503, "too many connections"
-        return None
+    def _foreign(self, peer: object) -> str | None:
+        """Why a new connection from ``peer`` is refused (a 403's reason), None to serve it."""
+        if self._clients.allows(peer):
+            return None
+        self._refused("a client not in pages.allow", client=str(peer))
+        return "not an allowed client"
 
     def _refused(self, why: str, **fields: Any) -> None:
         self.refused_requests += 1

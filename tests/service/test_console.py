@@ -20,7 +20,7 @@ import pytest
 
 from gazed.config import load_config
 from gazed.errors import ConfigError, RequestError
-from gazed.service.console import ConsoleServer
+from gazed.service.console import MAX_CONSOLES, ConsoleServer
 from gazed.service.console_view import ConsoleView
 from gazed.service.control import Answerer
 from gazed.service.scenario_folder import load_scenario
@@ -401,3 +401,57 @@ def test_frames_in_stays_known_between_health_events_far_apart(tmp_path: Path) -
     assert view.view(1)["health"]["fps_in"] == 10.0
     host[0] = 16.0  # two health periods without one
     assert view.view(1)["health"]["fps_in"] is None
+
+
+async def test_console_connections_are_capped_and_idle_ones_closed(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # aiohttp alone kept an idle connection 3630 s and took any number of them: 1100 held
+    # the daemon's descriptors. The console passes the page server's gate now.
+    monkeypatch.setattr("gazed.service.console.MAX_CONNECTIONS", 4)
+    monkeypatch.setattr("gazed.service.console.IDLE_TIMEOUT_S", 0.5)
+    async with console(tmp_path) as (server, base, _):
+        port = int(base.rsplit(":", 1)[1])
+
+        def idle(count: int) -> list[socket.socket]:
+            return [socket.create_connection(("127.0.0.1", port), timeout=10) for _ in range(count)]
+
+        held = await asyncio.to_thread(idle, 4)
+        await until(lambda: server.gate.open_connections == 4)
+        async with aiohttp.ClientSession() as http, http.get(base + "/console") as response:
+            assert response.status == 503
+        assert server.gate.refused_connections == 1
+        held[0].sendall(b"GET /console HTTP/1.1\r\nHost: 127.0.0.1\r\n")  # headers never end
+
+        def closed_by_the_server(sock: socket.socket) -> bool:
+            sock.settimeout(30)  # a timeout raises: the server never closed it
+            with sock:
+                return sock.recv(1024) == b""
+
+        for sock in held:
+            assert await asyncio.to_thread(closed_by_the_server, sock)
+        await until(lambda: server.gate.open_connections == 0)
+        async with aiohttp.ClientSession() as http, http.get(base + "/console") as response:
+            assert response.status == 200
+
+
+async def test_a_token_on_loopback_keeps_other_local_processes_out_of_the_consoles(
+    tmp_path: Path,
+) -> None:
+    # Without a token any local process may open the consoles (loopback is trusted); with
+    # console.token_file, on loopback too, none can take the experimenter's places.
+    token = base64.urlsafe_b64encode(os.urandom(18)).decode()
+    file = tmp_path / "token"
+    file.write_text(token + "\n")
+    file.chmod(0o600)
+    settings = [f"console.token_file={json.dumps(str(file))}"]
+    async with console(tmp_path, *settings) as (server, base, _):
+        async with aiohttp.ClientSession() as http:
+            for _ in range(MAX_CONSOLES + 1):
+                with pytest.raises(aiohttp.WSServerHandshakeError) as refused:
+                    await http.ws_connect(f"{base}/console/ws")
+                assert refused.value.status == 403
+            headers = {"X-Gazed-Token": token}
+            async with http.ws_connect(f"{base}/console/ws", headers=headers) as ws:
+                assert json.loads((await ws.receive(5)).data)["kind"] == "hello"
+        assert server.consoles == 0
