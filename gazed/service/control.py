@@ -13,6 +13,12 @@ the replies in the order they are ready, each on its own envelope). At most
 answered, so a client that floods requests is held back by ZeroMQ's queues instead of
 making the daemon hold a task per request.
 
+The socket holds at most :data:`MAX_CONNECTIONS` connections, each given
+:data:`HANDSHAKE_S` to complete its handshake (libzmq's default is 30 s, and CURVE or not it
+accepts every connection first): at the cap the listener is closed, which drops every
+connection accepted on it, and bound again at once (clients reconnect by themselves), so
+idle connections cannot take the daemon's descriptors.
+
 A request is at most :data:`MAX_REQUEST_BYTES` and unpacked within :data:`UNPACK_LIMITS`
 (a request is a small flat map), so decoding one is bounded in memory and time and is done
 on the loop. ``start``, ``stop`` and ``mark`` are paced (:data:`PACES`): one past its pace
@@ -33,9 +39,11 @@ import msgpack
 import structlog
 import zmq
 import zmq.asyncio
+from zmq.utils.monitor import parse_monitor_message
 
 from gazed.core.pages import Mode
 from gazed.errors import GazedError, RequestError
+from gazed.logs import worth_logging
 from gazed.service.curve import ClientCurve, ServerCurve, make_client, make_server, no_reply_hint
 from gazed.service.events import bind, set_option
 from gazed.text import refusal, unencodable
@@ -47,6 +55,12 @@ MAX_PARTICIPANT = 64
 MAX_ANSWERING = 32
 """The most requests answered at once. Every command but ``calibrate`` is answered without
 waiting, and only one check runs at a time, so this is never reached but by a flood."""
+MAX_CONNECTIONS = 64
+"""Connections the control socket holds at once; at this many its listener is reset."""
+HANDSHAKE_S = 3.0
+"""How long a connection has to complete its ZeroMQ handshake (``ZMQ_HANDSHAKE_IVL``)."""
+REBIND_S = 0.1
+"""How soon a listener that could not be bound again after a reset is tried again."""
 MAX_REQUEST_BYTES = 65_536
 """The largest request read: ZeroMQ drops the connection of a peer that sends a longer one,
 so no client can make the daemon take in more than this at a time."""
@@ -163,18 +177,30 @@ class ControlServer:
         # A client that vanished cannot make sends block: ROUTER drops what it cannot route.
         socket = context.socket(zmq.ROUTER)
         set_option(socket, zmq.MAXMSGSIZE, MAX_REQUEST_BYTES, "events.control")
+        set_option(socket, zmq.HANDSHAKE_IVL, round(HANDSHAKE_S * 1000), "events.control")
         if curve is not None:
             make_server(socket, curve)
         self.endpoint = bind(socket, endpoint, "events.control", secured=curve is not None)
         self._socket = socket
+        self._monitor = socket.get_monitor_socket(zmq.EVENT_ACCEPTED | zmq.EVENT_DISCONNECTED)
+        self._peers: set[int] = set()
+        """The connections open, by their file descriptors (the monitor's events)."""
+        self.resets = 0
+        """Times the listener was reset because :data:`MAX_CONNECTIONS` were open."""
         self.answerer = Answerer(handler, clock)
         """Also the console's: one pace for both."""
+
+    @property
+    def connections(self) -> int:
+        """The connections the control socket holds now."""
+        return len(self._peers)
 
     async def serve(self) -> None:
         """Answer requests until cancelled, each in its own task; cancelling this cancels
         the requests still being answered, and waits for them."""
         slots = asyncio.Semaphore(MAX_ANSWERING)
         async with asyncio.TaskGroup() as answering:
+            answering.create_task(self._guard())
             while True:
                 await slots.acquire()  # no slot, no read: the flood waits in ZeroMQ
                 try:
@@ -183,6 +209,37 @@ class ControlServer:
                     slots.release()
                     raise
                 answering.create_task(self._reply(frames, slots))
+
+    async def _guard(self) -> None:
+        """Count the connections; at :data:`MAX_CONNECTIONS`, reset the listener."""
+        while True:
+            event = parse_monitor_message(await self._monitor.recv_multipart())
+            if event["event"] == zmq.EVENT_ACCEPTED:
+                self._peers.add(event["value"])
+            else:
+                self._peers.discard(event["value"])
+            if len(self._peers) >= MAX_CONNECTIONS:
+                await self._reset()
+
+    async def _reset(self) -> None:
+        """Close the listener, which drops every connection accepted on it, and bind it
+        again (libzmq frees the port in its own thread: until then, tried again)."""
+        self.resets += 1
+        if worth_logging(self.resets):
+            log.warning(
+                "the control socket had too many connections: all of them closed",
+                max_connections=MAX_CONNECTIONS,
+                resets=self.resets,
+            )
+        self._socket.unbind(self.endpoint)
+        self._peers.clear()  # closed with their listener, without a disconnected event
+        while True:
+            try:
+                self._socket.bind(self.endpoint)
+            except zmq.ZMQError:  # the port is not free yet, or another program took it
+                await asyncio.sleep(REBIND_S)
+                continue
+            return
 
     async def _reply(self, frames: list[bytes], slots: asyncio.Semaphore) -> None:
         """Answer one request on its own envelope (the peer's identity, and REQ's empty
@@ -204,7 +261,9 @@ class ControlServer:
         return await self.answerer.answer(request)
 
     def close(self) -> None:
-        """Close the socket."""
+        """Close the socket and its monitor."""
+        self._socket.disable_monitor()
+        self._monitor.close()
         self._socket.close()
 
 

@@ -6,14 +6,24 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
+import os
+import sys
 from collections.abc import AsyncIterator
 from typing import Any
 
 import msgpack
+import pytest
 import zmq
 import zmq.asyncio
 
-from gazed.service.control import MAX_ANSWERING, ControlServer, request
+from gazed.service.control import (
+    HANDSHAKE_S,
+    MAX_ANSWERING,
+    MAX_CONNECTIONS,
+    ControlServer,
+    request,
+)
 from tests.support.streams import until
 
 FLOOD = 3 * MAX_ANSWERING
@@ -96,3 +106,68 @@ async def test_a_reply_msgpack_cannot_carry_is_one_error_and_the_server_goes_on(
         assert reply["ok"] is False
         assert "internal error" in reply["error"]
         assert await request(endpoint, {"cmd": "status"}) == {"ok": True}
+
+
+_IDLE_FLOOD = """
+import json, socket, sys, time
+port, count = int(sys.argv[1]), int(sys.argv[2])
+held = []
+for _ in range(count):  # connections that never send a greeting
+    try:
+        held.append(socket.create_connection(("127.0.0.1", port), timeout=0.5))
+    except OSError:
+        pass
+print(json.dumps({"opened": len(held)}), flush=True)
+start, closed = time.monotonic(), 0
+for sock in held:
+    sock.settimeout(max(0.1, 10 - (time.monotonic() - start)))
+    try:
+        while sock.recv(4096):  # the server's greeting, then its close
+            pass
+        closed += 1
+    except ConnectionResetError:
+        closed += 1
+    except OSError:
+        pass
+print(json.dumps({"closed": closed, "s": round(time.monotonic() - start, 2)}), flush=True)
+"""
+
+
+@pytest.mark.parametrize("count", [MAX_CONNECTIONS // 2, 1100])
+async def test_idle_connections_never_hold_the_control_socket(count: int) -> None:
+    # libzmq accepts every connection and, by default, waits 30 s for its greeting: 1100 of
+    # them took the daemon's descriptors. Capped and timed out, they hold at most about the
+    # cap, each goes within HANDSHAKE_S, and requests are answered meanwhile.
+    server = ControlServer(zmq.asyncio.Context.instance(), "tcp://127.0.0.1:0", Held())
+    serving = asyncio.create_task(server.serve())
+    before = most = len(os.listdir("/proc/self/fd"))
+
+    async def descriptors() -> None:
+        nonlocal most
+        while True:
+            most = max(most, len(os.listdir("/proc/self/fd")))
+            await asyncio.sleep(0.002)
+
+    watching = asyncio.create_task(descriptors())
+    try:
+        port = server.endpoint.rsplit(":", 1)[1]
+        flood = await asyncio.create_subprocess_exec(
+            sys.executable, "-c", _IDLE_FLOOD, port, str(count), stdout=asyncio.subprocess.PIPE
+        )
+        assert flood.stdout is not None
+        opened = json.loads(await flood.stdout.readline())["opened"]
+        status = await request(server.endpoint, {"cmd": "status"}, 10.0)
+        done = json.loads(await flood.stdout.readline())
+        await flood.wait()
+    finally:
+        for task in (watching, serving):
+            task.cancel()
+        await asyncio.gather(watching, serving, return_exceptions=True)
+        server.close()
+    assert status == {"ok": True}
+    # The cap, and what libzmq accepted before the reset (112-134 descriptors in all here;
+    # the loop's latency decides it): far from one per connection.
+    assert most - before < max(count // 2, MAX_CONNECTIONS)
+    assert done["closed"] == opened  # every idle one closed by the server...
+    assert done["s"] < HANDSHAKE_S + 5  # ...within its handshake's time
+    assert (server.resets > 0) == (count > MAX_CONNECTIONS)
