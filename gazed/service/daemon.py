@@ -42,6 +42,7 @@ from gazed.service.control import (
     participant_field,
     start_fields,
 )
+from gazed.service.descriptors import ensure_budget
 from gazed.service.events import EventPublisher, Listener, Topic
 from gazed.service.host_clock import MONOTONIC, HostClock
 from gazed.service.loop_errors import LoopErrors
@@ -142,9 +143,12 @@ class Daemon:
         self._stop.set()
 
     async def run(self) -> int:
-        """Serve until stopped; returns the exit code (0: clean). A ``recording.dir`` that
+        """Serve until stopped; returns the exit code (0: clean). File descriptors too few for
+        every listener's cap are one ConfigError line (:mod:`gazed.service.descriptors`).
+        A ``recording.dir`` that
         is not writable or lacks room is said at once in one line; the service serves on,
         and each start checks again (the disk may have room by then)."""
+        ensure_budget(self.config)
         if self.config.recording.dir:
             try:
                 check_room(Path(self.config.recording.dir), self.config.recording.min_free_mb)
