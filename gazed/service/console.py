@@ -74,6 +74,16 @@ STATIC: Final = {
 }
 LOOPBACK_HOSTS: Final = frozenset({"127.0.0.1", "localhost", "::1", "[::1]"})
 _NO_STORE: Final = {"Cache-Control": "no-store"}
+CSP: Final = (
+    "default-src 'self'; img-src 'self' blob: data:; style-src 'self' 'unsafe-inline'; "
+    "object-src 'none'; base-uri 'none'; form-action 'self'; frame-ancestors 'none'"
+)
+"""The console's own pages: its own scripts only, and framed by no page (a page on another
+local origin framing the console could have a click press its Stop). Inline styles: the
+timeline places its ticks with them."""
+SCENARIO_CSP: Final = "frame-ancestors 'self'"
+"""The scenario's pages, for the thumbnail: framed by the console only. What they load is
+their author's."""
 
 
 @dataclass(eq=False, slots=True)
@@ -131,6 +141,7 @@ class ConsoleServer:
             ]
         )
         app.on_shutdown.append(self._close_sockets)
+        app.on_response_prepare.append(_framing)
         self._app = app
 
     @classmethod
@@ -362,6 +373,13 @@ class ConsoleServer:
                 return
             except (ConnectionError, RuntimeError):  # it went away meanwhile
                 return
+
+
+async def _framing(request: web.Request, response: web.StreamResponse) -> None:
+    """Every answer, refusals included, says who may frame it (clickjacking)."""
+    scenario = request.path.startswith("/console/scenario/")
+    response.headers["Content-Security-Policy"] = SCENARIO_CSP if scenario else CSP
+    response.headers["X-Frame-Options"] = "SAMEORIGIN" if scenario else "DENY"
 
 
 def is_loopback(host: str) -> bool:

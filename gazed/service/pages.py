@@ -132,6 +132,7 @@ class PageServer:
                 web.route("*", "/{tail:.*}", self._unknown),
             ]
         )
+        app.on_response_prepare.append(_framing)
         self._app = app
 
     @classmethod
@@ -374,6 +375,18 @@ class PageServer:
 
 
 _NO_STORE: Final = {"Cache-Control": "no-store"}
+
+
+FRAMING: Final = {
+    "Content-Security-Policy": "frame-ancestors 'self'",
+    "X-Frame-Options": "SAMEORIGIN",
+}
+"""Who may frame a page: the page server's own ``/tablet`` only, never a page elsewhere (a
+click on a framed page could press its button)."""
+
+
+async def _framing(request: web.Request, response: web.StreamResponse) -> None:
+    response.headers.update(FRAMING)
 
 
 def _is_number(text: str) -> bool:

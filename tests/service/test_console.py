@@ -455,3 +455,19 @@ async def test_a_token_on_loopback_keeps_other_local_processes_out_of_the_consol
             async with http.ws_connect(f"{base}/console/ws", headers=headers) as ws:
                 assert json.loads((await ws.receive(5)).data)["kind"] == "hello"
         assert server.consoles == 0
+
+
+async def test_no_other_page_may_frame_the_console(tmp_path: Path) -> None:
+    # A page on another local origin framed the live console, and a click on its Stop
+    # ended a session.
+    async with console(tmp_path) as (server, base, _), aiohttp.ClientSession() as http:
+        for path in ("/console", "/console/static/console.js", "/console/nothing"):
+            async with http.get(base + path) as response:
+                assert "frame-ancestors 'none'" in response.headers["Content-Security-Policy"]
+                assert "script-src" not in response.headers["Content-Security-Policy"]
+                assert response.headers["X-Frame-Options"] == "DENY"
+        # The thumbnail's page is framed by the console itself.
+        keyed = f"{base}/console/scenario/{server.view.scenario_key}/p1.html"
+        async with http.get(keyed) as response:
+            assert response.status == 200
+            assert response.headers["Content-Security-Policy"] == "frame-ancestors 'self'"

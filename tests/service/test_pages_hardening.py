@@ -480,3 +480,26 @@ async def test_a_frame_read_out_of_descriptors_is_retried() -> None:
             inference.cancel()
             await asyncio.gather(inference, return_exceptions=True)
     assert robot.reads == 6
+
+
+async def test_a_page_on_another_origin_cannot_frame_the_tablets_pages(tmp_path: Path) -> None:
+    tablet = _Tablet(TabletState("s", 1, button=True))
+    server = await _serve(tmp_path, tablet)
+    try:
+
+        def framing(url: str) -> tuple[str, str]:
+            try:
+                reply = urllib.request.urlopen(url, timeout=10)
+            except urllib.error.HTTPError as refused:  # refusals say it too
+                reply = refused
+            with reply:
+                return reply.headers["Content-Security-Policy"], reply.headers["X-Frame-Options"]
+
+        for url in (
+            server.tablet_url(),
+            f"{_keyed(server)}/scenario/p1.html?page=1",
+            f"{server.base_url}/wrongkey/state",
+        ):
+            assert await asyncio.to_thread(framing, url) == ("frame-ancestors 'self'", "SAMEORIGIN")
+    finally:
+        await server.close()
