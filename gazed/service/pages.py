@@ -2,9 +2,12 @@
 
 Every URL carries a key, a random token (:func:`secrets.token_urlsafe`, 192 bits) in its
 first path segment: the session's key, made anew as each session starts (:meth:`PageServer.
-new_token`), or the screen's key, made once at start-up, which opens only ``/tablet`` and
-``/state`` (the browser window under the camera in webcam mode follows sessions with it).
-A request without a valid key gets 403 and changes nothing (docs/security.md).
+new_token`), or the screen's key, made once at start-up and logged, which opens
+``/tablet``, ``/state`` and what they show (the browser window under the camera in webcam
+mode follows sessions with it): the pages and the target under the screen's key, never the
+session's key, and the button only where that window is the participant's screen (no
+Pepper: ``screen_presses``). A request without a valid key gets 403 and changes nothing
+(docs/security.md).
 
 - ``/<key>/scenario/<file>``: the pages and their assets (by suffix) inside the scenario
   folder, never ``scenario.toml`` nor anything outside. An HTML page asked for with
@@ -91,8 +94,10 @@ class PageServer:
         allow: Iterable[str] = LOOPBACK,
         max_connections: int = 64,
         idle_timeout_s: float = 15.0,
+        screen_presses: bool = True,
     ) -> None:
         self.scenario = scenario
+        self._screen_presses = screen_presses
         self._state = state
         self._press = press
         self._clients = Clients(allow)
@@ -153,6 +158,8 @@ class PageServer:
             allow=allowed_clients(config),
             max_connections=pages.max_connections,
             idle_timeout_s=pages.idle_timeout_s,
+            # With Pepper the participant presses on the robot's tablet; /tablet is a mirror.
+            screen_presses=config.robot.adapter != "pepper",
         )
 
     async def start(self, listen: str, public_url: str = "") -> str:
@@ -204,12 +211,14 @@ class PageServer:
         """A new session's key: the URLs given before stop working."""
         self._token = secrets.token_urlsafe(TOKEN_BYTES)
 
-    def page_url(self, page: ScenarioPage, *, button: bool) -> str:
-        """The URL the robot's tablet is sent to for ``page``."""
+    def page_url(self, page: ScenarioPage, *, button: bool, key: str | None = None) -> str:
+        """The URL the robot's tablet is sent to for ``page`` (under ``key``: the session's
+        unless said)."""
+        keyed = self._keyed if key is None else f"{self.base_url}/{key}"
         if page.file is not None:
-            return f"{self._keyed}/scenario/{quote(page.file)}?page={page.number}"
+            return f"{keyed}/scenario/{quote(page.file)}?page={page.number}"
         assert page.url is not None
-        return f"{self._keyed}/wrap/{page.number}" if button else page.url
+        return f"{keyed}/wrap/{page.number}" if button else page.url
 
     def recorded_url(self, url: str) -> str:
         """``url`` as a recording keeps it: the session's key, of no use once the session
@@ -256,8 +265,9 @@ class PageServer:
         if worth_logging(self.refused_requests):
             log.warning("page request refused", why=why, refused=self.refused_requests, **fields)
 
-    def _guard(self, request: web.Request, *, screen: bool = False) -> None:
-        """403 unless the request has a valid key and comes from no foreign origin."""
+    def _guard(self, request: web.Request, *, screen: bool = False) -> str:
+        """403 unless the request has a valid key (the screen's too, with ``screen``) and
+        comes from no foreign origin; returns the key."""
         key = request.match_info["key"]
         valid = secrets.compare_digest(key, self._token) or (
             screen and secrets.compare_digest(key, self._screen_token)
@@ -274,6 +284,14 @@ class PageServer:
         }:
             self._refused("a foreign origin", origin=str(origin)[:80])
             raise web.HTTPForbidden(text="foreign origin\n")
+        return key
+
+    def _button_key(self, key: str) -> str | None:
+        """The key a page asked for under ``key`` posts its press with: the same, unless
+        the screen's key may not press (None: no button)."""
+        if key == self._token or self._screen_presses:
+            return key
+        return None
 
     # --- handlers ---------------------------------------------------------------------
 
@@ -282,13 +300,15 @@ class PageServer:
         raise web.HTTPForbidden(text="forbidden\n")
 
     async def _state_json(self, request: web.Request) -> web.Response:
-        self._guard(request, screen=True)
+        # Under the key it was asked with: the screen's key never learns the session's.
+        key = self._guard(request, screen=True)
         state = self._state()
         url = ""
+        button = state.button and self._button_key(key) is not None
         if state.target:
-            url = self.target_url()
+            url = f"{self.base_url}/{key}{TARGET_PATH}"
         elif 1 <= state.page <= len(self.scenario.pages):
-            url = self.page_url(self.scenario.pages[state.page - 1], button=state.button)
+            url = self.page_url(self.scenario.pages[state.page - 1], button=button, key=key)
         body = {"page": state.page, "url": url.removeprefix(self.base_url), "button": state.button}
         return web.json_response(body, headers={"Cache-Control": "no-store"})
 
@@ -306,7 +326,7 @@ class PageServer:
         return web.Response(text=text, content_type="text/html", charset="utf-8", headers=_NO_STORE)
 
     async def _file(self, request: web.Request) -> web.StreamResponse:
-        self._guard(request)
+        key = self._guard(request, screen=True)
         target = self.scenario.asset(request.match_info["path"])
         if target is None:
             raise web.HTTPNotFound(text="not a page or asset of this scenario\n")
@@ -314,12 +334,13 @@ class PageServer:
             return web.FileResponse(target, headers=_NO_STORE)
         text = target.read_text(encoding="utf-8", errors="replace")
         page = request.query.get("page", "")
-        if _is_number(page) and self._state().button:
-            text = with_button(text, int(page), self._token)
+        pressing = self._button_key(key)
+        if _is_number(page) and self._state().button and pressing is not None:
+            text = with_button(text, int(page), pressing)
         return web.Response(text=text, content_type="text/html", charset="utf-8", headers=_NO_STORE)
 
     async def _wrap(self, request: web.Request) -> web.Response:
-        self._guard(request)
+        key = self._guard(request, screen=True)
         number = int(request.match_info["page"])
         pages = self.scenario.pages
         if not 1 <= number <= len(pages) or pages[number - 1].url is None:
@@ -332,18 +353,21 @@ class PageServer:
             "iframe{border:0;width:100%;height:100%}</style></head>"
             f'<body><iframe src="{url}"></iframe></body></html>'
         )
-        if self._state().button:
-            body = with_button(body, number, self._token)
+        pressing = self._button_key(key)
+        if self._state().button and pressing is not None:
+            body = with_button(body, number, pressing)
         return web.Response(text=body, content_type="text/html", charset="utf-8", headers=_NO_STORE)
 
     async def _target(self, request: web.Request) -> web.Response:
-        self._guard(request)
+        self._guard(request, screen=True)
         return web.Response(
             text=TARGET_HTML, content_type="text/html", charset="utf-8", headers=_NO_STORE
         )
 
     async def _button(self, request: web.Request) -> web.Response:
-        self._guard(request)
+        if self._button_key(self._guard(request, screen=True)) is None:
+            self._refused("a press with the screen's key, where the robot's tablet presses")
+            raise web.HTTPForbidden(text="forbidden\n")
         try:
             async with asyncio.timeout(self._idle_timeout_s):  # a body sent byte by byte
                 form = await request.post()

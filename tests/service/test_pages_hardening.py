@@ -105,15 +105,40 @@ async def test_without_the_key_nothing_is_served_and_nothing_pressed(tmp_path: P
         assert (await asyncio.to_thread(_http, f"{old}/button", b"page=1"))[0] == 403
         assert tablet.pressed == []
         assert (await asyncio.to_thread(_http, f"{_keyed(server)}/state"))[0] == 200
-        # The screen's key opens /tablet and /state, never the pages nor the button.
+    finally:
+        await server.close()
+
+
+@pytest.mark.parametrize("presses", [False, True])
+async def test_the_screens_key_never_reveals_the_sessions_key(
+    tmp_path: Path, presses: bool
+) -> None:
+    # The screen's key is in the log; /state gave it the session's key, and with it the
+    # button. Now /state answers with paths under the key it was asked with, and the
+    # screen presses only where it is the participant's screen (not with Pepper).
+    tablet = _Tablet(TabletState("s", 1, button=True))
+    server = await _serve(tmp_path, tablet, screen_presses=presses)
+    try:
+        base = server.base_url
         screen = server.tablet_url().removesuffix("/tablet")
+        session_key = _keyed(server).rsplit("/", 1)[1]
         assert (await asyncio.to_thread(_http, server.tablet_url()))[0] == 200
-        status, state = await asyncio.to_thread(_http, f"{screen}/state")
+        status, text = await asyncio.to_thread(_http, f"{screen}/state")
         assert status == 200
-        assert "session" not in json.loads(state)  # the session's id stays off the network
-        assert json.loads(state)["url"].startswith(_keyed(server).removeprefix(base))
-        assert (await asyncio.to_thread(_http, f"{screen}/button", b"page=1"))[0] == 403
-        assert (await asyncio.to_thread(_http, f"{screen}/scenario/p1.html"))[0] == 403
+        state = json.loads(text)
+        assert "session" not in state  # the session's id stays off the network
+        assert session_key not in text
+        assert state["url"] == f"{screen.removeprefix(base)}/scenario/p1.html?page=1"
+        status, page = await asyncio.to_thread(_http, base + state["url"])
+        assert status == 200
+        assert "page 1" in page
+        assert session_key not in page
+        assert ("gazed-button" in page) == presses
+        status, _ = await asyncio.to_thread(_http, f"{screen}/button", b"page=1")
+        assert status == (200 if presses else 403)
+        assert tablet.pressed == ([1] if presses else [])
+        server.new_token()  # a new session: the screen's key goes on working
+        assert (await asyncio.to_thread(_http, f"{screen}/state"))[0] == 200
     finally:
         await server.close()
 
