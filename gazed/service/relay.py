@@ -18,14 +18,18 @@ them on an XPUB. Here:
 
 The relay reports to the daemon on the same socket pair (:func:`report`): that it is bound,
 that it could not bind, that it reset the socket, or how many connections the socket has
-now (its monitor's events); it exits when the daemon closes its
-end.
+now (its monitor's events); it exits when the daemon closes its end, after at most
+:data:`LAST_EVENTS_S` for the events still queued to go out. It ignores SIGINT and SIGTERM:
+a Ctrl-C in the terminal and systemd's ``KillMode=control-group`` signal the whole process
+group, and the daemon's last events (``session ended``, reason ``shutdown``) come after its
+signal; the relay outlives them, and a daemon that dies closes the pipe all the same.
 """
 
 from __future__ import annotations
 
 import contextlib
 import resource
+import signal
 import socket as sockets
 import sys
 import time
@@ -57,6 +61,9 @@ DRAIN_S = 0.05
 DATA_LIMIT_MB = 256
 """The relay's data segment cap (``RLIMIT_DATA``): it needs about 40 MB, the rest is room
 for one burst of subscriptions before the flood reset."""
+LAST_EVENTS_S = 0.5
+"""How long the events still queued when the daemon closes the channel have to go out
+(``ZMQ_LINGER``), within the daemon's wait for the relay (``RELAY_STOP_S``)."""
 BAN_S = 60.0
 """How long the address that sent most of a flood is refused at the handshake."""
 EVENTS_PER_WAKE = 256
@@ -209,8 +216,10 @@ class GuardedPublisher:
         self._window_start, self._window_count = self._clock(), 0
         self._senders.clear()
 
-    def close(self) -> None:
-        """Close the socket (LINGER 0: unsent events are dropped)."""
+    def close(self, *, linger_s: float = 0.0) -> None:
+        """Close the socket; events not sent within ``linger_s`` are dropped."""
+        if self._socket is not None:
+            self._socket.setsockopt(zmq.LINGER, round(linger_s * 1000))
         self._close_socket()
 
 
@@ -273,6 +282,7 @@ def serve(channel: sockets.socket) -> None:
     poller = zmq.Poller()
     poller.register(channel, zmq.POLLIN)
     peers = 0
+    linger_s = 0.0
     try:
         while True:
             watched = [s for s in (publisher.socket, publisher.monitor) if s is not None]
@@ -282,6 +292,7 @@ def serve(channel: sockets.socket) -> None:
             for socket in watched:
                 poller.unregister(socket)
             if channel.fileno() in ready and not forward(channel, publisher):
+                linger_s = LAST_EVENTS_S  # the daemon's last events are on their way
                 return
             publisher.admit()
             if publisher.monitor is not None and publisher.monitor in ready:
@@ -292,7 +303,7 @@ def serve(channel: sockets.socket) -> None:
                     peers = publisher.peers
             bans.lift_expired()
     finally:
-        publisher.close()
+        publisher.close(linger_s=linger_s)
         authenticator.stop()
         context.term()
 
@@ -315,13 +326,14 @@ def forward(channel: sockets.socket, publisher: GuardedPublisher) -> bool:
 
 def main(argv: list[str]) -> int:
     """``python -m gazed.service.relay FD``: FD is the relay's end of the socket pair."""
+    # The group's signals are the daemon's to act on; the relay ends with its channel.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     limit = DATA_LIMIT_MB << 20
     resource.setrlimit(resource.RLIMIT_DATA, (limit, limit))
     channel = sockets.socket(fileno=int(argv[1]))
     try:
         serve(channel)
-    except KeyboardInterrupt:  # the terminal's Ctrl-C reaches the whole process group
-        pass
     finally:
         channel.close()
     return 0
