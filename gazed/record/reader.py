@@ -5,11 +5,18 @@ record (a ``kill -9`` in the middle of a write) is skipped with a warning; anyth
 that is not a record, a record whose fields a reader cannot use (checked deeply, as the
 file may have been edited: :func:`gazed.record.schema.check`), or a format newer than this
 gazed reads, is one clear error naming the file, the line and the field.
+
+Every value of ``meta.json`` and of every record, whatever its kind, also keeps the rules
+of what gazed writes (:func:`unusable`): nesting at most :data:`MAX_DEPTH` deep, integers
+within int64, finite numbers, text encodable as UTF-8. A crafted file is refused in one
+line here rather than failing in whichever tool meets the value first.
 """
 
 from __future__ import annotations
 
 import json
+import math
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,13 +30,16 @@ from gazed.core.labels import larger_spread
 from gazed.core.pages import Mode, Reason
 from gazed.errors import ConfigError, MissingFileError, RecordingError
 from gazed.record import schema
-from gazed.record.schema import FORMAT_VERSION, Kind
+from gazed.record.schema import FORMAT_VERSION, INT64_MAX, INT64_MIN, Kind
 from gazed.record.writer import STREAM
 
 log = structlog.get_logger("gazed.recording")
 
 NEVER_US = 10**15
 """A transition no replay reaches (about 30 years)."""
+MAX_DEPTH = 32
+"""The deepest nesting of arrays and objects read: far beyond what gazed writes (the start
+record holds configuration sections, which are at most 8 levels deep)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -215,8 +225,12 @@ def read_recording(path: Path) -> Recording:
         lines = stream.read_text(encoding="utf-8").splitlines()
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as why:
         raise RecordingError(f"{folder}: not a gazed recording ({why})") from None
+    except RecursionError:
+        raise RecordingError(f"{folder / 'meta.json'}: {_TOO_DEEP}") from None
     if not isinstance(meta, dict):
         raise RecordingError(f"{folder / 'meta.json'}: not a JSON object")
+    if problem := unusable(meta):
+        raise RecordingError(f"{folder / 'meta.json'}: {problem}")
     _check_version(folder / "meta.json", meta.get("format"))
     records: list[dict[str, Any]] = []
     torn = False
@@ -226,6 +240,9 @@ def read_recording(path: Path) -> Recording:
             record = json.loads(line)
             if not isinstance(record, dict) or "type" not in record:
                 raise ValueError("not a record")
+        except RecursionError:
+            # Never a torn write: the writer nests nothing this deep.
+            raise RecordingError(f"{stream}:{number}: {_TOO_DEEP}") from None
         except ValueError:
             if number == len(lines):  # a kill -9 in the middle of a write
                 log.warning("torn last record skipped", file=str(stream), line=number)
@@ -236,6 +253,8 @@ def read_recording(path: Path) -> Recording:
             schema.check(record)
         except ValueError as why:
             raise RecordingError(f"{stream}:{number}: {why}") from None
+        if problem := unusable(record):
+            raise RecordingError(f"{stream}:{number}: {problem}")
         if record["type"] == Kind.PAGE:
             shown += 1
             if shown > 1 and record.get("transition_us") is None:
@@ -258,6 +277,66 @@ def read_recording(path: Path) -> Recording:
     except (ConfigError, MissingFileError) as why:
         raise RecordingError(f"{folder}: its config.toml cannot be loaded: {why}") from None
     return Recording(folder, meta, start, records, torn, run_config, Mode(condition))
+
+
+_TOO_DEEP = (
+    f"nested deeper than {MAX_DEPTH} levels of arrays and objects (allowed: at most {MAX_DEPTH})"
+)
+_PLAIN_KEY = re.compile(r"[A-Za-z0-9_]{1,40}")
+
+
+def unusable(value: dict[str, Any] | list[Any]) -> str | None:
+    """What in ``value`` (an object or array as parsed from JSON) breaks the rules of every
+    recorded value, said with the field and what is allowed, or None: at most
+    :data:`MAX_DEPTH` levels of arrays and objects, integers within int64, finite numbers,
+    text (field names too) encodable as UTF-8 (JSON's ``\\ud800`` is a lone surrogate,
+    which no file or socket can carry). Iterative, so that no nesting is too deep to
+    check."""
+    # json.loads makes exact types only; the checks by type() keep a frame's read fast.
+    stack: list[tuple[Any, str, int]] = [(value, "", 1)]
+    while stack:
+        item, name, depth = stack.pop()
+        if depth > MAX_DEPTH:
+            return _TOO_DEEP
+        pairs = item.items() if type(item) is dict else enumerate(item)
+        for key, child in pairs:
+            if type(key) is str and not _encodable(key):
+                return f"a field name in {name or 'the record'} {_NOT_UTF8}"
+            kind = type(child)
+            if kind is dict or kind is list:
+                stack.append((child, _field(name, key), depth + 1))
+            elif kind is int and not INT64_MIN <= child <= INT64_MAX:
+                return (
+                    f"{_field(name, key)} is an integer outside int64 (allowed: -2**63 to 2**63-1)"
+                )
+            elif kind is float and not math.isfinite(child):
+                return f"{_field(name, key)} is not a finite number (allowed: finite numbers)"
+            elif kind is str and not _encodable(child):
+                return f"{_field(name, key)} {_NOT_UTF8}"
+    return None
+
+
+_NOT_UTF8 = "is text that UTF-8 cannot encode (a lone surrogate; allowed: UTF-8 text)"
+
+
+def _encodable(text: str) -> bool:
+    if text.isascii():
+        return True
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        return False
+    return True
+
+
+def _field(parent: str, key: str | int) -> str:
+    """``parent``'s field ``key`` as the error names it: ``a.b[3]``; a key that is not a
+    short plain name is shown escaped, so that the error stays one line."""
+    if isinstance(key, int):
+        return f"{parent}[{key}]"
+    if _PLAIN_KEY.fullmatch(key):
+        return f"{parent}.{key}" if parent else key
+    return f"{parent}[{key[:40]!a}]"
 
 
 def _check_version(source: Path, version: Any) -> None:

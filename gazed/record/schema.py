@@ -23,6 +23,10 @@ from gazed.core.labels import LabelledSample
 from gazed.core.pages import Mode, PageAdvanced, PageShown, Reason, StateChanged
 
 FORMAT_VERSION = 1
+INT64_MIN = -(2**63)
+INT64_MAX = 2**63 - 1
+"""Every integer of a recording is within int64 (the writer's times and numbers are), so
+that no reader meets one too large for a float or a NumPy array."""
 START_SECTIONS = ("detector", "adaptive", "smoothing", "scenario", "gaze", "geometry", "aoi")
 """The configuration's sections the start record repeats (the parameters)."""
 
@@ -303,6 +307,13 @@ def check(record: Mapping[str, Any]) -> None:
         for name in ("transition_us", "deadline_us"):
             if record.get(name) is not None:
                 _integer(record, name, kind)
+        transition = record.get("transition_us")
+        if transition is not None and transition < 0:
+            # A duration: the replay waits it after the page before's advance.
+            raise ValueError(
+                "the page record's transition_us must be null or >= 0 (the microseconds "
+                "from the previous page's advance)"
+            )
 
 
 def _integer(record: Mapping[str, Any], name: str, kind: Kind) -> None:
