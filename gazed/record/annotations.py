@@ -15,6 +15,7 @@ from pathlib import Path
 
 from gazed.core.timebase import to_s, to_us
 from gazed.errors import MissingFileError, TraceError
+from gazed.record.writer import private_text
 
 
 def read_annotations(path: Path) -> dict[int, int]:
@@ -46,4 +47,5 @@ def read_annotations(path: Path) -> dict[int, int]:
 def write_annotations(path: Path, truth: dict[int, int]) -> None:
     """``truth`` (page -> finish time, microseconds) as the CSV :func:`read_annotations` reads."""
     lines = ["page,t", *(f"{page},{to_s(t)}" for page, t in sorted(truth.items()))]
-    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    with private_text(path) as stream:  # a session's ground truth, private as its recording
+        stream.write("\n".join(lines) + "\n")

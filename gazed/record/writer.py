@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import asyncio
 import errno
+import io
 import json
 import os
 import shutil
@@ -31,7 +32,7 @@ from collections import deque
 from collections.abc import Mapping
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO, TextIO
 
 import cv2
 import numpy as np
@@ -67,6 +68,25 @@ def private_file(path: Path) -> int:
     fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, FILE_MODE)
     os.fchmod(fd, FILE_MODE)  # the umask may have taken bits off; never added any
     return fd
+
+
+def private_output(path: Path) -> BinaryIO:
+    """``path`` opened to be written anew (made, or emptied when it is there), readable and
+    writable by its owner only whatever the umask: for what is derived from a recording
+    (the report's tables and figures, annotations), which is as private as the recording."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, FILE_MODE)
+    try:
+        os.fchmod(fd, FILE_MODE)  # a file already there keeps its mode through O_CREAT
+    except OSError:
+        os.close(fd)
+        raise
+    return os.fdopen(fd, "wb")
+
+
+def private_text(path: Path) -> TextIO:
+    """:func:`private_output` for UTF-8 text, line ends written as given (as :mod:`csv`
+    wants them)."""
+    return io.TextIOWrapper(private_output(path), encoding="utf-8", newline="")
 
 
 def _write_file(path: Path, data: bytes) -> None:

@@ -7,6 +7,7 @@ import statistics
 from pathlib import Path
 
 from gazed.core.pages import Mode
+from gazed.record.writer import private_text
 from gazed.study.tables import PageRow, SessionSummary, condition_label
 from gazed.study.timelines import timeline_name
 
@@ -90,5 +91,6 @@ def write_index(
         "<p>Data: <a href='samples.csv'>samples.csv</a> (one row per frame), "
         "<a href='pages.csv'>pages.csv</a> (one row per page).</p></body></html>"
     )
-    path.write_text("\n".join(parts), encoding="utf-8")
+    with private_text(path) as stream:
+        stream.write("\n".join(parts))
     return path

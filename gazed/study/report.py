@@ -15,9 +15,11 @@ From recordings (live, analysed or simulated) it writes, into one folder:
 - ``index.html`` showing them with the numbers, and tidy CSV files for R or SPSS:
   ``samples.csv`` (one row per frame) and ``pages.csv`` (one row per page).
 
-The decisions are the live ones, read from each recording. The paper's exclusion rule
-(button trials longer than 10 s and the same participant's gaze trial of that page) is an
-option. matplotlib is an optional extra (``pip install 'gazed[report]'``).
+Every file is made ``0600`` and every folder made ``0700`` whatever the umask, as recordings
+are: ``samples.csv`` is every frame's gaze. The decisions are the live ones, read from each
+recording. The paper's exclusion rule (button trials longer than 10 s and the same
+participant's gaze trial of that page) is an option. matplotlib is an optional extra
+(``pip install 'gazed[report]'``).
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from gazed.core.metrics import page_outcomes
 from gazed.core.pages import Mode
 from gazed.errors import OutputError, UsageError
 from gazed.record.reader import Recording
+from gazed.record.writer import private_folder
 from gazed.study.figures import load_matplotlib, write_figures
 from gazed.study.index_html import write_index
 from gazed.study.replay import live_events
@@ -81,7 +84,7 @@ def build_report(
     sessions = session_summaries(recordings, outcomes, excluded)
     rates = per_participant(sessions)
     try:
-        out.mkdir(parents=True, exist_ok=True)
+        private_folder(out, exist_ok=True)
         files = [
             write_samples(out / "samples.csv", recordings, excluded),
             write_pages(out / "pages.csv", pages),

@@ -15,6 +15,7 @@ from gazed.core.pages import Mode
 from gazed.core.timebase import to_s
 from gazed.record.reader import Recording
 from gazed.record.schema import Kind
+from gazed.record.writer import private_text
 
 Excluded = set[tuple[str, int]]
 """(session, page) of the pages left out."""
@@ -163,7 +164,7 @@ def write_samples(path: Path, recordings: Sequence[Recording], excluded: Exclude
         "late",
         "excluded",
     ]
-    with path.open("w", newline="", encoding="utf-8") as stream:
+    with private_text(path) as stream:
         writer = csv.writer(stream)
         writer.writerow(columns)
         for r in recordings:
@@ -191,7 +192,7 @@ def write_samples(path: Path, recordings: Sequence[Recording], excluded: Exclude
 
 def write_pages(path: Path, pages: list[PageRow]) -> Path:
     """``pages.csv``: one row per page."""
-    with path.open("w", newline="", encoding="utf-8") as stream:
+    with private_text(path) as stream:
         writer = csv.writer(stream)
         writer.writerow(PageRow.__slots__)
         for p in pages:

@@ -23,6 +23,7 @@ from gazed.core.timebase import to_s
 from gazed.record.paths import inside, safe_name
 from gazed.record.reader import Recording
 from gazed.record.schema import Kind
+from gazed.record.writer import private_output
 
 AOI_COLOURS = {"tablet": "#1f77b4", "face": "#d62728", "elsewhere": "#7f7f7f"}
 """The three AOIs' colours in every figure."""
@@ -178,11 +179,12 @@ def aoi_runs(t: Sequence[float], aois: Sequence[str]) -> dict[str, list[tuple[fl
 
 
 def save_figure(figure: Any, path: Path) -> Path:
-    """Lay ``figure`` out, write it as a PNG and free it."""
+    """Lay ``figure`` out, write it as a PNG (``0600``, as every report file) and free it."""
     import matplotlib.pyplot as plt
 
     if figure.get_layout_engine() is None:
         figure.tight_layout()
-    figure.savefig(path, dpi=110)
+    with private_output(path) as stream:
+        figure.savefig(stream, format="png", dpi=110)
     plt.close(figure)
     return path

@@ -16,6 +16,7 @@ from gazed.record.reader import read_recording
 from gazed.study.report import build_report
 from tests.support.cli import run_cli
 from tests.support.live import hand_made
+from tests.support.paths import modes, usual_umask
 from tests.support.recordings import simulated_recordings
 
 S = 1_000_000  # microseconds
@@ -151,3 +152,25 @@ def test_every_file_on_simulated_sessions(tmp_path: Path) -> None:
     for name in expected - {"index.html"}:
         assert name in html
     assert run_cli("report", tmp_path / "nothing", "--out", tmp_path / "x").code == 2
+
+
+def test_report_files_are_0600_and_its_folders_0700_whatever_the_umask(tmp_path: Path) -> None:
+    simulated_recordings(tmp_path / "recs", count=1)
+    out = tmp_path / "made" / "out"
+    again = tmp_path / "again"
+    again.mkdir()
+    (again / "samples.csv").write_text("an older report's table\n")
+    (again / "samples.csv").chmod(0o644)
+    with usual_umask():
+        for folder in (out, again):
+            result = run_cli("report", tmp_path / "recs", "--out", folder)
+            assert result.code == 0, result.err
+    made = modes(tmp_path / "made")
+    assert {p.name for p in made} >= {"samples.csv", "pages.csv", "index.html", "gaze_heatmap.png"}
+    for path, mode in made.items():
+        assert mode == (0o700 if path.is_dir() else 0o600), (path, oct(mode))
+    # A folder given that is there already is the user's; an older report's file in it is
+    # made private as it is written over.
+    for path, mode in modes(again).items():
+        if path != again:
+            assert mode == 0o600, (path, oct(mode))

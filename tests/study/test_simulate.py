@@ -22,7 +22,7 @@ from gazed.study.participant import Participant, Profile, Scene
 from gazed.study.replay import replay_trace
 from gazed.study.simulate import Camera, simulate_session
 from tests.support.cli import run_cli
-from tests.support.paths import REPO
+from tests.support.paths import REPO, modes, usual_umask
 from tests.support.recordings import simulated_by_cli
 
 
@@ -200,3 +200,11 @@ def test_a_participant_id_is_made_safe_for_the_sessions_name(tmp_path: Path) -> 
     assert folder.name.startswith("simulated-_p_3-")
     assert folder.name.endswith("-gaze-seed0")
     assert read_recording(folder).participant == "../p 3"
+
+
+def test_a_simulated_recordings_annotations_are_0600_whatever_the_umask(tmp_path: Path) -> None:
+    with usual_umask():
+        folder = simulated_by_cli(tmp_path / "study", "p01", "gaze", 1, 2)
+    assert (folder / "annotations.csv").is_file()
+    for path, mode in modes(tmp_path / "study").items():
+        assert mode == (0o700 if path.is_dir() else 0o600), (path, oct(mode))

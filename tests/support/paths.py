@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
+import stat
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -48,3 +51,19 @@ def asset(name: str) -> Path:
             f"{what.format(folder=ASSETS)}, or set GAZED_TEST_ASSETS to a folder that holds it"
         )
     return path
+
+
+@contextlib.contextmanager
+def usual_umask() -> Iterator[None]:
+    """Run with the umask most desktops have (``022``): what gazed keeps private it must
+    make private itself."""
+    old = os.umask(0o022)
+    try:
+        yield
+    finally:
+        os.umask(old)
+
+
+def modes(root: Path) -> dict[Path, int]:
+    """The permission bits of ``root`` and of everything under it."""
+    return {p: stat.S_IMODE(p.stat().st_mode) for p in (root, *root.rglob("*"))}
