@@ -1,5 +1,6 @@
 """The report's tidy tables: one row per page and per session, the paper's exclusion rule,
-the success rate per participant, and ``samples.csv`` and ``pages.csv`` for R or SPSS."""
+the success rate per participant, and ``samples.csv`` and ``pages.csv`` for R or SPSS, with
+no recorded text that a spreadsheet would run as a formula."""
 
 from __future__ import annotations
 
@@ -19,6 +20,9 @@ from gazed.record.writer import private_text
 
 Excluded = set[tuple[str, int]]
 """(session, page) of the pages left out."""
+FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r")
+"""How a text cell begins that a spreadsheet would take as a formula (OWASP, CSV
+injection): a participant named ``=HYPERLINK(...)`` must stay a name."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -171,22 +175,21 @@ def write_samples(path: Path, recordings: Sequence[Recording], excluded: Exclude
             origin = r.first_shown_us or 0
             for f in r.of(Kind.FRAME):
                 page = f.get("page")
-                writer.writerow(
-                    [
-                        r.session,
-                        r.participant,
-                        r.condition,
-                        to_s(int(f["t_us"]) - origin),
-                        "" if page is None else page,
-                        _cell(f.get("yaw")),
-                        _cell(f.get("pitch")),
-                        _cell(f.get("x")),
-                        _cell(f.get("y")),
-                        f.get("aoi", ""),
-                        int(bool(f.get("late"))),
-                        int((r.session, page) in excluded),
-                    ]
-                )
+                row = [
+                    r.session,
+                    r.participant,
+                    r.condition,
+                    to_s(int(f["t_us"]) - origin),
+                    page,
+                    f.get("yaw"),
+                    f.get("pitch"),
+                    f.get("x"),
+                    f.get("y"),
+                    f.get("aoi"),
+                    int(bool(f.get("late"))),
+                    int((r.session, page) in excluded),
+                ]
+                writer.writerow([_cell(v) for v in row])
     return path
 
 
@@ -203,7 +206,14 @@ def write_pages(path: Path, pages: list[PageRow]) -> Path:
 
 
 def _cell(value: Any) -> Any:
-    return "" if value is None else value
+    """A CSV cell as written: None is empty; text that begins as a formula gets a leading
+    ``'``, which spreadsheets show as text. Only strings are touched: every number is
+    written as a number (``-0.5`` stays ``-0.5``), since numeric columns are never text."""
+    if value is None:
+        return ""
+    if isinstance(value, str) and value.startswith(FORMULA_STARTS):
+        return "'" + value
+    return value
 
 
 def _fields(row: PageRow) -> dict[str, Any]:

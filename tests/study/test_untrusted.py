@@ -1,8 +1,10 @@
 """Recordings are files anyone may have edited: the names that ``gazed analyze`` and ``gazed
-report`` make from a recording's session name stay inside ``--out`` (and ``--annotations``)."""
+report`` make from a recording's session name stay inside ``--out`` (and ``--annotations``),
+and the text they copy into CSV files is never a spreadsheet's formula."""
 
 from __future__ import annotations
 
+import csv
 import json
 from pathlib import Path
 
@@ -12,6 +14,7 @@ from gazed.errors import OutputError
 from gazed.record.paths import MAX_NAME, inside, safe_name
 from gazed.record.reader import read_recording
 from tests.support.cli import run_cli
+from tests.support.live import hand_made
 from tests.support.models import write_brightness_model
 from tests.support.recordings import simulated_recordings
 
@@ -112,3 +115,35 @@ def test_report_names_its_files_inside_out_and_reads_only_annotations(tmp_path: 
         name = f"timeline_{safe_name(session)}.png"
         assert (out / name).read_bytes()[:4] == b"\x89PNG"
         assert f"src='{name}'" in html
+
+
+def test_recorded_text_a_spreadsheet_would_run_is_written_as_text(tmp_path: Path) -> None:
+    pytest.importorskip("matplotlib", reason="gazed report needs matplotlib (gazed[report])")
+    link = '=HYPERLINK("http://evil.example/?leak="&A1,"open")'
+    shown = {"event": "shown", "page": 1, "t_us": 0, "transition_us": None, "deadline_us": None}
+    frame = {"yaw_raw": -0.5, "pitch_raw": -20.0, "eye": None, "yaw": -0.5, "pitch": -20.0}
+    hand_made(
+        tmp_path / "recs",
+        "+session",
+        [
+            ("page", shown),
+            ("frame", {"t_us": 5, **frame, "x": -0.1, "y": -0.2, "aoi": "@SUM(A1)", "page": 1}),
+            ("frame", {"t_us": 9, **frame, "x": -0.1, "y": -0.2, "aoi": "\tx", "page": 1}),
+            ("advance", {"page": 1, "t_us": 100, "reason": "timeout"}),
+            ("page", {**shown, "page": 2, "t_us": 200, "transition_us": 100}),
+            ("frame", {"t_us": 250, **frame, "x": 0.1, "y": 0.2, "aoi": "-1+1", "page": 2}),
+        ],
+        participant=link,
+    )
+    out = tmp_path / "out"
+    assert run_cli("report", tmp_path / "recs", "--out", out).code == 0
+    with (out / "samples.csv").open(newline="") as stream:
+        samples = list(csv.DictReader(stream))
+    with (out / "pages.csv").open(newline="") as stream:
+        pages = list(csv.DictReader(stream))
+    for row in samples + pages:
+        assert (row["session"], row["participant"]) == ("'+session", "'" + link)
+    assert [s["aoi"] for s in samples] == ["'@SUM(A1)", "'\tx", "'-1+1"]
+    # Numbers are never text: a negative one is written as a number.
+    assert [(s["yaw_deg"], s["x_m"]) for s in samples] == [("-0.5", "-0.1")] * 2 + [("-0.5", "0.1")]
+    assert [p["page"] for p in pages] == ["1", "2"]
