@@ -59,6 +59,7 @@ def _analyze(args: argparse.Namespace) -> int:
     from gazed.record.paths import inside
     from gazed.record.reader import is_recording, read_recording
     from gazed.study.analyze import (
+        Skipped,
         analysed_name,
         analyze,
         recorded_frames,
@@ -77,8 +78,9 @@ def _analyze(args: argparse.Namespace) -> int:
     else:
         config = pages_from.config(args.overrides)
     estimator = estimator_from_config(config)
-    if source_is_recording:
-        frames = recorded_frames(read_recording(args.source))
+    skipped = Skipped() if source_is_recording else None
+    if skipped is not None:
+        frames = recorded_frames(read_recording(args.source), skipped)
     elif args.source.is_file():
         start = start_of(pages_from) if args.start_s is None else to_us(args.start_s)
         frames = video_frames(args.source, start)
@@ -89,9 +91,17 @@ def _analyze(args: argparse.Namespace) -> int:
     if inside(args.out, name).exists():
         raise OverwriteError(f"--out {args.out}: {name} exists already")
     folder = analyze(
-        frames, pages_from, config=config, estimator=estimator, out=args.out, name=name
+        frames,
+        pages_from,
+        config=config,
+        estimator=estimator,
+        out=args.out,
+        name=name,
+        skipped=skipped,
     )
     print(f"recording written: {folder}")
+    if skipped is not None:
+        print(skipped.summary())
     return EXIT_OK
 
 

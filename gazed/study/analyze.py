@@ -6,14 +6,19 @@ a video file (capture times: ``start + index / fps``) or from a recording's own
 pages from a recording of the session (when each page was shown, the transitions, the
 presses), and the result is a new recording that replay, tune and report take like any
 other: its frames carry the new model's angles, its decisions are the core's on them.
+
+A frame is decoded only when its size is known to be at most
+:data:`~gazed.vision.images.MAX_PIXELS` (a video's from its header, a kept frame's from its
+JPEG header); a kept frame that is too large, cannot be decoded or has no frame record is
+skipped and counted (:class:`Skipped`), in the new recording's ``meta.json`` too.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterator
+from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
 
 import cv2
 import numpy as np
@@ -29,19 +34,53 @@ from gazed.record.schema import Kind, Measured
 from gazed.record.trace import AngleRow
 from gazed.study.replay import replay_recording
 from gazed.vision.estimator import Estimator, finite
+from gazed.vision.images import MAX_BYTES, MAX_PIXELS, Image, Skip, read_jpeg
 
-Image = np.ndarray[Any, np.dtype[np.uint8]]
+
+@dataclass
+class Skipped:
+    """A recording's kept frame files that were not analysed, by why."""
+
+    too_large: int = 0
+    """Over :data:`~gazed.vision.images.MAX_PIXELS` pixels (or ``MAX_BYTES`` bytes)."""
+    undecodable: int = 0
+    """Not a JPEG, or one that cannot be decoded."""
+    unrecorded: int = 0
+    """Named for no frame record of the recording (its ``seq``)."""
+
+    @property
+    def total(self) -> int:
+        return self.too_large + self.undecodable + self.unrecorded
+
+    def summary(self) -> str:
+        """One line for the user."""
+        width = int(MAX_PIXELS**0.5)
+        return (
+            f"{self.total} frame files skipped: {self.too_large} too large (allowed: at most "
+            f"{width}x{width} pixels and {MAX_BYTES // 2**20} MiB), {self.undecodable} not "
+            f"a JPEG that decodes, {self.unrecorded} with no frame record"
+        )
 
 
 def video_frames(path: Path, start_us: int) -> Iterator[tuple[int, int, Image]]:
-    """(capture time, index, image) of every frame of a video."""
+    """(capture time, index, image) of every frame of a video; a video whose frames are
+    over :data:`~gazed.vision.images.MAX_PIXELS` is refused before one is decoded."""
     capture = cv2.VideoCapture(str(path))
     if not capture.isOpened():
         raise VideoError(f"{path}: cannot be opened as a video")
     fps = float(capture.get(cv2.CAP_PROP_FPS) or 0.0)
+    width = int(capture.get(cv2.CAP_PROP_FRAME_WIDTH) or 0)
+    height = int(capture.get(cv2.CAP_PROP_FRAME_HEIGHT) or 0)
     if not fps > 0:
         capture.release()
         raise VideoError(f"{path}: the video does not say its frame rate")
+    if width * height > MAX_PIXELS:
+        capture.release()
+        side = int(MAX_PIXELS**0.5)
+        raise VideoError(
+            f"{path}: frames of {width}x{height} pixels; allowed: at most {MAX_PIXELS} "
+            f"pixels ({side}x{side})"
+        )
     index = 0
     try:
         while True:
@@ -54,8 +93,9 @@ def video_frames(path: Path, start_us: int) -> Iterator[tuple[int, int, Image]]:
         capture.release()
 
 
-def recorded_frames(recording: Recording) -> Iterator[tuple[int, int, Image]]:
-    """(capture time, seq, image) of a recording's kept frames."""
+def recorded_frames(recording: Recording, skipped: Skipped) -> Iterator[tuple[int, int, Image]]:
+    """(capture time, seq, image) of a recording's kept frames; those not analysed are
+    counted in ``skipped``."""
     folder = recording.folder / "frames"
     if not folder.is_dir():
         raise RecordingError(
@@ -64,11 +104,20 @@ def recorded_frames(recording: Recording) -> Iterator[tuple[int, int, Image]]:
         )
     times = {int(r["seq"]): int(r["t_us"]) for r in recording.of(Kind.FRAME) if "seq" in r}
     for path in sorted(folder.glob("*.jpg")):
-        seq = int(path.stem)
-        image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if image is None or seq not in times:
+        seq = int(path.stem) if path.stem.isascii() and path.stem.isdigit() else None
+        if seq is None or seq not in times:
+            skipped.unrecorded += 1
             continue
-        yield times[seq], seq, np.asarray(image, dtype=np.uint8)
+        try:
+            image = read_jpeg(path)
+        except OSError as why:
+            raise RecordingError(f"{path}: cannot be read ({why.strerror})") from None
+        if image is Skip.TOO_LARGE:
+            skipped.too_large += 1
+        elif image is Skip.UNDECODABLE:
+            skipped.undecodable += 1
+        else:
+            yield times[seq], seq, image
 
 
 def analyze(
@@ -80,9 +129,11 @@ def analyze(
     out: Path,
     name: str,
     progress: Callable[[int], None] | None = None,
+    skipped: Skipped | None = None,
 ) -> Path:
     """Estimate every frame, run the core with the session's pages, write the recording
-    ``out/name`` (``name`` made safe: it comes from a recording, see :func:`analysed_name`)."""
+    ``out/name`` (``name`` made safe: it comes from a recording, see :func:`analysed_name`);
+    ``skipped``: what :func:`recorded_frames` skipped, kept in its ``meta.json``."""
     name = safe_name(name)
     inside(out, name)
     rows: list[AngleRow] = []
@@ -115,6 +166,7 @@ def analyze(
             "provider": estimator.provider,
             "model": _model_meta(config),
             "analysed_from": str(pages_from.folder),
+            **({} if skipped is None else {"frames_skipped": asdict(skipped)}),
         },
         measured=measured,
     )
