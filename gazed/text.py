@@ -19,6 +19,8 @@ deeper value is refused as such by whoever bounds it)."""
 
 def encodable(text: str) -> bool:
     """Whether ``text`` is encodable as UTF-8 (it holds no lone surrogate)."""
+    if text.isascii():  # most text, at once: a recording's every line is checked
+        return True
     try:
         text.encode("utf-8")
     except UnicodeEncodeError:

@@ -32,6 +32,7 @@ from gazed.errors import ConfigError, MissingFileError, RecordingError
 from gazed.record import schema
 from gazed.record.schema import FORMAT_VERSION, INT64_MAX, INT64_MIN, Kind
 from gazed.record.writer import STREAM
+from gazed.text import encodable
 
 log = structlog.get_logger("gazed.recording")
 
@@ -300,7 +301,7 @@ def unusable(value: dict[str, Any] | list[Any]) -> str | None:
             return _TOO_DEEP
         pairs = item.items() if type(item) is dict else enumerate(item)
         for key, child in pairs:
-            if type(key) is str and not _encodable(key):
+            if type(key) is str and not encodable(key):
                 return f"a field name in {name or 'the record'} {_NOT_UTF8}"
             kind = type(child)
             if kind is dict or kind is list:
@@ -311,22 +312,12 @@ def unusable(value: dict[str, Any] | list[Any]) -> str | None:
                 )
             elif kind is float and not math.isfinite(child):
                 return f"{_field(name, key)} is not a finite number (allowed: finite numbers)"
-            elif kind is str and not _encodable(child):
+            elif kind is str and not encodable(child):
                 return f"{_field(name, key)} {_NOT_UTF8}"
     return None
 
 
 _NOT_UTF8 = "is text that UTF-8 cannot encode (a lone surrogate; allowed: UTF-8 text)"
-
-
-def _encodable(text: str) -> bool:
-    if text.isascii():
-        return True
-    try:
-        text.encode("utf-8")
-    except UnicodeEncodeError:
-        return False
-    return True
 
 
 def _field(parent: str, key: str | int) -> str:
