@@ -225,9 +225,13 @@ def button(page: int, t_us: int, *, on_page: int) -> Record:
     return Record(Kind.BUTTON, {"page": page, "t_us": t_us, "on_page": on_page})
 
 
-def mark(page: int, t_us: int) -> Record:
-    """The experimenter marked the end of reading a page."""
-    return Record(Kind.MARK, {"page": page, "t_us": t_us})
+def mark(page: int, t_us: int, *, after_advance: bool = False) -> Record:
+    """The experimenter marked the end of reading a page; ``after_advance``: after the page
+    advanced, while it was still on the tablet (the robot speaking the transition)."""
+    fields: dict[str, Any] = {"page": page, "t_us": t_us}
+    if after_advance:
+        fields["after_advance"] = True
+    return Record(Kind.MARK, fields)
 
 
 def watchdog(page: int, *, deadline_us: int, fired_us: int, newest_frame_us: int | None) -> Record:

@@ -364,13 +364,18 @@ class LiveSession:
 
     def mark(self) -> int | None:
         """The experimenter's mark: the participant finished reading the page on screen
-        now (ground truth for tune and report). Returns the page, None when none is on."""
-        if self._clock.offset_us is None or not self.sequence.active:
+        now (ground truth for tune and report). Returns the page, None when none is on.
+
+        Between an advance and the next page the advanced page is still on the tablet (the
+        robot speaks the transition): a mark then counts for it, recorded as after its
+        advance. It is what an experimenter sends after a premature advance."""
+        if self._clock.offset_us is None or self.sequence.page == 0:
             return None
         page = self.sequence.page
+        late = not self.sequence.active
         t_us = self.frame_now_us()
-        self._record(schema.mark(page, t_us))
-        self._publish(Topic.MARK, t_us, page=page)
+        self._record(schema.mark(page, t_us, after_advance=late))
+        self._publish(Topic.MARK, t_us, page=page, **({"after_advance": True} if late else {}))
         return page
 
     def stop(self, reason: str) -> None:

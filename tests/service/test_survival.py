@@ -5,7 +5,9 @@ Nothing a client sends ends the daemon; a failure inside one session ends that s
 
 from __future__ import annotations
 
+import asyncio
 import json
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -13,6 +15,7 @@ import aiohttp
 import pytest
 
 from gazed.config import load_config
+from gazed.record.reader import read_recording
 from gazed.service.control import request
 from gazed.service.session import LiveSession
 from gazed.service.sessions import INTERNAL_ERROR, RECORDING_FAILED_SAY
@@ -132,3 +135,36 @@ async def test_a_frame_a_session_fails_on_ends_that_session_not_the_pipeline(
     recording = records(failed.recorder.folder)
     assert len(of_type(recording, "frame")) == 9  # the frames before the one it failed on
     assert of_type(recording, "end")[0]["reason"] == INTERNAL_ERROR
+
+
+async def test_a_mark_after_an_advance_counts_for_the_page_still_on_the_tablet(
+    tmp_path: Path,
+) -> None:
+    # Right after a gaze advance, while the robot speaks the transition and the page is
+    # still on the tablet, the experimenter's late mark (the advance came too soon) was
+    # refused: "no page is on screen to mark".
+    config = live_config(tmp_path, "tcp://127.0.0.1:9", 2)
+    replies: list[asyncio.Task[dict[str, Any]]] = []
+    async with stepped(config, {1: "gaze", 2: "gaze"}) as (daemon, _, subscriber):
+
+        def mark_on_advance(topic: str, payload: Mapping[str, Any]) -> None:
+            if topic == "page" and payload["event"] == "advanced" and payload["page"] == 1:
+                mark = daemon.control.answerer.answer({"cmd": "mark"})
+                replies.append(asyncio.get_running_loop().create_task(mark))
+
+        daemon.publisher.listen(mark_on_advance)
+        session = await start_session(daemon.control.endpoint, participant="p01")
+        (ended,) = await _ended(daemon, 1)
+        await until(lambda: any(p["event"] == "ended" for p in subscriber.of("session", session)))
+    (reply,) = [task.result() for task in replies]
+    assert reply == {"ok": True, "session": session, "page": 1}
+    assert ended.recorder is not None
+    recording = records(ended.recorder.folder)
+    (mark,) = of_type(recording, "mark")
+    (advance, _) = of_type(recording, "advance")
+    shown = of_type(recording, "page")
+    assert (mark["page"], mark["after_advance"]) == (1, True)
+    assert advance["t_us"] <= mark["t_us"] < shown[1]["t_us"]  # before page 2 was shown
+    assert read_recording(ended.recorder.folder).marks() == {1: mark["t_us"]}
+    (event,) = subscriber.of("mark", session)
+    assert (event["page"], event["after_advance"]) == (1, True)
