@@ -3,8 +3,8 @@
 The daemon's own moments (a page shown, a timer) are converted to capture time with an
 offset kept from the frames: host receive time minus capture time, its minimum over the
 last seconds. The minimum is the least delayed frame, the best estimate of the clock offset.
-A source whose own clock steps (a robot's NTP) is kept continuous by :class:`ClockSteps`;
-:class:`CaptureTimes` does both for each frame as it arrives.
+A source whose own clock steps (a robot's NTP) is kept continuous by :class:`ClockSteps`
+(algorithm.md, 13); :class:`CaptureTimes` does both for each frame as it arrives.
 """
 
 from __future__ import annotations
@@ -36,6 +36,11 @@ class FrameClock:
             window.popleft()
 
     @property
+    def horizon_us(self) -> int:
+        """How far back the minimum reaches."""
+        return self._horizon_us
+
+    @property
     def offset_us(self) -> int | None:
         """The current offset, None before the first frame."""
         return self._window[0][1] if self._window else None
@@ -61,9 +66,26 @@ class ClockSteps:
     ``threshold_us`` is held back. A late frame after a WiFi stall looks the same, but it
     is alone: a step is confirmed once ``confirm`` frames in a row agree on it within
     ``tolerance_us``. From then on every capture time is corrected by the step.
+
+    The step is measured as the clock measures its offset, by minimum transport delay: the
+    minimum offset after the step minus the clock's offset (the minimum before it). At
+    confirmation the minimum after is that of the frames held back; for one clock horizon
+    after the step each frame whose offset is lower lowers the step to match, so that both
+    minima are over windows of the same length. A median (or a minimum over fewer frames
+    than the clock's) overestimates every step by the typical delay, and the error adds up
+    step after step (algorithm.md, 13).
     """
 
-    __slots__ = ("_confirm", "_pending", "_threshold_us", "_tolerance_us", "correction_us")
+    __slots__ = (
+        "_before_us",
+        "_confirm",
+        "_pending",
+        "_settle_until_us",
+        "_threshold_us",
+        "_tolerance_us",
+        "correction_us",
+        "steps",
+    )
 
     def __init__(
         self, threshold_us: int = 2_000_000, confirm: int = 5, tolerance_us: int = 200_000
@@ -71,13 +93,21 @@ class ClockSteps:
         self._threshold_us = threshold_us
         self._confirm = confirm
         self._tolerance_us = tolerance_us
-        self._pending: list[int] = []
+        self._pending: list[tuple[int, int]] = []
+        """(host time, shift) of each frame held back, oldest first."""
+        self._before_us = 0
+        """The clock's offset when the latest step was seen: the minimum before it."""
+        self._settle_until_us: int | None = None
+        """Until when (host time) the latest step's estimate is still refined; None: not."""
         self.correction_us = 0
         """Added to every capture time (the sum of the steps so far)."""
+        self.steps = 0
+        """How many steps were confirmed."""
 
     def correct(self, clock: FrameClock, host_us: int, capture_us: int) -> int | None:
         """The capture time on the continuous clock, or None while a step is unconfirmed
-        (the frame is held back); a confirmed step changes :attr:`correction_us`."""
+        (the frame is held back); a confirmed step changes :attr:`correction_us`, and so
+        may a frame of the clock horizon after it (the step's estimate refined)."""
         t_us = capture_us + self.correction_us
         expected = clock.offset_us
         if expected is None:
@@ -85,18 +115,35 @@ class ClockSteps:
         shift = (host_us - t_us) - expected
         if abs(shift) <= self._threshold_us:
             self._pending.clear()
-            return t_us
-        self._pending.append(shift)
+            return self._refined(host_us, t_us)
+        self._pending.append((host_us, shift))
         if len(self._pending) < self._confirm:
             return None
-        pending = sorted(self._pending)
-        middle = pending[len(pending) // 2]
-        if pending[-1] - pending[0] > 2 * self._tolerance_us:
+        shifts = [s for _, s in self._pending]
+        if max(shifts) - min(shifts) > 2 * self._tolerance_us:
             self._pending = self._pending[1:]  # not one step: keep looking
             return None
+        step = min(shifts)  # the least delayed frame after the step, as the clock's offset
+        self._before_us = expected
+        self._settle_until_us = self._pending[0][0] + clock.horizon_us
         self._pending.clear()
-        self.correction_us += middle
-        return t_us + middle
+        self.correction_us += step
+        self.steps += 1
+        return t_us + step
+
+    def _refined(self, host_us: int, t_us: int) -> int:
+        """``t_us``, lowered while the latest step is refined when this frame's offset is
+        under the minimum before the step (its estimate was too large by that much)."""
+        until = self._settle_until_us
+        if until is None or host_us >= until:
+            self._settle_until_us = None
+            return t_us
+        below = self._before_us - (host_us - t_us)
+        # More than the tolerance a step's frames agree within is not transport jitter.
+        if below <= 0 or below > 2 * self._tolerance_us:
+            return t_us
+        self.correction_us -= below
+        return t_us - below
 
 
 @dataclass(frozen=True, slots=True)
@@ -134,9 +181,10 @@ class CaptureTimes:
             t_us: int | None = capture_us
             step_us = 0
         else:
-            before_us = steps.correction_us
+            before_us, confirmed = steps.correction_us, steps.steps
             t_us = steps.correct(self.clock, host_us, capture_us)
-            step_us = steps.correction_us - before_us
+            # A step's later refinements are not steps of their own.
+            step_us = steps.correction_us - before_us if steps.steps != confirmed else 0
         if t_us is None:
             self.held_back += 1
             return Stamp(None, 0)

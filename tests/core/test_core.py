@@ -512,6 +512,31 @@ def test_capture_times_hold_back_count_and_report_a_step_once() -> None:
     assert times.clock.offset_us == host + 20_000  # continuous: the offset did not move
 
 
+def test_a_step_is_measured_by_the_least_delayed_frames_over_the_clocks_horizon() -> None:
+    from gazed.core.clock import CaptureTimes, ClockSteps, FrameClock
+
+    times = CaptureTimes(FrameClock(2 * S), ClockSteps(confirm=3))
+    host = 1000 * S
+    for i in range(30):  # 3 s of frames every 100 ms, received 20 ms after capture
+        times.stamp(host + i * 100_000 + 20_000, i * 100_000)
+
+    def after_step(k: int, delay_us: int) -> int | None:
+        """The k-th frame after the robot's clock stepped back by 60 s."""
+        capture_us = (30 + k) * 100_000
+        return times.stamp(host + capture_us + delay_us, capture_us - 60 * S).t_us
+
+    # Held back, the least delayed of them 50 ms: the step is first taken 30 ms too large.
+    held = [after_step(k, d) for k, d in enumerate((90_000, 50_000, 70_000))]
+    assert held == [None, None, 3_200_000 + 30_000]
+    assert times.correction_us == 60 * S + 30_000
+    assert after_step(3, 20_000) == 3_300_000  # a frame as fast as before: 30 ms less
+    assert times.correction_us == 60 * S
+    assert after_step(4, 40_000) == 3_400_000  # a slower one changes nothing
+    # Once the clock's horizon (2 s) has passed since the step, its estimate holds.
+    assert after_step(25, 0) == 5_500_000
+    assert times.correction_us == 60 * S
+
+
 def test_capture_times_of_a_source_without_its_own_clock_are_its_own() -> None:
     from gazed.core.clock import CaptureTimes, FrameClock, Stamp
 
@@ -519,3 +544,30 @@ def test_capture_times_of_a_source_without_its_own_clock_are_its_own() -> None:
     assert times.stamp(5_000_000, 0) == Stamp(0, 0)
     assert times.stamp(5_100_000, -60_000_000) == Stamp(-60_000_000, 0)  # never a step
     assert (times.held_back, times.correction_us) == (0, 0)
+
+
+@pytest.mark.parametrize("hold_s", [3, 30])  # steps closer than the clock's horizon, and not
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_clock_steps_add_up_no_error_over_100_jittered_steps(seed: int, hold_s: int) -> None:
+    # Each step measured by the median of its frames was too large by the median delay,
+    # and the errors added up: 2.1 to 2.7 s after 100 steps here (algorithm.md, 13).
+    import random
+
+    from gazed.core.clock import CaptureTimes, ClockSteps, FrameClock
+
+    rng = random.Random(seed)
+    times = CaptureTimes(FrameClock(10 * S), ClockSteps())
+    period_us, frames = S // 10, hold_s * 10  # 10 Hz
+    source_us, handed_on = 0, []  # the robot's clock toggles between +0 and +5 s
+    for k in range(101):  # the first hold, then 100 steps
+        if k:
+            source_us = 5 * S - source_us
+        for i in range(frames):
+            true_us = (k * frames + i) * period_us
+            host_us = 1000 * S + true_us + rng.randint(0, 50_000)  # 0-50 ms delay
+            t_us = times.stamp(host_us, true_us + source_us).t_us
+            if t_us is not None:
+                handed_on.append(t_us)
+    assert times.held_back == 100 * 4  # ClockSteps confirms each step on its 5th frame
+    assert abs(times.correction_us + source_us) < period_us  # the error that adds up
+    assert handed_on == sorted(handed_on)  # a refined step never puts a frame back in time
