@@ -24,6 +24,7 @@ import numpy as np
 import structlog
 
 from robot_adapters.base import AdapterError, Frame, FrameGate, Health, Image
+from robot_adapters.secret_file import loose_mode
 from robot_adapters.settings import RobotSettings
 
 log = structlog.get_logger("gazed.robot.pepper")
@@ -123,12 +124,17 @@ class PepperAdapter:
         )
 
     def _password(self) -> str:
-        """The password: given, else :data:`PASSWORD_VARIABLE`, else the file's first line."""
+        """The password: given, else :data:`PASSWORD_VARIABLE`, else the first line of the
+        file, which only its owner may read (:func:`~robot_adapters.secret_file.loose_mode`)."""
         given = self._credentials[1] or os.environ.get(PASSWORD_VARIABLE, "")
         if given or not self._password_file:
             return given
         try:
             with open(self._password_file, encoding="utf-8") as file:
+                mode = os.fstat(file.fileno()).st_mode  # of the file read, not of a name
+                loose = loose_mode("robot.password_file", self._password_file, mode)
+                if loose is not None:
+                    raise AdapterError(loose)
                 return file.readline().rstrip("\r\n")
         except OSError as why:
             raise AdapterError(

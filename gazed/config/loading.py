@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import difflib
 import json
+import os
 import tomllib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -17,6 +18,7 @@ from gazed.config.checks import Invalid, check_of
 from gazed.config.sections import SECTIONS, Config, section_keys
 from gazed.config.toml import MAX_TOML_BYTES, TomlLimit, parse_toml
 from gazed.errors import ConfigError
+from robot_adapters.secret_file import loose_mode
 
 
 def _suggest(word: str, options: Sequence[str]) -> str:
@@ -194,11 +196,15 @@ def _check_curve(config: Config, sources: Mapping[str, str]) -> None:
     try:
         with Path(secret).open("rb") as stream:
             stream.read(1)
+            mode = os.fstat(stream.fileno()).st_mode
     except OSError as why:
         raise ConfigError(
             f"{where}: events.curve_server_secret = {_show(secret)}: cannot read it "
             f"({why.strerror}); give the server.key_secret file of gazed keys new"
         ) from None
+    loose = loose_mode("events.curve_server_secret", secret, mode)
+    if loose is not None:
+        raise ConfigError(f"{where}: {loose}")
     where = sources.get("events.curve_allowed_clients", "defaults")
     folder = Path(allowed)
     try:

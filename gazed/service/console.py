@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 import secrets
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -51,6 +52,7 @@ from gazed.service.scenario_folder import ScenarioFolder
 from gazed.service.session import FrameResult
 from gazed.text import refusal, unencodable
 from robot_adapters.base import Image
+from robot_adapters.secret_file import loose_mode
 
 log = structlog.get_logger("gazed.console")
 
@@ -389,11 +391,16 @@ def is_loopback(host: str) -> bool:
 
 def read_token(path: str) -> str:
     """The token in ``console.token_file`` (its first line); one ConfigError line when it
-    cannot be read or is shorter than 16 characters."""
+    cannot be read, group or others may read or write it, or it is shorter than 16
+    characters."""
     try:
-        text = Path(path).read_text(encoding="utf-8")
+        with Path(path).open(encoding="utf-8") as file:
+            loose = loose_mode("console.token_file", path, os.fstat(file.fileno()).st_mode)
+            text = file.read()
     except (OSError, UnicodeDecodeError) as why:
         raise ConfigError(f"console.token_file = {path!r}: cannot be read ({why})") from None
+    if loose is not None:
+        raise ConfigError(loose)
     token = text.strip().splitlines()[0].strip() if text.strip() else ""
     if len(token) < 16:
         raise ConfigError(

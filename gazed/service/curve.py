@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -25,6 +26,7 @@ import zmq.auth.asyncio
 import zmq.auth.thread
 
 from gazed.errors import ConfigError, UsageError
+from robot_adapters.secret_file import loose_mode
 
 log = structlog.get_logger("gazed.curve")
 
@@ -61,7 +63,12 @@ class ClientCurve:
 def secret_key_pair(path: str | Path, what: str) -> KeyPair:
     """The key pair of a ``.key_secret`` file; ``what`` (a config key or an option) names
     it in the one line that says why it cannot be read. Raises
-    :class:`~gazed.errors.ConfigError`."""
+    :class:`~gazed.errors.ConfigError`, also when group or others may read or write it."""
+    loose = None
+    with contextlib.suppress(OSError):  # a file that cannot be read is _load's to say
+        loose = loose_mode(what, str(path), os.stat(path).st_mode)
+    if loose is not None:
+        raise ConfigError(loose)
     public, secret = _load(path, what)
     if secret is None:
         raise ConfigError(

@@ -85,6 +85,7 @@ def test_the_password_comes_from_the_environment_or_a_file(
 ) -> None:
     secret_file = tmp_path / "password"
     secret_file.write_text(f"{SECRET}\nsecond line ignored\n")
+    secret_file.chmod(0o600)
     settings = load_config(overrides=[f"robot.password_file={json.dumps(str(secret_file))}"]).robot
     monkeypatch.delenv(PASSWORD_VARIABLE, raising=False)
     assert PepperAdapter.from_settings(settings)._password() == SECRET
@@ -94,6 +95,28 @@ def test_the_password_comes_from_the_environment_or_a_file(
     secret_file.unlink()
     with pytest.raises(ValueError, match=r"robot.password_file .* cannot read it"):
         PepperAdapter.from_settings(settings)._password()
+
+
+@pytest.mark.parametrize(
+    ("mode", "lets"),
+    [(0o644, "group and others read it"), (0o620, "group write it"), (0o604, "others read it")],
+    ids=["0644", "0620", "0604"],
+)
+def test_a_password_file_others_may_read_is_refused_with_its_mode(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, mode: int, lets: str
+) -> None:
+    secret_file = tmp_path / "password"
+    secret_file.write_text(f"{SECRET}\n")
+    secret_file.chmod(mode)
+    settings = load_config(overrides=[f"robot.password_file={json.dumps(str(secret_file))}"]).robot
+    monkeypatch.delenv(PASSWORD_VARIABLE, raising=False)
+    with pytest.raises(ValueError, match=r"robot.password_file = .*password") as refused:
+        PepperAdapter.from_settings(settings)._password()
+    assert str(refused.value).endswith(
+        f": mode {mode:04o} lets {lets}; allowed: 0600 or 0400 (chmod 600 {secret_file})"
+    )
+    secret_file.chmod(0o400)
+    assert PepperAdapter.from_settings(settings)._password() == SECRET
 
 
 def test_a_folder_without_the_room_asked_for_is_one_clear_line(tmp_path: Path) -> None:

@@ -9,6 +9,7 @@ import contextlib
 import json
 import os
 import socket
+import stat
 from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
@@ -20,7 +21,7 @@ import pytest
 
 from gazed.config import load_config
 from gazed.errors import ConfigError, RequestError
-from gazed.service.console import MAX_CONSOLES, ConsoleServer
+from gazed.service.console import MAX_CONSOLES, ConsoleServer, read_token
 from gazed.service.console_view import ConsoleView
 from gazed.service.control import Answerer
 from gazed.service.scenario_folder import load_scenario
@@ -218,6 +219,7 @@ async def test_a_token_guards_a_console_on_another_address(tmp_path: Path) -> No
     token = base64.urlsafe_b64encode(os.urandom(18)).decode()
     file = tmp_path / "token"
     file.write_text(token + "\n")
+    file.chmod(0o600)
     settings = ['console.listen="0.0.0.0:8081"', f"console.token_file={json.dumps(str(file))}"]
     async with console(tmp_path, *settings) as (server, base, handler):
         async with aiohttp.ClientSession() as http:
@@ -273,9 +275,43 @@ async def test_an_unguarded_or_unreadable_token_setting_is_one_line(
 
 async def test_a_short_token_is_refused_with_how_to_make_one(tmp_path: Path) -> None:
     (tmp_path / "token").write_text("short\n")
+    (tmp_path / "token").chmod(0o600)
     with pytest.raises(ConfigError, match=r"at least 16 characters.*secrets\.token_urlsafe"):
         async with console(tmp_path, f"console.token_file={json.dumps(str(tmp_path / 'token'))}"):
             pass
+
+
+@pytest.mark.parametrize("mode", [0o644, 0o640, 0o606], ids=lambda mode: f"{mode:04o}")
+async def test_a_token_file_others_may_read_is_refused_with_its_mode(
+    tmp_path: Path, mode: int
+) -> None:
+    file = tmp_path / "token"
+    file.write_text("a-token-of-the-test-0123456789\n")
+    file.chmod(mode)
+    setting = f"console.token_file={json.dumps(str(file))}"
+    with pytest.raises(ConfigError) as refused:
+        async with console(tmp_path, setting):
+            pass
+    assert str(refused.value).startswith(f"console.token_file = '{file}': mode {mode:04o} lets ")
+    assert str(refused.value).endswith(f"; allowed: 0600 or 0400 (chmod 600 {file})")
+    file.chmod(0o400)
+    async with console(tmp_path, setting):
+        pass
+
+
+def test_the_demos_token_file_is_its_users_alone_whatever_the_umask(tmp_path: Path) -> None:
+    from gazed.cli.demo import console_token
+
+    config = load_config(overrides=['console.listen="0.0.0.0:8081"'])
+    old_umask = os.umask(0)
+    try:
+        keys, token = console_token(config, tmp_path)
+    finally:
+        os.umask(old_umask)
+    path = tmp_path / "console-token"
+    assert keys == [f"console.token_file={json.dumps(str(path))}"]
+    assert stat.S_IMODE(path.stat().st_mode) == 0o600
+    assert read_token(str(path)) == token
 
 
 async def test_the_preview_is_a_jpeg_of_the_newest_frame_only_while_a_console_is_open(

@@ -216,6 +216,7 @@ def test_a_console_beyond_loopback_takes_its_token_and_its_thumbnail_shows_image
     robot.start("tcp://127.0.0.1:0")
     token = "a-token-of-the-test-0123456789"
     (tmp_path / "token").write_text(token + "\n")
+    (tmp_path / "token").chmod(0o600)
     guarded = [
         'console.listen="0.0.0.0:0"',
         f"console.token_file={json.dumps(str(tmp_path / 'token'))}",

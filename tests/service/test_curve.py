@@ -295,10 +295,40 @@ def test_the_curve_keys_are_checked_at_load(keys: Path, tmp_path: Path) -> None:
         assert str(tmp_path / "gazed.toml") in str(caught.value)
 
 
+def test_a_secret_key_others_may_read_is_refused_with_its_mode(keys: Path) -> None:
+    secret = keys / "server.key_secret"
+    secret.chmod(0o640)
+    config = curve_config(
+        keys.parent,
+        'curve_server_secret = "keys/server.key_secret"',
+        'curve_allowed_clients = "keys/clients"',
+    )
+    with pytest.raises(ConfigError) as refused:
+        load_config(config)
+    assert str(refused.value) == (
+        f"{config}: events.curve_server_secret = '{secret}': mode 0640 lets group read it; "
+        f"allowed: 0600 or 0400 (chmod 600 {secret})"
+    )
+    with pytest.raises(ConfigError, match=r"curve_server_secret = .*: mode 0640 lets group"):
+        server_of(keys)
+    # A client's key too, in one line and exit code 2.
+    client = keys / "client.key_secret"
+    client.chmod(0o604)
+    loose = run_cli("control", "status", "--key", client, "--server-key", keys / "server.key")
+    assert loose.code == 2
+    assert loose.err == (
+        f"gazed control: --key = '{client}': mode 0604 lets others read it; "
+        f"allowed: 0600 or 0400 (chmod 600 {client})\n"
+    )
+    client.chmod(0o400)
+    assert client_curve(str(client), str(keys / "server.key")) is not None
+
+
 def test_a_secret_file_that_is_not_a_key_is_one_config_error(keys: Path) -> None:
     with pytest.raises(ConfigError, match="holds no secret key"):
         server_curve(str(keys / "server.key"), str(keys / "clients"))
     (keys / "junk").write_text("not a certificate\n")
+    (keys / "junk").chmod(0o600)
     with pytest.raises(ConfigError, match=r"curve_server_secret = .*junk"):
         server_curve(str(keys / "junk"), str(keys / "clients"))
 
