@@ -260,3 +260,25 @@ async def test_retried_calls_again_after_each_adapter_error_with_the_backoff(
 
     with pytest.raises(ValueError, match="not an adapter error"):
         await retried(broken, (0.01,), "broken")
+
+
+def test_the_mock_robots_call_log_keeps_the_latest_calls_and_writes_them_all() -> None:
+    import io
+
+    from robot_adapters.mock_robot import KEPT_CALLS, CallLog
+
+    out = io.StringIO()
+    log = CallLog(out)
+    for k in range(KEPT_CALLS + 50):  # a long soak: the camera read at every frame
+        log("ALVideoDevice", "getImageRemote", k)
+    assert log.total == KEPT_CALLS + 50
+    assert [c["args"] for c in log.calls[:2]] == [[50], [51]]  # the latest, oldest first
+    assert len(log.calls) == KEPT_CALLS
+    assert len(log.named("getImageRemote")) == KEPT_CALLS
+    assert len(out.getvalue().splitlines()) == KEPT_CALLS + 50  # the file has every call
+    # Polled by the count: only what came meanwhile, and what is no longer kept is skipped.
+    log("ALTextToSpeech", "say", "hello")
+    new, seen = log.since(KEPT_CALLS + 50)
+    assert ([c["method"] for c in new], seen) == (["say"], KEPT_CALLS + 51)
+    assert log.since(seen) == ([], seen)
+    assert len(log.since(0)[0]) == KEPT_CALLS

@@ -47,13 +47,12 @@ async def looks_as_asked(robot: MockRobot, config: Config) -> None:
     and at the tablet once it shows the check's dot."""
     seen = 0
     while True:
-        calls = robot.log.calls
-        for call in calls[seen:]:
+        calls, seen = robot.log.since(seen)
+        for call in calls:
             if call["method"] == "say" and call["args"][0] == config.calibration.face_say:
                 robot.set_frames(grey_frames(FACE_GREY))
             elif call["method"] == "showWebview" and call["args"][0].endswith(TARGET):
                 robot.set_frames(grey_frames(TABLET_GREY))
-        seen = len(calls)
         await asyncio.sleep(0.01)
 
 
