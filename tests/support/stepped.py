@@ -168,7 +168,8 @@ class SteppedRobot:
             await settled()
             if self._speaking and self._speaking[0][0] <= self._delivered:
                 _, spoken = self._speaking.pop(0)
-                spoken.set_result(None)
+                if not spoken.done():  # cancelled with the task that was saying it
+                    spoken.set_result(None)
                 await settled()  # what the session does after a sentence (show the page)
             if not self.in_session():
                 await asyncio.sleep(1 / FPS)
