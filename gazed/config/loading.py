@@ -151,6 +151,7 @@ _PATH_KEYS = (
     ("events", "curve_server_secret"),
     ("events", "curve_allowed_clients"),
     ("console", "token_file"),
+    ("lsl", "config_file"),
 )
 
 

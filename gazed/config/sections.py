@@ -316,6 +316,12 @@ class LslConfig:
     enabled: bool = key(
         False, checks.boolean, "open the outlets gazed-gaze and gazed-markers (needs pylsl)"
     )
+    config_file: str = key(
+        "",
+        checks.text,
+        "liblsl's own settings for the outlets (an lsl_api.cfg: lab.SessionID keeps them "
+        "from inlets of another session id; docs/security.md); empty: liblsl's search",
+    )
 
 
 @dataclass(frozen=True, slots=True)

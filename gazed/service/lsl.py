@@ -7,15 +7,26 @@ page shown and advanced, state change and mark). Each sample is stamped with its
 ``t`` moved from the frame clock to LSL's clock, so LabRecorder lines it up with the other
 streams of the lab. pylsl (the ``lsl`` extra, which ships liblsl) is imported only here,
 and only when the outlets are opened.
+
+The outlets are open to the network, unauthenticated: liblsl (1.18) serves every stream on
+every interface (TCP and UDP from port 16572) whatever its configuration says, and answers
+whoever asks for the streams of a host it knows. ``lsl.config_file`` hands liblsl its own
+settings (``LSLAPICFG``), of which ``lab.SessionID`` keeps the streams from every inlet of
+another session id and ``multicast.ResolveScope = machine`` keeps discovery on this
+machine; neither is authentication, so gazed says so when the outlets open
+(docs/security.md).
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
 import socket
 from collections.abc import Mapping
 from typing import Any
+
+import structlog
 
 from gazed.core.aoi import Aoi
 from gazed.core.clock import FrameClock
@@ -23,6 +34,8 @@ from gazed.core.timebase import to_s
 from gazed.errors import ConfigError
 from gazed.service.events import Topic
 from gazed.service.host_clock import MONOTONIC, HostClock
+
+log = structlog.get_logger("gazed.lsl")
 
 GAZE_STREAM = "gazed-gaze"
 MARKER_STREAM = "gazed-markers"
@@ -49,6 +62,8 @@ MARKER_TOPICS = frozenset({Topic.SESSION, Topic.PAGE, Topic.STATE, Topic.MARK})
 """The topics sent as markers (gaze has its own outlet; health and calibration neither)."""
 
 MISSING_PYLSL = "lsl.enabled = true needs pylsl: pip install 'gazed[lsl]'"
+CONFIG_VARIABLE = "LSLAPICFG"
+"""The environment variable liblsl reads its configuration file's name from."""
 
 
 class LslTime:
@@ -107,7 +122,20 @@ class LslOutlets:
         events: str = "",
         host: str | None = None,
         host_clock: HostClock = MONOTONIC,
+        config_file: str = "",
     ) -> None:
+        if config_file:
+            # liblsl reads its configuration once, at its first use in the process: before
+            # the first stream is made, here.
+            try:
+                with open(config_file, encoding="utf-8") as file:
+                    file.read(1)
+            except (OSError, UnicodeDecodeError) as why:
+                raise ConfigError(
+                    f"lsl.config_file = {config_file!r}: cannot be read ({why}); it is an "
+                    "lsl_api.cfg (docs/security.md)"
+                ) from None
+            os.environ[CONFIG_VARIABLE] = config_file
         try:
             import pylsl  # type: ignore[import-untyped]
         except ImportError:
@@ -141,6 +169,12 @@ class LslOutlets:
             acquisition.append_child_value("events", events)
         self._gaze: Any = pylsl.StreamOutlet(gaze)
         self._markers: Any = pylsl.StreamOutlet(markers)
+        log.warning(
+            "LSL outlets reachable from the network without authentication: they carry the "
+            "gaze, session and participant ids (docs/security.md)",
+            outlets=[GAZE_STREAM, MARKER_STREAM],
+            config_file=os.environ.get(CONFIG_VARIABLE, ""),
+        )
 
     def on_event(self, topic: str, payload: Mapping[str, Any]) -> None:
         """An event as published: a gaze sample, a marker, or nothing (health, calibration)."""

@@ -118,7 +118,13 @@ async def open_resources(
     )
     clock = FrameClock(to_us(CLOCK_HORIZON_S))
     if config.lsl.enabled:
-        outlets = LslOutlets(clock, config.robot.fps, events=publisher.endpoint, host_clock=host)
+        outlets = LslOutlets(
+            clock,
+            config.robot.fps,
+            events=publisher.endpoint,
+            host_clock=host,
+            config_file=config.lsl.config_file,
+        )
         stack.enter_context(contextlib.closing(outlets))
         publisher.listen(outlets.on_event)
     tasks = asyncio.TaskGroup()

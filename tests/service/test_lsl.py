@@ -283,3 +283,67 @@ async def test_a_session_reaches_real_inlets_in_order_and_on_time(
         assert same(samples[first + k], gaze_sample(payload)), (k, samples[first + k], payload)
         assert abs(gaze_times[first + k] - gaze_at[k]) < FRAME_S
     assert all(b > a for a, b in itertools.pairwise(gaze_times))
+
+
+_OUTLETS_OF_A_SESSION_ID = """
+import sys, time
+from gazed.core.clock import FrameClock
+from gazed.logs import configure_logging
+from gazed.service.lsl import LslOutlets
+configure_logging(stream=sys.stderr)
+outlets = LslOutlets(FrameClock(10_000_000), 10.0, host=sys.argv[2], config_file=sys.argv[1])
+print("open", flush=True)
+time.sleep(30)
+"""
+
+_RESOLVE = """
+import json, os, sys
+if len(sys.argv) > 2:
+    os.environ["LSLAPICFG"] = sys.argv[2]
+import pylsl
+found = pylsl.resolve_byprop("source_id", sys.argv[1], timeout=3.0)
+print(json.dumps([info.name() for info in found]))
+"""
+
+
+def test_the_outlets_take_liblsls_settings_from_lsl_config_file(tmp_path: Path) -> None:
+    # lab.SessionID, one of liblsl's own restrictions: an inlet of another session id (any
+    # of the lab's by default) does not find the streams.
+    import subprocess
+
+    settings = tmp_path / "lsl_api.cfg"
+    settings.write_text("[lab]\nSessionID = gazed-test\n")
+    host = f"test-{uuid.uuid4().hex}"
+    outlets = subprocess.Popen(
+        [sys.executable, "-c", _OUTLETS_OF_A_SESSION_ID, str(settings), host],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert outlets.stdout is not None
+        assert outlets.stdout.readline() == "open\n"
+
+        def resolve(*config: str) -> list[str]:
+            done = subprocess.run(
+                [sys.executable, "-c", _RESOLVE, f"gazed-{host}-gaze", *config],
+                capture_output=True,
+                text=True,
+                timeout=60,
+                check=True,
+            )
+            found: list[str] = json.loads(done.stdout)
+            return found
+
+        assert resolve() == []
+        assert resolve(str(settings)) == [GAZE_STREAM]
+    finally:
+        outlets.kill()
+        _, err = outlets.communicate()
+    assert "LSL outlets reachable from the network without authentication" in err
+
+
+def test_an_lsl_config_file_that_cannot_be_read_is_one_line(tmp_path: Path) -> None:
+    missing = tmp_path / "nowhere.cfg"
+    with pytest.raises(ConfigError, match=r"^lsl.config_file = '.*nowhere.cfg': cannot be read"):
+        LslOutlets(FrameClock(10_000_000), FPS, config_file=str(missing))
