@@ -29,7 +29,7 @@ from gazed.service.session import FrameResult
 from gazed.vision.estimator import GazeEstimate
 from gazed.vision.faces import Face
 from tests.support.live import write_scenario
-from tests.support.streams import until
+from tests.support.streams import closed_by_the_server, until
 
 
 class Handler:
@@ -458,11 +458,6 @@ async def test_console_connections_are_capped_and_idle_ones_closed(
             assert response.status == 503
         assert server.gate.refused_connections == 1
         held[0].sendall(b"GET /console HTTP/1.1\r\nHost: 127.0.0.1\r\n")  # headers never end
-
-        def closed_by_the_server(sock: socket.socket) -> bool:
-            sock.settimeout(30)  # a timeout raises: the server never closed it
-            with sock:
-                return sock.recv(1024) == b""
 
         for sock in held:
             assert await asyncio.to_thread(closed_by_the_server, sock)

@@ -34,7 +34,7 @@ from gazed.service.session import FrameResult
 from gazed.vision.estimator import GazeEstimate
 from robot_adapters.base import Frame, Health, Image
 from tests.support.live import write_scenario
-from tests.support.streams import until
+from tests.support.streams import closed_by_the_server, until
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -270,11 +270,6 @@ async def test_connections_are_capped_and_idle_ones_closed(tmp_path: Path) -> No
         assert server.refused_connections == 1
         # Idle connections, and one still sending its request's headers, are closed.
         idle[0].sendall(b"GET /x/state HTTP/1.1\r\nHost: a\r\n")
-
-        def closed_by_the_server(sock: socket.socket) -> bool:
-            sock.settimeout(30)  # a timeout raises: the server never closed it
-            with sock:
-                return sock.recv(1024) == b""
 
         for sock in idle:
             assert await asyncio.to_thread(closed_by_the_server, sock)

@@ -38,3 +38,11 @@ def free_port() -> int:
         probe.bind(("127.0.0.1", 0))
         port: int = probe.getsockname()[1]
         return port
+
+
+def closed_by_the_server(sock: socket.socket) -> bool:
+    """Whether the server closed ``sock`` (read in a thread: it blocks up to 30 s, and a
+    server that never closes it fails the test with a timeout)."""
+    sock.settimeout(30)
+    with sock:
+        return sock.recv(1024) == b""
