@@ -13,6 +13,9 @@ them on an XPUB. Here:
   :data:`FLOOD_PER_S` subscription messages in a second is a flood: the socket is closed,
   which frees all ZeroMQ had taken in, and bound again at the same address (subscribers
   reconnect and subscribe again by themselves);
+- at most :data:`MAX_CONNECTIONS` connections, each with :data:`HANDSHAKE_S` to complete
+  its handshake (libzmq accepts every connection first, and waited 30 s): at the cap the
+  socket is reset the same way, so idle connections cannot take the relay's descriptors;
 - the process's data is capped at :data:`DATA_LIMIT_MB` (``RLIMIT_DATA``), so a flood
   faster than that reset ends the relay, not the daemon, and the daemon starts a new one.
 
@@ -61,6 +64,11 @@ DRAIN_S = 0.05
 DATA_LIMIT_MB = 256
 """The relay's data segment cap (``RLIMIT_DATA``): it needs about 40 MB, the rest is room
 for one burst of subscriptions before the flood reset."""
+MAX_CONNECTIONS = 256
+"""Connections the events socket holds at once (subscribers are a few); at this many it is
+reset, as for a subscription flood."""
+HANDSHAKE_S = 3.0
+"""How long a connection has to complete its ZeroMQ handshake (``ZMQ_HANDSHAKE_IVL``)."""
 LAST_EVENTS_S = 0.5
 """How long the events still queued when the daemon closes the channel have to go out
 (``ZMQ_LINGER``), within the daemon's wait for the relay (``RELAY_STOP_S``)."""
@@ -115,6 +123,7 @@ class GuardedPublisher:
         set_option(socket, zmq.SNDHWM, self._hwm, "events.hwm")
         set_option(socket, zmq.XPUB_MANUAL, 1, "events.pub")
         set_option(socket, zmq.MAXMSGSIZE, SUBSCRIPTION_MAX_BYTES, "events.pub")
+        set_option(socket, zmq.HANDSHAKE_IVL, round(HANDSHAKE_S * 1000), "events.pub")
         if self._curve is not None:
             make_server(socket, self._curve)
         else:  # a CURVE handshake always asks the ZAP handler; a NULL one only with a domain
@@ -153,6 +162,13 @@ class GuardedPublisher:
                 self._peers.add(event["value"])
             elif event["event"] == zmq.EVENT_DISCONNECTED:
                 self._peers.discard(event["value"])
+            if len(self._peers) >= MAX_CONNECTIONS:
+                # Idle connections by the hundred: reset, as for a flood (no one address
+                # to ban: the monitor names descriptors, not peers).
+                self.floods += 1
+                self._on_flood(self.floods, None)
+                self._close_socket()
+                return
 
     def _close_socket(self) -> None:
         """Close the XPUB and its monitor: every connection goes with them."""

@@ -26,6 +26,7 @@ from gazed.service.relay import (
     GuardedPublisher,
     admitted,
 )
+from gazed.service.relay import MAX_CONNECTIONS as RELAY_CONNECTIONS
 
 FLOOD = 300_000
 """Distinct subscriptions the flooder sends: 50 MB taken in by a plain PUB, for good."""
@@ -239,3 +240,49 @@ def test_a_subscription_longer_than_the_cap_disconnects_its_sender(size: int) ->
 def test_an_address_the_relay_cannot_bind_is_one_config_error() -> None:
     with pytest.raises(ConfigError, match=r"events\.pub = 'tcp://10\.255\.255\.1:5570'"):
         EventPublisher("tcp://10.255.255.1:5570")
+
+
+_IDLE = """
+import socket, sys, time
+port, count = int(sys.argv[1]), int(sys.argv[2])
+held = []
+for _ in range(count):  # connections that never send a greeting
+    try:
+        held.append(socket.create_connection(("127.0.0.1", port), timeout=0.5))
+    except OSError:
+        pass
+print(len(held), flush=True)
+time.sleep(30)
+"""
+
+
+def _descriptors(pid: int) -> int:
+    return len(os.listdir(f"/proc/{pid}/fd"))
+
+
+async def test_idle_connections_never_hold_the_events_relay() -> None:
+    # libzmq accepts every connection and waited 30 s for its greeting: 1100 idle ones
+    # took the relay's descriptors. Capped and timed out, they are dropped, and a real
+    # subscriber gets its events again.
+    with relay_and_reader(b"page") as (publisher, reader):
+        assert await reaches(publisher, reader, 10.0)
+        relay = publisher.relay_pid
+        assert relay is not None
+        before = _descriptors(relay)
+        port = publisher.endpoint.rsplit(":", 1)[1]
+        idle = subprocess.Popen(
+            [sys.executable, "-c", _IDLE, port, "1100"], stdout=subprocess.PIPE, text=True
+        )
+        try:
+            assert idle.stdout is not None
+            opened = int(await asyncio.to_thread(idle.stdout.readline))
+            await publish_for(publisher, 1.0)  # the relay reads its monitor meanwhile
+            held = _descriptors(relay) - before
+            assert await reaches(publisher, reader, 10.0)
+        finally:
+            idle.kill()
+            idle.communicate()
+        assert publisher.relay_pid == relay  # reset, not ended
+    assert opened > 0
+    assert held < RELAY_CONNECTIONS  # far from one descriptor per idle connection
+    assert publisher.floods >= 1
