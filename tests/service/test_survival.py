@@ -168,3 +168,23 @@ async def test_a_mark_after_an_advance_counts_for_the_page_still_on_the_tablet(
     assert read_recording(ended.recorder.folder).marks() == {1: mark["t_us"]}
     (event,) = subscriber.of("mark", session)
     assert (event["page"], event["after_advance"]) == (1, True)
+
+
+async def test_a_listener_told_a_session_ended_finds_its_recording_whole(tmp_path: Path) -> None:
+    # `session ended` was published before the end record was written and the file closed:
+    # a listener that opened the recording then found it incomplete.
+    config = live_config(tmp_path, "tcp://127.0.0.1:9", 2)
+    seen: list[list[dict[str, Any]]] = []
+    async with stepped(config) as (daemon, _, _):
+
+        def read_on_ended(topic: str, payload: Mapping[str, Any]) -> None:
+            if topic == "session" and payload["event"] == "ended":
+                (folder,) = (tmp_path / "recordings").iterdir()
+                seen.append(records(folder))  # read at once, as the event comes
+
+        daemon.publisher.listen(read_on_ended)
+        await start_session(daemon.control.endpoint, participant="p01")
+        (ended,) = await _ended(daemon, 1)
+    (recording,) = seen
+    assert recording[-1]["type"] == "end"
+    assert recording[-1]["reason"] == ended.end_reason == "finished"
