@@ -29,6 +29,7 @@ can write marks faster than an experimenter presses a key, nor start sessions in
 from __future__ import annotations
 
 import asyncio
+import socket
 import time
 from collections.abc import Awaitable, Callable, Mapping
 from dataclasses import dataclass
@@ -61,6 +62,11 @@ HANDSHAKE_S = 3.0
 """How long a connection has to complete its ZeroMQ handshake (``ZMQ_HANDSHAKE_IVL``)."""
 REBIND_S = 0.1
 """How soon a listener that could not be bound again after a reset is tried again."""
+BIND_DESCRIPTORS = 8
+"""Descriptors that must be free before the listener is bound again: libzmq (4.3.5) aborts
+the whole process, an assertion in its address resolver (``getifaddrs`` opens a netlink
+socket), when ``bind`` finds none, and a flood of connections can leave none (libzmq
+accepts them in its own thread, faster than the monitor's events reach the loop)."""
 MAX_REQUEST_BYTES = 65_536
 """The largest request read: ZeroMQ drops the connection of a peer that sends a longer one,
 so no client can make the daemon take in more than this at a time."""
@@ -234,6 +240,9 @@ class ControlServer:
         self._socket.unbind(self.endpoint)
         self._peers.clear()  # closed with their listener, without a disconnected event
         while True:
+            if not descriptors_free(BIND_DESCRIPTORS):  # libzmq frees them in its thread
+                await asyncio.sleep(REBIND_S)
+                continue
             try:
                 self._socket.bind(self.endpoint)
             except zmq.ZMQError:  # the port is not free yet, or another program took it
@@ -275,6 +284,20 @@ def _packed(reply: dict[str, Any]) -> bytes:
     except (TypeError, ValueError, OverflowError) as why:
         log.error("control reply cannot be packed", why=str(why))
         return bytes(msgpack.packb({"ok": False, "error": f"internal error: {why}"}))
+
+
+def descriptors_free(count: int) -> bool:
+    """Whether this process can open ``count`` more descriptors now (tried, then closed)."""
+    probes: list[socket.socket] = []
+    try:
+        for _ in range(count):
+            probes.append(socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM))
+    except OSError:  # EMFILE, ENFILE
+        return False
+    finally:
+        for probe in probes:
+            probe.close()
+    return True
 
 
 def parse_request(body: list[bytes]) -> dict[str, Any]:

@@ -171,3 +171,47 @@ async def test_idle_connections_never_hold_the_control_socket(count: int) -> Non
     assert done["closed"] == opened  # every idle one closed by the server...
     assert done["s"] < HANDSHAKE_S + 5  # ...within its handshake's time
     assert (server.resets > 0) == (count > MAX_CONNECTIONS)
+
+
+_RESET_WITHOUT_DESCRIPTORS = """
+import asyncio, os, resource, zmq.asyncio
+from gazed.service.control import ControlServer, MAX_CONNECTIONS
+
+async def handler(request):
+    return {"ok": True}
+
+async def main():
+    resource.setrlimit(resource.RLIMIT_NOFILE, (256, 256))
+    server = ControlServer(zmq.asyncio.Context(), "tcp://127.0.0.1:0", handler)
+    held = []
+    try:
+        while True:
+            held.append(open(os.devnull))
+    except OSError:  # EMFILE: what a flood of connections leaves
+        pass
+    reset = asyncio.create_task(server._reset())
+    await asyncio.sleep(0.5)
+    print("waiting" if not reset.done() else "bound", flush=True)
+    for file in held[:64]:
+        file.close()
+    await asyncio.wait_for(reset, 5)
+    print("bound again", server.resets, flush=True)
+
+asyncio.run(main())
+"""
+
+
+def test_a_reset_with_no_descriptor_free_waits_for_one_rather_than_abort() -> None:
+    # libzmq's bind aborted the process (ip_resolver.cpp: getifaddrs found no descriptor)
+    # when the idle flood under ulimit -n 1024 had taken them all: the soak's daemon died.
+    import subprocess
+
+    done = subprocess.run(
+        [sys.executable, "-c", _RESET_WITHOUT_DESCRIPTORS],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.splitlines()[-2:] == ["waiting", "bound again 1"]  # after its log line
