@@ -258,7 +258,9 @@ class Bans:
         now = self._clock()
         for address, until in list(self._until.items()):
             if now >= until:
-                self._authenticator.denylist.discard(address)
+                # pyzmq (27) has no public way to lift a deny, nor a ``denylist``: the
+                # relay ended with an AttributeError each time a ban ran out.
+                self._authenticator._denied.discard(address)
                 del self._until[address]
 
 

@@ -286,3 +286,25 @@ async def test_idle_connections_never_hold_the_events_relay() -> None:
     assert opened > 0
     assert held < RELAY_CONNECTIONS  # far from one descriptor per idle connection
     assert publisher.floods >= 1
+
+
+def test_a_ban_that_runs_out_lets_the_address_in_again() -> None:
+    # pyzmq's authenticator has no `denylist`: the relay ended each time a ban ran out.
+    import zmq
+
+    from gazed.service.curve import start_authenticator
+    from gazed.service.relay import BAN_S, Bans
+
+    context: zmq.Context[Any] = zmq.Context()
+    authenticator = start_authenticator(context, None)
+    now = [0.0]
+    bans = Bans(authenticator, clock=lambda: now[0])
+    try:
+        bans.ban("127.0.0.7")
+        assert "127.0.0.7" in authenticator._denied
+        now[0] = BAN_S
+        bans.lift_expired()
+        assert "127.0.0.7" not in authenticator._denied
+    finally:
+        authenticator.stop()
+        context.term()
