@@ -316,6 +316,13 @@ class ConsoleServer:
                 body = await request.json()
         except TimeoutError:
             raise web.HTTPRequestTimeout(text="the request's body came too slowly\n") from None
+        except LookupError:  # aiohttp decodes the body by its charset, whatever it names
+            charset = repr(request.charset)
+            charset = charset if len(charset) <= 40 else charset[:37] + "..."
+            raise web.HTTPUnsupportedMediaType(
+                text=f"charset = {charset} is not an encoding: a request is JSON in UTF-8 "
+                "(application/json, or application/json; charset=utf-8)\n"
+            ) from None
         except (ValueError, RecursionError):  # RecursionError: nested past the parser's depth
             return web.json_response(
                 {"ok": False, "error": "a request is a JSON object"}, status=400

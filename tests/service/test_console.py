@@ -183,6 +183,28 @@ async def test_requests_go_to_the_answerer_and_every_reply_comes_back(tmp_path: 
     assert [r["cmd"] for r in handler.requests] == ["start", "stop", "mark"]
 
 
+@pytest.mark.parametrize("charset", ["0", "rot13", "no-such-encoding"])
+async def test_a_charset_that_is_no_encoding_is_refused_in_one_line(
+    tmp_path: Path, charset: str
+) -> None:
+    # aiohttp decodes the body by the charset it names: one it does not know was a
+    # LookupError, answered 500 with a traceback in the log (the fuzz found it).
+    async with console(tmp_path) as (_, base, handler), aiohttp.ClientSession() as http:
+        headers = {"Content-Type": f"application/json; charset={charset}"}
+        body = b'{"cmd": "status"}'
+        async with http.post(f"{base}/console/api", data=body, headers=headers) as response:
+            assert response.status == 415
+            text = await response.text()
+        headers = {"Content-Type": "application/json; charset=utf-8"}
+        async with http.post(f"{base}/console/api", data=body, headers=headers) as response:
+            assert response.status == 200
+    assert text == (
+        f"charset = {charset!r} is not an encoding: a request is JSON in UTF-8 "
+        "(application/json, or application/json; charset=utf-8)\n"
+    )
+    assert handler.requests == [{"cmd": "status"}]
+
+
 async def test_only_this_machine_and_this_page_may_use_a_loopback_console(tmp_path: Path) -> None:
     async with console(tmp_path) as (server, base, handler), aiohttp.ClientSession() as http:
         async with http.get(f"{base}/console") as response:
