@@ -306,6 +306,8 @@ def parse_request(body: list[bytes]) -> dict[str, Any]:
         raise RequestError(f"a request is one msgpack map, got {len(body)} message parts")
     try:
         request = msgpack.unpackb(body[0], raw=False, **UNPACK_LIMITS)
+    except UnicodeDecodeError:  # msgpack, but a str in it is no UTF-8 (a packed "\ud800")
+        raise RequestError(refusal("a string in the request")) from None
     except (ValueError, msgpack.UnpackException) as why:
         if "exceeds" in str(why):  # msgpack names the limit: "N exceeds max_map_len(32)"
             raise RequestError(

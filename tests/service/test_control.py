@@ -108,6 +108,28 @@ async def test_a_reply_msgpack_cannot_carry_is_one_error_and_the_server_goes_on(
         assert await request(endpoint, {"cmd": "status"}) == {"ok": True}
 
 
+@pytest.mark.parametrize(
+    "message", [{"cmd": "start", "participant": "\ud800"}, {"cmd": "status", "\udcff": 1}]
+)
+async def test_msgpack_whose_text_is_not_utf8_is_refused_as_such(message: dict[str, Any]) -> None:
+    # A client that packs a lone surrogate (msgpack's unicode_errors="surrogatepass") sends
+    # well-formed msgpack whose str is not UTF-8: it was refused as "not msgpack".
+    async with serving(Held()) as endpoint:
+        socket = _dealer(endpoint)
+        try:
+            await socket.send(msgpack.packb(message, unicode_errors="surrogatepass"))
+            assert await socket.poll(5000)
+            reply = msgpack.unpackb(await socket.recv(), raw=False)
+        finally:
+            socket.close()
+        assert await request(endpoint, {"cmd": "status"}) == {"ok": True}
+    assert reply == {
+        "ok": False,
+        "error": "a string in the request: not UTF-8 text (a lone surrogate such as \\ud800, "
+        "or bytes that are not UTF-8); every string must be valid UTF-8",
+    }
+
+
 _IDLE_FLOOD = """
 import json, socket, sys, time
 port, count = int(sys.argv[1]), int(sys.argv[2])
