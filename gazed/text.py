@@ -31,7 +31,8 @@ def encodable(text: str) -> bool:
 def unencodable(value: Any, name: str = "") -> str | None:
     """The first place in ``value`` (maps, lists and strings, keys included) that holds a
     string not encodable as UTF-8, as a dotted field name (``participant``, ``pages[2]``),
-    or None when there is none. Walked without recursion, to :data:`MAX_DEPTH` levels."""
+    or None when there is none. Walked without recursion, to :data:`MAX_DEPTH` levels. A
+    key that is not a short plain name is quoted (:func:`_key`)."""
     stack: list[tuple[str, Any, int]] = [(name, value, 0)]
     while stack:
         where, item, depth = stack.pop()
@@ -42,10 +43,27 @@ def unencodable(value: Any, name: str = "") -> str | None:
             for key, inner in item.items():
                 if isinstance(key, str) and not encodable(key):
                     return f"a key in {where}" if where else "a key"
-                stack.append((f"{where}.{key}" if where else str(key), inner, depth + 1))
+                named = _key(key)
+                stack.append((f"{where}.{named}" if where else named, inner, depth + 1))
         elif depth < MAX_DEPTH and isinstance(item, list | tuple):
             stack.extend((f"{where}[{k}]", inner, depth + 1) for k, inner in enumerate(item))
     return None
+
+
+MAX_KEY_SHOWN = 40
+"""The most characters of a key a field's name shows."""
+
+
+def _key(key: object) -> str:
+    """A key as a field's name shows it: as it is when it is a short printable name, else
+    its repr, cut at :data:`MAX_KEY_SHOWN` characters. A key is the client's text: one
+    with a newline, or thousands of characters, would otherwise make the refusal that
+    names it more than one short line."""
+    text = str(key)
+    if text.isprintable() and len(text) <= MAX_KEY_SHOWN:
+        return text
+    text = repr(text)
+    return text if len(text) <= MAX_KEY_SHOWN else text[: MAX_KEY_SHOWN - 3] + "..."
 
 
 def refusal(where: str) -> str:

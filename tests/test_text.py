@@ -6,7 +6,7 @@ from typing import Any
 
 import pytest
 
-from gazed.text import MAX_DEPTH, encodable, refusal, unencodable
+from gazed.text import MAX_DEPTH, MAX_KEY_SHOWN, encodable, refusal, unencodable
 
 
 def test_text_with_a_lone_surrogate_is_not_encodable() -> None:
@@ -29,6 +29,24 @@ def test_text_with_a_lone_surrogate_is_not_encodable() -> None:
 def test_the_first_unencodable_string_is_named_by_its_field(value: Any, where: str) -> None:
     assert unencodable(value) == where
     assert refusal(where).startswith(f"{where}: not UTF-8 text")
+
+
+@pytest.mark.parametrize(
+    ("value", "where"),
+    [
+        ({"a\nb": "\ud800"}, "'a\\nb'"),
+        ({"k" * 5000: ["\ud800"]}, "'" + "k" * (MAX_KEY_SHOWN - 4) + "...[0]"),
+        ({"ok": {"\x1b[2J": "\ud800"}}, "ok.'\\x1b[2J'"),
+        ({3: "\ud800"}, "3"),
+    ],
+)
+def test_a_key_that_is_not_a_short_plain_name_is_quoted_in_one_short_line(
+    value: Any, where: str
+) -> None:
+    # The key is the client's text: a newline in it made the refusal two lines, and a
+    # long one made it as long as the request (the request fuzz of issue 22 found it).
+    assert unencodable(value) == where
+    assert "\n" not in refusal(where)
 
 
 def test_encodable_values_and_other_types_pass() -> None:
