@@ -3,7 +3,8 @@ console) passes before aiohttp sees it (docs/security.md).
 
 A listener serves at most ``max_connections`` at once: one more is answered 503 at once and
 closed, and past as many again waiting for their answer, dropped unanswered, so a flood
-holds at most twice the cap in descriptors. A client the listener does not serve gets 403
+holds at most twice the cap in descriptors, and :data:`BACKLOG` more for a moment. A client
+the listener does not serve gets 403
 the same way. A connection idle for ``idle_timeout_s``, or still sending its request's
 headers then, is closed: aiohttp's keep-alive timeout runs from a connection's start until
 its first request is whole, so it is the idle and the header timeout in one.
@@ -24,6 +25,10 @@ log = structlog.get_logger("gazed.gate")
 
 REFUSE_HOLD_S = 1.0
 """How long a refused connection is held for its request, to answer it, at most."""
+BACKLOG = 32
+"""The listen backlog, and so the most connections asyncio accepts in one turn of the loop:
+a refused one is aborted, but its descriptor is freed on the loop's next turn, so a flood
+holds up to this many beyond what the gate counts."""
 
 
 class ConnectionGate:
@@ -70,7 +75,11 @@ class ConnectionGate:
         try:
             # Not a TCPSite: every connection goes through the gate first.
             listener = await asyncio.get_running_loop().create_server(
-                lambda: _Gate(self, server), host.strip("[]"), port, reuse_address=True
+                lambda: _Gate(self, server),
+                host.strip("[]"),
+                port,
+                reuse_address=True,
+                backlog=BACKLOG,
             )
         except OSError as why:
             await runner.cleanup()

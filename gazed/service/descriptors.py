@@ -14,7 +14,7 @@ import resource
 
 from gazed.config import Config
 from gazed.errors import ConfigError
-from gazed.service import console, control
+from gazed.service import connection_gate, console, control
 
 RESERVE = 256
 """Descriptors kept for everything but the listeners' connections: the recording's files,
@@ -26,14 +26,16 @@ the listener is reset (measured at about twice the cap)."""
 
 def budget(config: Config) -> dict[str, int]:
     """What each part may hold at most: a gated HTTP listener twice its cap (its cap served,
-    as many refusals waiting for their answer)."""
+    as many refusals waiting for their answer) and its backlog (accepted in one turn of the
+    loop, freed at the next)."""
+    backlog = connection_gate.BACKLOG
     parts = {
-        "pages": 2 * config.pages.max_connections,
+        "pages": 2 * config.pages.max_connections + backlog,
         "control": CONTROL_HELD,
         "reserve": RESERVE,
     }
     if config.console.enabled:
-        parts["console"] = 2 * console.MAX_CONNECTIONS
+        parts["console"] = 2 * console.MAX_CONNECTIONS + backlog
     return parts
 
 

@@ -30,7 +30,7 @@ def test_a_hard_limit_below_the_budget_is_one_line_and_no_start() -> None:
     )
     assert done.returncode == 2
     (line,) = done.stderr.strip().splitlines()
-    assert f"gazed needs {needed} (pages 128, control 192, reserve 256, console 64)" in line
+    assert f"gazed needs {needed} (pages 160, control 192, reserve 256, console 96)" in line
     assert f"RLIMIT_NOFILE allows {needed - 1}" in line
     assert "LimitNOFILE=" in line
 

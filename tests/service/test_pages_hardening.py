@@ -413,7 +413,9 @@ async def test_an_exhausted_descriptor_table_never_ends_the_page_server(tmp_path
     # No cap to speak of: the flood takes every descriptor; asyncio's accept backs off.
     flooded = _Flooded(tmp_path, cap=10_000)
     try:
-        flood = await asyncio.to_thread(asyncio.run, _open(flooded.port, 80))
+        # More than its 40 free descriptors, within what they and the backlog (32) take in:
+        # beyond, a connection waits in the kernel's queue and times out.
+        flood = await asyncio.to_thread(asyncio.run, _open(flooded.port, 60))
         await until(lambda: not flooded.report()["opens"], 30)
         for sock in flood:
             sock.close()
