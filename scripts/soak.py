@@ -622,8 +622,9 @@ class Soak:
         return status
 
     async def ask(self, endpoint: str, message: dict[str, Any]) -> dict[str, Any] | None:
-        """One control request as a client does, None when no reply came: the idle flood
-        resets the control socket, which drops the requests under way (docs/security.md)."""
+        """One control request as a client does, None when no reply came: while the idle
+        flood holds the control socket's cap a new connection is refused, and a reply may
+        not come within the timeout (docs/security.md)."""
         try:
             reply = await request(endpoint, message, REQUEST_S)
         except TimeoutError:
@@ -672,7 +673,7 @@ class Soak:
         self.samples[-1].update(
             relay_rss_mb=relay and rss_mb(relay), relay_fds=relay and fds(relay)
         )
-        for key in ("subscription_floods", "control_resets", "accept_failures"):
+        for key in ("subscription_floods", "control_refused", "accept_failures"):
             self.samples[-1][key] = health[key]
         console = daemon.console
         # In a thread: the console answers on this loop.
@@ -736,7 +737,7 @@ class Soak:
             alive, pages = not serving.done(), daemon.pages
             health = daemon.health() if alive else {}
             at_end = {k: v for k, v in health.items() if k.startswith("fr")}
-            for key in ("accept_failures", "control_resets", "events_unpublishable"):
+            for key in ("accept_failures", "control_refused", "events_unpublishable"):
                 at_end[key] = health.get(key)
             at_end.update(subscription_floods=health.get("subscription_floods"))
             at_end.update(refused_requests=pages.refused_requests, presses=pages.refused_presses)

@@ -1,5 +1,6 @@
-"""The gate every connection to one of gazed's HTTP listeners (the tablet's pages, the
-console) passes before aiohttp sees it (docs/security.md).
+"""The gate every connection to one of gazed's TCP listeners passes first: the tablet's
+pages and the console before aiohttp sees it, the control socket before libzmq does
+(docs/security.md).
 
 A listener serves at most ``max_connections`` at once: one more is answered 503 at once and
 closed, and past as many again waiting for their answer, dropped unanswered, so a flood
@@ -8,11 +9,19 @@ the listener does not serve gets 403
 the same way. A connection idle for ``idle_timeout_s``, or still sending its request's
 headers then, is closed: aiohttp's keep-alive timeout runs from a connection's start until
 its first request is whole, so it is the idle and the header timeout in one.
+
+The control socket's listener is :func:`pipe`: libzmq accepts every TCP connection in its
+own thread, before any handshake and beyond any count the event loop could keep, so the
+ROUTER binds a private unix socket and gazed accepts its TCP connections itself. At most
+``max_connections`` are piped to the unix socket at once, byte for byte (CURVE goes
+through unchanged), and one more is closed as it is accepted, never handed on.
 """
 
 from __future__ import annotations
 
 import asyncio
+import errno
+import socket
 from collections.abc import Callable
 
 import structlog
@@ -20,6 +29,7 @@ from aiohttp import web
 
 from gazed.errors import ConfigError
 from gazed.logs import worth_logging
+from gazed.service.loop_errors import OUT_OF_RESOURCES
 
 log = structlog.get_logger("gazed.gate")
 
@@ -29,9 +39,54 @@ BACKLOG = 32
 """The listen backlog, and so the most connections asyncio accepts in one turn of the loop:
 a refused one is aborted, but its descriptor is freed on the loop's next turn, so a flood
 holds up to this many beyond what the gate counts."""
+PIPE_BUFFER = 65_536
+"""How much a piped connection's end may hold unsent: above it the other end is not read
+until it drains, so a peer that floods, or one that does not read, is held back by TCP's
+window instead of growing the daemon's memory (one read, 256 KiB at most, comes on top)."""
+ACCEPT_RETRY_S = 1.0
+"""How soon a listener that could not accept (no descriptor free) tries again: asyncio's."""
+OUT_OF = frozenset({errno.EMFILE, errno.ENFILE, errno.ENOBUFS, errno.ENOMEM})
+"""The errors of an ``accept`` for lack of descriptors or memory."""
+CLOSE_S = 1.0
+"""How long a piped end whose other end closed may take to send what it holds before it
+is aborted: a peer that does not read cannot keep its slot."""
 
 
-class ConnectionGate:
+class ConnectionCap:
+    """The cap of one listener, ``name`` in the logs: :meth:`take` a slot for each
+    connection served, :meth:`release` it once the connection's descriptors are closed."""
+
+    def __init__(self, name: str, *, max_connections: int) -> None:
+        self.name = name
+        self.max_connections = max_connections
+        """Connections served at once, at most."""
+        self.open_connections = 0
+        """The connections served now."""
+        self.refused_connections = 0
+        """Connections refused at once because ``max_connections`` were open."""
+
+    def take(self) -> bool:
+        """Take a slot for a new connection; False at the cap (counted, and logged at the
+        1st, 2nd, 4th... refusal: a flood cannot flood the journal)."""
+        if self.open_connections >= self.max_connections:
+            self.refused_connections += 1
+            if worth_logging(self.refused_connections):
+                log.warning(
+                    "connections at their cap: one refused",
+                    listener=self.name,
+                    max_connections=self.max_connections,
+                    refused=self.refused_connections,
+                )
+            return False
+        self.open_connections += 1
+        return True
+
+    def release(self) -> None:
+        """Give back the slot of a connection that is closed."""
+        self.open_connections -= 1
+
+
+class ConnectionGate(ConnectionCap):
     """The cap, the clients and the timeouts of one aiohttp listener, ``name`` in the logs
     (``pages``, ``console``). ``refuses(peer)`` says why a client is not served (a 403's
     reason), None to serve it."""
@@ -44,9 +99,7 @@ class ConnectionGate:
         idle_timeout_s: float,
         refuses: Callable[[object], str | None] = lambda peer: None,
     ) -> None:
-        self.name = name
-        self.max_connections = max_connections
-        """Connections served at once, at most."""
+        super().__init__(name, max_connections=max_connections)
         self.idle_timeout_s = idle_timeout_s
         self._refuses = refuses
         self._runner: web.AppRunner | None = None
@@ -54,14 +107,6 @@ class ConnectionGate:
         self.refusals_held = 0
         """Refused connections held open until their answer goes out (at most
         ``max_connections`` of them: beyond, they are dropped unanswered)."""
-        self.refused_connections = 0
-        """Connections closed at once (503) because ``max_connections`` were open."""
-
-    @property
-    def open_connections(self) -> int:
-        """The connections served now."""
-        server = None if self._runner is None else self._runner.server
-        return 0 if server is None else len(server.connections)
 
     async def start(self, app: web.Application, host: str, port: int, key: str) -> asyncio.Server:
         """Serve ``app`` on ``host:port`` through the gate; a failure to bind is one
@@ -97,19 +142,12 @@ class ConnectionGate:
             await runner.cleanup()
 
     def admit(self, peer: object) -> tuple[int, str] | None:
-        """Why a new connection from ``peer`` is refused (status, reason), None to serve it."""
+        """Why a new connection from ``peer`` is refused (status, reason), None to serve it
+        (it has taken its slot)."""
         why = self._refuses(peer)
         if why is not None:
             return 403, why
-        if self.open_connections >= self.max_connections:
-            self.refused_connections += 1
-            if worth_logging(self.refused_connections):
-                log.warning(
-                    "connections at their cap: one refused",
-                    listener=self.name,
-                    max_connections=self.max_connections,
-                    refused=self.refused_connections,
-                )
+        if not self.take():
             return 503, "too many connections"
         return None
 
@@ -165,6 +203,7 @@ class _Gate(asyncio.Protocol):
             self._timer.cancel()
             self._gate.refusals_held -= 1
         if self._handler is not None:
+            self._gate.release()
             self._handler.connection_lost(exc)
 
     def pause_writing(self) -> None:
@@ -174,3 +213,205 @@ class _Gate(asyncio.Protocol):
     def resume_writing(self) -> None:
         if self._handler is not None:
             self._handler.resume_writing()
+
+
+def listening(host: str, port: int, key: str, value: str) -> socket.socket:
+    """A TCP socket bound to ``host:port`` and listening (:data:`BACKLOG`), for
+    :func:`pipe`: bound at once, where the listener is made, so that an address in use is
+    one ConfigError line naming the configuration ``key`` (set to ``value``)."""
+    try:
+        family, kind, proto, _, address = socket.getaddrinfo(
+            host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE
+        )[0]
+        listener = socket.socket(family, kind, proto)
+    except OSError as why:  # socket.gaierror too: a host that is no address
+        raise ConfigError(f"{key} = {value!r}: cannot bind ({why.strerror})") from None
+    try:
+        # As libzmq did: a restart binds again at once, whatever is left in TIME_WAIT.
+        listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        listener.bind(address)
+        listener.listen(BACKLOG)
+    except OSError as why:
+        listener.close()
+        raise ConfigError(f"{key} = {value!r}: cannot bind ({why.strerror})") from None
+    listener.setblocking(False)
+    return listener
+
+
+async def pipe(cap: ConnectionCap, listener: socket.socket, path: str) -> None:
+    """Accept ``listener``'s connections until cancelled, and pipe each one ``cap`` admits
+    both ways to the unix socket at ``path``; one past the cap is closed as it is accepted,
+    never handed on. A pipe holds its slot from its accept until both its ends are closed,
+    so the cap counts descriptors: three a pipe (its two ends, and the unix socket's
+    server's end). Cancelling this closes the listener and aborts every pipe."""
+    loop = asyncio.get_running_loop()
+    pipes = _Pipes(cap, path)
+    fd = listener.fileno()
+    async with asyncio.TaskGroup() as connecting:
+
+        def accept() -> None:
+            # Not asyncio's create_server: it makes a transport of each connection it
+            # accepts, turns later, and a refused one closes a turn after that: a flood
+            # would hold three backlogs' worth beyond the cap. Here a refusal holds nothing.
+            for _ in range(BACKLOG):
+                try:
+                    conn, _ = listener.accept()
+                except (BlockingIOError, InterruptedError, ConnectionAbortedError):
+                    return  # none waiting
+                except OSError as why:
+                    if why.errno in OUT_OF:  # as asyncio does: counted, tried again later
+                        loop.call_exception_handler(
+                            {"message": OUT_OF_RESOURCES, "exception": why, "socket": listener}
+                        )
+                        loop.remove_reader(fd)
+                        loop.call_later(ACCEPT_RETRY_S, resume)
+                    return
+                if pipes.closed or not cap.take():
+                    conn.close()
+                    continue
+                conn.setblocking(False)
+                connecting.create_task(_Pipe(pipes, conn).connect())
+
+        def resume() -> None:
+            if not pipes.closed:
+                loop.add_reader(fd, accept)
+
+        loop.add_reader(fd, accept)
+        try:
+            await asyncio.Future()  # until cancelled
+        finally:
+            pipes.closed = True
+            loop.remove_reader(fd)
+            listener.close()
+            for each in list(pipes.open):
+                each.abort()
+
+
+class _Pipes:
+    """The pipes of one listener: its cap, where they lead, and those open."""
+
+    __slots__ = ("cap", "closed", "open", "path")
+
+    def __init__(self, cap: ConnectionCap, path: str) -> None:
+        self.cap = cap
+        self.path = path
+        self.open: set[_Pipe] = set()
+        self.closed = False
+        """Set once the listener is closed."""
+
+
+class _Pipe:
+    """One accepted connection (``outer``) and its connection to the unix socket
+    (``inner``): it holds its slot until both ends are closed."""
+
+    __slots__ = ("_conn", "_connecting", "_ends", "_pipes", "inner", "outer")
+
+    def __init__(self, pipes: _Pipes, conn: socket.socket) -> None:
+        self._pipes = pipes
+        self._conn: socket.socket | None = conn
+        """The accepted socket until :meth:`connect` makes it the outer end's."""
+        self.outer = _End(self)
+        self.inner = _End(self)
+        self.outer.other, self.inner.other = self.inner, self.outer
+        self._ends = 0
+        """Ends whose connection is open."""
+        self._connecting = True
+        pipes.open.add(self)
+
+    async def connect(self) -> None:
+        """Make the accepted socket the outer end, connect the inner one, then pipe."""
+        conn, self._conn = self._conn, None  # from here on asyncio closes it
+        assert conn is not None
+        loop = asyncio.get_running_loop()
+        try:
+            await loop.connect_accepted_socket(lambda: self.outer, conn)
+            await loop.create_unix_connection(lambda: self.inner, self._pipes.path)
+        except OSError:  # the peer left, the unix socket's backlog is full, or it is closed
+            self.abort()
+            return
+        finally:
+            self._connecting = False
+            self._done()
+        outer = self.outer.transport
+        if outer is None or outer.is_closing():  # the peer left while the inner end connected
+            self.abort()
+        else:
+            outer.resume_reading()
+
+    def made(self, end: _End, transport: asyncio.Transport) -> None:
+        """An end is connected; the outer one is not read until the inner one is."""
+        self._ends += 1
+        if self._pipes.closed:
+            transport.abort()
+        elif end is self.outer:
+            transport.pause_reading()
+
+    def lost(self, end: _End) -> None:
+        """An end is closed: the other one is closed too, after what it holds is sent (at
+        most :data:`CLOSE_S`)."""
+        self._ends -= 1
+        end.other.close_soon()
+        self._done()
+
+    def _done(self) -> None:
+        if self._ends == 0 and not self._connecting and self in self._pipes.open:
+            self._pipes.open.discard(self)
+            self._pipes.cap.release()
+
+    def abort(self) -> None:
+        """Abort both ends (close the accepted socket if it is none's yet)."""
+        if self._conn is not None:  # its task never ran: cancelled with the listener
+            self._conn.close()
+            self._conn = None
+            self._connecting = False
+            self._done()
+        for end in (self.outer, self.inner):
+            if end.transport is not None:
+                end.transport.abort()
+
+
+class _End(asyncio.Protocol):
+    """One end of a pipe: what it reads is written to the other end, and while the other
+    end holds more than :data:`PIPE_BUFFER` unsent, this one is not read."""
+
+    __slots__ = ("_pipe", "_timer", "other", "transport")
+
+    def __init__(self, pipe: _Pipe) -> None:
+        self._pipe = pipe
+        self.other = self
+        self.transport: asyncio.Transport | None = None
+        self._timer: asyncio.TimerHandle | None = None
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        assert isinstance(transport, asyncio.Transport)
+        self.transport = transport
+        transport.set_write_buffer_limits(high=PIPE_BUFFER)
+        self._pipe.made(self, transport)
+
+    def data_received(self, data: bytes) -> None:
+        other = self.other.transport
+        if other is not None and not other.is_closing():
+            other.write(data)
+
+    def eof_received(self) -> bool:
+        return False  # ZMTP has no half-closed connection: the pipe ends
+
+    def pause_writing(self) -> None:
+        if self.other.transport is not None:
+            self.other.transport.pause_reading()
+
+    def resume_writing(self) -> None:
+        if self.other.transport is not None:
+            self.other.transport.resume_reading()
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+        self._pipe.lost(self)
+
+    def close_soon(self) -> None:
+        """Close once what it holds is sent, or abort after :data:`CLOSE_S`."""
+        transport = self.transport
+        if transport is not None and not transport.is_closing():
+            transport.close()
+            self._timer = asyncio.get_running_loop().call_later(CLOSE_S, transport.abort)

@@ -13,11 +13,16 @@ the replies in the order they are ready, each on its own envelope). At most
 answered, so a client that floods requests is held back by ZeroMQ's queues instead of
 making the daemon hold a task per request.
 
-The socket holds at most :data:`MAX_CONNECTIONS` connections, each given
-:data:`HANDSHAKE_S` to complete its handshake (libzmq's default is 30 s, and CURVE or not it
-accepts every connection first): at the cap the listener is closed, which drops every
-connection accepted on it, and bound again at once (clients reconnect by themselves), so
-idle connections cannot take the daemon's descriptors.
+libzmq accepts every TCP connection in its own thread, before any handshake, CURVE or not,
+and faster than the event loop can count them: so on a ``tcp://`` address the ROUTER binds
+a private ``ipc://`` endpoint instead, in a folder of its own (0700), and gazed's own gated
+listener (:func:`gazed.service.connection_gate.pipe`) accepts the TCP connections and pipes
+them to it byte for byte (CURVE goes through unchanged). It pipes at most
+:data:`MAX_CONNECTIONS` at once and closes one more as it accepts it, so idle
+connections cannot take the daemon's descriptors; each has :data:`HANDSHAKE_S` to complete
+its handshake (libzmq's default is 30 s), after which libzmq closes it and the pipe its TCP
+end. A connection that has greeted may stay idle: a long-lived DEALER client is legitimate.
+``ipc://`` and ``inproc://`` addresses are local already, and bound as they are.
 
 A request is at most :data:`MAX_REQUEST_BYTES` and unpacked within :data:`UNPACK_LIMITS`
 (a request is a small flat map), so decoding one is bounded in memory and time and is done
@@ -29,7 +34,9 @@ can write marks faster than an experimenter presses a key, nor start sessions in
 from __future__ import annotations
 
 import asyncio
+import shutil
 import socket
+import tempfile
 import time
 from collections.abc import Awaitable, Callable, Mapping
 from dataclasses import dataclass
@@ -40,13 +47,12 @@ import msgpack
 import structlog
 import zmq
 import zmq.asyncio
-from zmq.utils.monitor import parse_monitor_message
 
 from gazed.core.pages import Mode
-from gazed.errors import GazedError, RequestError
-from gazed.logs import worth_logging
+from gazed.errors import ConfigError, GazedError, RequestError
+from gazed.service.connection_gate import ConnectionCap, listening, pipe
 from gazed.service.curve import ClientCurve, ServerCurve, make_client, make_server, no_reply_hint
-from gazed.service.events import bind, set_option
+from gazed.service.events import bind, bind_quietly, set_option, warn_if_exposed
 from gazed.text import refusal, unencodable
 
 log = structlog.get_logger("gazed.control")
@@ -57,16 +63,12 @@ MAX_ANSWERING = 32
 """The most requests answered at once. Every command but ``calibrate`` is answered without
 waiting, and only one check runs at a time, so this is never reached but by a flood."""
 MAX_CONNECTIONS = 64
-"""Connections the control socket holds at once; at this many its listener is reset."""
+"""TCP connections the control socket serves at once; one more is closed as it is
+accepted."""
 HANDSHAKE_S = 3.0
 """How long a connection has to complete its ZeroMQ handshake (``ZMQ_HANDSHAKE_IVL``)."""
-REBIND_S = 0.1
-"""How soon a listener that could not be bound again after a reset is tried again."""
-BIND_DESCRIPTORS = 8
-"""Descriptors that must be free before the listener is bound again: libzmq (4.3.5) aborts
-the whole process, an assertion in its address resolver (``getifaddrs`` opens a netlink
-socket), when ``bind`` finds none, and a flood of connections can leave none (libzmq
-accepts them in its own thread, faster than the monitor's events reach the loop)."""
+KEY = "events.control"
+"""The configuration key of the control socket's address, as errors name it."""
 MAX_REQUEST_BYTES = 65_536
 """The largest request read: ZeroMQ drops the connection of a peer that sends a longer one,
 so no client can make the daemon take in more than this at a time."""
@@ -181,32 +183,35 @@ class ControlServer:
         curve: ServerCurve | None = None,
     ) -> None:
         # A client that vanished cannot make sends block: ROUTER drops what it cannot route.
-        socket = context.socket(zmq.ROUTER)
-        set_option(socket, zmq.MAXMSGSIZE, MAX_REQUEST_BYTES, "events.control")
-        set_option(socket, zmq.HANDSHAKE_IVL, round(HANDSHAKE_S * 1000), "events.control")
+        router = context.socket(zmq.ROUTER)
+        set_option(router, zmq.MAXMSGSIZE, MAX_REQUEST_BYTES, KEY)
+        set_option(router, zmq.HANDSHAKE_IVL, round(HANDSHAKE_S * 1000), KEY)
         if curve is not None:
-            make_server(socket, curve)
-        self.endpoint = bind(socket, endpoint, "events.control", secured=curve is not None)
-        self._socket = socket
-        self._monitor = socket.get_monitor_socket(zmq.EVENT_ACCEPTED | zmq.EVENT_DISCONNECTED)
-        self._peers: set[int] = set()
-        """The connections open, by their file descriptors (the monitor's events)."""
-        self.resets = 0
-        """Times the listener was reset because :data:`MAX_CONNECTIONS` were open."""
+            make_server(router, curve)
+        self._socket = router
+        self.gate = ConnectionCap("control", max_connections=MAX_CONNECTIONS)
+        """The TCP connections piped now, and those refused at the cap."""
+        self._listener: socket.socket | None = None
+        self._folder: str | None = None
+        if endpoint.startswith("tcp://"):
+            self._listener, self._folder = _listen(router, endpoint)
+            bound = _address(self._listener)
+            warn_if_exposed(endpoint, KEY, secured=curve is not None)
+        else:
+            bound = bind(router, endpoint, KEY, secured=curve is not None)
+        self.endpoint = bound
+        """The address clients connect to (``tcp://127.0.0.1:0`` with its real port)."""
         self.answerer = Answerer(handler, clock)
         """Also the console's: one pace for both."""
-
-    @property
-    def connections(self) -> int:
-        """The connections the control socket holds now."""
-        return len(self._peers)
 
     async def serve(self) -> None:
         """Answer requests until cancelled, each in its own task; cancelling this cancels
         the requests still being answered, and waits for them."""
         slots = asyncio.Semaphore(MAX_ANSWERING)
         async with asyncio.TaskGroup() as answering:
-            answering.create_task(self._guard())
+            if self._listener is not None:
+                assert self._folder is not None  # made with the listener
+                answering.create_task(pipe(self.gate, self._listener, _ipc_path(self._folder)))
             while True:
                 await slots.acquire()  # no slot, no read: the flood waits in ZeroMQ
                 try:
@@ -215,40 +220,6 @@ class ControlServer:
                     slots.release()
                     raise
                 answering.create_task(self._reply(frames, slots))
-
-    async def _guard(self) -> None:
-        """Count the connections; at :data:`MAX_CONNECTIONS`, reset the listener."""
-        while True:
-            event = parse_monitor_message(await self._monitor.recv_multipart())
-            if event["event"] == zmq.EVENT_ACCEPTED:
-                self._peers.add(event["value"])
-            else:
-                self._peers.discard(event["value"])
-            if len(self._peers) >= MAX_CONNECTIONS:
-                await self._reset()
-
-    async def _reset(self) -> None:
-        """Close the listener, which drops every connection accepted on it, and bind it
-        again (libzmq frees the port in its own thread: until then, tried again)."""
-        self.resets += 1
-        if worth_logging(self.resets):
-            log.warning(
-                "the control socket had too many connections: all of them closed",
-                max_connections=MAX_CONNECTIONS,
-                resets=self.resets,
-            )
-        self._socket.unbind(self.endpoint)
-        self._peers.clear()  # closed with their listener, without a disconnected event
-        while True:
-            if not descriptors_free(BIND_DESCRIPTORS):  # libzmq frees them in its thread
-                await asyncio.sleep(REBIND_S)
-                continue
-            try:
-                self._socket.bind(self.endpoint)
-            except zmq.ZMQError:  # the port is not free yet, or another program took it
-                await asyncio.sleep(REBIND_S)
-                continue
-            return
 
     async def _reply(self, frames: list[bytes], slots: asyncio.Semaphore) -> None:
         """Answer one request on its own envelope (the peer's identity, and REQ's empty
@@ -270,10 +241,46 @@ class ControlServer:
         return await self.answerer.answer(request)
 
     def close(self) -> None:
-        """Close the socket and its monitor."""
-        self._socket.disable_monitor()
-        self._monitor.close()
+        """Close the socket, its listener and its folder."""
         self._socket.close()
+        if self._listener is not None:
+            self._listener.close()  # closed by serve() already, unless it never ran
+        if self._folder is not None:
+            shutil.rmtree(self._folder, ignore_errors=True)  # libzmq unlinks in its thread
+
+
+def _listen(router: zmq.asyncio.Socket, endpoint: str) -> tuple[socket.socket, str]:
+    """For a ``tcp://`` endpoint: gazed's listener on its address, and the private folder
+    where ``router`` is bound (``ipc://``) for :func:`pipe` to reach it. A failure closes
+    ``router`` and is one ConfigError line naming ``events.control``."""
+    host, sep, port = endpoint.removeprefix("tcp://").rpartition(":")
+    try:
+        if not sep or not host or not (port.isdigit() or port == "*"):
+            raise ConfigError(f"{KEY} = {endpoint!r}: cannot bind (not tcp://host:port)")
+        # libzmq's words: "*" is every IPv4 interface, port "*" any free port.
+        host = "0.0.0.0" if host == "*" else host.strip("[]")
+        listener = listening(host, 0 if port == "*" else int(port), KEY, endpoint)
+    except ConfigError:
+        router.close()
+        raise
+    folder = tempfile.mkdtemp(prefix="gazed-control-")  # 0700: only this user reaches it
+    try:
+        bind_quietly(router, f"ipc://{_ipc_path(folder)}", KEY)
+    except ConfigError:
+        listener.close()
+        shutil.rmtree(folder, ignore_errors=True)
+        raise
+    return listener, folder
+
+
+def _ipc_path(folder: str) -> str:
+    return f"{folder}/control"
+
+
+def _address(listener: socket.socket) -> str:
+    """The ``tcp://`` address a client reaches ``listener`` at, with its real port."""
+    host, port = listener.getsockname()[:2]
+    return f"tcp://[{host}]:{port}" if ":" in host else f"tcp://{host}:{port}"
 
 
 def _packed(reply: dict[str, Any]) -> bytes:
@@ -284,20 +291,6 @@ def _packed(reply: dict[str, Any]) -> bytes:
     except (TypeError, ValueError, OverflowError) as why:
         log.error("control reply cannot be packed", why=str(why))
         return bytes(msgpack.packb({"ok": False, "error": f"internal error: {why}"}))
-
-
-def descriptors_free(count: int) -> bool:
-    """Whether this process can open ``count`` more descriptors now (tried, then closed)."""
-    probes: list[socket.socket] = []
-    try:
-        for _ in range(count):
-            probes.append(socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM))
-    except OSError:  # EMFILE, ENFILE
-        return False
-    finally:
-        for probe in probes:
-            probe.close()
-    return True
 
 
 def parse_request(body: list[bytes]) -> dict[str, Any]:

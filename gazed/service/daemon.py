@@ -245,7 +245,7 @@ class Daemon:
         """The health event's fields: the pipeline's, whether the recording writes, the
         events socket's resets for subscription floods and its connections, the events
         that could not be packed, the connections that could not be accepted, the control
-        socket's resets."""
+        socket's connections refused at its cap."""
         return {
             **self._parts.pipeline.health(),
             **self._parts.sessions.recording(),
@@ -253,7 +253,7 @@ class Daemon:
             "subscribers": self._parts.publisher.subscribers,
             "events_unpublishable": self._parts.publisher.unpublishable,
             "accept_failures": self._loop_errors.accept_failures,
-            "control_resets": self._parts.control.resets,
+            "control_refused": self._parts.control.gate.refused_connections,
         }
 
     # --- control ----------------------------------------------------------------------

@@ -20,8 +20,9 @@ RESERVE = 256
 """Descriptors kept for everything but the listeners' connections: the recording's files,
 the robot's connection, the model, the events relay, ZeroMQ's and asyncio's own."""
 CONTROL_HELD = 3 * control.MAX_CONNECTIONS
-"""The control socket's connections at their peak: its cap, and what libzmq accepts before
-the listener is reset (measured at about twice the cap)."""
+"""The control socket's connections at their peak: three descriptors for each one piped
+(its TCP end, its unix end, and libzmq's end of that); one refused is closed as it is
+accepted, holding none."""
 
 
 def budget(config: Config) -> dict[str, int]:

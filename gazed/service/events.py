@@ -405,7 +405,7 @@ HEALTH_COUNTS = (
     "subscribers",
     "events_unpublishable",
     "accept_failures",
-    "control_resets",
+    "control_refused",
 )
 """The health counts :func:`_health` words only when they are not 0."""
 HEALTH_SHOWN = {

@@ -9,7 +9,9 @@ import contextlib
 import json
 import os
 import sys
+import time
 from collections.abc import AsyncIterator
+from pathlib import Path
 from typing import Any
 
 import msgpack
@@ -17,6 +19,7 @@ import pytest
 import zmq
 import zmq.asyncio
 
+from gazed.errors import ConfigError
 from gazed.service.control import (
     HANDSHAKE_S,
     MAX_ANSWERING,
@@ -24,6 +27,7 @@ from gazed.service.control import (
     ControlServer,
     request,
 )
+from gazed.service.descriptors import CONTROL_HELD
 from tests.support.streams import until
 
 FLOOD = 3 * MAX_ANSWERING
@@ -155,13 +159,26 @@ print(json.dumps({"closed": closed, "s": round(time.monotonic() - start, 2)}), f
 """
 
 
-@pytest.mark.parametrize("count", [MAX_CONNECTIONS // 2, 1100])
-async def test_idle_connections_never_hold_the_control_socket(count: int) -> None:
+async def _busy_loop() -> None:
+    """The loop kept busy, as the pages' and the console's floods and the pipeline keep it:
+    blocking steps of 100 ms, back to back."""
+    while True:
+        time.sleep(0.1)
+        await asyncio.sleep(0)
+
+
+@pytest.mark.parametrize(
+    ("count", "loaded"), [(MAX_CONNECTIONS // 2, False), (1100, False), (1100, True)]
+)
+async def test_idle_connections_never_hold_the_control_socket(count: int, loaded: bool) -> None:
     # libzmq accepts every connection and, by default, waits 30 s for its greeting: 1100 of
-    # them took the daemon's descriptors. Capped and timed out, they hold at most about the
-    # cap, each goes within HANDSHAKE_S, and requests are answered meanwhile.
+    # them took the daemon's descriptors; and the cap it was given, counted on the loop,
+    # held about 400 with the loop busy. gazed's own listener accepts them now: at most the
+    # cap piped, each gone within HANDSHAKE_S, one more aborted at once, loaded or not, and
+    # requests are answered meanwhile.
     server = ControlServer(zmq.asyncio.Context.instance(), "tcp://127.0.0.1:0", Held())
     serving = asyncio.create_task(server.serve())
+    busy = asyncio.create_task(_busy_loop()) if loaded else None
     before = most = len(os.listdir("/proc/self/fd"))
 
     async def descriptors() -> None:
@@ -171,6 +188,7 @@ async def test_idle_connections_never_hold_the_control_socket(count: int) -> Non
             await asyncio.sleep(0.002)
 
     watching = asyncio.create_task(descriptors())
+    tasks = [watching, serving] if busy is None else [watching, serving, busy]
     try:
         port = server.endpoint.rsplit(":", 1)[1]
         flood = await asyncio.create_subprocess_exec(
@@ -181,59 +199,61 @@ async def test_idle_connections_never_hold_the_control_socket(count: int) -> Non
         status = await request(server.endpoint, {"cmd": "status"}, 10.0)
         done = json.loads(await flood.stdout.readline())
         await flood.wait()
+        await until(lambda: server.gate.open_connections == 0, 5)  # every slot given back
     finally:
-        for task in (watching, serving):
+        for task in tasks:
             task.cancel()
-        await asyncio.gather(watching, serving, return_exceptions=True)
+        await asyncio.gather(*tasks, return_exceptions=True)
         server.close()
     assert status == {"ok": True}
-    # The cap, and what libzmq accepted before the reset (112-134 descriptors in all here;
-    # the loop's latency decides it): far from one per connection.
-    assert most - before < max(count // 2, MAX_CONNECTIONS)
+    # Three a connection piped, none for one refused: CONTROL_HELD (192). Measured here
+    # with 1100: 193-195 quiet and loaded alike (the status client's own on top); libzmq's
+    # listener, reset at the cap the monitor counted, held 64-134 quiet and 367 loaded.
+    assert most - before <= CONTROL_HELD + 8
     assert done["closed"] == opened  # every idle one closed by the server...
     assert done["s"] < HANDSHAKE_S + 5  # ...within its handshake's time
-    assert (server.resets > 0) == (count > MAX_CONNECTIONS)
+    assert (server.gate.refused_connections > 0) == (count > MAX_CONNECTIONS)
 
 
-_RESET_WITHOUT_DESCRIPTORS = """
-import asyncio, os, resource, zmq.asyncio
-from gazed.service.control import ControlServer, MAX_CONNECTIONS
+async def test_a_client_is_answered_once_idle_connections_at_the_cap_are_dropped() -> None:
+    # At the cap a new connection is refused, the client's too; ZeroMQ connects again by
+    # itself, and once libzmq drops the idle ones (HANDSHAKE_S) it is served.
+    async with serving(Held()) as endpoint:
+        port = int(endpoint.rsplit(":", 1)[1])
+        idle = [await asyncio.open_connection("127.0.0.1", port) for _ in range(MAX_CONNECTIONS)]
+        try:
+            started = time.monotonic()
+            reply = await request(endpoint, {"cmd": "status"}, HANDSHAKE_S + 3)
+            waited = time.monotonic() - started
+        finally:
+            for _, writer in idle:
+                writer.close()
+    assert reply == {"ok": True}
+    assert waited > HANDSHAKE_S / 2  # it waited for the idle ones to go
 
-async def handler(request):
-    return {"ok": True}
 
-async def main():
-    resource.setrlimit(resource.RLIMIT_NOFILE, (256, 256))
-    server = ControlServer(zmq.asyncio.Context(), "tcp://127.0.0.1:0", handler)
-    held = []
+async def test_ipc_and_inproc_endpoints_are_bound_as_they_are(tmp_path: Path) -> None:
+    for endpoint in (f"ipc://{tmp_path}/control", "inproc://gazed-control-test"):
+        server = ControlServer(zmq.asyncio.Context.instance(), endpoint, Held())
+        task = asyncio.create_task(server.serve())
+        try:
+            assert server.endpoint == endpoint
+            assert await request(endpoint, {"cmd": "status"}) == {"ok": True}
+        finally:
+            task.cancel()
+            await asyncio.gather(task, return_exceptions=True)
+            server.close()
+
+
+def test_a_control_port_in_use_is_one_line_naming_events_control() -> None:
+    context = zmq.asyncio.Context.instance()
+    server = ControlServer(context, "tcp://127.0.0.1:0", Held())
     try:
-        while True:
-            held.append(open(os.devnull))
-    except OSError:  # EMFILE: what a flood of connections leaves
-        pass
-    reset = asyncio.create_task(server._reset())
-    await asyncio.sleep(0.5)
-    print("waiting" if not reset.done() else "bound", flush=True)
-    for file in held[:64]:
-        file.close()
-    await asyncio.wait_for(reset, 5)
-    print("bound again", server.resets, flush=True)
-
-asyncio.run(main())
-"""
-
-
-def test_a_reset_with_no_descriptor_free_waits_for_one_rather_than_abort() -> None:
-    # libzmq's bind aborted the process (ip_resolver.cpp: getifaddrs found no descriptor)
-    # when the idle flood under ulimit -n 1024 had taken them all: the soak's daemon died.
-    import subprocess
-
-    done = subprocess.run(
-        [sys.executable, "-c", _RESET_WITHOUT_DESCRIPTORS],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=False,
+        with pytest.raises(ConfigError) as raised:
+            ControlServer(context, server.endpoint, Held())
+    finally:
+        server.close()
+    assert str(raised.value) == (
+        f"events.control = {server.endpoint!r}: cannot bind (Address already in use)"
     )
-    assert done.returncode == 0, done.stderr[-2000:]
-    assert done.stdout.splitlines()[-2:] == ["waiting", "bound again 1"]  # after its log line
+    assert "\n" not in str(raised.value)
