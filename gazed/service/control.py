@@ -257,8 +257,9 @@ def _listen(router: zmq.asyncio.Socket, endpoint: str) -> tuple[socket.socket, s
     try:
         if not sep or not host or not (port.isdigit() or port == "*"):
             raise ConfigError(f"{KEY} = {endpoint!r}: cannot bind (not tcp://host:port)")
-        # libzmq's words: "*" is every IPv4 interface, port "*" any free port.
-        host = "0.0.0.0" if host == "*" else host.strip("[]")
+        # libzmq's words: "*" is every IPv4 interface, port "*" any free port. bandit B104:
+        # the wildcard is the configuration's, and warn_if_exposed says it at bind.
+        host = "0.0.0.0" if host == "*" else host.strip("[]")  # nosec B104
         listener = listening(host, 0 if port == "*" else int(port), KEY, endpoint)
     except ConfigError:
         router.close()
