@@ -17,7 +17,8 @@ from gazed.core.pages import Mode
 from gazed.errors import EXIT_FAILED, EXIT_OK, RequestError, UsageError
 from gazed.service.control import Command, request
 from gazed.service.curve import HANDSHAKE_S, ClientCurve, client_curve, make_client
-from gazed.service.events import TABLE_HEADER, Topic, decode, format_event
+from gazed.service.event_lines import TABLE_HEADER, format_event
+from gazed.service.events import Topic, decode
 
 log = structlog.get_logger("gazed")
 

@@ -13,7 +13,8 @@ from collections.abc import Iterator
 import pytest
 
 from gazed.cli.client import SessionTimes
-from gazed.service.events import TABLE_HEADER, EventPublisher, Topic, format_event
+from gazed.service.event_lines import TABLE_HEADER, format_event
+from gazed.service.events import EventPublisher, Topic
 from tests.support.cli import run_cli
 from tests.support.paths import REPO
 from tests.support.streams import free_port

@@ -18,7 +18,7 @@ pytest.importorskip("qi", reason="the mock robot needs qi (pip install 'gazed[pe
 from gazed.config import Config, load_config
 from gazed.service.control import request
 from gazed.service.daemon import Daemon
-from gazed.service.events import format_event
+from gazed.service.event_lines import format_event
 from gazed.study.participant import Participant, Profile, Scene
 from gazed.study.scripted import ParticipantEstimator
 from robot_adapters.mock_robot import CallLog, MockRobot
