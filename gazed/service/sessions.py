@@ -19,31 +19,29 @@ daemon goes on serving, and the next start checks the folder has room
 from __future__ import annotations
 
 import asyncio
-import re
 from collections import OrderedDict, deque
 from collections.abc import Callable
 from dataclasses import dataclass
-from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 import structlog
 
-import gazed
-from gazed.config import Config, to_toml
+from gazed.config import Config
 from gazed.config.builders import gaze_mapper
 from gazed.core.clock import FrameClock
 from gazed.core.pages import Mode
 from gazed.core.timebase import to_s
 from gazed.errors import OutputError, RequestError
 from gazed.record import schema
-from gazed.record.writer import Recorder, check_room
+from gazed.record.writer import Recorder
 from gazed.service import calibration
 from gazed.service.calibration import Calibration, CalibrationCheck
 from gazed.service.events import EventPublisher, Topic
 from gazed.service.host_clock import HostClock
 from gazed.service.pages import PageServer, TabletState
 from gazed.service.pipeline import frame_now_s
+from gazed.service.recording_start import RecordingStart, new_id
 from gazed.service.scenario_folder import ScenarioFolder
 from gazed.service.session import FrameResult, LiveSession, Stage
 from robot_adapters.base import Image, RobotAdapter
@@ -103,8 +101,9 @@ class SessionManager:
         self._host = host
         self._publisher = publisher
         self._tasks = tasks
-        self._provider = provider
-        self._model_sha256 = model_sha256
+        self._start = RecordingStart(
+            config, scenario, host, provider=provider, model_sha256=model_sha256
+        )
         self._on_end = on_end
         self.pages = PageServer.from_config(
             config, scenario, state=self.tablet_state, press=self.press
@@ -178,8 +177,8 @@ class SessionManager:
         if self._check is not None:
             raise RequestError(f"calibration check {self._check.check_id} is running; wait for it")
         config = self._config
-        session_id = f"{_stamp()}-{_name(participant)}-{mode.value}"
-        meta = self._meta(session_id, participant, mode)
+        session_id = new_id(participant, mode.value)
+        meta = self._start.meta(session_id, participant, mode)
         recorder = self._recorder(Path(config.recording.dir), session_id, participant, mode, meta)
         self._publisher.begin(session_id)
         self.pages.new_token()
@@ -216,8 +215,8 @@ class SessionManager:
         if self._check is not None:
             raise RequestError(f"calibration check {self._check.check_id} is running already")
         config = self._config
-        check_id = f"{_stamp()}-{_name(participant)}-calibration"
-        meta = self._meta(check_id, participant, config.scenario.mode)
+        check_id = new_id(participant, "calibration")
+        meta = self._start.meta(check_id, participant, config.scenario.mode)
         del meta["condition"], meta["scenario"]  # a check has neither
         recorder = self._recorder(
             Path(config.recording.dir) / calibration.FOLDER,
@@ -352,57 +351,14 @@ class SessionManager:
     def _recorder(
         self, root: Path, name: str, participant: str, mode: Mode, meta: dict[str, Any]
     ) -> Recorder | None:
-        """A new recording ``root/name`` with its start record (a session's or a check's:
-        ``meta`` says which), None when recording is off (``recording.dir`` empty)."""
-        config = self._config
-        if not config.recording.dir:
-            return None
+        """:meth:`RecordingStart.open`, keeping why it failed for ``health``."""
         try:
-            check_room(root, config.recording.min_free_mb)
-            recorder = Recorder.create(
-                root, name, config_toml=to_toml(config), meta=meta, frames=config.recording.frames
-            )
+            recorder = self._start.open(root, name, participant, mode, meta)
         except OutputError as why:
             self._recording_error = str(why)
             raise
         self._recording_error = None
-        recorder.write(
-            schema.start(
-                config,
-                session=name,
-                participant=participant,
-                condition=mode,
-                timeouts_us=self._scenario.timeouts_us(config.scenario.timeout_s),
-                host_us=self._host.now_us(),
-            )
-        )
         return recorder
-
-    def _meta(self, session_id: str, participant: str, mode: Mode) -> dict[str, Any]:
-        config = self._config
-        scenario = self._scenario
-        return {
-            "session": session_id,
-            "participant": participant,
-            "condition": mode.value,
-            "gazed_version": gazed.__version__,
-            "started_utc": datetime.now(UTC).isoformat(),
-            "model": (
-                {"path": config.model.path, "sha256": self._model_sha256}
-                if self._model_sha256
-                else None
-            ),
-            "provider": self._provider,
-            "robot": {"adapter": config.robot.adapter, "url": config.robot.url},
-            "scenario": {
-                "title": scenario.title,
-                "root": str(scenario.root),
-                "pages": [
-                    {"page": p.number, "file": p.file, "url": p.url, "say": p.say}
-                    for p in scenario.pages
-                ],
-            },
-        }
 
     # --- inputs -----------------------------------------------------------------------
 
@@ -460,13 +416,3 @@ class SessionManager:
             target = self._check is not None and self._check.target_shown
             return TabletState("", 0, button=False, target=target)
         return TabletState(session.session_id, session.sequence.page, session.mode is Mode.BUTTON)
-
-
-def _stamp() -> str:
-    """Now, as the start of a session's (or a check's) id: UTC to the microsecond."""
-    return datetime.now(UTC).strftime("%Y%m%dT%H%M%S.%fZ")
-
-
-def _name(participant: str) -> str:
-    """The participant id as it goes into a folder's name."""
-    return re.sub(r"[^A-Za-z0-9_-]+", "_", participant) or "anonymous"
