@@ -27,8 +27,8 @@ from gazed.config import Config
 from gazed.config.builders import gaze_mapper
 from gazed.core.detector import StateDetector
 from gazed.errors import BenchError
+from gazed.modeltools.bench_providers import providers_report, providers_table
 from gazed.vision.decoding import decode
-from gazed.vision.gaze_model import GazeModel
 from gazed.vision.int8 import this_cpu
 from gazed.vision.l2cs import L2csEstimator
 from gazed.vision.preprocess import FIRST_SIZE, INPUT_SIZE, MEAN_RGB, STD_RGB, crop
@@ -235,7 +235,7 @@ def run_bench(
             warmup=warmup,
         )
         if providers:
-            report["providers"] = _providers_report(measured, frames=frames, warmup=warmup)
+            report["providers"] = providers_report(measured, frames=frames, warmup=warmup)
     if ref is not None and report["max_model_diff_deg"] > 0.01 and not estimator.model.decoded:
         notes.append(
             "the two models differ by more than 0.01 deg on the same tensor: an int8 model, "
@@ -253,66 +253,6 @@ def run_bench(
         }
     )
     return report
-
-
-PROVIDER_RUNS = (
-    ("CPUExecutionProvider", False),
-    ("CUDAExecutionProvider", False),
-    ("TensorrtExecutionProvider", False),
-    ("TensorrtExecutionProvider", True),
-)
-"""(provider, TensorRT in fp16) for ``--providers``: the CPU first, the others beside it."""
-
-
-def _providers_report(config: Config, *, frames: int, warmup: int) -> list[dict[str, Any]]:
-    """The model alone on each of :data:`PROVIDER_RUNS`: the open (TensorRT builds its
-    engine then, or reads it from its cache), the median run on one face's tensor, and how
-    far its angles are from the CPU's on the same tensor."""
-    import onnxruntime as ort
-
-    available = ort.get_available_providers()
-    model = config.model
-    rng = np.random.default_rng(1)
-    tensor = rng.standard_normal((1, 3, INPUT_SIZE, INPUT_SIZE)).astype(np.float32)
-    rows: list[dict[str, Any]] = []
-    baseline: tuple[float, float] | None = None
-    for name, fp16 in PROVIDER_RUNS:
-        row: dict[str, Any] = {"provider": name + (" fp16" if fp16 else "")}
-        rows.append(row)
-        if name not in available:
-            row["missing"] = "not in this onnxruntime"
-            continue
-        t0 = time.perf_counter()
-        gaze = GazeModel(
-            Path(model.path),
-            providers=(name,),
-            intra_op_threads=model.intra_op_threads,
-            spin_wait_us=model.spin_wait_us,
-            graph_optimization=model.graph_optimization,
-            layout=model.layout,
-            fp16=fp16,
-        )
-        row["open_s"] = round(time.perf_counter() - t0, 3)
-        if gaze.provider != name:
-            row["missing"] = f"fell back to {gaze.provider}"
-            continue
-        spent = []
-        for index in range(warmup + frames):
-            t0 = time.perf_counter()
-            angles = gaze.angles(tensor)
-            if index >= warmup:
-                spent.append((time.perf_counter() - t0) * 1e3)
-        got = (float(angles.yaw_deg[0]), float(angles.pitch_deg[0]))
-        baseline = got if baseline is None else baseline
-        median = float(np.median(spent))
-        row |= {
-            "median_ms": round(median, 3),
-            "fps": round(1e3 / median, 2),
-            "max_diff_vs_cpu_deg": round(
-                max(abs(a - b) for a, b in zip(got, baseline, strict=True)), 4
-            ),
-        }
-    return rows
 
 
 def _int8_report(target: str | None) -> dict[str, str]:
@@ -411,19 +351,6 @@ def _measure(
     return report
 
 
-def _providers_table(rows: list[dict[str, Any]]) -> str:
-    lines = [f"{'provider':<32}{'open s':>8}{'median ms':>11}{'fps':>9}{'vs CPU deg':>12}"]
-    for row in rows:
-        if "median_ms" in row:
-            lines.append(
-                f"{row['provider']:<32}{row['open_s']:>8.2f}{row['median_ms']:>11.2f}"
-                f"{row['fps']:>9.2f}{row['max_diff_vs_cpu_deg']:>12.4f}"
-            )
-        else:
-            lines.append(f"{row['provider']:<32}{row['missing']}")
-    return "\n".join(lines)
-
-
 def _peak_rss_mb() -> float:
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return peak / (1024 * 1024) if sys.platform == "darwin" else peak / 1024
@@ -455,7 +382,7 @@ def format_report(report: dict[str, Any]) -> str:
     lines.append("")
     lines.append(f"fps {report['fps']:.2f}, peak RSS {report['peak_rss_mb']:.0f} MB")
     if "providers" in report:
-        lines += ["", "the model alone, one face a run:", _providers_table(report["providers"])]
+        lines += ["", "the model alone, one face a run:", providers_table(report["providers"])]
     if reference:
         lines.append(
             f"reference fps {report['reference_fps']:.2f}: gazed is "
