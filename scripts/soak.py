@@ -48,7 +48,6 @@ import resource
 import secrets
 import signal
 import socket
-import subprocess
 import sys
 import tempfile
 import threading
@@ -66,17 +65,17 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))  # tests/support: the brightness model of the group's daemon
 
 from gazed.cli.demo import synthetic_frames  # noqa: E402
-from gazed.config import load_config, to_toml  # noqa: E402
+from gazed.config import load_config  # noqa: E402
 from gazed.logs import configure_logging  # noqa: E402
 from gazed.record.reader import read_recording  # noqa: E402
 from gazed.record.schema import Kind  # noqa: E402
 from gazed.service.control import PACES, request  # noqa: E402
-from gazed.service.daemon import SHUTDOWN_S, Daemon  # noqa: E402
-from gazed.service.events import decode  # noqa: E402
+from gazed.service.daemon import Daemon  # noqa: E402
 from gazed.study.participant import Participant, Profile, Scene  # noqa: E402
 from gazed.study.replay import live_events, replay_recording  # noqa: E402
 from gazed.study.scripted import ParticipantEstimator, page_of  # noqa: E402
 from robot_adapters.mock_robot import CallLog, Faults, MockRobot  # noqa: E402
+from tests.support.group import signalled_group  # noqa: E402
 from tests.support.models import FACE_GREY, grey_frames, write_brightness_model  # noqa: E402
 from tests.support.streams import free_port  # noqa: E402
 
@@ -455,8 +454,6 @@ async def group_signal(folder: Path) -> dict[str, Any]:
     relay), with a subscriber: a session started over the control socket, then SIGTERM to
     the whole group (Ctrl-C in a terminal, systemd's ``KillMode=control-group``). What the
     subscriber heard, the recording's end, the exit code."""
-    import zmq.asyncio
-
     robot = MockRobot(grey_frames(FACE_GREY), fps=FPS)  # a look at the face: no advance
     robot.start("tcp://127.0.0.1:0")
     events, control = free_port(), free_port()
@@ -472,58 +469,10 @@ async def group_signal(folder: Path) -> dict[str, Any]:
             f"recording.dir={json.dumps(str(folder / 'group'))}",
         ]
     )
-    path = folder / "gazed.toml"
-    path.write_text(to_toml(config))
-    context = zmq.asyncio.Context()
-    subscriber = context.socket(zmq.SUB)
-    subscriber.setsockopt(zmq.LINGER, 0)
-    for topic in (b"session", b"health"):
-        subscriber.setsockopt(zmq.SUBSCRIBE, topic)
-    subscriber.connect(f"tcp://127.0.0.1:{events}")
-    # bandit B603: this interpreter and this package's command, no shell, no input.
-    process = subprocess.Popen(  # nosec B603
-        [sys.executable, "-m", "gazed.cli", "run", "--config", str(path)],
-        cwd=REPO,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        start_new_session=True,  # a group of its own: the daemon and its relay
-    )
-    heard: list[dict[str, Any]] = []
-
-    async def hear(event: str) -> None:
-        while True:
-            topic, payload = decode(await subscriber.recv_multipart())
-            if topic == "session":
-                heard.append(payload)
-                if payload["event"] == event:
-                    return
-            elif event == "health":  # subscribed, past ZeroMQ's slow joining
-                return
-
-    result: dict[str, Any] = {"heard": heard, "exit_code": None, "error": None}
     try:
-        async with asyncio.timeout(90):
-            await hear("health")
-            reply = await request(f"tcp://127.0.0.1:{control}", {"cmd": "start"}, 10.0)
-            await hear("started")
-            os.killpg(process.pid, signal.SIGTERM)
-            await hear("ended")
-        result["exit_code"] = await asyncio.to_thread(process.wait, SHUTDOWN_S + 30)
-        recording = read_recording(folder / "group" / str(reply["session"]))
-        result["recorded_end"] = [r["reason"] for r in recording.of(Kind.END)]
-    except (TimeoutError, subprocess.TimeoutExpired, OSError, KeyError) as why:
-        result["error"] = repr(why)
+        return await signalled_group(config, events, control, signal.SIGTERM)
     finally:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(process.pid, signal.SIGKILL)
-        _, err = await asyncio.to_thread(process.communicate)
-        subscriber.close()
-        context.term()
         robot.close()
-    result["heard"] = [(p["event"], p.get("reason")) for p in heard]
-    if result["exit_code"] != 0:
-        result["stderr_tail"] = err.decode(errors="replace")[-2000:]
-    return result
 
 
 class Soak:

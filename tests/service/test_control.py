@@ -28,6 +28,7 @@ from gazed.service.control import (
     request,
 )
 from gazed.service.descriptors import CONTROL_HELD
+from tests.support.scripts import IDLE_CONNECTIONS
 from tests.support.streams import until
 
 FLOOD = 3 * MAX_ANSWERING
@@ -134,31 +135,6 @@ async def test_msgpack_whose_text_is_not_utf8_is_refused_as_such(message: dict[s
     }
 
 
-_IDLE_FLOOD = """
-import json, socket, sys, time
-port, count = int(sys.argv[1]), int(sys.argv[2])
-held = []
-for _ in range(count):  # connections that never send a greeting
-    try:
-        held.append(socket.create_connection(("127.0.0.1", port), timeout=0.5))
-    except OSError:
-        pass
-print(json.dumps({"opened": len(held)}), flush=True)
-start, closed = time.monotonic(), 0
-for sock in held:
-    sock.settimeout(max(0.1, 10 - (time.monotonic() - start)))
-    try:
-        while sock.recv(4096):  # the server's greeting, then its close
-            pass
-        closed += 1
-    except ConnectionResetError:
-        closed += 1
-    except OSError:
-        pass
-print(json.dumps({"closed": closed, "s": round(time.monotonic() - start, 2)}), flush=True)
-"""
-
-
 async def _busy_loop() -> None:
     """The loop kept busy, as the pages' and the console's floods and the pipeline keep it:
     blocking steps of 100 ms, back to back."""
@@ -192,7 +168,7 @@ async def test_idle_connections_never_hold_the_control_socket(count: int, loaded
     try:
         port = server.endpoint.rsplit(":", 1)[1]
         flood = await asyncio.create_subprocess_exec(
-            sys.executable, "-c", _IDLE_FLOOD, port, str(count), stdout=asyncio.subprocess.PIPE
+            sys.executable, "-c", IDLE_CONNECTIONS, port, str(count), stdout=asyncio.subprocess.PIPE
         )
         assert flood.stdout is not None
         opened = json.loads(await flood.stdout.readline())["opened"]

@@ -4,9 +4,7 @@
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -22,6 +20,7 @@ pytest.importorskip("qi", reason="the mock robot needs qi (pip install 'gazed[pe
 from gazed.config import to_toml
 from gazed.service.daemon import SHUTDOWN_S, Daemon
 from tests.support.cli import run_cli
+from tests.support.group import signalled_group
 from tests.support.live import (
     FPS,
     flushed_frames,
@@ -320,12 +319,6 @@ async def test_subscribers_hear_the_shutdown_when_the_whole_group_is_signalled(
     # Ctrl-C in a terminal, and systemd's KillMode=control-group with the shipped unit,
     # signal every process of the group: the events relay died first, and subscribers
     # never heard the session end.
-    import zmq
-    import zmq.asyncio
-
-    from gazed.service.control import request
-    from gazed.service.events import decode
-
     events, control = free_port(), free_port()
     config = live_config(
         tmp_path,
@@ -335,49 +328,8 @@ async def test_subscribers_hear_the_shutdown_when_the_whole_group_is_signalled(
         f'events.pub="tcp://127.0.0.1:{events}"',
         f'events.control="tcp://127.0.0.1:{control}"',
     )
-    path = tmp_path / "gazed.toml"
-    path.write_text(to_toml(config))
-    context = zmq.asyncio.Context()
-    subscriber = context.socket(zmq.SUB)
-    subscriber.setsockopt(zmq.LINGER, 0)
-    for topic in (b"session", b"health"):
-        subscriber.setsockopt(zmq.SUBSCRIBE, topic)
-    subscriber.connect(f"tcp://127.0.0.1:{events}")
-    process = subprocess.Popen(
-        [sys.executable, "-m", "gazed.cli", "run", "--config", str(path)],
-        cwd=REPO,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        start_new_session=True,  # a group of its own: the daemon and its relay
-    )
-    heard: list[dict[str, Any]] = []
-
-    async def hear(event: str) -> None:
-        while True:
-            topic, payload = decode(await subscriber.recv_multipart())
-            if topic == "session":
-                heard.append(payload)
-                if payload["event"] == event:
-                    return
-            elif event == "health":  # subscribed, past ZeroMQ's slow joining
-                return
-
-    try:
-        async with asyncio.timeout(90):
-            await hear("health")
-            await request(f"tcp://127.0.0.1:{control}", {"cmd": "start"}, 10.0)
-            await hear("started")
-            os.killpg(process.pid, sent)
-            await hear("ended")
-        code = await asyncio.to_thread(process.wait, SHUTDOWN_S + 30)
-    finally:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(process.pid, signal.SIGKILL)
-        _, err = process.communicate()
-        subscriber.close()
-        context.term()
-    assert [(p["event"], p.get("reason")) for p in heard] == [
-        ("started", None),
-        ("ended", "shutdown"),
-    ]
-    assert code == 0, err.decode()[-2000:]
+    result = await signalled_group(config, events, control, sent)
+    assert result["error"] is None, result
+    assert result["heard"] == [("started", None), ("ended", "shutdown")]
+    assert result["recorded_end"] == ["shutdown"]
+    assert result["exit_code"] == 0, result.get("stderr_tail")

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import os
 import signal
 import subprocess
@@ -27,6 +28,7 @@ from gazed.service.relay import (
     admitted,
 )
 from gazed.service.relay import MAX_CONNECTIONS as RELAY_CONNECTIONS
+from tests.support.scripts import IDLE_CONNECTIONS
 
 FLOOD = 300_000
 """Distinct subscriptions the flooder sends: 50 MB taken in by a plain PUB, for good."""
@@ -242,20 +244,6 @@ def test_an_address_the_relay_cannot_bind_is_one_config_error() -> None:
         EventPublisher("tcp://10.255.255.1:5570")
 
 
-_IDLE = """
-import socket, sys, time
-port, count = int(sys.argv[1]), int(sys.argv[2])
-held = []
-for _ in range(count):  # connections that never send a greeting
-    try:
-        held.append(socket.create_connection(("127.0.0.1", port), timeout=0.5))
-    except OSError:
-        pass
-print(len(held), flush=True)
-time.sleep(30)
-"""
-
-
 def _descriptors(pid: int) -> int:
     return len(os.listdir(f"/proc/{pid}/fd"))
 
@@ -271,11 +259,13 @@ async def test_idle_connections_never_hold_the_events_relay() -> None:
         before = _descriptors(relay)
         port = publisher.endpoint.rsplit(":", 1)[1]
         idle = subprocess.Popen(
-            [sys.executable, "-c", _IDLE, port, "1100"], stdout=subprocess.PIPE, text=True
+            [sys.executable, "-c", IDLE_CONNECTIONS, port, "1100"],
+            stdout=subprocess.PIPE,
+            text=True,
         )
         try:
             assert idle.stdout is not None
-            opened = int(await asyncio.to_thread(idle.stdout.readline))
+            opened = json.loads(await asyncio.to_thread(idle.stdout.readline))["opened"]
             await publish_for(publisher, 1.0)  # the relay reads its monitor meanwhile
             held = _descriptors(relay) - before
             assert await reaches(publisher, reader, 10.0)

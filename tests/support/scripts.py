@@ -38,3 +38,31 @@ def run_result(script: str, *args: str, timeout_s: float = 120.0) -> dict[str, A
     (line,) = [line for line in done.stdout.splitlines() if line.startswith(RESULT)]
     result: dict[str, Any] = json.loads(line.removeprefix(RESULT))
     return result
+
+
+IDLE_CONNECTIONS = """
+import json, socket, sys, time
+port, count = int(sys.argv[1]), int(sys.argv[2])
+held = []
+for _ in range(count):  # connections that never send a greeting
+    try:
+        held.append(socket.create_connection(("127.0.0.1", port), timeout=0.5))
+    except OSError:
+        pass
+print(json.dumps({"opened": len(held)}), flush=True)
+start, closed = time.monotonic(), 0
+for sock in held:
+    sock.settimeout(max(0.1, 10 - (time.monotonic() - start)))
+    try:
+        while sock.recv(4096):  # the server's greeting, then its close
+            pass
+        closed += 1
+    except ConnectionResetError:
+        closed += 1
+    except OSError:
+        pass
+print(json.dumps({"closed": closed, "s": round(time.monotonic() - start, 2)}), flush=True)
+"""
+"""A script (``python -c IDLE_CONNECTIONS PORT COUNT``) that opens ``COUNT`` connections to
+``PORT`` on loopback which never send a byte, prints ``{"opened": n}``, then waits up to
+10 s for the server to close them and prints ``{"closed": n, "s": seconds}``."""
