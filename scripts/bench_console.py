@@ -59,7 +59,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))  # tests/support: the brightness model, the browser
 
 from gazed.config import load_config, to_toml  # noqa: E402
-from gazed.service.events import decode  # noqa: E402
+from gazed.service.bus.events import decode  # noqa: E402
 from tests.support.browser import chromium, wait_text  # noqa: E402
 from tests.support.models import write_brightness_model  # noqa: E402
 from tests.support.streams import free_port  # noqa: E402

@@ -69,7 +69,7 @@ from gazed.config import load_config  # noqa: E402
 from gazed.logs import configure_logging  # noqa: E402
 from gazed.record.reader import read_recording  # noqa: E402
 from gazed.record.schema import Kind  # noqa: E402
-from gazed.service.control import PACES, request  # noqa: E402
+from gazed.service.bus.control import PACES, request  # noqa: E402
 from gazed.service.daemon import Daemon  # noqa: E402
 from gazed.study.participant import Participant, Profile, Scene  # noqa: E402
 from gazed.study.replay import live_events, replay_recording  # noqa: E402

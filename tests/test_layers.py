@@ -44,7 +44,11 @@ def test_the_tree_keeps_every_contract() -> None:
     [
         ("gazed/core/aoi.py", "from gazed.config import Config", "the core is pure"),
         ("gazed/core/detector.py", "import gazed.errors", "the core is pure"),
-        ("gazed/service/events.py", "import gazed.study.replay", "layers import only downwards"),
+        (
+            "gazed/service/bus/events.py",
+            "import gazed.study.replay",
+            "layers import only downwards",
+        ),
         ("gazed/vision/faces.py", "import gazed.record.trace", "layers import only downwards"),
         ("gazed/config/__init__.py", "import gazed.vision.faces", "layers import only downwards"),
         ("robot_adapters/base.py", "import gazed.errors", "robot adapters import nothing"),

@@ -13,7 +13,7 @@ from gazed.config import load_config
 from gazed.errors import EXIT_OK, RequestError
 
 if TYPE_CHECKING:
-    from gazed.service.curve import ClientCurve
+    from gazed.service.bus.curve import ClientCurve
 
 ANSWER_S = 3.0
 """How long the daemon has to answer ``status`` before it is taken not to be running."""
@@ -42,8 +42,8 @@ def register(commands: Subparsers) -> None:
 
 def _calibrate(args: argparse.Namespace) -> int:
     from gazed.core.calibration import describe
-    from gazed.service.calibration import time_bound_s
-    from gazed.service.curve import client_curve
+    from gazed.service.bus.curve import client_curve
+    from gazed.service.session.calibration import time_bound_s
 
     config = load_config(args.config, args.overrides)
     curve = client_curve(args.key, args.server_key)
@@ -65,8 +65,8 @@ async def _ask(
     endpoint: str, participant: str, wait_s: float, curve: ClientCurve | None
 ) -> dict[str, Any]:
     """The check's reply; :class:`RequestError` when nobody answers or the daemon refuses."""
-    from gazed.service.control import Command, request
-    from gazed.service.curve import no_reply_hint
+    from gazed.service.bus.control import Command, request
+    from gazed.service.bus.curve import no_reply_hint
 
     # A status first: a daemon that is not there is told in seconds, not after the check's
     # whole bound.

@@ -403,8 +403,8 @@ def _face_in(frame: Frame | None, report: Report, model: Any, faces: Any) -> Non
 
 async def _tablet(config: Config, report: Report, robot: RobotAdapter) -> None:
     """Pepper only: the tablet loads gazed's check page from ``pages.listen``."""
-    from gazed.service.pages import PageServer, TabletState
     from gazed.service.scenario_folder import load_scenario
+    from gazed.service.web.tablet import PageServer, TabletState
 
     if config.robot.adapter != "pepper":
         report.skip("tablet", f"robot.adapter = {config.robot.adapter!r} has no tablet")

@@ -12,13 +12,13 @@ from typing import Any
 import structlog
 import zmq
 
+from gazed.cli.event_lines import TABLE_HEADER, format_event
 from gazed.cli.options import Subparsers, count
 from gazed.core.pages import Mode
 from gazed.errors import EXIT_FAILED, EXIT_OK, RequestError, UsageError
-from gazed.service.control import Command, request
-from gazed.service.curve import HANDSHAKE_S, ClientCurve, client_curve, make_client
-from gazed.service.event_lines import TABLE_HEADER, format_event
-from gazed.service.events import Topic, decode
+from gazed.service.bus.control import Command, request
+from gazed.service.bus.curve import HANDSHAKE_S, ClientCurve, client_curve, make_client
+from gazed.service.bus.events import Topic, decode
 
 log = structlog.get_logger("gazed")
 

@@ -164,7 +164,7 @@ def console_token(config: Config, folder: Path) -> tuple[list[str], str | None]:
     reached through ``docker run -p``) gets a fresh token, in a file of the demo's own that
     only this user can read: the override naming that file, and the token for the URL the
     demo prints (as Jupyter prints its own). Otherwise nothing."""
-    from gazed.service.console import is_loopback
+    from gazed.service.web.console import is_loopback
 
     console = config.console
     host = console.listen.rpartition(":")[0].strip("[]")
@@ -257,7 +257,7 @@ class Timeline:
         commands that watch them: printed at the first event, when they are all up."""
 
     def __call__(self, topic: str, payload: Mapping[str, Any]) -> None:
-        """An event listener (see :meth:`gazed.service.events.EventPublisher.listen`)."""
+        """An event listener (see :meth:`gazed.service.bus.publisher.EventPublisher.listen`)."""
         if self.where_to_look is not None:  # the first event: everything is up by now
             lines = ["where to look:", *(f"  {line}" for line in self.where_to_look())]
             self.where_to_look = None

@@ -9,8 +9,8 @@ import structlog
 
 from gazed.cli.options import Subparsers, config_options
 from gazed.config import load_config
+from gazed.detect.sidecar import MAX_LINE_BYTES, Sidecar
 from gazed.errors import EXIT_OK
-from gazed.service.sidecar import MAX_LINE_BYTES, Sidecar
 
 log = structlog.get_logger("gazed.detect")
 

@@ -1,3 +1,2 @@
-"""`gazed run`: the daemon (frame pipeline, session manager, control), live sessions, events,
-the tablet page server and the systemd notifications.
-"""
+"""``gazed run``: the daemon, its resources and pipeline at the top, and its three rooms,
+session, bus and web (docs/architecture.md, "Inside the service")."""

@@ -13,7 +13,7 @@ A session's recording flusher and its closing are the session manager's own task
 awaits: the closing is shielded, so that no cancellation can cut a recording short.
 
 The frames go through :mod:`gazed.service.pipeline`, the sessions are
-:mod:`gazed.service.sessions`, and what they use is opened by
+:mod:`gazed.service.session.manager`, and what they use is opened by
 :mod:`gazed.service.resources` onto the daemon's ``AsyncExitStack``; the daemon runs the
 stages, answers the control socket and talks to systemd.
 """
@@ -32,8 +32,7 @@ from gazed.config import Config
 from gazed.core.pages import Mode
 from gazed.errors import GazedError, OutputError, RequestError
 from gazed.record.writer import check_room
-from gazed.service.console import ConsoleServer
-from gazed.service.control import (
+from gazed.service.bus.control import (
     Command,
     ControlServer,
     Handler,
@@ -42,14 +41,16 @@ from gazed.service.control import (
     participant_field,
     start_fields,
 )
+from gazed.service.bus.events import Listener, Topic
+from gazed.service.bus.publisher import EventPublisher
 from gazed.service.descriptors import ensure_budget
-from gazed.service.events import EventPublisher, Listener, Topic
 from gazed.service.host_clock import MONOTONIC, HostClock
 from gazed.service.loop_errors import LoopErrors
-from gazed.service.pages import PageServer
-from gazed.service.pipeline import frame_now_s
+from gazed.service.pipeline import FrameResult, frame_now_s
 from gazed.service.resources import Resources, open_resources
-from gazed.service.session import FrameResult, LiveSession
+from gazed.service.session.live import LiveSession
+from gazed.service.web.console import ConsoleServer
+from gazed.service.web.tablet import PageServer
 from gazed.vision.estimator import Estimator
 from robot_adapters.base import Image, RobotAdapter
 

@@ -14,7 +14,9 @@ import resource
 
 from gazed.config import Config
 from gazed.errors import ConfigError
-from gazed.service import connection_gate, console, control
+from gazed.service import connection_gate
+from gazed.service.bus import control
+from gazed.service.web import console
 
 RESERVE = 256
 """Descriptors kept for everything but the listeners' connections: the recording's files,

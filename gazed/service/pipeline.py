@@ -17,18 +17,20 @@ import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 from typing import Any, Protocol
 
 import structlog
 
 from gazed.core.clock import CaptureTimes, ClockSteps, FrameClock
+from gazed.core.labels import LabelledSample
 from gazed.core.timebase import to_s, to_us
 from gazed.record import schema
+from gazed.record.schema import Record
 from gazed.record.writer import Recorder
 from gazed.service.host_clock import HostClock
 from gazed.service.latest_slot import LatestSlot
-from gazed.service.session import FrameResult
-from gazed.vision.estimator import Estimator, finite
+from gazed.vision.estimator import Estimator, GazeEstimate, finite
 from robot_adapters.base import Frame, Image, RobotAdapter, retried
 
 # The daemon's logger: these lines have always been the daemon's.
@@ -43,6 +45,43 @@ DESCRIPTORS_RETRY_S = (0.1, 0.5, 1.0, 2.0)
 TIMING_WINDOW = 50
 RATE_WINDOW_S = 5.0
 """The span over which health counts the frames processed per second."""
+
+
+@dataclass(frozen=True, slots=True)
+class FrameResult:
+    """What the inference stage hands the session for one frame."""
+
+    t_us: int
+    """Capture time on the frame clock."""
+    seq: int
+    estimate: GazeEstimate
+    received_us: int
+    """Host time when the frame arrived (the daemon's host clock, microseconds)."""
+
+    def record(
+        self,
+        sample: LabelledSample,
+        *,
+        page: int | None,
+        latency_ms: float,
+        timings_ms: dict[str, float] | None = None,
+        late: bool = False,
+    ) -> Record:
+        """The frame's record, labelled ``sample``: its raw angles, what the vision path
+        measured (``timings_ms``, the estimator's own by default) and its latency."""
+        estimate = self.estimate
+        timings = estimate.timings_ms if timings_ms is None else timings_ms
+        return schema.frame(
+            sample,
+            yaw_raw=estimate.yaw_deg,
+            pitch_raw=estimate.pitch_deg,
+            eye=estimate.eye_m,
+            page=page,
+            late=late,
+            measured=schema.Measured.of(self.seq, estimate, timings),
+            received_us=self.received_us,
+            latency_ms=latency_ms,
+        )
 
 
 def frame_now_s(clock: FrameClock, host: HostClock) -> float | None:

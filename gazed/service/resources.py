@@ -25,19 +25,20 @@ from gazed.checksum import sha256_of
 from gazed.config import Config
 from gazed.core.clock import FrameClock
 from gazed.core.timebase import to_s, to_us
-from gazed.service.console import ConsoleServer
-from gazed.service.console_view import ConsoleView
-from gazed.service.control import ControlServer, Handler
-from gazed.service.curve import server_curve, start_authenticator, stop_authenticator
-from gazed.service.events import EventPublisher, Listener
+from gazed.service.bus.control import ControlServer, Handler
+from gazed.service.bus.curve import server_curve, start_authenticator, stop_authenticator
+from gazed.service.bus.events import Listener
+from gazed.service.bus.lsl import LslOutlets
+from gazed.service.bus.publisher import EventPublisher
 from gazed.service.host_clock import HostClock
-from gazed.service.lsl import LslOutlets
-from gazed.service.pipeline import Pipeline, frame_now_s
+from gazed.service.pipeline import FrameResult, Pipeline, frame_now_s
 from gazed.service.robot import adapter_from_config
 from gazed.service.scenario_folder import load_scenario
-from gazed.service.session import FrameResult, LiveSession
-from gazed.service.sessions import SessionManager
+from gazed.service.session.live import LiveSession
+from gazed.service.session.manager import SessionManager
 from gazed.service.systemd import Notifier
+from gazed.service.web.console import ConsoleServer
+from gazed.service.web.console_view import ConsoleView
 from gazed.vision.estimator import Estimator, estimator_from_config
 from robot_adapters.base import Image, RobotAdapter
 

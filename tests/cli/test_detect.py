@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from gazed.config import load_config
-from gazed.service.sidecar import MAX_LINE_BYTES, Sidecar
+from gazed.detect.sidecar import MAX_LINE_BYTES, Sidecar
 from tests.support.paths import REPO
 
 WAIT_S = 60.0

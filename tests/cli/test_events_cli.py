@@ -13,8 +13,9 @@ from collections.abc import Iterator
 import pytest
 
 from gazed.cli.client import SessionTimes
-from gazed.service.event_lines import TABLE_HEADER, format_event
-from gazed.service.events import EventPublisher, Topic
+from gazed.cli.event_lines import TABLE_HEADER, format_event
+from gazed.service.bus.events import Topic
+from gazed.service.bus.publisher import EventPublisher
 from tests.support.cli import run_cli
 from tests.support.paths import REPO
 from tests.support.streams import free_port

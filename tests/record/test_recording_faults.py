@@ -206,9 +206,9 @@ def test_a_file_too_large_stops_the_recording_at_its_last_complete_record(
 _FULL_DAEMON = """
 import asyncio, json, resource, sys
 from pathlib import Path
-from gazed.service.control import request
+from gazed.service.bus.control import request
 from gazed.service.daemon import Daemon
-from gazed.service.sessions import RECORDING_FAILED_SAY
+from gazed.service.session.manager import RECORDING_FAILED_SAY
 from robot_adapters.mock_robot import MockRobot
 from tests.support.live import FPS, live_config, participant, running, start_session
 from tests.support.models import FACE_GREY, grey_frames

@@ -17,8 +17,10 @@ import zmq.asyncio
 
 from gazed.config import load_config
 from gazed.errors import ConfigError
-from gazed.service.control import MAX_REQUEST_BYTES, PACES, ControlServer, request
-from gazed.service.events import EventPublisher, Topic, set_option
+from gazed.service.bus.control import MAX_REQUEST_BYTES, PACES, ControlServer, request
+from gazed.service.bus.events import Topic
+from gazed.service.bus.publisher import EventPublisher
+from gazed.service.bus.sockets import set_option
 
 
 class Clock:

@@ -15,10 +15,10 @@ import pytest
 
 pytest.importorskip("qi", reason="the mock robot needs qi (pip install 'gazed[pepper]')")
 
+from gazed.cli.event_lines import format_event
 from gazed.config import Config, load_config
-from gazed.service.control import request
+from gazed.service.bus.control import request
 from gazed.service.daemon import Daemon
-from gazed.service.event_lines import format_event
 from gazed.study.participant import Participant, Profile, Scene
 from gazed.study.scripted import ParticipantEstimator
 from robot_adapters.mock_robot import CallLog, MockRobot
@@ -346,7 +346,7 @@ async def test_a_paper_session_does_not_use_the_check(tmp_path: Path, robot: Any
 _FULL_CHECK = """
 import asyncio, contextlib, json, resource, sys
 from pathlib import Path
-from gazed.service.control import request
+from gazed.service.bus.control import request
 from gazed.service.daemon import Daemon
 from robot_adapters.mock_robot import MockRobot
 from tests.service.test_calibration import CHECK, calibrate, looks_as_asked

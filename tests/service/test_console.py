@@ -21,11 +21,11 @@ import pytest
 
 from gazed.config import load_config
 from gazed.errors import ConfigError, RequestError
-from gazed.service.console import MAX_CONSOLES, ConsoleServer, read_token
-from gazed.service.console_view import ConsoleView
-from gazed.service.control import Answerer
+from gazed.service.bus.control import Answerer
+from gazed.service.pipeline import FrameResult
 from gazed.service.scenario_folder import load_scenario
-from gazed.service.session import FrameResult
+from gazed.service.web.console import MAX_CONSOLES, ConsoleServer, read_token
+from gazed.service.web.console_view import ConsoleView
 from gazed.vision.estimator import GazeEstimate
 from gazed.vision.faces import Face
 from tests.support.live import write_scenario
@@ -466,8 +466,8 @@ async def test_console_connections_are_capped_and_idle_ones_closed(
 ) -> None:
     # aiohttp alone kept an idle connection 3630 s and took any number of them: 1100 held
     # the daemon's descriptors. The console passes the page server's gate now.
-    monkeypatch.setattr("gazed.service.console.MAX_CONNECTIONS", 4)
-    monkeypatch.setattr("gazed.service.console.IDLE_TIMEOUT_S", 0.5)
+    monkeypatch.setattr("gazed.service.web.console.MAX_CONNECTIONS", 4)
+    monkeypatch.setattr("gazed.service.web.console.IDLE_TIMEOUT_S", 0.5)
     async with console(tmp_path) as (server, base, _):
         port = int(base.rsplit(":", 1)[1])
 

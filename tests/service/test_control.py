@@ -20,7 +20,7 @@ import zmq
 import zmq.asyncio
 
 from gazed.errors import ConfigError
-from gazed.service.control import (
+from gazed.service.bus.control import (
     HANDSHAKE_S,
     MAX_ANSWERING,
     MAX_CONNECTIONS,

@@ -20,8 +20,8 @@ from zmq.utils.monitor import recv_monitor_message
 
 from gazed.config import load_config
 from gazed.errors import ConfigError
-from gazed.service.control import ControlServer, request
-from gazed.service.curve import (
+from gazed.service.bus.control import ControlServer, request
+from gazed.service.bus.curve import (
     ClientCurve,
     ServerCurve,
     client_curve,
@@ -30,7 +30,8 @@ from gazed.service.curve import (
     start_authenticator,
     stop_authenticator,
 )
-from gazed.service.events import EventPublisher, Topic, decode
+from gazed.service.bus.events import Topic, decode
+from gazed.service.bus.publisher import EventPublisher
 from tests.support.cli import run_cli
 from tests.support.streams import free_port, until
 

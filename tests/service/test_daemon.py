@@ -233,7 +233,7 @@ async def test_the_control_socket_answers_everything(tmp_path: Path, robot: Any)
     import zmq
     import zmq.asyncio
 
-    from gazed.service.control import request
+    from gazed.service.bus.control import request
 
     daemon = Daemon(live_config(tmp_path, robot.url, 2))
     async with running(daemon):

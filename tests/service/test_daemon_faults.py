@@ -16,10 +16,10 @@ import numpy as np
 import pytest
 
 import gazed.service.pipeline
-import gazed.service.sessions
+import gazed.service.session.manager
 from gazed.config import Config
 from gazed.errors import RequestError
-from gazed.service.control import request
+from gazed.service.bus.control import request
 from gazed.service.daemon import Daemon
 from gazed.vision.estimator import GazeEstimate
 from tests.support.live import KINDS, live_config, of_type, records, replays_like_live
@@ -206,7 +206,7 @@ async def test_an_unknown_command_is_refused_not_taken_for_a_start(tmp_path: Pat
 async def test_only_the_latest_finished_sessions_are_kept(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setattr(gazed.service.sessions, "FINISHED_KEPT", 2)
+    monkeypatch.setattr(gazed.service.session.manager, "FINISHED_KEPT", 2)
     daemon = Daemon(file_config(tmp_path), estimator=Scripted())
     task = asyncio.create_task(daemon.run())
     try:

@@ -32,9 +32,9 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from gazed.config import Config, load_config
-from gazed.service import control
-from gazed.service.control import MAX_REQUEST_BYTES, Command, request
-from gazed.service.sidecar import KINDS, Sidecar
+from gazed.detect.sidecar import KINDS, Sidecar
+from gazed.service.bus import control
+from gazed.service.bus.control import MAX_REQUEST_BYTES, Command, request
 from tests.support.live import live_config
 from tests.support.stepped import stepped
 from tests.support.streams import until

@@ -24,8 +24,8 @@ import pylsl  # type: ignore[import-untyped]
 from gazed.core.aoi import Aoi
 from gazed.core.clock import FrameClock
 from gazed.errors import ConfigError
-from gazed.service.control import request
-from gazed.service.lsl import (
+from gazed.service.bus.control import request
+from gazed.service.bus.lsl import (
     AOI_CODES,
     GAZE_CHANNELS,
     GAZE_STREAM,
@@ -289,7 +289,7 @@ _OUTLETS_OF_A_SESSION_ID = """
 import sys, time
 from gazed.core.clock import FrameClock
 from gazed.logs import configure_logging
-from gazed.service.lsl import LslOutlets
+from gazed.service.bus.lsl import LslOutlets
 configure_logging(stream=sys.stderr)
 outlets = LslOutlets(FrameClock(10_000_000), 10.0, host=sys.argv[2], config_file=sys.argv[1])
 print("open", flush=True)

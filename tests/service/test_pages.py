@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 
 from gazed.errors import ConfigError
-from gazed.service.pages import PageServer, TabletState
 from gazed.service.scenario_folder import load_scenario, shipped_scenario
+from gazed.service.web.tablet import PageServer, TabletState
 from tests.support.live import write_scenario
 
 

@@ -26,11 +26,10 @@ from gazed.core.clock import FrameClock
 from gazed.errors import ConfigError
 from gazed.record.writer import Recorder
 from gazed.service.host_clock import MONOTONIC
-from gazed.service.page_clients import LOOPBACK, allowed_clients
-from gazed.service.pages import PageServer, TabletState
-from gazed.service.pipeline import Pipeline
+from gazed.service.pipeline import FrameResult, Pipeline
 from gazed.service.scenario_folder import load_scenario
-from gazed.service.session import FrameResult
+from gazed.service.web.tablet import PageServer, TabletState
+from gazed.service.web.tablet_clients import LOOPBACK, allowed_clients
 from gazed.vision.estimator import GazeEstimate
 from robot_adapters.base import Frame, Health, Image
 from tests.support.live import write_scenario
@@ -313,7 +312,7 @@ async def test_a_slow_body_is_cut(tmp_path: Path) -> None:
 _SERVER = textwrap.dedent(
     """
     import asyncio, json, os, resource, sys
-    from gazed.service.pages import PageServer, TabletState
+    from gazed.service.web.tablet import PageServer, TabletState
     from gazed.service.scenario_folder import load_scenario
 
     async def main() -> None:

@@ -14,7 +14,7 @@ from typing import Any
 import pytest
 
 from gazed.config import Config, to_toml
-from gazed.service.control import request
+from gazed.service.bus.control import request
 from gazed.service.daemon import Daemon
 from gazed.vision.estimator import GazeEstimate, estimator_from_config
 from robot_adapters.base import Image

@@ -20,14 +20,15 @@ import pytest
 import zmq
 
 from gazed.errors import ConfigError
-from gazed.service.events import EventPublisher, Topic
-from gazed.service.relay import (
+from gazed.service.bus.events import Topic
+from gazed.service.bus.publisher import EventPublisher
+from gazed.service.bus.relay import (
     FLOOD_PER_S,
     SUBSCRIPTION_MAX_BYTES,
     GuardedPublisher,
     admitted,
 )
-from gazed.service.relay import MAX_CONNECTIONS as RELAY_CONNECTIONS
+from gazed.service.bus.relay import MAX_CONNECTIONS as RELAY_CONNECTIONS
 from tests.support.scripts import IDLE_CONNECTIONS
 
 FLOOD = 300_000
@@ -282,8 +283,8 @@ def test_a_ban_that_runs_out_lets_the_address_in_again() -> None:
     # pyzmq's authenticator has no `denylist`: the relay ended each time a ban ran out.
     import zmq
 
-    from gazed.service.curve import start_authenticator
-    from gazed.service.relay import BAN_S, Bans
+    from gazed.service.bus.curve import start_authenticator
+    from gazed.service.bus.relay import BAN_S, Bans
 
     context: zmq.Context[Any] = zmq.Context()
     authenticator = start_authenticator(context, None)

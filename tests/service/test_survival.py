@@ -15,11 +15,11 @@ import aiohttp
 import pytest
 
 from gazed.config import load_config
+from gazed.detect.sidecar import Sidecar
 from gazed.record.reader import read_recording
-from gazed.service.control import request
-from gazed.service.session import LiveSession
-from gazed.service.sessions import INTERNAL_ERROR, RECORDING_FAILED_SAY
-from gazed.service.sidecar import Sidecar
+from gazed.service.bus.control import request
+from gazed.service.session.live import LiveSession
+from gazed.service.session.manager import INTERNAL_ERROR, RECORDING_FAILED_SAY
 from tests.support.live import live_config, of_type, records, start_session
 from tests.support.stepped import stepped
 from tests.support.streams import until

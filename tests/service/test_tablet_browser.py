@@ -10,8 +10,8 @@ from typing import TYPE_CHECKING
 
 import pytest
 
-from gazed.service.pages import PageServer, TabletState
 from gazed.service.scenario_folder import load_scenario
+from gazed.service.web.tablet import PageServer, TabletState
 from tests.support.browser import LoopThread, element, js_errors, wait_for, wait_text
 from tests.support.live import write_scenario
 

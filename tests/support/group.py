@@ -19,9 +19,9 @@ import zmq.asyncio
 from gazed.config import Config, to_toml
 from gazed.record.reader import read_recording
 from gazed.record.schema import Kind
-from gazed.service.control import request
+from gazed.service.bus.control import request
+from gazed.service.bus.events import decode
 from gazed.service.daemon import SHUTDOWN_S
-from gazed.service.events import decode
 from tests.support.paths import REPO
 
 

@@ -16,8 +16,8 @@ import zmq
 import zmq.asyncio
 
 from gazed.config import Config, load_config
-from gazed.service.control import request
-from gazed.service.events import decode
+from gazed.service.bus.control import request
+from gazed.service.bus.events import decode
 from tests.support.models import (
     ELSEWHERE_GREY,
     FACE_GREY,

@@ -28,7 +28,7 @@ from tests.support.models import ELSEWHERE_GREY, FACE_GREY, TABLET_GREY, grey_fr
 if TYPE_CHECKING:
     from gazed.config import Config
     from gazed.service.daemon import Daemon
-    from gazed.service.session import FrameResult
+    from gazed.service.pipeline import FrameResult
     from gazed.vision.estimator import Estimator
     from tests.support.live import Subscriber
 

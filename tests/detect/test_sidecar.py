@@ -14,9 +14,9 @@ from gazed.core.aoi import Aoi
 from gazed.core.detector import State
 from gazed.core.pages import Event, PageAdvanced, PageShown, Reason, StateChanged
 from gazed.core.timebase import to_us
+from gazed.detect import sidecar as sidecar_module
+from gazed.detect.sidecar import MAX_LINE_BYTES, Sidecar
 from gazed.record.trace import AngleRow, Trace
-from gazed.service import sidecar as sidecar_module
-from gazed.service.sidecar import MAX_LINE_BYTES, Sidecar
 from gazed.study.replay import replay_trace
 from tests.support.traces import config
 

@@ -12,37 +12,18 @@ import asyncio
 import socket
 import subprocess  # nosec B404
 import sys
-from collections.abc import Callable, Mapping
-from enum import StrEnum
 from typing import Any
 
 import msgpack
 import structlog
-import zmq
 
 from gazed.errors import ConfigError, GazedError
 from gazed.logs import worth_logging
-from gazed.service.curve import ServerCurve
+from gazed.service.bus.curve import ServerCurve
+from gazed.service.bus.events import SCHEMA_VERSION, Listener, Topic
+from gazed.service.bus.sockets import check_option, warn_if_exposed
 
 log = structlog.get_logger("gazed.events")
-
-SCHEMA_VERSION = 1
-
-
-class Topic(StrEnum):
-    """The events' topics (docs/events.md); on the wire, the value as plain text."""
-
-    SESSION = "session"
-    PAGE = "page"
-    STATE = "state"
-    GAZE = "gaze"
-    HEALTH = "health"
-    CALIBRATION = "calibration"
-    MARK = "mark"
-
-
-Listener = Callable[[str, Mapping[str, Any]], None]
-
 
 RELAY_START_S = 10.0
 """How long the events relay has to bind and say so (it starts in well under a second)."""
@@ -56,7 +37,7 @@ class EventPublisher:
     """Numbers, stamps and publishes events; also hands each one to in-process listeners.
 
     The socket itself is held by the events relay, a process of its own
-    (:mod:`gazed.service.relay`: what subscribers do grows the relay, never the daemon);
+    (:mod:`gazed.service.bus.relay`: what subscribers do grows the relay, never the daemon);
     this side (the one use of :mod:`subprocess` in gazed: bandit B404) sends it each
     event over a Unix socket pair without waiting, and
     :meth:`guard` starts a new relay at the same address when one ends. With ``curve``
@@ -208,7 +189,7 @@ class EventPublisher:
         try:
             # bandit B603: this interpreter and this package's module, no shell, no input.
             relay = subprocess.Popen(  # nosec B603
-                [sys.executable, "-m", "gazed.service.relay", str(theirs.fileno())],
+                [sys.executable, "-m", "gazed.service.bus.relay", str(theirs.fileno())],
                 pass_fds=[theirs.fileno()],
                 stdin=subprocess.DEVNULL,
             )
@@ -256,78 +237,3 @@ def stop(process: subprocess.Popen[bytes], timeout_s: float) -> None:
     except subprocess.TimeoutExpired:
         process.kill()
         process.wait()
-
-
-INT32_MAX = 2**31 - 1
-"""The largest value of ZeroMQ's integer socket options (a C ``int``)."""
-LOOPBACK = ("tcp://127.", "tcp://localhost:", "tcp://[::1]:", "ipc://", "inproc://")
-"""Endpoints only this machine can reach."""
-
-
-def check_option(value: int, key: str) -> None:
-    """A value for an integer socket option; one ConfigError line naming ``key`` if
-    ZeroMQ cannot take it."""
-    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= INT32_MAX:
-        raise ConfigError(f"{key} = {value!r}: must be an integer from 0 to {INT32_MAX}")
-
-
-def set_option(socket: zmq.Socket[Any], option: int, value: int, key: str) -> None:
-    """Set an integer socket option; a value ZeroMQ cannot take closes the socket (an open
-    one would hold ``context.term()`` for ever) and is one ConfigError line naming ``key``."""
-    try:
-        check_option(value, key)
-        socket.setsockopt(option, value)
-    except ConfigError:
-        socket.close()
-        raise
-    except zmq.ZMQError as why:
-        socket.close()
-        raise ConfigError(f"{key} = {value!r}: {why}") from None
-
-
-def bind(socket: zmq.Socket[Any], endpoint: str, key: str, *, secured: bool = False) -> str:
-    """:func:`bind_quietly`, and :func:`warn_if_exposed`."""
-    bound = bind_quietly(socket, endpoint, key)
-    warn_if_exposed(endpoint, key, secured=secured)
-    return bound
-
-
-def bind_quietly(socket: zmq.Socket[Any], endpoint: str, key: str) -> str:
-    """Bind with LINGER 0 (closing never waits for unsent messages); returns the address
-    bound (``tcp://127.0.0.1:0`` resolves to its real port). A failure closes the socket
-    and is one ConfigError line naming the configuration ``key``."""
-    set_option(socket, zmq.LINGER, 0, key)
-    try:
-        socket.bind(endpoint)
-    except zmq.ZMQError as why:
-        socket.close()
-        raise ConfigError(f"{key} = {endpoint!r}: cannot bind ({why})") from None
-    last = socket.getsockopt(zmq.LAST_ENDPOINT)
-    return last.decode() if isinstance(last, bytes) and last else endpoint
-
-
-def warn_if_exposed(endpoint: str, key: str, *, secured: bool) -> None:
-    """Log an address other machines can reach as the risk it is unless the socket is
-    ``secured`` (a CURVE server): without CURVE these sockets authenticate no one."""
-    if not secured and not endpoint.startswith(LOOPBACK):
-        log.warning(
-            "socket reachable from the network without authentication: anyone who can "
-            "reach it can read the live events or start, stop and mark sessions; bind "
-            "127.0.0.1 and tunnel it (ssh -L), firewall it to the lab's machines, or set "
-            "events.curve_server_secret (docs/security.md)",
-            key=key,
-            endpoint=endpoint,
-        )
-
-
-def decode(frames: list[bytes]) -> tuple[str, dict[str, Any]]:
-    """A received ``[topic, payload]`` message; ValueError when it is not one."""
-    if len(frames) != 2:
-        raise ValueError(f"expected [topic, payload], got {len(frames)} frames")
-    try:
-        payload = msgpack.unpackb(frames[1], raw=False)
-    except (ValueError, msgpack.UnpackException) as why:
-        raise ValueError(f"payload is not msgpack: {why}") from None
-    if not isinstance(payload, dict):
-        raise ValueError("payload is not a map")
-    return frames[0].decode("utf-8", "replace"), payload

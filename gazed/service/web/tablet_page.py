@@ -1,6 +1,6 @@
 """The HTML gazed writes itself for the tablet (ES5 for Pepper 1.8's old WebView): the
 button added to a page in ``button`` mode, the calibration check's target, and
-``/tablet``, which follows the session; :mod:`gazed.service.pages` serves them."""
+``/tablet``, which follows the session; :mod:`gazed.service.web.tablet` serves them."""
 
 from __future__ import annotations
 

@@ -4,7 +4,7 @@ A session starts from the control socket or at start-up and runs as a task of th
 TaskGroup; whoever ends it (its last page, a stop, the shutdown) waits for the one closing,
 shielded so that a stop arriving meanwhile cannot cut the recording's last flush. Between
 sessions the gaze is still published, to place a participant in front of the robot, and the
-calibration check may run (:mod:`gazed.service.calibration`, one at a time, never during a
+calibration check may run (:mod:`gazed.service.session.calibration`, one at a time, never during a
 session); the latest check of each participant is kept, and a session of theirs with
 ``detector.kind = "adaptive"`` starts from it.
 
@@ -35,15 +35,17 @@ from gazed.core.timebase import to_s
 from gazed.errors import OutputError, RequestError
 from gazed.record import schema
 from gazed.record.writer import Recorder
-from gazed.service import calibration
-from gazed.service.calibration import Calibration, CalibrationCheck
-from gazed.service.events import EventPublisher, Topic
+from gazed.service.bus.events import Topic
+from gazed.service.bus.publisher import EventPublisher
 from gazed.service.host_clock import HostClock
-from gazed.service.pages import PageServer, TabletState
-from gazed.service.pipeline import frame_now_s
-from gazed.service.recording_start import RecordingStart, new_id
+from gazed.service.pipeline import FrameResult, frame_now_s
 from gazed.service.scenario_folder import ScenarioFolder
-from gazed.service.session import FrameResult, LiveSession, Stage
+from gazed.service.session import calibration
+from gazed.service.session.calibration import Calibration, CalibrationCheck
+from gazed.service.session.live import LiveSession
+from gazed.service.session.recording_start import RecordingStart, new_id
+from gazed.service.session.stage import Stage
+from gazed.service.web.tablet import PageServer, TabletState
 from robot_adapters.base import Image, RobotAdapter
 
 # The daemon's logger: these lines have always been the daemon's.

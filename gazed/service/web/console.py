@@ -1,15 +1,15 @@
 """The experimenter's console: a live web page on its own listener (``console.listen``).
 
-- ``GET /console``: the page (plain HTML, CSS and JavaScript from ``console_static/``,
+- ``GET /console``: the page (plain HTML, CSS and JavaScript from ``static/console/``,
   served by gazed itself: no CDN, no build step, it works offline);
 - ``GET /console/ws``: a WebSocket that sends the whole picture (:mod:`gazed.service.
   console_view`) as JSON :data:`VIEW_HZ` times a second, and the camera preview as binary
-  JPEG messages (:mod:`gazed.service.console_preview`);
+  JPEG messages (:mod:`gazed.service.web.console_preview`);
 - ``POST /console/api``: a control request as JSON (``start``, ``stop``, ``mark``,
   ``calibrate``, ``status``), answered by the control socket's own :class:`gazed.service.
   control.Answerer` (the same replies, the same pace);
 - ``GET /console/scenario/<key>/<file>``: the scenario's pages and their files, for the
-  thumbnail, under the view's :attr:`~gazed.service.console_view.ConsoleView.scenario_key`
+  thumbnail, under the view's :attr:`~gazed.service.web.console_view.ConsoleView.scenario_key`
   (its sandboxed frame sends no cookie: the key, not the token, lets its requests in).
 
 A console that stops reading (a frozen tab) never slows the pipeline: each console has one
@@ -44,12 +44,12 @@ from aiohttp import WSCloseCode, web
 from gazed.config import Config
 from gazed.errors import ConfigError, RequestError
 from gazed.logs import worth_logging
+from gazed.service.bus.control import Answerer, command_of
 from gazed.service.connection_gate import ConnectionGate
-from gazed.service.console_preview import PREVIEW_FPS, Preview, render
-from gazed.service.console_view import ConsoleView
-from gazed.service.control import Answerer, command_of
+from gazed.service.pipeline import FrameResult
 from gazed.service.scenario_folder import ScenarioFolder
-from gazed.service.session import FrameResult
+from gazed.service.web.console_preview import PREVIEW_FPS, Preview, render
+from gazed.service.web.console_view import ConsoleView
 from gazed.text import refusal, unencodable
 from robot_adapters.base import Image
 from robot_adapters.secret_file import loose_mode
@@ -128,7 +128,7 @@ class ConsoleServer:
         )
         """The cap on connections, the idle and header timeout."""
         self.url = ""
-        static = resources.files("gazed.service") / "console_static"
+        static = resources.files("gazed.service.web") / "static" / "console"
         self._page = (static / "console.html").read_text(encoding="utf-8")
         self._static = {name: (static / name).read_bytes() for name in STATIC}
         app = web.Application(client_max_size=BODY_MAX, middlewares=[self._guard])

@@ -52,9 +52,9 @@ from aiohttp import web
 from gazed.config import Config
 from gazed.logs import worth_logging
 from gazed.service.connection_gate import ConnectionGate
-from gazed.service.page_clients import LOOPBACK, Clients, allowed_clients
-from gazed.service.page_html import TABLET_HTML, TARGET_HTML, with_button
 from gazed.service.scenario_folder import ScenarioFolder, ScenarioPage
+from gazed.service.web.tablet_clients import LOOPBACK, Clients, allowed_clients
+from gazed.service.web.tablet_page import TABLET_HTML, TARGET_HTML, with_button
 
 log = structlog.get_logger("gazed.pages")
 

@@ -50,9 +50,15 @@ import zmq.asyncio
 
 from gazed.core.pages import Mode
 from gazed.errors import ConfigError, GazedError, RequestError
+from gazed.service.bus.curve import (
+    ClientCurve,
+    ServerCurve,
+    make_client,
+    make_server,
+    no_reply_hint,
+)
+from gazed.service.bus.sockets import bind, bind_quietly, set_option, warn_if_exposed
 from gazed.service.connection_gate import ConnectionCap, listening, pipe
-from gazed.service.curve import ClientCurve, ServerCurve, make_client, make_server, no_reply_hint
-from gazed.service.events import bind, bind_quietly, set_option, warn_if_exposed
 from gazed.text import refusal, unencodable
 
 log = structlog.get_logger("gazed.control")

@@ -1,6 +1,6 @@
 """Lab Streaming Layer outlets (``lsl.enabled``, docs/events.md): the gaze and the markers.
 
-Two outlets, fed by :meth:`gazed.service.events.EventPublisher.listen` on the event loop:
+Two outlets, fed by :meth:`gazed.service.bus.publisher.EventPublisher.listen` on the event loop:
 ``gazed-gaze`` (type ``Gaze``, one sample per gaze event, at the frame rate) and
 ``gazed-markers`` (type ``Markers``, irregular, one JSON string per session start and end,
 page shown and advanced, state change and mark). Each sample is stamped with its event's
@@ -32,7 +32,7 @@ from gazed.core.aoi import Aoi
 from gazed.core.clock import FrameClock
 from gazed.core.timebase import to_s
 from gazed.errors import ConfigError
-from gazed.service.events import Topic
+from gazed.service.bus.events import Topic
 from gazed.service.host_clock import MONOTONIC, HostClock
 
 log = structlog.get_logger("gazed.lsl")

@@ -5,7 +5,7 @@ ZeroMQ takes in every subscription message a subscriber sends, without bound and
 I/O thread (libzmq keeps them in the socket's subscription table, even with
 ``XPUB_MANUAL``): one subscriber sending a million distinct subscriptions raised a daemon
 by 117 MB here, and the issue's by 3 GB, for good. So the daemon never binds the events
-socket itself: it starts this process (``python -m gazed.service.relay FD``), hands it the
+socket itself: it starts this process (``python -m gazed.service.bus.relay FD``), hands it the
 socket's settings and then every event over a Unix socket pair, and the relay publishes
 them on an XPUB. Here:
 
@@ -46,8 +46,9 @@ import zmq
 from zmq.utils.monitor import parse_monitor_message
 
 from gazed.errors import ConfigError
-from gazed.service.curve import KeyPair, ServerCurve, make_server, start_authenticator
-from gazed.service.events import INT32_MAX, Topic, bind_quietly, set_option
+from gazed.service.bus.curve import KeyPair, ServerCurve, make_server, start_authenticator
+from gazed.service.bus.events import Topic
+from gazed.service.bus.sockets import INT32_MAX, bind_quietly, set_option
 
 SUBSCRIPTION_MAX_BYTES = 1024
 """The largest message a subscriber may send, its handshake's included (CURVE's INITIATE is
@@ -343,7 +344,7 @@ def forward(channel: sockets.socket, publisher: GuardedPublisher) -> bool:
 
 
 def main(argv: list[str]) -> int:
-    """``python -m gazed.service.relay FD``: FD is the relay's end of the socket pair."""
+    """``python -m gazed.service.bus.relay FD``: FD is the relay's end of the socket pair."""
     # The group's signals are the daemon's to act on; the relay ends with its channel.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)

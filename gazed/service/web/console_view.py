@@ -1,7 +1,7 @@
 """What the experimenter's console shows, kept up to date from the daemon's events.
 
 :class:`ConsoleView` listens to every event as it is published (an in-process listener of
-:class:`gazed.service.events.EventPublisher`), from the daemon's start, whether a console is
+:class:`gazed.service.bus.publisher.EventPublisher`), from the daemon's start, whether a console is
 open or not: a console opened mid-session starts from the current state. :meth:`ConsoleView.
 view` is the whole picture as one JSON-ready map; the console server sends it, whole, a few
 times a second, so a browser never has to rebuild state from a stream it may have missed
@@ -19,7 +19,7 @@ from typing import Any
 from urllib.parse import quote
 
 from gazed.config import Config
-from gazed.service.events import Topic
+from gazed.service.bus.events import Topic
 from gazed.service.scenario_folder import ScenarioFolder
 
 TRAIL_S = 3.0

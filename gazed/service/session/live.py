@@ -15,15 +15,13 @@ from __future__ import annotations
 import asyncio
 import time
 from collections.abc import Awaitable, Callable
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import structlog
 
 from gazed.config import Config
 from gazed.config.builders import calibrator, gaze_mapper, page_sequence
 from gazed.core.adaptive import AnchorKind
-from gazed.core.clock import FrameClock
 from gazed.core.detector import State
 from gazed.core.labels import LabelledSample
 from gazed.core.pages import Event, Mode, PageAdvanced, StateChanged
@@ -32,81 +30,19 @@ from gazed.core.watchdog import PageWatchdog
 from gazed.record import schema
 from gazed.record.schema import Record
 from gazed.record.writer import Recorder
-from gazed.service.events import EventPublisher, Topic
-from gazed.service.host_clock import HostClock, wait_within
-from gazed.service.pages import PageServer
+from gazed.service.bus.events import Topic
+from gazed.service.host_clock import wait_within
+from gazed.service.pipeline import FrameResult
 from gazed.service.scenario_folder import ScenarioFolder
-from gazed.vision.estimator import GazeEstimate
-from robot_adapters.base import RobotAdapter, retried
-
-if TYPE_CHECKING:  # the check builds on this module's Stage and FrameResult
-    from gazed.service.calibration import Calibration
+from gazed.service.session.calibration import Calibration
+from gazed.service.session.stage import Stage
+from robot_adapters.base import retried
 
 log = structlog.get_logger("gazed.session")
 
 WAIT_STEP_S = 0.05
 """The longest sleep of a timer between looks at the frame clock (its offset moves)."""
 RETRY_S = (0.2, 0.5, 1.0, 2.0)
-
-
-@dataclass(frozen=True, slots=True)
-class FrameResult:
-    """What the inference stage hands the session for one frame."""
-
-    t_us: int
-    """Capture time on the frame clock."""
-    seq: int
-    estimate: GazeEstimate
-    received_us: int
-    """Host time when the frame arrived (the daemon's host clock, microseconds)."""
-
-    def record(
-        self,
-        sample: LabelledSample,
-        *,
-        page: int | None,
-        latency_ms: float,
-        timings_ms: dict[str, float] | None = None,
-        late: bool = False,
-    ) -> Record:
-        """The frame's record, labelled ``sample``: its raw angles, what the vision path
-        measured (``timings_ms``, the estimator's own by default) and its latency."""
-        estimate = self.estimate
-        timings = estimate.timings_ms if timings_ms is None else timings_ms
-        return schema.frame(
-            sample,
-            yaw_raw=estimate.yaw_deg,
-            pitch_raw=estimate.pitch_deg,
-            eye=estimate.eye_m,
-            page=page,
-            late=late,
-            measured=schema.Measured.of(self.seq, estimate, timings),
-            received_us=self.received_us,
-            latency_ms=latency_ms,
-        )
-
-
-@dataclass(frozen=True, slots=True)
-class Stage:
-    """What a session and a calibration check act through, the daemon's one of each: the
-    robot, the frame clock and the host clock under it, the events, the tablet's pages."""
-
-    robot: RobotAdapter
-    clock: FrameClock
-    host: HostClock
-    publisher: EventPublisher
-    pages: PageServer
-
-    def frame_now_us(self) -> int:
-        """Now, on the frame clock."""
-        return self.clock.to_frame_time(self.host.now_us())
-
-    def publish(self, topic: Topic, t_us: int | None, **fields: Any) -> None:
-        """Publish an event at ``t_us`` on the frame clock; None: now, as far as the clock
-        knows it (no time before the first frame)."""
-        if t_us is None:
-            t_us = self.clock.frame_time_or_none(self.host.now_us())
-        self.publisher.publish(topic, None if t_us is None else to_s(t_us), **fields)
 
 
 class LiveSession:

@@ -1,5 +1,5 @@
 """Events as ``gazed events`` prints them: one row of a table per event, each topic's
-fields worded (the publishing side, and the wire format, are :mod:`gazed.service.events`).
+fields worded (the publishing side, and the wire format, are :mod:`gazed.service.bus.events`).
 """
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from gazed.service.events import Topic
+from gazed.service.bus.events import Topic
 
 TABLE_HEADER = f"{'time':>10}  {'topic':<11} {'seq':>5}  what"
 """The header of ``gazed events``' table: the time (seconds since the session started,

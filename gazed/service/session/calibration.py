@@ -41,9 +41,10 @@ from gazed.core.timebase import to_s, to_us
 from gazed.errors import RequestError
 from gazed.record import schema
 from gazed.record.writer import Recorder
-from gazed.service.events import Topic
+from gazed.service.bus.events import Topic
 from gazed.service.host_clock import wait_within
-from gazed.service.session import FrameResult, Stage
+from gazed.service.pipeline import FrameResult
+from gazed.service.session.stage import Stage
 from robot_adapters.base import AdapterError
 
 log = structlog.get_logger("gazed.calibration")
