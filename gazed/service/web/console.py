@@ -1,7 +1,8 @@
 """The experimenter's console: a live web page on its own listener (``console.listen``).
 
 - ``GET /console``: the page (plain HTML, CSS and JavaScript from ``static/console/``,
-  served by gazed itself: no CDN, no build step, it works offline);
+  served by gazed itself, :mod:`gazed.service.web.front_end`: no CDN, no build step, it
+  works offline), its script and style under ``/console/static/``;
 - ``GET /console/ws``: a WebSocket that sends the whole picture (:mod:`gazed.service.
   console_view`) as JSON :data:`VIEW_HZ` times a second, and the camera preview as binary
   JPEG messages (:mod:`gazed.service.web.console_preview`);
@@ -34,7 +35,6 @@ import os
 import secrets
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import Any, Final
 
@@ -50,6 +50,7 @@ from gazed.service.pipeline import FrameResult
 from gazed.service.scenario_folder import ScenarioFolder
 from gazed.service.web.console_preview import PREVIEW_FPS, Preview, render
 from gazed.service.web.console_view import ConsoleView
+from gazed.service.web.front_end import NO_STORE, FrontEnd, html_page
 from gazed.text import refusal, unencodable
 from robot_adapters.base import Image
 from robot_adapters.secret_file import loose_mode
@@ -70,12 +71,7 @@ IDLE_TIMEOUT_S = 15.0
 """A connection idle this long, or still sending its request's headers then, is closed."""
 BODY_MAX = 4096
 COOKIE = "gazed_console"
-STATIC: Final = {
-    "console.js": "application/javascript",
-    "console.css": "text/css",
-}
 LOOPBACK_HOSTS: Final = frozenset({"127.0.0.1", "localhost", "::1", "[::1]"})
-_NO_STORE: Final = {"Cache-Control": "no-store"}
 CSP: Final = (
     "default-src 'self'; img-src 'self' blob: data:; style-src 'self' 'unsafe-inline'; "
     "object-src 'none'; base-uri 'none'; form-action 'self'; frame-ancestors 'none'"
@@ -128,9 +124,8 @@ class ConsoleServer:
         )
         """The cap on connections, the idle and header timeout."""
         self.url = ""
-        static = resources.files("gazed.service.web") / "static" / "console"
-        self._page = (static / "console.html").read_text(encoding="utf-8")
-        self._static = {name: (static / name).read_bytes() for name in STATIC}
+        self._files = FrontEnd("console", assets=("console.js", "console.css"))
+        self._page = self._files.template("console.html")
         app = web.Application(client_max_size=BODY_MAX, middlewares=[self._guard])
         app.add_routes(
             [
@@ -290,23 +285,16 @@ class ConsoleServer:
             found = web.HTTPSeeOther("/console")
             found.set_cookie(COOKIE, self._token, httponly=True, samesite="Strict", path="/")
             raise found
-        return web.Response(
-            text=self._page, content_type="text/html", charset="utf-8", headers=_NO_STORE
-        )
+        return html_page(self._page.fill())
 
     async def _file(self, request: web.Request) -> web.Response:
-        name = request.match_info["name"]
-        if name not in self._static:
-            raise web.HTTPNotFound(text="no such file\n")
-        return web.Response(
-            body=self._static[name], content_type=STATIC[name], charset="utf-8", headers=_NO_STORE
-        )
+        return self._files.asset(request.match_info["name"])
 
     async def _scenario_file(self, request: web.Request) -> web.FileResponse:
         target = self._scenario.asset(request.match_info["path"])
         if target is None or not self._scenario_keyed(request):
             raise web.HTTPNotFound(text="not a page or asset of this scenario\n")
-        return web.FileResponse(target, headers=_NO_STORE)
+        return web.FileResponse(target, headers=NO_STORE)
 
     async def _api(self, request: web.Request) -> web.Response:
         if request.content_type != "application/json":
@@ -335,7 +323,7 @@ class ConsoleServer:
             command_of(body)  # an unknown command is the client's error: 400
         except RequestError as why:
             return web.json_response({"ok": False, "error": str(why)}, status=400)
-        return web.json_response(await self._answerer.answer(body), headers=_NO_STORE)
+        return web.json_response(await self._answerer.answer(body), headers=NO_STORE)
 
     async def _socket(self, request: web.Request) -> web.WebSocketResponse:
         if len(self._consoles) >= MAX_CONSOLES:

@@ -16,9 +16,9 @@ Pepper: ``screen_presses``). A request without a valid key gets 403 and changes 
 - ``/<key>/wrap/<K>``: page K when it is a URL, in a frame, with the button in ``button``
   mode.
 - ``/<key>/tablet``: follows the current page live (webcam mode); ``/<key>/state`` is what
-  it polls.
+  it polls, every 250 ms.
 - ``/<key>/calibration/target``: the calibration check's target, a dot in the middle of the
-  tablet (docs/calibration.md).
+  tablet, where the tablet AOI's centre is meant to be (docs/calibration.md).
 - ``/<key>/check``: ``gazed check`` has the tablet load it, to see that the tablet reaches
   the page server.
 - ``POST /<key>/button``: the one button mechanism, on Pepper and in webcam mode alike. A
@@ -31,15 +31,14 @@ their request (``pages.idle_timeout_s``). When the process runs out of file desc
 asyncio's ``accept`` backs off and retries by itself; the cap keeps the page server's share
 bounded.
 
-The pages' JavaScript is plain ES5 with XMLHttpRequest: Pepper 1.8's tablet runs an old
-Android WebView.
+The pages gazed writes itself lie in ``static/tablet/`` (:mod:`gazed.service.web.front_end`),
+their JavaScript inline, so that a page never waits on a second request, and plain ES5 with
+XMLHttpRequest: Pepper 1.8's tablet runs an old Android WebView.
 """
 
 from __future__ import annotations
 
 import asyncio
-import html
-import json
 import secrets
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
@@ -53,8 +52,8 @@ from gazed.config import Config
 from gazed.logs import worth_logging
 from gazed.service.connection_gate import ConnectionGate
 from gazed.service.scenario_folder import ScenarioFolder, ScenarioPage
+from gazed.service.web.front_end import NO_STORE, FrontEnd, html_page
 from gazed.service.web.tablet_clients import LOOPBACK, Clients, allowed_clients
-from gazed.service.web.tablet_page import TABLET_HTML, TARGET_HTML, with_button
 
 log = structlog.get_logger("gazed.pages")
 
@@ -123,6 +122,11 @@ class PageServer:
         self.checked_by: list[str] = []
         """The addresses :data:`CHECK_PATH` was loaded from (``gazed check``)."""
         self._checked = asyncio.Event()
+        files = FrontEnd("tablet")
+        self._pages = {
+            name: files.template(f"{name}.html")
+            for name in ("tablet", "target", "check", "wrap", "button")
+        }
         app = web.Application(client_max_size=PRESS_BODY_MAX)
         app.add_routes(
             [
@@ -310,20 +314,17 @@ class PageServer:
         elif 1 <= state.page <= len(self.scenario.pages):
             url = self.page_url(self.scenario.pages[state.page - 1], button=button, key=key)
         body = {"page": state.page, "url": url.removeprefix(self.base_url), "button": state.button}
-        return web.json_response(body, headers={"Cache-Control": "no-store"})
+        return web.json_response(body, headers=NO_STORE)
 
     async def _check(self, request: web.Request) -> web.Response:
         self._guard(request)
         self.checked_by.append(str(request.remote))
         self._checked.set()
-        text = "<html><body><p>gazed check: this tablet reaches gazed.</p></body></html>"
-        return web.Response(text=text, content_type="text/html", charset="utf-8", headers=_NO_STORE)
+        return html_page(self._pages["check"].fill())
 
     async def _tablet(self, request: web.Request) -> web.Response:
-        self._guard(request, screen=True)
-        key = json.dumps(request.match_info["key"])
-        text = TABLET_HTML.replace("__KEY__", key)
-        return web.Response(text=text, content_type="text/html", charset="utf-8", headers=_NO_STORE)
+        key = self._guard(request, screen=True)
+        return html_page(self._pages["tablet"].fill(key=key))
 
     async def _file(self, request: web.Request) -> web.StreamResponse:
         key = self._guard(request, screen=True)
@@ -331,13 +332,13 @@ class PageServer:
         if target is None:
             raise web.HTTPNotFound(text="not a page or asset of this scenario\n")
         if target.suffix.lower() not in {".html", ".htm"}:
-            return web.FileResponse(target, headers=_NO_STORE)
+            return web.FileResponse(target, headers=NO_STORE)
         text = target.read_text(encoding="utf-8", errors="replace")
         page = request.query.get("page", "")
         pressing = self._button_key(key)
         if _is_number(page) and self._state().button and pressing is not None:
-            text = with_button(text, int(page), pressing)
-        return web.Response(text=text, content_type="text/html", charset="utf-8", headers=_NO_STORE)
+            text = self._with_button(text, int(page), pressing)
+        return html_page(text)
 
     async def _wrap(self, request: web.Request) -> web.Response:
         key = self._guard(request, screen=True)
@@ -345,24 +346,22 @@ class PageServer:
         pages = self.scenario.pages
         if not 1 <= number <= len(pages) or pages[number - 1].url is None:
             raise web.HTTPNotFound(text="no such URL page\n")
-        url = html.escape(pages[number - 1].url or "", quote=True)
-        body = (
-            "<!DOCTYPE html><html><head><meta charset='utf-8'>"
-            "<meta name='viewport' content='width=1280, height=800'>"
-            "<style>html,body{margin:0;height:100%;overflow:hidden}"
-            "iframe{border:0;width:100%;height:100%}</style></head>"
-            f'<body><iframe src="{url}"></iframe></body></html>'
-        )
+        body = self._pages["wrap"].fill(url=pages[number - 1].url or "")
         pressing = self._button_key(key)
         if self._state().button and pressing is not None:
-            body = with_button(body, number, pressing)
-        return web.Response(text=body, content_type="text/html", charset="utf-8", headers=_NO_STORE)
+            body = self._with_button(body, number, pressing)
+        return html_page(body)
 
     async def _target(self, request: web.Request) -> web.Response:
         self._guard(request, screen=True)
-        return web.Response(
-            text=TARGET_HTML, content_type="text/html", charset="utf-8", headers=_NO_STORE
-        )
+        return html_page(self._pages["target"].fill())
+
+    def _with_button(self, text: str, page: int, key: str) -> str:
+        """Page ``page``'s HTML with the button before its ``</body>`` (at its end without
+        one), posting to ``/<key>/button``."""
+        button = self._pages["button"].fill(key=key, page=page)
+        at = text.lower().rfind("</body>")
+        return text + button if at < 0 else text[:at] + button + text[at:]
 
     async def _button(self, request: web.Request) -> web.Response:
         if self._button_key(self._guard(request, screen=True)) is None:
@@ -396,9 +395,6 @@ class PageServer:
         self._pressed = {p for p in self._pressed if p[0] == state.session}
         self._pressed.add((state.session, number))
         return web.json_response({"ok": True})
-
-
-_NO_STORE: Final = {"Cache-Control": "no-store"}
 
 
 FRAMING: Final = {
