@@ -65,21 +65,21 @@ async def _ask(
     endpoint: str, participant: str, wait_s: float, curve: ClientCurve | None
 ) -> dict[str, Any]:
     """The check's reply; :class:`RequestError` when nobody answers or the daemon refuses."""
-    from gazed.service.bus.control import Command, request
+    from gazed.service.bus.control import request
     from gazed.service.bus.curve import no_reply_hint
+    from gazed.service.bus.requests import Calibrate, Status
 
     # A status first: a daemon that is not there is told in seconds, not after the check's
     # whole bound.
     try:
-        await request(endpoint, {"cmd": Command.STATUS.value}, ANSWER_S, curve=curve)
+        await request(endpoint, Status().message(), ANSWER_S, curve=curve)
     except TimeoutError:
         raise RequestError(
             f"no gazed run answers on {endpoint} (events.control): start it with this "
             f"configuration first{no_reply_hint(curve)}"
         ) from None
-    message = {"cmd": Command.CALIBRATE.value, "participant": participant}
     try:
-        reply = await request(endpoint, message, wait_s, curve=curve)
+        reply = await request(endpoint, Calibrate(participant).message(), wait_s, curve=curve)
     except TimeoutError as why:
         raise RequestError(str(why)) from None
     if not reply.get("ok"):

@@ -16,9 +16,10 @@ from gazed.cli.event_lines import TABLE_HEADER, format_event
 from gazed.cli.options import Subparsers, count
 from gazed.core.pages import Mode
 from gazed.errors import EXIT_FAILED, EXIT_OK, RequestError, UsageError
-from gazed.service.bus.control import Command, request
+from gazed.service.bus.control import request
 from gazed.service.bus.curve import HANDSHAKE_S, ClientCurve, client_curve, make_client
 from gazed.service.bus.events import Topic, decode
+from gazed.service.bus.requests import REQUESTS, Calibrate, Command, Request, Start
 
 log = structlog.get_logger("gazed")
 
@@ -267,16 +268,23 @@ def _why(curve: ClientCurve | None) -> str:
 
 
 def _control(args: argparse.Namespace) -> int:
-    message: dict[str, object] = {"cmd": args.cmd}
-    if args.cmd in {Command.START, Command.CALIBRATE}:
-        message["participant"] = args.participant
-    if args.cmd == Command.START and args.condition:
-        message["condition"] = args.condition
-    wait_s = CALIBRATE_WAIT_S if args.cmd == Command.CALIBRATE else 5.0
+    asked = _request(args)
+    wait_s = CALIBRATE_WAIT_S if asked.command == Command.CALIBRATE else 5.0
     curve = client_curve(args.key, args.server_key)
     try:
-        reply = asyncio.run(request(args.endpoint, message, wait_s, curve=curve))
+        reply = asyncio.run(request(args.endpoint, asked.message(), wait_s, curve=curve))
     except TimeoutError as why:
         raise RequestError(str(why)) from None
     print(json.dumps(reply))
     return EXIT_OK if reply.get("ok") else EXIT_FAILED
+
+
+def _request(args: argparse.Namespace) -> Request:
+    """The request ``gazed control``'s arguments ask for; the daemon checks its fields."""
+    command = Command(args.cmd)
+    if command == Command.START:
+        condition = None if args.condition is None else Mode(args.condition)
+        return Start(args.participant, condition)
+    if command == Command.CALIBRATE:
+        return Calibrate(args.participant)
+    return REQUESTS[command]()

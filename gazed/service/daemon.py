@@ -24,7 +24,7 @@ import asyncio
 import contextlib
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, assert_never
 
 import structlog
 
@@ -32,17 +32,10 @@ from gazed.config import Config
 from gazed.core.pages import Mode
 from gazed.errors import GazedError, OutputError, RequestError
 from gazed.record.writer import check_room
-from gazed.service.bus.control import (
-    Command,
-    ControlServer,
-    Handler,
-    calibration_field,
-    command_of,
-    participant_field,
-    start_fields,
-)
+from gazed.service.bus.control import ControlServer
 from gazed.service.bus.events import Listener, Topic
 from gazed.service.bus.publisher import EventPublisher
+from gazed.service.bus.requests import Calibrate, Mark, Request, Start, Status, Stop
 from gazed.service.descriptors import ensure_budget
 from gazed.service.host_clock import MONOTONIC, HostClock
 from gazed.service.loop_errors import LoopErrors
@@ -89,13 +82,6 @@ class Daemon:
         self._stop = asyncio.Event()
         self._live: Resources | None = None
         self._loop_errors = LoopErrors()
-        self._handlers: dict[Command, Handler] = {
-            Command.STATUS: self._status_request,
-            Command.START: self._start_request,
-            Command.STOP: self._stop_request,
-            Command.MARK: self._mark_request,
-            Command.CALIBRATE: self._calibrate_request,
-        }
         self.exit_code = 1 if once else 0
         """``--once``: 0 only when the session's last page advanced and it was all recorded."""
         self.ready = asyncio.Event()
@@ -259,18 +245,33 @@ class Daemon:
 
     # --- control ----------------------------------------------------------------------
 
-    async def _on_request(self, request: dict[str, Any]) -> dict[str, Any]:
-        return await self._handlers[command_of(request)](request)
+    async def _on_request(self, request: Request) -> dict[str, Any]:
+        """Each command's one handler, given the request the parser made
+        (:mod:`gazed.service.bus.requests`); a refusal is a :class:`RequestError`."""
+        match request:
+            case Status():
+                return self._status_request(request)
+            case Start():
+                return self._start_request(request)
+            case Stop():
+                return await self._stop_request(request)
+            case Mark():
+                return self._mark_request(request)
+            case Calibrate():
+                return await self._calibrate_request(request)
+            case _:
+                assert_never(request)
 
-    async def _status_request(self, request: dict[str, Any]) -> dict[str, Any]:
+    def _status_request(self, request: Status) -> dict[str, Any]:
         return {"ok": True, **self.status()}
 
-    async def _start_request(self, request: dict[str, Any]) -> dict[str, Any]:
-        participant, mode = start_fields(request, self.config.scenario.mode)
-        calibrated = calibration_field(request)
+    def _start_request(self, request: Start) -> dict[str, Any]:
+        mode = Mode(self.config.scenario.mode) if request.condition is None else request.condition
         if self._stop.is_set():
             raise RequestError("gazed is shutting down")
-        session = self._parts.sessions.start(participant, mode, calibrated=calibrated)
+        session = self._parts.sessions.start(
+            request.participant, mode, calibrated=request.calibration
+        )
         anchors = session.anchors
         return {
             "ok": True,
@@ -278,20 +279,19 @@ class Daemon:
             "calibration": None if anchors is None else anchors.check_id,
         }
 
-    async def _calibrate_request(self, request: dict[str, Any]) -> dict[str, Any]:
-        participant = participant_field(request)
+    async def _calibrate_request(self, request: Calibrate) -> dict[str, Any]:
         if self._stop.is_set():
             raise RequestError("gazed is shutting down")
-        calibration = await self._parts.sessions.calibrate(participant)
+        calibration = await self._parts.sessions.calibrate(request.participant)
         return {"ok": True, **calibration.fields()}
 
-    async def _stop_request(self, request: dict[str, Any]) -> dict[str, Any]:
+    async def _stop_request(self, request: Stop) -> dict[str, Any]:
         ended = await self._parts.sessions.end("stopped")
         if ended is None:
             raise RequestError("no session is running")
         return {"ok": True, "session": ended}
 
-    async def _mark_request(self, request: dict[str, Any]) -> dict[str, Any]:
+    def _mark_request(self, request: Mark) -> dict[str, Any]:
         session, page = self._parts.sessions.mark()
         return {"ok": True, "session": session, "page": page}
 

@@ -20,6 +20,7 @@ from gazed.errors import ConfigError
 from gazed.service.bus.control import MAX_REQUEST_BYTES, PACES, ControlServer, request
 from gazed.service.bus.events import Topic
 from gazed.service.bus.publisher import EventPublisher
+from gazed.service.bus.requests import Command, Mark, Request, Status
 from gazed.service.bus.sockets import set_option
 
 
@@ -37,11 +38,11 @@ class Recorder:
     """A handler that records what reaches it; ``refuse`` makes it answer ok = false."""
 
     def __init__(self) -> None:
-        self.seen: list[dict[str, Any]] = []
+        self.seen: list[Request] = []
         self.refuse = False
 
-    async def __call__(self, message: dict[str, Any]) -> dict[str, Any]:
-        self.seen.append(message)
+    async def __call__(self, request: Request) -> dict[str, Any]:
+        self.seen.append(request)
         return {"ok": not self.refuse}
 
 
@@ -85,7 +86,7 @@ async def test_an_oversized_request_is_dropped_and_the_server_goes_on() -> None:
             assert not await socket.poll(200)
         finally:
             socket.close()
-        assert handler.seen == [{"cmd": "status"}]
+        assert handler.seen == [Status()]
 
 
 async def test_a_mark_within_half_a_second_of_the_previous_one_is_refused() -> None:
@@ -101,7 +102,7 @@ async def test_a_mark_within_half_a_second_of_the_previous_one_is_refused() -> N
         # Flooding from several clients at once: only the paced ones reach the handler.
         replies = await asyncio.gather(*(request(endpoint, {"cmd": "mark"}) for _ in range(40)))
         assert not any(r["ok"] for r in replies)
-        assert [m["cmd"] for m in handler.seen] == ["mark", "mark"]
+        assert handler.seen == [Mark(), Mark()]
 
 
 async def test_a_mark_the_handler_refuses_does_not_count() -> None:
@@ -127,7 +128,7 @@ async def test_starts_and_stops_past_their_burst_wait_for_their_pace() -> None:
         # status is never paced.
         for _ in range(10):
             assert (await request(endpoint, {"cmd": "status"}))["ok"]
-    assert [m["cmd"] for m in handler.seen].count("start") == burst + 1
+    assert [m.command for m in handler.seen].count(Command.START) == burst + 1
 
 
 def test_an_hwm_beyond_int32_is_one_config_error() -> None:

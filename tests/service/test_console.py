@@ -20,8 +20,10 @@ import numpy as np
 import pytest
 
 from gazed.config import load_config
+from gazed.core.pages import Mode
 from gazed.errors import ConfigError, RequestError
 from gazed.service.bus.control import Answerer
+from gazed.service.bus.requests import Command, Mark, Request, Start, Status, Stop
 from gazed.service.pipeline import FrameResult
 from gazed.service.scenario_folder import load_scenario
 from gazed.service.web.console import MAX_CONSOLES, ConsoleServer, read_token
@@ -36,13 +38,13 @@ class Handler:
     """The daemon's side of the requests: keeps them, answers ok (stop: no session)."""
 
     def __init__(self) -> None:
-        self.requests: list[dict[str, Any]] = []
+        self.requests: list[Request] = []
 
-    async def __call__(self, request: dict[str, Any]) -> dict[str, Any]:
+    async def __call__(self, request: Request) -> dict[str, Any]:
         self.requests.append(request)
-        if request["cmd"] == "stop":
+        if request.command == Command.STOP:
             raise RequestError("no session is running")
-        return {"ok": True, "cmd": request["cmd"]}
+        return {"ok": True, "cmd": request.command.value}
 
 
 class Clock:
@@ -180,7 +182,7 @@ async def test_requests_go_to_the_answerer_and_every_reply_comes_back(tmp_path: 
             assert r.status == 400
         async with http.post(f"{base}/console/api", data=b"x" * 10_000, headers=headers) as r:
             assert r.status == 413
-    assert [r["cmd"] for r in handler.requests] == ["start", "stop", "mark"]
+    assert handler.requests == [Start("p07", Mode.BUTTON), Stop(), Mark()]
 
 
 @pytest.mark.parametrize("charset", ["0", "rot13", "no-such-encoding"])
@@ -202,7 +204,7 @@ async def test_a_charset_that_is_no_encoding_is_refused_in_one_line(
         f"charset = {charset!r} is not an encoding: a request is JSON in UTF-8 "
         "(application/json, or application/json; charset=utf-8)\n"
     )
-    assert handler.requests == [{"cmd": "status"}]
+    assert handler.requests == [Status()]
 
 
 async def test_only_this_machine_and_this_page_may_use_a_loopback_console(tmp_path: Path) -> None:

@@ -27,6 +27,7 @@ from gazed.service.bus.control import (
     ControlServer,
     request,
 )
+from gazed.service.bus.requests import Calibrate, Request, Status
 from gazed.service.descriptors import CONTROL_HELD
 from tests.support.scripts import IDLE_CONNECTIONS
 from tests.support.streams import until
@@ -36,17 +37,19 @@ FLOOD = 3 * MAX_ANSWERING
 
 
 class Held:
-    """A handler that holds every request until released, counting how many it holds."""
+    """A handler that holds every check asked for until released, counting how many it
+    holds; a check's participant names its client and number (``a/3``)."""
 
     def __init__(self) -> None:
         self.inside = 0
         self.most = 0
         self.release = asyncio.Event()
 
-    async def __call__(self, message: dict[str, Any]) -> dict[str, Any]:
-        if message.get("cmd") == "status":
+    async def __call__(self, request: Request) -> dict[str, Any]:
+        if isinstance(request, Status):
             return {"ok": True}
-        if message.get("cmd") == "odd":
+        assert isinstance(request, Calibrate), request  # the only command not paced
+        if request.participant == "odd":
             return {"ok": True, "value": object()}  # nothing msgpack can carry
         self.inside += 1
         self.most = max(self.most, self.inside)
@@ -54,7 +57,8 @@ class Held:
             await self.release.wait()
         finally:
             self.inside -= 1
-        return {"ok": True, "client": message["client"], "n": message["n"]}
+        client, n = request.participant.split("/")
+        return {"ok": True, "client": client, "n": int(n)}
 
 
 @contextlib.asynccontextmanager
@@ -83,7 +87,7 @@ async def test_a_flood_is_held_to_max_answering_and_each_reply_goes_to_its_sende
         try:
             for name, socket in clients.items():
                 for n in range(FLOOD):
-                    body = msgpack.packb({"cmd": "slow", "client": name, "n": n})
+                    body = msgpack.packb({"cmd": "calibrate", "participant": f"{name}/{n}"})
                     await socket.send(body)
             await until(lambda: handler.inside == MAX_ANSWERING, 20)
             # The rest wait unread in ZeroMQ's queues, not as tasks of the daemon.
@@ -107,7 +111,7 @@ async def test_a_flood_is_held_to_max_answering_and_each_reply_goes_to_its_sende
 
 async def test_a_reply_msgpack_cannot_carry_is_one_error_and_the_server_goes_on() -> None:
     async with serving(Held()) as endpoint:
-        reply = await request(endpoint, {"cmd": "odd"})
+        reply = await request(endpoint, {"cmd": "calibrate", "participant": "odd"})
         assert reply["ok"] is False
         assert "internal error" in reply["error"]
         assert await request(endpoint, {"cmd": "status"}) == {"ok": True}

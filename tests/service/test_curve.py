@@ -32,6 +32,7 @@ from gazed.service.bus.curve import (
 )
 from gazed.service.bus.events import Topic, decode
 from gazed.service.bus.publisher import EventPublisher
+from gazed.service.bus.requests import Request, Status
 from tests.support.cli import run_cli
 from tests.support.streams import free_port, until
 
@@ -67,10 +68,10 @@ def client_of(client: Path, server: Path) -> ClientCurve:
 
 class Handler:
     def __init__(self) -> None:
-        self.seen: list[dict[str, Any]] = []
+        self.seen: list[Request] = []
 
-    async def __call__(self, message: dict[str, Any]) -> dict[str, Any]:
-        self.seen.append(message)
+    async def __call__(self, request: Request) -> dict[str, Any]:
+        self.seen.append(request)
         return {"ok": True}
 
 
@@ -104,9 +105,9 @@ async def test_only_an_allowed_client_key_gets_replies(keys: Path, intruder: Pat
             with pytest.raises(TimeoutError, match="CURVE") as caught:
                 await request(endpoint, {"cmd": "mark"}, NO_REPLY_S, curve=curve)
             assert "\n" not in str(caught.value), why
-        assert [m["cmd"] for m in handler.seen] == ["status"]  # nothing refused got through
+        assert handler.seen == [Status()]  # nothing refused got through
         assert (await request(endpoint, {"cmd": "status"}, curve=right))["ok"]
-        assert [m["cmd"] for m in handler.seen] == ["status", "status"]
+        assert handler.seen == [Status(), Status()]
 
 
 def subscriber(

@@ -18,8 +18,8 @@ import pytest
 import gazed.service.pipeline
 import gazed.service.session.manager
 from gazed.config import Config
-from gazed.errors import RequestError
 from gazed.service.bus.control import request
+from gazed.service.bus.requests import Refusal, Start, Stop, parse_request
 from gazed.service.daemon import Daemon
 from gazed.vision.estimator import GazeEstimate
 from tests.support.live import KINDS, live_config, of_type, records, replays_like_live
@@ -165,8 +165,8 @@ async def test_start_then_stop_at_once_closes_the_recording(tmp_path: Path) -> N
             assert started["ok"], started
             assert stopped == {"ok": True, "session": started["session"]}
         # In one go on the loop: the stop cancels a session task that never ran.
-        started = await daemon._on_request({"cmd": "start"})
-        stopped = await daemon._on_request({"cmd": "stop"})
+        started = await daemon._on_request(Start())
+        stopped = await daemon._on_request(Stop())
         assert stopped == {"ok": True, "session": started["session"]}
         status = await request(endpoint, {"cmd": "status"})
         assert status["session"] is None
@@ -191,8 +191,9 @@ async def test_an_unknown_command_is_refused_not_taken_for_a_start(tmp_path: Pat
         for message, cmd in (({"cmd": "dance"}, "'dance'"), ({}, "None"), ({"cmd": 1}, "1")):
             reply = await request(endpoint, message)
             assert reply == {"ok": False, "error": f"cmd = {cmd}: {commands}"}
-        with pytest.raises(RequestError, match="cmd = 'begin'"):
-            await daemon._on_request({"cmd": "begin", "participant": "p1"})
+        # Refused by the parser: no handler of the daemon sees it.
+        begin = parse_request({"cmd": "begin", "participant": "p1"})
+        assert begin == Refusal(f"cmd = 'begin': {commands}")
         status = await request(endpoint, {"cmd": "status"})
         assert status["ok"]
         assert status["session"] is None
@@ -213,8 +214,8 @@ async def test_only_the_latest_finished_sessions_are_kept(
         await until(daemon.ready.is_set, 20)
         ended = []
         for _ in range(3):
-            await daemon._on_request({"cmd": "start"})
-            ended.append((await daemon._on_request({"cmd": "stop"}))["session"])
+            await daemon._on_request(Start())
+            ended.append((await daemon._on_request(Stop()))["session"])
     finally:
         daemon.request_stop()
         await asyncio.wait_for(task, 10)

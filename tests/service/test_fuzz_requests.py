@@ -34,7 +34,8 @@ from hypothesis import strategies as st
 from gazed.config import Config, load_config
 from gazed.detect.sidecar import KINDS, Sidecar
 from gazed.service.bus import control
-from gazed.service.bus.control import MAX_REQUEST_BYTES, Command, request
+from gazed.service.bus.control import MAX_REQUEST_BYTES, request
+from gazed.service.bus.requests import Command
 from tests.support.live import live_config
 from tests.support.stepped import stepped
 from tests.support.streams import until

@@ -26,8 +26,9 @@ end. A connection that has greeted may stay idle: a long-lived DEALER client is 
 
 A request is at most :data:`MAX_REQUEST_BYTES` and unpacked within :data:`UNPACK_LIMITS`
 (a request is a small flat map), so decoding one is bounded in memory and time and is done
-on the loop. ``start``, ``stop`` and ``mark`` are paced (:data:`PACES`): one past its pace
-is refused with ``ok = false`` and the reason, and the handler never sees it, so no script
+on the loop; :mod:`gazed.service.bus.requests` then makes it a typed request, or refuses
+it. ``start``, ``stop`` and ``mark`` are paced (:data:`PACES`): one past its pace is
+refused with ``ok = false`` and the reason, and the handler never sees it, so no script
 can write marks faster than an experimenter presses a key, nor start sessions in a loop.
 """
 
@@ -40,7 +41,6 @@ import tempfile
 import time
 from collections.abc import Awaitable, Callable, Mapping
 from dataclasses import dataclass
-from enum import StrEnum
 from typing import Any
 
 import msgpack
@@ -48,7 +48,6 @@ import structlog
 import zmq
 import zmq.asyncio
 
-from gazed.core.pages import Mode
 from gazed.errors import ConfigError, GazedError, RequestError
 from gazed.service.bus.curve import (
     ClientCurve,
@@ -57,14 +56,16 @@ from gazed.service.bus.curve import (
     make_server,
     no_reply_hint,
 )
+from gazed.service.bus.requests import Refusal, Request, parse_request
 from gazed.service.bus.sockets import bind, bind_quietly, set_option, warn_if_exposed
 from gazed.service.connection_gate import ConnectionCap, listening, pipe
 from gazed.text import refusal, unencodable
 
 log = structlog.get_logger("gazed.control")
 
-Handler = Callable[[dict[str, Any]], Awaitable[dict[str, Any]]]
-MAX_PARTICIPANT = 64
+Handler = Callable[[Request], Awaitable[dict[str, Any]]]
+"""The daemon's side: answers a typed request (:func:`gazed.service.bus.requests.
+parse_request` made it) with its reply map, or raises :class:`GazedError` to refuse it."""
 MAX_ANSWERING = 32
 """The most requests answered at once. Every command but ``calibrate`` is answered without
 waiting, and only one check runs at a time, so this is never reached but by a flood."""
@@ -88,16 +89,6 @@ UNPACK_LIMITS: dict[str, int] = {
 """msgpack's limits on what one request may hold: its requests are maps of a few short
 fields, so a hostile one within :data:`MAX_REQUEST_BYTES` cannot make thousands of
 objects."""
-
-
-class Command(StrEnum):
-    """What a request's ``cmd`` asks for."""
-
-    STATUS = "status"
-    START = "start"
-    STOP = "stop"
-    MARK = "mark"
-    CALIBRATE = "calibrate"
 
 
 @dataclass(slots=True)
@@ -133,8 +124,8 @@ one is refused; ``start`` and ``stop`` allow three in a row, then one a second."
 
 
 class Answerer:
-    """Answers parsed requests with ``handler``, paced by ``clock`` (monotonic seconds):
-    the control socket and the console share one, so their ``mark``, ``start`` and ``stop``
+    """Answers requests with ``handler``, paced by ``clock`` (monotonic seconds): the
+    control socket and the console share one, so their ``mark``, ``start`` and ``stop``
     share one pace. Every request gets a reply, never an exception."""
 
     def __init__(self, handler: Handler, clock: Callable[[], float] = time.monotonic) -> None:
@@ -142,22 +133,27 @@ class Answerer:
         self._clock = clock
         self._paces = {cmd: Pace(burst, every_s) for cmd, (burst, every_s) in PACES.items()}
 
-    async def answer(self, request: dict[str, Any]) -> dict[str, Any]:
-        """``{"ok": true, ...}`` or ``{"ok": false, "error": ...}``."""
-        # Text that cannot be encoded would fail later, where it is published or names a
-        # file: refused before anything is done with it, whatever the field.
-        if (where := unencodable(request)) is not None:
-            return {"ok": False, "error": refusal(where)}
-        pace = self._paces.get(str(request.get("cmd")))
+    async def answer(self, message: Mapping[Any, Any]) -> dict[str, Any]:
+        """The reply to a received map: ``{"ok": true, ...}`` or ``{"ok": false, "error":
+        ...}``."""
+        return await self.reply(parse_request(message))
+
+    async def reply(self, parsed: Request | Refusal) -> dict[str, Any]:
+        """The reply to what :func:`parse_request` made of a map. A paced command is paced
+        first, its fields refused or not, and a refusal gives its token back."""
+        command = parsed.command
+        pace = None if command is None else self._paces.get(command)
         try:
             if pace is not None and not pace.take(self._clock()):
-                burst, every_s = PACES[request["cmd"]]
+                burst, every_s = pace.burst, pace.every_s
                 pace = None  # refused here: no token was taken
                 raise RequestError(
-                    f"{request['cmd']}: too soon after the previous one; at most {burst} in a "
+                    f"{command}: too soon after the previous one; at most {burst} in a "
                     f"row, then one every {every_s:g} s"
                 )
-            reply = await self._handler(request)
+            if isinstance(parsed, Refusal):
+                raise RequestError(parsed.reason)
+            reply = await self._handler(parsed)
             if pace is not None and not reply.get("ok"):
                 pace.give_back()
             return reply
@@ -241,10 +237,10 @@ class ControlServer:
 
     async def _answer(self, body: list[bytes]) -> dict[str, Any]:
         try:
-            request = parse_request(body)
+            message = unpack_request(body)
         except GazedError as why:
             return {"ok": False, "error": str(why)}
-        return await self.answerer.answer(request)
+        return await self.answerer.answer(message)
 
     def close(self) -> None:
         """Close the socket, its listener and its folder."""
@@ -300,8 +296,8 @@ def _packed(reply: dict[str, Any]) -> bytes:
         return bytes(msgpack.packb({"ok": False, "error": f"internal error: {why}"}))
 
 
-def parse_request(body: list[bytes]) -> dict[str, Any]:
-    """A request map from the message body, or :class:`RequestError`."""
+def unpack_request(body: list[bytes]) -> dict[Any, Any]:
+    """The map a message body holds, or :class:`RequestError`."""
     if len(body) != 1:
         raise RequestError(f"a request is one msgpack map, got {len(body)} message parts")
     try:
@@ -320,55 +316,6 @@ def parse_request(body: list[bytes]) -> dict[str, Any]:
     if not isinstance(request, dict):
         raise RequestError(f"a request is a msgpack map, got {type(request).__name__}")
     return request
-
-
-def command_of(request: Mapping[str, Any]) -> Command:
-    """The request's command, or :class:`RequestError` naming the commands there are."""
-    cmd = request.get("cmd")
-    if not isinstance(cmd, str) or cmd not in set(Command):
-        raise RequestError(f"cmd = {_shown(cmd)}: must be one of {', '.join(Command)}")
-    return Command(cmd)
-
-
-def start_fields(request: Mapping[str, Any], condition: str) -> tuple[str, Mode]:
-    """A start request's participant and condition (``condition`` when it names none), or
-    :class:`RequestError`."""
-    participant = participant_field(request)
-    condition = request.get("condition", condition)
-    try:
-        return participant, Mode(condition)
-    except ValueError:
-        raise RequestError(
-            f"condition = {_shown(condition)}: must be {' or '.join(Mode)}"
-        ) from None
-
-
-def participant_field(request: Mapping[str, Any]) -> str:
-    """A request's participant (``""`` when it names none), or :class:`RequestError`."""
-    participant = request.get("participant", "")
-    if not isinstance(participant, str) or len(participant) > MAX_PARTICIPANT:
-        raise RequestError(
-            f"participant = {_shown(participant)}: must be a string of at most "
-            f"{MAX_PARTICIPANT} characters"
-        )
-    return participant
-
-
-def _shown(value: object) -> str:
-    """A bad value as an error quotes it: its repr, at most 40 characters of it (a request
-    may carry up to :data:`MAX_REQUEST_BYTES` of it)."""
-    text = repr(value)
-    return text if len(text) <= 40 else text[:37] + "..."
-
-
-def calibration_field(request: Mapping[str, Any]) -> bool:
-    """Whether a start request lets the session start from the participant's latest
-    calibration check (``"calibration"``, true unless it says false), or
-    :class:`RequestError`."""
-    wanted = request.get("calibration", True)
-    if not isinstance(wanted, bool):
-        raise RequestError(f"calibration = {_shown(wanted)}: must be true or false")
-    return wanted
 
 
 async def request(

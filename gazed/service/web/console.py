@@ -7,8 +7,9 @@
   console_view`) as JSON :data:`VIEW_HZ` times a second, and the camera preview as binary
   JPEG messages (:mod:`gazed.service.web.console_preview`);
 - ``POST /console/api``: a control request as JSON (``start``, ``stop``, ``mark``,
-  ``calibrate``, ``status``), answered by the control socket's own :class:`gazed.service.
-  control.Answerer` (the same replies, the same pace);
+  ``calibrate``, ``status``), parsed as the control socket's are (:mod:`gazed.service.bus.
+  requests`) and answered by its own :class:`gazed.service.bus.control.Answerer` (the same
+  replies, the same pace);
 - ``GET /console/scenario/<key>/<file>``: the scenario's pages and their files, for the
   thumbnail, under the view's :attr:`~gazed.service.web.console_view.ConsoleView.scenario_key`
   (its sandboxed frame sends no cookie: the key, not the token, lets its requests in).
@@ -42,16 +43,16 @@ import structlog
 from aiohttp import WSCloseCode, web
 
 from gazed.config import Config
-from gazed.errors import ConfigError, RequestError
+from gazed.errors import ConfigError
 from gazed.logs import worth_logging
-from gazed.service.bus.control import Answerer, command_of
+from gazed.service.bus.control import Answerer
+from gazed.service.bus.requests import Refusal, parse_request
 from gazed.service.connection_gate import ConnectionGate
 from gazed.service.pipeline import FrameResult
 from gazed.service.scenario_folder import ScenarioFolder
 from gazed.service.web.console_preview import PREVIEW_FPS, Preview, render
 from gazed.service.web.console_view import ConsoleView
 from gazed.service.web.front_end import NO_STORE, FrontEnd, html_page
-from gazed.text import refusal, unencodable
 from robot_adapters.base import Image
 from robot_adapters.secret_file import loose_mode
 
@@ -315,15 +316,16 @@ class ConsoleServer:
             return web.json_response(
                 {"ok": False, "error": "a request is a JSON object"}, status=400
             )
-        try:
-            if not isinstance(body, dict):
-                raise RequestError("a request is a JSON object with its cmd")
-            if (where := unencodable(body)) is not None:  # JSON can carry "\ud800"
-                raise RequestError(refusal(where))
-            command_of(body)  # an unknown command is the client's error: 400
-        except RequestError as why:
-            return web.json_response({"ok": False, "error": str(why)}, status=400)
-        return web.json_response(await self._answerer.answer(body), headers=NO_STORE)
+        if not isinstance(body, dict):
+            return web.json_response(
+                {"ok": False, "error": "a request is a JSON object with its cmd"}, status=400
+            )
+        parsed = parse_request(body)  # JSON can carry "\ud800": refused there too
+        if isinstance(parsed, Refusal) and parsed.command is None:
+            # Not UTF-8, or no command of ours: the client's error, 400. A command's bad
+            # field is answered as the control socket answers it (after its pace).
+            return web.json_response({"ok": False, "error": parsed.reason}, status=400)
+        return web.json_response(await self._answerer.reply(parsed), headers=NO_STORE)
 
     async def _socket(self, request: web.Request) -> web.WebSocketResponse:
         if len(self._consoles) >= MAX_CONSOLES:
