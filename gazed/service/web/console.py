@@ -3,7 +3,7 @@
 - ``GET /console``: the page (plain HTML, CSS and JavaScript from ``static/console/``,
   served by gazed itself, :mod:`gazed.service.web.front_end`: no CDN, no build step, it
   works offline), its script and style under ``/console/static/``;
-- ``GET /console/ws``: a WebSocket that sends the whole picture (:mod:`gazed.service.
+- ``GET /console/ws``: a WebSocket that sends the whole picture (:mod:`gazed.service.web.
   console_view`) as JSON :data:`VIEW_HZ` times a second, and the camera preview as binary
   JPEG messages (:mod:`gazed.service.web.console_preview`);
 - ``POST /console/api``: a control request as JSON (``start``, ``stop``, ``mark``,
