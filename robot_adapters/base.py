@@ -3,19 +3,25 @@
 An adapter is connected once, streams frames (newest first: a consumer that falls behind
 misses frames, it never makes them queue), shows pages, speaks, reports its health, and is
 closed (safe to call twice). Nothing in an adapter blocks the event loop: blocking work
-runs in worker threads.
+runs in worker threads. Its class also describes it from its settings, without connecting
+(:class:`Description`: where it is, what to fix, its tablet, a probe), which is all that
+``gazed check`` and the page server learn of it (docs/architecture.md).
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 from collections.abc import AsyncIterator, Awaitable, Callable, Sequence
 from dataclasses import dataclass
-from typing import Protocol, TypeVar
+from typing import TYPE_CHECKING, Protocol, TypeVar
 
 import numpy as np
 import numpy.typing as npt
 import structlog
+
+if TYPE_CHECKING:
+    from robot_adapters.settings import RobotSettings
 
 log = structlog.get_logger("gazed.robot")
 
@@ -47,6 +53,56 @@ class Health:
     """Frames handed on."""
     frames_rejected: int
     """Frames dropped: a bad size or a repeated capture time."""
+
+
+@dataclass(frozen=True, slots=True)
+class Probe:
+    """How a check asks whether anything is where the robot is before connecting, to tell
+    "nothing answers" from "something that is not the robot answers"."""
+
+    reach: Callable[[], Awaitable[str | None]]
+    """None when something accepted a connection; else why nothing did, in one line."""
+    step: str
+    """What to do when nothing answers."""
+    answered: str
+    """What a failed connection means once something answered: the start of its line."""
+
+
+@dataclass(frozen=True, slots=True)
+class Description:
+    """What an adapter's settings say of it, known without connecting."""
+
+    where: str
+    """Where it is, for messages: the robot's address, the camera, the video."""
+    fix: str
+    """What to check when it does not open or connect."""
+    tablet: bool = False
+    """Whether a tablet of its own loads the pages (else a browser on this machine shows
+    them, and the participant presses there)."""
+    tablet_host: str = ""
+    """The host the tablet loads pages from, an address or a name (the page server's
+    clients by default); empty: not known."""
+    probe: Probe | None = None
+    """How to check that it is reachable before connecting; None: nothing to ask first."""
+
+
+PROBE_S = 3.0
+"""How long an address has to accept a TCP connection (:func:`tcp_reach`)."""
+
+
+async def tcp_reach(host: str, port: int) -> str | None:
+    """None when something accepts a TCP connection at ``host:port`` within
+    :data:`PROBE_S`, else "nothing answers at HOST:PORT (why)"."""
+    try:
+        _, writer = await asyncio.wait_for(asyncio.open_connection(host, port), PROBE_S)
+    except (OSError, TimeoutError) as why:
+        timed_out = isinstance(why, TimeoutError)
+        because = f"no answer within {PROBE_S:g} s" if timed_out else why.strerror
+        return f"nothing answers at {host}:{port} ({because or why})"
+    writer.close()
+    with contextlib.suppress(OSError):
+        await writer.wait_closed()
+    return None
 
 
 _T = TypeVar("_T")
@@ -98,6 +154,19 @@ class RobotAdapter(Protocol):
 
     def health(self) -> Health:
         """Connection state and frame counters."""
+        ...
+
+
+class AdapterKind(Protocol):
+    """An adapter's class, as :data:`robot_adapters.ADAPTERS` names it."""
+
+    def from_settings(self, settings: RobotSettings) -> RobotAdapter:
+        """The adapter the settings describe; raises :class:`AdapterError` when they name
+        something that cannot be opened."""
+        ...
+
+    def describe(self, settings: RobotSettings) -> Description:
+        """What the settings say of the adapter, without opening or connecting anything."""
         ...
 
 

@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 import structlog
 
-from robot_adapters.base import AdapterError, Frame, FrameGate, Health, Image
+from robot_adapters.base import AdapterError, Description, Frame, FrameGate, Health, Image
 from robot_adapters.settings import RobotSettings
 
 log = structlog.get_logger("gazed.robot.file")
@@ -122,6 +122,11 @@ class FileAdapter:
             loop=settings.loop,
             resize=settings.resize,
         )
+
+    @classmethod
+    def describe(cls, settings: RobotSettings) -> Description:
+        """The video (or folder) ``robot.video`` names; no tablet."""
+        return Description(settings.video, "check robot.video: a video file or a folder of images")
 
     async def connect(self) -> None:
         """Open the file."""

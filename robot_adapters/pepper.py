@@ -19,11 +19,21 @@ import threading
 import time
 from collections.abc import AsyncIterator
 from typing import Any
+from urllib.parse import urlsplit
 
 import numpy as np
 import structlog
 
-from robot_adapters.base import AdapterError, Frame, FrameGate, Health, Image
+from robot_adapters.base import (
+    AdapterError,
+    Description,
+    Frame,
+    FrameGate,
+    Health,
+    Image,
+    Probe,
+    tcp_reach,
+)
 from robot_adapters.secret_file import loose_mode
 from robot_adapters.settings import RobotSettings
 
@@ -37,6 +47,15 @@ BACKOFF_S = (0.1, 0.2, 0.5, 1.0)  # capped at 1 s: frames resume within about 1 
 CALL_TIMEOUT_S = 5.0
 JOIN_TIMEOUT_S = 1.0  # a poll stuck in a call is released when close ends the session
 RESTORE_TIMEOUT_S = 1.0
+FIND_THE_ROBOT = (
+    "is the robot on and on this network? Press Pepper's chest button once: it says its "
+    "address; put it in robot.url (tcp://ADDRESS:9559; NAOqi 2.9: tcps://ADDRESS:9503)"
+)
+CHECK_NAOQI = (
+    "this address is not the robot's NAOqi, or NAOqi is still booting: check robot.url's "
+    "port (9559; NAOqi 2.9: tcps://ADDRESS:9503 with robot.user and a password) and that "
+    "NAOqi has finished booting"
+)
 
 
 def decode_image(reply: Any) -> tuple[Image, float]:
@@ -122,6 +141,16 @@ class PepperAdapter:
             password=settings.password,
             password_file=settings.password_file,
         )
+
+    @classmethod
+    def describe(cls, settings: RobotSettings) -> Description:
+        """The robot at ``robot.url``, its tablet, and a probe of the address."""
+        url, host = settings.url, ""
+        with contextlib.suppress(ValueError):  # an address NAOqi refuses too, on connecting
+            host = urlsplit(url).hostname or ""
+        answered = f"something answers at {url}, but not as NAOqi"
+        probe = Probe(lambda: _reach(url), FIND_THE_ROBOT, answered)
+        return Description(url, CHECK_NAOQI, tablet=True, tablet_host=host, probe=probe)
 
     def _password(self) -> str:
         """The password: given, else :data:`PASSWORD_VARIABLE`, else the first line of the
@@ -387,6 +416,16 @@ class PepperAdapter:
 # bandit B105: the variable's name, not a password.
 PASSWORD_VARIABLE = "GAZED_ROBOT_PASSWORD"  # nosec B105
 """The environment variable that may hold the robot's password (not in any file)."""
+
+
+async def _reach(url: str) -> str | None:
+    """:func:`tcp_reach` at ``url``, qi's own warnings kept quiet: the caller says them."""
+    with contextlib.suppress(ImportError):
+        import qi
+
+        qi.logging.setLevel(qi.logging.ERROR)
+    parts = urlsplit(url)
+    return await tcp_reach(parts.hostname or "", parts.port or 9559)  # NAOqi's port
 
 
 def _first_line(why: BaseException) -> str:

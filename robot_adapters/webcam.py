@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 import structlog
 
-from robot_adapters.base import AdapterError, Frame, FrameGate, Health, Image
+from robot_adapters.base import AdapterError, Description, Frame, FrameGate, Health, Image
 from robot_adapters.settings import RobotSettings
 
 log = structlog.get_logger("gazed.robot.webcam")
@@ -37,6 +37,8 @@ FIND_A_CAMERA = (
     "(`docker run --device /dev/video0 ...`)"
 )
 """How to find a video device and be allowed to open it: the end of every open error."""
+FIX = "ls /dev/video*, v4l2-ctl --list-devices; sudo usermod -aG video $USER (docs/pepper.md)"
+"""The same, in short: what to check when the camera does not open."""
 
 
 def _open(camera: str) -> cv2.VideoCapture:
@@ -99,6 +101,11 @@ class WebcamAdapter:
         adapter = cls(settings.camera)
         adapter._capture = _open(settings.camera)
         return adapter
+
+    @classmethod
+    def describe(cls, settings: RobotSettings) -> Description:
+        """The camera ``robot.camera`` names; the pages are shown in a browser here."""
+        return Description(f"camera {settings.camera}", FIX)
 
     async def connect(self) -> None:
         """Open the camera (unless :meth:`from_settings` has) and start grabbing."""

@@ -4,10 +4,12 @@ The order is the order of the work: the configuration, the scenario, the gaze mo
 file, its sha256, one inference), its inference rate (a ``warn`` below ``model.min_fps``,
 which does not fail the check), the face model, the recording folder, the robot (telling
 "nothing answers" from "something that is not NAOqi answers"), a camera frame of the size
-asked for, a face in it, and for Pepper that the tablet loads a page from the page server
-(gazed asks it to, and waits for the request). A check that depends on one that failed is a
-``skip`` with the reason; each ``FAIL`` has the next step on the line below it. The exit code
-is 0 only when nothing failed (docs/pepper.md).
+asked for, a face in it, and for a robot with a tablet (Pepper) that the tablet loads a page
+from the page server (gazed asks it to, and waits for the request). Where the robot is, how
+to probe it, what to fix and whether it has a tablet, its adapter says
+(:class:`robot_adapters.base.Description`). A check that depends on one that failed is a
+``skip`` with the reason; each ``FAIL`` has the next step on the line below it. The exit
+code is 0 only when nothing failed (docs/pepper.md).
 """
 
 from __future__ import annotations
@@ -18,7 +20,6 @@ import contextlib
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TextIO
-from urllib.parse import urlsplit
 
 import numpy as np
 
@@ -29,10 +30,8 @@ from gazed.logs import configure_logging
 
 if TYPE_CHECKING:
     from gazed.config import Config
-    from robot_adapters.base import Frame, RobotAdapter
+    from robot_adapters.base import Description, Frame, RobotAdapter
 
-PROBE_S = 3.0
-"""How long the robot's address has to accept a TCP connection."""
 FRAME_S = 5.0
 """How long the camera has to deliver a frame of the right size."""
 CLOSE_S = 3.0
@@ -261,20 +260,23 @@ def _recording(config: Config, report: Report) -> None:
 
 
 async def _robot(config: Config, report: Report, model: Any, faces: Any) -> None:
-    from gazed.service.robot import adapter_from_config
+    from gazed.service.robot import adapter_from_config, described
     from robot_adapters.base import AdapterError
 
     adapter = config.robot.adapter
-    if adapter == "pepper":
-        _quiet_qi()
-        if not await _answers(config, report):
+    description = described(config)
+    probe = description.probe
+    if probe is not None:
+        unreached = await probe.reach()
+        if unreached is not None:
+            report.fail("robot", unreached, probe.step)
             for what in ("camera frame", "face in the frame", "tablet"):
                 report.skip(what, "the robot does not answer")
             return
     try:
         robot = adapter_from_config(config)
     except (AdapterError, GazedError) as why:  # a webcam or a video file opens here
-        report.fail("robot", str(why), _robot_step(adapter))
+        report.fail("robot", str(why), description.fix)
         for what in ("camera frame", "face in the frame", "tablet"):
             report.skip(what, "the robot did not connect")
         return
@@ -283,72 +285,20 @@ async def _robot(config: Config, report: Report, model: Any, faces: Any) -> None
             await asyncio.wait_for(robot.connect(), config.robot.connect_timeout_s + 1.0)
         except (AdapterError, GazedError, TimeoutError) as why:
             detail = str(why) or f"no answer within {config.robot.connect_timeout_s:g} s"
-            if adapter == "pepper":  # the address accepted a connection: not NAOqi's
-                detail = f"something answers at {_where(config)}, but not as NAOqi ({detail})"
-            report.fail("robot", detail, _robot_step(adapter))
+            if probe is not None:  # the probe found something there: not the robot
+                detail = f"{probe.answered} ({detail})"
+            report.fail("robot", detail, description.fix)
             for what in ("camera frame", "face in the frame", "tablet"):
                 report.skip(what, "the robot did not connect")
             return
-        report.ok("robot", f"{adapter} answers ({_where(config)})")
+        report.ok("robot", f"{adapter} answers ({description.where})")
         frame = await _camera(config, report, robot)
         _face_in(frame, report, model, faces)
-        await _tablet(config, report, robot)
+        await _tablet(config, report, robot, description)
     finally:
         # Said above already, if it fails; bounded, as a hung qi call would hold it.
         with contextlib.suppress(AdapterError, GazedError, TimeoutError):
             await asyncio.wait_for(robot.close(), CLOSE_S)
-
-
-def _quiet_qi() -> None:
-    """qi logs its own warnings (no Application, a bad magic number) that this check
-    already says in its own words."""
-    with contextlib.suppress(ImportError):
-        import qi
-
-        qi.logging.setLevel(qi.logging.ERROR)
-
-
-async def _answers(config: Config, report: Report) -> bool:
-    """Whether anything accepts a connection at ``robot.url``; FAIL when nothing does."""
-    parts = urlsplit(config.robot.url)
-    host, port = parts.hostname or "", parts.port or 9559
-    try:
-        _, writer = await asyncio.wait_for(asyncio.open_connection(host, port), PROBE_S)
-    except (OSError, TimeoutError) as why:
-        because = "no answer within 3 s" if isinstance(why, TimeoutError) else why.strerror
-        report.fail(
-            "robot",
-            f"nothing answers at {host}:{port} ({because or why})",
-            "is the robot on and on this network? Press Pepper's chest button once: it "
-            "says its address; put it in robot.url (tcp://ADDRESS:9559; NAOqi 2.9: "
-            "tcps://ADDRESS:9503)",
-        )
-        return False
-    writer.close()
-    with contextlib.suppress(OSError):
-        await writer.wait_closed()
-    return True
-
-
-def _robot_step(adapter: str) -> str:
-    if adapter == "pepper":
-        return (
-            "this address is not the robot's NAOqi, or NAOqi is still booting: check "
-            "robot.url's port (9559; NAOqi 2.9: tcps://ADDRESS:9503 with "
-            "robot.user and a password) and that NAOqi has finished booting"
-        )
-    if adapter == "webcam":
-        return (
-            "ls /dev/video*, v4l2-ctl --list-devices; sudo usermod -aG video $USER (docs/pepper.md)"
-        )
-    return "check robot.video: a video file or a folder of images"
-
-
-def _where(config: Config) -> str:
-    robot = config.robot
-    if robot.adapter == "pepper":
-        return robot.url
-    return f"camera {robot.camera}" if robot.adapter == "webcam" else robot.video
 
 
 async def _camera(config: Config, report: Report, robot: RobotAdapter) -> Frame | None:
@@ -401,12 +351,14 @@ def _face_in(frame: Frame | None, report: Report, model: Any, faces: Any) -> Non
     report.ok("face in the frame", f"{len(found)} found, the best at ({x0},{y0})-({x1},{y1})")
 
 
-async def _tablet(config: Config, report: Report, robot: RobotAdapter) -> None:
-    """Pepper only: the tablet loads gazed's check page from ``pages.listen``."""
+async def _tablet(
+    config: Config, report: Report, robot: RobotAdapter, description: Description
+) -> None:
+    """A robot with a tablet only: the tablet loads gazed's check page from ``pages.listen``."""
     from gazed.service.scenario_folder import load_scenario
     from gazed.service.web.tablet import PageServer, TabletState
 
-    if config.robot.adapter != "pepper":
+    if not description.tablet:
         report.skip("tablet", f"robot.adapter = {config.robot.adapter!r} has no tablet")
         return
     try:

@@ -11,6 +11,7 @@ import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from types import SimpleNamespace
+from typing import cast
 
 import cv2
 import numpy as np
@@ -22,8 +23,9 @@ from gazed.errors import ConfigError
 from gazed.registry import resolve
 from gazed.service.robot import adapter_from_config
 from robot_adapters import ADAPTERS as NAMED
-from robot_adapters.base import AdapterError, FrameGate, RobotAdapter
+from robot_adapters.base import AdapterError, AdapterKind, FrameGate, RobotAdapter
 from robot_adapters.file import FileAdapter
+from robot_adapters.settings import RobotSettings
 from robot_adapters.webcam import WebcamAdapter
 from tests.support.paths import ASSETS
 from tests.support.streams import take
@@ -83,8 +85,11 @@ def stack() -> Iterator[contextlib.ExitStack]:
 @pytest.mark.parametrize("name", sorted(ADAPTERS))
 async def test_the_adapter_contract(name: str, tmp_path: Path, stack: contextlib.ExitStack) -> None:
     adapter = ADAPTERS[name](tmp_path, stack)
-    # Only the robot keeps its own (steppable) clock and is worth waiting for.
-    assert adapter.own_clock is adapter.comes_back is name.startswith("pepper")
+    # Only a robot on the network (one a check probes first) keeps its own (steppable)
+    # clock and is worth waiting for.
+    kind = cast("AdapterKind", type(adapter))  # each is (test_descriptions.py)
+    on_the_network = kind.describe(RobotSettings()).probe is not None
+    assert adapter.own_clock is adapter.comes_back is on_the_network
     await adapter.connect()
     try:
         frames = await take(adapter.frames(), 3)
@@ -100,7 +105,7 @@ async def test_the_adapter_contract(name: str, tmp_path: Path, stack: contextlib
         # A polled camera can be asked again before it has a new frame (a loaded machine):
         # that repeat is rejected, never handed on (naoqi.md, "Frames that repeat"); the
         # other adapters never reject.
-        if not name.startswith("pepper"):
+        if not on_the_network:
             assert health.frames_rejected == 0
         await adapter.show_page("http://127.0.0.1:8080/pages/1.html")
         await adapter.say("Here are their names and photos.")

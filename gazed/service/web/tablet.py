@@ -51,6 +51,7 @@ from aiohttp import web
 from gazed.config import Config
 from gazed.logs import worth_logging
 from gazed.service.connection_gate import ConnectionGate
+from gazed.service.robot import described
 from gazed.service.scenario_folder import ScenarioFolder, ScenarioPage
 from gazed.service.web.front_end import NO_STORE, FrontEnd, html_page
 from gazed.service.web.tablet_clients import LOOPBACK, Clients, allowed_clients
@@ -162,8 +163,8 @@ class PageServer:
             allow=allowed_clients(config),
             max_connections=pages.max_connections,
             idle_timeout_s=pages.idle_timeout_s,
-            # With Pepper the participant presses on the robot's tablet; /tablet is a mirror.
-            screen_presses=config.robot.adapter != "pepper",
+            # With a tablet the participant presses on the robot's; /tablet is a mirror.
+            screen_presses=not described(config).tablet,
         )
 
     async def start(self, listen: str, public_url: str = "") -> str:

@@ -11,11 +11,11 @@ import math
 import time
 from collections.abc import Iterable
 from typing import Final
-from urllib.parse import urlsplit
 
 import structlog
 
 from gazed.config import Config
+from gazed.service.robot import described
 
 log = structlog.get_logger("gazed.pages")
 
@@ -28,15 +28,12 @@ _NETWORK = ipaddress.IPv4Network | ipaddress.IPv6Network
 
 
 def allowed_clients(config: Config) -> tuple[str, ...]:
-    """``pages.allow``, or when empty its default: the robot's host for Pepper (an address
-    or a name, looked up when serving starts), loopback otherwise."""
+    """``pages.allow``, or when empty its default: the host the robot's tablet loads pages
+    from (an address or a name, looked up when serving starts), else loopback."""
     if config.pages.allow:
         return config.pages.allow
-    if config.robot.adapter == "pepper":
-        host = urlsplit(config.robot.url).hostname
-        if host:
-            return (host,)
-    return LOOPBACK
+    host = described(config).tablet_host
+    return (host,) if host else LOOPBACK
 
 
 class Clients:
