@@ -1,9 +1,9 @@
 """Named implementations: a table of short names to ``"module:Attribute"``, resolved lazily.
 
-The robot adapters (``robot_adapters.ADAPTERS``) and the estimators
-(``gazed.vision.estimator.ESTIMATORS``) are chosen by name, and an implementation's module
-is imported only when it is chosen, so that ``qi`` or ``onnxruntime`` loads only for the
-one that runs.
+The robot adapters (``robot_adapters.ADAPTERS``) and the estimators (:data:`ESTIMATORS`)
+are chosen by name, and an implementation's module is imported only when it is chosen, so
+that ``qi`` or ``onnxruntime`` loads only for the one that runs. The estimators' table is
+here, below the configuration, so that ``model.estimator`` is checked against it.
 """
 
 from __future__ import annotations
@@ -13,6 +13,10 @@ from collections.abc import Mapping
 from typing import Any
 
 from gazed.errors import ConfigError
+
+ESTIMATORS = {"l2cs": "gazed.vision.l2cs:L2csEstimator"}
+"""Each estimator's name (``model.estimator``) and where it is, ``"module:Class"``; the
+class is built ``from_config`` (:func:`gazed.vision.estimator.estimator_from_config`)."""
 
 
 def resolve(table: Mapping[str, str], name: str, what: str) -> Any:

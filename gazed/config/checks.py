@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from enum import StrEnum
 from typing import Any, TypeVar
 
@@ -108,6 +108,17 @@ def choice(*options: str) -> Check:
         if value not in options:
             raise Invalid("must be one of " + " | ".join(json.dumps(o) for o in options))
         return str(value)
+
+    return check
+
+
+def named(table: Mapping[str, str]) -> Check:
+    """One of ``table``'s names, as the table is when the value is checked (a registry of
+    :mod:`gazed.registry`, which may have gained a name since)."""
+
+    def check(value: Any) -> str:
+        named_now: str = choice(*table)(value)
+        return named_now
 
     return check
 

@@ -19,6 +19,7 @@ from gazed.config.detection import AdaptiveConfig, CalibrationConfig, DetectorCo
 from gazed.core.aoi import AoiMap, Rect
 from gazed.core.geometry import IDENTITY, Matrix3, PlanePose, Vec3
 from gazed.core.pages import Mode
+from gazed.registry import ESTIMATORS
 from robot_adapters.settings import RobotSettings
 
 
@@ -53,6 +54,12 @@ SPIN_WAIT_US = 100
 class ModelConfig:
     """``[model]``: the gaze model (an ONNX file with the canonical L2CS signature)."""
 
+    estimator: str = key(
+        "l2cs",
+        checks.named(ESTIMATORS),
+        "the gaze estimator, imported by name (l2cs: the face detector in front of the "
+        "model below)",
+    )
     path: str = key(
         "models/l2cs_gaze360.onnx",
         checks.file_path,

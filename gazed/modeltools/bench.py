@@ -28,6 +28,7 @@ from gazed.config.builders import gaze_mapper
 from gazed.core.detector import StateDetector
 from gazed.errors import BenchError
 from gazed.modeltools.bench_providers import providers_report, providers_table
+from gazed.registry import ESTIMATORS, resolve
 from gazed.vision.decoding import decode
 from gazed.vision.int8 import this_cpu
 from gazed.vision.l2cs import L2csEstimator
@@ -190,6 +191,12 @@ def run_bench(
     """Measure the per-frame path (and the reference; with ``providers``, the model alone
     on every provider of :data:`PROVIDER_RUNS`); returns the report as a dict."""
     notes: list[str] = []
+    named = config.model.estimator
+    if not issubclass(resolve(ESTIMATORS, named, "model.estimator"), L2csEstimator):
+        raise BenchError(
+            f"model.estimator = {named!r}: gazed bench times the stages of the l2cs estimator "
+            '(face, preprocess, model, postprocess); run it with model.estimator = "l2cs"'
+        )
     if arch is not None and (model is not None or checkpoint is not None):
         raise BenchError(
             "--arch is the backbone of a random-weight export: not with --model "

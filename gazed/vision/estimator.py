@@ -1,7 +1,8 @@
 """The estimator protocol: one frame in, the participant's raw model angles out.
 
-Implementations live in their own modules and are imported by name, lazily, so that
-onnxruntime (or a GPU build of it) loads only when chosen.
+Implementations live in their own modules and are imported by name (``model.estimator``, a
+key of :data:`gazed.registry.ESTIMATORS`), lazily, so that onnxruntime (or a GPU build of
+it) loads only when chosen.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import numpy.typing as npt
 
 from gazed.core.geometry import Vec3
 from gazed.core.labels import larger_spread
-from gazed.registry import resolve
+from gazed.registry import ESTIMATORS, resolve
 
 if TYPE_CHECKING:
     from gazed.config import Config
@@ -63,13 +64,10 @@ class Estimator(Protocol):
         ...
 
 
-ESTIMATORS = {"l2cs": "gazed.vision.l2cs:L2csEstimator"}
-"""Each estimator's name and where it is, ``"module:Class"`` (see :mod:`gazed.registry`)."""
-
-
-def estimator_from_config(config: Config, name: str = "l2cs") -> Estimator:
-    """Import the named estimator and build it from the configuration."""
-    factory = resolve(ESTIMATORS, name, "estimator")
+def estimator_from_config(config: Config) -> Estimator:
+    """Import the estimator ``model.estimator`` names (:data:`gazed.registry.ESTIMATORS`)
+    and build it from the configuration."""
+    factory = resolve(ESTIMATORS, config.model.estimator, "model.estimator")
     estimator: Estimator = factory.from_config(config)
     return estimator
 
