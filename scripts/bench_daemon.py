@@ -36,6 +36,8 @@ from typing import Any
 
 from gazed.config import load_config
 from gazed.logs import configure_logging
+from gazed.service.bus.events import Event
+from gazed.service.bus.payloads import PageAdvanced
 from gazed.service.daemon import Daemon
 from gazed.study.scripted import ParticipantEstimator, participant_for
 from gazed.vision.estimator import GazeEstimate, Image, estimator_from_config
@@ -107,9 +109,11 @@ async def _session(
         url = mock.start("tcp://127.0.0.1:0")
         decisions: list[tuple[float, float]] = []  # (capture, published), wall clock
 
-        def on_event(topic: str, payload: Mapping[str, Any]) -> None:
-            if topic == "page" and payload["event"] == "advanced" and payload["reason"] == "gaze":
-                decisions.append((float(payload["t"]), time.time()))
+        def on_event(event: Event[Any]) -> None:
+            advanced = event.payload
+            if isinstance(advanced, PageAdvanced) and advanced.reason == "gaze":
+                assert event.t is not None  # an advance has a frame's time
+                decisions.append((event.t, time.time()))
 
         try:
             config = load_config(overrides=[*overrides, f"robot.url={json.dumps(url)}"])
@@ -119,7 +123,7 @@ async def _session(
             started = time.monotonic()
             await daemon.run()
             elapsed = time.monotonic() - started
-            health = daemon.health()
+            health = daemon.health().fields()
         finally:
             mock.close()
         (session,) = daemon.finished_sessions

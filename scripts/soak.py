@@ -70,6 +70,8 @@ from gazed.logs import configure_logging  # noqa: E402
 from gazed.record.reader import read_recording  # noqa: E402
 from gazed.record.schema import Kind  # noqa: E402
 from gazed.service.bus.control import PACES, request  # noqa: E402
+from gazed.service.bus.events import Event  # noqa: E402
+from gazed.service.bus.payloads import SessionEnded  # noqa: E402
 from gazed.service.daemon import Daemon  # noqa: E402
 from gazed.study.participant import Participant, Profile, Scene  # noqa: E402
 from gazed.study.replay import live_events, replay_recording  # noqa: E402
@@ -508,10 +510,10 @@ class Soak:
         self.failures: list[str] = []
         self.loop = asyncio.get_running_loop()
 
-    def on_event(self, topic: str, payload: Mapping[str, Any]) -> None:
+    def on_event(self, event: Event[Any]) -> None:
         # In-process: the events socket is flooded (and reset) on purpose.
-        if topic == "session" and payload.get("event") == "ended":
-            self.ended[str(payload["session"])] = str(payload.get("reason"))
+        if isinstance(event.payload, SessionEnded):
+            self.ended[event.session] = event.payload.reason
             self.changed.set()
 
     def robot_did(self, call: dict[str, Any]) -> None:
@@ -538,7 +540,7 @@ class Soak:
         await asyncio.to_thread(self.boot, faults)
         robot, deadline = self.robot, time.monotonic() + 20
         assert robot is not None
-        while len(robot.log.named("getImageRemote")) < 3 or not daemon.health()["robot_connected"]:
+        while len(robot.log.named("getImageRemote")) < 3 or not daemon.health().robot_connected:
             if time.monotonic() > deadline:
                 raise RuntimeError("the daemon did not reconnect to the robot within 20 s")
             await asyncio.sleep(0.05)
@@ -616,7 +618,7 @@ class Soak:
 
     async def sample(self, done: int, daemon: Daemon) -> None:
         """RSS, descriptors and counters now; and whether the console may be framed."""
-        relay, health = daemon.publisher.relay_pid, daemon.health()
+        relay, health = daemon.publisher.relay_pid, daemon.health().fields()
         self.samples.append({"sessions": done, "rss_mb": rss_mb("self"), "fds": fds("self")})
         self.samples[-1].update(threads=threading.active_count(), relay_pid=relay)
         self.samples[-1].update(
@@ -684,7 +686,7 @@ class Soak:
             enemy.join(10)
             peaks.stop()
             alive, pages = not serving.done(), daemon.pages
-            health = daemon.health() if alive else {}
+            health = daemon.health().fields() if alive else {}
             at_end = {k: v for k, v in health.items() if k.startswith("fr")}
             for key in ("accept_failures", "control_refused", "events_unpublishable"):
                 at_end[key] = health.get(key)

@@ -18,7 +18,8 @@ from gazed.core.pages import Mode
 from gazed.errors import EXIT_FAILED, EXIT_OK, RequestError, UsageError
 from gazed.service.bus.control import request
 from gazed.service.bus.curve import HANDSHAKE_S, ClientCurve, client_curve, make_client
-from gazed.service.bus.events import Topic, decode
+from gazed.service.bus.events import Event, Topic, decode
+from gazed.service.bus.payloads import SessionStarted, read
 from gazed.service.bus.requests import REQUESTS, Calibrate, Command, Request, Start
 
 log = structlog.get_logger("gazed")
@@ -181,19 +182,20 @@ def _print_events(
             continue
         try:
             topic, payload = decode(socket.recv_multipart())
+            message = read(topic, payload)
         except ValueError as why:
             log.warning("not a gazed event", why=str(why))
             continue
         # Every event goes by the table's clock, shown or not: a session's start may be hidden.
-        when = "" if table is None else table.time_of(topic, payload)
+        when = "" if table is None else table.time_of(message)
         if not _shows(args, topic):
             continue
-        if table is None:
+        if table is None:  # as sent: every field in its order, those of a newer daemon too
             print(json.dumps({"topic": topic, **payload}), flush=True)
         else:
             if not seen:  # with the first row: stdout holds nothing but a table
                 print(TABLE_HEADER)
-            print(format_event(topic, payload, when), flush=True)
+            print(format_event(message, when), flush=True)
         seen += 1
 
 
@@ -235,12 +237,12 @@ class SessionTimes:
         self._session = ""
         self._origin: float | None = None
 
-    def time_of(self, topic: str, payload: dict[str, Any]) -> str:
+    def time_of(self, event: Event[Any]) -> str:
         """The time column for this event (every event received, shown or not)."""
-        session, t = str(payload.get("session") or ""), _seconds(payload.get("t"))
+        session, t = event.session, event.t
         if not session:
             return NO_SESSION
-        starts = topic == Topic.SESSION and payload.get("event") == "started"
+        starts = isinstance(event.payload, SessionStarted)
         if session != self._session:
             self._session, self._origin = session, None
             if not starts:
@@ -253,11 +255,6 @@ class SessionTimes:
         if self._origin is None or t is None:
             return "0.000" if starts else "-"
         return f"{t - self._origin:.3f}"
-
-
-def _seconds(t: Any) -> float | None:
-    """An event's ``t``, when it is a number (null before the first frame)."""
-    return float(t) if isinstance(t, int | float) and not isinstance(t, bool) else None
 
 
 def _why(curve: ClientCurve | None) -> str:

@@ -31,6 +31,8 @@ from gazed.config import Config, load_config
 from gazed.core.pages import Reason
 from gazed.errors import DependencyError, VideoError
 from gazed.logs import configure_logging
+from gazed.service.bus import payloads
+from gazed.service.bus.events import Event, Topic
 from gazed.study.scripted import page_of, participant_for
 from gazed.vision.estimator import Image
 
@@ -148,9 +150,9 @@ def _demo(args: argparse.Namespace) -> int:
         for session in daemon.finished_sessions:
             print(summary(session, config.scenario.mode))
         print(
-            f"frames: {health['frames_in']} from the robot's camera, "
-            f"{health['frames_rejected']} rejected (a repeated capture time: the mock's "
-            f"camera under load), {health['frames_skipped']} skipped (inference was busy "
+            f"frames: {health.frames_in} from the robot's camera, "
+            f"{health.frames_rejected} rejected (a repeated capture time: the mock's "
+            f"camera under load), {health.frames_skipped} skipped (inference was busy "
             "with the one before)"
         )
         return code
@@ -256,49 +258,49 @@ class Timeline:
         """The tablet's URL (with the page server's key) and the sockets, with the
         commands that watch them: printed at the first event, when they are all up."""
 
-    def __call__(self, topic: str, payload: Mapping[str, Any]) -> None:
+    def __call__(self, event: Event[Any]) -> None:
         """An event listener (see :meth:`gazed.service.bus.publisher.EventPublisher.listen`)."""
         if self.where_to_look is not None:  # the first event: everything is up by now
             lines = ["where to look:", *(f"  {line}" for line in self.where_to_look())]
             self.where_to_look = None
             self._out.write("".join(f"{line}\n" for line in lines))
-        t = payload.get("t")
-        if topic == "calibration":
-            self._calibration(payload)
+        p = event.payload
+        if event.topic == Topic.CALIBRATION:
+            self._calibration(p)
             return
-        if topic not in {"page", "state", "session"}:
-            return
-        if topic == "session" and payload.get("event") == "started":
-            self._out.write(f"session {payload['session']}: {payload.get('pages')} pages\n")
+        if isinstance(p, payloads.SessionStarted):
+            self._out.write(f"session {event.session}: {p.pages} pages\n")
             self._out.flush()
             return
-        if t is None:
+        if event.topic not in {Topic.PAGE, Topic.STATE, Topic.SESSION} or event.t is None:
             return
         if self._start is None:
-            self._start = float(t)
-        at = f"{float(t) - self._start:7.2f} s"
-        if topic == "page":
-            what = f"page {payload['page']} {payload['event']}"
-            if payload.get("reason"):
-                what += f" by {payload['reason']}"
-        elif topic == "state":
-            what = f"page {payload['page']}: {payload['from']} -> {payload['to']}"
+            self._start = event.t
+        at = f"{event.t - self._start:7.2f} s"
+        if isinstance(p, payloads.PageShown):
+            what = f"page {p.page} shown"
+        elif isinstance(p, payloads.PageAdvanced):
+            what = f"page {p.page} advanced" + (f" by {p.reason}" if p.reason else "")
+        elif isinstance(p, payloads.StateChanged):
+            what = f"page {p.page}: {p.from_state} -> {p.to_state}"
             if self._shadow:
                 what += " (shadow detector)"
         else:
-            what = f"session {payload.get('event')} ({payload.get('reason')})"
+            what = f"session ended ({p.reason})"
         self._out.write(f"{at}  {what}\n")
         self._out.flush()
 
-    def _calibration(self, payload: Mapping[str, Any]) -> None:
+    def _calibration(
+        self,
+        p: payloads.CalibrationStarted | payloads.CalibrationFinished | payloads.CalibrationFailed,
+    ) -> None:
         from gazed.core.calibration import describe
 
-        event = payload.get("event")
-        if event == "started":
+        if isinstance(p, payloads.CalibrationStarted):
             lines = ["calibration check: the robot asks for a look at its eyes, then at its tablet"]
-        elif event == "finished":
-            lines = ["calibration check:", *(f"  {line}" for line in describe(payload))]
+        elif isinstance(p, payloads.CalibrationFinished):
+            lines = ["calibration check:", *(f"  {line}" for line in describe(p.fields()))]
         else:
-            lines = [f"{payload.get('error')}; the session goes on without it"]
+            lines = [f"{p.error}; the session goes on without it"]
         self._out.write("".join(f"{line}\n" for line in lines))
         self._out.flush()

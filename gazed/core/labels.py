@@ -57,8 +57,8 @@ class LabelledSample:
     """``tablet``, ``face``, ``elsewhere``, or ``none`` without gaze."""
 
     def fields(self) -> dict[str, Any]:
-        """Its gaze as events and recordings carry it: ``yaw``, ``pitch``, ``x``, ``y``,
-        ``aoi``."""
+        """Its gaze as recordings carry it: ``yaw``, ``pitch``, ``x``, ``y``, ``aoi`` (the
+        gaze event's first fields, built by ``gazed.service.bus.payloads.gaze``)."""
         return {
             "yaw": self.yaw_deg,
             "pitch": self.pitch_deg,

@@ -32,8 +32,9 @@ from gazed.config import Config
 from gazed.core.pages import Mode
 from gazed.errors import GazedError, OutputError, RequestError
 from gazed.record.writer import check_room
+from gazed.service.bus import payloads
 from gazed.service.bus.control import ControlServer
-from gazed.service.bus.events import Listener, Topic
+from gazed.service.bus.events import Listener
 from gazed.service.bus.publisher import EventPublisher
 from gazed.service.bus.requests import Calibrate, Mark, Request, Start, Status, Stop
 from gazed.service.descriptors import ensure_budget
@@ -218,30 +219,30 @@ class Daemon:
         while True:
             await asyncio.sleep(interval)
             now_s = frame_now_s(live.clock, self._host)
-            live.publisher.publish(Topic.HEALTH, now_s, **self.health())
+            live.publisher.publish(self.health(), now_s)
             if self.stages_answer():
                 live.notifier.send("WATCHDOG=1")
             else:
-                log.warning("a stage does not answer: no watchdog ping", **self.health())
+                log.warning("a stage does not answer: no watchdog ping", **self.health().fields())
 
     def stages_answer(self) -> bool:
         """Whether the pipeline's stages answer (the event loop does, since this runs on it)."""
         return self._parts.pipeline.stages_answer()
 
-    def health(self) -> dict[str, Any]:
-        """The health event's fields: the pipeline's, whether the recording writes, the
+    def health(self) -> payloads.Health:
+        """The health event: the pipeline's counters, whether the recording writes, the
         events socket's resets for subscription floods and its connections, the events
         that could not be packed, the connections that could not be accepted, the control
         socket's connections refused at its cap."""
-        return {
-            **self._parts.pipeline.health(),
-            **self._parts.sessions.recording(),
-            "subscription_floods": self._parts.publisher.floods,
-            "subscribers": self._parts.publisher.subscribers,
-            "events_unpublishable": self._parts.publisher.unpublishable,
-            "accept_failures": self._loop_errors.accept_failures,
-            "control_refused": self._parts.control.gate.refused_connections,
-        }
+        return payloads.health(
+            self._parts.pipeline.health(),
+            self._parts.sessions.recording(),
+            subscription_floods=self._parts.publisher.floods,
+            subscribers=self._parts.publisher.subscribers,
+            events_unpublishable=self._parts.publisher.unpublishable,
+            accept_failures=self._loop_errors.accept_failures,
+            control_refused=self._parts.control.gate.refused_connections,
+        )
 
     # --- control ----------------------------------------------------------------------
 
@@ -297,4 +298,4 @@ class Daemon:
 
     def status(self) -> dict[str, Any]:
         """What ``{"cmd": "status"}`` answers besides ``ok``."""
-        return {**self._parts.sessions.status(), **self.health()}
+        return {**self._parts.sessions.status(), **self.health().fields()}

@@ -10,12 +10,18 @@ import sys
 import threading
 from collections.abc import Iterator
 
+import msgpack
 import pytest
+import zmq
 
 from gazed.cli.client import SessionTimes
 from gazed.cli.event_lines import TABLE_HEADER, format_event
-from gazed.service.bus.events import Topic
+from gazed.core.detector import State
+from gazed.core.pages import Mode, PageAdvanced, Reason, StateChanged
+from gazed.service.bus import payloads
+from gazed.service.bus.payloads import read
 from gazed.service.bus.publisher import EventPublisher
+from tests.support import events
 from tests.support.cli import run_cli
 from tests.support.paths import REPO
 from tests.support.streams import free_port
@@ -27,17 +33,17 @@ def one_session(publisher: EventPublisher, k: int) -> None:
     """A health event between sessions, then a short session, as gazed run sends them:
     ``started`` before the session has a frame (no ``t``), then frames from t = 100.5."""
     publisher.begin("")
-    publisher.publish(Topic.HEALTH, 99.0, frames_in=k, robot_connected=True)
+    publisher.publish(events.health(frames_in=k), 99.0)
     publisher.begin(f"{SESSION}{k}")
-    publisher.publish(
-        Topic.SESSION, None, event="started", participant="p07", condition="gaze", pages=1
-    )
-    publisher.publish(Topic.GAZE, 100.5, yaw=1.0, pitch=2.0, aoi="tablet", latency_ms=30.0)
-    publisher.publish(Topic.PAGE, 101.25, page=1, event="shown")
-    publisher.publish(Topic.GAZE, 102.0, yaw=None, pitch=None, aoi="none", latency_ms=31.0)
-    publisher.publish(Topic.STATE, 102.5, page=1, **{"from": "idle", "to": "engaged"})
-    publisher.publish(Topic.PAGE, 104.0, page=1, event="advanced", reason="gaze")
-    publisher.publish(Topic.SESSION, 104.5, event="ended", reason="finished")
+    publisher.publish(payloads.session_started("p07", Mode.GAZE, 1), None)
+    publisher.publish(events.gaze(1.0, 2.0, aoi="tablet", latency_ms=30.0), 100.5)
+    publisher.publish(payloads.page_shown(1, None), 101.25)
+    publisher.publish(events.gaze(latency_ms=31.0), 102.0)
+    changed = StateChanged(102_500_000, 1, State.IDLE, State.ENGAGED)
+    publisher.publish(payloads.state_changed(changed), 102.5)
+    advanced = PageAdvanced(104_000_000, 1, Reason.GAZE)
+    publisher.publish(payloads.page_advanced(advanced), 104.0)
+    publisher.publish(payloads.session_ended("finished"), 104.5)
 
 
 @contextlib.contextmanager
@@ -145,7 +151,7 @@ def test_json_is_every_event_as_sent() -> None:
     assert "gaze" in {e["topic"] for e in events}
     page = next(e for e in events if e["topic"] == "page" and e["event"] == "shown")
     assert page["t"] == 101.25  # the frame clock, untouched
-    assert set(page) == {"topic", "v", "seq", "t", "session", "page", "event"}
+    assert list(page) == ["topic", "v", "seq", "t", "session", "page", "event", "deadline"]
     assert {e["topic"] for e in gaze_only.json_lines()} == {"gaze"}
 
 
@@ -208,22 +214,24 @@ def test_a_session_joined_midway_counts_from_its_first_event_seen(
     capsys: pytest.CaptureFixture[str],
 ) -> None:
     times = SessionTimes()
-    assert times.time_of("health", {"session": "", "t": 5.0}) == "no session"
-    assert times.time_of("page", {"session": "s1", "t": 10.0}) == "0.000"
+    shown, started = payloads.page_shown(1, None), payloads.session_started("p", Mode.GAZE, 2)
+    assert times.time_of(events.event(events.health(), 5.0)) == "no session"
+    assert times.time_of(events.event(shown, 10.0, session="s1")) == "0.000"
     assert "session s1 was running already" in capsys.readouterr().err
-    assert times.time_of("state", {"session": "s1", "t": 12.5}) == "2.500"
+    assert times.time_of(events.event(shown, 12.5, session="s1")) == "2.500"
     # The next session starts from its own start, without a word.
-    assert times.time_of("session", {"session": "s2", "t": None, "event": "started"}) == "0.000"
-    assert times.time_of("page", {"session": "s2", "t": 20.0}) == "0.000"
-    assert times.time_of("page", {"session": "s2", "t": 21.0}) == "1.000"
-    assert times.time_of("session", {"session": "s3", "t": 30.0, "event": "started"}) == "0.000"
-    assert times.time_of("page", {"session": "s3", "t": 30.5}) == "0.500"
+    assert times.time_of(events.event(started, None, session="s2")) == "0.000"
+    assert times.time_of(events.event(shown, 20.0, session="s2")) == "0.000"
+    assert times.time_of(events.event(shown, 21.0, session="s2")) == "1.000"
+    assert times.time_of(events.event(started, 30.0, session="s3")) == "0.000"
+    assert times.time_of(events.event(shown, 30.5, session="s3")) == "0.500"
     assert not capsys.readouterr().err
 
 
 def test_format_event_without_a_subscriber_clock_shows_the_frame_clock() -> None:
     payload = {"v": 1, "seq": 3, "t": 1234.5, "session": "", "page": 2, "event": "shown"}
-    assert format_event("page", payload).split() == ["1234.500", "page", "3", "page", "2", "shown"]
+    event = read("page", {**payload, "deadline": None})
+    assert format_event(event).split() == ["1234.500", "page", "3", "page", "2", "shown"]
 
 
 def test_health_is_worded_and_keeps_fields_it_does_not_know() -> None:
@@ -243,10 +251,47 @@ def test_health_is_worded_and_keeps_fields_it_does_not_know() -> None:
         "recording_error": "disk full",
         "images_dropped": 0,
         "subscription_floods": 2,
+        "subscribers": 0,
+        "events_unpublishable": 0,
+        "accept_failures": 0,
+        "control_refused": 0,
         "new_field": 7,
     }
-    assert format_event("health", health, "no session").endswith(
+    assert format_event(read("health", health), "no session").endswith(
         "  health          0  frames 120 in, 1 rejected, 4 skipped, inference 31.0 ms on "
         "CPUExecutionProvider, 2.4 frames/s processed, robot away, recording failing (disk full), "
         "subscription floods 2, new_field=7"
     )
+
+
+def test_a_message_of_other_fields_is_skipped_with_one_line_naming_its_field() -> None:
+    # A daemon of other fields (hostile, or another version's) on the events' address:
+    # each of its messages is one warning naming the topic and the field, the good ones print.
+    context = zmq.Context()
+    socket = context.socket(zmq.PUB)
+    socket.setsockopt(zmq.LINGER, 0)
+    port = socket.bind_to_random_port("tcp://127.0.0.1")
+    good = events.event(payloads.page_shown(1, None), 2.0, session="s").fields()
+    bad = {**good, "page": "one"}
+    stop = threading.Event()
+
+    def run() -> None:
+        while not stop.wait(0.01):
+            for payload in (bad, good):
+                socket.send_multipart([b"page", msgpack.packb(payload)])
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    try:
+        result = run_cli(
+            "events", "--endpoint", f"tcp://127.0.0.1:{port}", "--count", "2", "--json"
+        )
+    finally:
+        stop.set()
+        thread.join(10)
+        socket.close()
+        context.term()
+    assert result.code == 0, result.err
+    assert [e["page"] for e in result.json_lines()] == [1, 1]
+    assert "a 'page' event: field 'page' is 'one', expected int" in result.err
+    assert "Traceback" not in result.err

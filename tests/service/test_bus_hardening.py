@@ -7,7 +7,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import threading
-from collections.abc import AsyncIterator, Mapping
+from collections.abc import AsyncIterator
 from typing import Any
 
 import msgpack
@@ -17,11 +17,13 @@ import zmq.asyncio
 
 from gazed.config import load_config
 from gazed.errors import ConfigError
+from gazed.service.bus import payloads
 from gazed.service.bus.control import MAX_REQUEST_BYTES, PACES, ControlServer, request
-from gazed.service.bus.events import Topic
+from gazed.service.bus.events import Event
 from gazed.service.bus.publisher import EventPublisher
 from gazed.service.bus.requests import Command, Mark, Request, Status
 from gazed.service.bus.sockets import set_option
+from tests.support import events
 
 
 class Clock:
@@ -166,15 +168,15 @@ def test_a_listener_that_fails_neither_stops_the_event_nor_the_listeners_after_i
     # failing must not end it.
     heard: list[str] = []
 
-    def failing(topic: str, payload: Mapping[str, Any]) -> None:
+    def failing(event: Event[Any]) -> None:
         raise RuntimeError("a listener's bug")
 
     publisher = EventPublisher("tcp://127.0.0.1:0")
     try:
         publisher.listen(failing)
-        publisher.listen(lambda topic, payload: heard.append(topic))
+        publisher.listen(lambda event: heard.append(event.topic.value))
         for _ in range(3):
-            assert publisher.publish(Topic.HEALTH, 1.0)["seq"] >= 0
+            assert publisher.publish(events.health(), 1.0).seq >= 0
     finally:
         publisher.close()
     assert heard == ["health"] * 3
@@ -187,10 +189,10 @@ def test_an_event_msgpack_cannot_pack_is_counted_and_the_next_one_is_sent() -> N
     heard: list[int] = []
     publisher = EventPublisher("tcp://127.0.0.1:0")
     try:
-        publisher.listen(lambda topic, payload: heard.append(payload["seq"]))
-        publisher.publish(Topic.MARK, 1.0, note="\ud800")
-        publisher.publish(Topic.MARK, 1.0, count=2**64)
-        publisher.publish(Topic.MARK, 1.0, note="fine")
+        publisher.listen(lambda event: heard.append(event.seq))
+        publisher.publish(payloads.session_ended("\ud800"), 1.0)
+        publisher.publish(payloads.mark(2**64, after_advance=False), 1.0)
+        publisher.publish(payloads.session_ended("fine"), 1.0)
     finally:
         publisher.close()
     assert publisher.unpublishable == 2

@@ -18,6 +18,7 @@ pytest.importorskip("qi", reason="the mock robot needs qi (pip install 'gazed[pe
 from gazed.cli.event_lines import format_event
 from gazed.config import Config, load_config
 from gazed.service.bus.control import request
+from gazed.service.bus.payloads import read
 from gazed.service.daemon import Daemon
 from gazed.study.participant import Participant, Profile, Scene
 from gazed.study.scripted import ParticipantEstimator
@@ -157,7 +158,7 @@ async def test_the_check_asks_measures_replies_publishes_and_records(
         k: v for k, v in reply.items() if k != "ok"
     }
     assert started["session"] == finished["session"] == ""
-    line = format_event("calibration", finished)
+    line = format_event(read("calibration", finished))
     assert re.search(r"finished: face \d+ % -> \d+ %, tablet \d+ % -> \d+ %, improves=False$", line)
     # The recording, apart from the sessions', holds the frames, the sentences, the result.
     folder = Path(reply["recording"])

@@ -22,7 +22,9 @@ import pytest
 from gazed.config import load_config
 from gazed.core.pages import Mode
 from gazed.errors import ConfigError, RequestError
+from gazed.service.bus import payloads
 from gazed.service.bus.control import Answerer
+from gazed.service.bus.payloads import read
 from gazed.service.bus.requests import Command, Mark, Request, Start, Status, Stop
 from gazed.service.pipeline import FrameResult
 from gazed.service.scenario_folder import load_scenario
@@ -30,6 +32,7 @@ from gazed.service.web.console import MAX_CONSOLES, ConsoleServer, read_token
 from gazed.service.web.console_view import ConsoleView
 from gazed.vision.estimator import GazeEstimate
 from gazed.vision.faces import Face
+from tests.support import events
 from tests.support.live import write_scenario
 from tests.support.streams import closed_by_the_server, until
 
@@ -78,25 +81,30 @@ async def console(tmp_path: Path, *settings: str, **options: Any) -> AsyncIterat
         await server.close()
 
 
+AIM = {"yaw": 1.0, "pitch": 2.0}
+LATE = {"spread": None, "latency_ms": 30.0}
+
+
 def session_events(view: ConsoleView) -> None:
     """A session two pages in: page 1 read by gaze, page 2 on screen, a mark on it."""
-    events: list[tuple[str, dict[str, Any]]] = [
+    sent: list[tuple[str, dict[str, Any]]] = [
         ("session", {"t": 1.0, "event": "started", "session": "s1", "participant": "p07",
                      "condition": "gaze", "pages": 3}),
         ("page", {"t": 1.0, "page": 1, "event": "shown", "deadline": 11.0}),
-        ("gaze", {"t": 1.1, "x": 0.0, "y": 0.3, "aoi": "tablet",
+        ("gaze", {"t": 1.1, **AIM, "x": 0.0, "y": 0.3, "aoi": "tablet", **LATE,
                   "window": {"aoi": "tablet", "share": 1.0, "threshold": 0.4}}),
         ("state", {"t": 2.0, "page": 1, "from": "idle", "to": "engaged"}),
         ("state", {"t": 4.0, "page": 1, "from": "engaged", "to": "disengaged"}),
         ("page", {"t": 4.0, "page": 1, "event": "advanced", "reason": "gaze"}),
         ("page", {"t": 5.0, "page": 2, "event": "shown", "deadline": 15.0}),
         ("mark", {"t": 8.0, "page": 2}),
-        ("gaze", {"t": 9.5, "x": 0.01, "y": -0.02, "aoi": "face",
+        ("gaze", {"t": 9.5, **AIM, "x": 0.01, "y": -0.02, "aoi": "face", **LATE,
                   "window": {"aoi": "tablet", "share": 0.25, "threshold": 0.4}}),
-        ("gaze", {"t": 9.9, "x": float("nan"), "y": None, "aoi": "none", "window": None}),
+        ("gaze", {"t": 9.9, **AIM, "x": float("nan"), "y": None, "aoi": "none", **LATE,
+                  "window": None}),
     ]  # fmt: skip
-    for topic, payload in events:
-        view.on_event(topic, {"v": 1, "seq": 0, **payload})
+    for topic, payload in sent:
+        view.on_event(read(topic, {"v": 1, "seq": 0, "session": "s1", **payload}))
 
 
 async def test_the_picture_is_the_state_now_for_a_console_opened_mid_session(
@@ -136,9 +144,10 @@ async def test_a_session_that_ends_keeps_its_timeline_until_the_next_starts(
     async with console(tmp_path) as (server, _, _):
         view = server.view
         session_events(view)
-        view.on_event("session", {"t": 12.0, "event": "ended", "reason": "stopped"})
+        view.on_event(events.event(payloads.session_ended("stopped"), 12.0, session="s1"))
         ended = view.view(0)
-        view.on_event("session", {"t": 20.0, "event": "started", "session": "s2", "pages": 3})
+        started = payloads.session_started("p08", Mode.GAZE, 3)
+        view.on_event(events.event(started, 20.0, session="s2"))
         started = view.view(0)
     assert ended["session"]["running"] is False
     assert ended["session"]["reason"] == "stopped"
@@ -456,7 +465,7 @@ def test_frames_in_stays_known_between_health_events_far_apart(tmp_path: Path) -
     view = ConsoleView(config, scenario, now_s=lambda: None, host_s=lambda: host[0])
     for at, frames in ((0.0, 0), (5.0, 50)):
         host[0] = at
-        view.on_event("health", {"t": None, "frames_in": frames})
+        view.on_event(events.event(events.health(frames_in=frames)))
     host[0] = 9.5  # 4.5 s after the last: the next is due, not lost
     assert view.view(1)["health"]["fps_in"] == 10.0
     host[0] = 16.0  # two health periods without one

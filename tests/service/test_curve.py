@@ -33,6 +33,7 @@ from gazed.service.bus.curve import (
 from gazed.service.bus.events import Topic, decode
 from gazed.service.bus.publisher import EventPublisher
 from gazed.service.bus.requests import Request, Status
+from tests.support import events
 from tests.support.cli import run_cli
 from tests.support.streams import free_port, until
 
@@ -157,12 +158,12 @@ def test_only_an_allowed_subscriber_gets_events(keys: Path, intruder: Path) -> N
         right = pairs["right"][0]
         # Past the slow join: publish until the right subscriber has one, then some more.
         while not right.poll(50):
-            publisher.publish(Topic.HEALTH, None, fps=1.0)
+            publisher.publish(events.health(fps_processed=1.0), None)
         for _ in range(10):
-            publisher.publish(Topic.HEALTH, None, fps=1.0)
+            publisher.publish(events.health(fps_processed=1.0), None)
         topic, payload = decode(right.recv_multipart())
         assert topic == "health"
-        assert payload["fps"] == 1.0
+        assert payload["fps_processed"] == 1.0
         for name in ("not allowed", "wrong server", "no key"):
             assert not pairs[name][0].poll(200), f"{name}: got an event"
     finally:
@@ -190,7 +191,7 @@ def serving_in_a_thread(keys: Path) -> Iterator[tuple[str, str]]:
         endpoints.extend([server.endpoint, publisher.endpoint])
         ready.set()
         while not stop.is_set():
-            publisher.publish(Topic.HEALTH, None, fps=2.0)
+            publisher.publish(events.health(fps_processed=2.0), None)
             await asyncio.sleep(0.05)
         task.cancel()
         await asyncio.gather(task, return_exceptions=True)

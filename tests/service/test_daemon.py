@@ -119,7 +119,7 @@ async def test_the_robot_lost_and_back_mid_session(tmp_path: Path, kind: str) ->
             reader.cancel()
             first.close()  # WiFi gone while page 2 is on screen; its 1.5 s pass meanwhile
             await until(lambda: len(live.advances) == 2, 10)
-            assert not daemon.health()["robot_connected"]
+            assert not daemon.health().robot_connected
             second.start(url)
             reader = asyncio.create_task(participant(second, {3: "gaze"}))
             await until(lambda: bool(daemon.finished_sessions), 30)
@@ -150,16 +150,16 @@ async def test_health_counts_the_connections_on_the_events_socket(
     context = zmq.Context()
     try:
         async with running(daemon):  # its subscriber is one
-            await until(lambda: daemon.health()["subscribers"] == 1, 10)
+            await until(lambda: daemon.health().subscribers == 1, 10)
             others = [context.socket(zmq.SUB) for _ in range(2)]
             for other in others:
                 other.setsockopt(zmq.LINGER, 0)
                 other.connect(daemon.publisher.endpoint)
-            await until(lambda: daemon.health()["subscribers"] == 3, 10)
+            await until(lambda: daemon.health().subscribers == 3, 10)
             others[0].close()
-            await until(lambda: daemon.health()["subscribers"] == 2, 10)
+            await until(lambda: daemon.health().subscribers == 2, 10)
             others[1].close()
-            await until(lambda: daemon.health()["subscribers"] == 1, 10)
+            await until(lambda: daemon.health().subscribers == 1, 10)
     finally:
         context.destroy(linger=0)
 
@@ -179,7 +179,7 @@ async def test_a_subscriber_that_never_reads_does_not_slow_the_pipeline(
         async with running(daemon) as subscriber:
             stuck.connect(daemon.publisher.endpoint)  # and never reads
             await whole_session(daemon, robot, {})
-        skipped = daemon.health()["frames_skipped"]
+        skipped = daemon.health().frames_skipped
         held = 0
         with contextlib.suppress(zmq.Again):
             while True:
@@ -220,7 +220,7 @@ async def test_systemd_hears_ready_and_watchdog_while_the_robot_is_away(tmp_path
     try:
         async with running(daemon):
             await until(lambda: drain().count("WATCHDOG=1") >= 3, 10)
-            assert not daemon.health()["robot_connected"]
+            assert not daemon.health().robot_connected
         drain()
     finally:
         listener.close()

@@ -330,7 +330,7 @@ async def test_every_control_request_gets_one_reply_and_the_daemon_goes_on(
         stages_run()
         final = await request(endpoint, {"cmd": "status"})
         assert final["ok"] is True
-        assert daemon.health()["events_unpublishable"] == 0
+        assert daemon.health().events_unpublishable == 0
 
 
 # --- the console ----------------------------------------------------------------------------
@@ -445,7 +445,7 @@ async def test_every_console_request_gets_one_answer_and_the_daemon_goes_on(
         assert status == 200
         assert json.loads(text)["ok"] is True
         assert (await request(daemon.control.endpoint, {"cmd": "status"}))["ok"] is True
-        assert daemon.health()["events_unpublishable"] == 0
+        assert daemon.health().events_unpublishable == 0
 
 
 # --- gazed detect ---------------------------------------------------------------------------

@@ -23,8 +23,11 @@ import pylsl  # type: ignore[import-untyped]
 
 from gazed.core.aoi import Aoi
 from gazed.core.clock import FrameClock
+from gazed.core.pages import Mode
 from gazed.errors import ConfigError
+from gazed.service.bus import payloads
 from gazed.service.bus.control import request
+from gazed.service.bus.events import Event
 from gazed.service.bus.lsl import (
     AOI_CODES,
     GAZE_CHANNELS,
@@ -35,6 +38,8 @@ from gazed.service.bus.lsl import (
     LslTime,
     gaze_sample,
 )
+from gazed.service.bus.payloads import read
+from tests.support import events
 from tests.support.live import FPS, live_config, participant, running, start_session
 from tests.support.streams import until
 
@@ -151,16 +156,16 @@ async def test_gaze_with_nan_for_what_is_missing_and_markers_as_json() -> None:
         codes = info.desc().child("aoi_codes")
         assert {a.value: int(codes.child_value(a.value)) for a in Aoi} == AOI_CODES
         assert markers.info(5.0).nominal_srate() == pylsl.IRREGULAR_RATE
-        looked = {"t": 2.0, "yaw": 3.5, "pitch": -1.25, "x": 0.1, "y": -0.2, "aoi": "face"}
-        lost = {"t": 2.1, "yaw": None, "pitch": None, "x": None, "y": None, "aoi": "none"}
-        for payload in (looked, lost):
-            outlets.on_event("gaze", {**payload, "spread": None, "session": ""})
-        outlets.on_event("health", {"t": 2.1, "frames_in": 3})
-        outlets.on_event("page", {"t": 2.2, "page": 1, "event": "shown", "deadline": None})
+        looked = events.event(events.gaze(3.5, -1.25, x=0.1, y=-0.2, aoi="face"), 2.0)
+        outlets.on_event(looked)
+        outlets.on_event(events.event(events.gaze(), 2.1))
+        outlets.on_event(events.event(events.health(frames_in=3), 2.1))
+        outlets.on_event(events.event(payloads.page_shown(1, None), 2.2, seq=4, session="s"))
         before = pylsl.local_clock()
-        outlets.on_event("session", {"t": None, "event": "started", "session": "s"})
+        started = payloads.session_started("p07", Mode.GAZE, 2)
+        outlets.on_event(events.event(started, None, session="s"))
         after = pylsl.local_clock()
-        outlets.on_event("calibration", {"t": None, "event": "started"})
+        outlets.on_event(events.event(payloads.calibration_started("c1", "p07")))
         mapped = outlets.time.of(0.0)
         assert mapped is not None
         samples = Pulled(gaze)
@@ -170,9 +175,11 @@ async def test_gaze_with_nan_for_what_is_missing_and_markers_as_json() -> None:
         assert samples.stamps == pytest.approx([mapped + 2.0, mapped + 2.1], abs=1e-6)
         strings = Pulled(markers)
         await until(lambda: len(strings.pull().samples) >= 2)
-        assert [json.loads(s[0]) for s in strings.samples] == [
-            {"topic": "page", "t": 2.2, "page": 1, "event": "shown", "deadline": None},
-            {"topic": "session", "t": None, "event": "started", "session": "s"},
+        assert [s[0] for s in strings.samples] == [
+            '{"topic":"page","v":1,"seq":4,"t":2.2,"session":"s","page":1,"event":"shown",'
+            '"deadline":null}',
+            '{"topic":"session","v":1,"seq":0,"t":null,"session":"s","event":"started",'
+            '"participant":"p07","condition":"gaze","pages":2}',
         ]
         assert strings.stamps[0] == pytest.approx(mapped + 2.2, abs=1e-6)
         assert before <= strings.stamps[1] <= after
@@ -180,7 +187,7 @@ async def test_gaze_with_nan_for_what_is_missing_and_markers_as_json() -> None:
         assert len(strings.pull().samples) == 2  # neither health nor calibration are markers
     finally:
         outlets.close()
-    outlets.on_event("gaze", looked)  # closed: nothing, and no error
+    outlets.on_event(looked)  # closed: nothing, and no error
 
 
 @dataclass
@@ -189,8 +196,8 @@ class Heard:
 
     events: list[tuple[str, dict[str, Any], float]] = field(default_factory=list)
 
-    def __call__(self, topic: str, payload: Any) -> None:
-        self.events.append((topic, dict(payload), pylsl.local_clock()))
+    def __call__(self, event: Event[Any]) -> None:
+        self.events.append((event.topic.value, event.fields(), pylsl.local_clock()))
 
     def expected_stamps(
         self, session: str
@@ -280,7 +287,8 @@ async def test_a_session_reaches_real_inlets_in_order_and_on_time(
     first = min(range(len(gaze_times)), key=lambda k: abs(gaze_times[k] - gaze_at[0]))
     assert len(samples) >= first + len(gaze)
     for k, payload in enumerate(gaze):
-        assert same(samples[first + k], gaze_sample(payload)), (k, samples[first + k], payload)
+        channels = gaze_sample(read("gaze", payload).payload)
+        assert same(samples[first + k], channels), (k, samples[first + k], payload)
         assert abs(gaze_times[first + k] - gaze_at[k]) < FRAME_S
     assert all(b > a for a, b in itertools.pairwise(gaze_times))
 

@@ -242,10 +242,10 @@ async def test_events_and_control_commands(tmp_path: Path, robot: Any) -> None:
         printer = subprocess.Popen(
             command, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
         )
-        await until(lambda: bool(daemon.health()["frames_in"]), 20)
+        await until(lambda: bool(daemon.health().frames_in), 20)
         # The printer's start (an interpreter and its imports) takes seconds on a loaded
         # machine: wait until its connection is counted, then for its subscription to pass.
-        await until(lambda: daemon.health()["subscribers"] >= 1, 30)
+        await until(lambda: daemon.health().subscribers >= 1, 30)
         await asyncio.sleep(0.5)
         control = daemon.control.endpoint
         status = await asyncio.to_thread(run_cli, "control", "status", "--endpoint", control)

@@ -20,6 +20,7 @@ import pytest
 import zmq
 
 from gazed.errors import ConfigError
+from gazed.service.bus import payloads
 from gazed.service.bus.events import Topic
 from gazed.service.bus.publisher import EventPublisher
 from gazed.service.bus.relay import (
@@ -108,7 +109,7 @@ async def publish_for(publisher: EventPublisher, seconds: float) -> None:
     try:
         deadline = time.monotonic() + seconds
         while time.monotonic() < deadline:
-            publisher.publish(Topic.PAGE, 0.0, page=1, event="shown")
+            publisher.publish(payloads.page_shown(1, None), 0.0)
             await asyncio.sleep(0.05)
     finally:
         guard.cancel()

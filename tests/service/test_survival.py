@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +17,8 @@ from gazed.config import load_config
 from gazed.detect.sidecar import Sidecar
 from gazed.record.reader import read_recording
 from gazed.service.bus.control import request
+from gazed.service.bus.events import Event
+from gazed.service.bus.payloads import PageAdvanced, SessionEnded
 from gazed.service.session.live import LiveSession
 from gazed.service.session.manager import INTERNAL_ERROR, RECORDING_FAILED_SAY
 from tests.support.live import live_config, of_type, records, start_session
@@ -68,7 +69,7 @@ async def test_text_that_is_not_utf8_is_refused_and_the_daemon_goes_on(
     assert answered == refused
     assert ended.session_id == session
     assert ended.end_reason == "finished"
-    assert daemon.health()["events_unpublishable"] == 0
+    assert daemon.health().events_unpublishable == 0
 
 
 async def test_the_client_refuses_text_that_is_not_utf8_before_sending() -> None:
@@ -147,8 +148,8 @@ async def test_a_mark_after_an_advance_counts_for_the_page_still_on_the_tablet(
     replies: list[asyncio.Task[dict[str, Any]]] = []
     async with stepped(config, {1: "gaze", 2: "gaze"}) as (daemon, _, subscriber):
 
-        def mark_on_advance(topic: str, payload: Mapping[str, Any]) -> None:
-            if topic == "page" and payload["event"] == "advanced" and payload["page"] == 1:
+        def mark_on_advance(event: Event[Any]) -> None:
+            if isinstance(event.payload, PageAdvanced) and event.payload.page == 1:
                 mark = daemon.control.answerer.answer({"cmd": "mark"})
                 replies.append(asyncio.get_running_loop().create_task(mark))
 
@@ -177,8 +178,8 @@ async def test_a_listener_told_a_session_ended_finds_its_recording_whole(tmp_pat
     seen: list[list[dict[str, Any]]] = []
     async with stepped(config) as (daemon, _, _):
 
-        def read_on_ended(topic: str, payload: Mapping[str, Any]) -> None:
-            if topic == "session" and payload["event"] == "ended":
+        def read_on_ended(event: Event[Any]) -> None:
+            if isinstance(event.payload, SessionEnded):
                 (folder,) = (tmp_path / "recordings").iterdir()
                 seen.append(records(folder))  # read at once, as the event comes
 

@@ -223,7 +223,7 @@ def stepped_daemon(
     from gazed.service.daemon import Daemon
 
     daemon = Daemon(config, robot=robot, host=clock, estimator=estimator, taps=[robot.tap])
-    robot.held_back = lambda: int(daemon.health()["frames_rejected"])
+    robot.held_back = lambda: daemon.health().frames_rejected
     robot.in_session = lambda: any(daemon.status()[k] for k in ("session", "calibration"))
     return daemon
 

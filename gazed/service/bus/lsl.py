@@ -32,7 +32,8 @@ from gazed.core.aoi import Aoi
 from gazed.core.clock import FrameClock
 from gazed.core.timebase import to_s
 from gazed.errors import ConfigError
-from gazed.service.bus.events import Topic
+from gazed.service.bus.events import Event, Topic
+from gazed.service.bus.payloads import Gaze
 from gazed.service.host_clock import MONOTONIC, HostClock
 
 log = structlog.get_logger("gazed.lsl")
@@ -92,18 +93,25 @@ class LslTime:
         return t_s + offset_us / 1e6 + self.lsl_minus_host_s
 
 
-def gaze_sample(payload: Mapping[str, Any]) -> list[float]:
-    """A gaze event's channels (:data:`GAZE_CHANNELS`), NaN for a value it lacks."""
-    aoi = float(AOI_CODES[str(payload.get("aoi"))])
-    return [aoi if name == "aoi" else _number(payload.get(name)) for name, _ in GAZE_CHANNELS]
+def gaze_sample(gaze: Gaze) -> list[float]:
+    """A gaze event's channels (:data:`GAZE_CHANNELS`, in its order), NaN for a value it
+    lacks."""
+    return [
+        _number(gaze.yaw),
+        _number(gaze.pitch),
+        _number(gaze.x),
+        _number(gaze.y),
+        float(AOI_CODES[gaze.aoi]),
+        _number(gaze.spread),
+    ]
 
 
-def marker(topic: str, payload: Mapping[str, Any]) -> str:
+def marker(event: Event[Any]) -> str:
     """A marker: the event as ``gazed events --json`` prints it, in one compact line."""
-    return json.dumps({"topic": topic, **payload}, separators=(",", ":"))
+    return json.dumps({"topic": event.topic.value, **event.fields()}, separators=(",", ":"))
 
 
-def _number(value: Any) -> float:
+def _number(value: float | None) -> float:
     return math.nan if value is None else float(value)
 
 
@@ -176,18 +184,18 @@ class LslOutlets:
             config_file=os.environ.get(CONFIG_VARIABLE, ""),
         )
 
-    def on_event(self, topic: str, payload: Mapping[str, Any]) -> None:
+    def on_event(self, event: Event[Any]) -> None:
         """An event as published: a gaze sample, a marker, or nothing (health, calibration)."""
         if self._gaze is None:  # closed: the last events of a shutdown go nowhere
             return
         sample: list[float] | list[str]
-        if topic == Topic.GAZE:
-            outlet, sample = self._gaze, gaze_sample(payload)
-        elif topic in MARKER_TOPICS:
-            outlet, sample = self._markers, [marker(topic, payload)]
+        if isinstance(event.payload, Gaze):
+            outlet, sample = self._gaze, gaze_sample(event.payload)
+        elif event.topic in MARKER_TOPICS:
+            outlet, sample = self._markers, [marker(event)]
         else:
             return
-        stamp = self.time.of(payload.get("t"))
+        stamp = self.time.of(event.t)
         outlet.push_sample(sample, self._pylsl.local_clock() if stamp is None else stamp)
 
     def close(self) -> None:

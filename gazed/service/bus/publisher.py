@@ -12,7 +12,7 @@ import asyncio
 import socket
 import subprocess  # nosec B404
 import sys
-from typing import Any
+from typing import Any, TypeVar
 
 import msgpack
 import structlog
@@ -20,10 +20,12 @@ import structlog
 from gazed.errors import ConfigError, GazedError
 from gazed.logs import worth_logging
 from gazed.service.bus.curve import ServerCurve
-from gazed.service.bus.events import SCHEMA_VERSION, Listener, Topic
+from gazed.service.bus.events import SCHEMA_VERSION, Event, Listener, Payload
 from gazed.service.bus.sockets import check_option, warn_if_exposed
 
 log = structlog.get_logger("gazed.events")
+
+P = TypeVar("P", bound=Payload)
 
 RELAY_START_S = 10.0
 """How long the events relay has to bind and say so (it starts in well under a second)."""
@@ -73,7 +75,7 @@ class EventPublisher:
         return None if self._relay is None else self._relay.pid
 
     def listen(self, listener: Listener) -> None:
-        """Call ``listener(topic, payload)`` for every event, in order (the demo's timeline)."""
+        """Call ``listener(event)`` for every event, in order (the demo's timeline)."""
         self._listeners.append(listener)
 
     def begin(self, session: str) -> None:
@@ -81,14 +83,15 @@ class EventPublisher:
         self.session = session
         self._seq = 0
 
-    def publish(self, topic: Topic, t_s: float | None, **fields: Any) -> dict[str, Any]:
-        """Send one event now, never blocking; returns the payload as sent (``t_s`` None:
-        the frame clock is not known yet, no frame has arrived)."""
-        payload = {"v": SCHEMA_VERSION, "seq": self._seq, "t": t_s, "session": self.session}
-        payload.update(fields)
+    def publish(self, payload: P, t_s: float | None) -> Event[P]:
+        """Send one event now, never blocking: ``payload`` (built by
+        :mod:`gazed.service.bus.payloads`) in this session's envelope; returns the event
+        as sent (``t_s`` None: the frame clock is not known yet, no frame has arrived)."""
+        event = Event(v=SCHEMA_VERSION, seq=self._seq, t=t_s, session=self.session, payload=payload)
+        topic = payload.topic
         self._seq += 1
         try:
-            packed = msgpack.packb(payload, use_bin_type=True)
+            packed = msgpack.packb(event.fields(), use_bin_type=True)
         except (TypeError, ValueError, OverflowError) as why:
             # A value msgpack cannot carry got past the checks of what comes in: the event
             # is not sent, to anyone (its seq stays taken: a gap subscribers can see), and
@@ -101,11 +104,11 @@ class EventPublisher:
                     why=str(why),
                     unpublishable=self.unpublishable,
                 )
-            return payload
+            return event
         self._send(topic.encode(), packed)
         for listener in self._listeners:
             try:
-                listener(topic.value, payload)
+                listener(event)
             except Exception:  # publish runs per frame, in the pipeline: it must go on
                 self.listener_failures += 1
                 if worth_logging(self.listener_failures):
@@ -114,7 +117,7 @@ class EventPublisher:
                         topic=topic.value,
                         failures=self.listener_failures,
                     )
-        return payload
+        return event
 
     def _send(self, topic: bytes, packed: bytes) -> None:
         channel = self._channel

@@ -41,7 +41,7 @@ from gazed.core.timebase import to_s, to_us
 from gazed.errors import RequestError
 from gazed.record import schema
 from gazed.record.writer import Recorder
-from gazed.service.bus.events import Topic
+from gazed.service.bus import payloads
 from gazed.service.host_clock import wait_within
 from gazed.service.pipeline import FrameResult
 from gazed.service.session.stage import Stage
@@ -95,14 +95,16 @@ class Calibration:
     folder: Path | None
     """Its recording, None when recording is off."""
 
+    def event(self) -> payloads.CalibrationFinished:
+        """The ``finished`` event."""
+        return payloads.calibration_finished(
+            self.check_id, self.participant, self.summary, self.folder
+        )
+
     def fields(self) -> dict[str, Any]:
-        """The control reply's fields (besides ``ok``) and the ``finished`` event's."""
-        return {
-            "calibration": self.check_id,
-            "participant": self.participant,
-            **self.summary.fields(),
-            "recording": None if self.folder is None else str(self.folder),
-        }
+        """The control reply's fields (besides ``ok``), the ``finished`` event's but its
+        ``event``."""
+        return {k: v for k, v in self.event().fields().items() if k != "event"}
 
 
 class CalibrationCheck:
@@ -147,7 +149,7 @@ class CalibrationCheck:
         """The whole check; :class:`RequestError` when it cannot be done (no frames, the
         robot gone, too slow)."""
         flusher = None if self.recorder is None else asyncio.create_task(self.recorder.run())
-        self._publish(event="started", participant=self.participant)
+        self._stage.publish(payloads.calibration_started(self.check_id, self.participant), None)
         log.info("calibration check started", calibration=self.check_id)
         bound_s = time_bound_s(self._config)
         try:
@@ -162,7 +164,8 @@ class CalibrationCheck:
         except RequestError as why:
             error = f"calibration check {self.check_id} failed: {why}"
             self._record(self._result(None, error))
-            self._publish(event="failed", participant=self.participant, error=error)
+            failed = payloads.calibration_failed(self.check_id, self.participant, error)
+            self._stage.publish(failed, None)
             log.warning("calibration check failed", calibration=self.check_id, why=str(why))
             await asyncio.shield(self._close(flusher, "failed"))
             raise RequestError(error) from None
@@ -170,7 +173,7 @@ class CalibrationCheck:
             await asyncio.shield(self._close(flusher, "shutdown"))
             raise
         self._record(self._result(calibration.summary, None))
-        self._publish(event="finished", **calibration.fields())
+        self._stage.publish(calibration.event(), None)
         log.info("calibration check finished", **calibration.fields())
         await asyncio.shield(self._close(flusher, "finished"))
         return calibration
@@ -308,10 +311,6 @@ class CalibrationCheck:
     def _record(self, record: schema.Record) -> None:
         if self.recorder is not None:
             self.recorder.write(record)
-
-    def _publish(self, **fields: Any) -> None:
-        fields.setdefault("calibration", self.check_id)
-        self._stage.publish(Topic.CALIBRATION, None, **fields)
 
 
 def config_with_adaptive(config: Config) -> Config:

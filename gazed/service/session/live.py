@@ -30,7 +30,7 @@ from gazed.core.watchdog import PageWatchdog
 from gazed.record import schema
 from gazed.record.schema import Record
 from gazed.record.writer import Recorder
-from gazed.service.bus.events import Topic
+from gazed.service.bus import payloads
 from gazed.service.host_clock import wait_within
 from gazed.service.pipeline import FrameResult
 from gazed.service.scenario_folder import ScenarioFolder
@@ -113,14 +113,8 @@ class LiveSession:
 
     async def run(self) -> None:
         """Show every page in turn until the last one has advanced."""
-        self._publish(
-            Topic.SESSION,
-            None,
-            event="started",
-            participant=self.participant,
-            condition=self.mode.value,
-            pages=len(self._scenario.pages),
-        )
+        started = payloads.session_started(self.participant, self.mode, len(self._scenario.pages))
+        self._stage.publish(started, None)
         while self._clock.offset_us is None:  # the frame clock starts with the first frame
             await self._stage.host.sleep(WAIT_STEP_S)
         previous_us: int | None = None
@@ -146,14 +140,7 @@ class LiveSession:
                     url=self._stage.pages.recorded_url(url),
                 )
             )
-            deadline_us = watchdog.deadline_us
-            self._publish(
-                Topic.PAGE,
-                shown.t_us,
-                page=shown.page,
-                event="shown",
-                deadline=None if deadline_us is None else to_s(deadline_us),
-            )
+            self._stage.publish(payloads.page_shown(shown.page, watchdog.deadline_us), shown.t_us)
             self._checkpoint()
             self._advanced.clear()
             await self._until_advanced(shown.page, watchdog)
@@ -270,22 +257,13 @@ class LiveSession:
         self._record(
             frame.record(sample, page=page, latency_ms=latency_ms, timings_ms=timings_ms, late=late)
         )
-        evidence = self.sequence.evidence()
-        window = None
-        if evidence is not None:
-            window = {
-                "aoi": evidence.target.value,
-                "share": evidence.share,
-                "threshold": evidence.threshold,
-            }
-        self._publish(
-            Topic.GAZE,
-            frame.t_us,
-            **sample.fields(),
-            spread=frame.estimate.spread_deg,
+        gaze = payloads.gaze(
+            sample,
+            spread_deg=frame.estimate.spread_deg,
             latency_ms=latency_ms,
-            window=window,
+            evidence=self.sequence.evidence(),
         )
+        self._stage.publish(gaze, frame.t_us)
 
     def press(self, page: int) -> bool:
         """The tablet button on ``page``; True when it advanced the page."""
@@ -311,7 +289,7 @@ class LiveSession:
         late = not self.sequence.active
         t_us = self.frame_now_us()
         self._record(schema.mark(page, t_us, after_advance=late))
-        self._publish(Topic.MARK, t_us, page=page, **({"after_advance": True} if late else {}))
+        self._stage.publish(payloads.mark(page, after_advance=late), t_us)
         return page
 
     def stop(self, reason: str) -> None:
@@ -325,8 +303,7 @@ class LiveSession:
         for event in events:
             if isinstance(event, StateChanged):
                 self._record(schema.state(event))
-                states = {"from": event.from_state.value, "to": event.to_state.value}
-                self._publish(Topic.STATE, event.t_us, page=event.page, **states)
+                self._stage.publish(payloads.state_changed(event), event.t_us)
                 if event.to_state is State.DISENGAGED and self.mode is Mode.BUTTON:
                     # Shadow mode: the gaze detector's would-be completion of this page.
                     self._record(schema.completion(event.page, event.t_us))
@@ -336,9 +313,7 @@ class LiveSession:
     def _advance(self, event: PageAdvanced) -> None:
         self.advances.append(event)
         self._record(schema.advance(event, acted_us=self.frame_now_us()))
-        self._publish(
-            Topic.PAGE, event.t_us, page=event.page, event="advanced", reason=event.reason.value
-        )
+        self._stage.publish(payloads.page_advanced(event), event.t_us)
         log.info("page advanced", page=event.page, reason=event.reason.value, t=to_s(event.t_us))
         self._checkpoint()
         self._advanced.set()
@@ -351,6 +326,3 @@ class LiveSession:
         """A page boundary: the recording so far goes to the disk (fsync)."""
         if self.recorder is not None:
             self.recorder.checkpoint()
-
-    def _publish(self, topic: Topic, t_us: int | None, **fields: Any) -> None:
-        self._stage.publish(topic, t_us, **fields)

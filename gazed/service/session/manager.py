@@ -35,7 +35,7 @@ from gazed.core.timebase import to_s
 from gazed.errors import OutputError, RequestError
 from gazed.record import schema
 from gazed.record.writer import Recorder
-from gazed.service.bus.events import Topic
+from gazed.service.bus import payloads
 from gazed.service.bus.publisher import EventPublisher
 from gazed.service.host_clock import HostClock
 from gazed.service.pipeline import FrameResult, frame_now_s
@@ -341,7 +341,7 @@ class SessionManager:
             await recorder.close()
             self._recording_error = recorder.error
         self._publisher.publish(
-            Topic.SESSION, frame_now_s(self._clock, self._host), event="ended", reason=reason
+            payloads.session_ended(reason), frame_now_s(self._clock, self._host)
         )
         self._publisher.begin("")  # between sessions
         self._finished.append(session)
@@ -389,14 +389,10 @@ class SessionManager:
             check.on_frame(result, sample, latency_ms=latency_ms)
             if check.recorder is not None:
                 check.recorder.frame_image(result.seq, image)
-        self._publisher.publish(
-            Topic.GAZE,
-            to_s(result.t_us),
-            **sample.fields(),
-            spread=result.estimate.spread_deg,
-            latency_ms=latency_ms,
-            window=None,
+        gaze = payloads.gaze(
+            sample, spread_deg=result.estimate.spread_deg, latency_ms=latency_ms, evidence=None
         )
+        self._publisher.publish(gaze, to_s(result.t_us))
 
     def mark(self) -> tuple[str, int]:
         """The experimenter's mark on the page on screen: (session, page)."""

@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 from gazed.core.clock import FrameClock
 from gazed.core.timebase import to_s
-from gazed.service.bus.events import Topic
+from gazed.service.bus.payloads import TopicPayload
 from gazed.service.bus.publisher import EventPublisher
 from gazed.service.host_clock import HostClock
 from gazed.service.web.tablet import PageServer
@@ -29,9 +28,9 @@ class Stage:
         """Now, on the frame clock."""
         return self.clock.to_frame_time(self.host.now_us())
 
-    def publish(self, topic: Topic, t_us: int | None, **fields: Any) -> None:
+    def publish(self, payload: TopicPayload, t_us: int | None) -> None:
         """Publish an event at ``t_us`` on the frame clock; None: now, as far as the clock
         knows it (no time before the first frame)."""
         if t_us is None:
             t_us = self.clock.frame_time_or_none(self.host.now_us())
-        self.publisher.publish(topic, None if t_us is None else to_s(t_us), **fields)
+        self.publisher.publish(payload, None if t_us is None else to_s(t_us))

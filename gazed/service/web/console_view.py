@@ -13,13 +13,14 @@ from __future__ import annotations
 import math
 import secrets
 from collections import deque
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 from urllib.parse import quote
 
 from gazed.config import Config
-from gazed.service.bus.events import Topic
+from gazed.service.bus import payloads
+from gazed.service.bus.events import Event, Payload, Topic
 from gazed.service.scenario_folder import ScenarioFolder
 
 TRAIL_S = 3.0
@@ -111,77 +112,74 @@ class ConsoleView:
 
     # --- the events -----------------------------------------------------------------
 
-    def on_event(self, topic: str, payload: Mapping[str, Any]) -> None:
+    def on_event(self, event: Event[Any]) -> None:
         """Take one event in (a listener of the event publisher)."""
-        t = _number(payload.get("t"))
-        if topic == Topic.GAZE:
+        t = _number(event.t)
+        payload = event.payload
+        if isinstance(payload, payloads.Gaze):
             self._on_gaze(t, payload)
-        elif topic == Topic.HEALTH:
-            self._health = dict(payload)
-            frames_in = payload.get("frames_in")
-            if isinstance(frames_in, int):
-                now = self._host_s()
-                self._frames_in.append((now, frames_in))
-                self._trim(now)
-        elif topic == Topic.SESSION:
-            self._on_session(t, payload)
-        elif topic == Topic.CALIBRATION:
-            self._calibration = {k: v for k, v in payload.items() if k not in {"v", "seq"}}
-        else:
-            self._on_page_event(topic, t, payload)
-
-    def _on_gaze(self, t: float | None, payload: Mapping[str, Any]) -> None:
-        now = self._host_s()
-        self._processed.append(now)
-        self._trim(now)
-        self._aoi = aoi = str(payload.get("aoi"))
-        if t is None:
-            return
-        x, y = _number(payload.get("x"), 4), _number(payload.get("y"), 4)
-        self._gaze.append((round(t, 3), x, y, aoi))
-        window = payload.get("window")
-        if isinstance(window, Mapping) and self._session is not None:
-            threshold = _number(window.get("threshold"))
-            if threshold is not None:
-                share = _number(window.get("share"), 3)
-                self._evidence.append((round(t, 3), share, threshold, str(window.get("aoi"))))
-
-    def _on_session(self, t: float | None, payload: Mapping[str, Any]) -> None:
-        if payload.get("event") == "started":
-            pages = payload.get("pages")
+        elif isinstance(payload, payloads.Health):
+            self._health = event.fields()
+            now = self._host_s()
+            self._frames_in.append((now, payload.frames_in))
+            self._trim(now)
+        elif isinstance(payload, payloads.SessionStarted):
             self._session = _Session(
-                session=str(payload.get("session")),
-                participant=str(payload.get("participant")),
-                condition=str(payload.get("condition")),
-                pages=pages if isinstance(pages, int) else 0,
+                session=event.session,
+                participant=payload.participant,
+                condition=payload.condition,
+                pages=payload.pages,
                 started=t,
             )
             self._state = None
             self._evidence.clear()
-        elif payload.get("event") == "ended" and self._session is not None:
-            self._session.ended = t
-            self._session.reason = str(payload.get("reason"))
-            self._state = None
+        elif isinstance(payload, payloads.SessionEnded):
+            if self._session is not None:
+                self._session.ended = t
+                self._session.reason = payload.reason
+                self._state = None
+        elif event.topic == Topic.CALIBRATION:
+            self._calibration = {k: v for k, v in event.fields().items() if k not in {"v", "seq"}}
+        else:
+            self._on_page_event(t, payload)
 
-    def _on_page_event(self, topic: str, t: float | None, payload: Mapping[str, Any]) -> None:
+    def _on_gaze(self, t: float | None, gaze: payloads.Gaze) -> None:
+        now = self._host_s()
+        self._processed.append(now)
+        self._trim(now)
+        self._aoi = aoi = gaze.aoi
+        if t is None:
+            return
+        x, y = _number(gaze.x, 4), _number(gaze.y, 4)
+        self._gaze.append((round(t, 3), x, y, aoi))
+        window = gaze.window
+        if window is not None and self._session is not None:
+            threshold = _number(window.threshold)
+            if threshold is not None:
+                share = _number(window.share, 3)
+                self._evidence.append((round(t, 3), share, threshold, window.aoi))
+
+    def _on_page_event(self, t: float | None, payload: Payload) -> None:
+        """A page shown or advanced, a state change, a mark: on the running session's
+        timeline."""
         session = self._session
         if session is None or session.ended is not None:
             return
-        page = payload.get("page")
-        if topic == Topic.PAGE and payload.get("event") == "shown" and isinstance(page, int):
-            session.timeline.append(_Page(page, t, _number(payload.get("deadline"))))
+        if isinstance(payload, payloads.PageShown):
+            session.timeline.append(_Page(payload.page, t, _number(payload.deadline)))
             self._state = "idle"
             self._evidence.clear()
             return
         current = session.timeline[-1] if session.timeline else None
-        if current is None or current.page != page:
+        on_a_page = payloads.PageAdvanced | payloads.StateChanged | payloads.Mark
+        if current is None or not isinstance(payload, on_a_page) or current.page != payload.page:
             return
-        if topic == Topic.PAGE and payload.get("event") == "advanced":
-            current.advanced, current.reason = t, str(payload.get("reason"))
-        elif topic == Topic.STATE:
-            self._state = str(payload.get("to"))
+        if isinstance(payload, payloads.PageAdvanced):
+            current.advanced, current.reason = t, payload.reason
+        elif isinstance(payload, payloads.StateChanged):
+            self._state = payload.to_state
             current.states.append((t, self._state))
-        elif topic == Topic.MARK:
+        elif isinstance(payload, payloads.Mark):
             current.marks.append(t)
 
     # --- the picture ----------------------------------------------------------------
