@@ -387,7 +387,7 @@ import os; os._exit(0)
 def test_a_check_whose_recording_fails_ends_failed_and_is_not_kept(tmp_path: Path) -> None:
     # A file limit above the start record (it holds the whole configuration) and below what
     # the check's frames add to it: the recording fails during the check, not at its start.
-    out = run_result(_FULL_CHECK, str(tmp_path), "9000")
+    out = run_result(_FULL_CHECK, str(tmp_path), "12000")
     assert not out["reply"]["ok"]
     assert "its recording could not be written" in out["reply"]["error"]
     assert "File too large" in out["reply"]["error"]
