@@ -31,7 +31,7 @@ CALIBRATION = ("calibration.settle_s=0.2", "calibration.collect_s=1.0")
 
 
 @contextlib.contextmanager
-def serving(config: Config) -> Iterator[tuple[Daemon, LoopThread]]:
+def serving_daemon(config: Config) -> Iterator[tuple[Daemon, LoopThread]]:
     """The daemon serving on a loop of its own (Selenium blocks the test's thread); stopped,
     within 10 s, on the way out."""
     with LoopThread() as loop:
@@ -68,7 +68,7 @@ def test_the_console_opened_mid_session_follows_it_through_a_robot_drop(
     # Page 2 waits long enough to be looked at, the robot to drop and come back.
     config = live_config(tmp_path, url, 3, timeouts={2: 12.0})
     try:
-        with serving(config) as (daemon, loop):
+        with serving_daemon(config) as (daemon, loop):
             reader = loop.submit(participant(first, {1: "gaze", 2: "timeout"}))
             session = loop.run(start_session(daemon.control.endpoint, participant="p07"))
             wait_for(browser, lambda: daemon.session and daemon.session.sequence.page == 2,
@@ -159,7 +159,7 @@ def test_start_mark_stop_and_the_calibration_check_by_clicks_across_sessions(
         element(browser, f"#{button}").click()
         return wait_text(browser, "reply", lambda t: t.startswith(says), timeout_s)
 
-    with serving(file_config(tmp_path)) as (daemon, _):
+    with serving_daemon(file_config(tmp_path)) as (daemon, _):
         assert daemon.console is not None
         browser.get(daemon.console.url)
         wait_text(browser, "session", "no session yet")
@@ -230,7 +230,7 @@ def test_a_console_beyond_loopback_takes_its_token_and_its_thumbnail_shows_image
     )
     (scenario / "p1.html").write_text('<html><body><p>page 1</p><img id="dot" src="dot.svg">')
     try:
-        with serving(config) as (daemon, loop):
+        with serving_daemon(config) as (daemon, loop):
             loop.run(start_session(daemon.control.endpoint, participant="p07"))
             assert daemon.console is not None
             browser.get(daemon.console.url)

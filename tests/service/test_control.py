@@ -1,16 +1,16 @@
 """The control socket on its own, over real ZeroMQ on loopback: each request in its own
-task, never more than MAX_ANSWERING at once, every reply on its own peer's envelope, and
-one reply however bad the request or the handler's answer."""
+task, never more than MAX_ANSWERING at once, every reply on its own peer's envelope, one
+reply however bad the request or the handler's answer (a hostile one refused unread, one
+past the size cap dropped), and idle connections that never hold it. The paces of marks,
+starts and stops: test_control_pacing.py."""
 
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import json
 import os
 import sys
 import time
-from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
 
@@ -24,11 +24,13 @@ from gazed.service.bus.control import (
     HANDSHAKE_S,
     MAX_ANSWERING,
     MAX_CONNECTIONS,
+    MAX_REQUEST_BYTES,
     ControlServer,
     request,
 )
 from gazed.service.bus.requests import Calibrate, Request, Status
 from gazed.service.descriptors import CONTROL_HELD
+from tests.support.control_server import RecordingHandler, serving
 from tests.support.scripts import IDLE_CONNECTIONS
 from tests.support.streams import until
 
@@ -59,18 +61,6 @@ class Held:
             self.inside -= 1
         client, n = request.participant.split("/")
         return {"ok": True, "client": client, "n": int(n)}
-
-
-@contextlib.asynccontextmanager
-async def serving(handler: Held) -> AsyncIterator[str]:
-    server = ControlServer(zmq.asyncio.Context.instance(), "tcp://127.0.0.1:0", handler)
-    task = asyncio.create_task(server.serve())
-    try:
-        yield server.endpoint
-    finally:
-        task.cancel()
-        await asyncio.gather(task, return_exceptions=True)
-        server.close()
 
 
 def _dealer(endpoint: str) -> zmq.asyncio.Socket:
@@ -137,6 +127,33 @@ async def test_msgpack_whose_text_is_not_utf8_is_refused_as_such(message: dict[s
         "error": "a string in the request: not UTF-8 text (a lone surrogate such as \\ud800, "
         "or bytes that are not UTF-8); every string must be valid UTF-8",
     }
+
+
+async def test_a_hostile_request_within_the_size_cap_is_refused_unread() -> None:
+    handler = RecordingHandler()
+    hostile = {"cmd": "status", "junk": [{}] * 20_000}  # 20,000 maps in 20 KB
+    assert len(msgpack.packb(hostile)) < MAX_REQUEST_BYTES
+    async with serving(handler) as endpoint:
+        for message in (hostile, {"cmd": "status", **{f"k{i}": i for i in range(1000)}}):
+            reply = await request(endpoint, message)
+            assert reply["ok"] is False
+            assert "a request is a small msgpack map" in reply["error"]
+        assert handler.seen == []
+        assert (await request(endpoint, {"cmd": "status"}))["ok"]
+
+
+async def test_an_oversized_request_is_dropped_and_the_server_goes_on() -> None:
+    handler = RecordingHandler()
+    async with serving(handler) as endpoint:
+        socket = _dealer(endpoint)
+        try:
+            await socket.send(msgpack.packb({"cmd": "status", "pad": "x" * MAX_REQUEST_BYTES}))
+            # ZeroMQ drops the peer: no reply, and the server answers the next client.
+            assert (await request(endpoint, {"cmd": "status"}))["ok"]
+            assert not await socket.poll(200)
+        finally:
+            socket.close()
+        assert handler.seen == [Status()]
 
 
 async def _busy_loop() -> None:
@@ -214,15 +231,9 @@ async def test_a_client_is_answered_once_idle_connections_at_the_cap_are_dropped
 
 async def test_ipc_and_inproc_endpoints_are_bound_as_they_are(tmp_path: Path) -> None:
     for endpoint in (f"ipc://{tmp_path}/control", "inproc://gazed-control-test"):
-        server = ControlServer(zmq.asyncio.Context.instance(), endpoint, Held())
-        task = asyncio.create_task(server.serve())
-        try:
-            assert server.endpoint == endpoint
+        async with serving(Held(), endpoint) as bound:
+            assert bound == endpoint
             assert await request(endpoint, {"cmd": "status"}) == {"ok": True}
-        finally:
-            task.cancel()
-            await asyncio.gather(task, return_exceptions=True)
-            server.close()
 
 
 def test_a_control_port_in_use_is_one_line_naming_events_control() -> None:

@@ -9,7 +9,7 @@ import contextlib
 import importlib.util
 import json
 import threading
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -20,21 +20,20 @@ from zmq.utils.monitor import recv_monitor_message
 
 from gazed.config import load_config
 from gazed.errors import ConfigError
-from gazed.service.bus.control import ControlServer, request
+from gazed.service.bus.control import request
 from gazed.service.bus.curve import (
     ClientCurve,
     ServerCurve,
     client_curve,
     make_client,
     server_curve,
-    start_authenticator,
-    stop_authenticator,
 )
 from gazed.service.bus.events import Topic, decode
 from gazed.service.bus.publisher import EventPublisher
-from gazed.service.bus.requests import Request, Status
+from gazed.service.bus.requests import Status
 from tests.support import events
 from tests.support.cli import run_cli
+from tests.support.control_server import RecordingHandler, serving
 from tests.support.streams import free_port, until
 
 NO_REPLY_S = 1.0
@@ -67,34 +66,9 @@ def client_of(client: Path, server: Path) -> ClientCurve:
     return curve
 
 
-class Handler:
-    def __init__(self) -> None:
-        self.seen: list[Request] = []
-
-    async def __call__(self, request: Request) -> dict[str, Any]:
-        self.seen.append(request)
-        return {"ok": True}
-
-
-@contextlib.asynccontextmanager
-async def control_server(curve: ServerCurve, handler: Handler) -> AsyncIterator[str]:
-    context = zmq.asyncio.Context()
-    authenticator = start_authenticator(context, curve)
-    server = ControlServer(context, "tcp://127.0.0.1:0", handler, curve=curve)
-    task = asyncio.create_task(server.serve())
-    try:
-        yield server.endpoint
-    finally:
-        task.cancel()
-        await asyncio.gather(task, return_exceptions=True)
-        server.close()
-        await stop_authenticator(authenticator)
-        context.term()
-
-
 async def test_only_an_allowed_client_key_gets_replies(keys: Path, intruder: Path) -> None:
-    handler = Handler()
-    async with control_server(server_of(keys), handler) as endpoint:
+    handler = RecordingHandler()
+    async with serving(handler, curve=server_of(keys)) as endpoint:
         right = client_of(keys, keys)
         assert (await request(endpoint, {"cmd": "status"}, curve=right))["ok"]
         refused = {
@@ -183,22 +157,16 @@ def serving_in_a_thread(keys: Path) -> Iterator[tuple[str, str]]:
     endpoints: list[str] = []
 
     async def serve() -> None:
-        async_context = zmq.asyncio.Context()
-        authenticator = start_authenticator(async_context, curve)
-        server = ControlServer(async_context, "tcp://127.0.0.1:0", Handler(), curve=curve)
         publisher = EventPublisher("tcp://127.0.0.1:0", curve=curve)
-        task = asyncio.create_task(server.serve())
-        endpoints.extend([server.endpoint, publisher.endpoint])
-        ready.set()
-        while not stop.is_set():
-            publisher.publish(events.health(fps_processed=2.0), None)
-            await asyncio.sleep(0.05)
-        task.cancel()
-        await asyncio.gather(task, return_exceptions=True)
-        server.close()
-        publisher.close()
-        await stop_authenticator(authenticator)
-        async_context.term()
+        try:
+            async with serving(RecordingHandler(), curve=curve) as control:
+                endpoints.extend([control, publisher.endpoint])
+                ready.set()
+                while not stop.is_set():
+                    publisher.publish(events.health(fps_processed=2.0), None)
+                    await asyncio.sleep(0.05)
+        finally:
+            publisher.close()
 
     thread = threading.Thread(target=asyncio.run, args=(serve(),), daemon=True)
     thread.start()

@@ -1,6 +1,6 @@
-"""Fuzz what a client can send (issue 22): every field of every control and console
-request, and every ``gazed detect`` line. Whatever comes in, the daemon and the sidecar go
-on, and every reply is one reply: a map with ``ok`` and, when refused, one line of error.
+"""Fuzz what a client can send: every field of every control and console request, and
+every ``gazed detect`` line. Whatever comes in, the daemon and the sidecar go on, and every
+reply is one reply: a map with ``ok`` and, when refused, one line of error.
 
 The control socket and the console are the real daemon's on the stepped rig
 (tests/support/stepped.py), so that a ``start``, ``mark`` or ``calibrate`` that passes the

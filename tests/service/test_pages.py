@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import asyncio
 import re
-import urllib.error
-import urllib.request
 from pathlib import Path
 
 import pytest
@@ -14,14 +12,7 @@ from gazed.errors import ConfigError
 from gazed.service.scenario_folder import load_scenario, shipped_scenario
 from gazed.service.web.tablet import PageServer, TabletState
 from tests.support.live import write_scenario
-
-
-def _get(url: str, data: bytes | None = None) -> tuple[int, str]:
-    try:
-        with urllib.request.urlopen(url, data=data, timeout=5) as reply:
-            return reply.status, reply.read().decode()
-    except urllib.error.HTTPError as error:
-        return error.code, error.read().decode()
+from tests.support.page_server import fetch
 
 
 async def _serve(tmp_path: Path, state: TabletState, pressed: list[int]) -> PageServer:
@@ -43,11 +34,11 @@ async def test_only_the_scenarios_files_are_served(tmp_path: Path) -> None:
     try:
         url = server.page_url(server.scenario.pages[0], button=False)
         base = url.removesuffix("/p1.html?page=1")
-        status, body = await asyncio.to_thread(_get, url)
+        status, body = await asyncio.to_thread(fetch, url)
         assert status == 200
         assert "page 1" in body
         assert "gazed-button" not in body  # gaze mode: no button
-        status, _ = await asyncio.to_thread(_get, f"{base}/style.css")
+        status, _ = await asyncio.to_thread(fetch, f"{base}/style.css")
         assert status == 200  # an asset of the pages
         for escape in (
             "/../secret.txt",
@@ -56,7 +47,7 @@ async def test_only_the_scenarios_files_are_served(tmp_path: Path) -> None:
             "/missing.html",
             "/scenario.toml",
         ):
-            status, body = await asyncio.to_thread(_get, base + escape)
+            status, body = await asyncio.to_thread(fetch, base + escape)
             assert status == 404, escape
             assert "outside" not in body
     finally:
@@ -72,19 +63,19 @@ async def test_button_mode_pages_post_back(tmp_path: Path) -> None:
         key = keyed.removeprefix(server.base_url + "/")
         assert len(key) >= 22  # at least 128 bits
         assert "/" not in key
-        status, body = await asyncio.to_thread(_get, url)
+        status, body = await asyncio.to_thread(fetch, url)
         assert status == 200
         assert body.index('id="gazed-button"') < body.index("</body>")
         assert 'r.send("page=2")' in body
         assert f'"/{key}/button"' in body
         button_script = body[body.index("<script>") :]
         assert not re.search(r"=>|\blet\b|\bconst\b|\bfetch\(|`", button_script)
-        status, _ = await asyncio.to_thread(_get, f"{keyed}/button", b"page=two")
+        status, _ = await asyncio.to_thread(fetch, f"{keyed}/button", b"page=two")
         assert status == 400
-        status, reply = await asyncio.to_thread(_get, f"{keyed}/button", b"page=2")
+        status, reply = await asyncio.to_thread(fetch, f"{keyed}/button", b"page=2")
         assert (status, reply) == (200, '{"ok": true}')
         assert pressed == [2]
-        status, state = await asyncio.to_thread(_get, f"{keyed}/state")
+        status, state = await asyncio.to_thread(fetch, f"{keyed}/state")
         assert '"page": 2' in state
         assert f'"url": "/{key}/scenario/p2.html?page=2"' in state
     finally:
@@ -94,7 +85,7 @@ async def test_button_mode_pages_post_back(tmp_path: Path) -> None:
 async def test_the_tablet_page_is_plain_es5(tmp_path: Path) -> None:
     server = await _serve(tmp_path, TabletState("", 0, button=False), [])
     try:
-        status, body = await asyncio.to_thread(_get, server.tablet_url())
+        status, body = await asyncio.to_thread(fetch, server.tablet_url())
     finally:
         await server.close()
     assert status == 200

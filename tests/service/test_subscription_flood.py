@@ -1,4 +1,4 @@
-"""Issue 13's subscription flood, over real ZeroMQ on loopback: a subscriber that sends
+"""A subscription flood, over real ZeroMQ on loopback: a subscriber that sends
 hundreds of thousands of subscriptions, from its own process, must neither grow the
 daemon's memory nor keep real subscribers from their events for long."""
 
@@ -30,6 +30,7 @@ from gazed.service.bus.relay import (
     admitted,
 )
 from gazed.service.bus.relay import MAX_CONNECTIONS as RELAY_CONNECTIONS
+from tests.support.hand_clock import HandClock
 from tests.support.scripts import IDLE_CONNECTIONS
 
 FLOOD = 300_000
@@ -175,14 +176,6 @@ async def test_a_relay_that_dies_is_started_again_at_the_same_address() -> None:
     assert publisher.relay_pid is None
 
 
-class Clock:
-    def __init__(self) -> None:
-        self.now = 0.0
-
-    def __call__(self) -> float:
-        return self.now
-
-
 def test_subscriptions_within_the_pace_are_all_applied() -> None:
     """Many real subscribers connecting at once stay under the flood limit: none is reset."""
     context: zmq.Context[Any] = zmq.Context()
@@ -193,7 +186,7 @@ def test_subscriptions_within_the_pace_are_all_applied() -> None:
         1000,
         None,
         on_flood=lambda n, who: floods.append((n, who)),
-        clock=Clock(),
+        clock=HandClock(),
     )
     readers = []
     try:

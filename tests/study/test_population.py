@@ -107,7 +107,9 @@ def test_a_reader_who_never_looks_back_by_share_times_out_everywhere() -> None:
         ({"speech_tablet": 0.7, "speech_away": 0.4}, "speech_tablet \\+ speech_away"),
     ],
 )
-def test_new_profile_knobs_are_bounded(knobs: dict[str, float], expected: str) -> None:
+def test_the_speech_and_lookback_share_knobs_are_bounded(
+    knobs: dict[str, float], expected: str
+) -> None:
     with pytest.raises(ValueError, match=expected):
         Profile(**knobs)  # type: ignore[arg-type]
 
