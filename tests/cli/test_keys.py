@@ -4,17 +4,13 @@ to put in the configuration."""
 from __future__ import annotations
 
 import os
-import stat
 from pathlib import Path
 
 import zmq.auth
 
 from gazed.config import load_config
 from tests.support.cli import run_cli
-
-
-def mode(path: Path) -> int:
-    return stat.S_IMODE(path.stat().st_mode)
+from tests.support.paths import file_mode
 
 
 def test_keys_new_makes_private_files_and_prints_the_config(tmp_path: Path) -> None:
@@ -27,9 +23,9 @@ def test_keys_new_makes_private_files_and_prints_the_config(tmp_path: Path) -> N
     assert result.code == 0, result.err
     files = sorted(p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.is_file())
     assert files == ["client.key_secret", "clients/client.key", "server.key", "server.key_secret"]
-    assert mode(folder) == 0o700
-    assert mode(folder / "clients") == 0o700
-    assert {mode(folder / f) for f in files} == {0o600}
+    assert file_mode(folder) == 0o700
+    assert file_mode(folder / "clients") == 0o700
+    assert {file_mode(folder / f) for f in files} == {0o600}
     # The allowed clients are the client's public key, never the server's.
     allowed = zmq.auth.load_certificates(folder / "clients")
     client_public, client_secret = zmq.auth.load_certificate(folder / "client.key_secret")

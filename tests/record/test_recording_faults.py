@@ -1,6 +1,6 @@
-"""Recordings are private, hold no secret, fail cleanly and stay bounded (issue 13, part 3):
-folder and file modes, the robot's password kept out, a write that fails (file too large
-under ``RLIMIT_FSIZE``, in a subprocess), the recording folder's room, the images queue."""
+"""Recordings are private, hold no secret, fail cleanly and stay bounded: folder and file
+modes, the robot's password kept out, a write that fails (file too large under
+``RLIMIT_FSIZE``, in a subprocess), the recording folder's room, the images queue."""
 
 from __future__ import annotations
 
@@ -8,7 +8,6 @@ import ctypes
 import json
 import os
 import resource
-import stat
 import subprocess
 import sys
 from pathlib import Path
@@ -24,14 +23,11 @@ from gazed.record import schema
 from gazed.record.writer import IMAGES_QUEUED, Recorder, check_room
 from robot_adapters.pepper import PASSWORD_VARIABLE, PepperAdapter
 from tests.support.live import need_qi
+from tests.support.paths import file_mode
 from tests.support.scripts import ignore_file_size_signal, run_result
 
 ROOT = Path(__file__).resolve().parents[2]
 SECRET = "hunter2-not-for-recordings"
-
-
-def _mode(path: Path) -> int:
-    return stat.S_IMODE(path.stat().st_mode)
 
 
 def _recorder(root: Path, *, frames: bool = False, toml: str = "") -> Recorder:
@@ -52,11 +48,11 @@ def test_folders_are_0700_and_files_0600_whatever_the_umask(tmp_path: Path) -> N
         os.umask(old)
     folder = root / "s1"
     for made in (tmp_path / "made", root, folder, folder / "frames"):
-        assert _mode(made) == 0o700, made
+        assert file_mode(made) == 0o700, made
     files = [p for p in folder.rglob("*") if p.is_file()]
     assert {p.name for p in files} >= {"config.toml", "meta.json", "session.jsonl", "00000007.jpg"}
     for file in files:
-        assert _mode(file) == 0o600, file
+        assert file_mode(file) == 0o600, file
 
 
 def test_the_robot_password_is_nowhere_in_a_recording(tmp_path: Path) -> None:

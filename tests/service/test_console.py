@@ -9,7 +9,6 @@ import contextlib
 import json
 import os
 import socket
-import stat
 from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
@@ -34,6 +33,7 @@ from gazed.vision.estimator import GazeEstimate
 from gazed.vision.faces import Face
 from tests.support import events
 from tests.support.live import write_scenario
+from tests.support.paths import file_mode
 from tests.support.streams import closed_by_the_server, until
 
 
@@ -343,7 +343,7 @@ def test_the_demos_token_file_is_its_users_alone_whatever_the_umask(tmp_path: Pa
         os.umask(old_umask)
     path = tmp_path / "console-token"
     assert keys == [f"console.token_file={json.dumps(str(path))}"]
-    assert stat.S_IMODE(path.stat().st_mode) == 0o600
+    assert file_mode(path) == 0o600
     assert read_token(str(path)) == token
 
 

@@ -64,6 +64,11 @@ def usual_umask() -> Iterator[None]:
         os.umask(old)
 
 
+def file_mode(path: Path) -> int:
+    """The permission bits of ``path`` (``0o600``, say)."""
+    return stat.S_IMODE(path.stat().st_mode)
+
+
 def modes(root: Path) -> dict[Path, int]:
     """The permission bits of ``root`` and of everything under it."""
-    return {p: stat.S_IMODE(p.stat().st_mode) for p in (root, *root.rglob("*"))}
+    return {p: file_mode(p) for p in (root, *root.rglob("*"))}
