@@ -1,4 +1,5 @@
-"""The fixtures every test may use; the helpers are in tests/support/."""
+"""The fixtures every test may use, and the ``needs_qi`` marker; the helpers are in
+tests/support/."""
 
 from __future__ import annotations
 
@@ -8,15 +9,41 @@ from typing import Any
 import pytest
 import structlog
 
+NEEDS_QI = "needs the pepper extra (qi)"
+"""Why a test that needs ``qi`` skipped: the mock robot serves with it, the Pepper adapter
+talks through it, and the README's test command installs it (the dev extra holds pepper)."""
+
+
+def skip_without_qi() -> None:
+    """Skip the test where ``qi`` cannot be imported: not installed (no wheel for this
+    platform or Python), or installed and failing to load, which raises ImportError, not the
+    ModuleNotFoundError that ``pytest.importorskip`` alone skips for."""
+    pytest.importorskip("qi", reason=NEEDS_QI, exc_type=ImportError)
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line(
+        "markers", f"needs_qi: the test {NEEDS_QI}; it skips, saying so, without it"
+    )
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_setup(item: pytest.Item) -> None:
+    # Before the test's fixtures are set up: a fixture that starts the mock robot would
+    # fail without qi rather than skip.
+    if item.get_closest_marker("needs_qi") is not None:
+        skip_without_qi()
+
 
 @pytest.fixture
 def robot() -> Iterator[Any]:
-    """The mock robot on a free loopback port, showing dark frames (a look at its face)."""
+    """The mock robot on a free loopback port, showing dark frames (a look at its face);
+    the test skips without qi."""
     from robot_adapters.mock_robot import MockRobot
-    from tests.support.live import FPS, need_qi
+    from tests.support.live import FPS
     from tests.support.models import FACE_GREY, grey_frames
 
-    need_qi()
+    skip_without_qi()
     mock = MockRobot(grey_frames(FACE_GREY), fps=FPS)
     mock.start("tcp://127.0.0.1:0")
     yield mock

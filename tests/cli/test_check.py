@@ -15,8 +15,6 @@ from typing import Any
 
 import pytest
 
-pytest.importorskip("qi", reason="the mock robot needs qi (pip install 'gazed[pepper]')")
-
 from gazed.checksum import sha256_of
 from gazed.config import to_toml
 from robot_adapters.mock_robot import MockRobot
@@ -25,6 +23,8 @@ from tests.support.live import FPS, live_config
 from tests.support.models import FACE_GREY, grey_frames
 from tests.support.paths import asset
 from tests.support.streams import free_port
+
+pytestmark = pytest.mark.needs_qi
 
 CHECKS = (
     "configuration",

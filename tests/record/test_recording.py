@@ -12,8 +12,6 @@ from typing import Any
 
 import pytest
 
-pytest.importorskip("qi", reason="the mock robot needs qi (pip install 'gazed[pepper]')")
-
 from gazed.core.pages import Mode
 from gazed.errors import MissingFileError, RecordingError
 from gazed.record.reader import read_recording
@@ -33,6 +31,8 @@ from tests.support.live import (
 from tests.support.models import FACE_GREY, grey_frames
 from tests.support.paths import REPO
 from tests.support.streams import until
+
+pytestmark = pytest.mark.needs_qi
 
 
 async def _record(

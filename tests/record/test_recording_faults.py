@@ -22,7 +22,6 @@ from gazed.errors import OutputError
 from gazed.record import schema
 from gazed.record.writer import IMAGES_QUEUED, Recorder, check_room
 from robot_adapters.pepper import PASSWORD_VARIABLE, PepperAdapter
-from tests.support.live import need_qi
 from tests.support.paths import file_mode
 from tests.support.scripts import ignore_file_size_signal, run_result
 
@@ -254,10 +253,10 @@ import os; os._exit(0)
 """
 
 
+@pytest.mark.needs_qi
 def test_a_full_disk_mid_session_stops_it_cleanly_and_the_next_one_starts(
     tmp_path: Path,
 ) -> None:
-    need_qi()
     out = run_result(_FULL_DAEMON, str(tmp_path), "40000")
     assert out["ended"] == ["recording_failed"]
     assert 0 < out["pages"] < 40  # stopped mid-session

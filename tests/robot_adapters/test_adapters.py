@@ -58,7 +58,6 @@ def _folder(folder: Path, frames: int = 5) -> Path:
 
 def _pepper(tmp: Path, stack: contextlib.ExitStack) -> RobotAdapter:
     """Pepper over real qi, against the mock robot serving the same video."""
-    pytest.importorskip("qi", reason="the Pepper adapter needs qi (the pepper extra)")
     from robot_adapters.mock_robot import MockRobot, load_frames
     from robot_adapters.pepper import PepperAdapter
 
@@ -82,7 +81,13 @@ def stack() -> Iterator[contextlib.ExitStack]:
         yield cleanup
 
 
-@pytest.mark.parametrize("name", sorted(ADAPTERS))
+@pytest.mark.parametrize(
+    "name",
+    [
+        pytest.param(name, marks=pytest.mark.needs_qi) if name.startswith("pepper") else name
+        for name in sorted(ADAPTERS)
+    ],
+)
 async def test_the_adapter_contract(name: str, tmp_path: Path, stack: contextlib.ExitStack) -> None:
     adapter = ADAPTERS[name](tmp_path, stack)
     # Only a robot on the network (one a check probes first) keeps its own (steppable)

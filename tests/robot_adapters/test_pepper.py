@@ -12,12 +12,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("qi", reason="the Pepper adapter needs qi (the pepper extra)")
-
 from robot_adapters.base import AdapterError
 from robot_adapters.mock_robot import Faults, MockRobot
 from robot_adapters.pepper import PepperAdapter, decode_image
 from tests.support.streams import free_port, take, until
+
+pytestmark = pytest.mark.needs_qi
 
 
 def _frames(count: int = 8) -> list[np.ndarray]:

@@ -12,7 +12,7 @@ import pytest
 
 from tests.support.paths import REPO
 
-pytest.importorskip("qi", reason="the mock robot needs qi (pip install 'gazed[pepper]')")
+pytestmark = pytest.mark.needs_qi
 
 
 def test_three_sessions_meet_every_target() -> None:

@@ -13,8 +13,6 @@ from typing import Any
 
 import pytest
 
-pytest.importorskip("qi", reason="the mock robot needs qi (pip install 'gazed[pepper]')")
-
 from gazed.cli.event_lines import format_event
 from gazed.config import Config, load_config
 from gazed.service.bus.control import request
@@ -37,6 +35,8 @@ from tests.support.live import (
 from tests.support.models import FACE_GREY, TABLET_GREY, grey_frames
 from tests.support.scripts import run_result
 from tests.support.streams import free_port, until
+
+pytestmark = pytest.mark.needs_qi
 
 CHECK = ("calibration.settle_s=0.2", "calibration.collect_s=1.0")
 """A short check: a second of frames at each target."""

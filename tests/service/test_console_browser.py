@@ -21,7 +21,7 @@ from gazed.config import Config
 from gazed.service.daemon import Daemon
 from robot_adapters.mock_robot import MockRobot
 from tests.support.browser import LoopThread, element, js_errors, wait_for, wait_text
-from tests.support.live import FPS, live_config, need_qi, participant, start_session
+from tests.support.live import FPS, live_config, participant, start_session
 from tests.support.models import FACE_GREY, grey_frames
 from tests.support.streams import free_port, until
 
@@ -55,12 +55,12 @@ def number(text: str) -> float:
     return float(text.split(maxsplit=1)[0])
 
 
+@pytest.mark.needs_qi
 def test_the_console_opened_mid_session_follows_it_through_a_robot_drop(
     tmp_path: Path, browser: Any
 ) -> None:
     from selenium.webdriver.common.by import By
 
-    need_qi()
     url = f"tcp://127.0.0.1:{free_port()}"
     first = MockRobot(grey_frames(FACE_GREY), fps=FPS)
     first.start(url)
@@ -193,6 +193,7 @@ def test_start_mark_stop_and_the_calibration_check_by_clicks_across_sessions(
         assert js_errors(browser) == []
 
 
+@pytest.mark.needs_qi  # the daemon's robot is Pepper, whose adapter imports qi to connect
 async def test_console_off_serves_nothing(tmp_path: Path) -> None:
     port = free_port()
     settings = ("console.enabled=false", f'console.listen="127.0.0.1:{port}"')
@@ -208,10 +209,10 @@ async def test_console_off_serves_nothing(tmp_path: Path) -> None:
         await asyncio.wait_for(task, 10)
 
 
+@pytest.mark.needs_qi
 def test_a_console_beyond_loopback_takes_its_token_and_its_thumbnail_shows_images(
     tmp_path: Path, browser: Any
 ) -> None:
-    need_qi()
     robot = MockRobot(grey_frames(FACE_GREY), fps=FPS)
     robot.start("tcp://127.0.0.1:0")
     token = "a-token-of-the-test-0123456789"

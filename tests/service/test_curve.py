@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import importlib.util
 import json
 import threading
 from collections.abc import Iterator
@@ -304,10 +303,6 @@ def test_a_secret_file_that_is_not_a_key_is_one_config_error(keys: Path) -> None
         server_curve(str(keys / "junk"), str(keys / "clients"))
 
 
-@pytest.mark.skipif(
-    importlib.util.find_spec("qi") is None,
-    reason="the mock robot needs qi (pip install 'gazed[pepper]')",
-)
 async def test_the_daemon_serves_only_the_allowed_key(
     tmp_path: Path, robot: Any, keys: Path, intruder: Path
 ) -> None:

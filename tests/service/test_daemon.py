@@ -10,8 +10,6 @@ from typing import Any
 
 import pytest
 
-pytest.importorskip("qi", reason="the mock robot needs qi (pip install 'gazed[pepper]')")
-
 from gazed.service.daemon import Daemon
 from robot_adapters.mock_robot import MockRobot
 from tests.support.live import (
@@ -28,6 +26,8 @@ from tests.support.live import (
 )
 from tests.support.models import FACE_GREY, grey_frames
 from tests.support.streams import free_port, until
+
+pytestmark = pytest.mark.needs_qi
 
 
 @pytest.mark.parametrize("kind", KINDS)

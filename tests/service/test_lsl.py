@@ -231,7 +231,6 @@ class Heard:
 async def test_a_session_reaches_real_inlets_in_order_and_on_time(
     tmp_path: Path, robot: Any
 ) -> None:
-    pytest.importorskip("qi", reason="the mock robot needs qi (pip install 'gazed[pepper]')")
     from gazed.service.daemon import Daemon
 
     # Page 1 is read by gaze (time enough on a loaded machine), page 2 is marked, then

@@ -15,8 +15,6 @@ from typing import Any
 
 import pytest
 
-pytest.importorskip("qi", reason="the mock robot needs qi (pip install 'gazed[pepper]')")
-
 from gazed.config import to_toml
 from gazed.service.daemon import SHUTDOWN_S, Daemon
 from tests.support.cli import run_cli
@@ -31,6 +29,8 @@ from tests.support.live import (
 )
 from tests.support.paths import REPO
 from tests.support.streams import free_port, until
+
+pytestmark = pytest.mark.needs_qi
 
 
 def _start(tmp_path: Path, robot_url: str, *extra: str) -> tuple[subprocess.Popen[bytes], Path]:

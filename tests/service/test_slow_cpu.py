@@ -11,8 +11,6 @@ from typing import Any
 
 import pytest
 
-pytest.importorskip("qi", reason="the mock robot needs qi (pip install -e '.[dev]')")
-
 from gazed.service.daemon import Daemon
 from gazed.service.pipeline import RATE_WINDOW_S
 from gazed.vision.estimator import Estimator, GazeEstimate, estimator_from_config
@@ -20,6 +18,8 @@ from gazed.vision.preprocess import Image
 from tests.support.live import live_config, running, start_session
 from tests.support.live import participant as reader
 from tests.support.streams import until
+
+pytestmark = pytest.mark.needs_qi
 
 FRAME_S = 0.3
 """What each frame's inference takes: about a 2-core AVX2 laptop's fp32 L2CS."""

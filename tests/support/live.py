@@ -11,7 +11,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import pytest
 import zmq
 import zmq.asyncio
 
@@ -31,11 +30,6 @@ if TYPE_CHECKING:
     from gazed.service.daemon import Daemon
 
 FPS = 20
-
-
-def need_qi() -> None:
-    """Skip the calling test where qi, which the mock robot serves with, is not installed."""
-    pytest.importorskip("qi", reason="the mock robot needs qi (pip install -e '.[dev]')")
 
 
 LOOK_AT_TABLET_S = 0.6
