@@ -1,35 +1,9 @@
 """The control socket (``events.control``): msgpack maps in, msgpack maps out.
 
-Requests are ``{"cmd": "status"}``, ``{"cmd": "start", "participant": ..., "condition":
-"gaze" | "button", "calibration": true | false}``, ``{"cmd": "stop"}``, ``{"cmd": "mark"}``
-(the experimenter's key press: the participant finished reading the page on screen now) and
-``{"cmd": "calibrate", "participant": ...}`` (the calibration check, between sessions);
-replies are ``{"ok": true, ...}`` or ``{"ok": false, "error": "..."}``. A ROUTER socket
-serves REQ and DEALER clients alike, and every request, however malformed, gets exactly one
-reply: no client can leave the socket stuck. Each request is answered in its own task, so a
-check that takes seconds holds up no other request (a DEALER client that sends several gets
-the replies in the order they are ready, each on its own envelope). At most
-:data:`MAX_ANSWERING` are in hand at once: past that the socket is not read until one is
-answered, so a client that floods requests is held back by ZeroMQ's queues instead of
-making the daemon hold a task per request.
-
-libzmq accepts every TCP connection in its own thread, before any handshake, CURVE or not,
-and faster than the event loop can count them: so on a ``tcp://`` address the ROUTER binds
-a private ``ipc://`` endpoint instead, in a folder of its own (0700), and gazed's own gated
-listener (:func:`gazed.service.connection_gate.pipe`) accepts the TCP connections and pipes
-them to it byte for byte (CURVE goes through unchanged). It pipes at most
-:data:`MAX_CONNECTIONS` at once and closes one more as it accepts it, so idle
-connections cannot take the daemon's descriptors; each has :data:`HANDSHAKE_S` to complete
-its handshake (libzmq's default is 30 s), after which libzmq closes it and the pipe its TCP
-end. A connection that has greeted may stay idle: a long-lived DEALER client is legitimate.
-``ipc://`` and ``inproc://`` addresses are local already, and bound as they are.
-
-A request is at most :data:`MAX_REQUEST_BYTES` and unpacked within :data:`UNPACK_LIMITS`
-(a request is a small flat map), so decoding one is bounded in memory and time and is done
-on the loop; :mod:`gazed.service.bus.requests` then makes it a typed request, or refuses
-it. ``start``, ``stop`` and ``mark`` are paced (:data:`PACES`): one past its pace is
-refused with ``ok = false`` and the reason, and the handler never sees it, so no script
-can write marks faster than an experimenter presses a key, nor start sessions in a loop.
+A ROUTER serves REQ and DEALER clients alike and gives every request, however malformed,
+exactly one reply, each in its own task, at most :data:`MAX_ANSWERING` at once. On a
+``tcp://`` address gazed's own gated listener (:func:`gazed.service.connection_gate.pipe`)
+accepts the connections for it (docs/events.md, "Control"; docs/security.md, "Control and events").
 """
 
 from __future__ import annotations
@@ -140,7 +114,9 @@ class Answerer:
 
     async def reply(self, parsed: Request | Refusal) -> dict[str, Any]:
         """The reply to what :func:`parse_request` made of a map. A paced command is paced
-        first, its fields refused or not, and a refusal gives its token back."""
+        first, its fields refused or not: one past its pace (:data:`PACES`) never reaches
+        the handler, so no script can mark faster than an experimenter presses a key, nor
+        start sessions in a loop. A refusal gives its token back."""
         command = parsed.command
         pace = None if command is None else self._paces.get(command)
         try:
@@ -297,7 +273,9 @@ def _packed(reply: dict[str, Any]) -> bytes:
 
 
 def unpack_request(body: list[bytes]) -> dict[Any, Any]:
-    """The map a message body holds, or :class:`RequestError`."""
+    """The map a message body holds, or :class:`RequestError`. Done on the loop: the body is
+    at most :data:`MAX_REQUEST_BYTES` and unpacked within :data:`UNPACK_LIMITS`, so decoding
+    it is bounded in memory and time."""
     if len(body) != 1:
         raise RequestError(f"a request is one msgpack map, got {len(body)} message parts")
     try:

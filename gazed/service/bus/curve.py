@@ -1,12 +1,9 @@
 """CURVE on the events and control sockets: keys, the server side, the client side.
 
-ZeroMQ's CURVE encrypts a connection and authenticates both ends by their key pairs
-(docs/security.md). The daemon's sockets are CURVE servers with the key pair of
-``events.curve_server_secret``; a ZAP authenticator (pyzmq's :mod:`zmq.auth`, one per
-ZeroMQ context: the handshake asks the context's own) lets in only the clients whose public
-keys are in ``events.curve_allowed_clients``. A client's socket is a CURVE client with its
-own key pair and the server's public key. Key files are those of
-:func:`zmq.auth.create_certificates` (``gazed keys new``).
+The daemon's sockets are CURVE servers with the key pair of ``events.curve_server_secret``;
+a ZAP authenticator (pyzmq's :mod:`zmq.auth`, one per ZeroMQ context: the handshake asks the
+context's own) lets in only the public keys in ``events.curve_allowed_clients``. Key files
+are those of ``gazed keys new`` (docs/security.md, "CURVE step by step").
 """
 
 from __future__ import annotations

@@ -1,20 +1,9 @@
-"""Lab Streaming Layer outlets (``lsl.enabled``, docs/events.md): the gaze and the markers.
+"""Lab Streaming Layer outlets (``lsl.enabled``): the gaze and the markers.
 
-Two outlets, fed by :meth:`gazed.service.bus.publisher.EventPublisher.listen` on the event loop:
-``gazed-gaze`` (type ``Gaze``, one sample per gaze event, at the frame rate) and
-``gazed-markers`` (type ``Markers``, irregular, one JSON string per session start and end,
-page shown and advanced, state change and mark). Each sample is stamped with its event's
-``t`` moved from the frame clock to LSL's clock, so LabRecorder lines it up with the other
-streams of the lab. pylsl (the ``lsl`` extra, which ships liblsl) is imported only here,
-and only when the outlets are opened.
-
-The outlets are open to the network, unauthenticated: liblsl (1.18) serves every stream on
-every interface (TCP and UDP from port 16572) whatever its configuration says, and answers
-whoever asks for the streams of a host it knows. ``lsl.config_file`` hands liblsl its own
-settings (``LSLAPICFG``), of which ``lab.SessionID`` keeps the streams from every inlet of
-another session id and ``multicast.ResolveScope = machine`` keeps discovery on this
-machine; neither is authentication, so gazed says so when the outlets open
-(docs/security.md).
+:class:`LslOutlets`, fed by :meth:`gazed.service.bus.publisher.EventPublisher.listen` on the
+event loop, stamps each sample with its event's ``t`` on LSL's clock. pylsl (the ``lsl``
+extra) is imported only here, when the outlets open; they are open to the network,
+unauthenticated (docs/events.md and docs/security.md, "Lab Streaming Layer").
 """
 
 from __future__ import annotations

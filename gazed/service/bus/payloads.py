@@ -1,10 +1,9 @@
-"""Every event's payload (docs/events.md, Topics), each topic and kind built in one place.
+"""Every event's payload (docs/events.md, "Messages"), each topic and kind built in one place.
 
 A builder returns a frozen payload: its topic, its fields in their order on the wire, with
 their units; the :class:`~gazed.service.bus.publisher.EventPublisher` stamps the envelope
-(:class:`~gazed.service.bus.events.Event`) and sends :meth:`Event.fields`. A topic with
-several shapes has one class per kind, told apart by its ``event`` field.
-:func:`read` is the reader's side: a decoded message as its typed event.
+(:class:`~gazed.service.bus.events.Event`). A topic with several shapes has one class per
+kind, told apart by its ``event`` field; :func:`read` is the reader's side.
 """
 
 from __future__ import annotations

@@ -1,9 +1,9 @@
-"""Live events on a ZeroMQ XPUB socket: multipart ``[topic, msgpack map]`` (docs/events.md).
+"""Live events on the events socket (a ZeroMQ XPUB the events relay holds): multipart
+``[topic, msgpack map]`` (docs/events.md).
 
 Every payload carries ``v`` (the schema version), ``seq`` (one counter per session, across
-topics), ``t`` (seconds on the frame clock) and ``session``. Sending never waits: a
-subscriber that does not keep up loses messages beyond the high-water mark, the pipeline
-never slows down for it.
+topics), ``t`` (seconds on the frame clock) and ``session``. Sending never waits: a slow
+subscriber loses messages beyond the high-water mark, the pipeline never slows down for it.
 """
 
 from __future__ import annotations

@@ -1,31 +1,9 @@
 """The events relay: the process that holds the events socket, so that what subscribers do
-cannot grow the daemon (docs/events.md, docs/security.md).
+cannot grow the daemon (docs/security.md, "Subscription floods").
 
-ZeroMQ takes in every subscription message a subscriber sends, without bound and in its own
-I/O thread (libzmq keeps them in the socket's subscription table, even with
-``XPUB_MANUAL``): one subscriber sending a million distinct subscriptions raised a daemon
-by 117 MB here, and the issue's by 3 GB, for good. So the daemon never binds the events
-socket itself: it starts this process (``python -m gazed.service.bus.relay FD``), hands it the
-socket's settings and then every event over a Unix socket pair, and the relay publishes
-them on an XPUB. Here:
-
-- only subscriptions that can match a topic are applied, and more than
-  :data:`FLOOD_PER_S` subscription messages in a second is a flood: the socket is closed,
-  which frees all ZeroMQ had taken in, and bound again at the same address (subscribers
-  reconnect and subscribe again by themselves);
-- at most :data:`MAX_CONNECTIONS` connections, each with :data:`HANDSHAKE_S` to complete
-  its handshake (libzmq accepts every connection first, and waited 30 s): at the cap the
-  socket is reset the same way, so idle connections cannot take the relay's descriptors;
-- the process's data is capped at :data:`DATA_LIMIT_MB` (``RLIMIT_DATA``), so a flood
-  faster than that reset ends the relay, not the daemon, and the daemon starts a new one.
-
-The relay reports to the daemon on the same socket pair (:func:`report`): that it is bound,
-that it could not bind, that it reset the socket, or how many connections the socket has
-now (its monitor's events); it exits when the daemon closes its end, after at most
-:data:`LAST_EVENTS_S` for the events still queued to go out. It ignores SIGINT and SIGTERM:
-a Ctrl-C in the terminal and systemd's ``KillMode=control-group`` signal the whole process
-group, and the daemon's last events (``session ended``, reason ``shutdown``) come after its
-signal; the relay outlives them, and a daemon that dies closes the pipe all the same.
+The daemon starts it (``python -m gazed.service.bus.relay FD``) and hands it the socket's
+settings, then every event, over a Unix socket pair; the relay publishes them on a guarded
+XPUB (:class:`GuardedPublisher`), reports back on the pair and exits when the daemon closes it.
 """
 
 from __future__ import annotations
@@ -86,15 +64,17 @@ def admitted(subscription: bytes) -> bool:
 
 
 def report(channel: sockets.socket, **fields: Any) -> None:
-    """Tell the daemon something (one msgpack map per packet)."""
+    """Tell the daemon something (one msgpack map per packet): that the socket is bound,
+    that it could not be, that it was reset (a flood, the connections' cap), or how many
+    connections it has now (its monitor's events)."""
     channel.send(msgpack.packb(fields))
 
 
 class GuardedPublisher:
     """The XPUB that applies only subscriptions that can match a topic, and is reset on a
-    flood (see the module). ``clock`` (seconds, monotonic) times the flood window;
-    ``on_flood(floods, address)`` is told of each reset, with the address that sent most of
-    the flood (None when unknown)."""
+    flood (docs/security.md, "Subscription floods"). ``clock`` (seconds, monotonic) times
+    the flood window; ``on_flood(floods, address)`` is told of each reset, with the address
+    that sent most of the flood (None when unknown)."""
 
     def __init__(
         self,
@@ -345,7 +325,10 @@ def forward(channel: sockets.socket, publisher: GuardedPublisher) -> bool:
 
 def main(argv: list[str]) -> int:
     """``python -m gazed.service.bus.relay FD``: FD is the relay's end of the socket pair."""
-    # The group's signals are the daemon's to act on; the relay ends with its channel.
+    # The group's signals are the daemon's to act on: a Ctrl-C and systemd's
+    # KillMode=control-group signal the whole group, and the daemon's last events (session
+    # ended, reason shutdown) come after its signal. The relay outlives them and ends with
+    # its channel, which a daemon that dies closes all the same.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     limit = DATA_LIMIT_MB << 20

@@ -1,11 +1,9 @@
 """The control requests' contract: one frozen dataclass per command, and the one parser that
 makes them from a received map (the control socket's msgpack, the console's JSON).
 
-Every check of a request is the parser's, done once: its text (:mod:`gazed.text`), its
-command and its fields' types and sizes. What it returns is a typed request, which the
-daemon's one handler of that command answers, or a :class:`Refusal` with the line the
-client gets. A client builds the same classes and sends their :meth:`message`; it checks
-nothing itself, the daemon does. The wire is docs/events.md, "Control".
+The parser makes every check once (text, command, fields' types and sizes) and returns a
+typed request, which the daemon's one handler of that command answers, or a :class:`Refusal`;
+a client sends a class's :meth:`message` and checks nothing (docs/events.md, "Control").
 """
 
 from __future__ import annotations
