@@ -1,20 +1,9 @@
 """The gate every connection to one of gazed's TCP listeners passes first: the tablet's
-pages and the console before aiohttp sees it, the control socket before libzmq does
-(docs/security.md).
+pages and the console before aiohttp sees it (:class:`ConnectionGate`), the control socket
+before libzmq does (:func:`pipe`).
 
-A listener serves at most ``max_connections`` at once: one more is answered 503 at once and
-closed, and past as many again waiting for their answer, dropped unanswered, so a flood
-holds at most twice the cap in descriptors, and :data:`BACKLOG` more for a moment. A client
-the listener does not serve gets 403
-the same way. A connection idle for ``idle_timeout_s``, or still sending its request's
-headers then, is closed: aiohttp's keep-alive timeout runs from a connection's start until
-its first request is whole, so it is the idle and the header timeout in one.
-
-The control socket's listener is :func:`pipe`: libzmq accepts every TCP connection in its
-own thread, before any handshake and beyond any count the event loop could keep, so the
-ROUTER binds a private unix socket and gazed accepts its TCP connections itself. At most
-``max_connections`` are piped to the unix socket at once, byte for byte (CURVE goes
-through unchanged), and one more is closed as it is accepted, never handed on.
+A listener serves at most ``max_connections`` at once and refuses the rest as it accepts
+them, so no flood of connections can take the daemon's descriptors (docs/security.md).
 """
 
 from __future__ import annotations
@@ -111,6 +100,8 @@ class ConnectionGate(ConnectionCap):
     async def start(self, app: web.Application, host: str, port: int, key: str) -> asyncio.Server:
         """Serve ``app`` on ``host:port`` through the gate; a failure to bind is one
         ConfigError line naming the configuration ``key``."""
+        # aiohttp's keep-alive timeout runs from a connection's start until its first
+        # request is whole: the idle and the header timeout in one.
         runner = web.AppRunner(
             app, access_log=None, handle_signals=False, keepalive_timeout=self.idle_timeout_s
         )

@@ -1,21 +1,9 @@
 """``gazed run``: one asyncio process; the stages and the sessions are tasks of one TaskGroup.
 
-    capture (adapter.frames) -> latest-frame slot -> inference (worker thread) -> core
-        -> actions (robot), events (ZeroMQ PUB), recorder
-
-Start-up loads the scenario and the model and binds the sockets (events, control, pages),
-then tells systemd ``READY=1``; the robot is connected afterwards, retried while it is
-away, so a robot that is off does not stop the service from starting. While the loop and
-the stages answer, ``WATCHDOG=1`` goes out, also while the robot is away. A stop
-(``SIGTERM``, ``SIGINT``, ``{"cmd": "stop"}`` for the session) ends the session, flushes
-its recording, unsubscribes the camera and closes the sockets within :data:`SHUTDOWN_S`.
-A session's recording flusher and its closing are the session manager's own tasks, which it
-awaits: the closing is shielded, so that no cancellation can cut a recording short.
-
-The frames go through :mod:`gazed.service.pipeline`, the sessions are
-:mod:`gazed.service.session.manager`, and what they use is opened by
-:mod:`gazed.service.resources` onto the daemon's ``AsyncExitStack``; the daemon runs the
-stages, answers the control socket and talks to systemd.
+What it uses is opened by :mod:`gazed.service.resources` onto its ``AsyncExitStack``; the
+frames go through :mod:`gazed.service.pipeline` to :mod:`gazed.service.session.manager`.
+The daemon runs the stages, answers the control requests and tells systemd ``READY=1``
+before the robot is connected (docs/architecture.md, "Inside the service").
 """
 
 from __future__ import annotations
@@ -127,7 +115,9 @@ class Daemon:
     # --- life -------------------------------------------------------------------------
 
     def request_stop(self) -> None:
-        """Shut down (a signal, the end of a ``--once`` session)."""
+        """Shut down (a signal, the end of a ``--once`` session): the session ends, its
+        recording flushed, the camera is unsubscribed and the sockets closed, within
+        :data:`SHUTDOWN_S`."""
         self._stop.set()
 
     async def run(self) -> int:
@@ -213,6 +203,8 @@ class Daemon:
     # --- health -----------------------------------------------------------------------
 
     async def _health(self, live: Resources) -> None:
+        """The health beat: the health event, and ``WATCHDOG=1`` while the loop and the
+        stages answer (also while the robot is away)."""
         interval = self.config.events.health_s
         if live.notifier.watchdog_s is not None:
             interval = min(interval, live.notifier.watchdog_s / 2)

@@ -1,11 +1,8 @@
-"""The daemon's file descriptor budget (docs/security.md): every listener's cap, counted
-with what it may hold beyond it, and a reserve the recording, the robot, the model and
-the events relay's pipe always have, must fit under ``RLIMIT_NOFILE``. Then no flood of
-connections, on any listener, can take the descriptors a session needs.
-
-At start-up the soft limit is raised to the budget where the hard limit allows it; where
-it does not, gazed says so in one line and does not start (``LimitNOFILE=`` in the unit,
-``ulimit -n`` in a shell).
+"""The daemon's file descriptor budget: every listener's cap, counted with what it may hold
+beyond it, and a reserve the recording, the robot, the model and the events relay's pipe
+always have, must fit under ``RLIMIT_NOFILE``, so that no flood of connections can take the
+descriptors a session needs. The soft limit is raised to it where the hard limit allows;
+where not, gazed says so in one line and does not start (docs/security.md, "Limits at a glance").
 """
 
 from __future__ import annotations

@@ -1,10 +1,7 @@
 """The host clock the daemon stamps frames with and times its pages by.
 
-A live run reads the host's monotonic clock. A test rig gives the daemon a clock of its
-own, moved forward with each frame it delivers, so that a page's watchdog, its windows and
-a frame's latency follow the frames and not how busy the machine is. What bounds a wait
-for something that may never come (a robot call, a first frame, the health beat) stays on
-the wall clock: a clock that only frames move would never end that wait.
+A live run reads the host's monotonic clock (:data:`MONOTONIC`); a test rig gives the daemon
+a :class:`HostClock` of its own, moved forward with each frame it delivers.
 """
 
 from __future__ import annotations
@@ -15,7 +12,11 @@ from typing import Protocol
 
 
 class HostClock(Protocol):
-    """Now and a sleep, on one clock."""
+    """Now and a sleep, on one clock. A test rig's moves with the frames it delivers, so
+    that a page's watchdog, its windows and a frame's latency follow the frames and not how
+    busy the machine is. What bounds a wait for something that may never come (a robot
+    call, a first frame, the health beat) stays on the wall clock: a clock that only frames
+    move would never end that wait."""
 
     def now_us(self) -> int:
         """Now, integer microseconds (monotonic)."""

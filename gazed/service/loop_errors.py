@@ -1,10 +1,8 @@
 """What the event loop reports by itself, said in proportion.
 
-When the process has no descriptor free, asyncio's accept loop reports each failed
-``accept()`` with its traceback, up to the listen backlog per wake-up: hundreds of
-tracebacks a second, which trip journald's rate limit and hide the lines that matter.
-:class:`LoopErrors` counts them (health's ``accept_failures``) and logs the 1st, 2nd, 4th,
-8th... in one line each; everything else the loop reports goes to its handler as before.
+:class:`LoopErrors` counts the ``accept()`` failures of a process out of descriptors (health's
+``accept_failures``) and logs the 1st, 2nd, 4th, 8th... in one line each; everything else the
+loop reports goes to its handler as before (docs/security.md, "Page server", Descriptors).
 """
 
 from __future__ import annotations
@@ -24,7 +22,10 @@ OUT_OF_RESOURCES = "socket.accept() out of system resource"
 
 
 class LoopErrors:
-    """The running loop's exception handler while :meth:`install`-ed."""
+    """The running loop's exception handler while :meth:`install`-ed. Out of descriptors,
+    asyncio's accept loop reports each failed ``accept()`` with its traceback, up to the
+    listen backlog per wake-up: hundreds a second, which trip journald's rate limit and
+    hide the lines that matter."""
 
     def __init__(self) -> None:
         self.accept_failures = 0

@@ -1,11 +1,9 @@
 """The frame pipeline: capture from the robot, the latest-frame slot, inference on a worker
 thread, each result handed to a sink (the sessions), with the timings and health of it all.
 
-    capture (adapter.frames) -> latest-frame slot -> inference (worker thread) -> sink
-
 Every frame is stamped on the frame clock as it arrives (:class:`gazed.core.clock.CaptureTimes`);
 what that finds (a step in the robot's clock) is logged here and recorded in the session's
-recording.
+recording (docs/architecture.md, "How a frame goes from the camera to the robot's command").
 """
 
 from __future__ import annotations

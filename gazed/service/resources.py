@@ -1,11 +1,9 @@
 """What the daemon holds while it runs, opened in order onto one ``AsyncExitStack``.
 
-:func:`open_resources` loads the scenario and the model, binds the sockets (events,
-control, pages) and builds the pipeline and the session manager over them; the stack
-releases everything in reverse, each step bounded so that the whole stays within the
-daemon's ``SHUTDOWN_S``: the robot first (3.5 s), the page server (1 s), the Lab Streaming
-Layer outlets (``lsl.enabled``), the sockets, the CURVE authenticators (1 s each), the
-ZeroMQ contexts, the inference executor, the systemd notifier.
+:func:`open_resources` loads the scenario and the model, binds the sockets (events, control,
+pages, console) and builds the pipeline and the session manager over them; the stack
+releases everything in reverse, each step bounded, within the daemon's ``SHUTDOWN_S``
+(docs/architecture.md, "How a frame goes from the camera to the robot's command").
 """
 
 from __future__ import annotations
@@ -81,7 +79,10 @@ async def open_resources(
     on_end: Callable[[LiveSession], None],
 ) -> Resources:
     """Load, bind and start what the stages use; ``stack`` releases it all in reverse,
-    each step bounded so the whole stays within SHUTDOWN_S."""
+    each step bounded so the whole stays within SHUTDOWN_S: the console (1 s), the robot
+    (3.5 s), the page server (1 s), the Lab Streaming Layer outlets, the control and events
+    sockets, the CURVE authenticator (1 s), the ZeroMQ context, the inference executor,
+    the systemd notifier."""
     scenario = await asyncio.to_thread(load_scenario, config.scenario.path)
     model_sha256 = ""
     if estimator is None:
