@@ -1,16 +1,9 @@
 """The calibration check (docs/calibration.md): the paper's pretest, between sessions.
 
-The robot asks the participant to look at its eyes and, a short settle after the sentence,
-the frames of the next ``calibration.collect_s`` are taken as looks at its face; then the
-tablet shows a dot in its middle (the page server's target), the robot asks for a look at
-it, and the frames are taken again. :mod:`gazed.core.calibration` sums them up: hit rates
-with the paper's AOIs, the median offsets, and what the adaptive detector's correction does.
-
-Everything runs on the event loop: the robot is called through its adapter (its own worker
-threads), each call bounded, the whole check bounded by :func:`time_bound_s`; frames arrive
-from the pipeline through :meth:`CalibrationCheck.on_frame`. A robot that goes away ends the
-check with one :class:`~gazed.errors.RequestError`; a cancellation (the daemon's shutdown)
-ends it too. Either way its recording is closed, shielded from a second cancellation.
+The robot asks for a look at its eyes, then at the tablet's dot (the page server's target),
+and the frames of each window are summed up by :mod:`gazed.core.calibration`. It runs on the
+event loop, every robot call bounded and the whole by :func:`time_bound_s`; frames arrive
+from the pipeline through :meth:`CalibrationCheck.on_frame`.
 """
 
 from __future__ import annotations
@@ -147,7 +140,8 @@ class CalibrationCheck:
 
     async def run(self) -> Calibration:
         """The whole check; :class:`RequestError` when it cannot be done (no frames, the
-        robot gone, too slow)."""
+        robot gone, too slow). A cancellation (the daemon's shutdown) ends it too; either
+        way its recording is closed, shielded from a second cancellation."""
         flusher = None if self.recorder is None else asyncio.create_task(self.recorder.run())
         self._stage.publish(payloads.calibration_started(self.check_id, self.participant), None)
         log.info("calibration check started", calibration=self.check_id)

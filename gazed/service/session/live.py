@@ -1,13 +1,9 @@
 """One live session: the scenario's pages through the robot, frames through the core.
 
 Everything here runs on the event loop, so a page advances exactly once whatever comes
-first: a gaze completion from a frame, the watchdog, or the tablet button. For each page
-the robot says the transition, shows the page, and the detector is reset at the moment the
-page is shown (on the frame clock); in ``gaze`` mode the page watchdog is armed
-(algorithm.md 7): when its deadline passes in capture time, frames captured before it may
-still complete the page for at most ``scenario.watchdog_grace_s``; otherwise the page
-advances by ``timeout`` at the deadline. If frames stop (robot lost), the watchdog keeps
-time on the host clock with the last known offset.
+first: a gaze completion from a frame, the watchdog, or the tablet button. For each page the
+robot says the transition and shows the page, the detector is reset at the moment it is shown
+(on the frame clock), and in ``gaze`` mode the page watchdog is armed (algorithm.md 7).
 """
 
 from __future__ import annotations

@@ -1,19 +1,9 @@
 """The daemon's sessions: one at a time, each with its recording, closed exactly once.
 
-A session starts from the control socket or at start-up and runs as a task of the daemon's
-TaskGroup; whoever ends it (its last page, a stop, the shutdown) waits for the one closing,
-shielded so that a stop arriving meanwhile cannot cut the recording's last flush. Between
-sessions the gaze is still published, to place a participant in front of the robot, and the
-calibration check may run (:mod:`gazed.service.session.calibration`, one at a time, never during a
-session); the latest check of each participant is kept, and a session of theirs with
-``detector.kind = "adaptive"`` starts from it.
-
-A recording that can no longer be written (disk full, file too large, I/O error, read-only)
-stops its session: the robot says :data:`RECORDING_FAILED_SAY` and shows a blank page, the
-session ends with ``reason = "recording_failed"``, and :meth:`SessionManager.recording`
-says so (the health event and the status reply) until a recording writes again; the
-daemon goes on serving, and the next start checks the folder has room
-(``recording.min_free_mb``).
+Whoever ends a session (its last page, a stop, the shutdown) waits for its one closing,
+shielded so that no stop can cut the recording's last flush; a recording that cannot be
+written stops its session (docs/recording.md, "Safety"). Between sessions the gaze is still
+published and the calibration check may run (:mod:`gazed.service.session.calibration`).
 """
 
 from __future__ import annotations
