@@ -1,2 +1,2 @@
-"""The web room: the tablet's page server with its client gate and its page, and the
-experimenter's console with its view, preview and static files (docs/console.md)."""
+"""The web room: the tablet's page server and who may connect to it, the experimenter's
+console with its view and preview, and the static files both serve (docs/console.md)."""

@@ -1,31 +1,9 @@
 """The experimenter's console: a live web page on its own listener (``console.listen``).
 
-- ``GET /console``: the page (plain HTML, CSS and JavaScript from ``static/console/``,
-  served by gazed itself, :mod:`gazed.service.web.front_end`: no CDN, no build step, it
-  works offline), its script and style under ``/console/static/``;
-- ``GET /console/ws``: a WebSocket that sends the whole picture (:mod:`gazed.service.web.
-  console_view`) as JSON :data:`VIEW_HZ` times a second, and the camera preview as binary
-  JPEG messages (:mod:`gazed.service.web.console_preview`);
-- ``POST /console/api``: a control request as JSON (``start``, ``stop``, ``mark``,
-  ``calibrate``, ``status``), parsed as the control socket's are (:mod:`gazed.service.bus.
-  requests`) and answered by its own :class:`gazed.service.bus.control.Answerer` (the same
-  replies, the same pace);
-- ``GET /console/scenario/<key>/<file>``: the scenario's pages and their files, for the
-  thumbnail, under the view's :attr:`~gazed.service.web.console_view.ConsoleView.scenario_key`
-  (its sandboxed frame sends no cookie: the key, not the token, lets its requests in).
-
-A console that stops reading (a frozen tab) never slows the pipeline: each console has one
-slot for the newest picture and one for the newest preview, overwritten until its own writer
-task can send; a send that waits more than :data:`SEND_TIMEOUT_S`, or a ping unanswered
-for :data:`HEARTBEAT_S`, drops the connection (the page reconnects by itself).
-
-Who may use it: the console shows biometric data and controls the study. On loopback
-(the default), a request must name this listener as its ``Host`` (no DNS rebinding) and come
-from no foreign ``Origin`` (no other site open in the experimenter's browser can read the
-socket or post requests); a POST must be ``application/json``. Binding any other address
-needs ``console.token_file``: then every request carries its token, as ``?token=`` once
-(kept as a ``SameSite=Strict`` cookie, the address bar is cleared) or the
-``X-Gazed-Token`` header (docs/console.md).
+It serves the page, a WebSocket with the whole picture (:mod:`gazed.service.web.console_view`)
+and the camera preview (:mod:`gazed.service.web.console_preview`), and control requests as
+JSON, answered by the control socket's :class:`gazed.service.bus.control.Answerer`
+(docs/console.md: "What it serves", "How it stays right", "Privacy").
 """
 
 from __future__ import annotations

@@ -1,11 +1,9 @@
 """What the experimenter's console shows, kept up to date from the daemon's events.
 
-:class:`ConsoleView` listens to every event as it is published (an in-process listener of
-:class:`gazed.service.bus.publisher.EventPublisher`), from the daemon's start, whether a console is
-open or not: a console opened mid-session starts from the current state. :meth:`ConsoleView.
-view` is the whole picture as one JSON-ready map; the console server sends it, whole, a few
-times a second, so a browser never has to rebuild state from a stream it may have missed
-part of.
+:class:`ConsoleView` listens to every event as it is published (in process), from the daemon's
+start, whether a console is open or not; :meth:`ConsoleView.view` is the whole picture as one
+JSON-ready map, sent whole a few times a second, so that a browser never rebuilds state from
+a stream it may have missed part of (docs/console.md, "How it stays right").
 """
 
 from __future__ import annotations

@@ -1,16 +1,8 @@
 """A front end's files (the console's, the tablet's): HTML, JavaScript and CSS in
 ``static/<front end>/`` beside this module, read once with :mod:`importlib.resources`, and
-one convention for what the Python fills in (docs/architecture.md, "The front ends' files").
-
-- ``{{name}}`` is a value, escaped for the file it stands in: in a ``.html`` file for HTML
-  text or a quoted attribute (:func:`html.escape`); in a ``.js`` file it must stand inside a
-  double-quoted string, and is escaped for that string inside a ``<script>`` element (JSON's
-  escapes, and ``<``, ``>``, ``&`` as ``\\u00XX``, so that no value can end the script).
-- ``{{include name.js}}`` puts a file of the same folder in its place, its own values
-  escaped as its own kind says.
-
-Every page and file is sent with ``Cache-Control: no-store``: a browser left open across a
-new install of gazed never runs a stale script.
+one convention for what the Python fills in (docs/architecture.md, "The front ends' files"):
+``{{name}}``, a value escaped for the file it stands in, and ``{{include name.js}}``, a file
+of the same folder in its place. Every page and file is sent with ``Cache-Control: no-store``.
 """
 
 from __future__ import annotations
@@ -27,13 +19,17 @@ from typing import Final
 from aiohttp import web
 
 NO_STORE: Final = {"Cache-Control": "no-store"}
+"""Sent with every page and file: a browser left open across a new install of gazed never
+runs a stale script."""
 CONTENT_TYPES: Final = {".js": "application/javascript", ".css": "text/css"}
 """What a front end serves as a file of its own, by suffix."""
 _PLACEHOLDER = re.compile(r"\{\{(?:include ([\w.-]+)|(\w+))\}\}")
 
 
 def js_string(value: str) -> str:
-    """``value`` as the inside of a double-quoted JavaScript string in a ``<script>``."""
+    """``value`` as the inside of a double-quoted JavaScript string in a ``<script>``:
+    JSON's escapes, and ``<``, ``>``, ``&`` as ``\\u00XX``, so that no value can end the
+    script."""
     text = json.dumps(value)[1:-1]
     return text.replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026")
 

@@ -1,39 +1,9 @@
 """The tablet's pages over HTTP (aiohttp): the scenario's pages, ``/tablet``, the button.
 
-Every URL carries a key, a random token (:func:`secrets.token_urlsafe`, 192 bits) in its
-first path segment: the session's key, made anew as each session starts (:meth:`PageServer.
-new_token`), or the screen's key, made once at start-up and logged, which opens
-``/tablet``, ``/state`` and what they show (the browser window under the camera in webcam
-mode follows sessions with it): the pages and the target under the screen's key, never the
-session's key, and the button only where that window is the participant's screen (no
-Pepper: ``screen_presses``). A request without a valid key gets 403 and changes nothing
-(docs/security.md).
-
-- ``/<key>/scenario/<file>``: the pages and their assets (by suffix) inside the scenario
-  folder, never ``scenario.toml`` nor anything outside. An HTML page asked for with
-  ``?page=K`` in ``button`` mode gets the button (a ``<div id="gazed-button">`` before
-  ``</body>``) that posts ``page=K`` to ``/<key>/button``.
-- ``/<key>/wrap/<K>``: page K when it is a URL, in a frame, with the button in ``button``
-  mode.
-- ``/<key>/tablet``: follows the current page live (webcam mode); ``/<key>/state`` is what
-  it polls, every 250 ms.
-- ``/<key>/calibration/target``: the calibration check's target, a dot in the middle of the
-  tablet, where the tablet AOI's centre is meant to be (docs/calibration.md).
-- ``/<key>/check``: ``gazed check`` has the tablet load it, to see that the tablet reaches
-  the page server.
-- ``POST /<key>/button``: the one button mechanism, on Pepper and in webcam mode alike. A
-  press counts once, in ``button`` mode, for the page on screen; any other is answered 409
-  and counted (:attr:`PageServer.refused_presses`), never handed on.
-
-Only clients in ``pages.allow`` are served, a request from a foreign ``Origin`` is refused,
-and connections are capped (``pages.max_connections``) and closed when idle or slow to send
-their request (``pages.idle_timeout_s``). When the process runs out of file descriptors,
-asyncio's ``accept`` backs off and retries by itself; the cap keeps the page server's share
-bounded.
-
-The pages gazed writes itself lie in ``static/tablet/`` (:mod:`gazed.service.web.front_end`),
-their JavaScript inline, so that a page never waits on a second request, and plain ES5 with
-XMLHttpRequest: Pepper 1.8's tablet runs an old Android WebView.
+Every URL carries a key in its first path segment: the session's, made anew as each session
+starts (:meth:`PageServer.new_token`), or the screen's, made once at start-up, which opens
+``/tablet`` and what it shows. A request without a valid key gets 403 and changes nothing
+(docs/security.md, "Page server (the tablet)": the URLs, the keys, the clients, the limits).
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Who gets a connection to the page server (docs/security.md): ``pages.allow`` and its
 default, and the clients it names (looked up again while a name fails), which the page
 server's :class:`~gazed.service.connection_gate.ConnectionGate` asks. What is served, and
-to whom with which key, is :mod:`gazed.service.web.tablet`'."""
+to whom with which key, is :mod:`gazed.service.web.tablet`."""
 
 from __future__ import annotations
 
