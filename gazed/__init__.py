@@ -1,15 +1,9 @@
 """gazed: notice, from a robot's RGB camera alone, when a person has finished reading a page.
 
-The public API for experiment code is what this module exports: the configuration and the
-pure detection core of ``docs/algorithm.md``. For example, a replay by hand::
-
-    from gazed import Mode, gaze_mapper, load_config, page_sequence
-
-    config = load_config()
-    mapper, pages = gaze_mapper(config), page_sequence(config, 7, mode=Mode.GAZE)
-
-Everything else (the daemon, the study tools, the vision path) is reached through the
-``gazed`` command or its own subpackage; docs/architecture.md maps them.
+The public API for experiment code is what this module exports: the configuration
+(``load_config``, ``Config``, the builders) and the pure core of docs/algorithm.md.
+Everything else is reached through the ``gazed`` command or its own subpackage;
+docs/architecture.md ("The layers") maps them and has an example.
 """
 
 import importlib

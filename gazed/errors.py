@@ -1,10 +1,9 @@
 """Every error gazed reports to its user, in one hierarchy.
 
-A :class:`GazedError` is a failure the user can act on: its message is one line that names
-what was wrong and what is allowed, and the command line exits with its :attr:`exit_code`.
-Anything else that escapes is a bug and keeps its traceback. The pure core
-(:mod:`gazed.core`) raises plain ``ValueError`` for impossible arguments; its callers
-check their inputs first.
+A :class:`GazedError` is a failure the user can act on: one line that names what was wrong
+and what is allowed, and the command line exits with its :attr:`exit_code`; anything else
+that escapes is a bug and keeps its traceback. The pure core (:mod:`gazed.core`) raises
+plain ``ValueError`` for impossible arguments; its callers check their inputs first.
 """
 
 from __future__ import annotations

@@ -1,10 +1,9 @@
 """Text that can leave the process: every string gazed sends, records or names a file by is
 encodable as UTF-8.
 
-JSON lets a client send a lone surrogate (``"\\ud800"``) and Python decodes it into a
-``str`` that no encoder accepts afterwards: msgpack, a file name, a log line. A request,
-a ``gazed detect`` line or a recording that holds one is refused where it comes in, with
-the field named, before any of it is acted on.
+JSON lets a client send a lone surrogate (``"\\ud800"``), which Python decodes into a ``str``
+that no encoder accepts afterwards (msgpack, a file name, a log line). A request, a ``gazed
+detect`` line or a recording that holds one is refused where it comes in (docs/security.md).
 """
 
 from __future__ import annotations
