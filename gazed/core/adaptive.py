@@ -1,17 +1,9 @@
 """The adaptive detector's per-participant gaze offset (algorithm.md, 11).
 
-An appearance-based gaze model's error is mostly a constant per person. The robot gives
-anchors for free: while it speaks between pages people mostly look at its face, and just
-after a page appears they mostly read the tablet. :class:`OffsetCalibrator` collects those
-frames, and at every page show estimates the participant's offset with a small mixture
-model (each anchor explained by the face, the tablet, or neither), seeded from the anchors
-themselves; the gaze of that page is corrected by it before smoothing, and the paper's
-detector decides on the corrected gaze. It knows nothing before the first anchors, so it
-starts as the paper's detector.
-
-Pure and deterministic: it sees frames, speech intervals, page shows and ends of reading
-in the order the caller gives them, and every decision depends only on capture times, so
-a replay of a recording, in the recorded order, redoes what the live run did.
+An appearance-based gaze model's error is mostly a constant per person, and the robot gives
+anchors for free: people mostly look at its face while it speaks, and read the tablet just
+after a page appears. :class:`OffsetCalibrator` estimates the offset from them at every page
+show; pure, its decisions depend only on capture times, so a replay redoes them (11.4).
 """
 
 from __future__ import annotations

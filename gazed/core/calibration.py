@@ -1,17 +1,9 @@
-"""The calibration check's summary (docs/calibration.md): arithmetic over its frames.
+"""The calibration check's summary: arithmetic over its frames.
 
-The check asks the participant to look at the robot's eyes, then at a dot in the middle of
-its tablet. For each target this says how many frames there were, how many had gaze, the
-share of those the paper's AOIs label as that target (its hit rate), and the median offset
-of the signed gaze from the target's direction (the residuals of the adaptive detector,
-algorithm.md 11). Then every frame with gaze goes to the adaptive detector's calibrator as
-an explicit anchor, its offset is estimated as a session seeded with these anchors would
-estimate it when its first page is shown, and the frames are labelled again with the gaze
-corrected by it. The corrected hit rates are measured on the very frames the correction was
-estimated from: they show how far the correction goes for this participant, not what it
-will do on frames it has not seen.
-
-Pure: frames in, numbers out; the caller builds the mappers and the calibrator.
+Per target (the robot's eyes, the tablet's dot): its frames, those with gaze, the paper's
+AOIs' hit rate and the median offset; then the hit rates again with the gaze corrected by
+the adaptive detector's offset, estimated from these very frames as anchors. Pure: frames in,
+numbers out; the caller builds the mappers and the calibrator (docs/calibration.md, "The summary").
 """
 
 from __future__ import annotations

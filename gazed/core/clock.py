@@ -1,10 +1,9 @@
 """The host clock expressed on the frame clock (algorithm.md, 1).
 
-The daemon's own moments (a page shown, a timer) are converted to capture time with an
-offset kept from the frames: host receive time minus capture time, its minimum over the
-last seconds. The minimum is the least delayed frame, the best estimate of the clock offset.
-A source whose own clock steps (a robot's NTP) is kept continuous by :class:`ClockSteps`
-(algorithm.md, 13); :class:`CaptureTimes` does both for each frame as it arrives.
+The daemon's own moments are put on capture time by an offset kept from the frames, its
+minimum over the last seconds (:class:`FrameClock`): the least delayed frame is the best
+estimate of the clock offset. :class:`ClockSteps` keeps a source whose own clock steps
+continuous (algorithm.md, 13); :class:`CaptureTimes` does both for each frame.
 """
 
 from __future__ import annotations
