@@ -68,11 +68,11 @@ class AdaptiveParams:
     pool: int = 150
     """Anchors kept of each kind, the most recent."""
     max_offset_deg: float = 25.0
+    """The largest offset, per angle, degrees: each estimate is clipped to it."""
     min_offset_deg: float = 2.0
     """Each angle's correction is the estimate moved this much towards zero (none when it is
     smaller): below it the AOIs' margins absorb the bias, and a zero-bias participant's
     estimation noise would only cost them turns."""
-    """The largest correction, per angle, degrees."""
 
     def __post_init__(self) -> None:
         if min(self.face_lag_us, self.tablet_from_us) < 0 or self.tablet_span_us <= 0:
