@@ -1,16 +1,9 @@
 """The gaze model: an ONNX Runtime session over a file in one of the layouts gazed knows.
 
-Canonical (``l2cs``): one float32 input [batch, 3, 448, 448] (algorithm.md 2.2) and two
-float32 outputs ``yaw`` and ``pitch``, each [batch, 90] bin logits. A variant with the
-decoding in the graph is recognised by its outputs ``yaw_deg``, ``pitch_deg``,
-``yaw_spread_deg``, ``pitch_spread_deg`` ([batch] each). MobileGaze's files
-(yakhyo/gaze-estimation: ResNet-18/34/50, MobileNetV2, MobileOne-S0; ``mobilegaze``) have
-the same 90 bins of Gaze360, an input named ``input`` and two [batch, 90] outputs, of which
-the first is the horizontal one whatever it is called: its published files name it
-``pitch`` (fixed upstream in February 2026), its training put the horizontal label there.
-Their input is the crop resized once to 448x448. ``model.layout = "auto"`` tells the two
-apart by the input's name. onnxruntime is imported when a model is opened, so that a GPU
-build (onnxruntime-gpu) installed in its place is the one used.
+``l2cs``: one float32 input [batch, 3, 448, 448], outputs ``yaw`` and ``pitch`` ([batch, 90]
+bin logits) or the decoded ``yaw_deg``, ``pitch_deg`` and their spreads; ``mobilegaze``: an
+input named ``input`` (what ``model.layout = "auto"`` goes by), two [batch, 90] outputs, the
+horizontal first. models/README.md, "The canonical signature", and algorithm.md 12 say more.
 """
 
 from __future__ import annotations
@@ -152,6 +145,8 @@ class GazeModel:
         """``fp16``: TensorRT builds its engine in half precision; ``bind``: the input is
         bound to a buffer kept between frames (None: on the device providers only,
         gazed/vision/providers.py)."""
+        # Imported when a model is opened, not with the module: whichever build provides
+        # ``onnxruntime`` (the CPU one, or onnxruntime-gpu in its place) loads only then.
         import onnxruntime as ort
 
         if not path.is_file():

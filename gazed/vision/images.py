@@ -1,10 +1,9 @@
 """Camera frames read back from JPEG files anyone may have made (a recording's ``frames/``).
 
-A JPEG's header says how large its image is, and a decoder allocates that much before it
-has read a single pixel: a 4 MB file claiming 16000x16000 pixels takes 768 MB to decode,
-and more in the frame's later stages. So the header is read first (:func:`jpeg_size`), and
-a file that is too large, or is not a JPEG at all, is never handed to the decoder:
-:func:`read_jpeg` says why it was skipped instead (:class:`Skip`), for the caller to count.
+A decoder allocates what a JPEG's header claims before it reads a pixel, so the header is
+read first (:func:`jpeg_size`), and a file too large, or not a JPEG, is never decoded:
+:func:`read_jpeg` says why it was skipped (:class:`Skip`), for the caller to count
+(docs/security.md, "Recordings and configuration files as untrusted input").
 """
 
 from __future__ import annotations

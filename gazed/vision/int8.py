@@ -1,20 +1,9 @@
 """Whether an int8 gaze model computes exactly on this CPU, and which int8 path the CPU takes.
 
-ONNX Runtime's x86-64 int8 kernels (MLAS) multiply uint8 activations by int8 weights. On a
-CPU without VNNI (AVX2, or AVX-512 without VNNI) they use ``vpmaddubsw``, which adds each
-pair of products into a signed 16-bit sum and saturates it: with weights anywhere in
-[-127, 127] a pair reaches 2 * 255 * 127 = 64770 and is clipped to 32767, silently, when the
-data line up. With 7-bit weights, in [-64, 64], a pair stays within 2 * 255 * 64 = 32640, so
-every sum is exact on every x86-64 CPU. VNNI (``vpdpbusd``) and AMX add the products in
-32 bits: exact with any int8 weight.
-
-``scripts/quantize_int8.py`` writes, in the model's metadata, which CPUs its file is exact
-on (:data:`TARGET_KEY`): ``any`` (7-bit weights, the default) or ``vnni`` (8-bit weights, an
-explicit choice). gazed refuses a ``vnni`` model on a CPU that has no VNNI, whatever the
-provider (nodes a GPU provider lacks run on the CPU's kernels), rather than give wrong gaze
-there; so it does an int8 file from ONNX Runtime's quantiser that says nothing of its
-target (:data:`UNMARKED`: made by gazed before the targets, or elsewhere), whose weights
-may use all 8 bits.
+Without VNNI, ONNX Runtime's x86-64 int8 kernels add pairs of products in saturating 16-bit
+sums: exact only with 7-bit weights ([-64, 64]). ``scripts/quantize_int8.py`` writes which
+CPUs a file is exact on (:data:`TARGET_KEY`); gazed refuses a ``vnni`` or :data:`UNMARKED`
+file on a CPU without VNNI (models/README.md, "int8 that is exact on every x86-64 CPU").
 """
 
 from __future__ import annotations
@@ -120,7 +109,8 @@ def target_of(metadata: Mapping[str, str], producer: str) -> str | None:
 
 
 def check_target(path: Path, target: str | None, cpu: Cpu | None) -> None:
-    """Refuse an int8 file (``target`` from :func:`target_of`) that is not exact on ``cpu``."""
+    """Refuse an int8 file (``target`` from :func:`target_of`) that is not exact on ``cpu``,
+    whatever the provider: the nodes a GPU provider lacks run on the CPU's kernels."""
     if target is None or target == TARGET_ANY:
         return
     if target not in (*TARGETS, UNMARKED):

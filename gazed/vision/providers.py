@@ -1,17 +1,9 @@
 """Which ONNX Runtime providers run the gaze model, with which options, and how a frame's
 tensor reaches the device.
 
-- TensorRT builds an engine for the model the first time it opens it, which takes minutes;
-  the engine (and TensorRT's timing cache) are kept in ``trt-cache/`` beside the model, so
-  that the next start takes seconds. ``model.fp16`` lets TensorRT build the engine in
-  half precision.
-- CUDA runs the file as it is (fp32, or an fp16 file).
-- On a device provider the input is bound (ONNX Runtime's I/O binding) to one buffer on
-  the device, kept between frames: each frame is copied into it once, with no allocation,
-  and only the two small outputs come back.
-
-None of this runs on a machine without an NVIDIA GPU; docs/performance.md says what was
-measured where.
+TensorRT keeps its engines in ``trt-cache/`` beside the model (``model.fp16``: built in half
+precision); on a device provider the input is bound to one buffer kept between frames. The
+README ("Installing", GPU) says the rest, docs/performance.md what was measured where.
 """
 
 from __future__ import annotations
