@@ -1,12 +1,9 @@
 """Typed, frozen configuration loaded once from TOML, validated before anything starts.
 
-Every key has a default; the detector's reproduce the paper's Table I. ``--set
-section.key=value`` overrides take a TOML literal (a bare word is read as a string).
-Errors are one line that names the source, the key, the bad value and what is allowed.
-The sections are in :mod:`gazed.config.sections` (the detector's in
-:mod:`gazed.config.detection`), the checkers in
-:mod:`gazed.config.checks`, loading in :mod:`gazed.config.loading`, the TOML output in
-:mod:`gazed.config.toml`.
+Every key has a default (the detector's reproduce the paper's Table I); a bad value is one
+line that names the source, the key, the value and what is allowed. The sections are in
+:mod:`gazed.config.sections` and :mod:`gazed.config.detection`; docs/architecture.md places
+the other modules, and the README ("Configuration") says how a configuration is given.
 """
 
 from gazed.config.checks import duration
