@@ -1,15 +1,9 @@
-"""``gazed check``: every check before a study, one line each (``ok``, ``FAIL`` or ``skip``).
+"""``gazed check``: every check before a study, one line each: ok, FAIL, warn or skip.
 
-The order is the order of the work: the configuration, the scenario, the gaze model (its
-file, its sha256, one inference), its inference rate (a ``warn`` below ``model.min_fps``,
-which does not fail the check), the face model, the recording folder, the robot (telling
-"nothing answers" from "something that is not NAOqi answers"), a camera frame of the size
-asked for, a face in it, and for a robot with a tablet (Pepper) that the tablet loads a page
-from the page server (gazed asks it to, and waits for the request). Where the robot is, how
-to probe it, what to fix and whether it has a tablet, its adapter says
-(:class:`robot_adapters.base.Description`). A check that depends on one that failed is a
-``skip`` with the reason; each ``FAIL`` has the next step on the line below it. The exit
-code is 0 only when nothing failed (docs/pepper.md).
+The checks run in the order of the work; one that depends on a check that failed is a
+``skip`` with the reason. Where the robot is, how to probe it, what to fix and whether it has
+a tablet, its adapter says (:class:`robot_adapters.base.Description`). The checks, their
+lines and the exit code: docs/pepper.md, 5.
 """
 
 from __future__ import annotations

@@ -1,10 +1,9 @@
 """``gazed demo``: the mock robot, the daemon and a simulated participant, in closed loop.
 
-The mock robot is a real NAOqi server on loopback and the daemon talks to it through the
-Pepper adapter, exactly as to a robot. The participant watches the mock's tablet and a
-scripted estimator answers for them (:mod:`gazed.study.scripted`). With a model file the
-real vision path runs instead, on the mock robot's video. The calibration check runs first
-(``calibration.at_start``), and its summary is printed before the session.
+The daemon talks to the mock robot (a real NAOqi server on loopback) through the Pepper
+adapter, exactly as to a robot; a scripted estimator answers for the participant
+(:mod:`gazed.study.scripted`), or, with a model file, the real vision path runs on the mock's
+video. The calibration check runs first (docs/calibration.md); the README says the rest.
 """
 
 from __future__ import annotations
