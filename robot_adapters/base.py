@@ -1,11 +1,9 @@
 """The adapter protocol, the frame type, and the frame gate every adapter uses.
 
-An adapter is connected once, streams frames (newest first: a consumer that falls behind
-misses frames, it never makes them queue), shows pages, speaks, reports its health, and is
-closed (safe to call twice). Nothing in an adapter blocks the event loop: blocking work
-runs in worker threads. Its class also describes it from its settings, without connecting
-(:class:`Description`: where it is, what to fix, its tablet, a probe), which is all that
-``gazed check`` and the page server learn of it (docs/architecture.md).
+An adapter (:class:`RobotAdapter`) is connected once, streams the newest frames, shows pages,
+speaks, reports its health and is closed, never blocking the event loop. Its class describes
+it from its settings, without connecting (:class:`Description`), which is all that ``gazed
+check`` and the page server learn of it (docs/architecture.md, "To change X, edit Y").
 """
 
 from __future__ import annotations
@@ -124,7 +122,11 @@ async def retried(call: Callable[[], Awaitable[_T]], delays_s: Sequence[float], 
 
 
 class RobotAdapter(Protocol):
-    """A robot (or a stand-in) as the daemon sees it."""
+    """A robot (or a stand-in) as the daemon sees it.
+
+    It is connected once, streams frames, shows pages, speaks, reports its health, and is
+    closed. Nothing in it blocks the event loop: blocking work runs in worker threads.
+    """
 
     own_clock: bool
     """Whether capture times come from the robot's own clock, which NTP can step."""
@@ -141,7 +143,9 @@ class RobotAdapter(Protocol):
         ...
 
     def frames(self) -> AsyncIterator[Frame]:
-        """The camera's frames; the iteration ends at the end of the source or on close."""
+        """The camera's frames, the newest each time (a consumer that falls behind misses
+        frames, it never makes them queue); the iteration ends at the end of the source or
+        on close."""
         ...
 
     async def show_page(self, url: str) -> None:

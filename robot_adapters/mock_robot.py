@@ -1,15 +1,9 @@
 """A NAOqi-speaking fake Pepper (``gazed mock-robot``): a real ``qi`` server.
 
-It hosts ``ALVideoDevice`` (frames from a video file or an image folder at a chosen rate,
-with the real ``getImageRemote`` layout and colour spaces, stamped on its own clock),
-``ALTabletService`` (records URLs and JavaScript; with ``tablet_loads``, as ``gazed
-mock-robot`` runs it, it also fetches each URL shown as the tablet's browser would, and
-logs the answer as a ``tablet`` ``loaded`` call), ``ALTextToSpeech`` (records text, takes
-a configurable time per word), ``ALMemory`` (``getData``, ``insertData``, ``raiseEvent``),
-and the calls that keep a robot still (``ALAutonomousLife``, ``ALBasicAwareness``,
-``ALMotion``). Every call it receives is
-logged as one JSON line. Faults for tests: close the connection after N seconds, stall the
-frames (the same image and timestamp again and again), or serve the wrong image size.
+It hosts the services gazed calls (the camera, the tablet, the voice, memory, and those that
+keep a robot still) and logs every call it receives as one JSON line. Faults for tests
+(:class:`Faults`): close the connection after N seconds, stall the frames, serve the wrong
+image size, step its clock. The README ("What works today") and docs/pepper.md, 6, say more.
 """
 
 from __future__ import annotations
@@ -128,6 +122,9 @@ def load_frames(source: Path, limit: int = 600) -> list[Image]:
 
 
 class _VideoDevice:
+    """``ALVideoDevice``: frames from a video file or an image folder at a chosen rate, with
+    the real ``getImageRemote`` layout and colour spaces, stamped on its own clock."""
+
     def __init__(self, frames: list[Image], fps: float, log: CallLog, faults: Faults) -> None:
         import qi
 
@@ -250,6 +247,12 @@ def _load(log: CallLog, url: str) -> None:
 def _services(
     log: CallLog, seconds_per_word: float, tablet_loads: bool, page_shown: Callable[[], None]
 ) -> dict[str, Any]:
+    """The other services: ``ALTabletService`` (records URLs and JavaScript; with
+    ``tablet_loads`` it also fetches each URL shown, as the tablet's browser would, and logs
+    the answer as a ``tablet`` ``loaded`` call), ``ALTextToSpeech`` (records text, takes
+    ``seconds_per_word`` per word), ``ALMemory`` (``getData``, ``insertData``,
+    ``raiseEvent``), and the calls that keep a robot still (``ALAutonomousLife``,
+    ``ALBasicAwareness``, ``ALMotion``)."""
     import qi
 
     class ALTabletService:

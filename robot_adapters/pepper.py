@@ -1,13 +1,9 @@
 """Pepper over NAOqi (``qi``): the top camera, the tablet, the voice (``robot.adapter = "pepper"``).
 
-Every ``qi`` call runs in a worker thread. A polling thread asks ``getImageRemote`` at the
-camera's rate, decodes the documented layout, converts RGB to BGR when asked for RGB, stamps
-each frame with the robot's own timestamp and keeps only the newest one; a frame whose
-timestamp repeats the previous one is a repeat and is dropped. When the robot goes away the
-thread reports it, retries with backoff, and frames resume by themselves when it is back.
-On connect (``robot.keep_still``) autonomous life and basic awareness are stopped and the
-head is held, so the camera stays where the AOIs were measured; close restores the robot's
-previous state.
+Every ``qi`` call runs in a worker thread; a polling thread keeps the newest camera frame,
+stamped with the robot's own timestamp, and reconnects with backoff when the robot goes
+away. With ``robot.keep_still`` the head is held, so that the camera stays where the AOIs
+were measured, and close restores the robot. docs/pepper.md says how to set one up.
 """
 
 from __future__ import annotations
@@ -276,6 +272,9 @@ class PepperAdapter:
             self._connected = True
 
     def _poll(self) -> None:
+        """Ask ``getImageRemote`` at the camera's rate and keep only the newest frame (a
+        repeated timestamp is a repeat, dropped by the gate). When the robot goes away,
+        report it and retry with backoff: frames resume by themselves when it is back."""
         period = 1.0 / self._fps
         failures = 0
         while not self._stop.is_set():

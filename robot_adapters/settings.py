@@ -1,10 +1,9 @@
 """The robot's settings: which adapter runs, and what each adapter needs to run.
 
 One flat set for every adapter (the ``[robot]`` section of gazed's configuration), each
-setting's meaning starting with the adapter that reads it. A setting declares its default,
-its meaning and its allowed values; whoever loads settings checks values against them
-(gazed's configuration does, with its one-line errors), and each adapter is built
-``from_settings`` a checked :class:`RobotSettings`.
+meaning starting with the adapter that reads it. A setting declares its default, meaning and
+allowed values (:func:`setting`); whoever loads settings checks values against them, and
+each adapter is built ``from_settings`` a checked :class:`RobotSettings`.
 """
 
 from __future__ import annotations

@@ -1,10 +1,9 @@
 """A webcam (or any ``cv2.VideoCapture`` source) as the robot's camera.
 
-A grabbing thread reads the camera continuously and keeps only the newest frame, so the
-frame handed on is always the latest one and nothing queues behind a slow consumer. The
-capture time is the host's monotonic clock at the grab. Pages are shown by the daemon's
-page server in a browser under the camera (the adapter only records the URL); ``say`` uses
-espeak-ng when it is installed and otherwise logs the sentence.
+A grabbing thread reads the camera continuously and keeps only the newest frame, so nothing
+queues behind a slow consumer; the capture time is the host's monotonic clock at the grab.
+Pages go to a browser under the camera, through the page server; ``say`` uses espeak-ng when
+it is installed. configs/webcam.toml says how to set one up.
 """
 
 from __future__ import annotations
