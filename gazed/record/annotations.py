@@ -1,10 +1,8 @@
 """Ground truth for a session: when the participant finished reading each page.
 
 A CSV file with a header and the columns ``page`` (1-based) and ``t`` (seconds on the
-recording's frame clock: the experimenter's key press during the session, or a moment
-marked afterwards on the video). Extra columns are ignored. In ``button`` recordings the
-presses are a ground truth too, but a press is a look at the tablet and changes the page:
-it cannot show a late detection, an annotation can.
+recording's frame clock); docs/recording.md, "Ground truth", says where the times come from
+and which ground truth a session is scored against.
 """
 
 from __future__ import annotations

@@ -1,15 +1,9 @@
 """Reading a session recording (docs/recording.md): the folder ``gazed run`` writes.
 
-A recording is read back whatever happened to the process that wrote it: a torn last
-record (a ``kill -9`` in the middle of a write) is skipped with a warning; anything else
-that is not a record, a record whose fields a reader cannot use (checked deeply, as the
-file may have been edited: :func:`gazed.record.schema.check`), or a format newer than this
-gazed reads, is one clear error naming the file, the line and the field.
-
-Every value of ``meta.json`` and of every record, whatever its kind, also keeps the rules
-of what gazed writes (:func:`unusable`): nesting at most :data:`MAX_DEPTH` deep, integers
-within int64, finite numbers, text encodable as UTF-8. A crafted file is refused in one
-line here rather than failing in whichever tool meets the value first.
+A torn last record (a ``kill -9`` mid-write) is skipped with a warning; any other line
+that is not a usable record (:func:`gazed.record.schema.check`, :func:`unusable`), or a
+format newer than this gazed reads, is one error naming the file, the line and the field
+(docs/recording.md, "Safety", "session.jsonl" and "Versions").
 """
 
 from __future__ import annotations
@@ -292,7 +286,11 @@ def unusable(value: dict[str, Any] | list[Any]) -> str | None:
     :data:`MAX_DEPTH` levels of arrays and objects, integers within int64, finite numbers,
     text (field names too) encodable as UTF-8 (JSON's ``\\ud800`` is a lone surrogate,
     which no file or socket can carry). Iterative, so that no nesting is too deep to
-    check."""
+    check.
+
+    Applied to ``meta.json`` and to every record whatever its kind: the rules are what
+    gazed writes, so a file that breaks them was edited or crafted, and is refused in one
+    line here rather than failing in whichever tool meets the value first."""
     # json.loads makes exact types only; the checks by type() keep a frame's read fast.
     stack: list[tuple[Any, str, int]] = [(value, "", 1)]
     while stack:

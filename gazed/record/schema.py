@@ -1,11 +1,8 @@
 """The records of ``session.jsonl`` (docs/recording.md), each kind built in one place.
 
 A builder returns a :class:`Record`: its :class:`Kind` and its fields in their order on
-disk; the :class:`~gazed.record.writer.Recorder` numbers and writes it. A field that only
-some writers know (the live run's host times, what the vision path measured) is left out
-when it is not given, so a simulated recording has no such fields; every writer puts a
-frame's fields in the one order of docs/recording.md.
-:func:`check` is the reader's side: what a record must carry to be read back.
+disk; the :class:`~gazed.record.writer.Recorder` numbers and writes it. :func:`check` is
+the reader's side: what a record must carry to be read back.
 """
 
 from __future__ import annotations
@@ -151,7 +148,11 @@ def frame(
     latency_ms: float | None = None,
 ) -> Record:
     """A processed frame: its raw gaze, the core's sample of it (``t_us`` is the sample's)
-    and the page it counted for; ``received_us`` and ``latency_ms`` are the live run's."""
+    and the page it counted for; ``received_us`` and ``latency_ms`` are the live run's.
+
+    A field not given (what only the live run or the vision path knows) is left out, so a
+    simulated recording has no such fields; every writer's frames have the fields that
+    are there in the one order of docs/recording.md."""
     fields: dict[str, Any] = {"t_us": sample.t_us}
     if measured is not None:
         fields["seq"] = measured.seq

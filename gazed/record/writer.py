@@ -1,22 +1,9 @@
 """Every session written as it happens: one folder, append-only, flushed twice a second.
 
-The folder holds ``config.toml`` (the configuration as run, secrets left out),
-``meta.json`` (who, what, with which model) and ``session.jsonl``, one JSON record per line
-in the order things happened. Times are integer microseconds on the frame clock (``*_us``),
-as the core compares them, so a replay can reproduce the live decisions exactly. The first
-record (``start``) carries the format version and the parameters. Records are buffered in
-memory and written by a worker thread at least every :data:`FLUSH_S`, and synced to the disk
-at every page boundary (:meth:`Recorder.checkpoint`) and at the end; a ``kill -9`` loses at
-most that much, a clean shutdown nothing. With ``recording.frames`` the camera frames are
-kept as JPEG under ``frames/``, at most :data:`IMAGES_QUEUED` waiting (more are dropped and
-counted: a slow disk never holds back or drops a record), written after the records they
-go with (one that cannot be written is dropped and counted, its records are kept).
-
-Recordings are biometric data: folders are made ``0700`` and files ``0600`` whatever the
-umask. A write that fails (disk full, file too large, I/O error, read-only) ends the
-recording (running out of file descriptors does not: it passes, and what needed one is
-tried again): the stream is cut back to its last complete record, :attr:`Recorder.error` says
-why, and :meth:`Recorder.run` returns, so that the session can stop.
+A worker thread writes the buffered records every :data:`FLUSH_S` and syncs them at every
+page boundary (:meth:`Recorder.checkpoint`); a write that fails ends the recording, cut back
+to its last complete record (:attr:`Recorder.error` says why, :meth:`Recorder.run` returns).
+docs/recording.md says what the folder holds, and "Safety" what a crash or a full disk costs.
 """
 
 from __future__ import annotations
@@ -46,6 +33,7 @@ from gazed.record.schema import FORMAT_VERSION, Record
 log = structlog.get_logger("gazed.recorder")
 
 FLUSH_S = 0.5
+"""Seconds between flushes: what a ``kill -9`` loses at most (a clean shutdown, nothing)."""
 STREAM = "session.jsonl"
 IMAGES_QUEUED = 64
 """The most camera frames waiting to be written (``recording.frames``); more are dropped."""
