@@ -1,16 +1,9 @@
 """``gazed analyze``: the vision path run offline over a video or a session's frames.
 
-The paper ran L2CS over the button-condition videos afterwards. Here the frames come from
-a video file (capture times: ``start + index / fps``) or from a recording's own
-``frames/`` (``recording.frames = true``; capture times from its frame records), the
-pages from a recording of the session (when each page was shown, the transitions, the
-presses), and the result is a new recording that replay, tune and report take like any
-other: its frames carry the new model's angles, its decisions are the core's on them.
-
-A frame is decoded only when its size is known to be at most
-:data:`~gazed.vision.images.MAX_PIXELS` (a video's from its header, a kept frame's from its
-JPEG header); a kept frame that is too large, cannot be decoded or has no frame record is
-skipped and counted (:class:`Skipped`), in the new recording's ``meta.json`` too.
+The frames come from a video file or a recording's own ``frames/``, the pages from the
+session's recording; the result is a new recording whose decisions are the core's on the
+new angles. A kept frame that is not analysed is counted (:class:`Skipped`).
+docs/recording.md, "Analysing a session afterwards", says the rest.
 """
 
 from __future__ import annotations

@@ -1,10 +1,7 @@
 """The report's figures (matplotlib, the ``report`` extra, imported only when drawing).
 
-``success_per_participant.png``, ``page_durations.png``, ``gaze_allocation.png``,
-``gaze_heatmap.png`` and one ``timeline_<session>.png`` per session (drawn by
-:mod:`gazed.study.timelines`, the session's name made safe by its ``timeline_name``).
-In ``button`` sessions the detector's completions are the shadow detector's, and the
-figures say so.
+The four over all sessions, and one timeline per session (drawn by
+:mod:`gazed.study.timelines`); docs/recording.md, "Reports", lists the files.
 """
 
 from __future__ import annotations
@@ -31,7 +28,7 @@ RATE_MARGIN, RATE_MARGIN_SHARE = 5.0, 0.1
 
 
 def load_matplotlib() -> None:
-    """Select matplotlib's file-only backend; a ConfigError when the extra is missing."""
+    """Select matplotlib's file-only backend; a DependencyError when the extra is missing."""
     try:
         import matplotlib
 

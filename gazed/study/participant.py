@@ -1,12 +1,8 @@
 """A synthetic participant: where a reader of the robot's pages looks at any moment.
 
-The model is usable in closed loop: tell it when each page is shown and ask, for any time,
-which raw model angles a gaze estimator would report. Per page it reads the tablet line by
-line for a drawn reading time (with short glances elsewhere), then looks back at the
-robot's face; if the page does not change it reads on and looks back again. Between pages
-it looks at the face; told when the robot speaks, it may instead, for a whole speech, keep
-reading the tablet or look away (its profile's shares). Everything is deterministic for a
-seed.
+Usable in closed loop: told when each page is shown (and when the robot speaks), it says
+for any time which raw model angles a gaze estimator would report; deterministic for a
+seed. docs/simulation.md, "One participant", says how it reads.
 """
 
 from __future__ import annotations

@@ -1,12 +1,9 @@
 """A simulated population of participants, and the paper's and the adaptive detector's
-figures on it side by side (``gazed simulate --population N``, docs/simulation.md).
+figures on it side by side (``gazed simulate --population N``).
 
-Each participant is drawn from the population's seed and their index alone, so the first
-N of a larger population are the same people. The population comes twice: as drawn, and
-"without bias" (every bias zero, all else equal); each participant's session runs once
-per detector kind with the same seeds, so the kinds see the same people reading the same
-pages and differ only in their decisions. Several draws (seeds) can be pooled into one
-report, which then also gives each target figure's range over the draws.
+Each participant is drawn from the population's seed and their index alone, and runs once
+per detector kind with the same seeds, as drawn and without bias (docs/simulation.md,
+"A population", says the rest).
 """
 
 from __future__ import annotations

@@ -1,13 +1,9 @@
-"""Replay: the core run offline over a trace or a recording (algorithm.md sections 8 and 10).
+"""Replay: the core run offline over a trace or a recording.
 
-A trace: page 1 is shown at the first row's time; after page k advances at t_a, page k+1 is
-shown at t_a plus the transition before it. A page whose show time is after the last row
-is not shown; watchdog advances are emitted up to the last row's time, inclusive.
-
-A recording: page 1 is shown when it was shown live, each later page its recorded
-transition after the replay's own advance of the page before, with the pages' recorded
-timeouts, and in ``button`` mode the recorded presses. With the recorded parameters this
-reproduces the live decisions exactly.
+A trace's pages are shown as algorithm.md sections 8 and 10 say; a recording's as they
+were live (show times, transitions, timeouts, presses), so that with the recorded
+parameters a replay makes the live decisions exactly (docs/recording.md, "Replaying a
+recording").
 """
 
 from __future__ import annotations

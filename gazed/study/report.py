@@ -1,25 +1,8 @@
 """``gazed report``: the paper's figures and tables for your own sessions.
 
-From recordings (live, analysed or simulated) it writes, into one folder:
-
-- ``success_per_participant.png``: success rate per participant by condition (violin, one
-  dot per participant side by side where rates are equal, mean and median as lines, the
-  axis fitted to the rates); in ``button`` sessions the rate is the shadow detector's;
-- ``page_durations.png``: how long each page stayed, by condition and page;
-- ``gaze_allocation.png``: the share of page samples on the tablet, the face and elsewhere;
-- ``gaze_heatmap.png``: where the gaze met the robot plane, with the AOI rectangles drawn
-  white on a black edge;
-- ``timeline_<session>.png``: smoothed yaw and pitch on one range of degrees for all
-  sessions, pages shaded, state changes and the ground truth marked, and a strip with the
-  AOI of every frame (:mod:`gazed.study.timelines`);
-- ``index.html`` showing them with the numbers, and tidy CSV files for R or SPSS:
-  ``samples.csv`` (one row per frame) and ``pages.csv`` (one row per page).
-
-Every file is made ``0600`` and every folder made ``0700`` whatever the umask, as recordings
-are: ``samples.csv`` is every frame's gaze. The decisions are the live ones, read from each
-recording. The paper's exclusion rule (button trials longer than 10 s and the same
-participant's gaze trial of that page) is an option. matplotlib is an optional extra
-(``pip install 'gazed[report]'``).
+From recordings (live, analysed or simulated) it writes the figures, ``index.html`` and
+tidy CSV files into one folder, as private as the recordings; the decisions are the live
+ones, read from each recording. docs/recording.md, "Reports", lists the files.
 """
 
 from __future__ import annotations

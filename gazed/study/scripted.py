@@ -1,11 +1,9 @@
 """A scripted estimator: a simulated participant answers where they look, for the demo.
 
-The participant watches the mock robot's tablet: they start reading when the robot actually
-shows a page (``showWebview`` in the mock's call log) and look at the robot while it speaks;
-for every frame the estimator answers where they look at that frame's capture time. In the
-calibration check they do as asked: at the robot's eyes from its first sentence
-(``calibration.face_say``), at the middle of the tablet once it shows a page that is none
-of the scenario's (the check's dot), until the robot says anything else.
+The participant follows the mock robot's call log (:meth:`ParticipantEstimator.robot_did`):
+they read each page the robot shows, look at the robot while it speaks, and in the
+calibration check look where the robot asks (docs/calibration.md); for every frame the
+estimator answers where they look at that frame's capture time.
 """
 
 from __future__ import annotations
@@ -49,7 +47,13 @@ class ParticipantEstimator:
         return GazeEstimate(yaw, pitch, timings_ms={"model": 0.0})
 
     def robot_did(self, call: Mapping[str, Any]) -> None:
-        """The mock robot's call log: a page appeared, or the robot started speaking."""
+        """The mock robot's call log: a page appeared, or the robot started speaking.
+
+        The participant starts reading when the robot actually shows a page
+        (``showWebview``), and looks at the robot while it speaks. In the calibration check
+        they do as asked: at the robot's eyes from its first sentence
+        (``calibration.face_say``), at the middle of the tablet once it shows a page that is
+        none of the scenario's (the check's dot), until the robot says anything else."""
         method = call.get("method")
         participant = self._participant
         scene = participant.scene

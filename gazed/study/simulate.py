@@ -1,16 +1,9 @@
 """Synthetic sessions: a simulated participant in closed loop with the core (``gazed simulate``).
 
-The camera samples the participant at a frame rate with jitter, dropped frames and bursts
-of face loss; every frame goes through the same core as a replay, and the pages the core
-shows are the ones the participant reads. The result is a ``t,yaw,pitch`` trace of raw
-model angles which, replayed with the same configuration, shows the same pages at the
-same times (page 1 appears with the first frame, as in a replay).
-
-With robot speech (``speech_s > 0``) the robot speaks before every page, page 1 included,
-as the live daemon does: the speech starts with the first frame or at the advance of the
-page before, and the page is shown when it ends (the transition is the speech). Each
-speech is given to the adaptive detector's calibrator and to the participant before its
-page is shown; such a session is replayed from its recording, which holds the speeches.
+The camera samples the participant; every frame goes through the same core as a replay,
+and the pages the core shows are the ones the participant reads, so that a replay of the
+session shows the same pages at the same times. docs/simulation.md, "One participant",
+says the rest (the camera's knobs, the robot's speech).
 """
 
 from __future__ import annotations

@@ -1,11 +1,9 @@
 """The report's timelines (``timeline_<session>.png``, one per session), and what the report's
 figures share: the AOI colours and how a figure is saved.
 
-A timeline shows a session's smoothed yaw and pitch over its pages (shaded), the detector's
-state changes, each page's advance and its reason, the ground truth (the end of reading:
-annotations, the experimenter's marks, or a button session's presses), and below the
-angles a thin strip coloured by the AOI of every frame. All timelines of one report share
-one range of degrees, so that two sessions can be compared at a glance.
+All timelines of one report share one range of degrees (:func:`degree_range`), so that two
+sessions can be compared at a glance; docs/simulation.md, "One participant", says what a
+timeline draws.
 """
 
 from __future__ import annotations

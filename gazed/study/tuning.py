@@ -1,22 +1,9 @@
 """Parameter search over recordings (``gazed tune``): a fast evaluator equal to the core.
 
-The five parameters are N (smoothing), W_e, W_d, tau_e and tau_d. Labels depend on N
-alone, so each session is labelled once per N; every other point of the search then runs
-only :func:`evaluate`, which walks the pages as the core does (page k+1 shown its recorded
-transition after the advance of page k) but computes each page's window shares for all
-its samples at once with prefix sums. It decides exactly what :func:`replay_recording`
-decides: the tests check every grid point of a test set.
-
-With ``detector.kind = "adaptive"`` the labels depend on the offset in force on each page,
-which is estimated at each page show, whose time depends on the decisions before it: no
-labelling ahead of time can be right. Such sessions are evaluated exactly instead, each
-point by a replay (:func:`replay_outcomes`), and the adaptive detector's own parameters
-(:data:`ADAPTIVE`) join the point.
-
-The objective is the timing-aware accuracy of algorithm.md section 9 against each
-session's ground truth (annotations, or the presses of a ``button`` session), ties broken
-by the lower mean absolute latency; both paths score their outcomes with
-:func:`score_outcomes`.
+Each point is scored by timing-aware accuracy (algorithm.md section 9) with
+:func:`score_outcomes`: a paper session by :func:`evaluate`, labelled once per N, an
+adaptive one by a replay (:func:`replay_outcomes`), its keys (:data:`ADAPTIVE`) joining the
+point. docs/tuning-adaptive.md, "Why it is slower", says why.
 """
 
 from __future__ import annotations
@@ -220,7 +207,12 @@ def labels(session: Session, n: int) -> npt.NDArray[np.int8]:
 
 def evaluate(session: Session, codes: npt.NDArray[np.int8], params: Params) -> list[PageOutcome]:
     """The page outcomes the core would produce on this session with ``params`` (labels
-    made with ``params.n``): the fast path, paper sessions only."""
+    made with ``params.n``): the fast path, paper sessions only.
+
+    It walks the pages as the core does (page k+1 shown its recorded transition after the
+    advance of page k), but computes each page's window shares for all its samples at once
+    with prefix sums. It decides exactly what :func:`replay_recording` decides: the tests
+    check every grid point of a test set."""
     detector = session.config.detector
     w_e, w_d = to_us(params.w_e_s), to_us(params.w_d_s)
     min_samples = detector.min_samples
