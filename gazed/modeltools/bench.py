@@ -1,10 +1,9 @@
 """``gazed bench``: the real per-frame path, stage by stage, beside the reference pipeline.
 
-Stages: decode (reading the video), face, preprocess, model, postprocess (decoding), core
-(smoothing, projection, AOI, detector). With ``--reference`` a torch-eager pipeline that
-follows the official L2CS preprocessing (RGB crop, cv2 resize to 224, PIL bilinear resize
-to 448, ToTensor, Normalize) runs in alternation on the same frames, the same face boxes
-and the same weights. Medians and p95s exclude the warm-up frames.
+The stages are :data:`STAGES`; with ``--reference`` the official torch-eager pipeline
+(:class:`_Reference`) runs in alternation on the same frames, face boxes and weights.
+Medians and p95s exclude the warm-up frames. docs/performance.md says how to measure and
+what was measured.
 """
 
 from __future__ import annotations
@@ -92,7 +91,8 @@ def _frames(video: Path | None, count: int) -> Iterator[tuple[Image, float]]:
 
 
 class _Reference:
-    """The official pipeline's way: torch eager with PIL-based preprocessing."""
+    """The official pipeline's way: torch eager with PIL-based preprocessing, as L2CS's own
+    (RGB crop, cv2 resize to 224, PIL bilinear resize to 448, ToTensor, Normalize)."""
 
     def __init__(self, checkpoint: Path) -> None:
         import torch

@@ -1,21 +1,9 @@
 """The official L2CS-Net checkpoint to the canonical ONNX model (``gazed export-l2cs``).
 
-The architecture is rebuilt in plain torch (no torchvision) with the official module names,
-so the state dict loads with ``strict=True``; its backbone (ResNet-18, 34, 50, 101 or 152,
-as L2CS's own ``getArch`` builds them) is read off the checkpoint's keys. The exported
-file has one float32 input ``image`` of shape [batch, 3, 448, 448] (algorithm.md, 2.2) and
-two float32 outputs, ``yaw`` and ``pitch``, each [batch, 90] bin logits; ``--decoded`` adds
-the decoding to the graph and outputs ``yaw_deg``, ``pitch_deg``, ``yaw_spread_deg``,
-``pitch_spread_deg`` ([batch] each).
-
-The L2CS naming trap (algorithm.md, 1) is resolved here, once: the first head,
-``fc_yaw_gaze``, is the horizontal angle. Its training target is column 0 of Gaze360's
-``gaze2d`` label, which L2CS's own ``gazeto3d`` turns into the horizontal component
-(``x = -cos(g[1]) sin(g[0])``), and the official demo draws that head's angle horizontally,
-although its pipeline unpacks it into a variable called ``pitch``. So ``yaw`` here is
-``fc_yaw_gaze`` and ``pitch`` is ``fc_pitch_gaze``, meaning what the names say.
-
-torch is an optional dependency (the ``export`` extra), imported only by this module.
+The architecture is rebuilt in plain torch (torch is the ``export`` extra, imported only
+by this module), its backbone read off the checkpoint's keys. The file has the signature
+of models/README.md, "The canonical signature", and its ``yaw`` is the head
+``fc_yaw_gaze``: the horizontal angle (models/README.md, "Which head is yaw").
 """
 
 from __future__ import annotations
@@ -61,7 +49,8 @@ def _torch() -> Any:
 
 def build_l2cs(arch: str = DEFAULT_ARCH, num_bins: int = BINS) -> Any:
     """L2CS-Net on the ResNet backbone ``arch`` (:data:`ARCHS`) with the official module
-    names, in plain torch."""
+    names, in plain torch (no torchvision), so that the official state dict loads with
+    ``strict=True``."""
     torch = _torch()
     nn = torch.nn
     module: Any = nn.Module
@@ -256,6 +245,8 @@ def export_l2cs(
     model.eval()
     module = _decoded(model) if decoded else model
     module.eval()  # export restores each module's mode: the wrapper must not be training
+    # The first head, fc_yaw_gaze, is the horizontal angle, so it is the output named yaw
+    # (the L2CS naming trap, algorithm.md 1; models/README.md, "Which head is yaw").
     output_names = list(DECODED_OUTPUTS if decoded else LOGIT_OUTPUTS)
     dummy = torch.zeros(1, 3, INPUT_SIZE, INPUT_SIZE)
     if out.is_dir():

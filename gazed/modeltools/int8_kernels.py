@@ -1,20 +1,9 @@
 """Which ONNX Runtime kernel runs each int8 convolution of a static QDQ model.
 
-ONNX Runtime's CPU provider (x86-64, onnxruntime >= 1.32) fuses each ``DequantizeLinear ->
-Conv -> QuantizeLinear`` of a QDQ model into a ``QLinearConv`` and picks its kernel from the
-weights alone: S8 weights whose zero points are all 0 go to its direct "symmetric"
-convolution (AVX-512 VNNI or AVX2), any others to im2col and its QGEMM, which MLAS runs on
-AMX tiles where the CPU has them. Neither wins for every layer, so the choice is made per
-convolution, by measurement (``scripts/quantize_int8.py``, figures in models/README.md).
-
-A convolution is moved to the QGEMM kernel exactly: one output channel's zero point becomes
--1 and its weights are lowered by one, so every ``(w - zero_point) * scale``, and with it
-every output, is unchanged. The lowered weights must stay where the kernels are exact
-(gazed/vision/int8.py): a convolution whose weights are all within 7 bits ([-64, 64]) moves
-only a channel whose weights stay within them ([-63, 64] before), one with 8-bit weights
-([-127, 127]) a channel without -128.
-
-Everything here is pure: models in, models out.
+The CPU provider (onnxruntime >= 1.32) picks each fused ``QLinearConv``'s kernel from its
+weights alone; a convolution is moved from the direct kernel to QGEMM, exactly, where a
+measurement (``scripts/quantize_int8.py``) finds QGEMM faster. Pure: models in, models out.
+models/README.md, "int8 on the CPU: which kernel runs each convolution", says the rest.
 """
 
 from __future__ import annotations
@@ -208,7 +197,9 @@ def _shifted(
     name: str, weight: onnx.TensorProto, zero_point: onnx.TensorProto
 ) -> tuple[onnx.TensorProto, onnx.TensorProto]:
     """The weights and zero points re-encoded for the QGEMM kernel, values unchanged: the
-    first channel that can be lowered by one (:func:`_free_channels`) is."""
+    first channel that can be lowered by one (:func:`_free_channels`) is, and its zero point
+    becomes -1, so every ``(w - zero_point) * scale``, and with it every output, stays as it
+    was. The lowered weights stay where the kernels are exact (gazed/vision/int8.py)."""
     w = numpy_helper.to_array(weight).copy()
     z = numpy_helper.to_array(zero_point).copy()
     free = _free_channels(w)

@@ -1,14 +1,9 @@
 """The stem convolution rewritten as a space-to-depth and a stride-1 convolution.
 
-ResNet's stem, a 7x7 stride-2 convolution on the 3 colour channels, is the slowest single
-int8 layer on ONNX Runtime's CPU kernels: with 3 input channels they vectorise poorly
-(figures in models/README.md). The same convolution over the padded input, cut into 2x2
-blocks stacked as 12 channels (``SpaceToDepth``), is a ceil(kh/2) x ceil(kw/2) stride-1
-convolution whose weights are the original ones, rearranged, with zeros where the original
-kernel does not reach. The result is the same in exact arithmetic (float32 rounding differs
-in the last bits), and per-channel int8 weights quantise to the same values.
-
-Pure: a model in, a model out.
+ResNet's 7x7 stride-2 stem on 3 channels is the slowest int8 layer on ONNX Runtime's CPU
+kernels; over the padded input cut into 2x2 blocks (``SpaceToDepth``, 12 channels) it is a
+ceil(kh/2) x ceil(kw/2) stride-1 convolution, the same in exact arithmetic. Pure: a model
+in, a model out. models/README.md, "The stem", has the figures.
 """
 
 from __future__ import annotations
