@@ -1,19 +1,9 @@
 """``gazed detect``'s engine: the detection core answering JSON lines (docs/detect.md).
 
-A robot stack that is not gazed's own (Unity, ROS, a browser) sends what it knows, one JSON
-object per line: a new session, the robot's speech, a page shown, a frame's gaze. Every
-line gets exactly one JSON line back, and a frame's reply carries the core's decision for
-it. :class:`Sidecar` does the answering and nothing else: no I/O, no clock, no asyncio;
-the command (:mod:`gazed.cli.detect`) reads and writes the lines.
-
-The decisions are the core's (algorithm.md 3-8, and 11 for ``detector.kind =
-"adaptive"``): one gaze mapper and one calibrator per session, and per page line a
-one-page :class:`~gazed.core.pages.PageSequence` over the session's detector, with the
-calibrator as its observer, armed at the page's show time. Fed the frames and page times
-of a replay, it decides what the replay decides.
-
-Every line is checked in full before anything changes: a malformed line is answered
-``{"error": ...}`` and leaves the session as it was.
+:class:`Sidecar` answers each line with exactly one reply and does nothing else: no I/O,
+no clock, no asyncio (:mod:`gazed.cli.detect` reads and writes the lines). Its decisions
+are the core's, so that fed a replay's frames and page times it decides what the replay
+decides (docs/detect.md, "The same decisions as a replay").
 """
 
 from __future__ import annotations
@@ -144,6 +134,13 @@ class Sidecar:
 
     Starts with a session already open (as if a ``session`` line had come first), so a
     client that serves one participant may send pages and frames straight away.
+
+    A session has one gaze mapper and one calibrator (algorithm.md 3-8, and 11 for
+    ``detector.kind = "adaptive"``); each page line starts a one-page
+    :class:`~gazed.core.pages.PageSequence` over the session's detector, with the
+    calibrator as its observer, armed at the page's show time. Every line is checked in
+    full before anything changes: a malformed line is answered ``{"error": ...}`` and
+    leaves the session as it was.
     """
 
     __slots__ = (
