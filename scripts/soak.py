@@ -847,6 +847,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sessions", type=int, default=200, help="sessions to run (200)")
     parser.add_argument("--json", action="store_true", help="the report as one JSON object")
     args = parser.parse_args(argv)
+    # libqi prints its own log lines to file descriptor 1, from C++ and at any moment (an
+    # error a race in its futures logs while the robot closes): the report keeps stdout to
+    # itself, and whatever a native library prints goes to stderr.
+    sys.stdout.flush()
+    out = os.fdopen(os.dup(sys.stdout.fileno()), "w")
+    os.dup2(sys.stderr.fileno(), sys.stdout.fileno())
     import qi
 
     qi.logging.setLevel(qi.logging.ERROR)
@@ -861,10 +867,11 @@ def main(argv: list[str] | None = None) -> int:
 
     report = asyncio.run(soak())
     if args.json:
-        print(json.dumps(report, indent=2))
+        print(json.dumps(report, indent=2), file=out)
     for key, value in () if args.json else report.items():  # text: a line each
         rows = value if key == "samples" else [value]
-        print(f"{key}:", *map(json.dumps, rows), sep="\n  " if key == "samples" else " ")
+        print(f"{key}:", *map(json.dumps, rows), sep="\n  " if key == "samples" else " ", file=out)
+    out.flush()
     for failure in report["failures"]:
         print(f"FAIL: {failure}", file=sys.stderr)
     return 1 if report["failures"] else 0
