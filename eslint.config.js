@@ -6,6 +6,9 @@ const js = require("@eslint/js");
 const globals = require("globals");
 
 module.exports = [
+  // What the checkout holds besides the sources (.gitignore): the virtual environment's
+  // packages and what a non-editable `pip install .` builds in the tree.
+  { ignores: [".venv/", "build/", "dist/"] },
   js.configs.recommended,
   {
     // The tablet's pages run in Pepper 1.8's old Android WebView: ES5 scripts, no fetch.
