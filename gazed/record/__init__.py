@@ -3,6 +3,21 @@ made offline) and reader, annotations, CSV traces, and recordings as pandas tabl
 (docs/recording.md).
 """
 
-from gazed.record.tables import Tables, load_tables
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from gazed.record.tables import Tables, load_tables
 
 __all__ = ["Tables", "load_tables"]
+
+
+def __getattr__(name: str) -> Any:
+    # Imported when asked for: every module of gazed.record (the schema the daemon and the
+    # sidecar write with) would otherwise load the reader and the configuration with it.
+    if name in __all__:
+        from gazed.record import tables
+
+        return getattr(tables, name)
+    raise AttributeError(f"module 'gazed.record' has no attribute {name!r}")
