@@ -20,7 +20,7 @@ from gazed.service.bus.control import request
 from gazed.service.bus.curve import HANDSHAKE_S, ClientCurve, client_curve, make_client
 from gazed.service.bus.events import Event, Topic, decode
 from gazed.service.bus.payloads import SessionStarted, read
-from gazed.service.bus.requests import REQUESTS, Calibrate, Command, Request, Start
+from gazed.service.bus.requests import REQUESTS, Calibrate, Command, Mark, Request, Start
 
 log = structlog.get_logger("gazed")
 
@@ -76,6 +76,7 @@ def register(commands: Subparsers) -> None:
     control.add_argument(
         "--condition", choices=[m.value for m in Mode], help="start: the condition"
     )
+    control.add_argument("--label", help="mark: the experimenter's words for the moment")
     curve_options(control)
     control.set_defaults(handler=_control)
 
@@ -284,4 +285,6 @@ def _request(args: argparse.Namespace) -> Request:
         return Start(args.participant, condition)
     if command == Command.CALIBRATE:
         return Calibrate(args.participant)
+    if command == Command.MARK:
+        return Mark(args.label)
     return REQUESTS[command]()

@@ -50,7 +50,8 @@ def _what(event: Event[Any]) -> str:
     if isinstance(p, payloads.Health):
         return _health(p, event.extra)
     if isinstance(p, payloads.Mark):
-        return f"page {p.page} marked read by the experimenter"
+        said = "" if p.label is None else f": {p.label}"
+        return f"page {p.page} marked read by the experimenter{said}"
     return _calibration(p)  # the one topic left
 
 

@@ -226,12 +226,15 @@ def button(page: int, t_us: int, *, on_page: int) -> Record:
     return Record(Kind.BUTTON, {"page": page, "t_us": t_us, "on_page": on_page})
 
 
-def mark(page: int, t_us: int, *, after_advance: bool = False) -> Record:
+def mark(page: int, t_us: int, *, after_advance: bool = False, label: str | None = None) -> Record:
     """The experimenter marked the end of reading a page; ``after_advance``: after the page
-    advanced, while it was still on the tablet (the robot speaking the transition)."""
+    advanced, while it was still on the tablet (the robot speaking the transition);
+    ``label``: the experimenter's words for it (a recording before labels has none)."""
     fields: dict[str, Any] = {"page": page, "t_us": t_us}
     if after_advance:
         fields["after_advance"] = True
+    if label is not None:
+        fields["label"] = label
     return Record(Kind.MARK, fields)
 
 

@@ -285,7 +285,7 @@ class Daemon:
         return {"ok": True, "session": ended}
 
     def _mark_request(self, request: Mark) -> dict[str, Any]:
-        session, page = self._parts.sessions.mark()
+        session, page = self._parts.sessions.mark(request.label)
         return {"ok": True, "session": session, "page": page}
 
     def status(self) -> dict[str, Any]:

@@ -96,6 +96,9 @@ CORPUS: list[tuple[str, Any]] = [
     sent({"cmd": "start", "participant": "p07", "calibration": 1}),
     sent({"cmd": "start", "participant": 7, "condition": "maybe", "calibration": 0}),
     sent({"cmd": "start", "condition": "maybe", "calibration": 0}),
+    sent({"cmd": "mark", "label": 5}),
+    sent({"cmd": "mark", "label": "z" * 65}),
+    sent({"cmd": "mark", "label": "question 3"}),
     sent({"cmd": "calibrate", "participant": 5}),
     sent({"cmd": "calibrate", "participant": "y" * 65}),
     # A check, then a session and what it decides.

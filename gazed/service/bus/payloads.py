@@ -122,6 +122,8 @@ class Mark(TopicPayload):
     after_advance: bool = field(default=False, metadata={"omitted": True})
     """A mark after the page advanced, while it was still on the tablet (on the wire only
     when true)."""
+    label: str | None = field(default=None, metadata={"omitted": True})
+    """The experimenter's words for the moment (on the wire only when the mark had one)."""
 
 
 def page_shown(page: int, deadline_us: int | None) -> PageShown:
@@ -141,9 +143,9 @@ def state_changed(event: ChangedInCore) -> StateChanged:
     )
 
 
-def mark(page: int, *, after_advance: bool) -> Mark:
-    """The experimenter's mark on ``page``."""
-    return Mark(page=page, after_advance=after_advance)
+def mark(page: int, *, after_advance: bool, label: str | None = None) -> Mark:
+    """The experimenter's mark on ``page``, with its ``label`` if it had one."""
+    return Mark(page=page, after_advance=after_advance, label=label)
 
 
 # --- gaze -------------------------------------------------------------------------------

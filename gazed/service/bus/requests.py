@@ -19,6 +19,8 @@ from gazed.text import refusal, unencodable
 
 MAX_PARTICIPANT = 64
 """The longest participant id, in characters."""
+MAX_LABEL = 64
+"""The longest label of a mark, in characters (as a participant id)."""
 MAX_SHOWN = 40
 """The most characters of a bad value an error quotes."""
 
@@ -91,9 +93,16 @@ class Mark:
 
     command: ClassVar[Command] = Command.MARK
 
+    label: str | None = None
+    """What the experimenter says of the moment (``"question 3"``), at most
+    :data:`MAX_LABEL` characters; on the mark event and in the recording when given."""
+
     def message(self) -> dict[str, Any]:
-        """The map a client sends."""
-        return {"cmd": self.command.value}
+        """The map a client sends (the label only when given)."""
+        message: dict[str, Any] = {"cmd": self.command.value}
+        if self.label is not None:
+            message["label"] = self.label
+        return message
 
 
 @dataclass(frozen=True, slots=True)
@@ -154,6 +163,8 @@ def _fields(command: Command, message: Mapping[Any, Any]) -> Request:
             return Start(_participant(message), _condition(message), _calibration(message))
         case Command.CALIBRATE:
             return Calibrate(_participant(message))
+        case Command.MARK:
+            return Mark(_label(message))
         case _:
             return REQUESTS[command]()
 
@@ -166,6 +177,15 @@ def _participant(message: Mapping[Any, Any]) -> str:
             f"{MAX_PARTICIPANT} characters"
         )
     return participant
+
+
+def _label(message: Mapping[Any, Any]) -> str | None:
+    label = message.get("label")
+    if label is not None and (not isinstance(label, str) or len(label) > MAX_LABEL):
+        raise RequestError(
+            f"label = {_shown(label)}: must be a string of at most {MAX_LABEL} characters"
+        )
+    return label
 
 
 def _condition(message: Mapping[Any, Any]) -> Mode | None:

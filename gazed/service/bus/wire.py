@@ -23,7 +23,7 @@ class Part:
         wire: dict[str, Any] = {}
         for spec in specs(type(self)):
             value = getattr(self, spec.attr)
-            if not (spec.omitted and value is False):
+            if not (spec.omitted and (value is False or value is None)):
                 wire[spec.wire] = _wire(value)
         return wire
 
@@ -38,7 +38,8 @@ class Spec(NamedTuple):
     init: bool
     """False for ``event``: a kind's constant."""
     omitted: bool
-    """Left off the wire when false (``after_advance``), read as false when absent."""
+    """Left off the wire when false or None (``after_advance``, a mark's ``label``), read
+    as its default when absent."""
 
 
 _SPECS: dict[type[Part], tuple[Spec, ...]] = {}

@@ -272,7 +272,7 @@ class LiveSession:
         self._advance(self.sequence.press(t_us))
         return True
 
-    def mark(self) -> int | None:
+    def mark(self, label: str | None = None) -> int | None:
         """The experimenter's mark: the participant finished reading the page on screen
         now (ground truth for tune and report). Returns the page, None when none is on.
 
@@ -284,8 +284,8 @@ class LiveSession:
         page = self.sequence.page
         late = not self.sequence.active
         t_us = self.frame_now_us()
-        self._record(schema.mark(page, t_us, after_advance=late))
-        self._stage.publish(payloads.mark(page, after_advance=late), t_us)
+        self._record(schema.mark(page, t_us, after_advance=late, label=label))
+        self._stage.publish(payloads.mark(page, after_advance=late, label=label), t_us)
         return page
 
     def stop(self, reason: str) -> None:

@@ -384,10 +384,11 @@ class SessionManager:
         )
         self._publisher.publish(gaze, to_s(result.t_us))
 
-    def mark(self) -> tuple[str, int]:
-        """The experimenter's mark on the page on screen: (session, page)."""
+    def mark(self, label: str | None = None) -> tuple[str, int]:
+        """The experimenter's mark on the page on screen, with its ``label``: (session,
+        page)."""
         session = self.session
-        marked = None if session is None else session.mark()
+        marked = None if session is None else session.mark(label)
         if session is None or marked is None:
             raise RequestError("no page is on screen to mark")
         return session.session_id, marked
