@@ -92,3 +92,20 @@ class RequestError(GazedError):
     """A control request that is refused; its message goes back to the client."""
 
     exit_code: ClassVar[int] = EXIT_FAILED
+
+
+class CommandRefused(RequestError):
+    """A command the daemon answered with ``ok: false``; the message is its reason."""
+
+
+class DaemonUnavailable(GazedError):
+    """A daemon's control socket that did not answer in time; names the endpoint and what
+    to check (is ``gazed run`` running, is this its ``events.control``, do the keys match)."""
+
+    exit_code: ClassVar[int] = EXIT_FAILED
+
+
+class WaitTimeout(GazedError, TimeoutError):
+    """No event of the topic waited for, as asked, within the time given."""
+
+    exit_code: ClassVar[int] = EXIT_FAILED
