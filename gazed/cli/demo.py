@@ -65,6 +65,13 @@ def register(commands: Subparsers) -> None:
         help="the session's condition (scenario.mode); in button, the participant presses "
         "the tablet's button once they have read each page",
     )
+    demo.add_argument(
+        "--once",
+        action="store_true",
+        help="exit when the session ends (the default without a terminal on stdin: CI, a "
+        "pipe, docker run without -it); otherwise the daemon stays up after it, for the "
+        "console, until Ctrl-C",
+    )
     demo.set_defaults(handler=_demo)
 
 
@@ -130,7 +137,11 @@ def _demo(args: argparse.Namespace) -> int:
             who += ", and presses the tablet's button once a page is read"
         print(f"mock robot at {url}; {who}")
         timeline = Timeline(sys.stdout, shadow=config.scenario.mode == "button")
-        daemon = Daemon(config, once=True, estimator=estimator, listeners=[timeline])
+        once = args.once or not sys.stdin.isatty()
+        if not once:  # the session starts by itself, and the daemon serves on after it
+            config = load_config(args.config, [*overrides, *demo_keys, "scenario.autostart=true"])
+        ended = Ended(sys.stdout, stays_up=not once)
+        daemon = Daemon(config, once=once, estimator=estimator, listeners=[timeline], on_end=ended)
 
         def where_to_look() -> list[str]:  # asked once the daemon runs: its sockets are up
             events, control = daemon.publisher.endpoint, daemon.control.endpoint
@@ -146,8 +157,6 @@ def _demo(args: argparse.Namespace) -> int:
         timeline.where_to_look = where_to_look
         code = serve(daemon)
         health = daemon.health()
-        for session in daemon.finished_sessions:
-            print(summary(session, config.scenario.mode))
         print(
             f"frames: {health.frames_in} from the robot's camera, "
             f"{health.frames_rejected} rejected (a repeated capture time: the mock's "
@@ -192,6 +201,30 @@ def summary(session: Any, mode: str) -> str:
         what = f"{by_gaze} of {len(turns)} turns by gaze"
     where = "" if session.recorder is None else f"; recording: {session.recorder.folder}"
     return f"{what} (of {pages} pages; page {pages}, the last, ends the session){where}"
+
+
+STAYS_UP = (
+    "the session is over; the daemon stays up so you can try the console: Start, Mark, "
+    "the calibration check. Ctrl-C to stop"
+)
+
+
+class Ended:
+    """Prints each session's summary as it ends; after the first, when the daemon stays
+    up, that it does and how to stop it."""
+
+    def __init__(self, out: TextIO, *, stays_up: bool) -> None:
+        self._out = out
+        self._stays_up = stays_up
+
+    def __call__(self, session: Any) -> None:
+        """A session ended (the daemon's ``on_end``)."""
+        lines = [summary(session, session.mode)]
+        if self._stays_up:
+            lines.append(STAYS_UP)
+            self._stays_up = False  # said once: later sessions are the experimenter's own
+        self._out.write("".join(f"{line}\n" for line in lines))
+        self._out.flush()
 
 
 class Presser:
@@ -268,6 +301,8 @@ class Timeline:
             self._calibration(p)
             return
         if isinstance(p, payloads.SessionStarted):
+            # A session the console starts has its own condition and its own time zero.
+            self._shadow, self._start = p.condition == "button", None
             self._out.write(f"session {event.session}: {p.pages} pages\n")
             self._out.flush()
             return

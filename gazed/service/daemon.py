@@ -46,7 +46,8 @@ class Daemon:
     """The service. ``estimator`` and ``robot`` default to the model and the robot the
     configuration names, ``host`` to the host's monotonic clock (a test rig steps its own
     with the frames); ``listeners`` see every event as it is published (the demo's
-    timeline), ``taps`` every processed frame with its image."""
+    timeline), ``taps`` every processed frame with its image, ``on_end`` every session as it
+    ends (the demo's summary)."""
 
     def __init__(
         self,
@@ -59,6 +60,7 @@ class Daemon:
         environ: Mapping[str, str] | None = None,
         listeners: Sequence[Listener] = (),
         taps: Sequence[Callable[[FrameResult, Image], None]] = (),
+        on_end: Callable[[LiveSession], None] | None = None,
     ) -> None:
         self.config = config
         self.once = once
@@ -68,6 +70,7 @@ class Daemon:
         self._taps = tuple(taps)
         self._environ = environ
         self._listeners = list(listeners)
+        self._on_end = on_end
         self._stop = asyncio.Event()
         self._live: Resources | None = None
         self._loop_errors = LoopErrors()
@@ -199,6 +202,8 @@ class Daemon:
             recorded = session.recorder is None or session.recorder.ok
             self.exit_code = 0 if session.finished and recorded else 1
             self.request_stop()
+        if self._on_end is not None:
+            self._on_end(session)
 
     # --- health -----------------------------------------------------------------------
 

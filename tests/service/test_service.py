@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
+import pty
 import signal
 import subprocess
 import sys
@@ -137,7 +139,13 @@ def demo_command(tmp_path: Path, *extra: str, reading_s: float = 1.0) -> list[st
 
 def test_demo_runs_the_whole_loop_without_robot_or_weights(tmp_path: Path) -> None:
     done = subprocess.run(
-        demo_command(tmp_path), check=False, cwd=REPO, capture_output=True, text=True, timeout=120
+        demo_command(tmp_path),
+        check=False,
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        stdin=subprocess.DEVNULL,  # no terminal: it ends with its session, as in CI
     )
     assert done.returncode == 0, done.stderr[-2000:]
     out = done.stdout
@@ -180,7 +188,7 @@ def test_the_demo_button_condition_has_a_participant_who_presses(tmp_path: Path)
     done = subprocess.run(
         # Two seconds of reading: the shadow detector's window fills well before the press,
         # also with frames lost to a loaded machine.
-        demo_command(tmp_path, "--condition", "button", reading_s=2.0),
+        demo_command(tmp_path, "--condition", "button", "--once", reading_s=2.0),
         check=False,
         cwd=REPO,
         capture_output=True,
@@ -194,11 +202,61 @@ def test_the_demo_button_condition_has_a_participant_who_presses(tmp_path: Path)
     assert "1 of 1 turns by the participant's button (of 2 pages" in out
 
 
+def test_the_demo_on_a_terminal_stays_up_after_its_session_until_ctrl_c(tmp_path: Path) -> None:
+    # A terminal on stdin, as a newcomer runs it: the daemon serves on for the console.
+    controller, terminal = pty.openpty()
+    demo = subprocess.Popen(
+        demo_command(tmp_path),
+        cwd=REPO,
+        stdin=terminal,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    os.close(terminal)
+    try:
+        assert demo.stdout is not None
+        seen: list[str] = []
+        for line in demo.stdout:
+            seen.append(line)
+            if line.startswith("the session is over"):
+                break
+        out = "".join(seen)
+        assert seen[-1] == (
+            "the session is over; the daemon stays up so you can try the console: Start, "
+            "Mark, the calibration check. Ctrl-C to stop\n"
+        ), out
+        assert "1 of 1 turns by gaze (of 2 pages" in seen[-2], out
+        control = next(line for line in seen if "gazed control status --endpoint" in line)
+        endpoint = control.rsplit(" ", 1)[-1].strip()
+        # Still up: a start is answered, as the console's Start button would be.
+        started = run_cli("control", "start", "--participant", "p02", "--endpoint", endpoint)
+        assert started.code == 0, started.err
+        assert json.loads(started.out)["ok"] is True
+        assert demo.poll() is None
+        demo.send_signal(signal.SIGINT)
+        rest, err = demo.communicate(timeout=60)
+    finally:
+        os.close(controller)
+        if demo.poll() is None:
+            demo.kill()
+            demo.communicate()
+    assert demo.returncode == 0, err[-2000:]
+    assert "session ended (shutdown)" in rest, rest
+    assert rest.splitlines()[-1].startswith("frames: "), rest
+    assert "Traceback" not in err
+
+
 def test_the_demo_makes_a_console_beyond_loopback_a_token_of_its_own(tmp_path: Path) -> None:
     # As in the Docker image, whose console `docker run -p` reaches on every address.
     command = demo_command(tmp_path, "--set", 'console.listen="0.0.0.0:0"', reading_s=2.0)
     demo = subprocess.Popen(
-        command, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        command,
+        cwd=REPO,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
     try:
         assert demo.stdout is not None
