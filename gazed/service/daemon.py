@@ -271,11 +271,23 @@ class Daemon:
             request.participant, mode, calibrated=request.calibration
         )
         anchors = session.anchors
-        return {
+        reply = {
             "ok": True,
             "session": session.session_id,
             "calibration": None if anchors is None else anchors.check_id,
         }
+        robot = self._robot_away()
+        return reply if robot is None else {**reply, "robot": robot}
+
+    def _robot_away(self) -> str | None:
+        """What a start that goes ahead without the robot says of it (the pages and the
+        detector need its camera); None when its frames come."""
+        pipeline = self._parts.pipeline.health()
+        if not pipeline["robot_connected"]:
+            return "not connected: no camera frame yet"
+        if pipeline["frames_in"] == 0:
+            return "connected, no camera frame yet"
+        return None
 
     async def _calibrate_request(self, request: Calibrate) -> dict[str, Any]:
         if self._stop.is_set():

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 from pathlib import Path
 from typing import Any
 
@@ -326,3 +327,19 @@ async def test_a_step_in_the_robots_clock_is_taken_out_over_qi(
     advances = of_type(recording, "advance")
     assert [a["t_us"] for a in advances] == [p["deadline_us"] for p in shown]
     replays_like_live(live.recorder.folder)
+
+
+async def test_a_start_with_the_robot_away_says_so_and_goes_ahead(tmp_path: Path) -> None:
+    from tests.support.cli import run_cli
+
+    nobody = f"tcp://127.0.0.1:{free_port()}"  # the robot is off
+    daemon = Daemon(live_config(tmp_path, nobody, 1))
+    async with running(daemon):
+        endpoint = daemon.control.endpoint
+        started = await asyncio.to_thread(
+            run_cli, "control", "start", "--participant", "p01", "--endpoint", endpoint
+        )
+    assert started.code == 0, started.err
+    reply = json.loads(started.out)
+    assert reply["ok"] is True
+    assert reply["robot"] == "not connected: no camera frame yet"
