@@ -472,6 +472,19 @@ def test_frames_in_stays_known_between_health_events_far_apart(tmp_path: Path) -
     assert view.view(1)["health"]["fps_in"] is None
 
 
+def test_a_session_without_frames_counts_its_elapsed_time_on_the_host(tmp_path: Path) -> None:
+    scenario = load_scenario(write_scenario(tmp_path / "scenario", 1))
+    host = [100.0]
+    view = ConsoleView(load_config(), scenario, now_s=lambda: None, host_s=lambda: host[0])
+    # The robot is away: no frame, so the session's events carry no frame time.
+    view.on_event(events.event(payloads.session_started("p01", Mode.GAZE, 1), None))
+    host[0] = 104.5
+    assert view.view(1)["session"]["elapsed_s"] == pytest.approx(4.5)
+    view.on_event(events.event(payloads.session_ended("stopped"), None))
+    host[0] = 110.0
+    assert view.view(1)["session"]["elapsed_s"] == pytest.approx(4.5)  # ended: it stops
+
+
 async def test_console_connections_are_capped_and_idle_ones_closed(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -173,11 +173,19 @@ def test_start_mark_stop_and_the_calibration_check_by_clicks_across_sessions(
         wait_text(browser, "session", lambda t: t.endswith("-p07-button"))
         wait_text(browser, "condition", "button")
         wait_text(browser, "page", "1 of 2")
+        # In button mode the detector runs in shadow, and the state panel says so.
+        wait_text(browser, "state-label", "shadow detector")
+        wait_text(browser, "why-text", lambda t: t.startswith("shadow detector idle: "))
+        browser.save_screenshot(str(tmp_path / "console-button.png"))
         wait_for(browser, lambda: element(browser, "#page-thumb").get_attribute("data-page") == "1",
                  what="the thumbnail of page 1")  # fmt: skip
         click("mark-button", "mark: ok")
         click("stop-button", "stop: ok")
         wait_text(browser, "session", lambda t: t.endswith("(ended: stopped)"))
+        # Stopped: the state says the session ended and why, the detector's line no state.
+        wait_text(browser, "state", "ended (stopped)")
+        wait_text(browser, "why-text", "no state (the session ended: stopped)")
+        browser.save_screenshot(str(tmp_path / "console-stopped.png"))
         click("stop-button", "stop: refused: no session is running")
         # A second session: the console follows it from its start.
         Select(element(browser, "#start-condition")).select_by_value("gaze")
@@ -253,3 +261,58 @@ def test_a_console_beyond_loopback_takes_its_token_and_its_thumbnail_shows_image
             assert js_errors(browser) == []
     finally:
         robot.close()
+
+
+def test_a_lost_daemon_leaves_no_live_value_on_the_console(tmp_path: Path, browser: Any) -> None:
+    from selenium.webdriver.common.by import By
+
+    with LoopThread() as loop:
+        daemon = Daemon(file_config(tmp_path))
+        running = loop.submit(daemon.run())
+        loop.run(until(lambda: daemon.ready.is_set() or running.done(), 20))
+        assert daemon.console is not None
+        browser.get(daemon.console.url)
+        wait_text(browser, "link", "live")
+        wait_text(browser, "robot", "connected")
+        assert element(browser, "#robot").get_attribute("class") == "ok"
+        wait_text(browser, "session", "no session yet")
+
+        async def stop() -> None:
+            daemon.request_stop()
+
+        loop.run(stop())
+        running.result(10)
+    # Gone: the link says so, and the values it last sent are unknown, none of them green.
+    wait_text(browser, "link", "no connection to gazed: retrying")
+    for shown in ("robot", "recording", "fps", "session", "state", "page", "subscribers"):
+        assert element(browser, f"#{shown}").text == NONE, shown
+    assert browser.find_elements(By.CSS_SELECTOR, "td.ok, #state.engaged") == []
+    assert "lost" in str(element(browser, "body").get_attribute("class"))
+    assert not element(browser, "#preview").is_displayed()  # its last frame is not now's
+    assert element(browser, "#preview-none").text == "no connection to gazed"
+    browser.save_screenshot(str(tmp_path / "console-lost.png"))
+
+
+@pytest.mark.needs_qi  # the robot that is away is a Pepper
+def test_a_session_started_with_the_robot_away_says_it_waits_for_it(
+    tmp_path: Path, browser: Any
+) -> None:
+    nobody = f"tcp://127.0.0.1:{free_port()}"
+    with serving_daemon(live_config(tmp_path, nobody, 2)) as (daemon, _):
+        assert daemon.console is not None
+        browser.get(daemon.console.url)
+        wait_text(browser, "robot", "away")
+        # No frame yet: a placeholder, not a broken image.
+        assert element(browser, "#preview-none").text == "no camera frame yet"
+        assert not element(browser, "#preview").is_displayed()
+        field = element(browser, "#start-participant")
+        field.clear()
+        field.send_keys("p01")
+        element(browser, "#start-button").click()
+        wait_text(browser, "reply", lambda t: t.startswith("start: ok"))
+        assert 'robot "not connected: no camera frame yet"' in element(browser, "#reply").text
+        wait_text(browser, "page", "waiting for the robot")
+        # The time since the start counts without the robot's clock.
+        wait_text(browser, "elapsed", lambda t: t.endswith(" s") and number(t) > 0)
+        browser.save_screenshot(str(tmp_path / "console-robot-away.png"))
+        assert js_errors(browser) == []

@@ -64,7 +64,11 @@ class _Session:
     condition: str
     pages: int
     started: float | None
+    started_host: float
+    """When it started on the host clock: its elapsed time before the robot's first frame
+    (the frame clock has no now until then)."""
     ended: float | None = None
+    ended_host: float | None = None
     reason: str | None = None
     timeline: list[_Page] = field(default_factory=list)
 
@@ -128,12 +132,14 @@ class ConsoleView:
                 condition=payload.condition,
                 pages=payload.pages,
                 started=t,
+                started_host=self._host_s(),
             )
             self._state = None
             self._evidence.clear()
         elif isinstance(payload, payloads.SessionEnded):
             if self._session is not None:
                 self._session.ended = t
+                self._session.ended_host = self._host_s()
                 self._session.reason = payload.reason
                 self._state = None
         elif event.topic == Topic.CALIBRATION:
@@ -203,7 +209,11 @@ class ConsoleView:
         if session is None:
             return None
         end = session.ended if session.ended is not None else now
-        elapsed = None if end is None or session.started is None else end - session.started
+        if end is not None and session.started is not None:
+            elapsed = end - session.started
+        else:  # no frame from the robot yet (or none while it ran): the host's time
+            host_end = session.ended_host if session.ended_host is not None else self._host_s()
+            elapsed = host_end - session.started_host
         return {
             "session": session.session,
             "participant": session.participant,

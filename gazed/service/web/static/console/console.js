@@ -8,6 +8,13 @@
   var hello = null;
   var previewUrl = null;
   var thumbSource = null;
+  // Every element that shows the daemon's live state, with its class when it is unknown:
+  // all of them go back to it when the connection drops, so that none shows a stale value.
+  var LIVE = {
+    session: "", participant: "", condition: "", elapsed: "", page: "", state: "state",
+    aoi: "aoi", "watchdog-s": "", fps: "", "frames-lost": "", "inference-ms": "", provider: "",
+    robot: "", recording: "", subscribers: "", calibration: "", "why-text": "small"
+  };
 
   function $(id) { return document.getElementById(id); }
 
@@ -28,7 +35,11 @@
     var scheme = location.protocol === "https:" ? "wss:" : "ws:";
     var socket = new WebSocket(scheme + "//" + location.host + "/console/ws");
     socket.binaryType = "blob";
-    socket.onopen = function () { show("link", "live", "ok"); };
+    socket.onopen = function () {
+      show("link", "live", "ok");
+      document.body.classList.remove("lost");
+      show("preview-none", "no camera frame yet");
+    };
     socket.onmessage = function (message) {
       if (typeof message.data !== "string") { onPreview(message.data); return; }
       var data = JSON.parse(message.data);
@@ -36,8 +47,27 @@
     };
     socket.onclose = function () {
       show("link", "no connection to gazed: retrying", "bad");
+      lost();
       setTimeout(connect, 1000);
     };
+  }
+
+  function lost() {
+    // What the daemon said last is no longer known to be true.
+    document.body.classList.add("lost");
+    Object.keys(LIVE).forEach(function (id) { show(id, null, LIVE[id]); });
+    show("state-label", "state");
+    show("timeline-text", "");
+    $("preview").hidden = true;
+    $("preview-none").hidden = false;
+    show("preview-none", "no connection to gazed");
+    showThumb(null);
+    var box = $("timeline");
+    while (box.lastChild) { box.removeChild(box.lastChild); }
+    ["plane", "chart"].forEach(function (id) {
+      var canvas = $(id);
+      canvas.getContext("2d").clearRect(0, 0, canvas.width, canvas.height);
+    });
   }
 
   function onHello(data) {
@@ -50,6 +80,8 @@
   function onPreview(blob) {
     var url = URL.createObjectURL(blob);
     $("preview").src = url;
+    $("preview").hidden = false;
+    $("preview-none").hidden = true;
     if (previewUrl) { URL.revokeObjectURL(previewUrl); }
     previewUrl = url;
   }
@@ -64,15 +96,30 @@
     show("condition", session && session.condition);
     show("elapsed", session && fixed(session.elapsed_s, 1) !== null ? fixed(session.elapsed_s, 1) + " s" : null);
     var page = view.page;
-    show("page", page ? page.page + " of " + page.of : null);
+    var words = page ? page.page + " of " + page.of : null;
+    var health = view.health;
+    if (running && (health.robot_connected === false || health.frames_in === 0)) {
+      // The pages and the detector go on when the robot's first frame comes.
+      words = (words ? words + ", " : "") + "waiting for the robot";
+    }
+    show("page", words);
     show("watchdog-s", page && fixed(page.watchdog_s, 1));
-    show("state", running ? view.state : null, "state " + (running && view.state ? view.state : ""));
+    // A button session's detector runs in shadow: it decides nothing (docs/console.md).
+    var shadow = session && session.condition === "button";
+    show("state-label", shadow ? "shadow detector" : "state");
+    var state = running ? view.state : null;
+    if (session && !running) {
+      show("state", "ended (" + session.reason + ")", "state ended");
+    } else {
+      show("state", state, "state " + (state || ""));
+    }
     show("aoi", view.aoi, "aoi " + (view.aoi || ""));
     showThumb(running && page ? page : null);
     showTimeline(session, view.now);
-    showHealth(view.health, view.calibration);
+    showHealth(health, view.calibration);
     drawPlane(view.gaze, view.aoi);
-    drawChart(view.evidence, running ? view.state : null);
+    var idle = !session ? "no session yet" : (running ? null : "no state (the session ended: " + session.reason + ")");
+    drawChart(view.evidence, state ? (shadow ? "shadow detector " : "") + state : null, idle);
   }
 
   function fitThumb() {
@@ -197,7 +244,9 @@
 
   // --- why the detector decides --------------------------------------------------------
 
-  function drawChart(evidence, state) {
+  // ``state`` is the words for the detector's state, ``idle`` what to say instead of the
+  // evidence when no session runs.
+  function drawChart(evidence, state, idle) {
     var canvas = $("chart");
     var context = canvas.getContext("2d");
     var w = canvas.width, h = canvas.height, left = 30, bottom = 18, top = 8;
@@ -212,8 +261,12 @@
       context.fillText(v.toFixed(1), 2, y + 4);
     });
     var newest = evidence.length ? evidence[evidence.length - 1] : null;
+    if (idle) {
+      show("why-text", idle);
+      return;
+    }
     if (!newest) {
-      show("why-text", state === "disengaged" ? "disengaged: the page is done" : "no page is waiting for a decision");
+      show("why-text", /disengaged$/.test(state || "") ? state + ": the page is done" : "no page is waiting for a decision");
       return;
     }
     // The page's samples so far, up to the last 20 s (the daemon keeps no more).
@@ -237,7 +290,7 @@
     context.lineWidth = 1;
     var tau = newest[3] === "tablet" ? "τe" : "τd";
     var share = newest[1] === null ? "no samples yet" : (100 * newest[1]).toFixed(0) + " %";
-    show("why-text", (state || "") + ": " + newest[3] + " share " + share + " against " + tau + " = " +
+    show("why-text", (state ? state + ": " : "") + newest[3] + " share " + share + " against " + tau + " = " +
       (100 * newest[2]).toFixed(0) + " % (it must exceed it, over a full window)");
   }
 
