@@ -153,3 +153,29 @@ def test_a_press_that_fails_in_the_server_brings_the_button_back(
     wait_for(browser, lambda: tablet.pressed, what="the second press to reach the page server")
     assert tablet.pressed == [1]
     assert not button.is_displayed()
+
+
+@pytest.mark.parametrize("size", [(1280, 800), (1280, 600), (800, 500)])
+def test_the_button_never_covers_the_pages_text(
+    browser: WebDriver, tablet: Tablet, tmp_path: Path, size: tuple[int, int]
+) -> None:
+    # A page longer than the window: a webcam setup's browser is shorter than Pepper's 800 px.
+    lines = "".join(f"<p class=line>line {k} of the page's text</p>" for k in range(1, 31))
+    (tmp_path / "scenario" / "p2.html").write_text(f"<html><body>{lines}</body></html>")
+    tablet.state = TabletState("s", 2, button=True)
+    browser.set_window_size(*size)
+    browser.get(tablet.server.page_url(tablet.server.scenario.pages[1], button=True))
+    wait_text(browser, "gazed-button", "Done")
+    # Scrolled to its end, every line is above the button, none under it.
+    browser.execute_script("window.scrollTo(0, document.documentElement.scrollHeight)")
+    button = browser.execute_script(
+        "return document.querySelector('#gazed-button button').getBoundingClientRect().top"
+    )
+    last = browser.execute_script(
+        "var all = document.querySelectorAll('p.line');"
+        "return all[all.length - 1].getBoundingClientRect().bottom"
+    )
+    height = browser.execute_script("return window.innerHeight")
+    assert last <= button < height, (last, button, height)
+    browser.save_screenshot(str(tmp_path / f"button-{size[0]}x{size[1]}.png"))
+    assert js_errors(browser) == []
