@@ -124,12 +124,16 @@ async def test_the_check_asks_measures_replies_publishes_and_records(
             assert not start["ok"]
             assert "calibration check" in start["error"]
             screen = daemon.pages.tablet_url()
-            while not (await tablet_url(screen)).endswith(
-                TARGET
-            ):  # the dot, once the robot shows it
-                assert not check.done()
+            said: set[str] = set()  # what /tablet shows before the dot: the instruction
+            while not (shown := await tablet_url(screen)).endswith(TARGET):  # the dot, once
+                assert not check.done()  # the robot shows it
+                assert shown.endswith("/calibration/look"), shown
+                said.add(await http_get(daemon.pages.base_url + shown))
                 await asyncio.sleep(0.05)
-            assert 'id="dot"' in await http_get(daemon.pages.target_url())
+            assert any(config.calibration.face_say in page for page in said), said
+            target = await http_get(daemon.pages.target_url())
+            assert 'id="dot"' in target
+            assert config.calibration.tablet_say in target
             reply = await check
         finally:
             looker.cancel()

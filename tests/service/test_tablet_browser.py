@@ -88,7 +88,8 @@ def test_gaze_mode_pages_have_no_button(browser: WebDriver, tablet: Tablet) -> N
     assert js_errors(browser) == []
 
 
-def test_the_tablet_follows_the_session(browser: WebDriver, tablet: Tablet) -> None:
+def test_the_tablet_follows_the_session(browser: WebDriver, tablet: Tablet, tmp_path: Path) -> None:
+    tablet_shots = tmp_path
     browser.get(tablet.server.tablet_url())
     frame = element(browser, "#page")
 
@@ -107,8 +108,17 @@ def test_the_tablet_follows_the_session(browser: WebDriver, tablet: Tablet) -> N
     shows("/scenario/p1.html?page=1", "page 1")
     tablet.state = TabletState("s", 3, button=False)
     shows("/scenario/p3.html?page=3", "page 3")
-    tablet.state = TabletState("", 0, button=False, target=True)
-    shows("/calibration/target", None)
+    # The calibration check: its instruction, then its dot with what the robot asks.
+    eyes, dot = "Please look at my eyes.", "Now please look at the dot."
+    tablet.state = TabletState("", 0, button=False, check=eyes)
+    shows("/calibration/look", eyes)
+    browser.save_screenshot(str(tablet_shots / "tablet-check-eyes.png"))
+    tablet.state = TabletState("", 0, button=False, target=True, check=dot)
+    shows("/calibration/target", dot)
+    browser.switch_to.frame(frame)
+    assert element(browser, "#dot").is_displayed()
+    browser.switch_to.default_content()
+    browser.save_screenshot(str(tablet_shots / "tablet-check-dot.png"))
     tablet.state = TabletState("", 0, button=False)
     shows("about:blank", None)
 

@@ -55,6 +55,11 @@ SPEECH_S_PER_WORD = 1.0
 """How long a sentence may take to say, per word."""
 WAIT_STEP_S = 0.05
 ADVICE = "is the robot connected? (gazed control status)"
+WAITING_SAY = "Calibration check: waiting for the camera."
+FACE_SAY = "Calibration check: please look at the robot's eyes."
+TABLET_SAY = "Calibration check: please look at the dot."
+"""What the tablet's page says while the check waits for a frame, and in the steps whose
+sentence is set empty (the robot says nothing then)."""
 
 Anchor = tuple[float, float, Vec3 | None]
 """A frame at a target as a session starts from it: raw yaw, raw pitch, eye."""
@@ -120,6 +125,9 @@ class CalibrationCheck:
         """Where the check is written, None when recording is off."""
         self.target_shown = False
         """Whether the tablet's dot is on screen (the tablet's state says so)."""
+        self.instruction = WAITING_SAY
+        """What the participant is asked to do now, for the tablet's page (``/tablet``
+        follows it; the robot says it)."""
         self._frames: list[CheckFrame] = []
         self._windows: dict[AnchorKind, tuple[int, int]] = {}
         self._progress = asyncio.Event()
@@ -195,9 +203,11 @@ class CalibrationCheck:
     async def _steps(self) -> None:
         check = self._config.calibration
         await self._first_frame()
+        self.instruction = check.face_say or FACE_SAY
         await self._say(check.face_say)
         await self._collect(AnchorKind.FACE)
         self.target_shown = True
+        self.instruction = check.tablet_say or TABLET_SAY
         stage = self._stage
         await self._call(stage.robot.show_page(stage.pages.target_url()), CALL_S)
         await self._say(check.tablet_say)

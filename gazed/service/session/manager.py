@@ -402,6 +402,10 @@ class SessionManager:
         """What the tablet should show now."""
         session = self.session
         if session is None:
-            target = self._check is not None and self._check.target_shown
-            return TabletState("", 0, button=False, target=target)
+            check = self._check
+            if check is None:
+                return TabletState("", 0, button=False)
+            return TabletState(
+                "", 0, button=False, target=check.target_shown, check=check.instruction
+            )
         return TabletState(session.session_id, session.sequence.page, session.mode is Mode.BUTTON)

@@ -29,6 +29,8 @@ from gazed.service.web.tablet_clients import LOOPBACK, Clients, allowed_clients
 log = structlog.get_logger("gazed.pages")
 
 TARGET_PATH = "/calibration/target"
+LOOK_PATH = "/calibration/look"
+"""The calibration check's instruction while its dot is not on screen."""
 CHECK_PATH = "/check"
 """``gazed check`` asks the tablet to load this, and waits for the request to arrive."""
 TOKEN_BYTES = 24
@@ -49,6 +51,8 @@ class TabletState:
     """Whether the page has the button (``button`` mode)."""
     target: bool = False
     """Whether the calibration check's target is on screen (between sessions)."""
+    check: str = ""
+    """The calibration check's instruction while it runs (between sessions), else empty."""
 
 
 class PageServer:
@@ -96,7 +100,7 @@ class PageServer:
         files = FrontEnd("tablet")
         self._pages = {
             name: files.template(f"{name}.html")
-            for name in ("tablet", "target", "check", "wrap", "button")
+            for name in ("tablet", "target", "look", "check", "wrap", "button")
         }
         app = web.Application(client_max_size=PRESS_BODY_MAX)
         app.add_routes(
@@ -106,6 +110,7 @@ class PageServer:
                 web.get("/{key}/scenario/{path:.+}", self._file),
                 web.get("/{key}/wrap/{page:\\d+}", self._wrap),
                 web.get("/{key}" + TARGET_PATH, self._target),
+                web.get("/{key}" + LOOK_PATH, self._look),
                 web.get("/{key}" + CHECK_PATH, self._check),
                 web.post("/{key}/button", self._button),
                 # Anything else, a keyless /state or /button included: refused alike.
@@ -282,6 +287,8 @@ class PageServer:
         button = state.button and self._button_key(key) is not None
         if state.target:
             url = f"{self.base_url}/{key}{TARGET_PATH}"
+        elif state.check:
+            url = f"{self.base_url}/{key}{LOOK_PATH}"
         elif 1 <= state.page <= len(self.scenario.pages):
             url = self.page_url(self.scenario.pages[state.page - 1], button=button, key=key)
         body = {"page": state.page, "url": url.removeprefix(self.base_url), "button": state.button}
@@ -325,7 +332,11 @@ class PageServer:
 
     async def _target(self, request: web.Request) -> web.Response:
         self._guard(request, screen=True)
-        return html_page(self._pages["target"].fill())
+        return html_page(self._pages["target"].fill(say=self._state().check))
+
+    async def _look(self, request: web.Request) -> web.Response:
+        self._guard(request, screen=True)
+        return html_page(self._pages["look"].fill(say=self._state().check))
 
     def _with_button(self, text: str, page: int, key: str) -> str:
         """Page ``page``'s HTML with the button before its ``</body>`` (at its end without
