@@ -230,10 +230,14 @@ class Ended:
 class Presser:
     """The participant's finger in the button condition: presses the button of each page
     shown, as the tablet's own page does (``POST /<key>/button``), once the scripted
-    participant has read it (or ``reading_s`` after it appeared, without one)."""
+    participant has read it and looked at the robot (or ``reading_s`` after it appeared,
+    without one)."""
 
-    REACH_S = 0.5
-    """From the end of reading to the press."""
+    LOOK_S = 1.4
+    """How long the participant looks at the robot, once they have read a page, before
+    they press: long enough for the shadow detector's disengagement window (``detector.w_d``,
+    1 s, over half of it on the face) to see the look, as the demo says: they read, look at
+    the robot, and press."""
 
     def __init__(self, reader: Any, reading_s: float) -> None:
         self._reader = reader
@@ -247,9 +251,11 @@ class Presser:
         page = page_of(url)
         if page is None:
             return
-        finished = None if self._reader is None else self._reader.finished_s(page)
-        delay = self._reading_s if finished is None else max(0.0, finished - float(call["t"]))
-        timer = threading.Timer(delay + self.REACH_S, self._press, (url, page))
+        looked = None if self._reader is None else self._reader.looked_s(page, self.LOOK_S)
+        delay = self._reading_s + self.LOOK_S
+        if looked is not None:
+            delay = max(0.0, looked - float(call["t"]))
+        timer = threading.Timer(delay, self._press, (url, page))
         timer.daemon = True
         timer.start()
 

@@ -19,6 +19,11 @@ from gazed.core.timebase import to_us
 from gazed.study.participant import Participant, Profile, Scene
 from gazed.vision.estimator import GazeEstimate, Image
 
+LOOK_STEP_S = 0.05
+"""The resolution of :meth:`ParticipantEstimator.looked_s`."""
+MAX_LOOK_WAIT_S = 60.0
+"""How far past the end of reading :meth:`ParticipantEstimator.looked_s` looks for a look."""
+
 
 class ParticipantEstimator:
     """A scripted estimator: a simulated participant's raw model angles at a capture time."""
@@ -33,12 +38,24 @@ class ParticipantEstimator:
         self._tablet_say = tablet_say
         self._lock = threading.Lock()  # the tablet's news arrive on qi's threads
 
-    def finished_s(self, page: int) -> float | None:
-        """When the participant finished reading ``page`` (seconds, the mock robot's
-        clock), None before it was shown."""
+    def looked_s(self, page: int, look_s: float) -> float | None:
+        """When the participant, done reading ``page``, has looked at the robot's face for
+        ``look_s`` without a break (a glance elsewhere starts the look over): seconds, the
+        mock robot's clock; None before the page was shown. Asked while ``page`` is the
+        page on the tablet, whose reading plan it follows."""
         with self._lock:
-            finished = self._participant.finished_us.get(page)
-        return None if finished is None else finished / 1e6
+            participant = self._participant
+            finished = participant.finished_us.get(page)
+            if finished is None:
+                return None
+            face, step, look = _middle(participant.scene.face), to_us(LOOK_STEP_S), to_us(look_s)
+            since = finished
+            for t in range(finished, finished + to_us(MAX_LOOK_WAIT_S), step):
+                if participant.target(t) != face:
+                    since = t + step
+                elif t + step - since >= look:
+                    return (t + step) / 1e6
+            return (finished + look) / 1e6  # a reader who never looks back: as if they had
 
     def estimate(self, image_bgr: Image, t_capture_s: float) -> GazeEstimate:
         """Where the participant looks at ``t_capture_s``."""

@@ -7,6 +7,7 @@ import asyncio
 import json
 import os
 import pty
+import re
 import signal
 import subprocess
 import sys
@@ -110,8 +111,8 @@ async def test_kill_9_keeps_every_flushed_record_whole(tmp_path: Path, robot: An
     assert len(of_type(records, "frame")) >= seen > before
 
 
-def demo_command(tmp_path: Path, *extra: str, reading_s: float = 1.0) -> list[str]:
-    scenario = write_scenario(tmp_path / "scenario", 2)
+def demo_command(tmp_path: Path, *extra: str, reading_s: float = 1.0, pages: int = 2) -> list[str]:
+    scenario = write_scenario(tmp_path / "scenario", pages)
     return [
         sys.executable,
         "-m",
@@ -188,7 +189,7 @@ def test_the_demo_button_condition_has_a_participant_who_presses(tmp_path: Path)
     done = subprocess.run(
         # Two seconds of reading: the shadow detector's window fills well before the press,
         # also with frames lost to a loaded machine.
-        demo_command(tmp_path, "--condition", "button", "--once", reading_s=2.0),
+        demo_command(tmp_path, "--condition", "button", "--once", reading_s=2.0, pages=3),
         check=False,
         cwd=REPO,
         capture_output=True,
@@ -197,9 +198,22 @@ def test_the_demo_button_condition_has_a_participant_who_presses(tmp_path: Path)
     )
     assert done.returncode == 0, done.stderr[-2000:]
     out = done.stdout
+    assert "the participant reads each page, then looks at the robot, and presses" in out
     assert "page 1 advanced by button" in out
     assert "page 1: idle -> engaged (shadow detector)" in out
-    assert "1 of 1 turns by the participant's button (of 2 pages" in out
+    # They look at the robot before they press: the shadow detector sees the look.
+    assert "page 1: engaged -> disengaged (shadow detector)" in out
+    assert "2 of 2 turns by the participant's button (of 3 pages" in out
+    (recording,) = (p for p in (tmp_path / "rec").iterdir() if p.name != "calibrations")
+    replayed = run_cli("replay", recording)
+    assert replayed.code == 0, replayed.err
+    assert "no completion" not in replayed.out
+    for page in (1, 2, 3):  # each completion before its press, as a look before a press is
+        assert re.search(rf"^  page {page}: -\d+\.\d+ s from the press$", replayed.out, re.M)
+    assert "turns: 2, completed by the shadow detector: 2 (100.0 %)" in replayed.out
+    reported = run_cli("report", recording, "--out", tmp_path / "report")
+    assert reported.code == 0, reported.err
+    assert "button: 1 participant, the shadow detector's success rate mean 100.0 %" in reported.out
 
 
 def test_the_demo_on_a_terminal_stays_up_after_its_session_until_ctrl_c(tmp_path: Path) -> None:
