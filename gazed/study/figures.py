@@ -116,7 +116,8 @@ def _success_figure(path: Path, per_participant: dict[Mode, dict[str, float]]) -
     axes.spines[["top", "right"]].set_visible(False)
     axes.set_ylabel("turns completed per participant (%)")
     axes.set_title("Success per participant (button: the shadow detector's)", pad=12)
-    axes.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    if axes.get_legend_handles_labels()[0]:  # no rate to draw, nothing to name
+        axes.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0))
     return save_figure(figure, path)
 
 
@@ -177,7 +178,8 @@ def _durations_figure(path: Path, pages: list[PageRow]) -> Path:
     axes.set_xlabel("page")
     axes.set_ylabel("time on page (s)")
     axes.set_title("Page durations by condition")
-    axes.legend()
+    if axes.get_legend_handles_labels()[0]:  # no page to draw, nothing to name
+        axes.legend()
     return save_figure(figure, path)
 
 

@@ -36,6 +36,10 @@ MAX_FRAME_GAP = 2.5
 TOP_ROOM, BOTTOM_ROOM = 0.16, 0.04
 # The vertical marks stop below the labels (the data ends at 1.04 / 1.2 = 0.87 of the axes).
 LINES_TOP = 0.9
+DPI = 110
+"""The figures' resolution, in dots per inch."""
+# A timeline's title spans at most this share of the figure's width, in type no smaller.
+TITLE_ROOM, MIN_TITLE_PT = 0.96, 7.0
 
 
 def timeline_name(session: str) -> str:
@@ -80,6 +84,7 @@ def timeline_figure(
         2,
         1,
         figsize=(12, 4.4),
+        dpi=DPI,  # as saved: the title is measured to fit (text does not scale with dpi)
         sharex=True,
         gridspec_kw={"height_ratios": [14, 1]},
         layout="constrained",  # lays the legend out beside the axes, where tight_layout cannot
@@ -89,7 +94,8 @@ def timeline_figure(
         values = [float("nan") if f.get(key) is None else float(f[key]) for f in frames]
         axes.plot(t, values, linewidth=1, label=f"smoothed {key}")
     _pages(axes, recording, at, t)
-    for state in recording.of(Kind.STATE):
+    states = recording.of(Kind.STATE)
+    for state in states:
         colour = "C2" if state["to"] == "engaged" else "C3"
         axes.axvline(at(state["t_us"]), ymax=LINES_TOP, color=colour, linewidth=1, alpha=0.8)
     bottom = axes.get_xaxis_transform()
@@ -106,24 +112,49 @@ def timeline_figure(
             fontsize=7,
             bbox={"facecolor": "white", "edgecolor": "black", "linewidth": 0.5, "pad": 1},
         )
-    _aoi_strip(strip, t, [f.get("aoi") or Aoi.NONE.value for f in frames])
+    aois = [f.get("aoi") or Aoi.NONE.value for f in frames]
+    _aoi_strip(strip, t, aois)
     axes.set_ylim(*degrees)
     axes.set_ylabel("degrees")
     whose = " (shadow detector)" if shadow else ""
+    # The legend names what is drawn, nothing else: no ground truth where there is none.
+    reached = {state["to"] for state in states}
     handles = [
         *axes.get_legend_handles_labels()[0],
-        Line2D([], [], color="C2", label=f"engaged{whose}"),
-        Line2D([], [], color="C3", label=f"disengaged{whose}"),
-        Line2D([], [], **TRUTH_STYLE, label="ground truth (page)"),
-        *(Patch(color=c, label=f"AOI {name}") for name, c in STRIP_COLOURS.items()),
+        *(
+            Line2D([], [], color=colour, label=f"{state}{whose}")
+            for state, colour in (("engaged", "C2"), ("disengaged", "C3"))
+            if state in reached
+        ),
+        *([Line2D([], [], **TRUTH_STYLE, label="ground truth (page)")] if truth_us else []),
+        *(Patch(color=c, label=f"AOI {name}") for name, c in STRIP_COLOURS.items() if name in aois),
     ]
     # Outside the data, to the right: no page's trace is ever under it.
     axes.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.005, 1.0), fontsize=8)
     condition = "button, the detector in shadow" if shadow else recording.condition
-    # Recorded text, drawn as it is: a "$" in it is no formula (parse_math would fail on it).
-    axes.set_title(f"{recording.session} ({recording.participant}, {condition})", parse_math=False)
+    who = "" if recording.participant == recording.session else f"{recording.participant}, "
+    _fitted_title(figure, f"{recording.session} ({who}{condition})")
     strip.set_xlabel("time from page 1 (s)")
     return save_figure(figure, inside(out, timeline_name(recording.session)))
+
+
+def _fitted_title(figure: Any, text: str) -> None:
+    """The figure's title, over the whole figure and within it: smaller for a long session
+    name, and a name too long even so cut in its middle."""
+    # Recorded text, drawn as it is: a "$" in it is no formula (parse_math would fail on it).
+    title = figure.suptitle(text, parse_math=False)
+    renderer = figure.canvas.get_renderer()
+    room = TITLE_ROOM * figure.bbox.width
+
+    def width() -> float:
+        return float(title.get_window_extent(renderer).width)
+
+    size = float(title.get_fontsize())
+    title.set_fontsize(max(MIN_TITLE_PT, min(size, size * room / width())))
+    keep = len(text)
+    while width() > room and keep > 1:
+        keep -= 1
+        title.set_text(f"{text[: (keep + 1) // 2]}…{text[len(text) - keep // 2 :]}")
 
 
 def _pages(axes: Any, recording: Recording, at: Callable[[Any], float], t: list[float]) -> None:
@@ -183,6 +214,6 @@ def save_figure(figure: Any, path: Path) -> Path:
     if figure.get_layout_engine() is None:
         figure.tight_layout()
     with private_output(path) as stream:
-        figure.savefig(stream, format="png", dpi=110)
+        figure.savefig(stream, format="png", dpi=DPI)
     plt.close(figure)
     return path

@@ -12,6 +12,7 @@ import pytest
 
 pytest.importorskip("matplotlib", reason="gazed report needs matplotlib (gazed[report])")
 
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import PathCollection, PolyCollection
 from matplotlib.colors import to_rgba
 from matplotlib.figure import Figure
@@ -159,3 +160,51 @@ def test_a_dollar_in_a_participants_id_is_drawn_as_text(tmp_path: Path) -> None:
     assert made.code == 0, made.err
     result = run_cli("report", study, "--out", tmp_path / "out")
     assert result.code == 0, result.err
+
+
+def test_a_timeline_names_only_what_it_draws_and_keeps_its_title_whole(
+    tmp_path: Path, drawn: dict[str, Figure]
+) -> None:
+    study = tmp_path / "study"
+    # A gaze session with no ground truth (its annotations gone), with a long participant id,
+    # and a button session, whose presses are its truth.
+    long_id = "participant-" + "x" * 300  # the folder's name is cut to 80, not the id
+    made = run_cli("simulate", "--recording", study, "--participant", long_id, "--pages", "3")
+    assert made.code == 0, made.err
+    (untruthful,) = study.iterdir()
+    (untruthful / "annotations.csv").unlink()
+    simulated_by_cli(study, "p02", "button", 4, 3)
+    result = run_cli("report", study, "--out", tmp_path / "out")
+    assert result.code == 0, result.err
+    lonely = timelines.timeline_name(read_recording(untruthful).session)
+    timelines_drawn = {n: f for n, f in drawn.items() if n.startswith("timeline_")}
+    assert len(timelines_drawn) == 2
+    for name, figure in timelines_drawn.items():
+        axes, strip = figure.axes
+        legend = axes.get_legend()
+        assert legend is not None
+        labels = [t.get_text() for t in legend.get_texts()]
+        marks = [line for line in axes.get_lines() if line.get_linestyle() == "--"]
+        assert ("ground truth (page)" in labels) is (name != lonely)
+        assert bool(marks) is (name != lonely)
+        strip_colours = {
+            to_rgba(np.asarray(c.get_facecolor())[0])
+            for c in strip.collections
+            if isinstance(c, PolyCollection)
+        }
+        named = {
+            to_rgba(STRIP_COLOURS[label.removeprefix("AOI ")])
+            for label in labels
+            if label.startswith("AOI ")
+        }
+        assert named == strip_colours  # an AOI in the legend is one in the strip
+        (title,) = [t for t in figure.findobj(Text) if t.get_text().startswith("simulated-")]
+        renderer = FigureCanvasAgg(figure).get_renderer()  # type: ignore[no-untyped-call]
+        box = title.get_window_extent(renderer)
+        whole = figure.bbox
+        assert whole.x0 <= box.x0 < box.x1 <= whole.x1
+        assert whole.y0 <= box.y0 < box.y1 <= whole.y1
+        if name == lonely:  # cut in its middle, both ends shown
+            assert title.get_text().startswith("simulated-participant-xxx")
+            assert "…" in title.get_text()
+            assert title.get_text().endswith("xxx, gaze)")
