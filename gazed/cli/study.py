@@ -109,6 +109,7 @@ def _report(args: argparse.Namespace) -> int:
     from gazed.record.paths import inside, safe_name
     from gazed.record.reader import read_recording
     from gazed.study.report import build_report
+    from gazed.study.tables import counted_participants, headline
 
     recordings = [read_recording(f) for f in recording_folders(args.recordings)]
     truth = {}
@@ -127,12 +128,13 @@ def _report(args: argparse.Namespace) -> int:
         slow_s=args.slow_s,
         truth=truth,
     )
+    print(headline(report.sessions))
     for condition, rates in report.per_participant.items():
         values = list(rates.values())
         whose = "the shadow detector's " if condition is Mode.BUTTON else ""
         print(
-            f"{condition}: {len(values)} participants, {whose}success rate mean "
-            f"{100 * sum(values) / len(values):.1f} %"
+            f"{condition}: {counted_participants(condition, report.sessions, rates)}, "
+            f"{whose}success rate mean {100 * sum(values) / len(values):.1f} %"
         )
     print(f"{len(report.files)} files in {report.folder}; open {report.folder / 'index.html'}")
     return EXIT_OK

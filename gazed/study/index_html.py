@@ -8,7 +8,13 @@ from pathlib import Path
 
 from gazed.core.pages import Mode
 from gazed.record.writer import private_text
-from gazed.study.tables import PageRow, SessionSummary, condition_label
+from gazed.study.tables import (
+    PageRow,
+    SessionSummary,
+    condition_label,
+    counted_participants,
+    headline,
+)
 from gazed.study.timelines import timeline_name
 
 COMPLETED = "completed by gaze (button: by the shadow detector)"
@@ -35,7 +41,7 @@ def write_index(
         "<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto}"
         "table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:4px 8px}"
         "img{max-width:100%}</style></head><body><h1>gazed report</h1>",
-        f"<p>{len(sessions)} sessions, {len({s.participant for s in sessions})} participants."
+        f"<p>{e(headline(sessions))}."
         + (
             f" Excluded: button trials over {excluded_over_s:g} s and their paired gaze trials "
             f"({sum(p.excluded for p in pages)} pages)."
@@ -57,7 +63,8 @@ def write_index(
         values = list(rates.values())
         mean_duration = f"{statistics.mean(durations):.2f} s" if durations else "n/a"
         parts.append(
-            f"<tr><td>{e(condition_label(condition))}</td><td>{len(rates)}</td>"
+            f"<tr><td>{e(condition_label(condition))}</td>"
+            f"<td>{e(counted_participants(condition, sessions, rates))}</td>"
             f"<td>{sum(s.turns for s in chosen)}</td><td>{sum(s.successful for s in chosen)}</td>"
             f"<td>{100 * statistics.mean(values):.1f} %</td>"
             f"<td>{100 * statistics.median(values):.1f} %</td><td>{mean_duration}</td></tr>"

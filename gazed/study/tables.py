@@ -152,6 +152,30 @@ def per_participant(sessions: list[SessionSummary]) -> dict[Mode, dict[str, floa
     return dict(result)
 
 
+def headline(sessions: Sequence[SessionSummary]) -> str:
+    """The report's first line, in the terminal and in ``index.html`` alike: its sessions
+    and the participants they are of."""
+    participants = {s.participant for s in sessions}
+    return f"{_count(len(sessions), 'session')}, {_count(len(participants), 'participant')}"
+
+
+def counted_participants(
+    condition: Mode, sessions: Sequence[SessionSummary], rates: dict[str, float]
+) -> str:
+    """Over whom a condition's mean success rate is taken (``rates``, of
+    :func:`per_participant`), and, when some of its participants have no turn to count
+    (a one-page session, or every turn excluded), how many are left out."""
+    every = {s.participant for s in sessions if s.condition is condition}
+    if len(rates) == len(every):
+        return _count(len(rates), "participant")
+    left_out = len(every) - len(rates)
+    return f"{len(rates)} of {len(every)} participants ({left_out} with no turn to count)"
+
+
+def _count(n: int, thing: str) -> str:
+    return f"{n} {thing}{'' if n == 1 else 's'}"
+
+
 def write_samples(path: Path, recordings: Sequence[Recording], excluded: Excluded) -> Path:
     """``samples.csv``: one row per frame."""
     columns = [

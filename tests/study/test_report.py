@@ -174,3 +174,24 @@ def test_report_files_are_0600_and_its_folders_0700_whatever_the_umask(tmp_path:
     for path, mode in modes(again).items():
         if path != again:
             assert mode == 0o600, (path, oct(mode))
+
+
+def test_the_terminal_and_the_page_count_the_same_participants(tmp_path: Path) -> None:
+    study = tmp_path / "study"
+    for seed in range(1, 5):
+        made = run_cli(
+            "simulate", "--recording", study, "--participant", f"p0{seed}", "--seed", str(seed)
+        )
+        assert made.code == 0, made.err
+    # A one-page session has no turn: its participant has no success rate to count.
+    made = run_cli("simulate", "--recording", study, "--participant", "p05", "--pages", "1")
+    assert made.code == 0, made.err
+    result = run_cli("report", study, "--out", tmp_path / "out")
+    assert result.code == 0, result.err
+    lines = result.out.splitlines()
+    assert lines[0] == "5 sessions, 5 participants"
+    counted = "4 of 5 participants (1 with no turn to count)"
+    assert lines[1].startswith(f"gaze: {counted}, success rate mean ")
+    page = (tmp_path / "out" / "index.html").read_text()
+    assert "<p>5 sessions, 5 participants.</p>" in page
+    assert f"<tr><td>gaze</td><td>{counted}</td>" in page

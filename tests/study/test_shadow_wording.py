@@ -39,8 +39,8 @@ def test_report_names_the_shadow_detector_for_button_sessions(tmp_path: Path) ->
         _simulated(tmp_path / "study", condition)
     result = run_cli("report", tmp_path / "study", "--out", tmp_path / "out")
     assert result.code == 0, result.err
-    assert "button: 1 participants, the shadow detector's success rate mean" in result.out
-    assert "gaze: 1 participants, success rate mean" in result.out
+    assert "button: 1 participant, the shadow detector's success rate mean" in result.out
+    assert "gaze: 1 participant, success rate mean" in result.out
     html = (tmp_path / "out" / "index.html").read_text()
     # One row per condition and one per session, the button's named as the shadow's.
     assert html.count("<td>button (shadow detector)</td>") == 2
