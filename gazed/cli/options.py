@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
+import os
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any, NoReturn, TypeAlias
 
@@ -107,18 +109,37 @@ def recording_folders(paths: Sequence[Path]) -> list[Path]:
     return folders
 
 
-def progress(total: int) -> Callable[[int], None]:
-    """A progress bar on stderr; in a log (not a terminal), a line per quarter."""
-    width = 30
-    terminal = sys.stderr.isatty()
+class Progress:
+    """A progress bar on stderr, on a terminal only: call it with the count done so far."""
 
-    def show(done: int) -> None:
-        if terminal:
-            filled = width * done // total
-            end = "\n" if done == total else ""
-            bar = "#" * filled + "." * (width - filled)
-            print(f"\r  [{bar}] {done}/{total}", end=end, file=sys.stderr, flush=True)
-        elif done == total or (4 * done) // total != (4 * (done - 1)) // total:
-            print(f"  {done}/{total} points", file=sys.stderr, flush=True)
+    def __init__(self, total: int | None, bar: Any = None) -> None:
+        self.total = total
+        """The steps to do, None when unknown."""
+        self._bar = bar  # a tqdm bar, or None: nothing to show
 
-    return show
+    def __call__(self, done: int) -> None:
+        if self._bar is not None:
+            self._bar.update(done - self._bar.n)
+
+    def note(self, text: str) -> None:
+        """A line on stderr, on a terminal above the bar (which stays whole), else alone."""
+        if self._bar is None:
+            print(text, file=sys.stderr, flush=True)
+        else:
+            self._bar.write(text, file=sys.stderr)
+
+
+@contextlib.contextmanager
+def progress(total: int | None, what: str, *, quiet: bool = False) -> Iterator[Progress]:
+    """The one progress bar of every long command: ``total`` steps (None: unknown) of
+    ``what`` ("sessions", "points"), shown on stderr when it is a terminal; nothing in a
+    log or a pipe, nor when ``quiet`` (``--json``: a program reads the output)."""
+    if quiet or not sys.stderr.isatty():
+        yield Progress(total)
+        return
+    from tqdm import tqdm
+
+    # A terminal that says it has no width (some serial consoles) gets 80 columns, not none.
+    sized = {"dynamic_ncols": True} if os.get_terminal_size(sys.stderr.fileno()).columns else {}
+    with tqdm(total=total, unit=f" {what}", file=sys.stderr, ncols=80, **sized) as bar:
+        yield Progress(total, bar)

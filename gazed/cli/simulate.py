@@ -14,7 +14,7 @@ from pathlib import Path
 
 import structlog
 
-from gazed.cli.options import Subparsers, config_options, count, non_negative, pages
+from gazed.cli.options import Subparsers, config_options, count, non_negative, pages, progress
 from gazed.config import Config, load_config
 from gazed.core.pages import Mode
 from gazed.core.timebase import to_s
@@ -26,6 +26,7 @@ from gazed.study.population import (
     MAX_PARTICIPANTS,
     MAX_SEEDS,
     POPULATION_SPEECH_S,
+    SESSIONS_PER_MEMBER,
     population_report,
 )
 from gazed.study.population_table import format_report
@@ -228,16 +229,20 @@ def _population(args: argparse.Namespace, config: Config) -> int:
             "--pages, --speech-s, --json, --config, --set)"
         )
     speech_s = POPULATION_SPEECH_S if args.speech_s is None else args.speech_s
+    seeds = args.seeds or 1
+    total = SESSIONS_PER_MEMBER * args.population * seeds
     try:
-        report = population_report(
-            config,
-            args.population,
-            seed=args.seed,
-            seeds=args.seeds or 1,
-            bias_scale=1.0 if args.bias_scale is None else args.bias_scale,
-            pages=args.pages,
-            speech_s=speech_s,
-        )
+        with progress(total, "sessions", quiet=args.json) as bar:
+            report = population_report(
+                config,
+                args.population,
+                seed=args.seed,
+                seeds=seeds,
+                bias_scale=1.0 if args.bias_scale is None else args.bias_scale,
+                pages=args.pages,
+                speech_s=speech_s,
+                progress=bar,
+            )
     except ValueError as why:
         raise UsageError(str(why)) from None
     sys.stdout.write(json.dumps(report) + "\n" if args.json else format_report(report))

@@ -6,7 +6,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from gazed.cli.options import Subparsers, config_options, positive, recording_folders
+from gazed.cli.options import (
+    Subparsers,
+    config_options,
+    positive,
+    progress,
+    recording_folders,
+)
 from gazed.config import load_config
 from gazed.core.pages import Mode
 from gazed.core.timebase import to_us
@@ -62,6 +68,7 @@ def _analyze(args: argparse.Namespace) -> int:
         Skipped,
         analysed_name,
         analyze,
+        frame_total,
         recorded_frames,
         start_of,
         video_frames,
@@ -90,15 +97,17 @@ def _analyze(args: argparse.Namespace) -> int:
     name = analysed_name(pages_from)
     if inside(args.out, name).exists():
         raise OverwriteError(f"--out {args.out}: {name} exists already")
-    folder = analyze(
-        frames,
-        pages_from,
-        config=config,
-        estimator=estimator,
-        out=args.out,
-        name=name,
-        skipped=skipped,
-    )
+    with progress(frame_total(args.source), "frames") as bar:
+        folder = analyze(
+            frames,
+            pages_from,
+            config=config,
+            estimator=estimator,
+            out=args.out,
+            name=name,
+            progress=bar,
+            skipped=skipped,
+        )
     print(f"recording written: {folder}")
     if skipped is not None:
         print(skipped.summary())
@@ -111,7 +120,12 @@ def _report(args: argparse.Namespace) -> int:
     from gazed.study.report import build_report
     from gazed.study.tables import counted_participants, headline
 
-    recordings = [read_recording(f) for f in recording_folders(args.recordings)]
+    folders = recording_folders(args.recordings)
+    recordings = []
+    with progress(len(folders), "recordings read") as bar:
+        for done, folder in enumerate(folders, start=1):
+            recordings.append(read_recording(folder))
+            bar(done)
     truth = {}
     for r in recordings:
         # The session's name is recorded text: it names a file of --annotations only.
@@ -121,13 +135,15 @@ def _report(args: argparse.Namespace) -> int:
             else inside(args.annotations, f"{safe_name(r.session)}.csv")
         )
         truth[r.session] = r.ground_truth(own if own is not None and own.is_file() else None)
-    report = build_report(
-        recordings,
-        args.out,
-        exclude_slow_button=args.exclude_slow_button,
-        slow_s=args.slow_s,
-        truth=truth,
-    )
+    with progress(len(recordings), "timelines drawn") as bar:
+        report = build_report(
+            recordings,
+            args.out,
+            exclude_slow_button=args.exclude_slow_button,
+            slow_s=args.slow_s,
+            truth=truth,
+            progress=bar,
+        )
     print(headline(report.sessions))
     for condition, rates in report.per_participant.items():
         values = list(rates.values())

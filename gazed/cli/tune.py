@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -14,6 +13,7 @@ from typing import Any
 import structlog
 
 from gazed.cli.options import (
+    Progress,
     Subparsers,
     count,
     non_negative,
@@ -102,6 +102,10 @@ def _tune(args: argparse.Namespace) -> int:
     from gazed.study.search import grid, leave_one_participant_out, rank
     from gazed.study.tuning import detector_kind, session_of, tally_table
 
+    if args.trials:
+        from gazed.study.search import optuna_module
+
+        optuna_module()  # refused now, not after the grid
     folders = recording_folders(args.recordings)
     sessions = []
     for folder in folders:
@@ -137,16 +141,17 @@ def _tune(args: argparse.Namespace) -> int:
         adaptive=_adaptive_values(args, sessions[0]) if exact else None,
     )
     window = {"early_us": to_us(args.early_s), "late_us": to_us(args.late_s)}
-    bar = _progress(len(points), sessions, exact)
-    table = tally_table(points, sessions, progress=bar, **window)
+    with progress(len(points), "points", quiet=args.json) as bar:
+        table = tally_table(points, sessions, progress=_timed(bar, sessions, exact), **window)
     # Cross-validated on the grid alone: the Bayesian points were found with every
     # participant in view, so choosing among them would flatter the held-out scores.
     folds = leave_one_participant_out(dict(table), sessions)
     if args.trials:
         from gazed.study.search import bayesian
 
-        bar = _progress(args.trials, sessions, exact)
-        table.update(bayesian(sessions, args.trials, progress=bar, **window))
+        with progress(args.trials, "trials", quiet=args.json) as bar:
+            shown = _timed(bar, sessions, exact)
+            table.update(bayesian(sessions, args.trials, progress=shown, **window))
     ranked = rank(table, range(len(sessions)))
     best = ranked[0]
     if args.json:
@@ -234,9 +239,8 @@ def _adaptive_values(args: argparse.Namespace, session: Session) -> dict[str, li
     return values
 
 
-def _progress(total: int, sessions: Sequence[Session], exact: bool) -> Callable[[int], None]:
+def _timed(bar: Progress, sessions: Sequence[Session], exact: bool) -> Callable[[int], None]:
     """The progress bar; on the exact path, first the cost measured on the first point."""
-    bar = progress(total)
     if not exact:
         return bar
     started = time.monotonic()
@@ -244,11 +248,10 @@ def _progress(total: int, sessions: Sequence[Session], exact: bool) -> Callable[
     def show(done: int) -> None:
         if done == 1:
             each = time.monotonic() - started
-            print(
+            total = bar.total or 0
+            bar.note(
                 f"  adaptive detector: every point replays the {len(sessions)} sessions, "
-                f"{each:.2f} s for the first: about {_duration(each * total)} for {total}",
-                file=sys.stderr,
-                flush=True,
+                f"{each:.2f} s for the first: about {_duration(each * total)} for {total}"
             )
         bar(done)
 

@@ -86,6 +86,19 @@ def video_frames(path: Path, start_us: int) -> Iterator[tuple[int, int, Image]]:
         capture.release()
 
 
+def frame_total(source: Path) -> int | None:
+    """How many frames there are to analyse in a video file or a recording (its frame
+    files), for a progress bar; None when the video does not say."""
+    if source.is_dir():
+        return sum(1 for _ in (source / "frames").glob("*.jpg"))
+    capture = cv2.VideoCapture(str(source))
+    try:
+        total = int(capture.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
+    finally:
+        capture.release()
+    return total if total > 0 else None
+
+
 def recorded_frames(recording: Recording, skipped: Skipped) -> Iterator[tuple[int, int, Image]]:
     """(capture time, seq, image) of a recording's kept frames; those not analysed are
     counted in ``skipped``."""

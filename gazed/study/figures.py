@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import statistics
 from collections import defaultdict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, Literal
 
@@ -47,9 +47,11 @@ def write_figures(
     excluded: Excluded,
     *,
     truth_us: dict[str, dict[int, int]],
+    progress: Callable[[int], None] | None = None,
 ) -> list[Path]:
     """Draw every figure into ``out``: the four over all sessions, then one timeline each,
-    with ``truth_us`` (session -> page -> end of reading) marked on it."""
+    with ``truth_us`` (session -> page -> end of reading) marked on it; ``progress`` is
+    told the timelines drawn so far."""
     files = [
         _success_figure(out / "success_per_participant.png", per_participant),
         _durations_figure(out / "page_durations.png", pages),
@@ -57,9 +59,11 @@ def write_figures(
         _heatmap_figure(out / "gaze_heatmap.png", recordings, excluded),
     ]
     degrees = degree_range(recordings)
-    return files + [
-        timeline_figure(out, r, truth_us.get(r.session, {}), degrees) for r in recordings
-    ]
+    for done, r in enumerate(recordings, start=1):
+        files.append(timeline_figure(out, r, truth_us.get(r.session, {}), degrees))
+        if progress is not None:
+            progress(done)
+    return files
 
 
 def _success_figure(path: Path, per_participant: dict[Mode, dict[str, float]]) -> Path:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 import random
 import statistics
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -23,6 +23,8 @@ from gazed.study.participant import Profile
 from gazed.study.simulate import Camera, simulate_session
 
 KINDS = ("paper", "adaptive")
+SESSIONS_PER_MEMBER = 2 * len(KINDS)
+"""Each member runs as drawn and without bias, with each detector kind."""
 MAX_PARTICIPANTS = 100_000
 """The most participants one report runs, over all its draws."""
 MAX_SEEDS = 1000
@@ -242,18 +244,30 @@ class Draw:
 
 
 def run_draw(
-    config: Config, n: int, seed: int, *, pages: int, speech_s: float, bias_scale: float = 1.0
+    config: Config,
+    n: int,
+    seed: int,
+    *,
+    pages: int,
+    speech_s: float,
+    bias_scale: float = 1.0,
+    ran: Callable[[], None] | None = None,
 ) -> Draw:
     """Draw ``n`` participants from ``seed`` and run each twin with each kind; every
-    session of one member has the member's seed, so the kinds see the same people."""
+    session of one member has the member's seed, so the kinds see the same people.
+    ``ran`` is called after each session."""
     members = draw_population(n, seed, bias_scale=bias_scale)
     configs = {kind: _with_kind(config, kind) for kind in KINDS}
     twins = {"biased": members, "unbiased": without_bias(members)}
+
+    def run(c: Config, member: Member) -> SessionFigures:
+        figures = run_member(c, member, pages=pages, speech_s=speech_s)
+        if ran is not None:
+            ran()
+        return figures
+
     runs = {
-        name: {
-            kind: [run_member(c, m, pages=pages, speech_s=speech_s) for m in people]
-            for kind, c in configs.items()
-        }
+        name: {kind: [run(c, m) for m in people] for kind, c in configs.items()}
         for name, people in twins.items()
     }
     return Draw(seed, members, runs)
@@ -300,20 +314,30 @@ def population_report(
     pages: int = 7,
     speech_s: float = POPULATION_SPEECH_S,
     bias_scale: float = 1.0,
+    progress: Callable[[int], None] | None = None,
 ) -> dict[str, Any]:
     """The side-by-side report of ``gazed simulate --population N``: ``seeds`` populations
     of ``n`` drawn from the seeds ``seed``, ``seed + 1``, ... Its figures pool every draw's
     participants; ``draws`` holds each draw's own, and ``spread`` each target figure's
     smallest and largest value over the draws, so a reader sees how much one draw of
-    ``n`` people can differ from another. ``bias_scale`` multiplies every drawn bias."""
+    ``n`` people can differ from another. ``bias_scale`` multiplies every drawn bias;
+    ``progress`` is told the sessions run so far (of ``SESSIONS_PER_MEMBER * n * seeds``)."""
     if not 1 <= seeds <= MAX_SEEDS:
         raise ValueError(f"seeds: 1 to {MAX_SEEDS} draws, got {seeds}")
     if n * seeds > MAX_PARTICIPANTS:
         raise ValueError(
             f"a report runs at most {MAX_PARTICIPANTS} participants, got {n} x {seeds} seeds"
         )
+    done = 0
+
+    def ran() -> None:
+        nonlocal done
+        done += 1
+        if progress is not None:
+            progress(done)
+
     draws = [
-        run_draw(config, n, s, pages=pages, speech_s=speech_s, bias_scale=bias_scale)
+        run_draw(config, n, s, pages=pages, speech_s=speech_s, bias_scale=bias_scale, ran=ran)
         for s in range(seed, seed + seeds)
     ]
     members = [m for d in draws for m in d.members]

@@ -7,7 +7,7 @@ ones, read from each recording. docs/recording.md, "Reports", lists the files.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -50,8 +50,10 @@ def build_report(
     exclude_slow_button: bool = False,
     slow_s: float = 10.0,
     truth: dict[str, dict[int, int]] | None = None,
+    progress: Callable[[int], None] | None = None,
 ) -> Report:
-    """Write every figure, the CSV files and ``index.html`` into ``out``."""
+    """Write every figure, the CSV files and ``index.html`` into ``out``; ``progress`` is
+    told the sessions whose timeline is drawn so far."""
     load_matplotlib()
     if not recordings:
         raise UsageError("gazed report: no recordings given")
@@ -71,7 +73,9 @@ def build_report(
         files = [
             write_samples(out / "samples.csv", recordings, excluded),
             write_pages(out / "pages.csv", pages),
-            *write_figures(out, recordings, pages, rates, excluded, truth_us=truth_us),
+            *write_figures(
+                out, recordings, pages, rates, excluded, truth_us=truth_us, progress=progress
+            ),
         ]
         files.append(
             write_index(

@@ -79,6 +79,19 @@ def leave_one_participant_out(
     return folds
 
 
+def optuna_module() -> Any:
+    """optuna, for ``--trials``; without it, the one line that says how to get it (asked
+    before any work, so that nobody waits for a grid and then learns it)."""
+    try:
+        import optuna
+    except ImportError:
+        raise DependencyError(
+            "--trials needs optuna, the tune extra: pip install 'gazed[tune]' (or leave "
+            "out --trials: the grid alone)"
+        ) from None
+    return optuna
+
+
 def bayesian(
     sessions: Sequence[Session],
     trials: int,
@@ -91,10 +104,7 @@ def bayesian(
     """A Bayesian search (optuna's TPE) over all five parameters, continuous windows and
     thresholds: N in [1, 15], W in [0.3, 3] s (10 ms steps), tau in [0.1, 0.9]; for
     adaptive sessions also over the :data:`ADAPTIVE` parameters, in their ranges."""
-    try:
-        import optuna
-    except ImportError:
-        raise DependencyError("--trials needs optuna: pip install 'gazed[tune]'") from None
+    optuna = optuna_module()
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     tallies_of = Tallier(sessions, early_us, late_us)
     knobs = ADAPTIVE if detector_kind(sessions) == "adaptive" else ()
