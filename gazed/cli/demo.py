@@ -233,11 +233,11 @@ class Presser:
     participant has read it and looked at the robot (or ``reading_s`` after it appeared,
     without one)."""
 
-    LOOK_S = 1.4
+    LOOK_S = 2.0
     """How long the participant looks at the robot, once they have read a page, before
-    they press: long enough for the shadow detector's disengagement window (``detector.w_d``,
-    1 s, over half of it on the face) to see the look, as the demo says: they read, look at
-    the robot, and press."""
+    they press: twice the shadow detector's disengagement window (``detector.w_d``, 1 s,
+    over half of it on the face), so that it sees the look even on a loaded machine, as the
+    demo says: they read, look at the robot, and press."""
 
     def __init__(self, reader: Any, reading_s: float) -> None:
         self._reader = reader
