@@ -11,13 +11,14 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import shlex
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TextIO
 
 import numpy as np
 
-from gazed.cli.options import Subparsers, config_options
+from gazed.cli.options import Subparsers, config_options, typed
 from gazed.config import load_config
 from gazed.errors import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, GazedError, ModelError
 from gazed.logs import configure_logging
@@ -90,7 +91,9 @@ def _check(args: argparse.Namespace) -> int:
         config = load_config(args.config, args.overrides)
     except GazedError as why:
         report.fail(
-            "configuration", str(why), "fix what the line names (gazed config shows every key)"
+            "configuration",
+            str(why),
+            f"fix what the line names ({typed('config')} shows every key)",
         )
         return EXIT_BAD_INPUT
     report.ok("configuration", str(args.config) if args.config else "the built-in defaults")
@@ -137,7 +140,8 @@ def _gaze_model(config: Config, report: Report) -> Any:
         report.fail(
             "gaze model",
             f"model.path = {str(path)!r}: no such file",
-            "export it: gazed export-l2cs L2CSNet_gaze360.pkl OUT.onnx (docs/pepper.md, step 1)",
+            f"export it: {typed(f'export-l2cs L2CSNet_gaze360.pkl {shlex.quote(str(path))}')} "
+            "(docs/pepper.md, step 1)",
         )
         return None
     actual = sha256_of(path)
@@ -225,7 +229,7 @@ def _face_model(config: Config, report: Report) -> Any:
     try:
         detector = detector_from_config(config.face)
     except GazedError as why:
-        report.fail("face model", str(why), "gazed models fetch puts YuNet in models/")
+        report.fail("face model", str(why), f"{typed('models fetch')} puts YuNet in models/")
         return None
     report.ok("face model", f"{config.face.model_path} (YuNet)")
     return detector
@@ -337,7 +341,7 @@ def _face_in(frame: Frame | None, report: Report, model: Any, faces: Any) -> Non
         report.fail(
             "face in the frame",
             "no face in the camera's frame",
-            "sit in front of the robot at about 1 m, face lit, and run gazed check again",
+            f"sit in front of the robot at about 1 m, face lit, and run {typed('check')} again",
         )
         return
     best = max(found, key=lambda face: face.score)

@@ -24,7 +24,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from gazed.cli.options import Subparsers, config_options, non_negative, positive
+from gazed.cli.options import Subparsers, config_options, non_negative, positive, typed
 from gazed.cli.service import serve
 from gazed.config import Config, load_config
 from gazed.core.pages import Reason
@@ -150,8 +150,8 @@ def _demo(args: argparse.Namespace) -> int:
             return [
                 f"the tablet, in a browser: {daemon.pages.tablet_url()}",
                 *([f"the console, in a browser: {console.url}{keyed}"] if console else []),
-                f"the live events:  gazed events --endpoint {events}",
-                f"the daemon:       gazed control status --endpoint {control}",
+                f"the live events:  {typed(f'events --endpoint {events}')}",
+                f"the daemon:       {typed(f'control status --endpoint {control}')}",
             ]
 
         timeline.where_to_look = where_to_look

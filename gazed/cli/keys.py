@@ -6,7 +6,7 @@ import argparse
 import os
 from pathlib import Path
 
-from gazed.cli.options import Subparsers
+from gazed.cli.options import Subparsers, typed
 from gazed.errors import EXIT_OK, UsageError
 
 SERVER = "server"
@@ -72,9 +72,8 @@ def _new(args: argparse.Namespace) -> int:
     print("give the client (over a private channel; client.key_secret is its secret):")
     print(f"  {where / f'{CLIENT}.key_secret'}  (--key)")
     print(f"  {where / f'{SERVER}.key'}  (--server-key)")
-    print(
-        "  e.g. gazed control status "
-        f"--key {where / f'{CLIENT}.key_secret'} --server-key {where / f'{SERVER}.key'}"
-    )
+    key, server_key = where / f"{CLIENT}.key_secret", where / f"{SERVER}.key"
+    example = f"control status --key {key} --server-key {server_key}"
+    print(f"  e.g. {typed(example)}")
     print(f"more clients: put each one's public .key file into {where / CLIENTS_FOLDER}")
     return EXIT_OK

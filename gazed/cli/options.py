@@ -1,4 +1,5 @@
-"""What the commands share: argument types, ``--config``/``--set``, recording folders, progress."""
+"""What the commands share: argument types, ``--config``/``--set``, recording folders, progress,
+and the commands they suggest as the user would type them."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ import argparse
 import contextlib
 import math
 import os
+import shutil
 import sys
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
@@ -24,6 +26,25 @@ class Parser(argparse.ArgumentParser):
 
     def error(self, message: str) -> NoReturn:
         self.exit(EXIT_BAD_INPUT, f"{self.prog}: {message}\n")
+
+
+def typed(command: str) -> str:
+    """``gazed COMMAND`` as it works pasted into this shell: with the path of this gazed's
+    script (``.venv/bin/gazed`` under the working folder, absolute elsewhere) when it runs
+    from a virtual environment that is not active, whose script the shell would not find."""
+    return f"{_gazed()} {command}"
+
+
+def _gazed() -> str:
+    if sys.prefix == sys.base_prefix:  # no virtual environment: pip put gazed on PATH
+        return "gazed"
+    script = Path(sys.prefix) / "bin" / "gazed"
+    found = shutil.which("gazed")
+    if not script.is_file() or (found is not None and os.path.samefile(found, script)):
+        return "gazed"
+    with contextlib.suppress(ValueError):  # not under the working folder
+        return str(script.relative_to(Path.cwd()))
+    return str(script)
 
 
 def config_options(parser: argparse.ArgumentParser) -> None:

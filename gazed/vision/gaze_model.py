@@ -8,6 +8,7 @@ horizontal first. models/README.md, "The canonical signature", and algorithm.md 
 
 from __future__ import annotations
 
+import shlex
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -152,7 +153,8 @@ class GazeModel:
         if not path.is_file():
             raise ModelError(
                 f"model.path = {str(path)!r}: no such file; make it with `gazed export-l2cs "
-                "L2CSNet_gaze360.pkl OUT.onnx` (models/README.md says where the weights are)"
+                f"L2CSNet_gaze360.pkl {shlex.quote(str(path))}` (models/README.md says where "
+                "the weights are)"
             )
         if sha256:
             actual = sha256_of(path)
