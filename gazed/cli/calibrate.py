@@ -66,18 +66,14 @@ async def _ask(
 ) -> dict[str, Any]:
     """The check's reply; :class:`RequestError` when nobody answers or the daemon refuses."""
     from gazed.service.bus.control import request
-    from gazed.service.bus.curve import no_reply_hint
     from gazed.service.bus.requests import Calibrate, Status
 
     # A status first: a daemon that is not there is told in seconds, not after the check's
     # whole bound.
     try:
         await request(endpoint, Status().message(), ANSWER_S, curve=curve)
-    except TimeoutError:
-        raise RequestError(
-            f"no gazed run answers on {endpoint} (events.control): start it with this "
-            f"configuration first{no_reply_hint(curve)}"
-        ) from None
+    except TimeoutError as why:
+        raise RequestError(f"{why} (the configuration's events.control)") from None
     try:
         reply = await request(endpoint, Calibrate(participant).message(), wait_s, curve=curve)
     except TimeoutError as why:

@@ -13,11 +13,18 @@ import structlog
 import zmq
 
 from gazed.cli.event_lines import TABLE_HEADER, format_event
-from gazed.cli.options import Subparsers, count
+from gazed.cli.options import Subparsers, count, typed
+from gazed.config import EventsConfig
 from gazed.core.pages import Mode
 from gazed.errors import EXIT_FAILED, EXIT_OK, RequestError, UsageError
 from gazed.service.bus.control import request
-from gazed.service.bus.curve import HANDSHAKE_S, ClientCurve, client_curve, make_client
+from gazed.service.bus.curve import (
+    HANDSHAKE_S,
+    ClientCurve,
+    client_curve,
+    make_client,
+    refused_hint,
+)
 from gazed.service.bus.events import Event, Topic, decode
 from gazed.service.bus.payloads import SessionStarted, read
 from gazed.service.bus.requests import REQUESTS, Calibrate, Command, Mark, Request, Start
@@ -27,6 +34,9 @@ log = structlog.get_logger("gazed")
 HINT_AFTER_S = 3.0
 """How long ``gazed events`` waits, with nothing heard (no handshake, no event), before it
 says where gazed may be."""
+ANSWER_S = 3.0
+"""How long ``gazed control`` waits for the reply to any command but ``calibrate``: the
+daemon answers those at once, so nothing in that time means no daemon there."""
 CALIBRATE_WAIT_S = 120.0
 """How long ``gazed control calibrate`` waits for the check (``gazed calibrate`` knows the
 configuration's own bound)."""
@@ -42,7 +52,9 @@ def register(commands: Subparsers) -> None:
         "counter, what happened. gaze (ten a second) only with --topic gaze or --all.",
     )
     events.add_argument(
-        "--endpoint", default="tcp://127.0.0.1:5570", help="the PUB socket (events.pub)"
+        "--endpoint",
+        default=EventsConfig().pub,
+        help="the PUB socket (events.pub; default %(default)s)",
     )
     which = events.add_mutually_exclusive_group()
     which.add_argument(
@@ -70,7 +82,9 @@ def register(commands: Subparsers) -> None:
     )
     control.add_argument("cmd", choices=[c.value for c in Command])
     control.add_argument(
-        "--endpoint", default="tcp://127.0.0.1:5571", help="the control socket (events.control)"
+        "--endpoint",
+        default=EventsConfig().control,
+        help="the control socket (events.control; default %(default)s)",
     )
     control.add_argument("--participant", default="", help="start, calibrate: the participant id")
     control.add_argument(
@@ -164,7 +178,7 @@ def _print_events(
             event = recv_monitor_message(monitor)["event"]
             if event != zmq.EVENT_HANDSHAKE_SUCCEEDED:
                 raise RequestError(
-                    f"{args.endpoint}: the daemon refused the connection{_why(curve)}"
+                    f"{args.endpoint}: the daemon refused the connection{refused_hint(curve)}"
                 )
             deadline = hint_at = None  # something that speaks ZeroMQ answered
         if deadline is not None and time.monotonic() >= deadline:
@@ -176,8 +190,8 @@ def _print_events(
             hint_at = None
             _say(
                 f"nothing from {args.endpoint} after {HINT_AFTER_S:g} s: is gazed run running "
-                "(gazed control status), and is this its events.pub (gazed config --config "
-                "FILE shows it; give it with --endpoint)?"
+                f"({typed('control status')}), and is this its events.pub "
+                f"({typed('config --config FILE')} shows it; give it with --endpoint)?"
             )
         if socket not in ready:
             continue
@@ -258,16 +272,9 @@ class SessionTimes:
         return f"{t - self._origin:.3f}"
 
 
-def _why(curve: ClientCurve | None) -> str:
-    """Why a handshake fails: CURVE, the likely cause either way."""
-    if curve is None:
-        return ": it may require CURVE (events.curve_server_secret); give --key and --server-key"
-    return ": it may require CURVE and refuse this --key, or --server-key may not be its public key"
-
-
 def _control(args: argparse.Namespace) -> int:
     asked = _request(args)
-    wait_s = CALIBRATE_WAIT_S if asked.command == Command.CALIBRATE else 5.0
+    wait_s = CALIBRATE_WAIT_S if asked.command == Command.CALIBRATE else ANSWER_S
     curve = client_curve(args.key, args.server_key)
     try:
         reply = asyncio.run(request(args.endpoint, asked.message(), wait_s, curve=curve))

@@ -44,7 +44,9 @@ def register(commands: Subparsers) -> None:
         "ALTextToSpeech and ALMemory over NAOqi until SIGINT or SIGTERM; log every call as "
         "a JSON line. Needs qi: pip install 'gazed[pepper]'.",
     )
-    mock.add_argument("--listen", default="tcp://127.0.0.1:9559", help="the NAOqi address")
+    mock.add_argument(
+        "--listen", default="tcp://127.0.0.1:9559", help="the NAOqi address (default %(default)s)"
+    )
     mock.add_argument("--video", type=Path, required=True, help="a video file or image folder")
     mock.add_argument("--fps", type=positive, default=10.0, help="camera rate (10)")
     mock.add_argument("--log", type=Path, help="append every call as a JSON line here")

@@ -28,7 +28,7 @@ from gazed.service.bus.curve import (
     ServerCurve,
     make_client,
     make_server,
-    no_reply_hint,
+    refused_hint,
 )
 from gazed.service.bus.requests import Refusal, Request, parse_request
 from gazed.service.bus.sockets import bind, bind_quietly, set_option, warn_if_exposed
@@ -305,13 +305,18 @@ async def request(
 ) -> dict[str, Any]:
     """Send one request and wait for its reply (for ``gazed`` clients and tests); with
     ``curve`` over CURVE. No reply within ``timeout_s`` is a TimeoutError whose line says
-    that CURVE may be why (a refused key gets no answer at all); text that is not UTF-8
-    (a command line's ``$'\xff'``) is a :class:`RequestError`, before anything is sent."""
+    what was seen: nothing that took the connection (is gazed run there, on this
+    address?), a handshake the daemon refused (CURVE, then the keys), or silence. Text that
+    is not UTF-8 (a command line's ``$'\xff'``) is a :class:`RequestError`, before anything
+    is sent."""
     if (where := unencodable(message)) is not None:
         raise RequestError(refusal(where))
     context = zmq.asyncio.Context.instance()
     socket = context.socket(zmq.REQ)
     socket.setsockopt(zmq.LINGER, 0)
+    monitor = socket.get_monitor_socket(zmq.EVENT_CONNECTED | HANDSHAKE_FAILED)
+    seen: set[int] = set()
+    watching = asyncio.ensure_future(_watch(monitor, seen))
     try:
         if curve is not None:
             make_client(socket, curve)
@@ -323,12 +328,42 @@ async def request(
                 await socket.send(msgpack.packb(message, use_bin_type=True))
                 answer = await socket.recv()
         except TimeoutError:
-            raise TimeoutError(
-                f"{endpoint}: no reply within {timeout_s:g} s{no_reply_hint(curve)}"
-            ) from None
+            raise TimeoutError(_unanswered(endpoint, timeout_s, seen, curve)) from None
         reply = msgpack.unpackb(answer, raw=False)
     finally:
+        watching.cancel()
+        await asyncio.gather(watching, return_exceptions=True)
+        socket.disable_monitor()
+        monitor.close()
         socket.close()
     if not isinstance(reply, dict):
         raise ValueError(f"{endpoint}: the reply is not a map")
     return reply
+
+
+HANDSHAKE_FAILED = (
+    zmq.EVENT_HANDSHAKE_FAILED_AUTH
+    | zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL
+    | zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL
+)
+
+
+async def _watch(monitor: zmq.asyncio.Socket, seen: set[int]) -> None:
+    """Adds to ``seen`` each kind of event of the client's connection (until cancelled)."""
+    from zmq.utils.monitor import parse_monitor_message
+
+    while True:
+        seen.add(parse_monitor_message(await monitor.recv_multipart())["event"])
+
+
+def _unanswered(endpoint: str, timeout_s: float, seen: set[int], curve: ClientCurve | None) -> str:
+    """Why nothing answered, from what the connection saw: nothing took it, the daemon
+    refused its handshake (CURVE), or what took it said nothing."""
+    if any(event & HANDSHAKE_FAILED for event in seen):
+        return f"{endpoint}: the daemon refused the connection{refused_hint(curve)}"
+    if zmq.EVENT_CONNECTED not in seen:
+        return (
+            f"{endpoint}: nothing accepted the connection within {timeout_s:g} s: is gazed run "
+            f"running, and is this its {KEY}?"
+        )
+    return f"{endpoint}: connected, but no reply within {timeout_s:g} s: is this gazed run's {KEY}?"

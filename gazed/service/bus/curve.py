@@ -170,14 +170,9 @@ async def stop_authenticator(
     log.warning("the CURVE authenticator did not stop in time", timeout_s=STOP_AUTHENTICATOR_S)
 
 
-def no_reply_hint(curve: ClientCurve | None) -> str:
-    """What a client adds to "no reply": CURVE is a likely cause."""
+def refused_hint(curve: ClientCurve | None) -> str:
+    """What a client adds to "the daemon refused the connection" (a failed handshake):
+    CURVE is the likely cause either way."""
     if curve is None:
-        return (
-            "; if the daemon requires CURVE (events.curve_server_secret), give --key and "
-            "--server-key"
-        )
-    return (
-        "; the daemon may require CURVE and refuse this key, or --server-key may not be its "
-        "public key"
-    )
+        return ": it may require CURVE (events.curve_server_secret); give --key and --server-key"
+    return ": it may require CURVE and refuse this --key, or --server-key may not be its public key"
