@@ -1,9 +1,11 @@
 # gazed against its mock robot: `docker run` shows the whole loop without a robot or weights.
 #
 #   docker build --platform linux/amd64 -t gazed .
-#   docker run --rm -p 8080:8080 -p 8081:8081 -p 5570:5570 -p 5571:5571 gazed
+#   docker run --rm -p 127.0.0.1:8080:8080 -p 127.0.0.1:8081:8081 -p 127.0.0.1:5570:5570 -p 127.0.0.1:5571:5571 gazed
 #
-# Ports, bound on every address inside the container so that -p reaches them:
+# 127.0.0.1 publishes the ports on this machine only: a bare -p 8080:8080 publishes them on
+# every address of the host, to the whole network. Inside the container they are bound on
+# every address, so that -p reaches them:
 #   8080  the tablet pages over HTTP (the demo prints the /<key>/tablet URL that follows the session)
 #   8081  the experimenter's console (the demo makes it a token and prints /console?token=...)
 #   5570  ZeroMQ PUB, the live events (`gazed events --endpoint tcp://localhost:5570`)

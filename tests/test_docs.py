@@ -59,3 +59,21 @@ def test_the_image_installs_the_way_the_readme_does() -> None:
     assert "pip install '.[pepper]'" in dockerfile
     assert "pip install '.[pepper]'" in first
     assert 'CMD ["gazed", "demo"' in dockerfile
+
+
+def test_the_images_run_command_publishes_its_ports_on_this_machine_only() -> None:
+    # A bare `-p 8080:8080` publishes on every address of the host: the console and the
+    # control socket to the network.
+    readme = (REPO / "README.md").read_text()
+    dockerfile = (REPO / "Dockerfile").read_text()
+    runs = [
+        line.strip(" #")
+        for text in (readme, dockerfile)
+        for line in text.splitlines()
+        if "docker run" in line and " -p " in line
+    ]
+    assert len(runs) == 2, runs
+    assert runs[0].split("&& ")[-1] == runs[1]  # the README's line is the Dockerfile's
+    published = [part for run in runs for part in run.split(" -p ")[1:]]
+    assert len(published) == 8
+    assert all(part.startswith("127.0.0.1:") for part in published), published

@@ -93,8 +93,11 @@ def entry() -> NoReturn:
 def _parser() -> argparse.ArgumentParser:
     parser = Parser(
         prog="gazed",
-        description="Notice, from a robot's RGB camera alone, when a person has finished "
-        "reading a page: the detection core, replays and simulated participants.",
+        description="A robot-side service that notices, from the robot's RGB camera alone, "
+        "when a person has finished reading a page on its tablet: the daemon (gazed run) with "
+        "its live events, control socket and experimenter's console; gazed demo and a mock "
+        "robot to try it without one; the tools to check a setup, calibrate, record, replay, "
+        "simulate, tune and report a study.",
     )
     parser.add_argument("--version", action="version", version=f"gazed {__version__}")
     parser.add_argument(

@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import json
 from typing import TYPE_CHECKING, Any
 
 from gazed.cli.client import curve_options
-from gazed.cli.options import Subparsers, config_options
+from gazed.cli.options import Subparsers, config_options, json_line
 from gazed.config import load_config
 from gazed.errors import EXIT_OK, RequestError
 
@@ -51,7 +50,7 @@ def _calibrate(args: argparse.Namespace) -> int:
     wait_s = time_bound_s(config) + SLACK_S
     reply = asyncio.run(_ask(endpoint, args.participant, wait_s, curve))
     if args.json:
-        print(json.dumps(reply))
+        print(json_line(reply))
         return EXIT_OK
     print(f"calibration check {reply['calibration']} of participant {reply['participant']!r}")
     for line in describe(reply):

@@ -13,7 +13,7 @@ import structlog
 import zmq
 
 from gazed.cli.event_lines import TABLE_HEADER, format_event
-from gazed.cli.options import Subparsers, count, typed
+from gazed.cli.options import Subparsers, count, json_line, typed
 from gazed.config import EventsConfig
 from gazed.core.pages import Mode
 from gazed.errors import EXIT_FAILED, EXIT_OK, RequestError, UsageError
@@ -280,7 +280,7 @@ def _control(args: argparse.Namespace) -> int:
         reply = asyncio.run(request(args.endpoint, asked.message(), wait_s, curve=curve))
     except TimeoutError as why:
         raise RequestError(str(why)) from None
-    print(json.dumps(reply))
+    print(json_line(reply))
     return EXIT_OK if reply.get("ok") else EXIT_FAILED
 
 

@@ -1,15 +1,16 @@
-"""What the commands share: argument types, ``--config``/``--set``, recording folders, progress,
-and the commands they suggest as the user would type them."""
+"""What the commands share: argument types, ``--config``/``--set``, recording folders,
+progress, JSON lines, and the commands they suggest as the user would type them."""
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import math
 import os
 import shutil
 import sys
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any, NoReturn, TypeAlias
 
@@ -45,6 +46,22 @@ def _gazed() -> str:
     with contextlib.suppress(ValueError):  # not under the working folder
         return str(script.relative_to(Path.cwd()))
     return str(script)
+
+
+def json_line(value: Any) -> str:
+    """``value`` as one line of JSON, ``-0.0`` written ``0.0`` (an offset of nothing that
+    rounds from below is no direction)."""
+    return json.dumps(_no_negative_zero(value))
+
+
+def _no_negative_zero(value: Any) -> Any:
+    if isinstance(value, float):
+        return value + 0.0  # -0.0 + 0.0 is 0.0
+    if isinstance(value, Mapping):
+        return {key: _no_negative_zero(each) for key, each in value.items()}
+    if isinstance(value, list | tuple):
+        return [_no_negative_zero(each) for each in value]
+    return value
 
 
 def config_options(parser: argparse.ArgumentParser) -> None:

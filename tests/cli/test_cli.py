@@ -144,6 +144,14 @@ def test_the_commands_in_their_order() -> None:
     assert "{" + commands + "}" in result.out
 
 
+def test_the_tagline_says_what_gazed_is() -> None:
+    help_text = " ".join(run_cli("--help").out.split())
+    tagline = help_text.split(" positional arguments:")[0].split("... ", 1)[1]
+    # The service, its console and the tools: not the detection core alone.
+    for part in ("the daemon (gazed run)", "console", "gazed demo", "calibrate", "report"):
+        assert part in tagline, tagline
+
+
 def test_missing_trace_exits_2(tmp_path: Path) -> None:
     result = run_cli("replay", tmp_path / "none.csv")
     assert result.code == 2

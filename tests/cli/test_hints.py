@@ -3,14 +3,18 @@ virtual environment is not active), and ``gazed control`` without a daemon asks 
 
 from __future__ import annotations
 
+import asyncio
 import os
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
+from gazed.service.bus.requests import Request
 from tests.support.cli import run_cli
+from tests.support.control_server import serving
 from tests.support.paths import REPO
 from tests.support.streams import free_port
 
@@ -71,3 +75,19 @@ def test_control_without_a_daemon_asks_whether_gazed_run_is_there() -> None:
 def test_control_help_shows_its_default_endpoint() -> None:
     result = run_cli("control", "--help")
     assert "(events.control; default tcp://127.0.0.1:5571)" in " ".join(result.out.split())
+
+
+class Offsets:
+    """A daemon's control handler whose reply holds offsets that are -0.0."""
+
+    async def __call__(self, request: Request) -> dict[str, Any]:
+        return {"ok": True, "offset_deg": [-0.0, 1.5], "gain": -0.0, "nested": {"yaw": -0.0}}
+
+
+async def test_control_prints_no_negative_zero() -> None:
+    async with serving(Offsets()) as endpoint:
+        result = await asyncio.to_thread(run_cli, "control", "status", "--endpoint", endpoint)
+    assert result.code == 0, result.err
+    assert result.out == (
+        '{"ok": true, "offset_deg": [0.0, 1.5], "gain": 0.0, "nested": {"yaw": 0.0}}\n'
+    )

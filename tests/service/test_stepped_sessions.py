@@ -257,5 +257,6 @@ async def test_gazed_calibrate_prints_the_summary_or_one_line(tmp_path: Path) ->
     away = f'events.control="tcp://127.0.0.1:{free_port()}"'
     nobody = await asyncio.to_thread(run_cli, "calibrate", "--set", away)
     assert nobody.code == 1
-    assert nobody.err.startswith("gazed calibrate: no gazed run answers on tcp://127.0.0.1:")
+    assert nobody.err.startswith("gazed calibrate: tcp://127.0.0.1:")
+    assert "nothing accepted the connection within 3 s: is gazed run running" in nobody.err
     assert nobody.err.count("\n") == 1
