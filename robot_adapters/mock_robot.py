@@ -407,6 +407,9 @@ class MockRobot:
         """Listen on ``listen`` and register the services; returns the address to connect to."""
         import qi
 
+        # libqi's own lines (no Application, each service registered) go to stdout, among
+        # gazed's: only its errors are news.
+        qi.logging.setLevel(qi.logging.ERROR)
         session = qi.Session()
         session.listenStandalone(listen)
         device = _VideoDevice(self._frames, self._fps, self.log, self._faults)

@@ -171,6 +171,9 @@ class PepperAdapter:
     def _open(self) -> Any:
         import qi
 
+        # libqi's own warnings and notices (no Application, the services it sees) go to
+        # stdout, among gazed's logs: only its errors are news.
+        qi.logging.setLevel(qi.logging.ERROR)
         session = qi.Session()
         if self._url.startswith("tcps://") and self._credentials[0]:
             user = self._credentials[0]

@@ -157,16 +157,23 @@ def _demo(args: argparse.Namespace) -> int:
         timeline.where_to_look = where_to_look
         code = serve(daemon)
         health = daemon.health()
-        print(
-            f"frames: {health.frames_in} from the robot's camera, "
-            f"{health.frames_rejected} rejected (a repeated capture time: the mock's "
-            f"camera under load), {health.frames_skipped} skipped (inference was busy "
-            "with the one before)"
-        )
+        print(frames_line(health))
         return code
     finally:
         robot.close()
         shutil.rmtree(scratch, ignore_errors=True)
+
+
+def frames_line(health: Any) -> str:
+    """The frames the daemon took in, in a line; each count with its explanation when it
+    is not 0 (a count of 0 needs none)."""
+    rejected, skipped = health.frames_rejected, health.frames_skipped
+    return (
+        f"frames: {health.frames_in} from the robot's camera, {rejected} rejected"
+        + (" (a repeated capture time: the mock's camera under load)" if rejected else "")
+        + f", {skipped} skipped"
+        + (" (inference was busy with the one before)" if skipped else "")
+    )
 
 
 def console_token(config: Config, folder: Path) -> tuple[list[str], str | None]:

@@ -181,8 +181,11 @@ def test_the_mock_robot_command_serves_logs_and_stops_cleanly(tmp_path: Path) ->
         asyncio.run(use())
     finally:
         process.terminate()
-        _, err = process.communicate(timeout=30)
+        out, err = process.communicate(timeout=30)
     assert process.returncode == 0, err.decode()[-2000:]
+    # libqi's own notices (no Application, each service registered) are not the mock's.
+    assert b"qi.path.sdklayout" not in out + err
+    assert b"qimessaging" not in out + err
     lines = [json.loads(line) for line in calls.read_text().splitlines()]
     assert {"showWebview", "subscribeCamera", "unsubscribe"} <= {c["method"] for c in lines}
 

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import structlog.testing
 
 pytest.importorskip("pylsl", reason="the outlets need pylsl (pip install 'gazed[lsl]')")
 
@@ -122,6 +123,18 @@ def test_lsl_clock_is_the_monotonic_clock_on_linux() -> None:
         assert abs(outlets.time.lsl_minus_host_s) < 0.01
     finally:
         outlets.close()
+
+
+def test_the_outlets_say_once_that_they_are_open_and_their_names() -> None:
+    host = f"test-{uuid.uuid4().hex}"
+    with structlog.testing.capture_logs() as logs:
+        outlets = LslOutlets(FrameClock(10_000_000), FPS, host=host)
+        outlets.close()
+    opened = [entry for entry in logs if entry["event"] == "LSL outlets open"]
+    assert len(opened) == 1
+    assert opened[0]["log_level"] == "info"
+    assert (opened[0]["gaze"], opened[0]["markers"]) == (GAZE_STREAM, MARKER_STREAM)
+    assert opened[0]["source_ids"] == [f"gazed-{host}-gaze", f"gazed-{host}-markers"]
 
 
 def test_every_aoi_has_its_own_code() -> None:

@@ -157,9 +157,13 @@ def test_demo_runs_the_whole_loop_without_robot_or_weights(tmp_path: Path) -> No
     assert head[1].endswith("/tablet")
     assert head[2].startswith("  the console, in a browser: http://127.0.0.1:")
     assert head[2].endswith("/console")
-    assert head[3].startswith("  the live events:  gazed events --endpoint tcp://127.0.0.1:")
-    assert head[4].startswith("  the daemon:       gazed control status --endpoint tcp://")
+    # As the shell that ran it types gazed: `gazed`, or its script's path (test_hints.py).
+    assert head[3].startswith("  the live events:  ")
+    assert "gazed events --endpoint tcp://127.0.0.1:" in head[3]
+    assert head[4].startswith("  the daemon:       ")
+    assert "gazed control status --endpoint tcp://" in head[4]
     assert "[W]" not in done.stderr
+    assert "qi.path.sdklayout" not in out  # libqi writes to stdout
     assert "frame rejected" not in out + done.stderr
     assert out.splitlines()[-1].startswith("frames: ")
     for line in (

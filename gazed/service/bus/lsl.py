@@ -166,6 +166,13 @@ class LslOutlets:
             acquisition.append_child_value("events", events)
         self._gaze: Any = pylsl.StreamOutlet(gaze)
         self._markers: Any = pylsl.StreamOutlet(markers)
+        log.info(
+            "LSL outlets open",
+            gaze=GAZE_STREAM,
+            markers=MARKER_STREAM,
+            source_ids=list(self.source_ids),
+            rate_hz=fps,
+        )
         log.warning(
             "LSL outlets reachable from the network without authentication: they carry the "
             "gaze, session and participant ids (docs/security.md)",
