@@ -12,7 +12,7 @@ from typing import Any
 import structlog
 import zmq
 
-from gazed.cli.event_lines import TABLE_HEADER, format_event
+from gazed.cli.event_lines import HEALTH_COUNTS, TABLE_HEADER, format_event
 from gazed.cli.options import Subparsers, count, json_line, typed
 from gazed.config import EventsConfig
 from gazed.core.pages import Mode
@@ -26,7 +26,7 @@ from gazed.service.bus.curve import (
     refused_hint,
 )
 from gazed.service.bus.events import Event, Topic, decode
-from gazed.service.bus.payloads import SessionStarted, read
+from gazed.service.bus.payloads import Health, SessionStarted, read
 from gazed.service.bus.requests import REQUESTS, Calibrate, Command, Mark, Request, Start
 
 log = structlog.get_logger("gazed")
@@ -49,7 +49,10 @@ def register(commands: Subparsers) -> None:
         help="print a running daemon's live events",
         description="Subscribe to the daemon's ZeroMQ events and print them as a table, one "
         "row per event: seconds since the session started, the topic, the session's event "
-        "counter, what happened. gaze (ten a second) only with --topic gaze or --all.",
+        "counter, what happened. gaze (ten a second) only with --topic gaze or --all. health "
+        f"(every second) only when the robot, the recording, the provider or a count of "
+        f"trouble changes, and every {HEALTH_EVERY}th otherwise: --health prints each one. "
+        "--json prints every event.",
     )
     events.add_argument(
         "--endpoint",
@@ -69,6 +72,11 @@ def register(commands: Subparsers) -> None:
         "--json",
         action="store_true",
         help="one JSON object per event, as sent (times on the frame clock)",
+    )
+    events.add_argument(
+        "--health",
+        action="store_true",
+        help="the table: every health event, not only those that change (as --topic health)",
     )
     events.add_argument("--count", type=count(1, 10**9), help="exit after N events")
     curve_options(events)
@@ -168,6 +176,8 @@ def _print_events(
     deadline = started + HANDSHAKE_S if curve is not None else None
     hint_at = started + HINT_AFTER_S if curve is None else None
     table = None if args.json else SessionTimes()
+    every_health = args.json or args.health or Topic.HEALTH in args.topic
+    health_rows = None if every_health else HealthRows()
     _say(f"listening on {args.endpoint} ({_shown(args)}); waiting for gazed run to publish")
     seen = 0
     while args.count is None or seen < args.count:
@@ -205,6 +215,8 @@ def _print_events(
         when = "" if table is None else table.time_of(message)
         if not _shows(args, topic):
             continue
+        if health_rows is not None and not health_rows.shows(message.payload):
+            continue
         if table is None:  # as sent: every field in its order, those of a newer daemon too
             print(json.dumps({"topic": topic, **payload}), flush=True)
         else:
@@ -234,6 +246,37 @@ def _shown(args: argparse.Namespace) -> str:
 def _say(line: str) -> None:
     """One line on stderr: the table on stdout stays a table."""
     print(f"gazed events: {line}", file=sys.stderr, flush=True)
+
+
+HEALTH_EVERY = 30
+"""The table prints every this many health events even when nothing in them changed."""
+
+
+class HealthRows:
+    """Which health events the table prints: the first, each whose robot, recording,
+    provider or counts of trouble differ from the last printed, and every
+    :data:`HEALTH_EVERY`th; frames and rates alone change every second."""
+
+    def __init__(self) -> None:
+        self._last: tuple[Any, ...] | None = None
+        self._since = 0
+
+    def shows(self, payload: Any) -> bool:
+        """Whether this event's row is printed (any other topic's always is)."""
+        if not isinstance(payload, Health):
+            return True
+        key = (
+            payload.robot_connected,
+            payload.recording_ok,
+            payload.recording_error,
+            payload.provider,
+            *(getattr(payload, name) for name in HEALTH_COUNTS),
+        )
+        self._since += 1
+        if key == self._last and self._since < HEALTH_EVERY:
+            return False
+        self._last, self._since = key, 0
+        return True
 
 
 NO_SESSION = "no session"

@@ -14,7 +14,7 @@ import msgpack
 import pytest
 import zmq
 
-from gazed.cli.client import SessionTimes
+from gazed.cli.client import HEALTH_EVERY, HealthRows, SessionTimes
 from gazed.cli.event_lines import TABLE_HEADER, format_event
 from gazed.core.detector import State
 from gazed.core.pages import Mode, PageAdvanced, Reason, StateChanged
@@ -114,6 +114,33 @@ def test_the_table_counts_from_the_session_start_and_leaves_gaze_out() -> None:
         "page 1 advanced (gaze)",
     ]
     assert session[4][2].endswith("(finished)")
+
+
+def test_health_rows_print_on_a_change_not_every_second() -> None:
+    # The publisher's health changes only its frame count: one row for the lot, unless
+    # --health asks for each.
+    with publishing() as endpoint:
+        quiet = run_cli("events", "--endpoint", endpoint, "--count", "40")
+        every = run_cli("events", "--endpoint", endpoint, "--count", "40", "--health")
+    assert quiet.code == every.code == 0, quiet.err + every.err
+    assert [topic for _, topic, _ in rows(quiet.out)].count("health") == 1
+    assert [topic for _, topic, _ in rows(every.out)].count("health") >= 5
+
+
+def test_a_health_row_that_changes_is_printed() -> None:
+    shown = HealthRows()
+    assert shown.shows(events.health(frames_in=1))
+    assert not shown.shows(events.health(frames_in=2))
+    assert shown.shows(events.health(frames_in=3, robot_connected=False))
+    assert not shown.shows(events.health(frames_in=4, robot_connected=False))
+    assert shown.shows(events.health(frames_in=5, robot_connected=False, images_dropped=1))
+    assert shown.shows(payloads.page_shown(1, None))  # other topics, always
+    quiet = [shown.shows(events.health(robot_connected=False, images_dropped=1))]
+    quiet += [
+        shown.shows(events.health(robot_connected=False, images_dropped=1))
+        for _ in range(HEALTH_EVERY)
+    ]
+    assert quiet.count(True) == 1  # the HEALTH_EVERYth, nothing having changed
 
 
 def test_all_shows_the_gaze_lines_labelled() -> None:
