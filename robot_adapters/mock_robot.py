@@ -102,7 +102,10 @@ class CallLog:
 
 
 def load_frames(source: Path, limit: int = 600) -> list[Image]:
-    """The frames of a video file or an image folder (BGR), at most ``limit``."""
+    """The frames of a video file or an image folder (BGR), at most ``limit``; a
+    ValueError names what is wrong with ``source`` (missing, or nothing readable in it)."""
+    if not source.exists():  # OpenCV reads a missing file as one without frames
+        raise ValueError(f"{source}: no such file (a video file or a folder of .jpg/.png)")
     if source.is_dir():
         files = sorted(p for p in source.iterdir() if p.suffix.lower() in {".jpg", ".png"})
         frames = [cv2.imread(str(p), cv2.IMREAD_COLOR) for p in files[:limit]]

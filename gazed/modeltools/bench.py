@@ -202,6 +202,8 @@ def run_bench(
             "--arch is the backbone of a random-weight export: not with --model "
             "or --checkpoint, whose backbone is theirs"
         )
+    if video is not None and not video.exists():  # before any export; OpenCV says less
+        raise BenchError(f"--video {video}: no such file")
     if model is None and checkpoint is None and Path(config.model.path).is_file():
         model = Path(config.model.path)
     if reference and model is not None and checkpoint is None:
