@@ -206,6 +206,15 @@ class _Gate(asyncio.Protocol):
             self._handler.resume_writing()
 
 
+def in_use(key: str) -> str:
+    """What a bind that found its port taken adds to its line: what may hold the port, and
+    the key to change."""
+    return (
+        "; another program holds the port (another gazed run or demo? ss -ltnp names it): "
+        f"stop it, or give {key} another port (--set or the configuration file)"
+    )
+
+
 def listening(host: str, port: int, key: str, value: str) -> socket.socket:
     """A TCP socket bound to ``host:port`` and listening (:data:`BACKLOG`), for
     :func:`pipe`: bound at once, where the listener is made, so that an address in use is
@@ -224,7 +233,8 @@ def listening(host: str, port: int, key: str, value: str) -> socket.socket:
         listener.listen(BACKLOG)
     except OSError as why:
         listener.close()
-        raise ConfigError(f"{key} = {value!r}: cannot bind ({why.strerror})") from None
+        taken = in_use(key) if why.errno == errno.EADDRINUSE else ""
+        raise ConfigError(f"{key} = {value!r}: cannot bind ({why.strerror}){taken}") from None
     listener.setblocking(False)
     return listener
 

@@ -245,6 +245,8 @@ def test_a_control_port_in_use_is_one_line_naming_events_control() -> None:
     finally:
         server.close()
     assert str(raised.value) == (
-        f"events.control = {server.endpoint!r}: cannot bind (Address already in use)"
+        f"events.control = {server.endpoint!r}: cannot bind (Address already in use); "
+        "another program holds the port (another gazed run or demo? ss -ltnp names it): "
+        "stop it, or give events.control another port (--set or the configuration file)"
     )
     assert "\n" not in str(raised.value)

@@ -9,6 +9,7 @@ import structlog
 import zmq
 
 from gazed.errors import ConfigError
+from gazed.service.connection_gate import in_use
 
 # The events' logger: these warnings have always been the events'.
 log = structlog.get_logger("gazed.events")
@@ -56,7 +57,8 @@ def bind_quietly(socket: zmq.Socket[Any], endpoint: str, key: str) -> str:
         socket.bind(endpoint)
     except zmq.ZMQError as why:
         socket.close()
-        raise ConfigError(f"{key} = {endpoint!r}: cannot bind ({why})") from None
+        taken = in_use(key) if why.errno == zmq.EADDRINUSE else ""
+        raise ConfigError(f"{key} = {endpoint!r}: cannot bind ({why}){taken}") from None
     last = socket.getsockopt(zmq.LAST_ENDPOINT)
     return last.decode() if isinstance(last, bytes) and last else endpoint
 

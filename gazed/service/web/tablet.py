@@ -19,6 +19,7 @@ import structlog
 from aiohttp import web
 
 from gazed.config import Config
+from gazed.errors import ConfigError
 from gazed.logs import worth_logging
 from gazed.service.connection_gate import ConnectionGate
 from gazed.service.robot import described
@@ -146,7 +147,10 @@ class PageServer:
         """Bind ``host:port``; returns the base URL the tablet loads pages from."""
         host, _, port = listen.rpartition(":")
         await self._clients.resolve()
-        listener = await self.gate.start(self._app, host, int(port), "pages.listen")
+        try:
+            listener = await self.gate.start(self._app, host, int(port), "pages.listen")
+        except ConfigError as why:  # as the console's: the key to change
+            raise ConfigError(f"{why}; set another port in pages.listen") from None
         bound_host, bound_port = listener.sockets[0].getsockname()[:2]
         if public_url:
             self.base_url = public_url
