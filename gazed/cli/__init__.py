@@ -67,7 +67,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return EXIT_OK
     except GazedError as why:
-        print(f"gazed {args.command}: {why}", file=sys.stderr)
+        # One line each: a configuration's every bad key is a line of its own.
+        for line in str(why).splitlines() or [""]:
+            print(f"gazed {args.command}: {line}", file=sys.stderr)
         return why.exit_code
     except OSError as why:
         # The known file problems are GazedErrors where they happen; one that still gets

@@ -55,7 +55,9 @@ class Report:
     def fail(self, what: str, detail: str, step: str) -> None:
         """A check that failed, and what to do about it."""
         self.failed = True
-        print(f"FAIL  {what}: {detail}", file=self._out, flush=True)
+        # A detail of several lines (a configuration's every bad key): one FAIL line each.
+        for line in detail.splitlines() or [""]:
+            print(f"FAIL  {what}: {line}", file=self._out, flush=True)
         print(f"      next: {step}", file=self._out, flush=True)
 
     def warn(self, what: str, detail: str, step: str) -> None:

@@ -1,16 +1,18 @@
 """Loading a configuration: a TOML file and ``--set`` overrides, checked key by key, then
 as a whole, and frozen.
 
-Errors are one line that names the source, the key, the bad value and what is allowed.
+Errors are one line per bad key, every one of a file at once, each naming the source, the
+key, the bad value and what is allowed.
 """
 
 from __future__ import annotations
 
+import contextlib
 import difflib
 import json
 import os
 import tomllib
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -95,6 +97,7 @@ def load_config(path: Path | None = None, overrides: Sequence[str] = ()) -> Conf
     """Load ``path`` (or the defaults), apply ``--set`` overrides, validate, freeze."""
     values: dict[str, dict[str, Any]] = {}
     sources: dict[str, str] = {}  # "section.key" -> where its value came from
+    errors: list[str] = []
     if path is not None:
         source = str(path)
         try:
@@ -111,22 +114,23 @@ def load_config(path: Path | None = None, overrides: Sequence[str] = ()) -> Conf
             raise ConfigError(f"{source}: not valid TOML: {why}") from None
         for section, table in data.items():
             if not isinstance(table, dict):
-                if section in SECTIONS:
-                    raise ConfigError(
-                        f"{source}: {section} = {_show(table)}: [{section}] must be a table"
-                    )
-                owner = [k for k in _all_keys() if k.endswith(f".{section}")]
-                hint = f" (did you mean {owner[0]}?)" if owner else ""
-                raise ConfigError(
-                    f"{source}: {section} = {_show(table)}: keys belong in a [section]{hint}"
-                )
+                errors.append(_not_a_table(source, section, table))
+                continue
+            if section not in SECTIONS:  # once, not for each of its keys
+                with _kept(errors):
+                    _check_value(source, section, "", None)
+                continue
             for key, value in table.items():
-                values.setdefault(section, {})[key] = _check_value(source, section, key, value)
-                sources[f"{section}.{key}"] = source
+                with _kept(errors):
+                    values.setdefault(section, {})[key] = _check_value(source, section, key, value)
+                    sources[f"{section}.{key}"] = source
     for text in overrides:
-        section, key, value = parse_override(text)
-        values.setdefault(section, {})[key] = _check_value("--set", section, key, value)
-        sources[f"{section}.{key}"] = "--set"
+        with _kept(errors):
+            section, key, value = parse_override(text)
+            values.setdefault(section, {})[key] = _check_value("--set", section, key, value)
+            sources[f"{section}.{key}"] = "--set"
+    if errors:  # every bad key, one line each: a file is fixed in one go
+        raise ConfigError("\n".join(errors))
     # Paths become absolute: "~" is the home of the user gazed runs as, a file's own
     # relative paths are relative to its folder (wherever the service starts), defaults'
     # and --set's to the working directory.
@@ -140,6 +144,24 @@ def load_config(path: Path | None = None, overrides: Sequence[str] = ()) -> Conf
     config = Config(**{name: cls(**values.get(name, {})) for name, cls in SECTIONS.items()})
     _check_whole(config, sources)
     return config
+
+
+@contextlib.contextmanager
+def _kept(errors: list[str]) -> Iterator[None]:
+    """Keeps a key's ConfigError in ``errors`` and goes on to the next key."""
+    try:
+        yield
+    except ConfigError as why:
+        errors.append(str(why))
+
+
+def _not_a_table(source: str, section: str, value: Any) -> str:
+    """The line for a top-level ``name = value`` where a ``[section]`` belongs."""
+    if section in SECTIONS:
+        return f"{source}: {section} = {_show(value)}: [{section}] must be a table"
+    owner = [k for k in _all_keys() if k.endswith(f".{section}")]
+    hint = f" (did you mean {owner[0]}?)" if owner else ""
+    return f"{source}: {section} = {_show(value)}: keys belong in a [section]{hint}"
 
 
 _PATH_KEYS = (

@@ -145,14 +145,27 @@ async def test_every_check_runs_past_a_failure_and_the_exit_says_so(
     assert (found["robot"], found["camera frame"], found["tablet"]) == ("ok", "ok", "ok")
     assert result.code == 1
     assert result.out.count("      next: ") == 2
+    # The export it suggests writes the file model.path names, not a placeholder.
+    export = next(line for line in result.out.splitlines() if "export-l2cs" in line)
+    assert export.endswith(
+        f"export-l2cs L2CSNet_gaze360.pkl {tmp_path / 'none.onnx'} (docs/pepper.md, step 1)"
+    )
     pinned = await check(path, wrong)
     assert "sha256 is " in pinned.out
     assert pinned.code == 1
     right = f'model.sha256="{sha256_of(tmp_path / "brightness.onnx")}"'
     assert "(pinned by model.sha256)" in (await check(path, right)).out
-    bad = await check(path, "scenario.timeout_s=-1")
+    bad = await check(path, "scenario.timeout_s=-1", "detector.tau_e=7")
     assert bad.code == 2
     assert bad.out.startswith("FAIL  configuration: ")
+    # Every bad key, a FAIL line each, then the one next step.
+    assert [line.split(": ")[1] for line in bad.out.splitlines()[:2]] == [
+        "--set",
+        "--set",
+    ]
+    assert "scenario.timeout_s = -1" in bad.out.splitlines()[0]
+    assert "detector.tau_e = 7" in bad.out.splitlines()[1]
+    assert bad.out.splitlines()[2].startswith("      next: fix what the line names (")
 
 
 async def test_a_face_is_found_in_a_real_camera_frame(tmp_path: Path) -> None:

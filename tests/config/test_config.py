@@ -235,6 +235,41 @@ def test_cli_exits_2_with_one_line_on_a_bad_config(tmp_path: Path) -> None:
     assert f"{path}: detector.tau_d = 2: must be a number in [0, 1]" in result.err
 
 
+BAD_KEYS = """\
+[detector]
+tau_e = 7
+tau_x = 0.3
+
+[robto]
+adapter = "pepper"
+url = "x"
+
+[events]
+pub = 5
+hwm = 10
+"""
+
+
+def test_every_bad_key_of_a_file_is_a_line_of_its_own(tmp_path: Path) -> None:
+    path = _write(tmp_path, BAD_KEYS)
+    result = run_cli("config", "--config", path, "--set", "scenario.nope=1")
+    assert result.code == 2
+    assert result.out == ""
+    assert result.err.splitlines() == [
+        f"gazed config: {path}: detector.tau_e = 7: must be a number in [0, 1]",
+        f"gazed config: {path}: detector.tau_x: unknown key (did you mean detector.tau_e?); "
+        "[detector] allows kind, w_e, w_d, tau_e, tau_d, min_samples, count_missing",
+        f"gazed config: {path}: [robto]: unknown section (did you mean robot?); allowed: "
+        "robot, model, face, camera, smoothing, gaze, geometry, aoi, detector, adaptive, "
+        "calibration, scenario, events, pages, console, lsl, recording, logging",
+        f"gazed config: {path}: events.pub = 5: must be a ZeroMQ endpoint such as "
+        "tcp://127.0.0.1:5570 or ipc:///run/gazed/events",
+        "gazed config: --set: scenario.nope: unknown key (did you mean scenario.mode?); "
+        "[scenario] allows timeout_s, transition_s, watchdog_grace_s, path, mode, autostart, "
+        "participant",
+    ]
+
+
 def test_gazed_config_prints_toml_that_loads_back_equal(tmp_path: Path) -> None:
     args: list[str | Path] = ["--config", REPO / "configs" / "webcam.toml"]
     args += ["--set", "detector.count_missing=true"]
