@@ -98,7 +98,9 @@ def test_bad_counts(tmp_path: Path, args: list[str], expected: str) -> None:
 def test_the_reference_needs_the_weights_of_the_model(tmp_path: Path) -> None:
     with pytest.raises(BenchError, match="give --checkpoint"):
         run_bench(load_config(), model=write_model(tmp_path / "m.onnx"), reference=True)
-    args: list[str | Path] = ["--video", tmp_path / "none.mp4", "--model", tmp_path / "m.onnx"]
+    not_a_video = tmp_path / "notes.mp4"
+    not_a_video.write_text("not a video\n")
+    args: list[str | Path] = ["--video", not_a_video, "--model", tmp_path / "m.onnx"]
     args += ["--face", "none"]
     result = run_cli("bench", *args)
     assert result.code == 2

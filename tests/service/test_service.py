@@ -351,7 +351,8 @@ async def test_events_and_control_commands(tmp_path: Path, robot: Any) -> None:
 def test_control_without_a_daemon_says_so() -> None:
     result = run_cli("control", "status", "--endpoint", f"tcp://127.0.0.1:{free_port()}")
     assert result.code == 1
-    assert "no reply" in result.err
+    assert "nothing accepted the connection" in result.err
+    assert "is gazed run running" in result.err
 
 
 def test_run_with_a_busy_port_is_one_line(tmp_path: Path) -> None:
