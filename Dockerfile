@@ -1,7 +1,7 @@
 # gazed against its mock robot: `docker run` shows the whole loop without a robot or weights.
 #
 #   docker build --platform linux/amd64 -t gazed .
-#   docker run --rm -p 127.0.0.1:8080:8080 -p 127.0.0.1:8081:8081 -p 127.0.0.1:5570:5570 -p 127.0.0.1:5571:5571 gazed
+#   docker run --rm -it -p 127.0.0.1:8080:8080 -p 127.0.0.1:8081:8081 -p 127.0.0.1:5570:5570 -p 127.0.0.1:5571:5571 gazed
 #
 # 127.0.0.1 publishes the ports on this machine only: a bare -p 8080:8080 publishes them on
 # every address of the host, to the whole network. Inside the container they are bound on
