@@ -63,7 +63,8 @@ def test_a_template_names_every_value_it_needs(tmp_path: Path) -> None:
     ("name", "page", "values"),
     [
         ("tablet", "tablet.html", {"key": "k"}),
-        ("tablet", "target.html", {}),
+        ("tablet", "target.html", {"say": "look at the dot"}),
+        ("tablet", "look.html", {"say": "look at my face"}),
         ("tablet", "check.html", {}),
         ("tablet", "wrap.html", {"url": "https://example.org/"}),
         ("tablet", "button.html", {"key": "k", "page": 1}),

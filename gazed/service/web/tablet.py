@@ -344,7 +344,9 @@ class PageServer:
 
     def _with_button(self, text: str, page: int, key: str) -> str:
         """Page ``page``'s HTML with the button before its ``</body>`` (at its end without
-        one), posting to ``/<key>/button``."""
+        one), posting to ``/<key>/button``. The button is fixed at the bottom, and the body
+        keeps its height free at the page's end, so the last line can always be scrolled
+        clear of it."""
         button = self._pages["button"].fill(key=key, page=page)
         at = text.lower().rfind("</body>")
         return text + button if at < 0 else text[:at] + button + text[at:]
