@@ -332,10 +332,12 @@ async def request(
         reply = msgpack.unpackb(answer, raw=False)
     finally:
         watching.cancel()
-        await asyncio.gather(watching, return_exceptions=True)
-        socket.disable_monitor()
-        monitor.close()
-        socket.close()
+        try:
+            await asyncio.gather(watching, return_exceptions=True)
+        finally:  # a caller's cancellation may land in the gather: close them all the same
+            socket.disable_monitor()
+            monitor.close()
+            socket.close()
     if not isinstance(reply, dict):
         raise ValueError(f"{endpoint}: the reply is not a map")
     return reply
