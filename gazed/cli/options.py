@@ -10,11 +10,11 @@ import math
 import os
 import shutil
 import sys
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any, NoReturn, TypeAlias
 
-from gazed.errors import EXIT_BAD_INPUT, MissingFileError, RecordingError
+from gazed.errors import EXIT_BAD_INPUT
 
 MAX_PAGES = 1000
 
@@ -129,22 +129,6 @@ def non_negative(text: str) -> float:
     if not value >= 0 or value == float("inf"):
         raise argparse.ArgumentTypeError(f"{text} must be a finite number >= 0")
     return value
-
-
-def recording_folders(paths: Sequence[Path]) -> list[Path]:
-    """Recording folders, each given or found one level inside a given folder."""
-    from gazed.record.reader import is_recording
-
-    folders: list[Path] = []
-    for path in paths:
-        if is_recording(path):
-            folders.append(path)
-        elif path.is_dir() and (found := sorted(p for p in path.iterdir() if is_recording(p))):
-            folders.extend(found)
-        else:
-            kind = RecordingError if path.exists() else MissingFileError
-            raise kind(f"{path}: not a recording, nor a folder of recordings")
-    return folders
 
 
 class Progress:

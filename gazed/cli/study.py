@@ -11,7 +11,6 @@ from gazed.cli.options import (
     config_options,
     positive,
     progress,
-    recording_folders,
 )
 from gazed.config import load_config
 from gazed.core.pages import Mode
@@ -116,7 +115,7 @@ def _analyze(args: argparse.Namespace) -> int:
 
 def _report(args: argparse.Namespace) -> int:
     from gazed.record.paths import inside, safe_name
-    from gazed.record.reader import read_recording
+    from gazed.record.reader import read_recording, recording_folders
     from gazed.study.report import build_report
     from gazed.study.tables import counted_participants, headline
 

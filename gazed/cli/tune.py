@@ -18,7 +18,6 @@ from gazed.cli.options import (
     count,
     non_negative,
     progress,
-    recording_folders,
     value_list,
 )
 from gazed.core.timebase import to_us
@@ -106,6 +105,8 @@ def _tune(args: argparse.Namespace) -> int:
         from gazed.study.search import optuna_module
 
         optuna_module()  # refused now, not after the grid
+    from gazed.record.reader import recording_folders
+
     folders = recording_folders(args.recordings)
     sessions = []
     for folder in folders:

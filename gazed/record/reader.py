@@ -209,6 +209,22 @@ def is_recording(path: Path) -> bool:
     return folder.is_dir() and (folder / STREAM).is_file()
 
 
+def recording_folders(paths: Sequence[Path | str]) -> list[Path]:
+    """The recordings' folders: each path given, or found one level inside a given folder
+    (as ``gazed report`` takes them)."""
+    folders: list[Path] = []
+    for given in paths:
+        path = Path(given)
+        if is_recording(path):
+            folders.append(path.parent if path.name == STREAM else path)
+        elif path.is_dir() and (found := sorted(p for p in path.iterdir() if is_recording(p))):
+            folders.extend(found)
+        else:
+            kind = RecordingError if path.exists() else MissingFileError
+            raise kind(f"{path}: not a recording, nor a folder of recordings")
+    return folders
+
+
 def read_recording(path: Path) -> Recording:
     """Read a recording folder (or its ``session.jsonl``)."""
     if not path.exists():

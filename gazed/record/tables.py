@@ -5,14 +5,14 @@ as tables"). pandas is the ``analysis`` extra, imported only when a table is bui
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from gazed.core.timebase import to_s
-from gazed.errors import DependencyError, MissingFileError, RecordingError
-from gazed.record.reader import Recording, is_recording, read_recording
+from gazed.errors import DependencyError, RecordingError
+from gazed.record.reader import Recording, read_recording, recording_folders
 from gazed.record.schema import Kind
 from gazed.record.writer import STREAM
 
@@ -107,22 +107,6 @@ def load_tables(*paths: Path | str) -> Tables:
         for name, build in _BUILDERS.items():
             rows[name] += _of_session(recording, build(recording))
     return Tables(**{name: _frame(pandas, name, rows[name]) for name in COLUMNS})
-
-
-def recording_folders(paths: Sequence[Path | str]) -> list[Path]:
-    """The recordings' folders: each path given, or found one level inside a given folder
-    (as ``gazed report`` takes them)."""
-    folders: list[Path] = []
-    for given in paths:
-        path = Path(given)
-        if is_recording(path):
-            folders.append(path.parent if path.name == STREAM else path)
-        elif path.is_dir() and (found := sorted(p for p in path.iterdir() if is_recording(p))):
-            folders.extend(found)
-        else:
-            kind = RecordingError if path.exists() else MissingFileError
-            raise kind(f"{path}: not a recording, nor a folder of recordings")
-    return folders
 
 
 def _pandas() -> Any:

@@ -295,7 +295,7 @@ async def test_a_stop_during_the_check_closes_its_recording(tmp_path: Path, robo
 async def test_a_later_session_of_the_participant_starts_from_the_check(
     tmp_path: Path, robot: Any
 ) -> None:
-    from gazed.cli.options import recording_folders
+    from gazed.record.reader import recording_folders
 
     config = live_config(tmp_path, robot.url, 2, *CHECK, kind="adaptive")
     daemon = Daemon(config)
