@@ -20,10 +20,10 @@ def register(commands: Subparsers) -> None:
     detect = commands.add_parser(
         "detect",
         help="the detector as a sidecar: JSON lines on stdin, one reply line each on stdout",
-        description="Read JSON lines on stdin (session, say, page, frame: docs/detect.md) and "
-        "answer each with exactly one JSON line on stdout, flushed before the next line is "
-        "read; a frame's reply carries the detector's state, label and any page advance. "
-        "Logs go to stderr. End of input ends it, with exit code 0.",
+        description="Read JSON lines on stdin (session, say, anchors, page, frame: "
+        "docs/detect.md) and answer each with exactly one JSON line on stdout, flushed "
+        "before the next line is read; a frame's reply carries the detector's state, label "
+        "and any page advance. Logs go to stderr. End of input ends it, with exit code 0.",
     )
     config_options(detect)
     detect.set_defaults(handler=_detect)

@@ -15,12 +15,14 @@ from typing import Any, Final
 
 from gazed.config import Config
 from gazed.config.builders import calibrator, gaze_mapper
-from gazed.core.adaptive import OffsetCalibrator
+from gazed.core.adaptive import AnchorKind, OffsetCalibrator
+from gazed.core.aoi import Aoi
 from gazed.core.detector import State, StateDetector
 from gazed.core.geometry import Vec3
 from gazed.core.labels import larger_spread
 from gazed.core.pages import Mode, PageAdvanced, PageSequence
 from gazed.core.timebase import to_us
+from gazed.detect.anchors import CheckWindows
 from gazed.errors import RequestError
 from gazed.text import refusal, unencodable
 
@@ -28,9 +30,9 @@ MAX_LINE_BYTES: Final = 65_536
 """The longest line answered, its newline included: a client cannot make the sidecar hold
 more than this of one line (the command discards the rest of a longer one)."""
 MAX_PER_SESSION: Final = 100_000
-"""The most ``say`` lines, and the most ``page`` lines, one session takes: the adaptive
-detector keeps speech and pages until frames with gaze sort them, so a client that sends
-only those could otherwise grow it without end."""
+"""The most ``say`` lines, the most ``anchors`` lines and the most ``page`` lines one
+session takes: the adaptive detector keeps speech and pages until frames with gaze sort
+them, so a client that sends only those could otherwise grow it without end."""
 MAX_ANGLE_DEG: Final = 180.0
 # The largest finite float: JSON integers are unbounded, and one beyond it (10**400) cannot
 # become a float, so a number is checked against it, never converted first.
@@ -39,10 +41,11 @@ MAX_NUMBER: Final = sys.float_info.max
 T_MIN_US: Final = -(2**63)
 T_MAX_US: Final = 2**63 - 1
 
-KINDS: Final = ("session", "say", "page", "frame")
+KINDS: Final = ("session", "say", "anchors", "page", "frame")
 _FIELDS: Final = {
     "session": frozenset({"kind", "participant"}),
     "say": frozenset({"kind", "t_us", "end_us"}),
+    "anchors": frozenset({"kind", "target", "t_us", "end_us"}),
     "page": frozenset({"kind", "page", "t_us"}),
     "frame": frozenset({"kind", "t_us", "yaw", "pitch", "spread_yaw", "spread_pitch", "eye"}),
 }
@@ -71,7 +74,10 @@ def _shown(value: object) -> str:
 def _time(message: dict[str, Any], key: str, kind: str) -> int:
     value = message.get(key, _MISSING)
     if value is _MISSING:
-        raise RequestError(f"a {kind} line needs {key!r}: integer microseconds on the frame clock")
+        article = "an" if kind[0] in "aeiou" else "a"
+        raise RequestError(
+            f"{article} {kind} line needs {key!r}: integer microseconds on the frame clock"
+        )
     if type(value) is not int or not T_MIN_US <= value <= T_MAX_US:
         raise RequestError(
             f"{kind} {key} = {_shown(value)}: must be an integer number of microseconds "
@@ -144,7 +150,9 @@ class Sidecar:
     """
 
     __slots__ = (
+        "_anchors",
         "_calibrator",
+        "_check",
         "_config",
         "_detector",
         "_last_frame_us",
@@ -178,7 +186,9 @@ class Sidecar:
         self._last_frame_us: int | None = None
         self._last_page_us: int | None = None
         self._says = 0
+        self._anchors = 0
         self._pages = 0
+        self._check = CheckWindows()
 
     @property
     def calibrator(self) -> OffsetCalibrator | None:
@@ -215,6 +225,8 @@ class Sidecar:
                 return self._show(message)
             if kind == "say":
                 return self._say(message)
+            if kind == "anchors":
+                return self._anchor(message)
             if kind == "session":
                 return self._session(message)
         except RequestError as why:
@@ -261,6 +273,36 @@ class Sidecar:
             self._calibrator.say(start_us, end_us)
         return _OK
 
+    def _anchor(self, message: dict[str, Any]) -> str:
+        self._fields(message, "anchors")
+        target = message.get("target", _MISSING)
+        if type(target) is not str or target not in ("face", "tablet"):
+            raise RequestError(
+                'an anchors line needs "target": "face" (the robot\'s eyes) or "tablet" '
+                "(the tablet's dot)" + ("" if target is _MISSING else f", got {_shown(target)}")
+            )
+        start_us = _time(message, "t_us", "anchors")
+        end_us = _time(message, "end_us", "anchors")
+        if end_us < start_us:
+            raise RequestError(
+                f"anchors end_us = {end_us} is before its t_us = {start_us}: the look is "
+                "[t_us, end_us), end_us >= t_us"
+            )
+        shown = self._last_page_us
+        if shown is not None and start_us < shown:
+            raise RequestError(
+                f"anchors t_us = {start_us} is before the last page's show ({shown}): an "
+                "anchors line comes before the page line after its frames"
+            )
+        at = self._check.check(start_us, end_us)
+        self._anchors = self._count(self._anchors, "anchors")
+        kind = AnchorKind(target)
+        held = self._check.add(at, kind, start_us, end_us)
+        if self._calibrator is not None:  # the paper's detector takes no anchors
+            for _, yaw, pitch, eye in held:
+                self._mapper.anchor(kind, yaw, pitch, eye)
+        return _OK
+
     @staticmethod
     def _count(lines: int, kind: str) -> int:
         if lines >= MAX_PER_SESSION:
@@ -286,6 +328,7 @@ class Sidecar:
                     "shown at or after every frame and page already sent"
                 )
         self._pages = self._count(self._pages, "page")
+        self._check.clear()
         sequence = self._sequence
         if sequence is not None and sequence.active:
             # The client moved on without the core's advance. A deadline it had reached is
@@ -343,6 +386,15 @@ class Sidecar:
             events = sequence.sample(t_us, aoi)
             if events and type(events[-1]) is PageAdvanced:
                 advance = events[-1]
+        elif aoi is not Aoi.NONE and self._calibrator is not None:
+            # A frame with gaze on no page may be the calibration check's (algorithm.md 11.1).
+            assert yaw is not None
+            assert pitch is not None
+            target = self._check.target(t_us)
+            if target is None:
+                self._check.hold((t_us, yaw, pitch, eye))
+            else:
+                self._mapper.anchor(target, yaw, pitch, eye)
         state = State.IDLE if sequence is None else sequence.state
         if advance is None:
             done = "null"

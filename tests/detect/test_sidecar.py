@@ -239,7 +239,7 @@ BAD_LINES = [
     ('"frame"', "JSON object"),
     ("null", "JSON object"),
     ('{"t_us": 1}', 'needs a "kind"'),
-    ('{"kind": "gaze"}', '"gaze" is not one of session, say, page, frame'),
+    ('{"kind": "gaze"}', '"gaze" is not one of session, say, anchors, page, frame'),
     ('{"kind": 3}', "3 is not one of"),
     ('{"kind": "frame", "yaw": 1, "pitch": 1}', "needs 't_us'"),
     ('{"kind": "frame", "t_us": 1.0, "yaw": 1, "pitch": 1}', "integer number of microseconds"),

@@ -1,0 +1,176 @@
+"""``gazed detect``'s ``anchors`` line: the calibration check, as the daemon's corrects page 1."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+
+from gazed.detect import anchors as anchors_module
+from gazed.detect.sidecar import Sidecar
+from tests.detect.test_sidecar import FACE, TABLET, S, ask, frame, page, reading, run
+from tests.support.traces import config
+
+ADAPTIVE = 'detector.kind="adaptive"'
+BIAS = (0.0, 12.0)
+"""A participant whose model reads 12 degrees up: their reading lands on the face AOI."""
+CHECK_S = ((0, 1), (2, 3))
+"""The check's windows, seconds: at the face, then at the tablet."""
+
+
+def anchors(target: str, t_us: int, end_us: int) -> dict[str, Any]:
+    return {"kind": "anchors", "target": target, "t_us": t_us, "end_us": end_us}
+
+
+def biased(messages: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The frames as the biased participant's model reads them."""
+    return [
+        m
+        if m["kind"] != "frame" or m["yaw"] is None
+        else {**m, "yaw": m["yaw"] + BIAS[0], "pitch": m["pitch"] + BIAS[1]}
+        for m in messages
+    ]
+
+
+def check_frames() -> list[dict[str, Any]]:
+    (f0, f1), (t0, t1) = CHECK_S
+    return [frame(t, FACE) for t in range(f0 * S, f1 * S, 100_000)] + [
+        frame(t, TABLET) for t in range(t0 * S, t1 * S, 100_000)
+    ]
+
+
+def check_lines() -> list[dict[str, Any]]:
+    (f0, f1), (t0, t1) = CHECK_S
+    return [anchors("face", f0 * S, f1 * S), anchors("tablet", t0 * S, t1 * S)]
+
+
+def page_one() -> list[dict[str, Any]]:
+    """The greeting, page 1 at 5 s, read for 3 s, then a look at the robot."""
+    return [{"kind": "say", "t_us": 3 * S, "end_us": 5 * S}, page(1, 5 * S)]
+
+
+def frame_replies(replies: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    return [r for r in replies if "t_us" in r]
+
+
+# --- the line -------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("line", "expected"),
+    [
+        (anchors("eyes", 0, S), 'needs "target": "face" (the robot\'s eyes) or "tablet"'),
+        ({**anchors("face", 0, S), "target": ["face"]}, 'or "tablet" (the tablet\'s dot), got an'),
+        (anchors("face", S, 0), "anchors end_us = 0 is before its t_us = 1000000"),
+        ({**anchors("face", 0, S), "t_us": 0.5}, "anchors t_us = 0.5: must be an integer number"),
+        ({**anchors("face", 0, S), "page": 1}, 'unknown field "page"; allowed: end_us, kind,'),
+        ({"kind": "anchors", "target": "face", "t_us": 0}, "an anchors line needs 'end_us'"),
+    ],
+)
+def test_a_malformed_anchors_line_gets_one_error(line: dict[str, Any], expected: str) -> None:
+    reply = ask(Sidecar(config(ADAPTIVE)), line)
+    assert list(reply) == ["error"]
+    assert expected in reply["error"]
+
+
+@pytest.mark.parametrize("kind", ["paper", "adaptive"])
+def test_overlapping_or_stale_intervals_are_refused_by_either_kind(kind: str) -> None:
+    sidecar = Sidecar(config(f'detector.kind="{kind}"'))
+    assert ask(sidecar, anchors("face", 0, S)) == {"ok": True}
+    assert ask(sidecar, anchors("tablet", S, 2 * S)) == {"ok": True}  # touching: no frame in both
+    assert ask(sidecar, anchors("tablet", 2 * S, 2 * S)) == {"ok": True}  # empty: no frame
+    overlap = ask(sidecar, anchors("tablet", S // 2, 3 * S))["error"]
+    assert overlap == (
+        "anchors [500000, 3000000) overlaps the face anchors [0, 1000000) sent since the "
+        "last page: a frame is an anchor of one target at most"
+    )
+    assert ask(sidecar, page(1, 4 * S)) == {"ok": True}
+    assert ask(sidecar, anchors("face", 3 * S, 5 * S))["error"] == (
+        "anchors t_us = 3000000 is before the last page's show (4000000): an anchors line "
+        "comes before the page line after its frames"
+    )
+    # A page line forgets the intervals: a check after it may cover any time from its show.
+    assert ask(sidecar, anchors("face", 4 * S, 5 * S)) == {"ok": True}
+
+
+def test_the_paper_detector_accepts_anchors_and_ignores_them() -> None:
+    stream = biased(check_frames() + page_one() + reading(5 * S + S // 2, 3, 2))
+    plain = run(Sidecar(config()), stream)
+    told = run(Sidecar(config()), check_lines() + stream)
+    assert told[:2] == [{"ok": True}, {"ok": True}]
+    assert told[2:] == plain
+    assert not any(r.get("advance") for r in plain)  # the bias costs the paper page 1
+
+
+# --- page 1, corrected ----------------------------------------------------------------------
+
+
+def test_with_a_check_first_page_1_is_corrected() -> None:
+    without, seeded = Sidecar(config(ADAPTIVE)), Sidecar(config(ADAPTIVE))
+    stream = biased(check_frames() + page_one() + reading(5 * S + S // 2, 3, 2))
+    first = 2 + len(check_frames()) + 1  # the first frame of page 1 in ``stream``
+    run(without, stream[:first])
+    run(seeded, check_lines() + stream[:first])
+    assert without.calibrator is not None
+    assert seeded.calibrator is not None
+    assert without.calibrator.offset_deg == (0.0, 0.0)
+    yaw, pitch = seeded.calibrator.offset_deg
+    assert yaw == 0.0  # no yaw bias: within min_offset_deg, left alone
+    assert 8.0 < pitch < BIAS[1]  # most of it: the estimate less min_offset_deg
+    rest = stream[first:]
+    unseeded = [r["advance"] for r in run(without, rest) if r["advance"]]
+    corrected = [r["advance"] for r in run(seeded, rest) if r["advance"]]
+    assert unseeded == []  # the reading looks like the face: it never engages
+    assert corrected == [{"reason": "gaze", "t_us": 9_100_000}]
+
+
+def test_during_the_check_frames_are_on_no_page_and_labelled_as_before_it() -> None:
+    stream = biased(check_frames())
+    plain = run(Sidecar(config(ADAPTIVE)), stream)
+    told = frame_replies(run(Sidecar(config(ADAPTIVE)), check_lines() + stream))
+    assert told == plain
+    assert {(r["page"], r["state"], r["advance"]) for r in told} == {(None, "idle", None)}
+
+
+def test_an_anchors_line_before_or_after_its_frames_decides_alike() -> None:
+    (f0, f1), (t0, t1) = CHECK_S
+    face, tablet = check_lines()
+    # A frame of each window before its line, the rest after; frames outside both windows.
+    lines = biased(
+        [frame(f0 * S, FACE), face]
+        + [frame(t, FACE) for t in range(f0 * S + 100_000, f1 * S, 100_000)]
+        + [frame(int(1.5 * S), FACE)]
+        + [frame(t, TABLET) for t in range(t0 * S, t1 * S, 100_000)]
+        + [tablet, frame(int(3.5 * S), FACE)]
+    )
+    before = [m for m in lines if m["kind"] == "anchors"] + [
+        m for m in lines if m["kind"] == "frame"
+    ]
+    after = [m for m in lines if m["kind"] == "frame"] + [face, tablet]
+    tail = page_one() + biased(reading(5 * S + S // 2, 3, 2))
+    results = []
+    for order in (lines, before, after):
+        sidecar = Sidecar(config(ADAPTIVE))
+        replies = frame_replies(run(sidecar, order + tail))
+        assert sidecar.calibrator is not None
+        results.append((replies, sidecar.calibrator.offset_deg))
+    assert results[1] == results[0]
+    assert results[2] == results[0]
+    assert results[0][1] != (0.0, 0.0)
+
+
+def test_frames_held_for_a_late_line_are_the_most_recent(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(anchors_module, "MAX_HELD_FRAMES", 5)
+    (t0, t1) = CHECK_S[1]
+    tablet = biased([frame(t, TABLET) for t in range(t0 * S, t1 * S, 100_000)])
+    results = []
+    for lines in ([anchors("tablet", t0 * S, t1 * S), *tablet], [*tablet, check_lines()[1]]):
+        sidecar = Sidecar(config(ADAPTIVE))
+        run(sidecar, lines + page_one() + biased([frame(5 * S + S // 2, TABLET)]))
+        assert sidecar.calibrator is not None
+        results.append(sidecar.calibrator.estimate_deg)
+    # Ten frames sent first are all anchors; sent before the line, the last five only: both
+    # reach the tablet pool's minimum of five, but from different anchors.
+    assert results[0] != (0.0, 0.0)
+    assert results[1] != (0.0, 0.0)
+    assert results[0] != results[1]
