@@ -2,13 +2,25 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import pytest
 
+from gazed.config import load_config
 from gazed.detect import anchors as anchors_module
 from gazed.detect.sidecar import Sidecar
+from gazed.record.reader import Recording, read_recording
+from gazed.record.schema import Kind
+from gazed.service.daemon import Daemon
+from gazed.study.participant import Participant, Profile, Scene
+from gazed.study.scripted import ParticipantEstimator
+from robot_adapters.mock_robot import CallLog, MockRobot
 from tests.detect.test_sidecar import FACE, TABLET, S, ask, frame, page, reading, run
+from tests.service.test_calibration import CHECK, calibrate
+from tests.support.live import FPS, live_config, running, start_session
+from tests.support.models import FACE_GREY, grey_frames
+from tests.support.streams import until
 from tests.support.traces import config
 
 ADAPTIVE = 'detector.kind="adaptive"'
@@ -174,3 +186,108 @@ def test_frames_held_for_a_late_line_are_the_most_recent(monkeypatch: pytest.Mon
     assert results[0] != (0.0, 0.0)
     assert results[1] != (0.0, 0.0)
     assert results[0] != results[1]
+
+
+# --- the daemon's calibration check, told to ``gazed detect`` -------------------------------
+
+
+def _frame_line(record: dict[str, Any]) -> dict[str, Any]:
+    return {
+        "kind": "frame",
+        "t_us": record["t_us"],
+        "yaw": record["yaw_raw"],
+        "pitch": record["pitch_raw"],
+        "spread_yaw": record.get("yaw_spread"),
+        "spread_pitch": record.get("pitch_spread"),
+        "eye": record["eye"],
+    }
+
+
+def _as_lines(check: Recording, session: Recording) -> list[dict[str, Any]]:
+    """The check's frames and windows, then the session's speech, pages and frames, as a
+    client that ran them would send them: in time order, a page before its frames."""
+    (result,) = check.of(Kind.CALIBRATION)
+    lines = [_frame_line(r) for r in check.of(Kind.FRAME)]
+    lines += [anchors(target, *result[f"{target}_us"]) for target in ("face", "tablet")]
+    timed: list[tuple[int, int, dict[str, Any]]] = []
+    for start_us, end_us in session.says_us():
+        timed.append((end_us, 0, {"kind": "say", "t_us": start_us, "end_us": end_us}))
+    for r in session.of(Kind.PAGE):
+        timed.append((int(r["t_us"]), 0, page(int(r["page"]), int(r["t_us"]))))
+    timed += [(int(r["t_us"]), 1, _frame_line(r)) for r in session.of(Kind.FRAME)]
+    timed.sort(key=lambda entry: entry[:2])
+    return lines + [line for _, _, line in timed]
+
+
+def _transitions(lines: list[dict[str, Any]], replies: list[dict[str, Any]]) -> list[Any]:
+    """The state changes the replies tell, as the recording's state records have them."""
+    found, state = [], "idle"
+    for line, reply in zip(lines, replies, strict=True):
+        if line["kind"] == "page":
+            state = "idle"
+        elif line["kind"] == "frame" and reply["state"] != state:
+            found.append((reply["t_us"], reply["page"], state, reply["state"]))
+            state = reply["state"]
+    return found
+
+
+@pytest.mark.needs_qi
+async def test_a_daemon_check_and_session_told_to_gazed_detect_decide_alike(
+    tmp_path: Path,
+) -> None:
+    scene = load_config(overrides=list(CHECK))
+    profile = Profile(noise_deg=3.0, bias_yaw_deg=4.0, bias_pitch_deg=10.0, reading_s=2.0)
+    estimator = ParticipantEstimator(
+        Participant(profile, Scene.from_config(scene), seed=5),
+        face_say=scene.calibration.face_say,
+        tablet_say=scene.calibration.tablet_say,
+    )
+    mock = MockRobot(grey_frames(FACE_GREY), fps=FPS, log=CallLog(listener=estimator.robot_did))
+    url = mock.start("tcp://127.0.0.1:0")
+    try:
+        # One timeout for every page, as gazed detect has it (scenario.timeout_s). No
+        # smoothing: live, the session's starts afresh after the check, where gazed detect's
+        # one stream smooths the check's last frames into the next (docs/detect.md).
+        config = live_config(
+            tmp_path,
+            url,
+            3,
+            *CHECK,
+            "scenario.timeout_s=8.0",
+            "smoothing.window=1",
+            kind="adaptive",
+        )
+        daemon = Daemon(config, estimator=estimator)
+        async with running(daemon):
+            reply = await calibrate(daemon.control.endpoint)
+            assert reply["ok"], reply
+            await start_session(daemon.control.endpoint, participant="p1")
+            await until(lambda: bool(daemon.finished_sessions), 60)
+    finally:
+        mock.close()
+    (live,) = daemon.finished_sessions
+    assert live.recorder is not None
+    session = read_recording(live.recorder.folder)
+    (folder,) = (tmp_path / "recordings" / "calibrations").iterdir()
+    lines = _as_lines(read_recording(folder), session)
+    sidecar = Sidecar(session.config())
+    replies = run(sidecar, lines)
+    assert all("error" not in r for r in replies), [r for r in replies if "error" in r][:1]
+    frames = session.of(Kind.FRAME)
+    assert not any(r["late"] for r in frames)  # live, every frame reached the core in time
+    told = [reply for line, reply in zip(lines, replies, strict=True) if line["kind"] == "frame"]
+    told = told[-len(frames) :]  # the session's, after the check's
+    assert [(r["t_us"], r["page"], r["label"]) for r in told] == [
+        (r["t_us"], r["page"], r["aoi"]) for r in frames
+    ]
+    assert _transitions(lines, replies) == [
+        (r["t_us"], r["page"], r["from"], r["to"]) for r in session.of(Kind.STATE)
+    ]
+    advances = [r["advance"] for r in replies if r.get("advance")]
+    assert advances == [
+        {"reason": r["reason"], "t_us": r["t_us"]} for r in session.of(Kind.ADVANCE)
+    ]
+    # Page 1 was corrected, live and in gazed detect alike, and read to its end by gaze.
+    assert sidecar.calibrator is not None
+    assert sidecar.calibrator.offset_deg != (0.0, 0.0)
+    assert advances[0]["reason"] == "gaze"
