@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import os
 import threading
 import time
 from collections.abc import AsyncIterator
@@ -30,7 +29,7 @@ from robot_adapters.base import (
     Probe,
     tcp_reach,
 )
-from robot_adapters.secret_file import loose_mode
+from robot_adapters.naoqi_login import Authenticators, read_password
 from robot_adapters.settings import RobotSettings
 
 log = structlog.get_logger("gazed.robot.pepper")
@@ -148,24 +147,6 @@ class PepperAdapter:
         probe = Probe(lambda: _reach(url), FIND_THE_ROBOT, answered)
         return Description(url, CHECK_NAOQI, tablet=True, tablet_host=host, probe=probe)
 
-    def _password(self) -> str:
-        """The password: given, else :data:`PASSWORD_VARIABLE`, else the first line of the
-        file, which only its owner may read (:func:`~robot_adapters.secret_file.loose_mode`)."""
-        given = self._credentials[1] or os.environ.get(PASSWORD_VARIABLE, "")
-        if given or not self._password_file:
-            return given
-        try:
-            with open(self._password_file, encoding="utf-8") as file:
-                mode = os.fstat(file.fileno()).st_mode  # of the file read, not of a name
-                loose = loose_mode("robot.password_file", self._password_file, mode)
-                if loose is not None:
-                    raise AdapterError(loose)
-                return file.readline().rstrip("\r\n")
-        except OSError as why:
-            raise AdapterError(
-                f"robot.password_file {self._password_file!r}: cannot read it ({why.strerror})"
-            ) from None
-
     # --- blocking qi work, always in worker threads -------------------------------
 
     def _open(self) -> Any:
@@ -177,8 +158,8 @@ class PepperAdapter:
         session = qi.Session()
         if self._url.startswith("tcps://") and self._credentials[0]:
             user = self._credentials[0]
-            password = self._password()
-            session.setClientAuthenticatorFactory(_Authenticators(user, password))
+            password = read_password(self._credentials[1], self._password_file)
+            session.setClientAuthenticatorFactory(Authenticators(user, password))
         future = session.connect(self._url, _async=True)
         try:
             future.value(int(self._timeout * 1000))
@@ -415,11 +396,6 @@ class PepperAdapter:
         return Health(connected, self._gate.received, self._gate.rejected)
 
 
-# bandit B105: the variable's name, not a password.
-PASSWORD_VARIABLE = "GAZED_ROBOT_PASSWORD"  # nosec B105
-"""The environment variable that may hold the robot's password (not in any file)."""
-
-
 async def _reach(url: str) -> str | None:
     """:func:`tcp_reach` at ``url``, qi's own warnings kept quiet: the caller says them."""
     with contextlib.suppress(ImportError):
@@ -433,19 +409,3 @@ async def _reach(url: str) -> str | None:
 def _first_line(why: BaseException) -> str:
     text = str(why).strip()
     return text.splitlines()[0] if text else type(why).__name__
-
-
-class _Authenticators:
-    """qi's client authenticator factory for NAOqi 2.9 (user and password)."""
-
-    def __init__(self, user: str, password: str) -> None:
-        self._user, self._password = user, password
-
-    def newAuthenticator(self) -> Any:
-        user, password = self._user, self._password
-
-        class Authenticator:
-            def initialAuthData(self) -> dict[str, str]:
-                return {"user": user, "token": password}
-
-        return Authenticator()

@@ -21,7 +21,7 @@ from gazed.core.pages import Mode
 from gazed.errors import OutputError
 from gazed.record import schema
 from gazed.record.writer import IMAGES_QUEUED, Recorder, check_room
-from robot_adapters.pepper import PASSWORD_VARIABLE, PepperAdapter
+from robot_adapters.naoqi_login import PASSWORD_VARIABLE, read_password
 from tests.support.paths import file_mode
 from tests.support.scripts import ignore_file_size_signal, run_result
 
@@ -83,13 +83,13 @@ def test_the_password_comes_from_the_environment_or_a_file(
     secret_file.chmod(0o600)
     settings = load_config(overrides=[f"robot.password_file={json.dumps(str(secret_file))}"]).robot
     monkeypatch.delenv(PASSWORD_VARIABLE, raising=False)
-    assert PepperAdapter.from_settings(settings)._password() == SECRET
+    assert read_password(settings.password, settings.password_file) == SECRET
     monkeypatch.setenv(PASSWORD_VARIABLE, "from-the-environment")
-    assert PepperAdapter.from_settings(settings)._password() == "from-the-environment"
+    assert read_password(settings.password, settings.password_file) == "from-the-environment"
     monkeypatch.delenv(PASSWORD_VARIABLE)
     secret_file.unlink()
     with pytest.raises(ValueError, match=r"robot.password_file .* cannot read it"):
-        PepperAdapter.from_settings(settings)._password()
+        read_password(settings.password, settings.password_file)
 
 
 @pytest.mark.parametrize(
@@ -106,12 +106,12 @@ def test_a_password_file_others_may_read_is_refused_with_its_mode(
     settings = load_config(overrides=[f"robot.password_file={json.dumps(str(secret_file))}"]).robot
     monkeypatch.delenv(PASSWORD_VARIABLE, raising=False)
     with pytest.raises(ValueError, match=r"robot.password_file = .*password") as refused:
-        PepperAdapter.from_settings(settings)._password()
+        read_password(settings.password, settings.password_file)
     assert str(refused.value).endswith(
         f": mode {mode:04o} lets {lets}; allowed: 0600 or 0400 (chmod 600 {secret_file})"
     )
     secret_file.chmod(0o400)
-    assert PepperAdapter.from_settings(settings)._password() == SECRET
+    assert read_password(settings.password, settings.password_file) == SECRET
 
 
 def test_a_folder_without_the_room_asked_for_is_one_clear_line(tmp_path: Path) -> None:
