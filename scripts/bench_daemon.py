@@ -41,7 +41,8 @@ from gazed.service.bus.payloads import PageAdvanced
 from gazed.service.daemon import Daemon
 from gazed.study.scripted import ParticipantEstimator, participant_for
 from gazed.vision.estimator import GazeEstimate, Image, estimator_from_config
-from robot_adapters.mock_robot import CallLog, MockRobot, load_frames
+from robot_adapters.call_log import CallLog
+from robot_adapters.mock_robot import MockRobot, load_frames
 
 CAMERA_HZ = 10
 MOCK_GRID_HZ = 100  # the mock stamps frames on a 10 ms grid: capture times within 10 ms

@@ -76,7 +76,8 @@ from gazed.service.daemon import Daemon  # noqa: E402
 from gazed.study.participant import Participant, Profile, Scene  # noqa: E402
 from gazed.study.replay import live_events, replay_recording  # noqa: E402
 from gazed.study.scripted import ParticipantEstimator, page_of  # noqa: E402
-from robot_adapters.mock_robot import CallLog, Faults, MockRobot  # noqa: E402
+from robot_adapters.call_log import CallLog  # noqa: E402
+from robot_adapters.mock_robot import Faults, MockRobot  # noqa: E402
 from tests.support.group import signalled_group  # noqa: E402
 from tests.support.models import FACE_GREY, grey_frames, write_brightness_model  # noqa: E402
 from tests.support.streams import free_port  # noqa: E402

@@ -79,7 +79,8 @@ def _demo(args: argparse.Namespace) -> int:
     from gazed.service.daemon import Daemon
 
     try:
-        from robot_adapters.mock_robot import CallLog, MockRobot, load_frames
+        from robot_adapters.call_log import CallLog
+        from robot_adapters.mock_robot import MockRobot, load_frames
     except ImportError:
         raise DependencyError("gazed demo needs qi: pip install 'gazed[pepper]'") from None
     import qi

@@ -120,7 +120,8 @@ def _run(args: argparse.Namespace) -> int:
 
 def _mock_robot(args: argparse.Namespace) -> int:
     try:
-        from robot_adapters.mock_robot import CallLog, Faults, MockRobot, load_frames
+        from robot_adapters.call_log import CallLog
+        from robot_adapters.mock_robot import Faults, MockRobot, load_frames
     except ImportError:
         raise DependencyError("gazed mock-robot needs qi: pip install 'gazed[pepper]'") from None
     try:

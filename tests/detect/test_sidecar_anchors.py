@@ -15,7 +15,8 @@ from gazed.record.schema import Kind
 from gazed.service.daemon import Daemon
 from gazed.study.participant import Participant, Profile, Scene
 from gazed.study.scripted import ParticipantEstimator
-from robot_adapters.mock_robot import CallLog, MockRobot
+from robot_adapters.call_log import CallLog
+from robot_adapters.mock_robot import MockRobot
 from tests.detect.test_sidecar import FACE, TABLET, S, ask, frame, page, reading, run
 from tests.service.test_calibration import CHECK, calibrate
 from tests.support.live import FPS, live_config, running, start_session

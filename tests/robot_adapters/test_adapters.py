@@ -275,7 +275,7 @@ async def test_retried_calls_again_after_each_adapter_error_with_the_backoff(
 def test_the_mock_robots_call_log_keeps_the_latest_calls_and_writes_them_all() -> None:
     import io
 
-    from robot_adapters.mock_robot import KEPT_CALLS, CallLog
+    from robot_adapters.call_log import KEPT_CALLS, CallLog
 
     out = io.StringIO()
     log = CallLog(out)

@@ -20,7 +20,8 @@ from gazed.service.bus.payloads import read
 from gazed.service.daemon import Daemon
 from gazed.study.participant import Participant, Profile, Scene
 from gazed.study.scripted import ParticipantEstimator
-from robot_adapters.mock_robot import CallLog, MockRobot
+from robot_adapters.call_log import CallLog
+from robot_adapters.mock_robot import MockRobot
 from tests.support.live import (
     FPS,
     LOOK_AT_TABLET_S,
