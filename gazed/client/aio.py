@@ -15,7 +15,7 @@ import zmq
 import zmq.asyncio
 
 from gazed.client import endpoints as where
-from gazed.client.link import WATCHED, Link, Where, event_of, topics_of
+from gazed.client.link import Where, close_events, event_of, open_events, topics_of
 from gazed.client.replies import (
     CALIBRATE_S,
     CONTROL_S,
@@ -51,13 +51,9 @@ class AsyncClient:
         self.endpoints = where.Endpoints(events, control, where.curve_of(curve))
         self.timeout = timeout
         self._context = zmq.asyncio.Context()
-        self._events = self._context.socket(zmq.SUB)
-        self._link = Link(events)
-        self._link.subscribe(self._events)
-        if self.endpoints.curve is not None:
-            make_client(self._events, self.endpoints.curve)
-        self._monitor = self._events.get_monitor_socket(WATCHED)
-        self._events.connect(events)
+        self._events, self._link, self._monitor = open_events(
+            self._context, events, self.endpoints.curve
+        )
         self._readers = 0
 
     @classmethod
@@ -174,10 +170,7 @@ class AsyncClient:
 
     def close(self) -> None:
         """Close its sockets."""
-        self._events.disable_monitor()
-        self._monitor.close()
-        self._events.close()
-        self._context.term()
+        close_events(self._context, self._events, self._monitor)
 
     async def __aenter__(self) -> AsyncClient:
         return self

@@ -6,11 +6,12 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable, Iterable
-from typing import Any
+from typing import Any, TypeVar
 
 import zmq
 from zmq.utils.monitor import parse_monitor_message
 
+from gazed.service.bus.curve import ClientCurve, make_client
 from gazed.service.bus.events import Event, Topic, decode
 from gazed.service.bus.payloads import read
 
@@ -30,6 +31,32 @@ client that reads now and then finds the queue holding pages and states, not gaz
 
 Where = Callable[[Event[Any]], bool]
 """A test of an event, as ``wait_for`` takes it."""
+
+S = TypeVar("S", bound=zmq.Socket[Any])
+
+
+def open_events(
+    context: zmq.Context[S], endpoint: str, curve: ClientCurve | None
+) -> tuple[S, Link, S]:
+    """A client's events socket, its link and its monitor: subscribed, a CURVE client with
+    ``curve``, and connected now, before any command, so that ZeroMQ's slow join loses no
+    event of a session the client starts."""
+    events = context.socket(zmq.SUB)
+    link = Link(endpoint)
+    link.subscribe(events)
+    if curve is not None:
+        make_client(events, curve)
+    monitor: S = events.get_monitor_socket(WATCHED)
+    events.connect(endpoint)
+    return events, link, monitor
+
+
+def close_events(context: zmq.Context[S], events: S, monitor: S) -> None:
+    """Close what :func:`open_events` opened, and the client's context."""
+    events.disable_monitor()
+    monitor.close()
+    events.close()
+    context.term()
 
 
 def topics_of(topics: Iterable[str] | str | None) -> frozenset[str]:
