@@ -103,18 +103,10 @@ async def _live_session(root: Path) -> Path:
     """A gaze session on the daemon against the mock robot: page 1 read by gaze and marked
     by the experimenter while it is read, page 2 left to its timeout."""
     from gazed.service.bus.control import request
-    from gazed.service.daemon import Daemon
-    from robot_adapters.mock_robot import MockRobot
-    from tests.support.live import FPS, live_config, participant, start_session
-    from tests.support.models import FACE_GREY, grey_frames
+    from tests.support.live import participant, record_session, start_session
     from tests.support.streams import until
 
-    robot = MockRobot(grey_frames(FACE_GREY), fps=FPS)
-    robot.start("tcp://127.0.0.1:0")
-    daemon = Daemon(live_config(root, robot.url, 2))
-    task = asyncio.create_task(daemon.run())
-    try:
-        await until(daemon.ready.is_set, 20)
+    async def drive(daemon: Any, robot: Any) -> None:
         reader = asyncio.create_task(participant(robot, {1: "gaze", 2: "timeout"}))
         endpoint = daemon.control.endpoint
         await start_session(endpoint, participant="live07", condition="gaze")
@@ -122,13 +114,8 @@ async def _live_session(root: Path) -> Path:
         assert (await request(endpoint, {"cmd": "mark"}))["ok"]
         await until(lambda: bool(daemon.finished_sessions), 30)
         reader.cancel()
-    finally:
-        daemon.request_stop()
-        await asyncio.wait_for(task, 10)
-        robot.close()
-    recorder = daemon.finished_sessions[0].recorder
-    assert recorder is not None
-    return recorder.folder
+
+    return await record_session(root, 2, drive)
 
 
 def test_the_analysis_sums_up_simulated_sessions(tmp_path: Path) -> None:

@@ -17,18 +17,15 @@ from gazed.errors import MissingFileError, RecordingError
 from gazed.record.reader import read_recording
 from gazed.record.schema import Kind
 from gazed.service.daemon import Daemon
-from robot_adapters.mock_robot import MockRobot
 from tests.support.cli import run_cli
 from tests.support.live import (
-    FPS,
     KINDS,
     hand_made,
-    live_config,
     participant,
+    record_session,
     replays_like_live,
     start_session,
 )
-from tests.support.models import FACE_GREY, grey_frames
 from tests.support.paths import REPO
 from tests.support.streams import until
 
@@ -38,12 +35,7 @@ pytestmark = pytest.mark.needs_qi
 async def _record(
     tmp_path: Path, plan: dict[int, str], condition: str = "gaze", *extra: str
 ) -> Path:
-    robot = MockRobot(grey_frames(FACE_GREY), fps=FPS)
-    robot.start("tcp://127.0.0.1:0")
-    daemon = Daemon(live_config(tmp_path, robot.url, 3, *extra))
-    task = asyncio.create_task(daemon.run())
-    try:
-        await until(daemon.ready.is_set, 20)
+    async def drive(daemon: Daemon, robot: Any) -> None:
         reader = asyncio.create_task(participant(robot, plan))
         await start_session(daemon.control.endpoint, participant="p3", condition=condition)
         if condition == "button":
@@ -54,13 +46,8 @@ async def _record(
                 daemon.session.press(page)
         await until(lambda: bool(daemon.finished_sessions), 30)
         reader.cancel()
-    finally:
-        daemon.request_stop()
-        await asyncio.wait_for(task, 10)
-        robot.close()
-    recorder = daemon.finished_sessions[0].recorder
-    assert recorder is not None
-    return recorder.folder
+
+    return await record_session(tmp_path, 3, drive, *extra)
 
 
 @pytest.fixture(scope="module", params=KINDS)

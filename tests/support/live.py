@@ -6,7 +6,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
-from collections.abc import AsyncIterator, Iterable
+from collections.abc import AsyncIterator, Awaitable, Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -185,6 +185,31 @@ async def whole_session(daemon: Any, robot: Any, plan: dict[int, str], **fields:
     finally:
         reader.cancel()
     return session
+
+
+async def record_session(
+    root: Path, pages: int, drive: Callable[[Daemon, Any], Awaitable[None]], *extra: str
+) -> Path:
+    """A session on a daemon against the mock robot (``pages`` pages, ``extra`` settings),
+    run by ``drive(daemon, robot)`` until it has ended; the folder of its recording."""
+    from gazed.service.daemon import Daemon
+    from robot_adapters.mock_robot import MockRobot
+    from tests.support.streams import until
+
+    robot = MockRobot(grey_frames(FACE_GREY), fps=FPS)
+    robot.start("tcp://127.0.0.1:0")
+    daemon = Daemon(live_config(root, robot.url, pages, *extra))
+    task = asyncio.create_task(daemon.run())
+    try:
+        await until(daemon.ready.is_set, 20)
+        await drive(daemon, robot)
+    finally:
+        daemon.request_stop()
+        await asyncio.wait_for(task, 10)
+        robot.close()
+    recorder = daemon.finished_sessions[0].recorder
+    assert recorder is not None
+    return recorder.folder
 
 
 def flushed_frames(root: Path) -> int:
