@@ -87,6 +87,14 @@ def register(commands: Subparsers) -> None:
         "default gaze)",
     )
     config_options(simulate)
+    simulate.add_argument(
+        "--check",
+        action="store_true",
+        default=None,
+        help="start every session with the calibration check ([calibration] settle_s and "
+        "collect_s at the robot's eyes, then at the tablet's dot); one session needs "
+        "--recording, which keeps the check's anchors (a trace cannot)",
+    )
     simulate.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     simulate.add_argument("--pages", type=pages, default=7, help="pages (default 7)")
     simulate.add_argument(
@@ -119,6 +127,11 @@ def register(commands: Subparsers) -> None:
         ("--lookback-share", defaults_p.lookback_share, "share of pages with a look back"),
         ("--speech-tablet", defaults_p.speech_tablet, "share of speeches spent reading on"),
         ("--speech-away", defaults_p.speech_away, "share of speeches spent looking away"),
+        (
+            "--elsewhere-share",
+            defaults_p.elsewhere_share,
+            "share of pages given up for a look at someone else, held until the page changes",
+        ),
     ]
     for flag, default, text in shares:
         simulate.add_argument(flag, type=non_negative, help=f"{text} ({default:g})")
@@ -145,6 +158,11 @@ def _simulate(args: argparse.Namespace) -> int:
             raise UsageError(f"{flag} goes with --population N")
     if args.out is None and args.recording is None:
         raise UsageError("gazed simulate needs --out FILE, --recording DIR, or both")
+    if args.check and args.recording is None:
+        raise UsageError(
+            "--check needs --recording DIR: a trace has no room for the check's anchors, "
+            "and a replay of it alone would not be the session"
+        )
     condition = Mode(args.condition or Mode.GAZE.value)
     try:
         profile, camera = _participant(args)
@@ -156,6 +174,7 @@ def _simulate(args: argparse.Namespace) -> int:
             pages=args.pages,
             condition=condition,
             speech_s=args.speech_s or 0.0,
+            check=bool(args.check),
         )
     except ValueError as why:
         raise UsageError(str(why)) from None
@@ -226,7 +245,7 @@ def _population(args: argparse.Namespace, config: Config) -> int:
         raise UsageError(
             f"--population draws its participants and reports on stdout: {', '.join(given)} "
             "describe one participant's session (allowed: --seed, --seeds, --bias-scale, "
-            "--pages, --speech-s, --json, --config, --set)"
+            "--pages, --speech-s, --check, --json, --config, --set)"
         )
     speech_s = POPULATION_SPEECH_S if args.speech_s is None else args.speech_s
     seeds = args.seeds or 1
@@ -241,6 +260,7 @@ def _population(args: argparse.Namespace, config: Config) -> int:
                 bias_scale=1.0 if args.bias_scale is None else args.bias_scale,
                 pages=args.pages,
                 speech_s=speech_s,
+                check=bool(args.check),
                 progress=bar,
             )
     except ValueError as why:

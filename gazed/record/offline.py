@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from gazed.config import Config, to_toml
+from gazed.core.geometry import Vec3
 from gazed.core.labels import LabelledSample
 from gazed.core.pages import Event, Mode, PageAdvanced, PageShown, StateChanged
 from gazed.core.timebase import to_us
@@ -23,6 +24,19 @@ from gazed.record.writer import Recorder
 
 SIMULATED_SPEECH = "(simulated speech)"
 """The text of a speech a simulated session records: the simulation knows only its times."""
+
+
+@dataclass(frozen=True, slots=True)
+class CheckAnchors:
+    """The calibration check a session started from: raw yaw, raw pitch and eye of each
+    frame taken at the face and at the tablet."""
+
+    face: list[tuple[float, float, Vec3 | None]] = field(default_factory=list)
+    tablet: list[tuple[float, float, Vec3 | None]] = field(default_factory=list)
+
+
+SIMULATED_CHECK = "simulated check"
+"""The source an offline session's calibration check is recorded with."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -37,6 +51,8 @@ class OfflineSession:
     """Each row as the core saw it, with the page it counted for."""
     says_us: list[tuple[int, int]] = field(default_factory=list)
     """When the robot spoke, ``[start, end)`` in order; the n-th speech precedes page n."""
+    check: CheckAnchors | None = None
+    """The calibration check the session started from, if any."""
 
 
 def write_recording(
@@ -78,6 +94,8 @@ def write_recording(
             timeouts_us=timeouts,
         )
     )
+    if session.check is not None:
+        recorder.write(schema.anchors(SIMULATED_CHECK, session.check.face, session.check.tablet))
     events = _EventWriter(recorder, timeouts, condition, iter(session.events), session.says_us)
     seen: Sequence[schema.Measured | None] = (
         measured if measured is not None else [None] * len(session.rows)

@@ -57,6 +57,9 @@ class Profile:
     instead of looking at the robot's face."""
     speech_away: float = 0.0
     """Share of the robot's speeches during which the participant looks away, elsewhere."""
+    elsewhere_share: float = 0.0
+    """Share of pages on which the participant, part-way through reading, turns to someone
+    else in the room and holds that look until the page changes (it times out)."""
 
     def __post_init__(self) -> None:
         for name in ("reading_s", "reaction_s", "lookback_s", "reread_s", "reading_sd_s"):
@@ -70,7 +73,7 @@ class Profile:
             low = 0.0 if name == "noise_deg" else -MAX_ANGLE_DEG
             if not low <= value <= MAX_ANGLE_DEG:  # also rejects nan
                 raise ValueError(f"participant {name} must be in [{low:g}, {MAX_ANGLE_DEG:g}]")
-        for name in ("lookback_share", "speech_tablet", "speech_away"):
+        for name in ("lookback_share", "speech_tablet", "speech_away", "elsewhere_share"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"participant {name} must be in [0, 1]")
         if self.speech_tablet + self.speech_away > 1.0:
@@ -108,6 +111,11 @@ class _PagePlan:
     glances_us: tuple[int, ...]
     elsewhere: tuple[float, float]
     looks_back: bool
+    turns_away_us: int | None
+    """Time after the show from which the reader looks at someone else until the page
+    changes; None on a page read as usual."""
+    someone: tuple[float, float]
+    """Where that other person is, a point of the robot's plane (metres)."""
 
 
 class Listening(StrEnum):
@@ -162,10 +170,32 @@ class Participant:
             random.Random(f"gazed-participant/{self.seed}/lookback/{page}").random()  # nosec B311
             < p.lookback_share
         )
+        turns_away_us, someone = self._someone_else(page, reading_s)
         self._plan = _PagePlan(
-            t_us, to_us(reading_s), tuple(glances), (0.6 * side, 0.1), looks_back
+            t_us,
+            to_us(reading_s),
+            tuple(glances),
+            (0.6 * side, 0.1),
+            looks_back,
+            turns_away_us,
+            someone,
         )
         self.finished_us[page] = t_us + to_us(p.reaction_s) + to_us(reading_s)
+
+    def _someone_else(self, page: int, reading_s: float) -> tuple[int | None, tuple[float, float]]:
+        """Whether this page is one the reader abandons for someone else in the room: when
+        they turn (after reading a share of the page) and where that person is. A stream of
+        its own, so that a profile without it draws exactly what it always did."""
+        if self.profile.elsewhere_share <= 0.0:
+            return None, (0.0, 0.0)
+        # bandit B311: a seeded simulation's draws, not a secret.
+        rng = random.Random(f"gazed-participant/{self.seed}/elsewhere/{page}")  # nosec B311
+        if rng.random() >= self.profile.elsewhere_share:
+            return None, (0.0, 0.0)
+        after_s = self.profile.reaction_s + rng.uniform(0.0, 0.5) * reading_s
+        # Someone seated or standing beside the robot, their face about the robot's height.
+        side = 1.0 if rng.random() < 0.5 else -1.0
+        return to_us(after_s), (side * rng.uniform(0.35, 0.8), rng.uniform(-0.1, 0.1))
 
     def page_ended(self) -> None:
         """The page advanced: look at the robot while it speaks."""
@@ -205,6 +235,8 @@ class Participant:
         reaction_us = to_us(p.reaction_s)
         if since_us < reaction_us:
             return face
+        if plan.turns_away_us is not None and since_us >= plan.turns_away_us:
+            return plan.someone
         latest = bisect.bisect_right(plan.glances_us, since_us) - 1
         if latest >= 0 and since_us < plan.glances_us[latest] + to_us(GLANCE_S):
             return plan.elsewhere

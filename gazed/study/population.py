@@ -50,6 +50,10 @@ RARE_LOOKBACK_SHARE = 0.15
 """Share of readers who seldom look back; a third of them never do."""
 TABLET_LISTENER_SHARE = 0.1
 """Share of participants who mostly keep reading while the robot speaks."""
+SOMEONE_ELSE_SHARE = 0.1
+"""Share of participants who, on some pages, turn to someone else in the room for the rest
+of the page (a share of pages uniform in :data:`SOMEONE_ELSE_PAGES`)."""
+SOMEONE_ELSE_PAGES = (0.1, 0.3)
 
 EARLY_S = 1.0
 """Accept a completion this long before the true end of reading..."""
@@ -81,6 +85,8 @@ class Member:
             found.append("rare look-back")
         if p.speech_tablet >= 0.5:
             found.append("reads while the robot speaks")
+        if p.elsewhere_share > 0.0:
+            found.append("turns to someone else")
         if abs(p.bias_pitch_deg) >= 10.0 or abs(p.bias_yaw_deg) >= 10.0:
             found.append("bias >= 10 deg")
         return tuple(found)
@@ -113,6 +119,12 @@ def _member(index: int, seed: int, bias_scale: float) -> Member:
     else:
         speech_tablet = rng.uniform(0.0, 0.2)
     speech_away = rng.uniform(0.0, 0.15)
+    # A stream of its own: the participants drawn before it existed stay the same people.
+    # bandit B311: a seeded simulation's draws, not a secret.
+    others = random.Random(f"gazed-population/{seed}/{index}/someone-else")  # nosec B311
+    elsewhere = 0.0
+    if others.random() < SOMEONE_ELSE_SHARE:
+        elsewhere = others.uniform(*SOMEONE_ELSE_PAGES)
     profile = Profile(
         reading_s=reading,
         reading_sd_s=0.25 * reading,
@@ -126,6 +138,7 @@ def _member(index: int, seed: int, bias_scale: float) -> Member:
         lookback_share=lookback_share,
         speech_tablet=speech_tablet,
         speech_away=speech_away,
+        elsewhere_share=elsewhere,
     )
     camera = Camera(
         rate_hz=10.0,
@@ -164,8 +177,11 @@ class SessionFigures:
     """Completion minus truth of each turn with a completion."""
 
 
-def run_member(config: Config, member: Member, *, pages: int, speech_s: float) -> SessionFigures:
-    """Run one participant in closed loop with ``config``'s detector."""
+def run_member(
+    config: Config, member: Member, *, pages: int, speech_s: float, check: bool = False
+) -> SessionFigures:
+    """Run one participant in closed loop with ``config``'s detector (after a calibration
+    check with ``check``)."""
     session = simulate_session(
         config,
         profile=member.profile,
@@ -173,6 +189,7 @@ def run_member(config: Config, member: Member, *, pages: int, speech_s: float) -
         seed=member.seed,
         pages=pages,
         speech_s=speech_s,
+        check=check,
     )
     outcomes = page_outcomes(session.events)
     turns = success(outcomes, pages)
@@ -251,6 +268,7 @@ def run_draw(
     pages: int,
     speech_s: float,
     bias_scale: float = 1.0,
+    check: bool = False,
     ran: Callable[[], None] | None = None,
 ) -> Draw:
     """Draw ``n`` participants from ``seed`` and run each twin with each kind; every
@@ -261,7 +279,7 @@ def run_draw(
     twins = {"biased": members, "unbiased": without_bias(members)}
 
     def run(c: Config, member: Member) -> SessionFigures:
-        figures = run_member(c, member, pages=pages, speech_s=speech_s)
+        figures = run_member(c, member, pages=pages, speech_s=speech_s, check=check)
         if ran is not None:
             ran()
         return figures
@@ -314,6 +332,7 @@ def population_report(
     pages: int = 7,
     speech_s: float = POPULATION_SPEECH_S,
     bias_scale: float = 1.0,
+    check: bool = False,
     progress: Callable[[int], None] | None = None,
 ) -> dict[str, Any]:
     """The side-by-side report of ``gazed simulate --population N``: ``seeds`` populations
@@ -321,7 +340,8 @@ def population_report(
     participants; ``draws`` holds each draw's own, and ``spread`` each target figure's
     smallest and largest value over the draws, so a reader sees how much one draw of
     ``n`` people can differ from another. ``bias_scale`` multiplies every drawn bias;
-    ``progress`` is told the sessions run so far (of ``SESSIONS_PER_MEMBER * n * seeds``)."""
+    ``check`` starts every session with a calibration check; ``progress`` is told the
+    sessions run so far (of ``SESSIONS_PER_MEMBER * n * seeds``)."""
     if not 1 <= seeds <= MAX_SEEDS:
         raise ValueError(f"seeds: 1 to {MAX_SEEDS} draws, got {seeds}")
     if n * seeds > MAX_PARTICIPANTS:
@@ -337,7 +357,16 @@ def population_report(
             progress(done)
 
     draws = [
-        run_draw(config, n, s, pages=pages, speech_s=speech_s, bias_scale=bias_scale, ran=ran)
+        run_draw(
+            config,
+            n,
+            s,
+            pages=pages,
+            speech_s=speech_s,
+            bias_scale=bias_scale,
+            check=check,
+            ran=ran,
+        )
         for s in range(seed, seed + seeds)
     ]
     members = [m for d in draws for m in d.members]
@@ -357,6 +386,7 @@ def population_report(
         "pages": pages,
         "speech_s": speech_s,
         "bias_scale": bias_scale,
+        "check": check,
         "accept_s": [-EARLY_S, LATE_S],
         "premature_s": PREMATURE_S,
         **summary(members, runs),

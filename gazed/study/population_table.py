@@ -19,7 +19,8 @@ def format_report(report: dict[str, Any]) -> str:
     lines = [
         f"{report['participants'] * seeds} simulated participants ({drawn}), "
         f"{report['pages']} pages, robot speech {report['speech_s']:g} s before each page"
-        + ("" if report["bias_scale"] == 1 else f", biases x {report['bias_scale']:g}"),
+        + ("" if report["bias_scale"] == 1 else f", biases x {report['bias_scale']:g}")
+        + (", a calibration check first" if report.get("check") else ""),
         "",
         f"{'':30}{'biased':>20}{'without bias':>20}",
         f"{'':30}{'paper':>10}{'adaptive':>10}{'paper':>10}{'adaptive':>10}",

@@ -13,11 +13,13 @@ from dataclasses import dataclass
 
 from gazed.config import Config
 from gazed.config.builders import calibrator, gaze_mapper, offline_scenario
-from gazed.core.labels import LabelledSample
+from gazed.core.adaptive import AnchorKind
+from gazed.core.aoi import Rect
+from gazed.core.labels import GazeMapper, LabelledSample
 from gazed.core.pages import Event, Mode, OfflineScenario, PageAdvanced, PageShown
 from gazed.core.timebase import to_us
 from gazed.errors import ConfigError
-from gazed.record.offline import OfflineSession
+from gazed.record.offline import CheckAnchors, OfflineSession
 from gazed.record.trace import AngleRow
 from gazed.study.participant import Participant, Profile, Scene
 
@@ -60,13 +62,16 @@ def simulate_session(
     condition: Mode = Mode.GAZE,
     press_delay_s: float = 1.5,
     speech_s: float = 0.0,
+    check: bool = False,
 ) -> OfflineSession:
     """One participant's session, run in closed loop; ends ``tail_s`` after the last page.
 
     In the ``button`` condition (the paper's control) there is no timeout: the participant
     finishes a page, looks back at the robot as readers do, and presses the tablet's button
     ``press_delay_s`` after finishing; the detector runs in shadow. ``speech_s > 0``: the
-    robot speaks that long before every page, which replaces ``scenario.transition_s``."""
+    robot speaks that long before every page, which replaces ``scenario.transition_s``.
+    ``check``: the calibration check comes first (``[calibration]`` settle and collect at
+    the robot's eyes, then at the tablet's dot); the session starts from its anchors."""
     if not 0.0 <= speech_s <= MAX_SPEECH_S:  # also rejects nan
         raise ValueError(f"speech_s must be in [0, {MAX_SPEECH_S:g}] s")
     profile = profile or Profile()
@@ -97,6 +102,9 @@ def simulate_session(
     limit_us = speech_us + pages * (page_us + transition_us) + to_us(tail_s) + 2 * period_us
     end_us: int | None = None
     face_lost_until_us = -1
+    check_end_us, anchors = 0, None
+    if check:
+        check_end_us, anchors = _run_check(config, participant, mapper, camera=camera, seed=seed)
     rows: list[AngleRow] = []
     events: list[Event] = []
     samples: list[tuple[LabelledSample, int | None]] = []
@@ -149,9 +157,9 @@ def simulate_session(
             tell([scenario.press(press)])
             step(scenario, t_us)
 
-    previous_us = 0
+    previous_us = check_end_us
     for frame in range(limit_us // period_us + 1):
-        nominal_us = frame * period_us
+        nominal_us = check_end_us + frame * period_us
         if end_us is not None and nominal_us > end_us:
             break
         t_us = max(previous_us, nominal_us + round(rng.gauss(0.0, camera.jitter_ms * 1e3)))
@@ -188,4 +196,42 @@ def simulate_session(
             end_us = t_us + to_us(tail_s)
     if scenario is not None:
         catch_up(scenario, rows[-1].t_us)
-    return OfflineSession(rows, events, dict(participant.finished_us), samples, says)
+    return OfflineSession(rows, events, dict(participant.finished_us), samples, says, anchors)
+
+
+def _run_check(
+    config: Config, participant: Participant, mapper: GazeMapper, *, camera: Camera, seed: int
+) -> tuple[int, CheckAnchors]:
+    """The calibration check before the session, from time 0: the participant looks at the
+    face's and then the tablet's middle, each for ``settle_s + collect_s``; the frames with
+    gaze of each collect window are that target's anchors, given to ``mapper``. Returns
+    when the check ends, and its anchors."""
+    anchors = CheckAnchors()
+    check = config.calibration
+    settle_us, collect_us = to_us(check.settle_s), to_us(check.collect_s)
+    # bandit B311: a seeded simulation's draws, not a secret.
+    rng = random.Random(f"gazed-check/{seed}")  # nosec B311
+    period_us = to_us(1.0 / camera.rate_hz)
+    scene = participant.scene
+    start_us = 0
+    for kind, rect, rows in (
+        (AnchorKind.FACE, scene.face, anchors.face),
+        (AnchorKind.TABLET, scene.tablet, anchors.tablet),
+    ):
+        participant.fixate(_middle(rect))
+        window = range(start_us + settle_us, start_us + settle_us + collect_us, period_us)
+        for nominal_us in window:
+            t_us = nominal_us + round(rng.gauss(0.0, camera.jitter_ms * 1e3))
+            if rng.random() < camera.drop or rng.random() < camera.face_loss:
+                continue
+            yaw, pitch = participant.gaze(t_us)
+            yaw, pitch = round(yaw, 4), round(pitch, 4)
+            rows.append((yaw, pitch, None))
+            mapper.anchor(kind, yaw, pitch, None)
+        start_us += settle_us + collect_us
+    participant.fixate(None)
+    return start_us, anchors
+
+
+def _middle(rect: Rect) -> tuple[float, float]:
+    return (rect.x_min + rect.x_max) / 2, (rect.y_min + rect.y_max) / 2
