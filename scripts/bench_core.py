@@ -19,7 +19,7 @@ import time
 
 from gazed.config import Config, load_config
 from gazed.config.builders import calibrator, gaze_mapper, offline_scenario
-from gazed.core.adaptive import OffsetCalibrator
+from gazed.core.adaptive import Anchor, OffsetCalibrator
 from gazed.core.pages import PageAdvanced
 from gazed.record.trace import AngleRow, Trace
 from gazed.study.replay import replay_trace
@@ -54,9 +54,9 @@ def estimate_ms(rows: list[AngleRow], pages: int, config: Config, repeats: int) 
     times: list[float] = []
     original = OffsetCalibrator._estimate
 
-    def timed(self: OffsetCalibrator) -> None:
+    def timed(self: OffsetCalibrator, reading: list[Anchor] | None = None) -> None:
         start = time.perf_counter()
-        original(self)
+        original(self, reading)
         times.append(time.perf_counter() - start)
 
     OffsetCalibrator._estimate = timed  # type: ignore[method-assign]

@@ -64,6 +64,11 @@ class AdaptiveConfig:
         "how large offsets are between people (the prior on the offset), degrees",
     )
     pool: int = key(150, checks.integer(1), "anchors of each kind kept, the most recent")
+    look_s: float = key(
+        4.0,
+        checks.duration,
+        "a page's tablet anchors, and a speech's face anchors, weigh at most this long of frames",
+    )
     max_offset_deg: float = key(
         25.0, checks.number_in(0.0, 90.0), "the largest correction per angle, degrees"
     )
@@ -82,6 +87,7 @@ class AdaptiveConfig:
             sigma_deg=self.sigma_deg,
             bias_sd_deg=self.bias_sd_deg,
             pool=self.pool,
+            look_us=to_us(self.look_s),
             max_offset_deg=self.max_offset_deg,
             min_offset_deg=self.min_offset_deg,
         )

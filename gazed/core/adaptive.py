@@ -35,6 +35,18 @@ ITERATIONS = 10
 MIN_TABLET = 5
 """No estimate before this many tablet anchors: speech alone (before the first page) cannot
 tell a look at the face from reading seen through an offset, and guessing costs page 1."""
+EARLY_US = 2_500_000
+"""A page shown without tablet anchors (page 1, without a calibration check) is estimated
+once more this long after its tablet window opens, from its first reading and the speech
+before it: soon enough for the paper's windows to use it when the reader looks back."""
+AGREE_DEG = 12.0
+"""An estimate is made only when the face and the tablet anchors see the same offset: their
+medians (the face anchors' as looks at the face, or at the tablet for a listener who reads
+on, the tablet anchors' as looks at the tablet) within this many degrees of each other. A
+look at someone held through a page, with few pages so far, gives two pictures, not one."""
+EARLY_SE = 1.0
+"""Its correction is smaller by this many standard errors more (``sigma / sqrt(weight of
+the anchors)``): few anchors, and a zero-bias participant's noise must not cost page 1."""
 PENDING = 4096
 """Frames kept until the next page show sorts them, the most recent: two minutes at 30 Hz
 (a page on screen longer than that loses its tablet anchors)."""
@@ -67,6 +79,10 @@ class AdaptiveParams:
     offset wins."""
     pool: int = 150
     """Anchors kept of each kind, the most recent."""
+    look_us: int = 4_000_000
+    """The most one look weighs: a page's tablet anchors, and a speech's face anchors,
+    weigh together at most as much as this long of frames (each frame ``look / window``
+    when its window is longer), since the frames of one steady look are not independent."""
     max_offset_deg: float = 25.0
     """The largest offset, per angle, degrees: each estimate is clipped to it."""
     min_offset_deg: float = 2.0
@@ -77,6 +93,8 @@ class AdaptiveParams:
     def __post_init__(self) -> None:
         if min(self.face_lag_us, self.tablet_from_us) < 0 or self.tablet_span_us <= 0:
             raise ValueError("adaptive lags must be >= 0 and the tablet span > 0")
+        if self.look_us <= 0:
+            raise ValueError("adaptive look must be > 0")
         if not (self.sigma_deg > 0 and self.bias_sd_deg > 0 and self.max_offset_deg >= 0):
             raise ValueError("adaptive sigma_deg and bias_sd_deg must be > 0, max_offset >= 0")
         if self.min_offset_deg < 0:
@@ -97,6 +115,8 @@ class Targets:
 Residual = tuple[float, float, float, float]
 """An anchor's gaze minus the face target and minus the tablet target: (yaw, pitch) each,
 degrees."""
+Anchor = tuple[Residual, float]
+"""An anchor's residual and its weight (one for a frame of a look no longer than a look)."""
 
 
 class OffsetCalibrator:
@@ -110,6 +130,7 @@ class OffsetCalibrator:
 
     __slots__ = (
         "_due_us",
+        "_early_us",
         "_face",
         "_fixed",
         "_pages",
@@ -128,13 +149,16 @@ class OffsetCalibrator:
         self._targets = targets
         # With a fixed eye position the targets' directions never change.
         self._fixed = None if eye_m is None else target_angles(targets, eye_m)
-        self._face: deque[Residual] = deque(maxlen=params.pool)
-        self._tablet: deque[Residual] = deque(maxlen=params.pool)
+        self._face: deque[Anchor] = deque(maxlen=params.pool)
+        self._tablet: deque[Anchor] = deque(maxlen=params.pool)
         self._pending: deque[tuple[int, Residual]] = deque(maxlen=PENDING)
         self._says: list[tuple[int, int]] = []
         self._pages: list[tuple[int, int | None]] = []
         """The pages shown since the last estimate: (shown, reading ended or None)."""
         self._due_us: int | None = None
+        self._early_us: int | None = None
+        """When the page on screen, shown without tablet anchors to estimate from, is
+        estimated again from its own first reading (and the speech before it)."""
         self.estimate_deg = (0.0, 0.0)
         """The latest estimate of the participant's offset, (yaw, pitch) degrees."""
         self.offset_deg = (0.0, 0.0)
@@ -155,6 +179,7 @@ class OffsetCalibrator:
         captured at or after it."""
         self._pages.append((t_us, None))
         self._due_us = t_us
+        self._early_us = None
 
     def finished(self, t_us: int) -> None:
         """The newest page's reading ended at ``t_us`` (its gaze completion, in button mode
@@ -165,7 +190,7 @@ class OffsetCalibrator:
     def anchor(self, kind: AnchorKind, yaw_deg: float, pitch_deg: float, eye_m: Vec3) -> None:
         """An explicit anchor (the calibration check): signed gaze while looking at a target."""
         pool = self._face if kind is AnchorKind.FACE else self._tablet
-        pool.append(self._residual(yaw_deg, pitch_deg, eye_m))
+        pool.append((self._residual(yaw_deg, pitch_deg, eye_m), 1.0))
 
     # --- per frame ------------------------------------------------------------------------
 
@@ -176,6 +201,12 @@ class OffsetCalibrator:
             self._due_us = None
             self._classify(due)
             self._estimate()
+            if len(self._tablet) < MIN_TABLET:
+                self._early_us = due + self.params.tablet_from_us + EARLY_US
+        early = self._early_us
+        if early is not None and t_us >= early:
+            self._early_us = None
+            self._estimate(self._reading_so_far(early))
 
     def observe(self, t_us: int, yaw_deg: float, pitch_deg: float, eye_m: Vec3) -> None:
         """A frame with gaze (signed, uncorrected degrees) captured at ``t_us``. What kind of
@@ -192,48 +223,104 @@ class OffsetCalibrator:
     def _classify(self, shown_us: int) -> None:
         """Sort the frames captured before the show at ``shown_us`` into the pools, by time:
         a frame of a page's reading (shown <= t < ended) is a tablet anchor inside the page's
-        tablet window; any other frame is a face anchor while the robot speaks."""
+        tablet window; any other frame is a face anchor while the robot speaks. Each page's
+        and each speech's anchors weigh together at most one look."""
         p = self.params
         kept: deque[tuple[int, Residual]] = deque(maxlen=PENDING)
+        tablet: dict[int, list[Residual]] = {}
+        face: dict[tuple[int, int], list[Residual]] = {}
         for t_us, residual in self._pending:
             if t_us >= shown_us:
                 kept.append((t_us, residual))
                 continue
-            page = next((s for s, a in self._pages if s <= t_us and (a is None or t_us < a)), None)
+            page = next(
+                ((s, a) for s, a in self._pages if s <= t_us and (a is None or t_us < a)), None
+            )
             if page is not None:
-                start = page + p.tablet_from_us
+                start = page[0] + p.tablet_from_us
                 if start <= t_us < start + p.tablet_span_us:
-                    self._tablet.append(residual)
-            elif any(s + p.face_lag_us <= t_us < e for s, e in self._says):
-                self._face.append(residual)
+                    tablet.setdefault(page[0], []).append(residual)
+                continue
+            say = next((say for say in self._says if say[0] + p.face_lag_us <= t_us < say[1]), None)
+            if say is not None:
+                face.setdefault(say, []).append(residual)
+        for shown, residuals in tablet.items():
+            ended = next(a for s, a in self._pages if s == shown)
+            end = shown + p.tablet_from_us + p.tablet_span_us
+            window = min(end, shown_us if ended is None else ended) - shown - p.tablet_from_us
+            weight = min(1.0, p.look_us / window)
+            self._tablet.extend((residual, weight) for residual in residuals)
+        for (start, end), residuals in face.items():
+            weight = min(1.0, p.look_us / (end - start - p.face_lag_us))
+            self._face.extend((residual, weight) for residual in residuals)
         self._pending = kept
         self._pages = [page for page in self._pages if page[0] >= shown_us]
         self._says = [say for say in self._says if say[1] > shown_us]
 
-    def _estimate(self) -> None:
-        face, tablet = list(self._face), list(self._tablet)
-        if len(tablet) < MIN_TABLET:
+    def _reading_so_far(self, until_us: int) -> list[Anchor]:
+        """The tablet anchors of the page on screen captured before ``until_us``, for one
+        estimate only: they are sorted for good at the next show."""
+        p = self.params
+        shown, ended = self._pages[-1]
+        start = shown + p.tablet_from_us
+        end = min(until_us, start + p.tablet_span_us, until_us if ended is None else ended)
+        if end <= start:
+            return []
+        weight = min(1.0, p.look_us / (end - start))
+        return [(r, weight) for t, r in self._pending if start <= t < end]
+
+    def _estimate(self, reading: list[Anchor] | None = None) -> None:
+        """Fit the offset to the pools (and ``reading``, the page's first reading, for the
+        early estimate, which is kept only when decisive) and set the correction."""
+        face, tablet = list(self._face), list(self._tablet) + (reading or [])
+        if len(tablet) < MIN_TABLET or (reading is not None and not face):
             return
         p = self.params
         pools = [
-            (np.array(anchors, dtype=np.float64), np.array(PRIORS[kind], dtype=np.float64))
+            (
+                np.array([r for r, _ in anchors], dtype=np.float64),
+                np.array([w for _, w in anchors], dtype=np.float64),
+                np.array(PRIORS[kind], dtype=np.float64),
+            )
             for anchors, kind in ((face, "face"), (tablet, "tablet"))
             if anchors
         ]
+        # Each pool's componentwise medians of its residuals to both targets, at once.
+        medians = [np.median(residuals, axis=0) for residuals, _, _ in pools]
         starts = [(0.0, 0.0), self.estimate_deg]
         if face:
-            starts.append(_median(pools[0][0][:, 0:2]))
+            starts.append((float(medians[0][0]), float(medians[0][1])))
         if tablet:
-            starts.append(_median(pools[-1][0][:, 2:4]))
+            starts.append((float(medians[-1][2]), float(medians[-1][3])))
+        dead = p.min_offset_deg
+        if face and not _agree(medians[0], starts[3], early=reading is not None):
+            return
+        if reading is not None:
+            weight = sum(w for _, w in face) + sum(w for _, w in tablet)
+            dead += EARLY_SE * p.sigma_deg / math.sqrt(weight)
         mixture = _Mixture(pools, p.sigma_deg, p.bias_sd_deg, p.max_offset_deg)
         offsets, scores = mixture.fit(np.array(starts, dtype=np.float64))
         estimate = offsets[int(np.argmax(scores))]  # the first of equal scores
         self.estimate_deg = (float(estimate[0]), float(estimate[1]))
         # Each angle moved min_offset_deg towards zero: a zero-bias participant's estimation
         # noise is not corrected, and a real offset keeps all but what the margins absorb.
-        kept = np.sign(estimate) * np.maximum(0.0, np.abs(estimate) - p.min_offset_deg)
+        kept = np.sign(estimate) * np.maximum(0.0, np.abs(estimate) - dead)
         self.offset_deg = (float(kept[0]), float(kept[1]))
         self.updates += 1
+
+
+def _agree(speech: Floats, reading: tuple[float, float], *, early: bool) -> bool:
+    """Whether the face anchors, of median residuals ``speech`` (to the face, then to the
+    tablet), and the tablet anchors, of median residual ``reading`` to the tablet, see one
+    offset: the speech's median as looks at the face within :data:`AGREE_DEG` of the
+    reading's; or, but for the early estimate, as looks at the tablet (a listener who reads
+    on while the robot speaks). Early, the face must also fit better than the tablet, or a
+    greeting spent reading could pass."""
+    as_face = math.dist((speech[0], speech[1]), reading)
+    as_tablet = math.dist((speech[2], speech[3]), reading)
+    if early:
+        return as_face <= AGREE_DEG and as_face <= as_tablet
+    return min(as_face, as_tablet) <= AGREE_DEG
 
 
 def target_angles(targets: Targets, eye_m: Vec3) -> tuple[float, float, float, float]:
@@ -249,11 +336,6 @@ def target_angles(targets: Targets, eye_m: Vec3) -> tuple[float, float, float, f
 Floats = npt.NDArray[np.float64]
 
 
-def _median(values: Floats) -> tuple[float, float]:
-    middle = np.median(values, axis=0)
-    return float(middle[0]), float(middle[1])
-
-
 class _Mixture:
     """Anchors explained by the face, the tablet or neither, around one offset: per pool
     its own weights, a Gaussian of sigma around each target shifted by the offset, a flat
@@ -261,11 +343,11 @@ class _Mixture:
     (algorithm.md, 11.3). Every start is fitted at once (one row each)."""
 
     def __init__(
-        self, pools: list[tuple[Floats, Floats]], sigma: float, bias_sd: float, limit: float
+        self, pools: list[tuple[Floats, Floats, Floats]], sigma: float, bias_sd: float, limit: float
     ) -> None:
         self._pools = pools
-        """Per pool: its anchors' residuals (n, 4: face yaw, pitch, tablet yaw, pitch) and
-        its nominal weights (face, tablet, neither)."""
+        """Per pool: its anchors' residuals (n, 4: face yaw, pitch, tablet yaw, pitch), the
+        anchors' weights (n) and its nominal weights (face, tablet, neither)."""
         self._scale = 1.0 / (2.0 * sigma * sigma)
         self._shrink = (sigma / bias_sd) ** 2
         self._bias_sd = bias_sd
@@ -275,12 +357,13 @@ class _Mixture:
         """EM from each start (rows): the offsets reached and their scores (the log
         posterior)."""
         offset = np.clip(starts, -self._limit, self._limit)
-        weights = [np.tile(nominal, (len(starts), 1)) for _, nominal in self._pools]
+        weights = [np.tile(nominal, (len(starts), 1)) for _, _, nominal in self._pools]
         for _ in range(ITERATIONS):
             moved = np.zeros_like(offset)
             mass = np.zeros(len(offset))
-            for i, (residuals, nominal) in enumerate(self._pools):
+            for i, (residuals, counts_as, nominal) in enumerate(self._pools):
                 face, tablet, neither, _ = self._explain(residuals, offset, weights[i])
+                face, tablet, neither = face * counts_as, tablet * counts_as, neither * counts_as
                 explained = np.stack([face.sum(1), tablet.sum(1), neither.sum(1)], axis=1)
                 counts = explained + WEIGHT_PSEUDO * nominal
                 weights[i] = counts / counts.sum(axis=1, keepdims=True)
@@ -295,9 +378,9 @@ class _Mixture:
     def _score(self, offset: Floats, weights: list[Floats]) -> Floats:
         """The log posterior of each row's offset with its pools' weights."""
         score: Floats = -(offset**2).sum(axis=1) / (2.0 * self._bias_sd**2)
-        for i, (residuals, nominal) in enumerate(self._pools):
+        for i, (residuals, counts_as, nominal) in enumerate(self._pools):
             total = self._explain(residuals, offset, weights[i])[3]
-            score += np.log(total).sum(axis=1)
+            score += np.log(total) @ counts_as
             score += WEIGHT_PSEUDO * (nominal * np.log(weights[i])).sum(axis=1)
         return score
 
@@ -311,6 +394,6 @@ class _Mixture:
         d_tablet = (residuals[:, 2] - by) ** 2 + (residuals[:, 3] - bp) ** 2
         face = weights[:, 0:1] * np.exp(-self._scale * d_face)
         tablet = weights[:, 1:2] * np.exp(-self._scale * d_tablet)
-        neither = np.broadcast_to(weights[:, 2:3] * FAR, face.shape)
+        neither = weights[:, 2:3] * FAR
         total = face + tablet + neither
         return face / total, tablet / total, neither / total, total

@@ -55,7 +55,8 @@ ADAPTIVE = (
     Knob("min_offset_deg", 0.0, 6.0, 0.1),
 )
 """The adaptive parameters in the search: the mixture's spread and its prior on the offset,
-and the anchor windows. ``pool`` and ``max_offset_deg`` are safety bounds, not tuned."""
+and the anchor windows. ``pool`` and ``max_offset_deg`` are safety bounds, and ``look_s``
+is set from the simulated population: none is tuned."""
 
 
 @dataclass(frozen=True, slots=True)

@@ -120,6 +120,80 @@ def test_a_steady_look_elsewhere_is_never_taken_for_a_target() -> None:
     assert session.offset() == pytest.approx((0.0, 0.0), abs=1.0)
 
 
+SOMEONE = (FACE[0] + 30.0, FACE[1])
+"""Someone seated beside the robot: neither target."""
+
+
+def _someone_after_two_readings(speech: bool, look_us: int = 4 * S) -> Session:
+    session = Session((0.0, 0.0), look_us=look_us)
+    for reading, seconds in ((TABLET, 3.0), (TABLET, 3.0), (SOMEONE, 10.0)):
+        if speech:
+            session.speech(2.0)
+        session.page(reading, seconds=seconds)
+    return session
+
+
+def test_a_look_at_someone_held_through_a_page_weighs_one_look() -> None:
+    # Two pages read, then one spent looking at someone until it timed out, and no speech
+    # to say where the face is: ten seconds of one steady look weigh as much as one page
+    # read (11.2), which pulls the yaw much less than counting them frame by frame.
+    weighed = _someone_after_two_readings(False).offset()[0]
+    counted = _someone_after_two_readings(False, look_us=100 * S).offset()[0]
+    assert counted > 15.0
+    assert weighed < counted - 5.0
+
+
+def test_with_speech_a_look_at_someone_makes_no_estimate() -> None:
+    # The speeches' face anchors and the pages' tablet anchors then disagree (the look
+    # outnumbers the readings): no estimate, the offset stays what the readings gave.
+    session = _someone_after_two_readings(True)
+    updates = session.calibrator.updates
+    assert session.offset() == pytest.approx((0.0, 0.0), abs=1.0)
+    assert session.calibrator.updates == updates
+
+
+def test_the_first_page_is_corrected_from_the_greeting_and_its_first_reading() -> None:
+    session = Session((3.0, 10.0))
+    session.speech(2.5)  # the greeting, at the robot's face
+    session.calibrator.shown(session.t_us)
+    session.frames(2.9, TABLET)  # up to just before tablet_from + 2.5 s
+    assert session.calibrator.offset_deg == (0.0, 0.0)  # page 1 starts as the paper's
+    session.frames(0.2, TABLET)
+    assert session.calibrator.updates == 1
+    assert session.calibrator.estimate_deg == pytest.approx((3.0, 10.0), abs=1.5)
+    yaw, pitch = session.calibrator.offset_deg
+    assert 0.0 <= yaw < 1.5  # less D and more: the early dead zone
+    assert 4.5 < pitch < 8.0
+    session.frames(5.0, TABLET)
+    assert session.calibrator.updates == 1  # once per page
+
+
+@pytest.mark.parametrize("noise", [3.0, 8.0])
+def test_a_zero_bias_reader_keeps_the_first_page_uncorrected(noise: float) -> None:
+    for seed in range(5):
+        session = Session((0.0, 0.0), seed=seed)
+        session.frames(2.5, FACE, noise)
+        session.calibrator.say(0, session.t_us)
+        session.calibrator.shown(session.t_us)
+        session.frames(6.0, TABLET, noise)
+        assert session.calibrator.offset_deg == (0.0, 0.0)
+
+
+@pytest.mark.parametrize("bias", [(0.0, 0.0), (0.0, -12.0), (4.0, 10.0)])
+@pytest.mark.parametrize("listening", ["tablet", "elsewhere"])
+def test_a_greeting_not_spent_on_the_face_leaves_the_first_page_the_papers(
+    bias: tuple[float, float], listening: str
+) -> None:
+    # Read on, or looked away, through the greeting: the speech and the first reading
+    # disagree, so nothing decisive is known before the next page.
+    session = Session(bias)
+    session.speech(2.5, TABLET if listening == "tablet" else (FACE[0] + 30.0, FACE[1]))
+    session.calibrator.shown(session.t_us)
+    session.frames(6.0, TABLET)
+    assert session.calibrator.updates == 0
+    assert session.calibrator.offset_deg == (0.0, 0.0)
+
+
 def test_the_correction_is_held_within_its_limit() -> None:
     session = Session((0.0, -20.0), max_offset_deg=10.0)
     for _ in range(3):
@@ -204,6 +278,12 @@ def test_explicit_anchors_start_the_first_page_corrected() -> None:
 
 
 def test_parameters_are_checked() -> None:
-    for bad in ({"sigma_deg": 0.0}, {"tablet_span_us": 0}, {"pool": 0}, {"bias_sd_deg": -1.0}):
+    for bad in (
+        {"sigma_deg": 0.0},
+        {"tablet_span_us": 0},
+        {"pool": 0},
+        {"bias_sd_deg": -1.0},
+        {"look_us": 0},
+    ):
         with pytest.raises(ValueError, match="adaptive"):
             AdaptiveParams(**bad)

@@ -14,6 +14,7 @@ from gazed.record.reader import Recording, read_recording
 from gazed.record.schema import Kind
 from gazed.service.daemon import Daemon
 from gazed.study.participant import Participant, Profile, Scene
+from gazed.study.replay import replay_recording
 from gazed.study.scripted import ParticipantEstimator
 from robot_adapters.call_log import CallLog
 from robot_adapters.mock_robot import MockRobot
@@ -204,12 +205,15 @@ def _frame_line(record: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def _as_lines(check: Recording, session: Recording) -> list[dict[str, Any]]:
-    """The check's frames and windows, then the session's speech, pages and frames, as a
-    client that ran them would send them: in time order, a page before its frames."""
-    (result,) = check.of(Kind.CALIBRATION)
-    lines = [_frame_line(r) for r in check.of(Kind.FRAME)]
-    lines += [anchors(target, *result[f"{target}_us"]) for target in ("face", "tablet")]
+def _as_lines(check: Recording | None, session: Recording) -> list[dict[str, Any]]:
+    """The check's frames and windows (if any), then the session's speech, pages and
+    frames, as a client that ran them would send them: in time order, a page before its
+    frames."""
+    lines: list[dict[str, Any]] = []
+    if check is not None:
+        (result,) = check.of(Kind.CALIBRATION)
+        lines = [_frame_line(r) for r in check.of(Kind.FRAME)]
+        lines += [anchors(target, *result[f"{target}_us"]) for target in ("face", "tablet")]
     timed: list[tuple[int, int, dict[str, Any]]] = []
     for start_us, end_us in session.says_us():
         timed.append((end_us, 0, {"kind": "say", "t_us": start_us, "end_us": end_us}))
@@ -292,3 +296,51 @@ async def test_a_daemon_check_and_session_told_to_gazed_detect_decide_alike(
     assert sidecar.calibrator is not None
     assert sidecar.calibrator.offset_deg != (0.0, 0.0)
     assert advances[0]["reason"] == "gaze"
+
+
+@pytest.mark.needs_qi
+async def test_page_1_corrected_from_the_greeting_live_in_a_replay_and_in_gazed_detect(
+    tmp_path: Path,
+) -> None:
+    """No check: the early estimate (algorithm.md 11.4) corrects page 1 part-way through,
+    live, in the replay of its recording and in gazed detect alike, frame by frame."""
+    scene = load_config()
+    profile = Profile(noise_deg=3.0, bias_yaw_deg=2.0, bias_pitch_deg=11.0, reading_s=5.0)
+    estimator = ParticipantEstimator(Participant(profile, Scene.from_config(scene), seed=2))
+    mock = MockRobot(
+        grey_frames(FACE_GREY),
+        fps=FPS,
+        seconds_per_word=0.7,  # "This is 1.": a greeting of about two seconds
+        log=CallLog(listener=estimator.robot_did),
+    )
+    url = mock.start("tcp://127.0.0.1:0")
+    try:
+        config = live_config(tmp_path, url, 2, "scenario.timeout_s=9.0", kind="adaptive")
+        daemon = Daemon(config, estimator=estimator)
+        async with running(daemon):
+            await start_session(daemon.control.endpoint, participant="p1")
+            await until(lambda: bool(daemon.finished_sessions), 60)
+    finally:
+        mock.close()
+    (live,) = daemon.finished_sessions
+    assert live.recorder is not None
+    session = read_recording(live.recorder.folder)
+    frames = session.of(Kind.FRAME)
+    assert not any(r["late"] for r in frames)
+    lines = _as_lines(None, session)
+    sidecar = Sidecar(session.config())
+    replies = run(sidecar, lines)
+    told = [reply for line, reply in zip(lines, replies, strict=True) if line["kind"] == "frame"]
+    recorded = [(r["t_us"], r["page"], r["aoi"]) for r in frames]
+    assert [(r["t_us"], r["page"], r["label"]) for r in told] == recorded
+    replayed = replay_recording(session, session.config())
+    assert [(s.t_us, page_of, s.aoi.value) for s, page_of in replayed.samples] == recorded
+    # Page 1 started as the paper's and was corrected part-way through, then read by gaze.
+    shown = next(r["t_us"] for r in session.of(Kind.PAGE) if r["page"] == 1)
+    first = [r for r in frames if r["page"] == 1 and r["pitch"] is not None]
+    assert first[0]["pitch"] == pytest.approx(first[0]["pitch_raw"], abs=6.0)
+    early = shown + config.adaptive.params().tablet_from_us + 2_500_000
+    after = [r for r in first if r["t_us"] >= early + 200_000]
+    assert after
+    assert all(r["pitch_raw"] - r["pitch"] > 4.0 for r in after)
+    assert next(r["reason"] for r in session.of(Kind.ADVANCE)) == "gaze"
