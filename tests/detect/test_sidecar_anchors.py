@@ -236,6 +236,41 @@ def _transitions(lines: list[dict[str, Any]], replies: list[dict[str, Any]]) -> 
     return found
 
 
+async def _live_session(
+    tmp_path: Path,
+    estimator: ParticipantEstimator,
+    pages: int,
+    *extra: str,
+    check: bool = False,
+    seconds_per_word: float = 0.0,
+) -> Recording:
+    """An adaptive session on a daemon against the mock robot, its participant the
+    scripted ``estimator``, after the daemon's calibration check with ``check``: the
+    session's recording."""
+    mock = MockRobot(
+        grey_frames(FACE_GREY),
+        fps=FPS,
+        seconds_per_word=seconds_per_word,
+        log=CallLog(listener=estimator.robot_did),
+    )
+    url = mock.start("tcp://127.0.0.1:0")
+    try:
+        daemon = Daemon(
+            live_config(tmp_path, url, pages, *extra, kind="adaptive"), estimator=estimator
+        )
+        async with running(daemon):
+            if check:
+                reply = await calibrate(daemon.control.endpoint)
+                assert reply["ok"], reply
+            await start_session(daemon.control.endpoint, participant="p1")
+            await until(lambda: bool(daemon.finished_sessions), 60)
+    finally:
+        mock.close()
+    (live,) = daemon.finished_sessions
+    assert live.recorder is not None
+    return read_recording(live.recorder.folder)
+
+
 @pytest.mark.needs_qi
 async def test_a_daemon_check_and_session_told_to_gazed_detect_decide_alike(
     tmp_path: Path,
@@ -247,32 +282,11 @@ async def test_a_daemon_check_and_session_told_to_gazed_detect_decide_alike(
         face_say=scene.calibration.face_say,
         tablet_say=scene.calibration.tablet_say,
     )
-    mock = MockRobot(grey_frames(FACE_GREY), fps=FPS, log=CallLog(listener=estimator.robot_did))
-    url = mock.start("tcp://127.0.0.1:0")
-    try:
-        # One timeout for every page, as gazed detect has it (scenario.timeout_s). No
-        # smoothing: live, the session's starts afresh after the check, where gazed detect's
-        # one stream smooths the check's last frames into the next (docs/detect.md).
-        config = live_config(
-            tmp_path,
-            url,
-            3,
-            *CHECK,
-            "scenario.timeout_s=8.0",
-            "smoothing.window=1",
-            kind="adaptive",
-        )
-        daemon = Daemon(config, estimator=estimator)
-        async with running(daemon):
-            reply = await calibrate(daemon.control.endpoint)
-            assert reply["ok"], reply
-            await start_session(daemon.control.endpoint, participant="p1")
-            await until(lambda: bool(daemon.finished_sessions), 60)
-    finally:
-        mock.close()
-    (live,) = daemon.finished_sessions
-    assert live.recorder is not None
-    session = read_recording(live.recorder.folder)
+    # One timeout for every page, as gazed detect has it (scenario.timeout_s). No
+    # smoothing: live, the session's starts afresh after the check, where gazed detect's
+    # one stream smooths the check's last frames into the next (docs/detect.md).
+    settings = (*CHECK, "scenario.timeout_s=8.0", "smoothing.window=1")
+    session = await _live_session(tmp_path, estimator, 3, *settings, check=True)
     (folder,) = (tmp_path / "recordings" / "calibrations").iterdir()
     lines = _as_lines(read_recording(folder), session)
     sidecar = Sidecar(session.config())
@@ -307,24 +321,10 @@ async def test_page_1_corrected_from_the_greeting_live_in_a_replay_and_in_gazed_
     scene = load_config()
     profile = Profile(noise_deg=3.0, bias_yaw_deg=2.0, bias_pitch_deg=11.0, reading_s=5.0)
     estimator = ParticipantEstimator(Participant(profile, Scene.from_config(scene), seed=2))
-    mock = MockRobot(
-        grey_frames(FACE_GREY),
-        fps=FPS,
-        seconds_per_word=0.7,  # "This is 1.": a greeting of about two seconds
-        log=CallLog(listener=estimator.robot_did),
+    # "This is 1.": a greeting of about two seconds.
+    session = await _live_session(
+        tmp_path, estimator, 2, "scenario.timeout_s=9.0", seconds_per_word=0.7
     )
-    url = mock.start("tcp://127.0.0.1:0")
-    try:
-        config = live_config(tmp_path, url, 2, "scenario.timeout_s=9.0", kind="adaptive")
-        daemon = Daemon(config, estimator=estimator)
-        async with running(daemon):
-            await start_session(daemon.control.endpoint, participant="p1")
-            await until(lambda: bool(daemon.finished_sessions), 60)
-    finally:
-        mock.close()
-    (live,) = daemon.finished_sessions
-    assert live.recorder is not None
-    session = read_recording(live.recorder.folder)
     frames = session.of(Kind.FRAME)
     assert not any(r["late"] for r in frames)
     lines = _as_lines(None, session)
@@ -339,7 +339,7 @@ async def test_page_1_corrected_from_the_greeting_live_in_a_replay_and_in_gazed_
     shown = next(r["t_us"] for r in session.of(Kind.PAGE) if r["page"] == 1)
     first = [r for r in frames if r["page"] == 1 and r["pitch"] is not None]
     assert first[0]["pitch"] == pytest.approx(first[0]["pitch_raw"], abs=6.0)
-    early = shown + config.adaptive.params().tablet_from_us + 2_500_000
+    early = shown + session.config().adaptive.params().tablet_from_us + 2_500_000
     after = [r for r in first if r["t_us"] >= early + 200_000]
     assert after
     assert all(r["pitch_raw"] - r["pitch"] > 4.0 for r in after)
