@@ -1,9 +1,9 @@
 """The adaptive detector's per-participant gaze offset (algorithm.md, 11).
 
-An appearance-based gaze model's error is mostly a constant per person, and the robot gives
-anchors for free: people mostly look at its face while it speaks, and read the tablet just
-after a page appears. :class:`OffsetCalibrator` estimates the offset from them at every page
-show; pure, its decisions depend only on capture times, so a replay redoes them (11.4).
+A gaze model's error is mostly a constant per person, and the robot gives anchors for free:
+people mostly look at its face while it speaks, and read the tablet after a page appears.
+:class:`OffsetCalibrator` estimates the offset from them at every page show (page 1 early,
+from the greeting); pure, it decides by capture times alone, so a replay redoes it (11.4).
 """
 
 from __future__ import annotations
@@ -195,7 +195,8 @@ class OffsetCalibrator:
     # --- per frame ------------------------------------------------------------------------
 
     def before(self, t_us: int) -> None:
-        """Re-estimate, if a page was shown at or before ``t_us`` since the last estimate."""
+        """Re-estimate, if a page was shown at or before ``t_us`` since the last estimate, or
+        if the early estimate of a page shown without tablet anchors is due (11.4)."""
         due = self._due_us
         if due is not None and t_us >= due:
             self._due_us = None
@@ -292,9 +293,9 @@ class OffsetCalibrator:
             starts.append((float(medians[0][0]), float(medians[0][1])))
         if tablet:
             starts.append((float(medians[-1][2]), float(medians[-1][3])))
-        dead = p.min_offset_deg
         if face and not _agree(medians[0], starts[3], early=reading is not None):
             return
+        dead = p.min_offset_deg
         if reading is not None:
             weight = sum(w for _, w in face) + sum(w for _, w in tablet)
             dead += EARLY_SE * p.sigma_deg / math.sqrt(weight)
