@@ -11,7 +11,6 @@ from collections.abc import Sequence
 
 from gazed.config import Config
 from gazed.core.adaptive import OffsetCalibrator, Targets
-from gazed.core.aoi import Rect
 from gazed.core.detector import StateDetector
 from gazed.core.geometry import PlaneProjector
 from gazed.core.labels import GazeMapper
@@ -36,10 +35,10 @@ def anchor_targets(config: Config) -> Targets:
     and tablet AOIs (the adaptive detector's targets, and the calibration check's)."""
     pose = config.geometry.pose()
 
-    def centre(rect: Rect) -> tuple[float, float, float]:
-        return pose.to_camera((rect.x_min + rect.x_max) / 2, (rect.y_min + rect.y_max) / 2)
-
-    return Targets(face_m=centre(config.aoi.face), tablet_m=centre(config.aoi.tablet))
+    return Targets(
+        face_m=pose.to_camera(*config.aoi.face.centre),
+        tablet_m=pose.to_camera(*config.aoi.tablet.centre),
+    )
 
 
 def gaze_mapper(config: Config, calibrator: OffsetCalibrator | None = None) -> GazeMapper:

@@ -28,6 +28,11 @@ class Rect:
         if not (self.x_min < self.x_max and self.y_min < self.y_max):
             raise ValueError(f"rectangle needs x_min < x_max and y_min < y_max, got {self}")
 
+    @property
+    def centre(self) -> tuple[float, float]:
+        """The rectangle's middle point (x, y)."""
+        return (self.x_min + self.x_max) / 2, (self.y_min + self.y_max) / 2
+
     def contains(self, x: float, y: float) -> bool:
         """Whether the point lies in the rectangle or on its border."""
         return self.x_min <= x <= self.x_max and self.y_min <= y <= self.y_max

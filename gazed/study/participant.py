@@ -228,7 +228,7 @@ class Participant:
         if self._fixation is not None:
             return self._fixation
         plan, p, scene = self._plan, self.profile, self.scene
-        face = _centre(scene.face)
+        face = scene.face.centre
         if plan is None:
             return self._listening(t_us, face)
         since_us = t_us - plan.shown_us
@@ -278,10 +278,6 @@ class Participant:
         yaw_deg = math.degrees(yaw) + p.bias_yaw_deg + rng.gauss(0.0, p.noise_deg)
         pitch_deg = math.degrees(pitch) + p.bias_pitch_deg + rng.gauss(0.0, p.noise_deg)
         return _wrap(yaw_deg) * scene.yaw_sign, _wrap(pitch_deg) * scene.pitch_sign
-
-
-def _centre(rect: Rect) -> tuple[float, float]:
-    return (rect.x_min + rect.x_max) / 2, (rect.y_min + rect.y_max) / 2
 
 
 def _reading_point(tablet: Rect, progress: float) -> tuple[float, float]:

@@ -14,7 +14,6 @@ from typing import Any
 from urllib.parse import parse_qs, urlsplit
 
 from gazed.config import Config
-from gazed.core.aoi import Rect
 from gazed.core.timebase import to_us
 from gazed.study.participant import Participant, Profile, Scene
 from gazed.vision.estimator import GazeEstimate, Image
@@ -48,7 +47,7 @@ class ParticipantEstimator:
             finished = participant.finished_us.get(page)
             if finished is None:
                 return None
-            face, step, look = _middle(participant.scene.face), to_us(LOOK_STEP_S), to_us(look_s)
+            face, step, look = participant.scene.face.centre, to_us(LOOK_STEP_S), to_us(look_s)
             since = finished
             for t in range(finished, finished + to_us(MAX_LOOK_WAIT_S), step):
                 if participant.target(t) != face:
@@ -78,14 +77,14 @@ class ParticipantEstimator:
             if method == "showWebview":
                 page = page_of(str(call["args"][0]))
                 if page is None:  # the calibration check's dot
-                    participant.fixate(_middle(scene.tablet))
+                    participant.fixate(scene.tablet.centre)
                 else:
                     participant.fixate(None)
                     participant.page_shown(page, to_us(float(call["t"])))
             elif method == "say":
                 text = str(call["args"][0])
                 if self._face_say and text == self._face_say:
-                    participant.fixate(_middle(scene.face))
+                    participant.fixate(scene.face.centre)
                 elif not (self._tablet_say and text == self._tablet_say):
                     participant.fixate(None)
                     participant.page_ended()
@@ -113,7 +112,3 @@ def participant_for(config: Config, *, seed: int, reading_s: float) -> Participa
         face_say=check.face_say,
         tablet_say=check.tablet_say,
     )
-
-
-def _middle(rect: Rect) -> tuple[float, float]:
-    return (rect.x_min + rect.x_max) / 2, (rect.y_min + rect.y_max) / 2

@@ -14,7 +14,6 @@ from dataclasses import dataclass
 from gazed.config import Config
 from gazed.config.builders import calibrator, gaze_mapper, offline_scenario
 from gazed.core.adaptive import AnchorKind
-from gazed.core.aoi import Rect
 from gazed.core.labels import GazeMapper, LabelledSample
 from gazed.core.pages import Event, Mode, OfflineScenario, PageAdvanced, PageShown
 from gazed.core.timebase import to_us
@@ -218,7 +217,7 @@ def _run_check(
         (AnchorKind.FACE, scene.face, anchors.face),
         (AnchorKind.TABLET, scene.tablet, anchors.tablet),
     ):
-        participant.fixate(_middle(rect))
+        participant.fixate(rect.centre)
         window = range(start_us + settle_us, start_us + settle_us + collect_us, period_us)
         for nominal_us in window:
             t_us = nominal_us + round(rng.gauss(0.0, camera.jitter_ms * 1e3))
@@ -231,7 +230,3 @@ def _run_check(
         start_us += settle_us + collect_us
     participant.fixate(None)
     return start_us, anchors
-
-
-def _middle(rect: Rect) -> tuple[float, float]:
-    return (rect.x_min + rect.x_max) / 2, (rect.y_min + rect.y_max) / 2

@@ -25,11 +25,6 @@ PERIOD_US = 100_000  # 10 Hz
 FRAMES = 30
 
 
-def _middle(rect: object) -> tuple[float, float]:
-    x_min, y_min, x_max, y_max = (getattr(rect, k) for k in ("x_min", "y_min", "x_max", "y_max"))
-    return (x_min + x_max) / 2, (y_min + y_max) / 2
-
-
 def _check(
     config: Config, profile: Profile, seed: int = 1
 ) -> tuple[list[CheckFrame], list[CheckFrame]]:
@@ -38,7 +33,7 @@ def _check(
     who = Participant(profile, scene, seed)
     taken = []
     for target, first in ((scene.face, 0), (scene.tablet, 50)):
-        who.fixate(_middle(target))
+        who.fixate(target.centre)
         frames = []
         for i in range(first, first + FRAMES):
             t_us = i * PERIOD_US

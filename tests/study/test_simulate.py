@@ -61,7 +61,7 @@ def _hit_rate(target: Aoi, noise_deg: float) -> float:
     scene = Scene.from_config(config)
     participant = Participant(Profile(noise_deg=noise_deg), scene, seed=1)
     rect = scene.tablet if target is Aoi.TABLET else scene.face
-    centre = ((rect.x_min + rect.x_max) / 2, (rect.y_min + rect.y_max) / 2)
+    centre = rect.centre
     participant.target = lambda t_us: centre  # type: ignore[method-assign]
     mapper = gaze_mapper(config)
     n = 2000
