@@ -86,6 +86,19 @@ def _time(message: dict[str, Any], key: str, kind: str) -> int:
     return value
 
 
+def _interval(message: dict[str, Any], kind: str, what: str) -> tuple[int, int]:
+    """A line's ``[t_us, end_us)``, each checked by :func:`_time`, the end not before the
+    start; ``what`` names the interval in the error."""
+    start_us = _time(message, "t_us", kind)
+    end_us = _time(message, "end_us", kind)
+    if end_us < start_us:
+        raise RequestError(
+            f"{kind} end_us = {end_us} is before its t_us = {start_us}: {what} is "
+            "[t_us, end_us), end_us >= t_us"
+        )
+    return start_us, end_us
+
+
 def _angle(message: dict[str, Any], key: str) -> float | None:
     value = message.get(key, _MISSING)
     if value is None:
@@ -261,13 +274,7 @@ class Sidecar:
 
     def _say(self, message: dict[str, Any]) -> str:
         self._fields(message, "say")
-        start_us = _time(message, "t_us", "say")
-        end_us = _time(message, "end_us", "say")
-        if end_us < start_us:
-            raise RequestError(
-                f"say end_us = {end_us} is before its t_us = {start_us}: the speech is "
-                "[t_us, end_us), end_us >= t_us"
-            )
+        start_us, end_us = _interval(message, "say", "the speech")
         self._says = self._count(self._says, "say")
         if self._calibrator is not None:
             self._calibrator.say(start_us, end_us)
@@ -281,13 +288,7 @@ class Sidecar:
                 'an anchors line needs "target": "face" (the robot\'s eyes) or "tablet" '
                 "(the tablet's dot)" + ("" if target is _MISSING else f", got {_shown(target)}")
             )
-        start_us = _time(message, "t_us", "anchors")
-        end_us = _time(message, "end_us", "anchors")
-        if end_us < start_us:
-            raise RequestError(
-                f"anchors end_us = {end_us} is before its t_us = {start_us}: the look is "
-                "[t_us, end_us), end_us >= t_us"
-            )
+        start_us, end_us = _interval(message, "anchors", "the look")
         shown = self._last_page_us
         if shown is not None and start_us < shown:
             raise RequestError(
