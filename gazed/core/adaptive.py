@@ -228,7 +228,7 @@ class OffsetCalibrator:
         and each speech's anchors weigh together at most one look."""
         p = self.params
         kept: deque[tuple[int, Residual]] = deque(maxlen=PENDING)
-        tablet: dict[int, list[Residual]] = {}
+        tablet: dict[tuple[int, int | None], list[Residual]] = {}
         face: dict[tuple[int, int], list[Residual]] = {}
         for t_us, residual in self._pending:
             if t_us >= shown_us:
@@ -240,13 +240,12 @@ class OffsetCalibrator:
             if page is not None:
                 start = page[0] + p.tablet_from_us
                 if start <= t_us < start + p.tablet_span_us:
-                    tablet.setdefault(page[0], []).append(residual)
+                    tablet.setdefault(page, []).append(residual)
                 continue
             say = next((say for say in self._says if say[0] + p.face_lag_us <= t_us < say[1]), None)
             if say is not None:
                 face.setdefault(say, []).append(residual)
-        for shown, residuals in tablet.items():
-            ended = next(a for s, a in self._pages if s == shown)
+        for (shown, ended), residuals in tablet.items():
             end = shown + p.tablet_from_us + p.tablet_span_us
             window = min(end, shown_us if ended is None else ended) - shown - p.tablet_from_us
             weight = min(1.0, p.look_us / window)
@@ -288,13 +287,13 @@ class OffsetCalibrator:
         ]
         # Each pool's componentwise medians of its residuals to both targets, at once.
         medians = [np.median(residuals, axis=0) for residuals, _, _ in pools]
+        reading_median = (float(medians[-1][2]), float(medians[-1][3]))
         starts = [(0.0, 0.0), self.estimate_deg]
         if face:
+            if not _agree(medians[0], reading_median, early=reading is not None):
+                return
             starts.append((float(medians[0][0]), float(medians[0][1])))
-        if tablet:
-            starts.append((float(medians[-1][2]), float(medians[-1][3])))
-        if face and not _agree(medians[0], starts[3], early=reading is not None):
-            return
+        starts.append(reading_median)
         dead = p.min_offset_deg
         if reading is not None:
             weight = sum(w for _, w in face) + sum(w for _, w in tablet)
