@@ -90,7 +90,6 @@ def register(commands: Subparsers) -> None:
     simulate.add_argument(
         "--check",
         action="store_true",
-        default=None,
         help="start every session with the calibration check ([calibration] settle_s and "
         "collect_s at the robot's eyes, then at the tablet's dot); one session needs "
         "--recording, which keeps the check's anchors (a trace cannot)",
@@ -174,7 +173,7 @@ def _simulate(args: argparse.Namespace) -> int:
             pages=args.pages,
             condition=condition,
             speech_s=args.speech_s or 0.0,
-            check=bool(args.check),
+            check=args.check,
         )
     except ValueError as why:
         raise UsageError(str(why)) from None
@@ -260,7 +259,7 @@ def _population(args: argparse.Namespace, config: Config) -> int:
                 bias_scale=1.0 if args.bias_scale is None else args.bias_scale,
                 pages=args.pages,
                 speech_s=speech_s,
-                check=bool(args.check),
+                check=args.check,
                 progress=bar,
             )
     except ValueError as why:

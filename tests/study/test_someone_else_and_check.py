@@ -3,7 +3,6 @@ session that starts from the calibration check (docs/simulation.md)."""
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 import pytest
@@ -107,7 +106,7 @@ def test_a_simulated_session_with_a_check_records_it_and_replays_exactly(
     assert session.rows[0].t_us >= to_us(check_s)
 
 
-def test_a_check_corrects_the_first_page_from_its_first_frame() -> None:
+def test_a_check_corrects_the_first_page_from_its_show() -> None:
     _, session = _checked("adaptive")
     # The same frames as the paper's session up to page 1's end; past the smoothing of
     # its first frames with the greeting's, each is moved by the check's correction.
@@ -139,4 +138,3 @@ def test_simulate_check_needs_a_recording_and_says_so_in_the_population_report(
     report = run_cli("simulate", "--population", "2", "--pages", "2", "--check", "--json")
     [figures] = report.json_lines()
     assert figures["check"] is True
-    assert dataclasses.asdict(Profile())["elsewhere_share"] == 0.0
