@@ -2,8 +2,8 @@
 
 A gaze model's error is mostly a constant per person, and the robot gives anchors for free:
 people mostly look at its face while it speaks, and read the tablet after a page appears.
-:class:`OffsetCalibrator` estimates the offset from them at every page show (page 1 early,
-from the greeting); pure, it decides by capture times alone, so a replay redoes it (11.4).
+:class:`OffsetCalibrator` estimates the offset at every page show (page 1 early, from the
+greeting or its first reading); pure, it decides by capture times, so a replay redoes it.
 """
 
 from __future__ import annotations
@@ -37,8 +37,9 @@ MIN_TABLET = 5
 tell a look at the face from reading seen through an offset, and guessing costs page 1."""
 EARLY_US = 2_500_000
 """A page shown without tablet anchors (page 1, without a calibration check) is estimated
-once more this long after its tablet window opens, from its first reading and the speech
-before it: soon enough for the paper's windows to use it when the reader looks back."""
+once more this long after its tablet window opens, from its first reading (and the speech
+before it, when decisive): soon enough for the paper's windows to use it when the reader
+looks back."""
 AGREE_DEG = 12.0
 """An estimate is made only when the face and the tablet anchors see the same offset: their
 medians (the face anchors' as looks at the face, or at the tablet for a listener who reads
@@ -47,6 +48,10 @@ look at someone held through a page, with few pages so far, gives two pictures, 
 EARLY_SE = 1.0
 """Its correction is smaller by this many standard errors more (``sigma / sqrt(weight of
 the anchors)``): few anchors, and a zero-bias participant's noise must not cost page 1."""
+ONE_CLUSTER = 0.7
+"""When the greeting is not decisive, the first reading alone gives the early estimate, but
+only when it is one cluster: at least this share of its frames within two sigmas of the
+offset it gives. A reader who glances about the room meanwhile gives two, and no estimate."""
 PENDING = 4096
 """Frames kept until the next page show sorts them, the most recent: two minutes at 30 Hz
 (a page on screen longer than that loses its tablet anchors)."""
@@ -273,34 +278,34 @@ class OffsetCalibrator:
         """Fit the offset to the pools (and ``reading``, the page's first reading, for the
         early estimate, which is kept only when decisive) and set the correction."""
         face, tablet = list(self._face), list(self._tablet) + (reading or [])
-        if len(tablet) < MIN_TABLET or (reading is not None and not face):
+        if len(tablet) < MIN_TABLET:
             return
         p = self.params
-        pools = [
-            (
-                np.array([r for r, _ in anchors], dtype=np.float64),
-                np.array([w for _, w in anchors], dtype=np.float64),
-                np.array(PRIORS[kind], dtype=np.float64),
-            )
-            for anchors, kind in ((face, "face"), (tablet, "tablet"))
-            if anchors
-        ]
-        # Each pool's componentwise medians of its residuals to both targets, at once.
-        medians = [np.median(residuals, axis=0) for residuals, _, _ in pools]
-        reading_median = (float(medians[-1][2]), float(medians[-1][3]))
+        tablet_pool = _pool(tablet, "tablet")
+        # Componentwise medians of each pool's residuals to both targets, at once.
+        tablet_median = np.median(tablet_pool[0], axis=0)
+        reading_median = (float(tablet_median[2]), float(tablet_median[3]))
         starts = [(0.0, 0.0), self.estimate_deg]
+        pools = [tablet_pool]
         if face:
-            if not _agree(medians[0], reading_median, early=reading is not None):
+            face_pool = _pool(face, "face")
+            face_median = np.median(face_pool[0], axis=0)
+            if _agree(face_median, reading_median, early=reading is not None):
+                pools.insert(0, face_pool)
+                starts.append((float(face_median[0]), float(face_median[1])))
+            elif reading is None:
                 return
-            starts.append((float(medians[0][0]), float(medians[0][1])))
+            # Early, a greeting that says nothing clear is left out: the reading alone.
         starts.append(reading_median)
         dead = p.min_offset_deg
         if reading is not None:
-            weight = sum(w for _, w in face) + sum(w for _, w in tablet)
+            weight = sum(float(weights.sum()) for _, weights, _ in pools)
             dead += EARLY_SE * p.sigma_deg / math.sqrt(weight)
         mixture = _Mixture(pools, p.sigma_deg, p.bias_sd_deg, p.max_offset_deg)
         offsets, scores = mixture.fit(np.array(starts, dtype=np.float64))
         estimate = offsets[int(np.argmax(scores))]  # the first of equal scores
+        if reading is not None and len(pools) == 1 and not _one_cluster(reading, estimate, p):
+            return
         self.estimate_deg = (float(estimate[0]), float(estimate[1]))
         # Each angle moved min_offset_deg towards zero: a zero-bias participant's estimation
         # noise is not corrected, and a real offset keeps all but what the margins absorb.
@@ -321,6 +326,27 @@ def _agree(speech: Floats, reading: tuple[float, float], *, early: bool) -> bool
     if early:
         return as_face <= AGREE_DEG and as_face <= as_tablet
     return min(as_face, as_tablet) <= AGREE_DEG
+
+
+def _pool(anchors: list[Anchor], kind: str) -> tuple[Floats, Floats, Floats]:
+    """A pool as the mixture takes it: residuals, weights and nominal weights."""
+    return (
+        np.array([r for r, _ in anchors], dtype=np.float64),
+        np.array([w for _, w in anchors], dtype=np.float64),
+        np.array(PRIORS[kind], dtype=np.float64),
+    )
+
+
+def _one_cluster(reading: list[Anchor], offset: Floats, params: AdaptiveParams) -> bool:
+    """Whether at least :data:`ONE_CLUSTER` of the reading's frames (by weight) look at the
+    tablet within two sigmas of ``offset`` (none when there are no frames)."""
+    if not reading:
+        return False
+    residuals = np.array([r for r, _ in reading], dtype=np.float64)
+    weights = np.array([w for _, w in reading], dtype=np.float64)
+    near = np.hypot(residuals[:, 2] - offset[0], residuals[:, 3] - offset[1])
+    inside = weights[near < 2.0 * params.sigma_deg].sum()
+    return bool(inside >= ONE_CLUSTER * weights.sum())
 
 
 def target_angles(targets: Targets, eye_m: Vec3) -> tuple[float, float, float, float]:

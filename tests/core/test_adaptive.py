@@ -181,15 +181,35 @@ def test_a_zero_bias_reader_keeps_the_first_page_uncorrected(noise: float) -> No
 
 @pytest.mark.parametrize("bias", [(0.0, 0.0), (0.0, -12.0), (4.0, 10.0)])
 @pytest.mark.parametrize("listening", ["tablet", "elsewhere"])
-def test_a_greeting_not_spent_on_the_face_leaves_the_first_page_the_papers(
+def test_without_a_decisive_greeting_the_first_reading_alone_corrects_page_1(
     bias: tuple[float, float], listening: str
 ) -> None:
-    # Read on, or looked away, through the greeting: the speech and the first reading
-    # disagree, so nothing decisive is known before the next page.
+    # Read on, or looked away, through the greeting: it is left out, and the first reading,
+    # one cluster at the tablet, gives the early estimate by itself (11.4).
     session = Session(bias)
     session.speech(2.5, TABLET if listening == "tablet" else (FACE[0] + 30.0, FACE[1]))
     session.calibrator.shown(session.t_us)
     session.frames(6.0, TABLET)
+    assert session.calibrator.updates == 1
+    # Within 2.5 degrees: here the face is only 15 degrees above the tablet, and the
+    # mixture's face explanation pulls a lone reading cluster's pitch down by about 2.
+    assert session.calibrator.estimate_deg == pytest.approx(bias, abs=2.5)
+    dead = 2.0 + 8.0 / math.sqrt(25)  # D + sigma / sqrt(V): the 25 frames of [0.5, 3) s
+    expected = tuple(math.copysign(max(0.0, abs(b) - dead), b) for b in bias)
+    assert session.calibrator.offset_deg == pytest.approx(expected, abs=2.5)
+    if bias == (0.0, 0.0):
+        assert session.calibrator.offset_deg == (0.0, 0.0)
+
+
+def test_a_first_reading_spent_glancing_about_gives_no_early_estimate() -> None:
+    # Half a second on the tablet, half a second 30 degrees aside, without a decisive
+    # greeting: two clusters, neither holding 70 % of the frames, so page 1 stays the paper's.
+    session = Session((0.0, -12.0))
+    session.speech(2.5, TABLET)
+    session.calibrator.shown(session.t_us)
+    for _ in range(6):
+        session.frames(0.5, TABLET)
+        session.frames(0.5, (TABLET[0] + 30.0, TABLET[1]))
     assert session.calibrator.updates == 0
     assert session.calibrator.offset_deg == (0.0, 0.0)
 
@@ -252,7 +272,7 @@ def test_frames_anchor_by_their_capture_time_whatever_the_order_of_the_news() ->
             cal.before(last)
             cal.observe(last, *face[-1], EYE)
         cal.before(6_600_000)
-        assert cal.updates == 1  # the first show had no anchors yet
+        assert cal.updates == 2  # page 1's first reading alone, then the second show
         return cal.estimate_deg
 
     results = {run(a, b) for a in (True, False) for b in (True, False)}
