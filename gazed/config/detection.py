@@ -70,7 +70,7 @@ class AdaptiveConfig:
         "a page's tablet anchors, and a speech's face anchors, weigh at most this long of frames",
     )
     max_offset_deg: float = key(
-        25.0, checks.number_in(0.0, 90.0), "the largest correction per angle, degrees"
+        45.0, checks.number_in(0.0, 90.0), "the largest correction per angle, degrees"
     )
     min_offset_deg: float = key(
         2.0,

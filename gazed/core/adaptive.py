@@ -52,6 +52,11 @@ ONE_CLUSTER = 0.7
 """When the greeting is not decisive, the first reading alone gives the early estimate, but
 only when it is one cluster: at least this share of its frames within two sigmas of the
 offset it gives. A reader who glances about the room meanwhile gives two, and no estimate."""
+ALONE_LIMIT_DEG = 25.0
+"""The largest offset per angle an estimate from the tablet anchors alone gives. Speech that
+agrees with the reading makes a large offset believable; without it a long look elsewhere
+that outnumbers short readings would pass for the tablet seen through one. (A limit of 25
+for every estimate left people with glasses under the simulated x2.5 bias part-corrected.)"""
 PENDING = 4096
 """Frames kept until the next page show sorts them, the most recent: two minutes at 30 Hz
 (a page on screen longer than that loses its tablet anchors)."""
@@ -88,8 +93,9 @@ class AdaptiveParams:
     """The most one look weighs: a page's tablet anchors, and a speech's face anchors,
     weigh together at most as much as this long of frames (each frame ``look / window``
     when its window is longer), since the frames of one steady look are not independent."""
-    max_offset_deg: float = 25.0
-    """The largest offset, per angle, degrees: each estimate is clipped to it."""
+    max_offset_deg: float = 45.0
+    """The largest offset, per angle, degrees: each estimate is clipped to it, and one made
+    from the tablet anchors alone (no speech that agrees) to :data:`ALONE_LIMIT_DEG`."""
     min_offset_deg: float = 2.0
     """Each angle's correction is the estimate moved this much towards zero (none when it is
     smaller): below it the AOIs' margins absorb the bias, and a zero-bias participant's
@@ -301,7 +307,8 @@ class OffsetCalibrator:
         if reading is not None:
             weight = sum(float(weights.sum()) for _, weights, _ in pools)
             dead += EARLY_SE * p.sigma_deg / math.sqrt(weight)
-        mixture = _Mixture(pools, p.sigma_deg, p.bias_sd_deg, p.max_offset_deg)
+        limit = p.max_offset_deg if len(pools) == 2 else min(p.max_offset_deg, ALONE_LIMIT_DEG)
+        mixture = _Mixture(pools, p.sigma_deg, p.bias_sd_deg, limit)
         offsets, scores = mixture.fit(np.array(starts, dtype=np.float64))
         estimate = offsets[int(np.argmax(scores))]  # the first of equal scores
         if reading is not None and len(pools) == 1 and not _one_cluster(reading, estimate, p):
@@ -396,8 +403,8 @@ class _Mixture:
                 moved[:, 0] += face @ residuals[:, 0] + tablet @ residuals[:, 2]
                 moved[:, 1] += face @ residuals[:, 1] + tablet @ residuals[:, 3]
                 mass += explained[:, 0] + explained[:, 1]
-            # Held within the largest correction at every step: a far cluster (a steady
-            # look elsewhere) is never taken for a target seen through a huge offset.
+            # Held within the largest correction at every step, not only at the end: no
+            # start wanders beyond it on the way.
             offset = np.clip(moved / (mass + self._shrink)[:, None], -self._limit, self._limit)
         return offset, self._score(offset, weights)
 

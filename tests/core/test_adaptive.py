@@ -222,6 +222,18 @@ def test_the_correction_is_held_within_its_limit() -> None:
     assert session.offset()[1] == -10.0
 
 
+def test_a_large_offset_is_learnt_whole_only_when_speech_agrees() -> None:
+    # 35 degrees down: speech and reading agree on it, so it is corrected past 25; from pages
+    # alone, which a long look elsewhere could also give, the estimate stays within 25 (11.3).
+    with_speech, alone = Session((0.0, -35.0)), Session((0.0, -35.0))
+    for _ in range(3):
+        with_speech.speech(2.5)
+        with_speech.page()
+        alone.page()
+    assert with_speech.offset()[1] == pytest.approx(-35.0, abs=1.5)
+    assert alone.offset()[1] == pytest.approx(-25.0)
+
+
 def test_the_correction_leaves_out_what_the_margins_absorb() -> None:
     session = Session((1.5, -9.0), min_offset_deg=2.0)
     for _ in range(3):
