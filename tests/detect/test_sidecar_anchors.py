@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -338,9 +339,16 @@ async def test_page_1_corrected_from_the_greeting_live_in_a_replay_and_in_gazed_
     # Page 1 started as the paper's and was corrected part-way through, then read by gaze.
     shown = next(r["t_us"] for r in session.of(Kind.PAGE) if r["page"] == 1)
     first = [r for r in frames if r["page"] == 1 and r["pitch"] is not None]
-    assert first[0]["pitch"] == pytest.approx(first[0]["pitch_raw"], abs=6.0)
     early = shown + session.config().adaptive.params().tablet_from_us + 2_500_000
-    after = [r for r in first if r["t_us"] >= early + 200_000]
+    # Before the early estimate, exactly what the paper's detector made of the same frames
+    # (the recorded pitch is smoothed, so it is compared with the paper's smoothed pitch).
+    config = session.config()
+    paper = dataclasses.replace(config, detector=dataclasses.replace(config.detector, kind="paper"))
+    uncorrected = {s.t_us: s.pitch_deg for s, _ in replay_recording(session, paper).samples}
+    before = [r for r in first if r["t_us"] < early]
+    assert before
+    assert [r["pitch"] for r in before] == pytest.approx([uncorrected[r["t_us"]] for r in before])
+    after = [r for r in first if r["t_us"] >= early + S]  # the smoothing window corrected
     assert after
-    assert all(r["pitch_raw"] - r["pitch"] > 4.0 for r in after)
+    assert all(uncorrected[r["t_us"]] - r["pitch"] > 4.0 for r in after)
     assert next(r["reason"] for r in session.of(Kind.ADVANCE)) == "gaze"
