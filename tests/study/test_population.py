@@ -146,14 +146,30 @@ def test_speech_is_bounded() -> None:
         simulate_session(load_config(), speech_s=float("nan"))
 
 
+SPEECH_PROFILE = Profile(bias_pitch_deg=9.0, bias_yaw_deg=-3.0, speech_tablet=0.3, speech_away=0.2)
+
+
 def _speech_session(
-    kind: str, seed: int, condition: Mode = Mode.GAZE
+    kind: str,
+    seed: int,
+    condition: Mode = Mode.GAZE,
+    *,
+    profile: Profile = SPEECH_PROFILE,
+    pages: int = 7,
+    check: bool = False,
 ) -> tuple[Config, OfflineSession]:
+    """A biased participant, speech before each page, a camera that jitters and drops."""
     config = _kind(kind)
-    profile = Profile(bias_pitch_deg=9.0, bias_yaw_deg=-3.0, speech_tablet=0.3, speech_away=0.2)
     camera = Camera(jitter_ms=8, drop=0.1, face_loss=0.02)
     session = simulate_session(
-        config, profile=profile, camera=camera, seed=seed, speech_s=2.0, condition=condition
+        config,
+        profile=profile,
+        camera=camera,
+        seed=seed,
+        speech_s=2.0,
+        condition=condition,
+        pages=pages,
+        check=check,
     )
     return config, session
 

@@ -17,12 +17,9 @@ from gazed.record.schema import Kind
 from gazed.study.participant import Participant, Profile, Scene
 from gazed.study.population import KINDS, SOMEONE_ELSE_PAGES, draw_population
 from gazed.study.replay import replay_recording
-from gazed.study.simulate import Camera, simulate_session
+from gazed.study.simulate import simulate_session
+from tests.study.test_population import _kind, _speech_session
 from tests.support.cli import run_cli
-
-
-def _kind(kind: str) -> Config:
-    return load_config(overrides=[f'detector.kind="{kind}"'])
 
 
 def _targets(participant: Participant, page: int, seconds: float) -> list[tuple[float, float]]:
@@ -79,13 +76,8 @@ def test_a_tenth_of_the_population_turns_to_someone_else() -> None:
 
 
 def _checked(kind: str, seed: int = 1) -> tuple[Config, OfflineSession]:
-    config = _kind(kind)
     profile = Profile(bias_pitch_deg=11.0, bias_yaw_deg=-4.0, speech_away=0.2)
-    camera = Camera(jitter_ms=8, drop=0.1, face_loss=0.02)
-    session = simulate_session(
-        config, profile=profile, camera=camera, seed=seed, speech_s=2.0, pages=4, check=True
-    )
-    return config, session
+    return _speech_session(kind, seed, profile=profile, pages=4, check=True)
 
 
 @pytest.mark.parametrize("kind", KINDS)
